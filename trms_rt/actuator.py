@@ -1,0 +1,94 @@
+"""Actuator layer: torque command → rotor-speed target → motor voltage; pure.
+
+τ_yaw = l_t F_h(ω_h) cos φ_v and τ_pitch = l_m F_v(ω_v) (eq. 7-10) are inverted
+for the speed target; the target is rate-limited (without it the voltages go
+bang-bang and limit-cycle, DESIGN.md §2.7) and tracked by a proportional speed
+loop on the tachometer around the rotor's steady-state and acceleration
+feedforward. The rotor model is the nominal one (Tastemirov et al. 2017); the
+inner loop corrects its errors as part of the disturbance.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from trms_rt.model import RotorParameters, TrmsParameters, steady_speed_rad_s
+
+
+class RotorGains(NamedTuple):
+    """Constants of one rotor's actuator path."""
+
+    arm_m: float
+    k_pos: float
+    k_neg: float
+    omega_min: float
+    omega_max: float
+    speed_gain: float  # V·s/rad
+    max_step: float  # rad/s per sample (inf = no limit)
+    visc: float  # steady-voltage coefficients: V = visc ω + drag |ω| ω
+    drag: float
+    accel: float  # V per (rad/s²)
+    v_lim: float
+
+
+def rotor_gains(r: RotorParameters, arm_m: float, speed_gain: float, rate_limit: float,
+                v_lim: float, ts_s: float) -> RotorGains:
+    """Discrete constants of one rotor's voltage law."""
+    k = r.resistance_ohm / (r.torque_constant * r.input_gain)
+    w_max = steady_speed_rad_s(r, v_lim)
+    return RotorGains(arm_m, r.thrust_pos, r.thrust_neg, -w_max, w_max, speed_gain,
+                      rate_limit * ts_s if rate_limit > 0 else math.inf,
+                      r.viscous * k + r.back_emf / r.input_gain, r.drag * k, r.inertia_kgm2 * k, v_lim)
+
+
+def actuator_gains(p: TrmsParameters, speed_gain: tuple[float, float], rate_limit: tuple[float, float],
+                   v_lim: float, ts_s: float) -> tuple[RotorGains, RotorGains]:
+    """[tail, main] constants from the nominal model."""
+    return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s),
+            rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s))
+
+
+def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, bool]:
+    """Rotor speed producing ``torque_Nm`` through lever arm ``lever`` (eq. 9-10 inverted), clamped.
+
+    Returns the speed in rad/s and whether it was clamped to the reachable range.
+    """
+    force = torque_Nm / lever
+    w = math.sqrt(force / g.k_pos) if force >= 0.0 else -math.sqrt(-force / g.k_neg)
+    if w > g.omega_max:
+        return g.omega_max, True
+    if w < g.omega_min:
+        return g.omega_min, True
+    return w, False
+
+
+def voltage(g: RotorGains, target_prev: float, target: float, omega_meas: float, ts_s: float
+            ) -> tuple[float, float, bool]:
+    """Voltage that drives the rotor to the rate-limited ``target``.
+
+    Returns
+    -------
+    (target_limited, voltage_V, saturated)
+    """
+    step = target - target_prev
+    if step > g.max_step:
+        target = target_prev + g.max_step
+    elif step < -g.max_step:
+        target = target_prev - g.max_step
+    u = (g.visc * target + g.drag * abs(target) * target + g.accel * (target - target_prev) / ts_s
+         + g.speed_gain * (target - omega_meas))
+    if u > g.v_lim:
+        return target, g.v_lim, True
+    if u < -g.v_lim:
+        return target, -g.v_lim, True
+    return target, u, False
+
+
+def applied_torques(gains: tuple[RotorGains, RotorGains], omega_tail: float, omega_main: float,
+                    pitch_rad: float) -> tuple[float, float]:
+    """Propeller torques [yaw, pitch] in N·m implied by measured rotor speeds (eq. 7-10)."""
+    t, m = gains
+    fh = (t.k_pos if omega_tail >= 0 else t.k_neg) * abs(omega_tail) * omega_tail
+    fv = (m.k_pos if omega_main >= 0 else m.k_neg) * abs(omega_main) * omega_main
+    return t.arm_m * fh * math.cos(pitch_rad), m.arm_m * fv

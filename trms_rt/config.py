@@ -1,0 +1,402 @@
+"""Configuration: frozen dataclasses loaded from YAML with full validation.
+
+Every field declares its unit, allowed range or choices in ``metadata``; the
+loader walks the dataclasses, collects *all* problems (unknown key, wrong type,
+NaN, out of range, bad choice) and raises one :class:`ConfigError` naming each
+key, the value and what is allowed. ``trms-rt check-config`` prints the list.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+import yaml
+
+from trms_rt.errors import ConfigError
+
+Pair = tuple[float, float]
+
+
+def spec(default: Any, *, unit: str = "", lo: float | None = None, hi: float | None = None,
+         choices: tuple[str, ...] | None = None, lo_open: bool = False) -> Any:
+    """Declare a config field with its unit and allowed values (lo/hi inclusive unless ``lo_open``)."""
+    meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------- plant
+
+@dataclass(frozen=True)
+class RotorConfig:
+    """DC motor + propeller: J_r ω̇ = k_t (G u − k_v ω)/R − b ω − d |ω| ω (Tastemirov et al. 2017)."""
+
+    resistance_ohm: float = spec(8.0, unit="Ω", lo=0.0, lo_open=True)
+    torque_constant_Nm_per_A: float = spec(0.0202, unit="N·m/A", lo=0.0, lo_open=True)
+    back_emf_V_s_per_rad: float = spec(0.0202, unit="V·s/rad", lo=0.0)
+    input_gain: float = spec(8.5, unit="V/V (amplifier)", lo=0.0, lo_open=True)
+    inertia_kgm2: float = spec(1.72e-4, unit="kg·m²", lo=0.0, lo_open=True)
+    viscous_Nm_s_per_rad: float = spec(4.2e-6, unit="N·m·s/rad", lo=0.0)
+    drag_Nm_s2_per_rad2: float = spec(4.78e-7, unit="N·m·s²/rad²", lo=0.0)
+    thrust_pos_N_s2_per_rad2: float = spec(1.62e-5, unit="N·s²/rad² (k_f·p, eq. 9-10)", lo=0.0, lo_open=True)
+    thrust_neg_N_s2_per_rad2: float = spec(1.08e-5, unit="N·s²/rad² (k_f·n, eq. 9-10)", lo=0.0, lo_open=True)
+
+
+def _main_rotor() -> RotorConfig:
+    return RotorConfig()
+
+
+def _tail_rotor() -> RotorConfig:
+    return RotorConfig(input_gain=6.5, inertia_kgm2=3.22e-5, viscous_Nm_s_per_rad=3.25e-6,
+                       drag_Nm_s2_per_rad2=9.8e-8, thrust_pos_N_s2_per_rad2=1.84e-6,
+                       thrust_neg_N_s2_per_rad2=2.2e-7)
+
+
+@dataclass(frozen=True)
+class SensingConfig:
+    """Encoders, tachometers and transport delay of the I/O node."""
+
+    encoder_counts_per_rev: int = spec(4096, unit="counts/rev (0 = no quantisation)", lo=0, hi=1 << 24)
+    angle_noise_rad: float = spec(0.0, unit="rad (1σ)", lo=0.0, hi=0.1)
+    tacho_noise_rad_s: float = spec(1.0, unit="rad/s (1σ)", lo=0.0, hi=100.0)
+    actuation_delay_s: float = spec(0.001, unit="s, command to motor", lo=0.0, hi=0.009)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table."""
+
+    # appendix table (Feedback Instruments 33-220)
+    m_b_kg: float = spec(0.022, unit="kg", lo=0.0)
+    m_cb_kg: float = spec(0.068, unit="kg", lo=0.0)
+    m_m_kg: float = spec(0.014, unit="kg", lo=0.0)
+    m_mr_kg: float = spec(0.236, unit="kg", lo=0.0)
+    m_ms_kg: float = spec(0.219, unit="kg", lo=0.0)
+    m_t_kg: float = spec(0.015, unit="kg", lo=0.0)
+    m_tr_kg: float = spec(0.221, unit="kg", lo=0.0)
+    m_ts_kg: float = spec(0.119, unit="kg", lo=0.0)
+    m_h_kg: float = spec(0.0, unit="kg (J3 = m_h h²/3; not in the paper's table)", lo=0.0)
+    r_ms_m: float = spec(0.155, unit="m", lo=0.0)
+    r_ts_m: float = spec(0.10, unit="m", lo=0.0)
+    h_m: float = spec(0.06, unit="m", lo=0.0)
+    g_m_s2: float = spec(9.8, unit="m/s²", lo=0.0)
+    l_t_m: float = spec(0.282, unit="m", lo=0.0, lo_open=True)
+    l_m_m: float = spec(0.246, unit="m", lo=0.0, lo_open=True)
+    l_b_m: float = spec(0.29, unit="m", lo=0.0)
+    l_cb_m: float = spec(0.276, unit="m", lo=0.0)
+    k_g: float = spec(0.2, unit="gyroscopic constant", lo=0.0)
+    k_m: float = spec(2e-4, unit="N·m·s²/rad (main-rotor reaction on yaw)", lo=0.0)
+    k_t: float = spec(2.6e-5, unit="N·m·s²/rad (tail-rotor reaction on pitch)", lo=0.0)
+    # eq. 41 friction and eq. 42 cable
+    friction_yaw_viscous_Nm_s: float = spec(0.03, unit="N·m·s/rad", lo=0.0)
+    friction_yaw_coulomb_Nm: float = spec(3e-4, unit="N·m", lo=0.0)
+    friction_pitch_viscous_Nm_s: float = spec(0.0024, unit="N·m·s/rad", lo=0.0)
+    friction_pitch_coulomb_Nm: float = spec(5.69e-4, unit="N·m", lo=0.0)
+    cable_stiffness_Nm_per_rad: float = spec(0.0016, unit="N·m/rad", lo=0.0)
+    cable_offset_rad: float = spec(0.0002, unit="rad", lo=-1.0, hi=1.0)
+    # rotors (DESIGN.md §2.4)
+    main_rotor: RotorConfig = field(default_factory=_main_rotor)
+    tail_rotor: RotorConfig = field(default_factory=_tail_rotor)
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    # model choices (DESIGN.md §2.8)
+    gyroscopic: str = spec("yaw_rate", choices=("yaw_rate", "paper_literal", "off"))
+    coriolis: str = spec("christoffel", choices=("christoffel", "paper_literal"))
+    actuator: str = spec("rotor", choices=("rotor", "ideal_torque"))
+    # robustness knobs: plant value = nominal × scale
+    inertia_scale: float = spec(1.0, unit="×", lo=0.1, hi=10.0)
+    thrust_scale: float = spec(1.0, unit="×", lo=0.1, hi=10.0)
+    friction_scale: float = spec(1.0, unit="×", lo=0.0, hi=10.0)
+    integration_rate_hz: float = spec(1000.0, unit="Hz", lo=1000.0, hi=100000.0)
+    seed: int = spec(1, unit="RNG seed of the sensor noise", lo=0)
+
+
+# --------------------------------------------------------------------------- control
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Disturbance estimate, eq. 24, and how rates are obtained from angles."""
+
+    mode: str = spec("filtered", choices=("filtered", "paper_literal"))
+    rate_filter_hz: float = spec(6.0, unit="Hz (2nd-order state-variable filter)", lo=0.1, hi=50.0)
+    disturbance_filter_hz: float = spec(1.5, unit="Hz (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0)
+    applied_torque: str = spec("measured", choices=("measured", "commanded"))
+
+
+@dataclass(frozen=True)
+class ActuatorConfig:
+    """Torque → rotor-speed target (inverse of eq. 9-10) → motor voltage."""
+
+    voltage_limit_V: float = spec(2.5, unit="V", lo=0.0, lo_open=True, hi=24.0)
+    output: str = spec("voltage", choices=("voltage", "torque"))
+    speed_gain_V_s_per_rad: Pair = spec((0.03, 0.03), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
+    speed_rate_limit_rad_s2: Pair = spec((3000.0, 1500.0), unit="rad/s² [tail, main] (0 = off)", lo=0.0)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain)."""
+
+    sample_time_s: float = spec(0.01, unit="s", lo=1e-4, hi=0.1)
+    gamma1: Pair = spec((4.0, 4.0), unit="1/s² diag Γ1 [yaw, pitch]", lo=0.0, lo_open=True)
+    gamma2: Pair = spec((4.0, 4.0), unit="1/s diag Γ2 [yaw, pitch]", lo=0.0, lo_open=True)
+    input_gain_kgm2: Pair = spec((0.062, 0.065), unit="kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper", lo=0.0, lo_open=True)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+
+
+@dataclass(frozen=True)
+class IlcConfig:
+    """Outer loop, between trials (eq. 29-35 and beyond)."""
+
+    law: str = spec("norm_optimal", choices=("p_type", "norm_optimal"))
+    period_s: float = spec(0.1, unit="s (outer-loop sample period; multiple of Ts)", lo=1e-4, hi=1.0)
+    learning_gain: Pair = spec((100.0, 100.0), unit="1/s² diag K of eq. 30 (p_type)", lo=0.0)
+    shift: int = spec(1, unit="samples (relative degree; 0 = eq. 30 literally)", lo=0, hi=10)
+    error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=0.0, lo_open=True)
+    change_weight: float = spec(1e-4, unit="S of norm-optimal ILC (Δμ penalty)", lo=0.0, lo_open=True)
+    q_filter_s: float = spec(0.15, unit="s (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0)
+    initial_feedforward: str = spec("model_inverse", choices=("zero", "model_inverse"))
+    saturation_aware: bool = spec(True)
+    feedforward_limit: Pair = spec((20.0, 20.0), unit="rad/s² |μ| bound [yaw, pitch]", lo=0.0, lo_open=True)
+    reject_margin: float = spec(0.05, unit="fraction over the best trial's error", lo=0.0, hi=10.0)
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %)."""
+
+    kind: str = spec("square", choices=("square", "sine", "smoothed_square", "csv"))
+    amplitude_rad: Pair = spec((0.4, 0.4), unit="rad [yaw, pitch]", lo=0.0, hi=1.5)
+    offset_rad: Pair = spec((0.0, 0.0), unit="rad [yaw, pitch]", lo=-1.5, hi=1.5)
+    period_s: float = spec(30.0, unit="s", lo=0.1, lo_open=True)
+    duty: float = spec(0.5, unit="fraction high", lo=0.0, hi=1.0, lo_open=True)
+    transition_s: Pair = spec((3.4, 2.4), unit="s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0)
+    start_transition_s: float = spec(6.0, unit="s quintic from the start pose to the reference (learn_on feasible)", lo=0.0)
+    csv_file: str = spec("", unit="path, columns t_s,yaw_rad,pitch_rad (kind csv)")
+    learn_on: str = spec("feasible", choices=("raw", "feasible"))
+
+
+@dataclass(frozen=True)
+class StepBound:
+    """Minimum-time settling bound of one reference step (DESIGN.md §2 table)."""
+
+    t_s: float = spec(0.0, unit="s, time of the step in the trial", lo=0.0)
+    axis: str = spec("pitch", choices=("yaw", "pitch"))
+    bound_s: float = spec(1.0, unit="s", lo=0.0, lo_open=True)
+
+
+def _default_bounds() -> tuple[StepBound, ...]:
+    return (StepBound(0.0, "pitch", 4.4), StepBound(15.0, "yaw", 2.2), StepBound(15.0, "pitch", 2.2))
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """One trial of the repeated experiment."""
+
+    duration_s: float = spec(30.0, unit="s", lo=0.1, lo_open=True)
+    initial_angles_rad: Pair = spec((0.4, -0.5), unit="rad [yaw, pitch]", lo=-3.0, hi=3.0)
+    start: str = spec("rest", choices=("rest", "continue"))
+    yaw_limit_rad: float = spec(2.0, unit="rad |yaw| soft limit → abort", lo=0.0, lo_open=True)
+    pitch_limit_rad: float = spec(1.2, unit="rad |pitch| soft limit → abort", lo=0.0, lo_open=True)
+    settle_band: float = spec(0.02, unit="fraction of the step", lo=0.0, lo_open=True, hi=0.5)
+    step_bounds: tuple[StepBound, ...] = field(default_factory=_default_bounds)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole trms-rt configuration."""
+
+    control: ControlConfig = field(default_factory=ControlConfig)
+    ilc: IlcConfig = field(default_factory=IlcConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    trial: TrialConfig = field(default_factory=TrialConfig)
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    source: str = field(default="<defaults>", compare=False)
+
+
+# --------------------------------------------------------------------------- loader
+
+def _describe(meta: dict[str, Any], kind: str) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(meta["choices"])
+    parts = [kind]
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None:
+        parts.append(("> " if meta.get("lo_open") else ">= ") + f"{lo:g}")
+    if hi is not None:
+        parts.append(f"<= {hi:g}")
+    unit = meta.get("unit")
+    return " ".join(parts) + (f" [{unit}]" if unit else "")
+
+
+def _check_number(key: str, value: Any, meta: dict[str, Any], kind: type, errors: list[str]) -> Any:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        errors.append(f"{key}: {value!r} is not a number; expected {_describe(meta, kind.__name__)}")
+        return None
+    if kind is int and not float(value).is_integer():
+        errors.append(f"{key}: {value!r} is not a whole number; expected {_describe(meta, 'int')}")
+        return None
+    if not math.isfinite(value):
+        errors.append(f"{key}: {value!r} is not finite; expected {_describe(meta, kind.__name__)}")
+        return None
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        errors.append(f"{key}: {value!r} is out of range; expected {_describe(meta, kind.__name__)}")
+    elif hi is not None and value > hi:
+        errors.append(f"{key}: {value!r} is out of range; expected {_describe(meta, kind.__name__)}")
+    return kind(value)
+
+
+def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        errors.append(f"{prefix or 'top level'}: expected a mapping of keys, got {type(data).__name__}")
+        return cls()
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
+    for key in data:
+        if key not in fields:
+            near = ", ".join(sorted(fields))
+            errors.append(f"{prefix}{key}: unknown key; valid keys here: {near}")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        if name not in data:
+            continue
+        key = prefix + name
+        value = data[name]
+        kind = hints[name]
+        meta = dict(f.metadata)
+        if dataclasses.is_dataclass(kind):
+            kwargs[name] = _build(kind, value, key + ".", errors)
+        elif get_origin(kind) is tuple and dataclasses.is_dataclass(get_args(kind)[0]):
+            item_cls = get_args(kind)[0]
+            if not isinstance(value, list):
+                errors.append(f"{key}: expected a list of mappings, got {value!r}")
+                continue
+            kwargs[name] = tuple(_build(item_cls, v, f"{key}[{i}].", errors) for i, v in enumerate(value))
+        elif get_origin(kind) is tuple:
+            n = len(get_args(kind))
+            if not isinstance(value, (list, tuple)) or len(value) != n:
+                errors.append(f"{key}: {value!r} must be a list of {n} numbers; expected each {_describe(meta, 'float')}")
+                continue
+            items = [_check_number(f"{key}[{i}]", v, meta, float, errors) for i, v in enumerate(value)]
+            if all(v is not None for v in items):
+                kwargs[name] = tuple(items)
+        elif kind is bool:
+            if not isinstance(value, bool):
+                errors.append(f"{key}: {value!r} is not true/false")
+            else:
+                kwargs[name] = value
+        elif kind is str:
+            if not isinstance(value, str):
+                errors.append(f"{key}: {value!r} is not a string; expected {_describe(meta, 'string')}")
+            elif meta.get("choices") and value not in meta["choices"]:
+                errors.append(f"{key}: {value!r} is not allowed; expected {_describe(meta, 'string')}")
+            else:
+                kwargs[name] = value
+        elif kind in (int, float):
+            checked = _check_number(key, value, meta, kind, errors)
+            if checked is not None:
+                kwargs[name] = checked
+        else:  # pragma: no cover - a schema bug, not a user error
+            raise TypeError(f"unsupported config type {kind} for {key}")
+    return cls(**kwargs)
+
+
+def _cross_checks(cfg: Config, errors: list[str]) -> None:
+    ts = cfg.control.sample_time_s
+    ratio = cfg.ilc.period_s / ts
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        errors.append(f"ilc.period_s: {cfg.ilc.period_s!r} must be a whole multiple of "
+                      f"control.sample_time_s ({ts!r}); e.g. {ts * max(1, round(ratio)):g}")
+    steps = cfg.trial.duration_s / cfg.ilc.period_s
+    if abs(steps - round(steps)) > 1e-6:
+        errors.append(f"trial.duration_s: {cfg.trial.duration_s!r} must be a whole multiple of "
+                      f"ilc.period_s ({cfg.ilc.period_s!r})")
+    sub = cfg.plant.integration_rate_hz * ts
+    if abs(sub - round(sub)) > 1e-6:
+        errors.append(f"plant.integration_rate_hz: {cfg.plant.integration_rate_hz!r} times "
+                      f"control.sample_time_s must be a whole number of substeps")
+    if cfg.plant.sensing.actuation_delay_s >= ts:
+        errors.append(f"plant.sensing.actuation_delay_s: {cfg.plant.sensing.actuation_delay_s!r} "
+                      f"must be shorter than control.sample_time_s ({ts!r})")
+    if (cfg.plant.actuator == "ideal_torque") != (cfg.control.actuator.output == "torque"):
+        errors.append(f"control.actuator.output: {cfg.control.actuator.output!r} does not fit "
+                      f"plant.actuator {cfg.plant.actuator!r}; use output torque with ideal_torque "
+                      f"and output voltage with rotor")
+    if cfg.reference.kind == "csv" and not cfg.reference.csv_file:
+        errors.append("reference.csv_file: empty; kind csv needs a file with columns t_s,yaw_rad,pitch_rad")
+    for i, b in enumerate(cfg.trial.step_bounds):
+        if b.t_s >= cfg.trial.duration_s:
+            errors.append(f"trial.step_bounds[{i}].t_s: {b.t_s!r} is not inside the trial "
+                          f"(duration {cfg.trial.duration_s!r} s)")
+
+
+def validate(data: Any, source: str = "<mapping>") -> tuple[Config, list[str]]:
+    """Build a :class:`Config` from a parsed YAML mapping and return it with every problem found.
+
+    Parameters
+    ----------
+    data : mapping
+        Parsed YAML (``None`` means all defaults).
+    source : str
+        Where the data came from, kept in ``Config.source`` and used in messages.
+
+    Returns
+    -------
+    (Config, list of str)
+        The config (defaults where a value was bad) and one message per problem.
+    """
+    errors: list[str] = []
+    cfg = _build(Config, data, "", errors)
+    cfg = dataclasses.replace(cfg, source=source)
+    if not errors:
+        _cross_checks(cfg, errors)
+    return cfg, errors
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a YAML config file.
+
+    Raises
+    ------
+    ConfigError
+        Missing or unreadable file, YAML syntax error, or any invalid value; the
+        message lists every problem with its key, value and the allowed values.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(p)!r} not found; pass an existing file with -c "
+                          f"(the shipped default is config/trms.yaml)") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {str(p)!r} is not valid YAML: {exc}") from None
+    cfg, errors = validate(data, source=str(p))
+    if errors:
+        raise ConfigError(f"{p}: {len(errors)} problem(s):\n  " + "\n  ".join(errors))
+    base = p.parent
+    if cfg.reference.kind == "csv" and not Path(cfg.reference.csv_file).is_absolute():
+        cfg = dataclasses.replace(cfg, reference=dataclasses.replace(
+            cfg.reference, csv_file=str(base / cfg.reference.csv_file)))
+    return cfg
+
+
+def config_errors(path: str | Path) -> list[str]:
+    """Return every problem of a config file as a list of messages (empty when valid)."""
+    try:
+        load_config(path)
+    except ConfigError as exc:
+        lines = str(exc).splitlines()
+        return [line.strip() for line in lines[1:]] or [lines[0]]
+    return []

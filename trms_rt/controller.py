@@ -1,0 +1,104 @@
+"""The inner-loop controller: estimator + compensator + actuator layer; pure.
+
+The controller is the only holder of their state. The ILC feedforward μ is an
+input of every step (the trial runner owns the learning); see :mod:`trms_rt.ilc`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+from trms_rt.actuator import RotorGains, actuator_gains, applied_torques, speed_target, voltage
+from trms_rt.config import Config
+from trms_rt.estimator import (AxisEstimatorState, EstimatorGains, compensate, estimate_axis,
+                               estimator_gains, initial_axis_state)
+from trms_rt.model import derive_parameters
+from trms_rt.plant import Measurement
+
+
+class ControllerParams(NamedTuple):
+    """Everything constant during a run, derived once from the config (nominal model only)."""
+
+    estimator: tuple[EstimatorGains, EstimatorGains]
+    input_gain: tuple[float, float]
+    rotors: tuple[RotorGains, RotorGains]
+    torque_output: bool
+    measured_torque: bool
+    ts: float
+
+
+class ControllerState(NamedTuple):
+    """Memory carried from one 100 Hz step to the next."""
+
+    yaw: AxisEstimatorState
+    pitch: AxisEstimatorState
+    speed_target: tuple[float, float]  # [tail, main] rad/s
+    torque_cmd: tuple[float, float]  # last [yaw, pitch] torque command, N·m
+
+
+class ControlOutput(NamedTuple):
+    """One step's result, also what gets logged."""
+
+    command: tuple[float, float]  # [tail, main] V, or [yaw, pitch] N·m in torque mode
+    torque_cmd: tuple[float, float]  # N·m
+    disturbance_estimate: tuple[float, float]  # φ̂, rad/s²
+    rate: tuple[float, float]  # rad/s
+    saturated: tuple[bool, bool]
+
+
+def controller_params(cfg: Config) -> ControllerParams:
+    """Build the controller's constants from the *nominal* plant (robustness scales ignored)."""
+    nominal = derive_parameters(dataclasses.replace(cfg.plant, inertia_scale=1.0, thrust_scale=1.0,
+                                                    friction_scale=1.0))
+    c, e, a = cfg.control, cfg.control.estimator, cfg.control.actuator
+    literal = e.mode == "paper_literal"
+    est = tuple(estimator_gains(c.gamma1[i], c.gamma2[i], e.rate_filter_hz, e.disturbance_filter_hz,
+                                c.sample_time_s, literal) for i in range(2))
+    rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
+                            a.voltage_limit_V, c.sample_time_s)
+    return ControllerParams(est, c.input_gain_kgm2, rotors, a.output == "torque",
+                            e.applied_torque == "measured", c.sample_time_s)
+
+
+def initial_controller_state(meas: Measurement) -> ControllerState:
+    """Controller memory at the start of a run, from the first measurement."""
+    return ControllerState(initial_axis_state(meas.yaw), initial_axis_state(meas.pitch),
+                           (meas.omega_tail, meas.omega_main), (0.0, 0.0))
+
+
+def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
+                    feedforward: tuple[float, float]) -> tuple[ControllerState, ControlOutput]:
+    """One inner-loop step: estimate φ̂ (eq. 24), compensate (eq. 14), map to voltages.
+
+    Parameters
+    ----------
+    m : Measurement
+        Encoder angles (rad) and tachometer speeds (rad/s) of this sample.
+    feedforward : (float, float)
+        ILC feedforward μ_k(i) [yaw, pitch], rad/s².
+    """
+    mg_y, mg_p = p.input_gain
+    if p.torque_output:
+        applied = s.torque_cmd
+    elif p.measured_torque:
+        applied = applied_torques(p.rotors, m.omega_tail, m.omega_main, m.pitch)
+    else:
+        applied = s.torque_cmd
+    ey, phi_y, rate_y = estimate_axis(p.estimator[0], s.yaw, m.yaw, applied[0] / mg_y, feedforward[0])
+    ep, phi_p, rate_p = estimate_axis(p.estimator[1], s.pitch, m.pitch, applied[1] / mg_p, feedforward[1])
+    tau_y = compensate(feedforward[0], phi_y, mg_y)
+    tau_p = compensate(feedforward[1], phi_p, mg_p)
+    if p.torque_output:
+        out = ControlOutput((tau_y, tau_p), (tau_y, tau_p), (phi_y, phi_p), (rate_y, rate_p), (False, False))
+        return ControllerState(ey, ep, s.speed_target, (tau_y, tau_p)), out
+    tail, main = p.rotors
+    cos_p = max(math.cos(m.pitch), 0.2)  # the tail lever vanishes near ±90°, never reached on the rig
+    w_t, clamp_t = speed_target(tail, tau_y, tail.arm_m * cos_p)
+    w_m, clamp_m = speed_target(main, tau_p, main.arm_m)
+    w_t, u_t, sat_t = voltage(tail, s.speed_target[0], w_t, m.omega_tail, p.ts)
+    w_m, u_m, sat_m = voltage(main, s.speed_target[1], w_m, m.omega_main, p.ts)
+    out = ControlOutput((u_t, u_m), (tau_y, tau_p), (phi_y, phi_p), (rate_y, rate_p),
+                        (sat_t or clamp_t, sat_m or clamp_m))
+    return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p)), out

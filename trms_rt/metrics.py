@@ -1,0 +1,83 @@
+"""Tracking figures of a trial: RMS/max error, settling time (2 % band) and overshoot per step; pure."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from trms_rt.config import StepBound
+from trms_rt.references import JUMP_RAD_PER_SAMPLE
+
+AXES = ("yaw", "pitch")
+
+
+@dataclass(frozen=True)
+class StepMetric:
+    """One reference step of one axis.
+
+    ``settling_s`` is the time from the step until the output stays inside
+    ±band·|step| of the new level up to the next step (None: never settled);
+    ``overshoot_pct`` is the largest excursion past the new level, in % of the step.
+    """
+
+    axis: str
+    t_s: float
+    from_rad: float
+    to_rad: float
+    settling_s: float | None
+    overshoot_pct: float
+    bound_s: float | None
+    ratio: float | None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def find_steps(t_s: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float]
+               ) -> list[tuple[int, int, float, float]]:
+    """Steps of the raw reference as (axis, index, from, to); the start pose counts as a step at t=0."""
+    steps = []
+    for a in range(2):
+        if abs(raw_rad[0, a] - start_rad[a]) > JUMP_RAD_PER_SAMPLE:
+            steps.append((a, 0, float(start_rad[a]), float(raw_rad[0, a])))
+        for j in np.flatnonzero(np.abs(np.diff(raw_rad[:, a])) > JUMP_RAD_PER_SAMPLE) + 1:
+            steps.append((a, int(j), float(raw_rad[j - 1, a]), float(raw_rad[j, a])))
+    return sorted(steps, key=lambda s: (s[1], s[0]))
+
+
+def step_metric(t_s: np.ndarray, y_rad: np.ndarray, start: int, end: int, frm: float, to: float,
+                band: float) -> tuple[float | None, float]:
+    """Settling time (s, None if never) and overshoot (%) of ``y_rad[start:end]`` for a step frm → to."""
+    size = to - frm
+    seg = y_rad[start:end]
+    outside = np.flatnonzero(np.abs(seg - to) > band * abs(size))
+    if len(outside) == 0:
+        settling = 0.0
+    elif outside[-1] == len(seg) - 1:
+        settling = None
+    else:
+        settling = float(t_s[start + outside[-1] + 1] - t_s[start])
+    over = float(max(0.0, np.max((seg - to) * np.sign(size))) / abs(size) * 100.0)
+    return settling, over
+
+
+def step_metrics(t_s: np.ndarray, y_rad: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float],
+                 band: float, bounds: tuple[StepBound, ...], dt_s: float) -> list[StepMetric]:
+    """Settling and overshoot of every step, each matched to its minimum-time bound."""
+    steps = find_steps(t_s, raw_rad, start_rad)
+    out = []
+    for k, (a, j, frm, to) in enumerate(steps):
+        later = [s[1] for s in steps[k + 1:] if s[0] == a]
+        end = later[0] if later else len(t_s)
+        settling, over = step_metric(t_s, y_rad[:, a], j, end, frm, to, band)
+        t0 = round(float(t_s[j]) / dt_s) * dt_s  # first sample at the new level
+        bound = next((b.bound_s for b in bounds if b.axis == AXES[a] and abs(b.t_s - t0) < 0.5 * dt_s + 1e-9), None)
+        ratio = (settling / bound) if (bound and settling is not None) else None
+        out.append(StepMetric(AXES[a], t0, frm, to, settling, over, bound, ratio))
+    return out
+
+
+def rms(x: np.ndarray) -> np.ndarray:
+    """Root mean square along axis 0."""
+    return np.sqrt(np.mean(np.square(x), axis=0))

@@ -1,0 +1,103 @@
+"""Reference trajectories: square (section IV), sine, smoothed steps, CSV; pure.
+
+The *feasible* reference (DESIGN.md §2.5) replaces every jump of the raw
+reference by a quintic (minimum-jerk) transition and blends from the start
+pose into the reference; learning tracks it while errors are still reported
+against the raw reference.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from trms_rt.config import ReferenceConfig
+from trms_rt.errors import ConfigError
+
+JUMP_RAD_PER_SAMPLE = 0.05  # a change larger than this in one sample is a step, not a slope
+
+
+def quintic(s: np.ndarray) -> np.ndarray:
+    """Minimum-jerk blend 10s³ − 15s⁴ + 6s⁵ on s ∈ [0, 1] (clipped outside)."""
+    s = np.clip(s, 0.0, 1.0)
+    return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Read a reference CSV with columns t_s, yaw_rad, pitch_rad (header row allowed).
+
+    Returns
+    -------
+    (t_s (m,), values_rad (m, 2))
+    """
+    rows: list[tuple[float, float, float]] = []
+    try:
+        with Path(path).open(newline="", encoding="utf-8") as fh:
+            for n, row in enumerate(csv.reader(fh)):
+                if not row or row[0].strip().startswith("#"):
+                    continue
+                try:
+                    rows.append((float(row[0]), float(row[1]), float(row[2])))
+                except (ValueError, IndexError):
+                    if n == 0:
+                        continue  # header
+                    raise ConfigError(f"reference.csv_file: {path!r} line {n + 1} is {row!r}; "
+                                      "expected three numbers t_s,yaw_rad,pitch_rad") from None
+    except OSError as exc:
+        raise ConfigError(f"reference.csv_file: {path!r} cannot be read ({exc.strerror}); "
+                          "give an existing CSV file") from None
+    if len(rows) < 2:
+        raise ConfigError(f"reference.csv_file: {path!r} has {len(rows)} sample(s); needs at least 2")
+    data = np.array(rows)
+    if np.any(np.diff(data[:, 0]) <= 0) or not np.all(np.isfinite(data)):
+        raise ConfigError(f"reference.csv_file: {path!r} needs finite values and strictly increasing t_s")
+    return data[:, 0], data[:, 1:]
+
+
+def _square(c: ReferenceConfig, t: np.ndarray) -> np.ndarray:
+    high = np.mod(t, c.period_s) < c.duty * c.period_s
+    sign = np.where(high, 1.0, -1.0)[:, None]
+    return np.asarray(c.offset_rad) + sign * np.asarray(c.amplitude_rad)
+
+
+def smooth_jumps(t_s: np.ndarray, r_rad: np.ndarray, transition_s: tuple[float, float]) -> np.ndarray:
+    """Replace each jump of ``r_rad`` (n, 2) by a quintic of ``transition_s`` per axis, starting at the jump."""
+    out = r_rad.copy()
+    for a in range(2):
+        T = transition_s[a]
+        if T <= 0:
+            continue
+        jumps = np.flatnonzero(np.abs(np.diff(r_rad[:, a])) > JUMP_RAD_PER_SAMPLE) + 1
+        for j in jumps:
+            lo, hi = r_rad[j - 1, a], r_rad[j, a]
+            win = (t_s >= t_s[j]) & (t_s <= t_s[j] + T)
+            out[win, a] = lo + (hi - lo) * quintic((t_s[win] - t_s[j]) / T)
+    return out
+
+
+def raw_reference(c: ReferenceConfig, t_s: np.ndarray) -> np.ndarray:
+    """The configured reference at times ``t_s`` (n,), rad, shape (n, 2)."""
+    t_s = np.asarray(t_s, dtype=float)
+    if c.kind == "square":
+        return _square(c, t_s)
+    if c.kind == "smoothed_square":
+        return smooth_jumps(t_s, _square(c, t_s), c.transition_s)
+    if c.kind == "sine":
+        phase = np.sin(2 * np.pi * t_s / c.period_s)[:, None]
+        return np.asarray(c.offset_rad) + phase * np.asarray(c.amplitude_rad)
+    tc, vc = load_csv(c.csv_file)
+    return np.column_stack([np.interp(t_s, tc, vc[:, a]) for a in range(2)])
+
+
+def learning_reference(c: ReferenceConfig, t_s: np.ndarray, raw_rad: np.ndarray,
+                       start_rad: tuple[float, float]) -> np.ndarray:
+    """What the ILC learns to track: the raw reference, or its feasible version (``learn_on``)."""
+    if c.learn_on == "raw":
+        return raw_rad
+    r = smooth_jumps(t_s, raw_rad, c.transition_s)
+    if c.start_transition_s > 0:
+        blend = 1.0 - quintic(np.asarray(t_s) / c.start_transition_s)
+        r = r + (np.asarray(start_rad) - r[0])[None, :] * blend[:, None]
+    return r

@@ -1,0 +1,227 @@
+"""Offline trials: the in-process plant, the controller and the ILC, faster than real time.
+
+This is the orchestration layer (it holds the RNG and the loop); the math it
+calls is pure. ``trms-rt simulate`` is a thin CLI over :func:`run_trials`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterator
+
+import numpy as np
+
+from trms_rt.config import Config
+from trms_rt.controller import ControllerParams, controller_params, controller_step, initial_controller_state
+from trms_rt.design import LinearModel, linear_model
+from trms_rt.ilc import (IlcDesign, IlcState, UpdateResult, design_ilc, ilc_update, initial_state,
+                         model_inverse_feedforward)
+from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
+from trms_rt.model import TrmsParameters, derive_parameters
+from trms_rt.plant import PlantState, advance, angle_resolution_rad, measure, rest_state
+from trms_rt.references import learning_reference, raw_reference
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything fixed across trials, derived once from the config."""
+
+    cfg: Config
+    plant: TrmsParameters
+    controller: ControllerParams
+    model: LinearModel
+    ilc: IlcDesign
+    t_s: np.ndarray  # (n_inner + 1,)
+    raw_reference: np.ndarray  # (n_inner + 1, 2)
+    per_outer: int
+    n_inner: int
+    n_outer: int
+    substeps: int
+    delay_substeps: int
+    resolution_rad: float
+
+
+@dataclass
+class TrialRecord:
+    """Every inner sample of one trial (arrays of length n_samples, or n_samples + 1 for angles)."""
+
+    t_s: np.ndarray
+    angles_rad: np.ndarray  # measured, (n+1, 2)
+    reference_rad: np.ndarray  # raw, (n+1, 2)
+    learning_reference_rad: np.ndarray  # (n+1, 2)
+    feedforward: np.ndarray  # μ, (n, 2) rad/s²
+    disturbance_estimate: np.ndarray  # φ̂, (n, 2) rad/s²
+    rates_rad_s: np.ndarray  # (n, 2)
+    torque_cmd_Nm: np.ndarray  # (n, 2)
+    command: np.ndarray  # (n, 2) V [tail, main]
+    rotor_speed_rad_s: np.ndarray  # (n, 2) [tail, main]
+    saturated: np.ndarray  # (n, 2) bool
+    aborted: str | None
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """Figures of one trial plus what the learning did with it."""
+
+    trial: int
+    rms_rad: tuple[float, float]
+    max_abs_error_rad: tuple[float, float]
+    learning_rms_rad: tuple[float, float]
+    steps: tuple[StepMetric, ...]
+    saturation_share: tuple[float, float]
+    update: UpdateResult
+    aborted: str | None
+    wall_s: float
+
+    def as_dict(self) -> dict:
+        """The ``simulate --json`` object (keys documented in README)."""
+        return {
+            "trial": self.trial,
+            "rms_rad": dict(zip(AXES, self.rms_rad)),
+            "max_abs_error_rad": dict(zip(AXES, self.max_abs_error_rad)),
+            "learning_rms_rad": dict(zip(AXES, self.learning_rms_rad)),
+            "steps": [s.as_dict() for s in self.steps],
+            "saturation_share": {"tail": self.saturation_share[0], "main": self.saturation_share[1]},
+            "update": "accepted" if self.update.accepted else "rejected",
+            "update_reason": self.update.reason,
+            "aborted": self.aborted,
+            "wall_s": self.wall_s,
+        }
+
+
+def make_scenario(cfg: Config) -> Scenario:
+    """Derive plant, controller, designed model, ILC matrices and the time grid from ``cfg``."""
+    ts = cfg.control.sample_time_s
+    per_outer = round(cfg.ilc.period_s / ts)
+    n_outer = round(cfg.trial.duration_s / cfg.ilc.period_s)
+    n_inner = n_outer * per_outer
+    t = np.arange(n_inner + 1) * ts
+    model = linear_model(cfg.control.gamma1, cfg.control.gamma2, cfg.ilc.period_s)
+    substeps = round(cfg.plant.integration_rate_hz * ts)
+    delay = round(cfg.plant.sensing.actuation_delay_s * cfg.plant.integration_rate_hz)
+    return Scenario(cfg, derive_parameters(cfg.plant), controller_params(cfg), model,
+                    design_ilc(cfg.ilc, model, n_outer), t, raw_reference(cfg.reference, t), per_outer,
+                    n_inner, n_outer, substeps, delay, angle_resolution_rad(cfg.plant))
+
+
+def run_trial(sc: Scenario, start: PlantState, feedforward: np.ndarray, rng: np.random.Generator
+              ) -> tuple[TrialRecord, PlantState]:
+    """Run one trial from plant state ``start`` with ILC feedforward ``feedforward`` (n_outer, 2)."""
+    cfg = sc.cfg
+    sens = cfg.plant.sensing
+    sigma = np.array([sens.angle_noise_rad, sens.angle_noise_rad, sens.tacho_noise_rad_s, sens.tacho_noise_rad_s])
+    noise = rng.standard_normal((sc.n_inner + 1, 4)) * sigma
+    dt = 1.0 / cfg.plant.integration_rate_hz
+    ideal = cfg.plant.actuator == "ideal_torque"
+    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
+    res = sc.resolution_rad
+    s = start
+    m = measure(s, res, tuple(noise[0]))
+    ctrl = initial_controller_state(m)
+    ff = [tuple(row) for row in feedforward]
+    meas, outs = [m], []
+    prev_cmd = (0.0, 0.0)
+    aborted = None
+    plant, cp = sc.plant, sc.controller
+    for i in range(sc.n_inner):
+        mu = ff[i // sc.per_outer]
+        ctrl, out = controller_step(cp, ctrl, m, mu)
+        outs.append(out)
+        s = advance(plant, s, prev_cmd, out.command, dt, sc.substeps, sc.delay_substeps, ideal)
+        prev_cmd = out.command
+        m = measure(s, res, tuple(noise[i + 1]))
+        meas.append(m)
+        if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
+            aborted = (f"soft limit at t={s.t:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
+                       f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
+            break
+    return _record(sc, start, meas, outs, feedforward, aborted), s
+
+
+def _record(sc: Scenario, start: PlantState, meas: list, outs: list, feedforward: np.ndarray,
+            aborted: str | None) -> TrialRecord:
+    n = len(outs)
+    mm = np.array(meas)
+    angles = mm[:, :2]
+    t = sc.t_s[: n + 1]
+    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (start.yaw, start.pitch))
+    idx = np.arange(n) // sc.per_outer
+    return TrialRecord(
+        t_s=t, angles_rad=angles, reference_rad=sc.raw_reference[: n + 1],
+        learning_reference_rad=learn[: n + 1], feedforward=np.asarray(feedforward)[idx],
+        disturbance_estimate=np.array([o.disturbance_estimate for o in outs]).reshape(n, 2),
+        rates_rad_s=np.array([o.rate for o in outs]).reshape(n, 2),
+        torque_cmd_Nm=np.array([o.torque_cmd for o in outs]).reshape(n, 2),
+        command=np.array([o.command for o in outs]).reshape(n, 2),
+        rotor_speed_rad_s=mm[:-1, 2:4], saturated=np.array([o.saturated for o in outs], dtype=bool).reshape(n, 2),
+        aborted=aborted)
+
+
+def _outer_saturation(sc: Scenario, sat: np.ndarray) -> np.ndarray:
+    full = np.ones((sc.n_inner, 2), dtype=bool)
+    full[: len(sat)] = sat
+    return full.reshape(sc.n_outer, sc.per_outer, 2).any(axis=1)
+
+
+def learning_error(sc: Scenario, rec: TrialRecord) -> np.ndarray:
+    """r_learn − y at the outer times 0..n_outer, (n_outer + 1, 2); NaN past an abort."""
+    e = np.full((sc.n_outer + 1, 2), np.nan)
+    idx = np.arange(sc.n_outer + 1) * sc.per_outer
+    ok = idx < len(rec.angles_rad)
+    e[ok] = rec.learning_reference_rad[idx[ok]] - rec.angles_rad[idx[ok]]
+    return e
+
+
+def initial_feedforward(sc: Scenario, start: PlantState) -> np.ndarray:
+    """μ_0: zero (paper) or the designed model's inverse of the learning reference."""
+    if sc.cfg.ilc.initial_feedforward == "zero":
+        return np.zeros((sc.n_outer, 2))
+    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (start.yaw, start.pitch))
+    mu = model_inverse_feedforward(learn, sc.cfg.control.sample_time_s, sc.per_outer,
+                                   sc.cfg.control.gamma1, sc.cfg.control.gamma2)
+    return np.clip(mu, -np.asarray(sc.cfg.ilc.feedforward_limit), np.asarray(sc.cfg.ilc.feedforward_limit))
+
+
+def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_s: float) -> TrialResult:
+    """Figures of a recorded trial against the raw reference."""
+    err = rec.reference_rad - rec.angles_rad
+    lerr = rec.learning_reference_rad - rec.angles_rad
+    steps = step_metrics(rec.t_s, rec.angles_rad, rec.reference_rad,
+                         (float(rec.angles_rad[0, 0]), float(rec.angles_rad[0, 1])),
+                         sc.cfg.trial.settle_band, sc.cfg.trial.step_bounds, sc.cfg.control.sample_time_s)
+    sat = rec.saturated.mean(axis=0) if len(rec.saturated) else np.zeros(2)
+    return TrialResult(k, tuple(map(float, rms(err))), tuple(map(float, np.max(np.abs(err), axis=0))),
+                       tuple(map(float, rms(lerr))), tuple(steps), tuple(map(float, sat)), update,
+                       rec.aborted, wall_s)
+
+
+def with_overrides(cfg: Config, law: str | None = None) -> Config:
+    """``cfg`` with a different ILC law (CLI ``--ilc``)."""
+    if law is None:
+        return cfg
+    return dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, law=law))
+
+
+def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
+                   on_record: Callable[[int, TrialRecord], None] | None = None) -> Iterator[TrialResult]:
+    """Run ``trials`` trials with learning in between, yielding each trial's result as it ends."""
+    sc = make_scenario(cfg)
+    rng = np.random.default_rng(cfg.plant.seed if seed is None else seed)
+    x0 = cfg.trial.initial_angles_rad
+    start = rest_state(*x0)
+    state: IlcState = initial_state(initial_feedforward(sc, start))
+    for k in range(1, trials + 1):
+        t0 = time.perf_counter()
+        rec, end = run_trial(sc, start, state.feedforward, rng)
+        usable = rec.aborted is None
+        state, upd = ilc_update(sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated),
+                                usable, why_not=f"trial aborted: {rec.aborted}" if rec.aborted else "")
+        if on_record is not None:
+            on_record(k, rec)
+        yield evaluate(sc, k, rec, upd, time.perf_counter() - t0)
+        if cfg.trial.start == "continue" and rec.aborted is None:
+            start = end._replace(t=0.0)
+        else:
+            start = rest_state(*x0)
