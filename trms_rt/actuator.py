@@ -3,8 +3,8 @@
 τ_yaw = l_t F_h(ω_h) cos φ_v and τ_pitch = l_m F_v(ω_v) (eq. 7-10) are inverted
 for the speed target; the target is rate-limited (without it the voltages go
 bang-bang and limit-cycle, DESIGN.md §2.7) and tracked by a proportional speed
-loop on the tachometer around the rotor's steady-state and acceleration
-feedforward. The rotor model is the nominal one (Tastemirov et al. 2017); the
+loop on the tachometer around the rotor's steady-state voltage (an
+acceleration feedforward was tried: it turns estimate noise into volts). The rotor model is the nominal one (Tastemirov et al. 2017); the
 inner loop corrects its errors as part of the disturbance.
 """
 
@@ -20,6 +20,7 @@ class RotorGains(NamedTuple):
     """Constants of one rotor's actuator path."""
 
     arm_m: float
+    linear_speed: float  # ω0 of the regularised inverse, rad/s
     k_pos: float
     k_neg: float
     omega_min: float
@@ -28,34 +29,43 @@ class RotorGains(NamedTuple):
     max_step: float  # rad/s per sample (inf = no limit)
     visc: float  # steady-voltage coefficients: V = visc ω + drag |ω| ω
     drag: float
-    accel: float  # V per (rad/s²)
     v_lim: float
 
 
 def rotor_gains(r: RotorParameters, arm_m: float, speed_gain: float, rate_limit: float,
-                v_lim: float, ts_s: float) -> RotorGains:
+                v_lim: float, ts_s: float, linear_speed: float = 0.0) -> RotorGains:
     """Discrete constants of one rotor's voltage law."""
     k = r.resistance_ohm / (r.torque_constant * r.input_gain)
     w_max = steady_speed_rad_s(r, v_lim)
-    return RotorGains(arm_m, r.thrust_pos, r.thrust_neg, -w_max, w_max, speed_gain,
+    return RotorGains(arm_m, linear_speed, r.thrust_pos, r.thrust_neg, -w_max, w_max, speed_gain,
                       rate_limit * ts_s if rate_limit > 0 else math.inf,
-                      r.viscous * k + r.back_emf / r.input_gain, r.drag * k, r.inertia_kgm2 * k, v_lim)
+                      r.viscous * k + r.back_emf / r.input_gain, r.drag * k, v_lim)
 
 
 def actuator_gains(p: TrmsParameters, speed_gain: tuple[float, float], rate_limit: tuple[float, float],
-                   v_lim: float, ts_s: float) -> tuple[RotorGains, RotorGains]:
+                   v_lim: float, ts_s: float, linear_speed: tuple[float, float] = (0.0, 0.0)
+                   ) -> tuple[RotorGains, RotorGains]:
     """[tail, main] constants from the nominal model."""
-    return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s),
-            rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s))
+    return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s, linear_speed[0]),
+            rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s, linear_speed[1]))
 
 
 def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, bool]:
     """Rotor speed producing ``torque_Nm`` through lever arm ``lever`` (eq. 9-10 inverted), clamped.
 
+    The inverse is regularised near zero: it inverts F = k (|ω| + ω0) ω, which
+    is linear for |ω| ≪ ω0 and eq. 9-10 for |ω| ≫ ω0. The plain square root
+    has infinite slope at zero thrust, so the tail, which holds yaw near zero
+    thrust, turned every small torque change into a speed swing through zero
+    and a limit cycle coupled through the rotor reactions (k_t, k_m).
+
     Returns the speed in rad/s and whether it was clamped to the reachable range.
     """
     force = torque_Nm / lever
-    w = math.sqrt(force / g.k_pos) if force >= 0.0 else -math.sqrt(-force / g.k_neg)
+    k = g.k_pos if force >= 0.0 else g.k_neg
+    w0 = g.linear_speed
+    mag = 0.5 * (math.sqrt(w0 * w0 + 4.0 * abs(force) / k) - w0)
+    w = mag if force >= 0.0 else -mag
     if w > g.omega_max:
         return g.omega_max, True
     if w < g.omega_min:
@@ -76,8 +86,7 @@ def voltage(g: RotorGains, target_prev: float, target: float, omega_meas: float,
         target = target_prev + g.max_step
     elif step < -g.max_step:
         target = target_prev - g.max_step
-    u = (g.visc * target + g.drag * abs(target) * target + g.accel * (target - target_prev) / ts_s
-         + g.speed_gain * (target - omega_meas))
+    u = g.visc * target + g.drag * abs(target) * target + g.speed_gain * (target - omega_meas)
     if u > g.v_lim:
         return target, g.v_lim, True
     if u < -g.v_lim:

@@ -122,9 +122,10 @@ class EstimatorConfig:
     """Disturbance estimate, eq. 24, and how rates are obtained from angles."""
 
     mode: str = spec("filtered", choices=("filtered", "paper_literal"))
-    rate_filter_hz: float = spec(6.0, unit="Hz (2nd-order state-variable filter)", lo=0.1, hi=50.0)
-    disturbance_filter_hz: float = spec(1.5, unit="Hz (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0)
+    rate_filter_hz: Pair = spec((6.0, 6.0), unit="Hz [yaw, pitch] (2nd-order state-variable filter)", lo=0.1, hi=50.0)
+    disturbance_filter_hz: Pair = spec((1.5, 1.5), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0)
     applied_torque: str = spec("measured", choices=("measured", "commanded"))
+    exclude_rotor_reactions: bool = spec(True)
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,7 @@ class ActuatorConfig:
     voltage_limit_V: float = spec(2.5, unit="V", lo=0.0, lo_open=True, hi=24.0)
     output: str = spec("voltage", choices=("voltage", "torque"))
     speed_gain_V_s_per_rad: Pair = spec((0.03, 0.03), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
+    thrust_linear_speed_rad_s: Pair = spec((100.0, 0.0), unit="rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω", lo=0.0, hi=1000.0)
     speed_rate_limit_rad_s2: Pair = spec((3000.0, 1500.0), unit="rad/s² [tail, main] (0 = off)", lo=0.0)
 
 

@@ -26,6 +26,7 @@ class ControllerParams(NamedTuple):
     rotors: tuple[RotorGains, RotorGains]
     torque_output: bool
     measured_torque: bool
+    reaction_gains: tuple[float, float]  # (k_m, k_t) when reactions count as applied torque, else 0
     ts: float
 
 
@@ -36,6 +37,7 @@ class ControllerState(NamedTuple):
     pitch: AxisEstimatorState
     speed_target: tuple[float, float]  # [tail, main] rad/s
     torque_cmd: tuple[float, float]  # last [yaw, pitch] torque command, N·m
+    rotor_speed: tuple[float, float]  # last measured [tail, main] rad/s
 
 
 class ControlOutput(NamedTuple):
@@ -54,18 +56,19 @@ def controller_params(cfg: Config) -> ControllerParams:
                                                     friction_scale=1.0))
     c, e, a = cfg.control, cfg.control.estimator, cfg.control.actuator
     literal = e.mode == "paper_literal"
-    est = tuple(estimator_gains(c.gamma1[i], c.gamma2[i], e.rate_filter_hz, e.disturbance_filter_hz,
+    est = tuple(estimator_gains(c.gamma1[i], c.gamma2[i], e.rate_filter_hz[i], e.disturbance_filter_hz[i],
                                 c.sample_time_s, literal) for i in range(2))
     rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
-                            a.voltage_limit_V, c.sample_time_s)
+                            a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s)
+    reactions = (nominal.k_m, nominal.k_t) if e.exclude_rotor_reactions else (0.0, 0.0)
     return ControllerParams(est, c.input_gain_kgm2, rotors, a.output == "torque",
-                            e.applied_torque == "measured", c.sample_time_s)
+                            e.applied_torque == "measured", reactions, c.sample_time_s)
 
 
 def initial_controller_state(meas: Measurement) -> ControllerState:
     """Controller memory at the start of a run, from the first measurement."""
     return ControllerState(initial_axis_state(meas.yaw), initial_axis_state(meas.pitch),
-                           (meas.omega_tail, meas.omega_main), (0.0, 0.0))
+                           (meas.omega_tail, meas.omega_main), (0.0, 0.0), (meas.omega_tail, meas.omega_main))
 
 
 def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
@@ -86,13 +89,21 @@ def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
         applied = applied_torques(p.rotors, m.omega_tail, m.omega_main, m.pitch)
     else:
         applied = s.torque_cmd
+    k_m, k_t = p.reaction_gains
+    if k_m or k_t:
+        # Rotor reactions k_m ω̇_v cos φ_v and k_t ω̇_h counted as applied torque: the fast
+        # loop then does not cancel one rotor's reaction with the other rotor, which closed
+        # a k_m·k_t loop through both rotors and limit-cycled; learning takes their repeatable part.
+        wdot_t = (m.omega_tail - s.rotor_speed[0]) / p.ts
+        wdot_m = (m.omega_main - s.rotor_speed[1]) / p.ts
+        applied = (applied[0] + k_m * wdot_m * math.cos(m.pitch), applied[1] + k_t * wdot_t)
     ey, phi_y, rate_y = estimate_axis(p.estimator[0], s.yaw, m.yaw, applied[0] / mg_y, feedforward[0])
     ep, phi_p, rate_p = estimate_axis(p.estimator[1], s.pitch, m.pitch, applied[1] / mg_p, feedforward[1])
     tau_y = compensate(feedforward[0], phi_y, mg_y)
     tau_p = compensate(feedforward[1], phi_p, mg_p)
     if p.torque_output:
         out = ControlOutput((tau_y, tau_p), (tau_y, tau_p), (phi_y, phi_p), (rate_y, rate_p), (False, False))
-        return ControllerState(ey, ep, s.speed_target, (tau_y, tau_p)), out
+        return ControllerState(ey, ep, s.speed_target, (tau_y, tau_p), s.rotor_speed), out
     tail, main = p.rotors
     cos_p = max(math.cos(m.pitch), 0.2)  # the tail lever vanishes near ±90°, never reached on the rig
     w_t, clamp_t = speed_target(tail, tau_y, tail.arm_m * cos_p)
@@ -101,4 +112,4 @@ def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
     w_m, u_m, sat_m = voltage(main, s.speed_target[1], w_m, m.omega_main, p.ts)
     out = ControlOutput((u_t, u_m), (tau_y, tau_p), (phi_y, phi_p), (rate_y, rate_p),
                         (sat_t or clamp_t, sat_m or clamp_m))
-    return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p)), out
+    return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main)), out
