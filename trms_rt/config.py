@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
@@ -123,9 +124,10 @@ class EstimatorConfig:
 
     mode: str = spec("filtered", choices=("filtered", "paper_literal"))
     rate_filter_hz: Pair = spec((6.0, 6.0), unit="Hz [yaw, pitch] (2nd-order state-variable filter)", lo=0.1, hi=50.0)
-    disturbance_filter_hz: Pair = spec((1.5, 1.5), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0)
+    disturbance_filter_hz: Pair = spec((0.3, 1.5), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0)
     applied_torque: str = spec("measured", choices=("measured", "commanded"))
-    exclude_rotor_reactions: bool = spec(True)
+    reaction_compensation: str = spec("none", choices=("none", "pitch", "both"),
+                                      unit="which axes' estimate may cancel the other rotor's reaction torque")
 
 
 @dataclass(frozen=True)
@@ -136,7 +138,8 @@ class ActuatorConfig:
     output: str = spec("voltage", choices=("voltage", "torque"))
     speed_gain_V_s_per_rad: Pair = spec((0.03, 0.03), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
     thrust_linear_speed_rad_s: Pair = spec((100.0, 0.0), unit="rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω", lo=0.0, hi=1000.0)
-    speed_rate_limit_rad_s2: Pair = spec((3000.0, 1500.0), unit="rad/s² [tail, main] (0 = off)", lo=0.0)
+    speed_rate_limit_rad_s2: Pair = spec((300.0, 1500.0), unit="rad/s² [tail, main] while |ω| falls (0 = off)", lo=0.0)
+    speed_rise_rate_limit_rad_s2: Pair = spec((300.0, 1500.0), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -144,8 +147,8 @@ class ControlConfig:
     """Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain)."""
 
     sample_time_s: float = spec(0.01, unit="s", lo=1e-4, hi=0.1)
-    gamma1: Pair = spec((4.0, 4.0), unit="1/s² diag Γ1 [yaw, pitch]", lo=0.0, lo_open=True)
-    gamma2: Pair = spec((4.0, 4.0), unit="1/s diag Γ2 [yaw, pitch]", lo=0.0, lo_open=True)
+    gamma1: Pair = spec((2.0, 4.0), unit="1/s² diag Γ1 [yaw, pitch]", lo=0.0, lo_open=True)
+    gamma2: Pair = spec((3.0, 4.0), unit="1/s diag Γ2 [yaw, pitch]", lo=0.0, lo_open=True)
     input_gain_kgm2: Pair = spec((0.062, 0.065), unit="kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper", lo=0.0, lo_open=True)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
@@ -160,8 +163,9 @@ class IlcConfig:
     learning_gain: Pair = spec((100.0, 100.0), unit="1/s² diag K of eq. 30 (p_type)", lo=0.0)
     shift: int = spec(1, unit="samples (relative degree; 0 = eq. 30 literally)", lo=0, hi=10)
     error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=0.0, lo_open=True)
-    change_weight: float = spec(1e-4, unit="S of norm-optimal ILC (Δμ penalty)", lo=0.0, lo_open=True)
-    q_filter_s: float = spec(0.15, unit="s (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0)
+    learn_after_s: Pair = spec((0.0, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0)
+    change_weight: Pair = spec((1e-4, 1e-4), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True)
+    q_filter_s: Pair = spec((0.15, 0.15), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0)
     initial_feedforward: str = spec("model_inverse", choices=("zero", "model_inverse"))
     saturation_aware: bool = spec(True)
     feedforward_limit: Pair = spec((20.0, 20.0), unit="rad/s² |μ| bound [yaw, pitch]", lo=0.0, lo_open=True)
@@ -236,7 +240,12 @@ def _describe(meta: dict[str, Any], kind: str) -> str:
     return " ".join(parts) + (f" [{unit}]" if unit else "")
 
 
+_FLOAT_TEXT = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+$")
+
+
 def _check_number(key: str, value: Any, meta: dict[str, Any], kind: type, errors: list[str]) -> Any:
+    if isinstance(value, str) and _FLOAT_TEXT.match(value.strip()):
+        value = float(value)  # PyYAML (YAML 1.1) reads 1e-4 as a string; users mean the number
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         errors.append(f"{key}: {value!r} is not a number; expected {_describe(meta, kind.__name__)}")
         return None

@@ -26,7 +26,7 @@ class ControllerParams(NamedTuple):
     rotors: tuple[RotorGains, RotorGains]
     torque_output: bool
     measured_torque: bool
-    reaction_gains: tuple[float, float]  # (k_m, k_t) when reactions count as applied torque, else 0
+    reaction_gains: tuple[float, float]  # (k_m on yaw, k_t on pitch) counted as applied torque, else 0
     ts: float
 
 
@@ -59,8 +59,11 @@ def controller_params(cfg: Config) -> ControllerParams:
     est = tuple(estimator_gains(c.gamma1[i], c.gamma2[i], e.rate_filter_hz[i], e.disturbance_filter_hz[i],
                                 c.sample_time_s, literal) for i in range(2))
     rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
-                            a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s)
-    reactions = (nominal.k_m, nominal.k_t) if e.exclude_rotor_reactions else (0.0, 0.0)
+                            a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s,
+                            a.speed_rise_rate_limit_rad_s2)
+    # an axis whose estimate may not cancel the other rotor's reaction counts it as applied torque
+    reactions = (0.0 if e.reaction_compensation == "both" else nominal.k_m,
+                 0.0 if e.reaction_compensation in ("pitch", "both") else nominal.k_t)
     return ControllerParams(est, c.input_gain_kgm2, rotors, a.output == "torque",
                             e.applied_torque == "measured", reactions, c.sample_time_s)
 
@@ -91,9 +94,9 @@ def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
         applied = s.torque_cmd
     k_m, k_t = p.reaction_gains
     if k_m or k_t:
-        # Rotor reactions k_m ω̇_v cos φ_v and k_t ω̇_h counted as applied torque: the fast
-        # loop then does not cancel one rotor's reaction with the other rotor, which closed
-        # a k_m·k_t loop through both rotors and limit-cycled; learning takes their repeatable part.
+        # A rotor reaction (k_m ω̇_v cos φ_v on yaw, k_t ω̇_h on pitch) counted as applied torque
+        # is not cancelled by that axis' loop. Cancelling both closed a k_m·k_t loop through the
+        # two rotors that limit-cycled; the weak tail must not fight the main rotor's reaction.
         wdot_t = (m.omega_tail - s.rotor_speed[0]) / p.ts
         wdot_m = (m.omega_main - s.rotor_speed[1]) / p.ts
         applied = (applied[0] + k_m * wdot_m * math.cos(m.pitch), applied[1] + k_t * wdot_t)

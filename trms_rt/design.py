@@ -98,10 +98,15 @@ def p_type_phi(G: np.ndarray, gain: float) -> np.ndarray:
     return np.eye(len(G)) - gain * G
 
 
-def norm_optimal_gain(G: np.ndarray, error_weight: float, change_weight: float) -> np.ndarray:
-    """L = (Gᵀ Q G + S)⁻¹ Gᵀ Q of norm-optimal ILC (Amann, Owens, Rogers 1996), shape (n, n)."""
+def norm_optimal_gain(G: np.ndarray, error_weight: float | np.ndarray, change_weight: float) -> np.ndarray:
+    """L = (Gᵀ Q G + S)⁻¹ Gᵀ Q of norm-optimal ILC (Amann, Owens, Rogers 1996), shape (n, n).
+
+    ``error_weight`` is Q's diagonal: a scalar, or one weight per error sample (n,).
+    """
     n = len(G)
-    return np.linalg.solve(error_weight * G.T @ G + change_weight * np.eye(n), error_weight * G.T)
+    q = np.broadcast_to(np.asarray(error_weight, dtype=float), (n,))
+    gtq = G.T * q[None, :]
+    return np.linalg.solve(gtq @ G + change_weight * np.eye(n), gtq)
 
 
 def spectral_radius(M: np.ndarray) -> float:

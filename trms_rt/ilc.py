@@ -31,7 +31,8 @@ class IlcDesign:
     n: int
     shift: int
     learning_matrices: tuple[np.ndarray, np.ndarray]  # Δμ_a = L_a e_a
-    q_filter: np.ndarray  # (n, n)
+    error_weights: tuple[np.ndarray, np.ndarray]  # diagonal of Q per axis, (n,)
+    q_filters: tuple[np.ndarray, np.ndarray]  # (n, n) per axis
     lifted: tuple[np.ndarray, np.ndarray]  # G_a
     feedforward_limit: tuple[float, float]
     saturation_aware: bool
@@ -63,19 +64,22 @@ def design_ilc(cfg: IlcConfig, model: LinearModel, n: int) -> IlcDesign:
     """Precompute the lifted matrices and learning gains for ``n`` outer samples per trial."""
     h = markov_parameters(model, n, cfg.shift)
     lifted = (lifted_matrix(h[:, 0]), lifted_matrix(h[:, 1]))
+    t_err = (np.arange(n) + cfg.shift) * model.period_s  # time of the error sample paired with μ(i)
+    weights = tuple(np.where(t_err >= cfg.learn_after_s[a], 1.0, 0.0) for a in range(2))
     if cfg.law == "p_type":
-        mats = tuple(cfg.learning_gain[a] * np.eye(n) for a in range(2))
+        mats = tuple(cfg.learning_gain[a] * np.diag(weights[a]) for a in range(2))
     else:
-        mats = tuple(norm_optimal_gain(G, cfg.error_weight, cfg.change_weight) for G in lifted)
-    q = q_filter_matrix(n, cfg.q_filter_s / model.period_s)
-    return IlcDesign(cfg.law, n, cfg.shift, mats, q, lifted, cfg.feedforward_limit,
+        mats = tuple(norm_optimal_gain(G, cfg.error_weight * weights[a], cfg.change_weight[a])
+                     for a, G in enumerate(lifted))
+    q = tuple(q_filter_matrix(n, cfg.q_filter_s[a] / model.period_s) for a in range(2))
+    return IlcDesign(cfg.law, n, cfg.shift, mats, weights, q, lifted, cfg.feedforward_limit,
                      cfg.saturation_aware, cfg.reject_margin)
 
 
 def learning_map(d: IlcDesign, axis: int) -> np.ndarray:
     """Trial-to-trial map of μ on the designed model: μ_{k+1} = Q (I − L G) μ_k + const; (n, n)."""
     n = d.n
-    return d.q_filter @ (np.eye(n) - d.learning_matrices[axis] @ d.lifted[axis])
+    return d.q_filters[axis] @ (np.eye(n) - d.learning_matrices[axis] @ d.lifted[axis])
 
 
 def error_map(d: IlcDesign, axis: int) -> np.ndarray:
@@ -141,7 +145,8 @@ def ilc_update(d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, satur
     (IlcState, UpdateResult)
     """
     err = shifted_error(d, error_outer_rad)
-    rms = float(np.sqrt(np.mean(err ** 2))) if np.all(np.isfinite(err)) else float("inf")
+    w = np.column_stack(d.error_weights)
+    rms = float(np.sqrt(np.sum(w * err ** 2) / max(np.sum(w), 1.0))) if np.all(np.isfinite(err)) else float("inf")
     if not usable or not np.isfinite(rms):
         reason = why_not or "non-finite error"
         return _fallback(state, reason), UpdateResult(False, reason, rms)
@@ -157,7 +162,7 @@ def ilc_update(d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, satur
         delta = state.step_scale * (d.learning_matrices[a] @ err[:, a])
         if d.saturation_aware:
             delta = np.where(saturated[:, a], 0.0, delta)
-        mu = d.q_filter @ (state.feedforward[:, a] + delta)
+        mu = d.q_filters[a] @ (state.feedforward[:, a] + delta)
         nxt[:, a] = np.clip(mu, -d.feedforward_limit[a], d.feedforward_limit[a])
     new = IlcState(nxt, best_ff, best_rms, state.trials_learned + 1, state.step_scale,
                    state.history + ("accepted",))
