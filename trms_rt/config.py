@@ -161,7 +161,7 @@ class IlcConfig:
     law: str = spec("norm_optimal", choices=("p_type", "norm_optimal"))
     period_s: float = spec(0.1, unit="s (outer-loop sample period; multiple of Ts)", lo=1e-4, hi=1.0)
     learning_gain: Pair = spec((100.0, 100.0), unit="1/s² diag K of eq. 30 (p_type)", lo=0.0)
-    shift: int = spec(1, unit="samples (relative degree; 0 = eq. 30 literally)", lo=0, hi=10)
+    shift: int = spec(1, unit="samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35", lo=1, hi=10)
     error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=0.0, lo_open=True)
     learn_after_s: Pair = spec((0.0, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0)
     change_weight: Pair = spec((1e-4, 1e-4), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True)
@@ -411,3 +411,55 @@ def config_errors(path: str | Path) -> list[str]:
         lines = str(exc).splitlines()
         return [line.strip() for line in lines[1:]] or [lines[0]]
     return []
+
+
+# --------------------------------------------------------------------------- rendering
+
+def _yaml_scalar(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        t = f"{v:.6g}"
+        mant = t.split("e")[0]
+        return t.replace("e", ".0e") if "e" in t and "." not in mant else t  # YAML 1.1 needs a dot
+    if isinstance(v, str):
+        return json_str(v)
+    return str(v)
+
+
+def json_str(s: str) -> str:
+    """A YAML-safe double-quoted string."""
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _render(obj: Any, default: Any, indent: int, lines: list[str]) -> None:
+    pad = "  " * indent
+    for f in dataclasses.fields(obj):
+        if f.name == "source":
+            continue
+        v, dv = getattr(obj, f.name), getattr(default, f.name)
+        if dataclasses.is_dataclass(v):
+            doc = (type(v).__doc__ or "").strip().splitlines()[0]
+            lines.append(f"{pad}{f.name}:  # {doc}")
+            _render(v, dv, indent + 1, lines)
+            continue
+        if isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0]):
+            doc = (type(v[0]).__doc__ or "").strip().splitlines()[0]
+            lines.append(f"{pad}{f.name}:  # {doc}")
+            for item in v:
+                inner = ", ".join(f"{g.name}: {_yaml_scalar(getattr(item, g.name))}" for g in dataclasses.fields(item))
+                lines.append(f"{pad}  - {{{inner}}}")
+            continue
+        meta = f.metadata
+        kind = "bool" if isinstance(v, bool) else type(v[0] if isinstance(v, tuple) else v).__name__
+        text = "[" + ", ".join(_yaml_scalar(x) for x in v) + "]" if isinstance(v, tuple) else _yaml_scalar(v)
+        dtext = "[" + ", ".join(_yaml_scalar(x) for x in dv) + "]" if isinstance(dv, tuple) else _yaml_scalar(dv)
+        lines.append(f"{pad}{f.name}: {text}  # {_describe(dict(meta), kind)}; default {dtext}")
+
+
+def render_yaml(cfg: Config | None = None, header: str = "") -> str:
+    """The config as commented YAML: every key with its unit, allowed values and default."""
+    cfg = cfg or Config()
+    lines = [header] if header else []
+    _render(cfg, Config(), 0, lines)
+    return "\n".join(lines) + "\n"

@@ -36,12 +36,16 @@ class StepMetric:
 
 def find_steps(t_s: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float]
                ) -> list[tuple[int, int, float, float]]:
-    """Steps of the raw reference as (axis, index, from, to); the start pose counts as a step at t=0."""
+    """Steps of the raw reference as (axis, index, from, to); the start pose counts as a step at t=0.
+
+    A jump at the last sample is not a step of this trial: that sample (t = duration) is the
+    first of the next period.
+    """
     steps = []
     for a in range(2):
         if abs(raw_rad[0, a] - start_rad[a]) > JUMP_RAD_PER_SAMPLE:
             steps.append((a, 0, float(start_rad[a]), float(raw_rad[0, a])))
-        for j in np.flatnonzero(np.abs(np.diff(raw_rad[:, a])) > JUMP_RAD_PER_SAMPLE) + 1:
+        for j in np.flatnonzero(np.abs(np.diff(raw_rad[:-1, a])) > JUMP_RAD_PER_SAMPLE) + 1:
             steps.append((a, int(j), float(raw_rad[j - 1, a]), float(raw_rad[j, a])))
     return sorted(steps, key=lambda s: (s[1], s[0]))
 

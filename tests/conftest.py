@@ -1,0 +1,51 @@
+"""Shared fixtures: the shipped config, derived parameters, and config builders."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+import yaml
+
+from trms_rt.config import Config, PlantConfig, load_config, validate
+from trms_rt.model import TrmsParameters, derive_parameters
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = ROOT / "config" / "trms.yaml"
+
+
+@pytest.fixture(scope="session")
+def shipped_config_path() -> Path:
+    return SHIPPED
+
+
+@pytest.fixture(scope="session")
+def shipped_config() -> Config:
+    return load_config(SHIPPED)
+
+
+@pytest.fixture(scope="session")
+def params() -> TrmsParameters:
+    return derive_parameters(PlantConfig())
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
+
+
+@pytest.fixture
+def make_config() -> Callable[..., Config]:
+    """Build a validated Config from the shipped file with nested overrides."""
+    base = yaml.safe_load(SHIPPED.read_text())
+
+    def build(overrides: dict[str, Any] | None = None) -> Config:
+        cfg, errors = validate(_deep_merge(base, overrides or {}))
+        assert not errors, errors
+        return cfg
+
+    return build

@@ -1,0 +1,93 @@
+"""The trms-rt command line, in-process and through the installed console script."""
+
+import io
+import json
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from trms_rt.cli import main
+
+
+def run(*argv):
+    out, err = io.StringIO(), io.StringIO()
+    code = main(list(argv), out, err)
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_simulate_json_lines(shipped_config_path):
+    code, out, err = run("simulate", "-c", str(shipped_config_path), "--trials", "2", "--json")
+    assert code == 0, err
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [r["trial"] for r in rows] == [1, 2]
+    for r in rows:
+        assert set(r) == {"trial", "rms_rad", "max_abs_error_rad", "learning_rms_rad", "steps",
+                          "saturation_share", "update", "update_reason", "aborted", "wall_s"}
+        assert set(r["rms_rad"]) == {"yaw", "pitch"}
+        assert {s["axis"] for s in r["steps"]} == {"yaw", "pitch"}
+        assert r["update"] in ("accepted", "rejected")
+
+
+def test_simulate_table(shipped_config_path):
+    code, out, _ = run("simulate", "-c", str(shipped_config_path), "--trials", "1", "--ilc", "p_type")
+    assert code == 0
+    assert "law p_type" in out and "RMS yaw" in out and "x real time" in out
+    assert out.count("\n") >= 5
+
+
+def test_simulate_rejects_zero_trials(shipped_config_path):
+    code, _, err = run("simulate", "-c", str(shipped_config_path), "--trials", "0")
+    assert code == 2 and "at least 1" in err
+
+
+def test_bad_config_refuses_with_key(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump({"control": {"gamma1": [0, 1]}, "ilc": {"law": "pid"}}))
+    code, _, err = run("simulate", "-c", str(p))
+    assert code == 2
+    assert "control.gamma1[0]" in err and "ilc.law" in err
+    code, _, err = run("check-config", str(p))
+    assert code == 2 and "2 problem(s)" in err
+
+
+def test_check_config_ok(shipped_config_path):
+    code, out, _ = run("check-config", str(shipped_config_path))
+    assert code == 0 and out.strip().endswith("OK")
+
+
+def test_missing_config(tmp_path):
+    code, _, err = run("design", "-c", str(tmp_path / "missing.yaml"))
+    assert code == 2 and "not found" in err
+
+
+def test_design_json(shipped_config_path):
+    code, out, _ = run("design", "-c", str(shipped_config_path), "--json")
+    assert code == 0
+    rep = json.loads(out)
+    assert rep["A_hurwitz"] and rep["theorem2_p_type_schur"]
+    assert rep["law_monotonic"]
+    for ax in rep["axes"].values():
+        assert ax["p_type_rho_phi"] == pytest.approx(ax["p_type_rho_phi_numeric"])
+
+
+def test_design_text(shipped_config_path):
+    code, out, _ = run("design", "-c", str(shipped_config_path))
+    assert code == 0 and "Theorem 2" in out and "eig(A)" in out
+
+
+def test_show_config_is_a_valid_template(tmp_path):
+    code, out, _ = run("show-config")
+    assert code == 0
+    p = tmp_path / "t.yaml"
+    p.write_text(out)
+    assert run("check-config", str(p))[0] == 0
+
+
+@pytest.mark.skipif(shutil.which("trms-rt") is None, reason="console script not installed (pip install -e .)")
+def test_console_script_help():
+    res = subprocess.run(["trms-rt", "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0
+    for cmd in ("simulate", "design", "check-config", "show-config", "examples:"):
+        assert cmd in res.stdout

@@ -1,0 +1,135 @@
+"""Config loading: every bad value is a ConfigError that names its key."""
+
+import dataclasses
+import math
+
+import pytest
+import yaml
+
+from trms_rt.config import Config, config_errors, load_config, render_yaml, validate
+from trms_rt.errors import ConfigError, TrmsError
+
+
+def _leaves(obj, prefix=""):
+    """(dotted key, field, value) of every scalar or pair field of a config dataclass."""
+    for f in dataclasses.fields(obj):
+        if f.name == "source":
+            continue
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            yield from _leaves(v, prefix + f.name + ".")
+        elif not (isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0])):
+            yield prefix + f.name, f, v
+
+
+LEAVES = list(_leaves(Config()))
+
+
+def _set(data: dict, dotted: str, value):
+    keys = dotted.split(".")
+    for k in keys[:-1]:
+        data = data.setdefault(k, {})
+    data[keys[-1]] = value
+
+
+def _bad_values(field, value):
+    meta = field.metadata
+    if meta.get("choices"):
+        return ["no-such-choice", 3]
+    if isinstance(value, bool):
+        return ["yes please", 1.5]
+    if isinstance(value, str):
+        return [42]
+    bad = ["text", float("nan")]
+    if meta.get("lo") is not None:
+        bad.append(meta["lo"] - 1.0)
+    if meta.get("hi") is not None:
+        bad.append(meta["hi"] * 2 + 1.0)
+    if isinstance(value, tuple):
+        bad = [[b, b] for b in bad] + [[1.0]]
+    return bad
+
+
+CASES = [(key, bad) for key, f, v in LEAVES for bad in _bad_values(f, v)]
+
+
+def test_defaults_are_valid():
+    cfg, errors = validate({})
+    assert errors == []
+    assert cfg == Config(source=cfg.source)
+
+
+def test_shipped_config_loads(shipped_config_path):
+    cfg = load_config(shipped_config_path)
+    assert cfg.control.sample_time_s == 0.01
+    assert cfg.reference.amplitude_rad == (0.4, 0.4)
+
+
+def test_shipped_config_lists_every_key(shipped_config_path):
+    text = shipped_config_path.read_text()
+    for key, _, _ in LEAVES:
+        assert f"{key.split('.')[-1]}:" in text, f"config/trms.yaml does not document {key}"
+
+
+@pytest.mark.parametrize("key,bad", CASES, ids=[f"{k}={b!r}" for k, b in CASES])
+def test_every_bad_value_names_its_key(key, bad):
+    data: dict = {}
+    _set(data, key, bad)
+    _, errors = validate(data)
+    assert errors, f"{key}={bad!r} was accepted"
+    assert any(e.startswith(key) for e in errors), errors
+
+
+def test_unknown_key_lists_valid_keys():
+    _, errors = validate({"control": {"gamma3": [1, 1]}})
+    assert len(errors) == 1
+    assert errors[0].startswith("control.gamma3: unknown key")
+    assert "gamma1" in errors[0] and "gamma2" in errors[0]
+
+
+def test_all_problems_reported_at_once(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump({"control": {"sample_time_s": -1, "gamma1": [1, math.nan]},
+                                 "ilc": {"law": "magic"}, "trial": {"nope": 1}}))
+    problems = config_errors(p)
+    keys = {e.split(":")[0] for e in problems}
+    assert keys == {"control.sample_time_s", "control.gamma1[1]", "ilc.law", "trial.nope"}
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert isinstance(exc.value, ValueError) and isinstance(exc.value, TrmsError)
+    assert "4 problem(s)" in str(exc.value)
+
+
+def test_cross_check_outer_period_multiple_of_ts():
+    _, errors = validate({"ilc": {"period_s": 0.015}})
+    assert errors and errors[0].startswith("ilc.period_s") and "whole multiple" in errors[0]
+
+
+def test_cross_check_actuator_output_matches_plant():
+    _, errors = validate({"plant": {"actuator": "ideal_torque"}})
+    assert errors and errors[0].startswith("control.actuator.output")
+
+
+def test_missing_file_names_the_fix(tmp_path):
+    with pytest.raises(ConfigError, match="not found; pass an existing file with -c"):
+        load_config(tmp_path / "nope.yaml")
+
+
+def test_yaml_syntax_error(tmp_path):
+    p = tmp_path / "broken.yaml"
+    p.write_text("control: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(p)
+
+
+def test_exponent_without_dot_is_a_number():
+    cfg, errors = validate(yaml.safe_load("ilc: {change_weight: [1e-4, 2E-3]}"))
+    assert errors == []
+    assert cfg.ilc.change_weight == (1e-4, 2e-3)
+
+
+def test_render_round_trips():
+    cfg, _ = validate({"control": {"gamma1": [1.5, 3.0]}, "ilc": {"change_weight": [1e-5, 2e-2]}})
+    again, errors = validate(yaml.safe_load(render_yaml(cfg)))
+    assert errors == []
+    assert dataclasses.replace(again, source="") == dataclasses.replace(cfg, source="")

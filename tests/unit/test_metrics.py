@@ -1,0 +1,46 @@
+"""Settling time (2 % band) and overshoot."""
+
+import numpy as np
+import pytest
+
+from trms_rt.config import StepBound
+from trms_rt.metrics import find_steps, rms, step_metric, step_metrics
+
+T = np.arange(0, 10.001, 0.01)
+
+
+def test_first_order_settling_time():
+    y = 1.0 - np.exp(-T / 0.5)  # enters the 2 % band at -0.5 ln 0.02 = 1.956 s
+    settling, over = step_metric(T, y, 0, len(T), 0.0, 1.0, 0.02)
+    assert settling == pytest.approx(1.96, abs=0.011)
+    assert over == 0.0
+
+
+def test_overshoot_and_late_exit():
+    y = np.ones_like(T)
+    y[100] = 1.3
+    y[500] = 0.9  # leaves the band at 5 s: settles at 5.01 s
+    settling, over = step_metric(T, y, 0, len(T), 0.0, 1.0, 0.02)
+    assert over == pytest.approx(30.0)
+    assert settling == pytest.approx(5.01)
+
+
+def test_never_settles():
+    y = np.zeros_like(T)
+    assert step_metric(T, y, 0, len(T), 0.0, 1.0, 0.02)[0] is None
+
+
+def test_steps_found_and_matched_to_bounds():
+    raw = np.where(T < 5.0, 0.4, -0.4)[:, None].repeat(2, axis=1)
+    y = raw.copy()
+    steps = step_metrics(T, y, raw, (0.4, -0.5), 0.02,
+                         (StepBound(0.0, "pitch", 4.4), StepBound(5.0, "yaw", 2.0)), 0.01)
+    assert [(s.axis, s.t_s, s.from_rad, s.to_rad) for s in steps] == [
+        ("pitch", 0.0, -0.5, 0.4), ("yaw", 5.0, 0.4, -0.4), ("pitch", 5.0, 0.4, -0.4)]
+    assert steps[0].bound_s == 4.4 and steps[1].bound_s == 2.0 and steps[2].bound_s is None
+    assert steps[1].settling_s == 0.0 and steps[1].ratio == 0.0
+
+
+def test_rms():
+    assert rms(np.array([[3.0, 1.0], [-3.0, 1.0]])).tolist() == [3.0, 1.0]
+    assert find_steps(T, np.zeros((len(T), 2)), (0.0, 0.0)) == []

@@ -1,0 +1,67 @@
+"""Reference generators and the feasible (learning) reference."""
+
+import numpy as np
+import pytest
+
+from trms_rt.config import ReferenceConfig
+from trms_rt.errors import ConfigError
+from trms_rt.references import learning_reference, load_csv, quintic, raw_reference
+
+T = np.arange(3001) * 0.01
+
+
+def test_square_is_the_papers_scenario():
+    r = raw_reference(ReferenceConfig(), T)
+    assert np.all(r[T < 15.0] == 0.4)
+    assert np.all(r[(T >= 15.0) & (T < 30.0)] == -0.4)
+    assert r[-1, 0] == 0.4  # t = 30 s starts the next period
+
+
+def test_quintic_endpoints():
+    assert quintic(np.array([0.0]))[0] == 0.0 and quintic(np.array([1.0]))[0] == 1.0
+    assert quintic(np.array([0.5]))[0] == pytest.approx(0.5)
+
+
+def test_feasible_reference_is_smooth_and_reaches_the_levels():
+    c = ReferenceConfig(transition_s=(3.0, 2.0), start_transition_s=6.0)
+    raw = raw_reference(c, T)
+    r = learning_reference(c, T, raw, (0.4, -0.5))
+    assert r[0, 1] == pytest.approx(-0.5) and r[0, 0] == pytest.approx(0.4)
+    assert np.max(np.abs(np.diff(r, axis=0))) < 0.01  # no jumps at 100 Hz
+    assert r[T == 10.0][0, 1] == pytest.approx(0.4)
+    assert r[T == 17.0][0, 1] == pytest.approx(-0.4)  # pitch done 2 s after the step
+    assert r[T == 18.0][0, 0] == pytest.approx(-0.4)  # yaw done 3 s after the step
+
+
+def test_learn_on_raw_is_the_raw_reference():
+    c = ReferenceConfig(learn_on="raw")
+    raw = raw_reference(c, T)
+    assert learning_reference(c, T, raw, (0.0, 0.0)) is raw
+
+
+def test_sine_and_smoothed_square():
+    s = raw_reference(ReferenceConfig(kind="sine"), T)
+    assert s[T == 7.5][0, 0] == pytest.approx(0.4)
+    sm = raw_reference(ReferenceConfig(kind="smoothed_square", transition_s=(2.0, 2.0)), T)
+    assert np.max(np.abs(np.diff(sm, axis=0))) < 0.01
+
+
+def test_csv_reference(tmp_path):
+    p = tmp_path / "ref.csv"
+    p.write_text("t_s,yaw_rad,pitch_rad\n0,0,0\n10,0.5,-0.2\n30,0.5,-0.2\n")
+    r = raw_reference(ReferenceConfig(kind="csv", csv_file=str(p)), T)
+    assert r[T == 5.0][0].tolist() == pytest.approx([0.25, -0.1])
+
+
+@pytest.mark.parametrize("text,msg", [("0,1,2\nx,y\n", "line 2"), ("0,1,2\n", "at least 2"),
+                                      ("0,1,2\n0,1,2\n", "strictly increasing")])
+def test_bad_csv(tmp_path, text, msg):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=msg):
+        load_csv(str(p))
+
+
+def test_missing_csv_names_the_key(tmp_path):
+    with pytest.raises(ConfigError, match="reference.csv_file"):
+        load_csv(str(tmp_path / "none.csv"))

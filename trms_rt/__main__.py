@@ -1,0 +1,4 @@
+from trms_rt.cli import main
+import sys
+
+sys.exit(main())

@@ -1,0 +1,269 @@
+"""``trms-rt`` command line: simulate, design, check-config.
+
+Exit codes: 0 success, 1 the job ran but a figure failed (e.g. a trial
+aborted), 2 bad input (config, arguments).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence, TextIO
+
+import numpy as np
+
+from trms_rt import __version__
+from trms_rt.config import config_errors, load_config
+from trms_rt.errors import TrmsError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "trms.yaml"
+
+EPILOG = """\
+examples:
+  trms-rt simulate -c config/trms.yaml --trials 10       the paper's experiment, offline
+  trms-rt simulate -c config/trms.yaml --ilc p_type      the paper's P-type law (eq. 30)
+  trms-rt simulate -c config/trms.yaml --json > t.jsonl  one JSON object per trial
+  trms-rt design -c config/trms.yaml                     A, Â, B̂, ρ(Φ), ‖Φ‖₂ and checks
+  trms-rt check-config config/trms.yaml                  every problem of a config at once
+"""
+
+
+def _config_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-c", "--config", type=Path, default=DEFAULT_CONFIG,
+                   help="YAML config (default: the shipped config/trms.yaml)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (also used to render ``--help``)."""
+    parser = argparse.ArgumentParser(
+        prog="trms-rt", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description="Model-free feedback linearisation (eq. 14, 24) and iterative learning control "
+                    "(eq. 30) for the Twin Rotor MIMO System.")
+    parser.add_argument("--version", action="version", version=f"trms-rt {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    sim = sub.add_parser("simulate", help="run N trials offline on the plant model, faster than real time",
+                         description="Run N trials of the configured scenario in-process (plant model with "
+                                     "quantised encoders, rotor dynamics and voltage limits), learning "
+                                     "between trials, and print a per-trial table.")
+    _config_arg(sim)
+    sim.add_argument("-n", "--trials", type=int, default=10, help="number of trials (default 10)")
+    sim.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law from the config")
+    sim.add_argument("--seed", type=int, help="override plant.seed (sensor noise)")
+    sim.add_argument("--json", action="store_true",
+                     help="print one JSON object per trial on stdout (keys in README) instead of the table")
+    sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+    des = sub.add_parser("design", help="print the designed model and the ILC convergence checks",
+                         description="Print A, Â, B̂, eig(A), ρ(Φ) of eq. 35 (Theorem 2) and the lifted 2-norm "
+                                     "(monotonic convergence) for the configured law, and whether each holds.")
+    _config_arg(des)
+    des.add_argument("--json", action="store_true", help="machine-readable output")
+
+    show = sub.add_parser("show-config", help="print the effective config as commented YAML",
+                          description="Print the config (all defaults filled in) as YAML with every key's "
+                                      "unit, allowed values and default; a template for a new config file.")
+    show.add_argument("-c", "--config", type=Path, help="config to show (default: built-in defaults)")
+
+    chk = sub.add_parser("check-config", help="validate a config file and list every problem",
+                         description="Validate a config file; print every problem with its key, the value "
+                                     "and what is allowed. Exit 0 when valid, 2 otherwise.")
+    chk.add_argument("file", type=Path, help="YAML config to check")
+    return parser
+
+
+# ---------------------------------------------------------------------------- simulate
+
+def _fmt_s(x: float | None) -> str:
+    return "  -  " if x is None else f"{x:5.2f}"
+
+
+def _step_label(s) -> str:
+    return f"{s.axis[0]}@{s.t_s:g}s"
+
+
+def _table_header(first) -> str:
+    steps = "  ".join(f"{_step_label(s):>16}" for s in first.steps)
+    return (f"{'trial':>5} {'RMS yaw':>8} {'RMS pit':>8} {'max yaw':>8} {'max pit':>8} "
+            f"{'learn y':>8} {'learn p':>8}  {steps}  {'sat t/m %':>9}  update")
+
+
+def _table_row(r) -> str:
+    cells = []
+    for s in r.steps:
+        ratio = "" if s.ratio is None else f"/{s.ratio:4.2f}x"
+        cells.append(f"{_fmt_s(s.settling_s)}{ratio:>7} {s.overshoot_pct:3.0f}%")
+    sat = f"{100 * r.saturation_share[0]:3.0f}/{100 * r.saturation_share[1]:<3.0f}"
+    upd = "accepted" if r.update.accepted else f"rejected ({r.update.reason})"
+    if r.aborted:
+        upd = f"ABORTED: {r.aborted}"
+    return (f"{r.trial:5d} {r.rms_rad[0]:8.4f} {r.rms_rad[1]:8.4f} {r.max_abs_error_rad[0]:8.4f} "
+            f"{r.max_abs_error_rad[1]:8.4f} {r.learning_rms_rad[0]:8.4f} {r.learning_rms_rad[1]:8.4f}  "
+            + "  ".join(f"{c:>16}" for c in cells) + f"  {sat:>9}  {upd}")
+
+
+def _progress(out: TextIO, k: int, n: int, r) -> None:
+    width = 24
+    done = int(width * k / n)
+    out.write(f"\r[{'#' * done}{'.' * (width - done)}] trial {k}/{n}  RMS yaw {r.rms_rad[0]:.4f} "
+              f"pitch {r.rms_rad[1]:.4f} rad  ({r.wall_s:.2f} s)")
+    out.flush()
+
+
+def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.trials import iterate_trials, with_overrides
+
+    if args.trials < 1:
+        err.write(f"trms-rt simulate: --trials {args.trials} must be at least 1\n")
+        return 2
+    cfg = with_overrides(load_config(args.config), args.ilc)
+    show = not args.no_progress and err.isatty()
+    results = []
+    for r in iterate_trials(cfg, args.trials, seed=args.seed):
+        results.append(r)
+        if show:
+            _progress(err, r.trial, args.trials, r)
+        if args.json:
+            out.write(json.dumps(r.as_dict()) + "\n")
+            out.flush()
+    if show:
+        err.write("\n")
+    if not args.json:
+        out.write(f"trms-rt {__version__}  config {cfg.source}  law {cfg.ilc.law}  "
+                  f"{args.trials} trial(s) of {cfg.trial.duration_s:g} s\n")
+        out.write("errors in rad against the raw reference; steps: settling s / ratio to the "
+                  "minimum-time bound, overshoot %\n")
+        out.write(_table_header(results[0]) + "\n")
+        for r in results:
+            out.write(_table_row(r) + "\n")
+        wall = sum(r.wall_s for r in results)
+        out.write(f"{len(results)} trial(s) in {wall:.2f} s wall = "
+                  f"{len(results) * cfg.trial.duration_s / wall:.0f}x real time\n")
+    return 1 if any(r.aborted for r in results) else 0
+
+
+# ---------------------------------------------------------------------------- design
+
+def design_report(cfg) -> dict:
+    """Everything ``trms-rt design`` prints, as plain data."""
+    from trms_rt.design import linear_model, p_type_phi, spectral_radius, two_norm, lower_triangular_radius
+    from trms_rt.ilc import design_ilc, error_map, learning_map
+
+    model = linear_model(cfg.control.gamma1, cfg.control.gamma2, cfg.ilc.period_s)
+    n = round(cfg.trial.duration_s / cfg.ilc.period_s)
+    d = design_ilc(cfg.ilc, model, n)
+    eig = np.linalg.eigvals(model.A)
+    axes = {}
+    for a, name in enumerate(("yaw", "pitch")):
+        cb = float((model.C @ model.B_hat)[a, a])
+        k = cfg.ilc.learning_gain[a]
+        phi_p = p_type_phi(d.lifted[a], k)
+        lm = learning_map(d, a)
+        em = error_map(d, a)
+        axes[name] = {
+            "CB_hat": cb,
+            "p_type_gain": k,
+            "p_type_rho_phi": abs(1.0 - cb * k),  # eq. 35 is lower-triangular: ρ = |1 − C B̂ K|
+            "p_type_rho_phi_numeric": lower_triangular_radius(phi_p),
+            "p_type_phi_2norm": two_norm(phi_p),
+            "law_error_map_rho": spectral_radius(em),
+            "law_error_map_2norm": two_norm(em),
+            "law_learning_map_rho": spectral_radius(lm),
+            "law_learning_map_2norm": two_norm(lm),
+        }
+    return {
+        "law": cfg.ilc.law, "period_s": cfg.ilc.period_s, "samples_per_trial": n,
+        "A": model.A.tolist(), "A_hat": model.A_hat.tolist(), "B_hat": model.B_hat.tolist(),
+        "eig_A": [[float(e.real), float(e.imag)] for e in eig],
+        "A_hurwitz": bool(np.max(eig.real) < 0),
+        "axes": axes,
+        "theorem2_p_type_schur": all(v["p_type_rho_phi"] < 1 for v in axes.values()),
+        "p_type_monotonic": all(v["p_type_phi_2norm"] < 1 for v in axes.values()),
+        "law_converges": all(v["law_learning_map_rho"] < 1 for v in axes.values()),
+        "law_monotonic": all(v["law_learning_map_2norm"] <= 1 + 1e-9 for v in axes.values()),
+    }
+
+
+def _matrix(out: TextIO, name: str, m: list) -> None:
+    out.write(f"{name} =\n")
+    for row in m:
+        out.write("  [" + " ".join(f"{v:11.4g}" for v in row) + "]\n")
+
+
+def cmd_design(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    cfg = load_config(args.config)
+    rep = design_report(cfg)
+    if args.json:
+        out.write(json.dumps(rep, indent=2) + "\n")
+        return 0
+    ok = {True: "holds", False: "DOES NOT HOLD"}
+    out.write(f"designed model (eq. 16), Γ1 = diag{cfg.control.gamma1}, Γ2 = diag{cfg.control.gamma2}; "
+              f"outer loop T = {rep['period_s']:g} s, N = {rep['samples_per_trial']}\n")
+    _matrix(out, "A", rep["A"])
+    _matrix(out, "Â = e^{A T}", rep["A_hat"])
+    _matrix(out, "B̂ = ∫ e^{A s} B ds", rep["B_hat"])
+    out.write("eig(A) = " + ", ".join(f"{r:.3g}{i:+.3g}j" for r, i in rep["eig_A"])
+              + f"   A Hurwitz: {ok[rep['A_hurwitz']]}\n\n")
+    for name, v in rep["axes"].items():
+        out.write(f"{name:5s}: C B̂ = {v['CB_hat']:.4g}; P-type K = {v['p_type_gain']:g}: "
+                  f"ρ(Φ) = |1 − C B̂ K| = {v['p_type_rho_phi']:.4f}, ‖Φ‖₂ = {v['p_type_phi_2norm']:.4g}\n")
+        out.write(f"       {rep['law']}: learning map ρ = {v['law_learning_map_rho']:.4f}, "
+                  f"‖·‖₂ = {v['law_learning_map_2norm']:.4f}; error map ρ = {v['law_error_map_rho']:.4f}, "
+                  f"‖·‖₂ = {v['law_error_map_2norm']:.4f}\n")
+    out.write(f"\nTheorem 2 (P-type Φ Schur): {ok[rep['theorem2_p_type_schur']]}\n")
+    out.write(f"P-type monotonic (‖Φ‖₂ < 1): {ok[rep['p_type_monotonic']]}\n")
+    out.write(f"{rep['law']} converges on the designed model (ρ < 1): {ok[rep['law_converges']]}\n")
+    out.write(f"{rep['law']} monotonic on the designed model (‖·‖₂ ≤ 1): {ok[rep['law_monotonic']]}\n")
+    return 0
+
+
+# ---------------------------------------------------------------------------- check-config
+
+def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    problems = config_errors(args.file)
+    if not problems:
+        out.write(f"{args.file}: OK\n")
+        return 0
+    err.write(f"{args.file}: {len(problems)} problem(s)\n")
+    for p in problems:
+        err.write(f"  {p}\n")
+    return 2
+
+
+def cmd_show_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.config import Config, render_yaml
+
+    cfg = load_config(args.config) if args.config else Config()
+    out.write(render_yaml(cfg, header=CONFIG_HEADER))
+    return 0
+
+
+CONFIG_HEADER = """\
+# trms-rt configuration. Units are in the key names or in the comment after each value;
+# each comment also gives the allowed range and the built-in default.
+# Axis order is always [yaw, pitch]; rotor order [tail, main] (tail drives yaw).
+# Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config"""
+
+COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
+            "show-config": cmd_show_config}
+
+
+def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """Entry point of the ``trms-rt`` console script; returns the exit code."""
+    out = out or sys.stdout
+    err = err or sys.stderr
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args, out, err)
+    except TrmsError as exc:
+        err.write(f"trms-rt {args.command}: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        err.write(f"\ntrms-rt {args.command}: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
