@@ -9,7 +9,7 @@ numpy's per-call overhead on 2-vectors would dominate.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 from trms_rt.config import PlantConfig
 from trms_rt.model import TrmsParameters
@@ -86,6 +86,12 @@ def advance(p: TrmsParameters, s: PlantState, command_prev: tuple[float, float],
     gyro_rate = p.gyroscopic == "yaw_rate"
     gyro_paper = p.gyroscopic == "paper_literal"
     christoffel = p.coriolis == "christoffel"
+    # locals: attribute lookups inside this loop cost as much as the arithmetic
+    l_t, l_m, k_m, k_t, k_g = p.l_t, p.l_m, p.k_m, p.k_t, p.k_g
+    t_kp, t_kn, m_kp, m_kn = tr.thrust_pos, tr.thrust_neg, mr.thrust_pos, mr.thrust_neg
+    fyv, fyc, fpv, fpc = p.fric_yaw_visc, p.fric_yaw_coul, p.fric_pitch_visc, p.fric_pitch_coul
+    ck, c0 = p.cable_k, p.cable_offset
+    j21 = J2 - J1
     wdt = wdm = 0.0
     for k in range(substeps):
         u0, u1 = command_prev if k < delay_substeps else command
@@ -94,27 +100,34 @@ def advance(p: TrmsParameters, s: PlantState, command_prev: tuple[float, float],
             tau_h, tau_v = u0, u1
             fv = 0.0
         else:
-            wdt = (t_kc * u0 - t_kv * wt - t_b * abs(wt) * wt) / t_J
-            wdm = (m_kc * u1 - m_kv * wm - m_b * abs(wm) * wm) / m_J
+            awt = wt if wt >= 0.0 else -wt
+            awm = wm if wm >= 0.0 else -wm
+            wdt = (t_kc * u0 - t_kv * wt - t_b * awt * wt) / t_J
+            wdm = (m_kc * u1 - m_kv * wm - m_b * awm * wm) / m_J
             wt += wdt * dt_s
             wm += wdm * dt_s
-            fh = (tr.thrust_pos if wt >= 0.0 else tr.thrust_neg) * abs(wt) * wt
-            fv = (mr.thrust_pos if wm >= 0.0 else mr.thrust_neg) * abs(wm) * wm
-            tau_h = p.l_t * fh * c + p.k_m * wdm * c
-            tau_v = p.l_m * fv + p.k_t * wdt
+            fh = (t_kp if wt >= 0.0 else t_kn) * (wt if wt >= 0.0 else -wt) * wt
+            fv = (m_kp if wm >= 0.0 else m_kn) * (wm if wm >= 0.0 else -wm) * wm
+            tau_h = l_t * fh * c + k_m * wdm * c
+            tau_v = l_m * fv + k_t * wdt
         if gyro_rate:
-            tau_v += p.k_g * fv * wy * c
+            tau_v += k_g * fv * wy * c
         elif gyro_paper:
-            tau_v += p.k_g * fv * wdt * c
+            tau_v += k_g * fv * wdt * c
         # friction eq. 41 and cable eq. 42
-        fr_h = (p.fric_yaw_visc * abs(wy) + p.fric_yaw_coul) * (1.0 if wy > 0 else -1.0 if wy < 0 else 0.0)
-        fr_v = (p.fric_pitch_visc * abs(wp) + p.fric_pitch_coul) * (1.0 if wp > 0 else -1.0 if wp < 0 else 0.0)
-        tau_h -= fr_h + p.cable_k * (yaw + p.cable_offset)
-        tau_v -= fr_v
+        if wy > 0.0:
+            tau_h -= fyv * wy + fyc
+        elif wy < 0.0:
+            tau_h -= fyv * wy - fyc
+        if wp > 0.0:
+            tau_v -= fpv * wp + fpc
+        elif wp < 0.0:
+            tau_v -= fpv * wp - fpc
+        tau_h -= ck * (yaw + c0)
         # M q̈ = τ − C q̇ − G  (eq. 3-6)
         m11 = sc * (J1 * c * c + J2 * sn * sn + hh)
         m12 = sc * h * (a1 * sn - a2 * c)
-        sc_cs = (J2 - J1) * sn * c
+        sc_cs = j21 * sn * c
         if christoffel:
             cq1 = sc * (2.0 * sc_cs * wp * wy + h * (a1 * c + a2 * sn) * wp * wp)
         else:
@@ -132,8 +145,7 @@ def advance(p: TrmsParameters, s: PlantState, command_prev: tuple[float, float],
     return PlantState(yaw, pitch, wy, wp, wt, wm, wdt, wdm, t + substeps * dt_s)
 
 
-def measure(s: PlantState, angle_resolution_rad: float, noise: tuple[float, float, float, float]
-            ) -> Measurement:
+def measure(s: PlantState, angle_resolution_rad: float, noise: Sequence[float]) -> Measurement:
     """Encoder and tachometer readings of state ``s``.
 
     Parameters

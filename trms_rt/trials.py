@@ -14,7 +14,8 @@ from typing import Callable, Iterator
 import numpy as np
 
 from trms_rt.config import Config
-from trms_rt.controller import ControllerParams, controller_params, controller_step, initial_controller_state
+from trms_rt.controller import (ControlOutput, ControllerParams, controller_params, controller_step,
+                                initial_controller_state)
 from trms_rt.design import LinearModel, linear_model
 from trms_rt.ilc import (IlcDesign, IlcState, UpdateResult, design_ilc, ilc_update, initial_state,
                          model_inverse_feedforward)
@@ -112,13 +113,13 @@ def run_trial(sc: Scenario, start: PlantState, feedforward: np.ndarray, rng: np.
     cfg = sc.cfg
     sens = cfg.plant.sensing
     sigma = np.array([sens.angle_noise_rad, sens.angle_noise_rad, sens.tacho_noise_rad_s, sens.tacho_noise_rad_s])
-    noise = rng.standard_normal((sc.n_inner + 1, 4)) * sigma
+    noise = (rng.standard_normal((sc.n_inner + 1, 4)) * sigma).tolist()  # lists: cheap to index
     dt = 1.0 / cfg.plant.integration_rate_hz
     ideal = cfg.plant.actuator == "ideal_torque"
     limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
     res = sc.resolution_rad
     s = start
-    m = measure(s, res, tuple(noise[0]))
+    m = measure(s, res, noise[0])
     ctrl = initial_controller_state(m)
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
@@ -131,7 +132,7 @@ def run_trial(sc: Scenario, start: PlantState, feedforward: np.ndarray, rng: np.
         outs.append(out)
         s = advance(plant, s, prev_cmd, out.command, dt, sc.substeps, sc.delay_substeps, ideal)
         prev_cmd = out.command
-        m = measure(s, res, tuple(noise[i + 1]))
+        m = measure(s, res, noise[i + 1])
         meas.append(m)
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
             aborted = (f"soft limit at t={s.t:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
@@ -148,15 +149,14 @@ def _record(sc: Scenario, start: PlantState, meas: list, outs: list, feedforward
     t = sc.t_s[: n + 1]
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (start.yaw, start.pitch))
     idx = np.arange(n) // sc.per_outer
+    o = np.array(outs, dtype=float).reshape(n, len(ControlOutput._fields), 2)  # one conversion for all fields
+    f = ControlOutput._fields
     return TrialRecord(
         t_s=t, angles_rad=angles, reference_rad=sc.raw_reference[: n + 1],
         learning_reference_rad=learn[: n + 1], feedforward=np.asarray(feedforward)[idx],
-        disturbance_estimate=np.array([o.disturbance_estimate for o in outs]).reshape(n, 2),
-        rates_rad_s=np.array([o.rate for o in outs]).reshape(n, 2),
-        torque_cmd_Nm=np.array([o.torque_cmd for o in outs]).reshape(n, 2),
-        command=np.array([o.command for o in outs]).reshape(n, 2),
-        rotor_speed_rad_s=mm[:-1, 2:4], saturated=np.array([o.saturated for o in outs], dtype=bool).reshape(n, 2),
-        aborted=aborted)
+        disturbance_estimate=o[:, f.index("disturbance_estimate")], rates_rad_s=o[:, f.index("rate")],
+        torque_cmd_Nm=o[:, f.index("torque_cmd")], command=o[:, f.index("command")],
+        rotor_speed_rad_s=mm[:-1, 2:4], saturated=o[:, f.index("saturated")] > 0.5, aborted=aborted)
 
 
 def _outer_saturation(sc: Scenario, sat: np.ndarray) -> np.ndarray:
