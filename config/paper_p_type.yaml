@@ -1,0 +1,120 @@
+# trms-rt configuration. Units are in the key names or in the comment after each value;
+# each comment also gives the allowed range and the built-in default.
+# Axis order is always [yaw, pitch]; rotor order [tail, main] (tail drives yaw).
+# Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config
+#
+# The paper's outer loop for comparison (section III.C): P-type ILC, eq. 30, from μ_0 = 0, learning
+# on the raw square, no Q-filter, no saturation handling, no update rejection. The inner loop is the
+# same as config/trms.yaml, because the literal compensator (M̄ = I) diverges on this plant.
+control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
+  sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
+  gamma1: [2, 4]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [2, 4]
+  gamma2: [3, 4]  # float > 0 [1/s diag Γ2 [yaw, pitch]]; default [3, 4]
+  input_gain_kgm2: [0.062, 0.065]  # float > 0 [kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper]; default [0.062, 0.065]
+  estimator:  # Disturbance estimate, eq. 24, and how rates are obtained from angles.
+    mode: "filtered"  # one of filtered, paper_literal; default "filtered"
+    rate_filter_hz: [6, 6]  # float >= 0.1 <= 50 [Hz [yaw, pitch] (2nd-order state-variable filter)]; default [6, 6]
+    disturbance_filter_hz: [0.3, 1.5]  # float >= 0 <= 50 [Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)]; default [0.3, 1.5]
+    applied_torque: "measured"  # one of measured, commanded; default "measured"
+    reaction_compensation: "none"  # one of none, pitch, both; default "none"
+  actuator:  # Torque → rotor-speed target (inverse of eq. 9-10) → motor voltage.
+    voltage_limit_V: 2.5  # float > 0 <= 24 [V]; default 2.5
+    output: "voltage"  # one of voltage, torque; default "voltage"
+    speed_gain_V_s_per_rad: [0.03, 0.03]  # float >= 0 <= 10 [V·s/rad [tail, main]]; default [0.03, 0.03]
+    thrust_linear_speed_rad_s: [100, 0]  # float >= 0 <= 1000 [rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω]; default [100, 0]
+    speed_rate_limit_rad_s2: [300, 1500]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [300, 1500]
+    speed_rise_rate_limit_rad_s2: [300, 1500]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [300, 1500]
+ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
+  law: "p_type"  # one of p_type, norm_optimal; default "norm_optimal"
+  period_s: 0.1  # float >= 0.0001 <= 1 [s (outer-loop sample period; multiple of Ts)]; default 0.1
+  learning_gain: [100, 100]  # float >= 0 [1/s² diag K of eq. 30 (p_type)]; default [100, 100]
+  shift: 1  # int >= 1 <= 10 [samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35]; default 1
+  error_weight: 1  # float > 0 [Q of norm-optimal ILC]; default 1
+  learn_after_s: [0, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [0, 0]
+  change_weight: [0.0001, 0.0001]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.0001, 0.0001]
+  q_filter_s: [0, 0]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [0.15, 0.15]
+  initial_feedforward: "zero"  # one of zero, model_inverse; default "model_inverse"
+  saturation_aware: false  # bool; default true
+  feedforward_limit: [20, 20]  # float > 0 [rad/s² |μ| bound [yaw, pitch]]; default [20, 20]
+  reject_margin: 10  # float >= 0 <= 10 [fraction over the best trial's error]; default 0.05
+reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
+  kind: "square"  # one of square, sine, smoothed_square, csv; default "square"
+  amplitude_rad: [0.4, 0.4]  # float >= 0 <= 1.5 [rad [yaw, pitch]]; default [0.4, 0.4]
+  offset_rad: [0, 0]  # float >= -1.5 <= 1.5 [rad [yaw, pitch]]; default [0, 0]
+  period_s: 30  # float > 0.1 [s]; default 30
+  duty: 0.5  # float > 0 <= 1 [fraction high]; default 0.5
+  transition_s: [3.4, 2.4]  # float >= 0 [s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)]; default [3.4, 2.4]
+  start_transition_s: 6  # float >= 0 [s quintic from the start pose to the reference (learn_on feasible)]; default 6
+  csv_file: ""  # str [path, columns t_s,yaw_rad,pitch_rad (kind csv)]; default ""
+  learn_on: "raw"  # one of raw, feasible; default "feasible"
+trial:  # One trial of the repeated experiment.
+  duration_s: 30  # float > 0.1 [s]; default 30
+  initial_angles_rad: [0.4, -0.5]  # float >= -3 <= 3 [rad [yaw, pitch]]; default [0.4, -0.5]
+  start: "rest"  # one of rest, continue; default "rest"
+  yaw_limit_rad: 2  # float > 0 [rad |yaw| soft limit → abort]; default 2
+  pitch_limit_rad: 1.2  # float > 0 [rad |pitch| soft limit → abort]; default 1.2
+  settle_band: 0.02  # float > 0 <= 0.5 [fraction of the step]; default 0.02
+  step_bounds:  # Minimum-time settling bound of one reference step (DESIGN.md §2 table).
+    - {t_s: 0, axis: "pitch", bound_s: 4.4}
+    - {t_s: 15, axis: "yaw", bound_s: 2.2}
+    - {t_s: 15, axis: "pitch", bound_s: 2.2}
+plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
+  m_b_kg: 0.022  # float >= 0 [kg]; default 0.022
+  m_cb_kg: 0.068  # float >= 0 [kg]; default 0.068
+  m_m_kg: 0.014  # float >= 0 [kg]; default 0.014
+  m_mr_kg: 0.236  # float >= 0 [kg]; default 0.236
+  m_ms_kg: 0.219  # float >= 0 [kg]; default 0.219
+  m_t_kg: 0.015  # float >= 0 [kg]; default 0.015
+  m_tr_kg: 0.221  # float >= 0 [kg]; default 0.221
+  m_ts_kg: 0.119  # float >= 0 [kg]; default 0.119
+  m_h_kg: 0  # float >= 0 [kg (J3 = m_h h²/3; not in the paper's table)]; default 0
+  r_ms_m: 0.155  # float >= 0 [m]; default 0.155
+  r_ts_m: 0.1  # float >= 0 [m]; default 0.1
+  h_m: 0.06  # float >= 0 [m]; default 0.06
+  g_m_s2: 9.8  # float >= 0 [m/s²]; default 9.8
+  l_t_m: 0.282  # float > 0 [m]; default 0.282
+  l_m_m: 0.246  # float > 0 [m]; default 0.246
+  l_b_m: 0.29  # float >= 0 [m]; default 0.29
+  l_cb_m: 0.276  # float >= 0 [m]; default 0.276
+  k_g: 0.2  # float >= 0 [gyroscopic constant]; default 0.2
+  k_m: 0.0002  # float >= 0 [N·m·s²/rad (main-rotor reaction on yaw)]; default 0.0002
+  k_t: 2.6e-05  # float >= 0 [N·m·s²/rad (tail-rotor reaction on pitch)]; default 2.6e-05
+  friction_yaw_viscous_Nm_s: 0.03  # float >= 0 [N·m·s/rad]; default 0.03
+  friction_yaw_coulomb_Nm: 0.0003  # float >= 0 [N·m]; default 0.0003
+  friction_pitch_viscous_Nm_s: 0.0024  # float >= 0 [N·m·s/rad]; default 0.0024
+  friction_pitch_coulomb_Nm: 0.000569  # float >= 0 [N·m]; default 0.000569
+  cable_stiffness_Nm_per_rad: 0.0016  # float >= 0 [N·m/rad]; default 0.0016
+  cable_offset_rad: 0.0002  # float >= -1 <= 1 [rad]; default 0.0002
+  main_rotor:  # DC motor + propeller: J_r ω̇ = k_t (G u − k_v ω)/R − b ω − d |ω| ω (Tastemirov et al. 2017).
+    resistance_ohm: 8  # float > 0 [Ω]; default 8
+    torque_constant_Nm_per_A: 0.0202  # float > 0 [N·m/A]; default 0.0202
+    back_emf_V_s_per_rad: 0.0202  # float >= 0 [V·s/rad]; default 0.0202
+    input_gain: 8.5  # float > 0 [V/V (amplifier)]; default 8.5
+    inertia_kgm2: 0.000172  # float > 0 [kg·m²]; default 0.000172
+    viscous_Nm_s_per_rad: 4.2e-06  # float >= 0 [N·m·s/rad]; default 4.2e-06
+    drag_Nm_s2_per_rad2: 4.78e-07  # float >= 0 [N·m·s²/rad²]; default 4.78e-07
+    thrust_pos_N_s2_per_rad2: 1.62e-05  # float > 0 [N·s²/rad² (k_f·p, eq. 9-10)]; default 1.62e-05
+    thrust_neg_N_s2_per_rad2: 1.08e-05  # float > 0 [N·s²/rad² (k_f·n, eq. 9-10)]; default 1.08e-05
+  tail_rotor:  # DC motor + propeller: J_r ω̇ = k_t (G u − k_v ω)/R − b ω − d |ω| ω (Tastemirov et al. 2017).
+    resistance_ohm: 8  # float > 0 [Ω]; default 8
+    torque_constant_Nm_per_A: 0.0202  # float > 0 [N·m/A]; default 0.0202
+    back_emf_V_s_per_rad: 0.0202  # float >= 0 [V·s/rad]; default 0.0202
+    input_gain: 6.5  # float > 0 [V/V (amplifier)]; default 6.5
+    inertia_kgm2: 3.22e-05  # float > 0 [kg·m²]; default 3.22e-05
+    viscous_Nm_s_per_rad: 3.25e-06  # float >= 0 [N·m·s/rad]; default 3.25e-06
+    drag_Nm_s2_per_rad2: 9.8e-08  # float >= 0 [N·m·s²/rad²]; default 9.8e-08
+    thrust_pos_N_s2_per_rad2: 1.84e-06  # float > 0 [N·s²/rad² (k_f·p, eq. 9-10)]; default 1.84e-06
+    thrust_neg_N_s2_per_rad2: 2.2e-07  # float > 0 [N·s²/rad² (k_f·n, eq. 9-10)]; default 2.2e-07
+  sensing:  # Encoders, tachometers and transport delay of the I/O node.
+    encoder_counts_per_rev: 4096  # int >= 0 <= 1.67772e+07 [counts/rev (0 = no quantisation)]; default 4096
+    angle_noise_rad: 0  # float >= 0 <= 0.1 [rad (1σ)]; default 0
+    tacho_noise_rad_s: 1  # float >= 0 <= 100 [rad/s (1σ)]; default 1
+    actuation_delay_s: 0.001  # float >= 0 <= 0.009 [s, command to motor]; default 0.001
+  gyroscopic: "yaw_rate"  # one of yaw_rate, paper_literal, off; default "yaw_rate"
+  coriolis: "christoffel"  # one of christoffel, paper_literal; default "christoffel"
+  actuator: "rotor"  # one of rotor, ideal_torque; default "rotor"
+  inertia_scale: 1  # float >= 0.1 <= 10 [×]; default 1
+  thrust_scale: 1  # float >= 0.1 <= 10 [×]; default 1
+  friction_scale: 1  # float >= 0 <= 10 [×]; default 1
+  integration_rate_hz: 1000  # float >= 1000 <= 100000 [Hz]; default 1000
+  seed: 1  # int >= 0 [RNG seed of the sensor noise]; default 1
