@@ -20,6 +20,12 @@ def run(path: str, trials: int, seed: int | None) -> list[dict]:
     return [r.as_dict() for r in iterate_trials(cfg, trials, seed=seed)]
 
 
+def step_text(s: dict) -> str:
+    settle = "never" if s["settling_s"] is None else f"{s['settling_s']:.2f}"
+    ratio = "-" if s["ratio"] is None else f"{s['ratio']:.2f}x"
+    return f"{s['axis'][0]}@{s['t_s']:g}: {settle} ({ratio}, {s['overshoot_pct']:.1f}%)"
+
+
 def show(name: str, rows: list[dict]) -> None:
     print(f"\n== {name}")
     print(f"{'trial':>5} {'RMS yaw':>8} {'RMS pitch':>9} {'Δ%':>6}   steps: settling s (ratio to bound, overshoot)")
@@ -28,10 +34,7 @@ def show(name: str, rows: list[dict]) -> None:
         tot = r["rms_rad"]["yaw"] + r["rms_rad"]["pitch"]
         change = "" if prev is None else f"{100 * (tot - prev) / prev:+6.1f}"
         prev = tot
-        steps = "  ".join(
-            f"{s['axis'][0]}@{s['t_s']:g}: {'never' if s['settling_s'] is None else f'{s['settling_s']:.2f}'}"
-            f" ({'-' if s['ratio'] is None else f'{s['ratio']:.2f}x'}, {s['overshoot_pct']:.1f}%)"
-            for s in r["steps"])
+        steps = "  ".join(step_text(s) for s in r["steps"])
         flag = "" if r["update"] == "accepted" else f"  [{r['update']}: {r['update_reason'] or r['aborted']}]"
         print(f"{r['trial']:5d} {r['rms_rad']['yaw']:8.4f} {r['rms_rad']['pitch']:9.4f} {change:>6}   {steps}{flag}")
 

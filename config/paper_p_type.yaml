@@ -23,6 +23,7 @@ control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with 
     speed_gain_V_s_per_rad: [0.03, 0.03]  # float >= 0 <= 10 [V·s/rad [tail, main]]; default [0.03, 0.03]
     thrust_linear_speed_rad_s: [100, 0]  # float >= 0 <= 1000 [rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω]; default [100, 0]
     speed_rate_limit_rad_s2: [300, 1500]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [300, 1500]
+    reverse_rate_scale: [1, 1]  # float >= 0.1 <= 10 [× on both rate limits while ω < 0 [tail, main]]; default [1, 1]
     speed_rise_rate_limit_rad_s2: [300, 1500]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [300, 1500]
 ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   law: "p_type"  # one of p_type, norm_optimal; default "norm_optimal"

@@ -28,28 +28,33 @@ class RotorGains(NamedTuple):
     speed_gain: float  # V·s/rad
     max_step: float  # rad/s per sample while |ω| falls (inf = no limit)
     max_rise: float  # rad/s per sample while |ω| rises
+    reverse_scale: float  # both limits × this while the rotor turns backwards
     visc: float  # steady-voltage coefficients: V = visc ω + drag |ω| ω
     drag: float
     v_lim: float
 
 
 def rotor_gains(r: RotorParameters, arm_m: float, speed_gain: float, rate_limit: float,
-                v_lim: float, ts_s: float, linear_speed: float = 0.0, rise_limit: float = 0.0) -> RotorGains:
+                v_lim: float, ts_s: float, linear_speed: float = 0.0, rise_limit: float = 0.0,
+                reverse_scale: float = 1.0) -> RotorGains:
     """Discrete constants of one rotor's voltage law."""
     k = r.resistance_ohm / (r.torque_constant * r.input_gain)
     w_max = steady_speed_rad_s(r, v_lim)
     return RotorGains(arm_m, linear_speed, r.thrust_pos, r.thrust_neg, -w_max, w_max, speed_gain,
                       rate_limit * ts_s if rate_limit > 0 else math.inf,
-                      rise_limit * ts_s if rise_limit > 0 else math.inf,
+                      rise_limit * ts_s if rise_limit > 0 else math.inf, reverse_scale,
                       r.viscous * k + r.back_emf / r.input_gain, r.drag * k, v_lim)
 
 
 def actuator_gains(p: TrmsParameters, speed_gain: tuple[float, float], rate_limit: tuple[float, float],
                    v_lim: float, ts_s: float, linear_speed: tuple[float, float] = (0.0, 0.0),
-                   rise_limit: tuple[float, float] = (0.0, 0.0)) -> tuple[RotorGains, RotorGains]:
+                   rise_limit: tuple[float, float] = (0.0, 0.0),
+                   reverse_scale: tuple[float, float] = (1.0, 1.0)) -> tuple[RotorGains, RotorGains]:
     """[tail, main] constants from the nominal model."""
-    return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s, linear_speed[0], rise_limit[0]),
-            rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s, linear_speed[1], rise_limit[1]))
+    return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s, linear_speed[0], rise_limit[0],
+                        reverse_scale[0]),
+            rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s, linear_speed[1], rise_limit[1],
+                        reverse_scale[1]))
 
 
 def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, bool]:
@@ -87,6 +92,8 @@ def voltage(g: RotorGains, target_prev: float, target: float, omega_meas: float,
     # |ω| rising spins the rotor up: its reaction torque on the other axis has the sign
     # of ω̇·ω, and the two directions are limited separately (DESIGN.md §2.6)
     up = g.max_rise if step * target_prev > 0 or (target_prev == 0 and step != 0) else g.max_step
+    if target_prev < 0.0:
+        up *= g.reverse_scale  # reverse thrust is weaker: the same torque change needs a larger speed change
     if step > up:
         target = target_prev + up
     elif step < -up:

@@ -139,6 +139,7 @@ class ActuatorConfig:
     speed_gain_V_s_per_rad: Pair = spec((0.03, 0.03), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
     thrust_linear_speed_rad_s: Pair = spec((100.0, 0.0), unit="rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω", lo=0.0, hi=1000.0)
     speed_rate_limit_rad_s2: Pair = spec((300.0, 1500.0), unit="rad/s² [tail, main] while |ω| falls (0 = off)", lo=0.0)
+    reverse_rate_scale: Pair = spec((1.0, 1.0), unit="× on both rate limits while ω < 0 [tail, main]", lo=0.1, hi=10.0)
     speed_rise_rate_limit_rad_s2: Pair = spec((300.0, 1500.0), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0)
 
 

@@ -60,7 +60,7 @@ def controller_params(cfg: Config) -> ControllerParams:
                                 c.sample_time_s, literal) for i in range(2))
     rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
                             a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s,
-                            a.speed_rise_rate_limit_rad_s2)
+                            a.speed_rise_rate_limit_rad_s2, a.reverse_rate_scale)
     # an axis whose estimate may not cancel the other rotor's reaction counts it as applied torque
     reactions = (0.0 if e.reaction_compensation == "both" else nominal.k_m,
                  0.0 if e.reaction_compensation in ("pitch", "both") else nominal.k_t)
