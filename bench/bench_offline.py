@@ -15,7 +15,7 @@ import numpy as np
 
 from trms_rt.config import load_config
 from trms_rt.ilc import ilc_update, initial_state
-from trms_rt.plant import rest_state
+from trms_rt.backends.sim import SimBackend
 from trms_rt.trials import _outer_saturation, initial_feedforward, learning_error, make_scenario, run_trial
 
 
@@ -33,14 +33,15 @@ def main() -> None:
     t0 = time.perf_counter()
     sc = make_scenario(cfg)
     setup = time.perf_counter() - t0
-    start = rest_state(*cfg.trial.initial_angles_rad)
-    ff = initial_feedforward(sc, start)
-    rng = np.random.default_rng(1)
+    pose = cfg.trial.initial_angles_rad
+    ff = initial_feedforward(sc, pose)
+    backend = SimBackend(cfg)
     trial, update = [], []
     state = initial_state(ff)
     for _ in range(args.repeat):
         t = time.perf_counter()
-        rec, _ = run_trial(sc, start, state.feedforward, rng)
+        backend.begin_trial(pose, 0)
+        rec = run_trial(sc, backend, pose, state.feedforward)
         trial.append(time.perf_counter() - t)
         err, sat = learning_error(sc, rec), _outer_saturation(sc, rec.saturated)
         t = time.perf_counter()

@@ -51,7 +51,7 @@ trial:  # One trial of the repeated experiment.
   yaw_limit_rad: 2  # float > 0 [rad |yaw| soft limit → abort]; default 2
   pitch_limit_rad: 1.2  # float > 0 [rad |pitch| soft limit → abort]; default 1.2
   settle_band: 0.02  # float > 0 <= 0.5 [fraction of the step]; default 0.02
-  step_bounds:  # Minimum-time settling bound of one reference step (DESIGN.md §2 table).
+  step_bounds:  # Minimum-time settling bound of one reference step (DESIGN.md §2 table). Each entry has: t_s, axis, bound_s
     - {t_s: 0, axis: "pitch", bound_s: 4.4}
     - {t_s: 15, axis: "yaw", bound_s: 2.2}
     - {t_s: 15, axis: "pitch", bound_s: 2.2}
@@ -115,3 +115,19 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
   friction_scale: 1  # float >= 0 <= 10 [×]; default 1
   integration_rate_hz: 1000  # float >= 1000 <= 100000 [Hz]; default 1000
   seed: 1  # int >= 0 [RNG seed of the sensor noise]; default 1
+bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
+  interface: "remote"  # str [python-can interface: socketcan (lab PC), remote (loopback hub), virtual (one process)]; default "remote"
+  channel: "ws://127.0.0.1:54701/"  # str [python-can channel: can0, vcan0, or the hub's ws:// address]; default "ws://127.0.0.1:54701/"
+  interface_options: {}  # extra keyword arguments for can.Bus (e.g. bitrate: 1000000)
+  dbc_file: "trms.dbc"  # str [path, relative to this config file]; default "trms.dbc"
+  receive_timeout_s: 0.004  # float > 0 <= 1 [s to wait for the measurement frames of a cycle (real time)]; default 0.004
+  lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
+  send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
+  heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between controller heartbeats]; default 0.1
+  node_wait_s: 5  # float >= 0.1 <= 600 [s to wait for the I/O node's heartbeat at start]; default 5
+  max_lost_frames: 2  # int >= 0 <= 14 [frames a counter may skip and still be OK_SOME_LOST]; default 2
+emulator:  # The plant emulator acting as the CAN I/O node (hil/).
+  mode: "lockstep"  # one of lockstep, realtime; default "lockstep"
+  hub_port: 54701  # int >= 1024 <= 65535 [TCP port of the loopback hub on 127.0.0.1]; default 54701
+  heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between node heartbeats]; default 0.1
+  faults: []  # One fault the emulator injects (hil/). Each entry has: kind, frame, at_cycle, count, every, probability, delay_s

@@ -215,6 +215,47 @@ class TrialConfig:
 
 
 @dataclass(frozen=True)
+class BusConfig:
+    """The CAN bus to the I/O node (python-can), and the protocol from the DBC."""
+
+    interface: str = spec("remote", unit="python-can interface: socketcan (lab PC), remote (loopback hub), virtual (one process)")
+    channel: str = spec("ws://127.0.0.1:54701/", unit="python-can channel: can0, vcan0, or the hub's ws:// address")
+    interface_options: dict = spec({}, unit="extra keyword arguments for can.Bus (e.g. bitrate: 1000000)")
+    dbc_file: str = spec("trms.dbc", unit="path, relative to this config file")
+    receive_timeout_s: float = spec(0.004, unit="s to wait for the measurement frames of a cycle (real time)", lo=0.0, lo_open=True, hi=1.0)
+    lockstep_timeout_s: float = spec(2.0, unit="s to wait for the node in lockstep mode", lo=0.0, lo_open=True, hi=60.0)
+    send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
+    heartbeat_period_s: float = spec(0.1, unit="s between controller heartbeats", lo=0.01, hi=10.0)
+    node_wait_s: float = spec(5.0, unit="s to wait for the I/O node's heartbeat at start", lo=0.1, hi=600.0)
+    max_lost_frames: int = spec(2, unit="frames a counter may skip and still be OK_SOME_LOST", lo=0, hi=14)
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """One fault the emulator injects (hil/)."""
+
+    kind: str = spec("drop", choices=("drop", "delay", "duplicate", "reorder", "corrupt_crc", "stale_counter",
+                                     "bad_value", "nan_value", "reboot", "silence"))
+    frame: str = spec("angles", choices=("angles", "rotor", "heartbeat", "measurements"))
+    at_cycle: int = spec(100, unit="first SYNC cycle affected", lo=0)
+    count: int = spec(1, unit="consecutive cycles affected (burst)", lo=1)
+    every: int = spec(0, unit="repeat period in cycles (0 = once)", lo=0)
+    probability: float = spec(0.0, unit="> 0: random instead of at_cycle, per cycle", lo=0.0, hi=1.0)
+    delay_s: float = spec(0.02, unit="s (kind delay)", lo=0.0, hi=10.0)
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """The plant emulator acting as the CAN I/O node (hil/)."""
+
+    mode: str = spec("lockstep", choices=("lockstep", "realtime"),
+                     unit="lockstep: one Ts per SYNC; realtime: wall clock, plant at integration_rate_hz")
+    hub_port: int = spec(54701, unit="TCP port of the loopback hub on 127.0.0.1", lo=1024, hi=65535)
+    heartbeat_period_s: float = spec(0.1, unit="s between node heartbeats", lo=0.01, hi=10.0)
+    faults: tuple[FaultConfig, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole trms-rt configuration."""
 
@@ -223,6 +264,8 @@ class Config:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
+    bus: BusConfig = field(default_factory=BusConfig)
+    emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
     source: str = field(default="<defaults>", compare=False)
 
 
@@ -300,6 +343,12 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
             items = [_check_number(f"{key}[{i}]", v, meta, float, errors) for i, v in enumerate(value)]
             if all(v is not None for v in items):
                 kwargs[name] = tuple(items)
+        elif kind is dict:
+            if not isinstance(value, dict) or not all(isinstance(k, str) and isinstance(v, (str, int, float, bool))
+                                                     for k, v in value.items()):
+                errors.append(f"{key}: {value!r} must be a mapping of names to plain values")
+            else:
+                kwargs[name] = dict(value)
         elif kind is bool:
             if not isinstance(value, bool):
                 errors.append(f"{key}: {value!r} is not true/false")
@@ -398,6 +447,8 @@ def load_config(path: str | Path) -> Config:
     if errors:
         raise ConfigError(f"{p}: {len(errors)} problem(s):\n  " + "\n  ".join(errors))
     base = p.parent
+    if not Path(cfg.bus.dbc_file).is_absolute():
+        cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, dbc_file=str(base / cfg.bus.dbc_file)))
     if cfg.reference.kind == "csv" and not Path(cfg.reference.csv_file).is_absolute():
         cfg = dataclasses.replace(cfg, reference=dataclasses.replace(
             cfg.reference, csv_file=str(base / cfg.reference.csv_file)))
@@ -444,9 +495,15 @@ def _render(obj: Any, default: Any, indent: int, lines: list[str]) -> None:
             lines.append(f"{pad}{f.name}:  # {doc}")
             _render(v, dv, indent + 1, lines)
             continue
-        if isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0]):
-            doc = (type(v[0]).__doc__ or "").strip().splitlines()[0]
-            lines.append(f"{pad}{f.name}:  # {doc}")
+        if isinstance(v, dict):
+            inner = ", ".join(f"{k}: {_yaml_scalar(x)}" for k, x in v.items())
+            lines.append(f"{pad}{f.name}: {{{inner}}}  # {f.metadata.get('unit', '')}")
+            continue
+        if isinstance(v, tuple) and (not v or dataclasses.is_dataclass(v[0])) and f.metadata.get("unit") is None:
+            item_cls = get_args(get_type_hints(type(obj))[f.name])[0]
+            doc = (item_cls.__doc__ or "").strip().splitlines()[0]
+            keys = ", ".join(g.name for g in dataclasses.fields(item_cls))
+            lines.append(f"{pad}{f.name}:{'' if v else ' []'}  # {doc} Each entry has: {keys}")
             for item in v:
                 inner = ", ".join(f"{g.name}: {_yaml_scalar(getattr(item, g.name))}" for g in dataclasses.fields(item))
                 lines.append(f"{pad}  - {{{inner}}}")

@@ -21,7 +21,8 @@ from trms_rt.ilc import (IlcDesign, IlcState, UpdateResult, design_ilc, ilc_upda
                          model_inverse_feedforward)
 from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
 from trms_rt.model import TrmsParameters, derive_parameters
-from trms_rt.plant import PlantState, advance, angle_resolution_rad, measure, rest_state
+from trms_rt.backends.base import IoBackend
+from trms_rt.plant import angle_resolution_rad
 from trms_rt.references import learning_reference, raw_reference
 
 
@@ -107,47 +108,51 @@ def make_scenario(cfg: Config) -> Scenario:
                     n_inner, n_outer, substeps, delay, angle_resolution_rad(cfg.plant))
 
 
-def run_trial(sc: Scenario, start: PlantState, feedforward: np.ndarray, rng: np.random.Generator
-              ) -> tuple[TrialRecord, PlantState]:
-    """Run one trial from plant state ``start`` with ILC feedforward ``feedforward`` (n_outer, 2)."""
-    cfg = sc.cfg
-    sens = cfg.plant.sensing
-    sigma = np.array([sens.angle_noise_rad, sens.angle_noise_rad, sens.tacho_noise_rad_s, sens.tacho_noise_rad_s])
-    noise = (rng.standard_normal((sc.n_inner + 1, 4)) * sigma).tolist()  # lists: cheap to index
-    dt = 1.0 / cfg.plant.integration_rate_hz
-    ideal = cfg.plant.actuator == "ideal_torque"
-    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
-    res = sc.resolution_rad
-    s = start
-    m = measure(s, res, noise[0])
+def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray
+              ) -> TrialRecord:
+    """Run one trial: n_inner cycles of read → update → write, and a last read for the final state.
+
+    Parameters
+    ----------
+    backend : IoBackend
+        Already prepared with ``begin_trial``.
+    start_pose : (yaw, pitch), rad, or None
+        Where the learning reference starts: the configured pose, or None to start it from
+        the first measurement (``trial.start: continue``).
+    feedforward : (n_outer, 2) array
+        ILC feedforward μ_k, rad/s².
+    """
+    limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
+    m = backend.read(0).measurement
+    if start_pose is None:
+        start_pose = (m.yaw, m.pitch)
     ctrl = initial_controller_state(m)
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
-    prev_cmd = (0.0, 0.0)
     aborted = None
-    plant, cp = sc.plant, sc.controller
+    cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
     for i in range(sc.n_inner):
-        mu = ff[i // sc.per_outer]
-        ctrl, out = controller_step(cp, ctrl, m, mu)
+        ctrl, out = controller_step(cp, ctrl, m, ff[i // per_outer])
         outs.append(out)
-        s = advance(plant, s, prev_cmd, out.command, dt, sc.substeps, sc.delay_substeps, ideal)
-        prev_cmd = out.command
-        m = measure(s, res, noise[i + 1])
+        backend.write(i, out.command)
+        m = backend.read(i + 1).measurement
         meas.append(m)
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
-            aborted = (f"soft limit at t={s.t:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
+            aborted = (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
             break
-    return _record(sc, start, meas, outs, feedforward, aborted), s
+    if aborted:
+        backend.write(len(outs), (0.0, 0.0))
+    return _record(sc, start_pose, meas, outs, feedforward, aborted)
 
 
-def _record(sc: Scenario, start: PlantState, meas: list, outs: list, feedforward: np.ndarray,
+def _record(sc: Scenario, start_pose: tuple[float, float], meas: list, outs: list, feedforward: np.ndarray,
             aborted: str | None) -> TrialRecord:
     n = len(outs)
     mm = np.array(meas)
     angles = mm[:, :2]
     t = sc.t_s[: n + 1]
-    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (start.yaw, start.pitch))
+    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
     idx = np.arange(n) // sc.per_outer
     o = np.array(outs, dtype=float).reshape(n, len(ControlOutput._fields), 2)  # one conversion for all fields
     f = ControlOutput._fields
@@ -174,11 +179,11 @@ def learning_error(sc: Scenario, rec: TrialRecord) -> np.ndarray:
     return e
 
 
-def initial_feedforward(sc: Scenario, start: PlantState) -> np.ndarray:
+def initial_feedforward(sc: Scenario, start_pose: tuple[float, float]) -> np.ndarray:
     """μ_0: zero (paper) or the designed model's inverse of the learning reference."""
     if sc.cfg.ilc.initial_feedforward == "zero":
         return np.zeros((sc.n_outer, 2))
-    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (start.yaw, start.pitch))
+    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
     mu = model_inverse_feedforward(learn, sc.cfg.control.sample_time_s, sc.per_outer,
                                    sc.cfg.control.gamma1, sc.cfg.control.gamma2)
     return np.clip(mu, -np.asarray(sc.cfg.ilc.feedforward_limit), np.asarray(sc.cfg.ilc.feedforward_limit))
@@ -205,23 +210,28 @@ def with_overrides(cfg: Config, law: str | None = None) -> Config:
 
 
 def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
-                   on_record: Callable[[int, TrialRecord], None] | None = None) -> Iterator[TrialResult]:
-    """Run ``trials`` trials with learning in between, yielding each trial's result as it ends."""
+                   on_record: Callable[[int, TrialRecord], None] | None = None,
+                   backend: IoBackend | None = None) -> Iterator[TrialResult]:
+    """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
+
+    ``backend`` defaults to the in-process plant (:class:`SimBackend`).
+    """
     sc = make_scenario(cfg)
-    rng = np.random.default_rng(cfg.plant.seed if seed is None else seed)
+    if backend is None:
+        from trms_rt.backends.sim import SimBackend
+
+        backend = SimBackend(cfg, seed)
     x0 = cfg.trial.initial_angles_rad
-    start = rest_state(*x0)
-    state: IlcState = initial_state(initial_feedforward(sc, start))
+    pose: tuple[float, float] | None = x0
+    state: IlcState = initial_state(initial_feedforward(sc, x0))
     for k in range(1, trials + 1):
         t0 = time.perf_counter()
-        rec, end = run_trial(sc, start, state.feedforward, rng)
+        backend.begin_trial(pose, k)
+        rec = run_trial(sc, backend, pose, state.feedforward)
         usable = rec.aborted is None
         state, upd = ilc_update(sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated),
                                 usable, why_not=f"trial aborted: {rec.aborted}" if rec.aborted else "")
         if on_record is not None:
             on_record(k, rec)
         yield evaluate(sc, k, rec, upd, time.perf_counter() - t0)
-        if cfg.trial.start == "continue" and rec.aborted is None:
-            start = end._replace(t=0.0)
-        else:
-            start = rest_state(*x0)
+        pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0

@@ -1,0 +1,41 @@
+"""The backend interface: one ``read() → update() → write()`` per control cycle."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+from trms_rt.plant import Measurement
+
+
+class Sample(NamedTuple):
+    """What a backend read returns for one cycle."""
+
+    measurement: Measurement  # the value the control law may use (held if the fresh one was invalid)
+    fresh: bool  # False: no valid new measurement this cycle, the last valid one is repeated
+    status: str  # "ok" or why the sample is not fresh (E2E status, timeout)
+
+
+class IoBackend(ABC):
+    """A source of measurements and a sink of motor commands."""
+
+    @abstractmethod
+    def begin_trial(self, pose_rad: tuple[float, float], trial: int) -> None:
+        """Prepare a trial that starts at rest at ``pose_rad`` (an emulated rig is reset; a real one is not)."""
+
+    @abstractmethod
+    def read(self, cycle: int) -> Sample:
+        """Start control cycle ``cycle`` and return its measurement."""
+
+    @abstractmethod
+    def write(self, cycle: int, command: tuple[float, float]) -> None:
+        """Apply ``command`` ([tail, main] V, or torques for an ideal-torque plant) for this cycle."""
+
+    def close(self) -> None:
+        """Release the backend (zero outputs first where it drives hardware)."""
+
+    def __enter__(self) -> "IoBackend":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
