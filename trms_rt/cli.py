@@ -7,6 +7,7 @@ aborted), 2 bad input (config, arguments).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -61,6 +62,35 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(monotonic convergence) for the configured law, and whether each holds.")
     _config_arg(des)
     des.add_argument("--json", action="store_true", help="machine-readable output")
+
+    emu = sub.add_parser("emulate", help="run the emulated TRMS I/O node on the configured bus (hil/)",
+                         description="Run the plant model as the CAN I/O node: answers SYNC with measurement "
+                                     "frames, applies CMD, zeroes outputs on command timeout, injects faults. "
+                                     "Events are printed as JSON lines.")
+    _config_arg(emu)
+    emu.add_argument("--mode", choices=("lockstep", "realtime"), help="override emulator.mode")
+    emu.add_argument("--channel", help="override bus.channel (e.g. ws://127.0.0.1:PORT/ or vcan0)")
+    emu.add_argument("--interface", help="override bus.interface (remote, socketcan, virtual)")
+    emu.add_argument("--fault", action="append", default=[], metavar="KIND:FRAME:AT[:COUNT[:EVERY]]",
+                     help="inject a fault, e.g. drop:angles:200:3 (repeatable); kinds: drop delay duplicate "
+                          "reorder corrupt_crc stale_counter bad_value nan_value reboot silence")
+    emu.add_argument("--seconds", type=float, help="stop after this many seconds (default: run until killed)")
+
+    hub = sub.add_parser("hub", help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
+                         description="A python-can bus shared by processes over 127.0.0.1 (for CI and "
+                                     "machines without vcan). Binds loopback only.")
+    hub.add_argument("--port", type=int, default=54701, help="TCP port (default 54701)")
+
+    hil = sub.add_parser("hil", help="emulator + controller as separate processes over the loopback bus",
+                         description="Start the loopback hub and the emulated I/O node as separate processes, "
+                                     "then run N trials over the bus (CAN backend) and print the per-trial table.")
+    _config_arg(hil)
+    hil.add_argument("-n", "--trials", type=int, default=10, help="number of trials (default 10)")
+    hil.add_argument("--mode", choices=("lockstep", "realtime"), help="override emulator.mode")
+    hil.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law")
+    hil.add_argument("--json", action="store_true", help="one JSON object per trial instead of the table")
+    hil.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    hil.add_argument("--fault", action="append", default=[], metavar="SPEC", help="passed to the emulator")
 
     show = sub.add_parser("show-config", help="print the effective config as commented YAML",
                           description="Print the config (all defaults filled in) as YAML with every key's "
@@ -119,9 +149,13 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write(f"trms-rt simulate: --trials {args.trials} must be at least 1\n")
         return 2
     cfg = with_overrides(load_config(args.config), args.ilc)
+    return _run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed), args, out, err)
+
+
+def _run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: TextIO, extra: str = "") -> int:
     show = not args.no_progress and err.isatty()
     results = []
-    for r in iterate_trials(cfg, args.trials, seed=args.seed):
+    for r in trials_iter:
         results.append(r)
         if show:
             _progress(err, r.trial, args.trials, r)
@@ -140,8 +174,82 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             out.write(_table_row(r) + "\n")
         wall = sum(r.wall_s for r in results)
         out.write(f"{len(results)} trial(s) in {wall:.2f} s wall = "
-                  f"{len(results) * cfg.trial.duration_s / wall:.0f}x real time\n")
+                  f"{len(results) * cfg.trial.duration_s / wall:.0f}x real time{extra}\n")
     return 1 if any(r.aborted for r in results) else 0
+
+
+# ---------------------------------------------------------------------------- fieldbus
+
+def _bus_overrides(cfg, args):
+    bus = cfg.bus
+    if getattr(args, "channel", None):
+        bus = dataclasses.replace(bus, channel=args.channel)
+    if getattr(args, "interface", None):
+        bus = dataclasses.replace(bus, interface=args.interface)
+    emu = cfg.emulator
+    if getattr(args, "mode", None):
+        emu = dataclasses.replace(emu, mode=args.mode)
+    if getattr(args, "fault", None):
+        from hil.faults import parse_fault
+
+        emu = dataclasses.replace(emu, faults=emu.faults + tuple(parse_fault(f) for f in args.fault))
+    return dataclasses.replace(cfg, bus=bus, emulator=emu)
+
+
+def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import signal
+
+    from hil.emulator import IoNode
+    from trms_rt.backends.can_bus import open_bus
+    from trms_rt.protocol.codec import Protocol
+
+    cfg = _bus_overrides(load_config(args.config), args)
+    proto = Protocol.load(cfg.bus.dbc_file, cfg.plant.sensing.encoder_counts_per_rev)
+    bus = open_bus(cfg)
+    node = IoNode(cfg, bus, proto, events=out)
+
+    def stop(*_):
+        node.running = False
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    try:
+        node.run(args.seconds)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from hil.hub import main as hub_main
+
+    return hub_main(["--port", str(args.port)])
+
+
+def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from hil.processes import hil_session
+    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.trials import iterate_trials, with_overrides
+
+    if args.trials < 1:
+        err.write(f"trms-rt hil: --trials {args.trials} must be at least 1\n")
+        return 2
+    cfg = with_overrides(_bus_overrides(load_config(args.config), args), args.ilc)
+    with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg:
+        backend = CanBackend(live_cfg)
+        try:
+            code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend), args, out, err,
+                                  extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} "
+                                        f"({live_cfg.emulator.mode})")
+            rt = np.asarray(backend.round_trip_s) * 1e3
+            if len(rt) and not args.json:
+                bad = {k: v for k, v in backend.stats.items() if not k.endswith((":ok", ":initial"))}
+                out.write(f"SYNC→measurement round trip: p50 {np.percentile(rt, 50):.3f} ms, "
+                          f"p99 {np.percentile(rt, 99):.3f} ms over {len(rt)} cycles; "
+                          f"frame problems: {bad or 'none'}\n")
+        finally:
+            backend.close()
+    return code
 
 
 # ---------------------------------------------------------------------------- design
@@ -247,7 +355,7 @@ CONFIG_HEADER = """\
 # Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config"""
 
 COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
-            "show-config": cmd_show_config}
+            "show-config": cmd_show_config, "emulate": cmd_emulate, "hub": cmd_hub, "hil": cmd_hil}
 
 
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:

@@ -24,7 +24,14 @@ REQUIRED = {
     "MEAS_ROTOR": ("ROT", ["CRC", "Counter", "Flags", "Cycle", "OmegaTail", "OmegaMain"]),
     "HB_CONTROLLER": ("HBC", ["CRC", "Counter", "State"]),
     "HB_IONODE": ("HBN", ["CRC", "Counter", "State", "BootCount"]),
+    "EMU_RESET": ("EMU", ["Yaw", "Pitch", "Trial", "KeepState"]),
 }
+
+# node states (ANG_NodeState) and CANopen NMT states (heartbeats)
+NODE_BOOT, NODE_READY, NODE_ARMED, NODE_TIMEOUT_ZEROED, NODE_FAULT = 0, 1, 2, 3, 4
+NMT_BOOTUP, NMT_STOPPED, NMT_OPERATIONAL, NMT_PREOPERATIONAL = 0, 4, 5, 127
+ARM_DISARMED, ARM_ARMED, ARM_ESTOP = 0, 1, 2
+FLAG_TIMEOUT_ZEROED, FLAG_COMMAND_REJECTED = 1, 2
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,273 @@
+"""The TRMS plant emulator acting as the CAN I/O node; run as its own process.
+
+Modes (``emulator.mode``):
+
+* ``lockstep``: the plant advances exactly one Ts per SYNC, with the same plant, noise
+  sequence and actuation delay as the in-process ``sim`` backend, so trials are
+  deterministic and run as fast as the bus allows.
+* ``realtime``: the plant is integrated on the wall clock at ``plant.integration_rate_hz``
+  under a zero-order hold on the last command; SYNC samples the state at its arrival.
+
+The node zeroes both voltages by itself when valid commands stop for NodeTimeoutCycles
+(DBC, 3 = 30 ms at 100 Hz), reports it, and stays at zero until re-armed (a Disarmed
+command, then Armed, or a new trial). Events go to stdout as JSON lines.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from typing import TextIO
+
+import numpy as np
+
+from hil.faults import FaultInjector
+from trms_rt.config import Config
+from trms_rt.model import derive_parameters
+from trms_rt.plant import advance, angle_resolution_rad, measure, rest_state
+from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, FLAG_COMMAND_REJECTED, FLAG_TIMEOUT_ZEROED,
+                                    NMT_BOOTUP, NMT_OPERATIONAL, NMT_PREOPERATIONAL, NODE_ARMED, NODE_READY,
+                                    NODE_TIMEOUT_ZEROED, Protocol)
+from trms_rt.protocol.e2e import E2EState, e2e_check, frame_crc
+
+
+class IoNode:
+    """Emulated I/O node + rig on one python-can bus."""
+
+    def __init__(self, cfg: Config, bus, protocol: Protocol, mode: str | None = None,
+                 events: TextIO | None = None):
+        import can
+
+        self._can = can
+        self.cfg, self.bus, self.proto = cfg, bus, protocol
+        self.mode = mode or cfg.emulator.mode
+        self.events = events or sys.stdout
+        self.params = derive_parameters(cfg.plant)  # the "true" rig, robustness scales included
+        self.ts = cfg.control.sample_time_s
+        self.dt = 1.0 / cfg.plant.integration_rate_hz
+        self.substeps = round(cfg.plant.integration_rate_hz * self.ts)
+        self.delay = round(cfg.plant.sensing.actuation_delay_s * cfg.plant.integration_rate_hz)
+        self.resolution = angle_resolution_rad(cfg.plant)
+        self.ideal = cfg.plant.actuator == "ideal_torque"
+        self.rng = np.random.default_rng(cfg.plant.seed)
+        s = cfg.plant.sensing
+        self.sigma = np.array([s.angle_noise_rad, s.angle_noise_rad, s.tacho_noise_rad_s, s.tacho_noise_rad_s])
+        self.n_samples = round(cfg.trial.duration_s / self.ts) + 1
+        self.timeout_cycles = protocol.node_timeout_cycles
+        self.faults = FaultInjector(cfg.emulator.faults, seed=cfg.plant.seed)
+        self.ids = {f.frame_id: n for n, f in protocol.frames.items()}
+        self.boot_count = 0
+        self._boot()
+        self.state = rest_state(*cfg.trial.initial_angles_rad)
+        self.noise = (self.rng.standard_normal((self.n_samples, 4)) * self.sigma).tolist()
+        self.k = 0
+        self.t_plant = time.perf_counter()
+        self.stats: dict[str, int] = {}
+        self._held: list[tuple[float, str, bytes]] = []  # delayed / reordered frames
+        self._last_hb = 0.0
+        self._silent_until_cycle = -1
+        self.running = True
+
+    # ------------------------------------------------------------------ state
+
+    def _boot(self) -> None:
+        self.tx = {n: 0 for n in self.proto.frames}
+        self.cmd_e2e = E2EState()
+        self.armed = False
+        self.zeroed_by_timeout = False
+        self.seen_disarm = False
+        self.node_state = NODE_READY
+        self.flags = 0
+        self.cmd = self.prev = (0.0, 0.0)
+        self.last_cmd_wall = None
+        self.syncs_since_cmd = 0
+        self.nmt = NMT_BOOTUP
+
+    def event(self, name: str, **fields) -> None:
+        self.events.write(json.dumps({"event": name, "wall": time.time(), **fields}) + "\n")
+        self.events.flush()
+
+    def _zero(self, why: str, since_s: float | None = None) -> None:
+        self.cmd = self.prev = (0.0, 0.0)
+        if self.armed:
+            self.armed = False
+            self.zeroed_by_timeout = why == "timeout"
+            self.node_state = NODE_TIMEOUT_ZEROED if why == "timeout" else NODE_READY
+            self.flags |= FLAG_TIMEOUT_ZEROED if why == "timeout" else 0
+            self.event("outputs_zeroed", why=why, since_last_command_ms=None if since_s is None else since_s * 1e3)
+
+    # ------------------------------------------------------------------ sending
+
+    def _send_raw(self, name: str, data: bytes) -> None:
+        msg = self._can.Message(arbitration_id=self.proto.frames[name].frame_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg, timeout=0.01)
+        except self._can.CanError:
+            self.stats["send_failed"] = self.stats.get("send_failed", 0) + 1
+
+    def _emit(self, name: str, values: dict, cycle: int) -> None:
+        faults = self.faults.active(cycle, name)
+        kinds = {f.kind for f in faults}
+        if cycle <= self._silent_until_cycle or "drop" in kinds:
+            return
+        counter = self.tx[name]
+        if "stale_counter" not in kinds:
+            self.tx[name] = (counter + 1) & 0x0F
+        try:
+            data = bytearray(self.proto.encode(name, values, counter))
+        except ValueError:  # the rig left the DBC range: report a fault value instead
+            data = bytearray(self.proto.encode(name, {k: 0 for k in values}, counter))
+            self.stats["value_out_of_range"] = self.stats.get("value_out_of_range", 0) + 1
+        if name == "MEAS_ANGLES" and kinds & {"bad_value", "nan_value"}:
+            raw = 0x7FFFFF if "bad_value" in kinds else 0x800000  # max count / invalid marker
+            data[2:5] = raw.to_bytes(3, "little")
+            data[0] = frame_crc(self.proto.frames[name].data_id, data)
+        if "corrupt_crc" in kinds:
+            data[0] ^= 0x5A
+        data = bytes(data)
+        delay = next((f.delay_s for f in faults if f.kind == "delay"), None)
+        if delay is not None:
+            due = time.perf_counter() + delay if self.mode == "realtime" else cycle + 1
+            self._held.append((due, name, data))
+            return
+        if "reorder" in kinds:
+            self._held.append((cycle + 1, name, data))  # goes out after the next frame of the cycle after
+            return
+        self._send_raw(name, data)
+        if "duplicate" in kinds:
+            self._send_raw(name, data)
+
+    def _flush_held(self, now_wall: float, cycle: int) -> None:
+        keep = []
+        for due, name, data in self._held:
+            ready = (now_wall >= due) if self.mode == "realtime" and isinstance(due, float) else cycle >= due
+            if ready:
+                self._send_raw(name, data)
+            else:
+                keep.append((due, name, data))
+        self._held = keep
+
+    def heartbeat(self, force: bool = False, cycle: int = -1) -> None:
+        now = time.monotonic()
+        if force or now - self._last_hb >= self.cfg.emulator.heartbeat_period_s:
+            self._last_hb = now
+            self._emit("HB_IONODE", {"State": self.nmt, "BootCount": self.boot_count & 0xFF}, cycle)
+            if self.nmt == NMT_BOOTUP:
+                self.nmt = NMT_PREOPERATIONAL
+
+    # ------------------------------------------------------------------ plant
+
+    def _integrate_to(self, now: float) -> None:
+        n = int((now - self.t_plant) / self.dt)
+        if n > 0:
+            self.state = advance(self.params, self.state, self.cmd, self.cmd, self.dt, n, 0, self.ideal)
+            self.t_plant += n * self.dt
+
+    def on_sync(self, cycle: int) -> None:
+        now = time.perf_counter()
+        for f in self.faults.active(cycle, "SYNC"):
+            if f.kind == "silence":
+                self._silent_until_cycle = cycle + f.count - 1
+            if f.kind == "reboot" and cycle == f.at_cycle:
+                self.reboot()
+        if self.mode == "lockstep":
+            if self.k > 0:
+                self.state = advance(self.params, self.state, self.prev, self.cmd, self.dt, self.substeps,
+                                     self.delay, self.ideal)
+                self.prev = self.cmd
+            self.syncs_since_cmd += 1
+            if self.armed and self.syncs_since_cmd > self.timeout_cycles:
+                self._zero("timeout", self.syncs_since_cmd * self.ts)
+        else:
+            self._integrate_to(now)
+        m = measure(self.state, self.resolution, self.noise[min(self.k, len(self.noise) - 1)])
+        self.k += 1
+        self._flush_held(now, cycle)
+        self._emit("MEAS_ANGLES", {"NodeState": self.node_state, "Yaw": m.yaw, "Pitch": m.pitch}, cycle)
+        self._emit("MEAS_ROTOR", {"Flags": self.flags, "Cycle": cycle & 0xFFFF,
+                                  "OmegaTail": max(-600.0, min(600.0, m.omega_tail)),
+                                  "OmegaMain": max(-400.0, min(400.0, m.omega_main))}, cycle)
+
+    def on_command(self, d) -> None:
+        self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
+        v = d.values
+        ok = status.usable and d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))
+        if not ok:
+            self.flags |= FLAG_COMMAND_REJECTED
+            self.stats[f"cmd_{status.value if not status.usable else 'out_of_range'}"] = \
+                self.stats.get(f"cmd_{status.value if not status.usable else 'out_of_range'}", 0) + 1
+            return
+        self.flags &= ~FLAG_COMMAND_REJECTED
+        if self.mode == "realtime":
+            self._integrate_to(time.perf_counter())
+        arm = int(v["Arm"])
+        if arm == ARM_DISARMED:
+            self.seen_disarm = True
+            self._zero("disarmed")
+            self.last_cmd_wall, self.syncs_since_cmd = time.perf_counter(), 0
+            return
+        if arm != ARM_ARMED:
+            self._zero("estop")
+            return
+        if not self.armed:
+            if self.zeroed_by_timeout and not self.seen_disarm:
+                return  # no silent re-enable after a timeout: needs Disarmed, then Armed
+            self.armed, self.zeroed_by_timeout, self.seen_disarm = True, False, False
+            self.node_state, self.nmt = NODE_ARMED, NMT_OPERATIONAL
+            self.flags &= ~FLAG_TIMEOUT_ZEROED
+            self.event("armed")
+        self.cmd = (float(v["VoltageTail"]), float(v["VoltageMain"]))
+        self.last_cmd_wall, self.syncs_since_cmd = time.perf_counter(), 0
+
+    def on_reset(self, d) -> None:
+        keep = bool(d.values["KeepState"])
+        if not keep:
+            self.state = rest_state(d.values["Yaw"], d.values["Pitch"])
+        self.noise = (self.rng.standard_normal((self.n_samples, 4)) * self.sigma).tolist()
+        self.k = 0
+        self.cmd = self.prev = (0.0, 0.0)
+        self.armed = self.zeroed_by_timeout = False
+        self.node_state = NODE_READY
+        self.flags = 0
+        self.t_plant = time.perf_counter()
+        self.last_cmd_wall, self.syncs_since_cmd = None, 0
+        self.event("trial_reset", trial=int(d.values["Trial"]), keep_state=keep)
+
+    def reboot(self) -> None:
+        self.boot_count += 1
+        self._boot()
+        self.event("reboot", boot_count=self.boot_count)
+        self.heartbeat(force=True)
+
+    # ------------------------------------------------------------------ loop
+
+    def step(self, timeout_s: float) -> None:
+        """Handle at most one frame, then the periodic duties (heartbeat, command timeout)."""
+        msg = self.bus.recv(timeout_s)
+        if msg is not None:
+            name = self.ids.get(msg.arbitration_id)
+            if name in ("SYNC", "CMD", "EMU_RESET"):
+                d = self.proto.decode(msg.arbitration_id, msg.data)
+                if d is not None:
+                    if name == "SYNC":
+                        self.on_sync(int(d.values["Cycle"]))
+                    elif name == "CMD":
+                        self.on_command(d)
+                    else:
+                        self.on_reset(d)
+        if self.mode == "realtime":
+            now = time.perf_counter()
+            if self.armed and self.last_cmd_wall is not None and now - self.last_cmd_wall >= self.timeout_cycles * self.ts:
+                self._zero("timeout", now - self.last_cmd_wall)
+            self._flush_held(now, -1)
+        self.heartbeat(cycle=self.k)
+
+    def run(self, max_seconds: float | None = None) -> None:
+        self.heartbeat(force=True)
+        self.event("boot", mode=self.mode, boot_count=self.boot_count)
+        end = None if max_seconds is None else time.monotonic() + max_seconds
+        while self.running and (end is None or time.monotonic() < end):
+            self.step(0.001 if self.mode == "realtime" else 0.05)
+        self.event("stopped", stats=self.stats, faults_injected=self.faults.injected)

@@ -1,0 +1,203 @@
+"""``can`` backend: the TRMS I/O node over any python-can bus, protocol from the DBC.
+
+Per cycle (the controller is the time master, CANopen SYNC style): ``read`` sends SYNC and
+collects the two measurement frames that answer it; ``write`` sends CMD. Every received
+frame is E2E-checked; only usable, in-range, fresh data reaches the control law, otherwise
+the last valid measurement is held and the sample is marked not fresh.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter as Tally
+
+from trms_rt.backends.base import IoBackend, Sample
+from trms_rt.config import Config
+from trms_rt.errors import TrmsError
+from trms_rt.plant import Measurement
+from trms_rt.protocol.codec import ARM_ARMED, ARM_DISARMED, NMT_OPERATIONAL, NMT_STOPPED, Protocol
+from trms_rt.protocol.e2e import E2EState, E2EStatus, e2e_check
+
+
+class BusError(TrmsError, ConnectionError):
+    """The bus cannot be opened, or the I/O node is not heard on it."""
+
+
+def open_bus(cfg: Config):
+    """A python-can Bus from ``cfg.bus`` (``ignore_config=True``: stray can.conf files change nothing)."""
+    import can
+
+    try:
+        return can.Bus(interface=cfg.bus.interface, channel=cfg.bus.channel, ignore_config=True,
+                       **cfg.bus.interface_options)
+    except Exception as exc:  # python-can raises CanError, OSError, ImportError... depending on interface
+        raise BusError(f"bus.interface {cfg.bus.interface!r} channel {cfg.bus.channel!r} cannot be opened: "
+                       f"{exc}; for the loopback hub start `trms-rt hub` (or `python -m hil.hub`) first, "
+                       f"for vcan0 run hil/setup-vcan.sh") from None
+
+
+class CanBackend(IoBackend):
+    """Controller side of the fieldbus."""
+
+    def __init__(self, cfg: Config, lockstep: bool | None = None, bus=None, protocol: Protocol | None = None):
+        import can
+
+        self._can = can
+        self.cfg = cfg
+        self.proto = protocol or Protocol.load(cfg.bus.dbc_file, cfg.plant.sensing.encoder_counts_per_rev)
+        self.lockstep = cfg.emulator.mode == "lockstep" if lockstep is None else lockstep
+        self.timeout = cfg.bus.lockstep_timeout_s if self.lockstep else cfg.bus.receive_timeout_s
+        self.ts = cfg.control.sample_time_s
+        self.v_lim = cfg.control.actuator.voltage_limit_V
+        self.bus = bus or open_bus(cfg)
+        self.ids = {name: f.frame_id for name, f in self.proto.frames.items()}
+        self.e2e = {"MEAS_ANGLES": E2EState(), "MEAS_ROTOR": E2EState(), "HB_IONODE": E2EState()}
+        self.tx_counter = Tally()
+        self.stats: Tally = Tally()  # E2E statuses, send failures, stale frames, ...
+        self.round_trip_s: list[float] = []  # SYNC sent → both measurement frames received
+        self.node_state: int | None = None
+        self.node_boot_count: int | None = None
+        self.last_valid: Measurement | None = None
+        self._last_hb = 0.0
+        self._t0: float | None = None
+        self.wait_for_node(cfg.bus.node_wait_s)
+
+    # ------------------------------------------------------------------ helpers
+
+    def _send(self, name: str, values: dict) -> bool:
+        f = self.proto.frames[name]
+        try:
+            data = self.proto.encode(name, values, self.tx_counter[name])
+        except ValueError:
+            self.stats["not_sent_out_of_range"] += 1
+            return False
+        self.tx_counter[name] = (self.tx_counter[name] + 1) & 0x0F
+        msg = self._can.Message(arbitration_id=f.frame_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg, timeout=self.cfg.bus.send_timeout_s)
+        except self._can.CanError:
+            self.stats["send_failed"] += 1
+            return False
+        return True
+
+    def _heartbeat(self, state: int, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_hb >= self.cfg.bus.heartbeat_period_s:
+            self._last_hb = now
+            self._send("HB_CONTROLLER", {"State": state})
+
+    def _handle_heartbeat(self, d) -> None:
+        self.e2e["HB_IONODE"], status, _ = e2e_check(self.e2e["HB_IONODE"], d.counter, d.crc_ok,
+                                                     self.cfg.bus.max_lost_frames)
+        if status.usable or status is E2EStatus.REPEATED:
+            if self.node_boot_count is not None and d.values["BootCount"] != self.node_boot_count:
+                self.stats["node_reboot"] += 1
+            self.node_state = int(d.values["State"])
+            self.node_boot_count = int(d.values["BootCount"])
+        else:
+            self.stats[f"HB_IONODE:{status.value}"] += 1
+
+    def wait_for_node(self, timeout_s: float) -> None:
+        """Block until the I/O node's heartbeat is heard.
+
+        Raises
+        ------
+        BusError
+            Nothing heard within ``timeout_s``.
+        """
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self._heartbeat(NMT_OPERATIONAL)
+            msg = self.bus.recv(0.05)
+            if msg is None:
+                continue
+            d = self.proto.decode(msg.arbitration_id, msg.data)
+            if d is not None and d.name == "HB_IONODE":
+                self._handle_heartbeat(d)
+                return
+        raise BusError(f"no I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
+                       f"{self.cfg.bus.interface}:{self.cfg.bus.channel} within {timeout_s:g} s; "
+                       "is the node (or `trms-rt emulate`) running on that bus?")
+
+    # ------------------------------------------------------------------ IoBackend
+
+    def begin_trial(self, pose_rad: tuple[float, float] | None, trial: int) -> None:
+        keep = pose_rad is None
+        yaw, pitch = (0.0, 0.0) if keep else pose_rad
+        self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
+        self._t0 = None
+
+    def read(self, cycle: int) -> Sample:
+        if not self.lockstep:  # real time: cycle k starts at t0 + k·Ts (absolute deadlines, no drift)
+            now = time.perf_counter()
+            if self._t0 is None:
+                self._t0 = now - cycle * self.ts
+            wait = self._t0 + cycle * self.ts - now
+            if wait > 0:
+                time.sleep(wait)
+        self._heartbeat(NMT_OPERATIONAL)
+        tag = cycle & 0xFFFF
+        t_sync = time.perf_counter()
+        self.bus.send(self._can.Message(arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}),
+                                        is_extended_id=False))
+        angles = rotor = None
+        status = "ok"
+        end = t_sync + self.timeout
+        while angles is None or rotor is None:
+            left = end - time.perf_counter()
+            if left <= 0:
+                status = E2EStatus.NO_NEW_DATA.value
+                self.stats[status] += 1
+                break
+            msg = self.bus.recv(left)
+            if msg is None:
+                continue
+            d = self.proto.decode(msg.arbitration_id, msg.data)
+            if d is None or d.name not in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE"):
+                continue
+            if d.name == "HB_IONODE":
+                self._handle_heartbeat(d)
+                continue
+            self.e2e[d.name], st, lost = e2e_check(self.e2e[d.name], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
+            self.stats[f"{d.name}:{st.value}"] += 1
+            if lost:
+                self.stats[f"{d.name}:lost_frames"] += lost
+            if not st.usable:
+                status = st.value
+                continue
+            if not d.in_range:
+                self.stats[f"{d.name}:out_of_range"] += 1
+                status = "out_of_range"
+                continue
+            if d.name == "MEAS_ROTOR":
+                if d.values["Cycle"] != tag:  # answers an older SYNC: stale
+                    self.stats["MEAS_ROTOR:stale_cycle"] += 1
+                    continue
+                rotor = d
+            else:
+                angles = d
+        if angles is not None and rotor is not None:
+            self.round_trip_s.append(time.perf_counter() - t_sync)
+            m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
+                            rotor.values["OmegaMain"])
+            self.last_valid = m
+            return Sample(m, True, "ok")
+        held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
+        return Sample(held, False, status)
+
+    def write(self, cycle: int, command: tuple[float, float]) -> None:
+        u_t, u_m = command
+        if not (math.isfinite(u_t) and math.isfinite(u_m)):
+            self.stats["non_finite_command"] += 1
+            u_t = u_m = 0.0
+        lim = self.v_lim
+        self._send("CMD", {"Arm": ARM_ARMED, "Cycle": cycle & 0xFFFF,
+                           "VoltageTail": min(lim, max(-lim, u_t)), "VoltageMain": min(lim, max(-lim, u_m))})
+
+    def close(self) -> None:
+        try:
+            self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": 0, "VoltageTail": 0.0, "VoltageMain": 0.0})
+            self._heartbeat(NMT_STOPPED, force=True)
+        finally:
+            self.bus.shutdown()
