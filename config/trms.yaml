@@ -120,7 +120,7 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   channel: "ws://127.0.0.1:54701/"  # str [python-can channel: can0, vcan0, or the hub's ws:// address]; default "ws://127.0.0.1:54701/"
   interface_options: {}  # extra keyword arguments for can.Bus (e.g. bitrate: 1000000)
   dbc_file: "trms.dbc"  # str [path, relative to this config file]; default "trms.dbc"
-  receive_timeout_s: 0.004  # float > 0 <= 1 [s to wait for the measurement frames of a cycle (real time)]; default 0.004
+  receive_timeout_s: 0.008  # float > 0 <= 1 [s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)]; default 0.008
   lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between controller heartbeats]; default 0.1

@@ -112,8 +112,10 @@ class IoNode:
         kinds = {f.kind for f in faults}
         if cycle <= self._silent_until_cycle or "drop" in kinds:
             return
-        counter = self.tx[name]
-        if "stale_counter" not in kinds:
+        if "stale_counter" in kinds:
+            counter = (self.tx[name] - 1) & 0x0F  # repeat the previous frame's counter
+        else:
+            counter = self.tx[name]
             self.tx[name] = (counter + 1) & 0x0F
         try:
             data = bytearray(self.proto.encode(name, values, counter))

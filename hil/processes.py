@@ -69,15 +69,19 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 
 
 @contextlib.contextmanager
-def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), log: TextIO | None = None
-                ) -> Iterator[Config]:
-    """Hub + emulator processes on a free loopback port; yields ``cfg`` pointed at that bus."""
+def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), log: TextIO | None = None,
+                events_path: str | Path | None = None) -> Iterator[Config]:
+    """Hub + emulator processes on a free loopback port; yields ``cfg`` pointed at that bus.
+
+    The emulator's JSON-line events go to ``events_path`` if given.
+    """
     port = free_port()
     channel = f"ws://{LOOPBACK}:{port}/"
     hub = start_hub(port)
     emu = None
+    events = open(events_path, "w") if events_path else subprocess.DEVNULL
     try:
-        emu = start_emulator(config_path, channel, cfg.emulator.mode, faults)
+        emu = start_emulator(config_path, channel, cfg.emulator.mode, faults, events_file=events)
         yield dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, interface="remote", channel=channel))
     finally:
         if emu is not None:
@@ -87,3 +91,5 @@ def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), lo
                 if tail.strip():
                     log.write("emulator: " + tail[-2000:])
         stop(hub)
+        if events_path:
+            events.close()

@@ -56,6 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true",
                      help="print one JSON object per trial on stdout (keys in README) instead of the table")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    sim.add_argument("--backend", choices=("sim", "can"), default="sim",
+                     help="sim: plant in-process (default); can: the I/O node on bus.channel (e.g. an emulator)")
+    sim.add_argument("--channel", help="with --backend can: override bus.channel")
+    sim.add_argument("--interface", help="with --backend can: override bus.interface")
+    sim.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
 
     des = sub.add_parser("design", help="print the designed model and the ILC convergence checks",
                          description="Print A, Â, B̂, eig(A), ρ(Φ) of eq. 35 (Theorem 2) and the lifted 2-norm "
@@ -149,7 +154,17 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write(f"trms-rt simulate: --trials {args.trials} must be at least 1\n")
         return 2
     cfg = with_overrides(load_config(args.config), args.ilc)
-    return _run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed), args, out, err)
+    if args.backend == "sim":
+        return _run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed), args, out, err)
+    from trms_rt.backends import backend_class
+
+    cfg = _bus_overrides(cfg, args)
+    backend = backend_class(args.backend)(cfg)
+    try:
+        return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend), args, out, err,
+                              extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
+    finally:
+        backend.close()
 
 
 def _run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: TextIO, extra: str = "") -> int:

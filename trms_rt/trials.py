@@ -7,6 +7,7 @@ calls is pure. ``trms-rt simulate`` is a thin CLI over :func:`run_trials`.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
@@ -122,6 +123,17 @@ def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] 
     feedforward : (n_outer, 2) array
         ILC feedforward μ_k, rad/s².
     """
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # a generation-2 collection of a trial's objects stalled the 100 Hz loop by 30+ ms
+    try:
+        return _run_trial(sc, backend, start_pose, feedforward)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+
+
+def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None,
+               feedforward: np.ndarray) -> TrialRecord:
     limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
     m = backend.read(0).measurement
     if start_pose is None:
@@ -233,5 +245,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                                 usable, why_not=f"trial aborted: {rec.aborted}" if rec.aborted else "")
         if on_record is not None:
             on_record(k, rec)
-        yield evaluate(sc, k, rec, upd, time.perf_counter() - t0)
+        result = evaluate(sc, k, rec, upd, time.perf_counter() - t0)
+        gc.collect()  # between trials, where a pause costs nothing
+        yield result
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0

@@ -89,5 +89,5 @@ def test_show_config_is_a_valid_template(tmp_path):
 def test_console_script_help():
     res = subprocess.run(["trms-rt", "--help"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0
-    for cmd in ("simulate", "design", "check-config", "show-config", "examples:"):
+    for cmd in ("simulate", "design", "check-config", "show-config", "emulate", "hub", "hil", "examples:"):
         assert cmd in res.stdout

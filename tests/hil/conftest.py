@@ -1,0 +1,94 @@
+"""HIL fixtures: real processes (hub, emulator, controller) sharing only a python-can bus.
+
+Transports: ``remote`` (python-can-remote hub on 127.0.0.1) always; ``socketcan`` on
+vcan0 where the kernel has it, skipped with the reason elsewhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hil.hub import LOOPBACK, free_port
+from hil.processes import start_emulator, start_hub, stop
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def vcan_unavailable_reason() -> str | None:
+    """None if vcan0 can be opened, else why not."""
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python/kernel has no AF_CAN (SocketCAN); run on a Linux host with vcan (hil/setup-vcan.sh)"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"kernel refuses AF_CAN sockets ({exc.strerror}): no SocketCAN here; use hil/setup-vcan.sh on a lab PC"
+    try:
+        s.bind(("vcan0",))
+    except OSError as exc:
+        return f"vcan0 is not available ({exc.strerror}); create it with hil/setup-vcan.sh"
+    finally:
+        s.close()
+    return None
+
+
+@pytest.fixture(params=["remote", "socketcan"])
+def transport(request):
+    """(interface, channel, hub process or None) for each transport."""
+    if request.param == "socketcan":
+        reason = vcan_unavailable_reason()
+        if reason:
+            pytest.skip(reason)
+        yield "socketcan", "vcan0"
+        return
+    port = free_port()
+    hub = start_hub(port)
+    try:
+        yield "remote", f"ws://{LOOPBACK}:{port}/"
+    finally:
+        stop(hub)
+
+
+@pytest.fixture
+def hil_config(tmp_path):
+    """Write a config (shipped one + overrides) next to a copy of the DBC; returns a builder."""
+    base = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    (tmp_path / "trms.dbc").write_text((ROOT / "config" / "trms.dbc").read_text())
+
+    def build(overrides: dict | None = None, name: str = "hil.yaml") -> Path:
+        def merge(a, b):
+            for k, v in (b or {}).items():
+                a[k] = merge(a.get(k, {}), v) if isinstance(v, dict) else v
+            return a
+
+        data = merge(base, overrides or {})
+        p = tmp_path / name
+        p.write_text(yaml.safe_dump(data))
+        return p
+
+    return build
+
+
+@pytest.fixture
+def emulator():
+    """Start emulator processes; all are stopped at the end of the test."""
+    procs: list[subprocess.Popen] = []
+
+    def start(config_path, interface, channel, mode=None, faults=()):
+        p = start_emulator(config_path, channel, mode, list(faults), interface=interface)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        stop(p)
+
+
+def with_bus(cfg, interface: str, channel: str):
+    """``cfg`` pointed at a transport."""
+    return dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, interface=interface, channel=channel))

@@ -1,0 +1,66 @@
+"""Real-time HIL: the node's own safety timeout when the controller process dies."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from hil.processes import _env
+
+
+def _events(proc) -> "queue.Queue[dict]":
+    q: queue.Queue = queue.Queue()
+
+    def pump():
+        for line in proc.stdout:
+            try:
+                q.put(json.loads(line))
+            except ValueError:
+                pass
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def _wait(q, name, timeout_s=20.0, **match):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            ev = q.get(timeout=max(0.01, end - time.monotonic()))
+        except queue.Empty:
+            break
+        if ev["event"] == name and all(ev.get(k) == v for k, v in match.items()):
+            return ev
+    raise AssertionError(f"no {name} event within {timeout_s} s")
+
+
+def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emulator):
+    interface, channel = transport[:2]
+    path = hil_config({"trial": {"duration_s": 20.0, "step_bounds": []}})
+    emu = emulator(path, interface, channel, mode="realtime")
+    events = _events(emu)
+    _wait(events, "boot")
+    ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "simulate", "-c", str(path), "--backend", "can",
+                             "--mode", "realtime", "--interface", interface, "--channel", channel, "--trials", "1",
+                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+    try:
+        _wait(events, "armed")
+        time.sleep(1.0)  # controlling at 100 Hz
+        assert ctrl.poll() is None, ctrl.stderr.read()
+        os.kill(ctrl.pid, signal.SIGKILL)
+        t_kill = time.time()
+        zeroed = _wait(events, "outputs_zeroed", timeout_s=5.0, why="timeout")
+    finally:
+        if ctrl.poll() is None:
+            ctrl.kill()
+        ctrl.wait()
+    after_kill_ms = (zeroed["wall"] - t_kill) * 1e3
+    print(f"zeroed {after_kill_ms:.1f} ms after SIGKILL, {zeroed['since_last_command_ms']:.1f} ms after the last command")
+    assert after_kill_ms <= 30.0
+    assert 30.0 <= zeroed["since_last_command_ms"] <= 40.0  # the node's rule: 3 missed cycles
