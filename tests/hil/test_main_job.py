@@ -1,5 +1,6 @@
 """The README quick start's main job, end to end: `trms-rt hil` starts hub + emulator processes."""
 
+import re
 import shutil
 import subprocess
 
@@ -13,6 +14,7 @@ def test_trms_rt_hil_runs_trials_over_the_bus(hil_config):
                          capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
-    assert sum(1 for ln in lines if ln.strip().startswith(("1 ", "2 "))) == 2
+    rows = [ln for ln in lines if re.match(r"^\s+[12]\s+\d+\.\d{4}\s", ln)]  # per-trial table rows
+    assert len(rows) == 2, res.stdout
     assert "over remote:ws://127.0.0.1:" in res.stdout and "(lockstep)" in res.stdout
     assert "frame problems: none" in res.stdout
