@@ -77,9 +77,9 @@ def advance(p: TrmsParameters, s: PlantState, command_prev: tuple[float, float],
     m22 = sc * (J1 + J2)
     g = p.g
     tr, mr = p.tail, p.main
-    t_kc, t_kv, t_b, t_d, t_J = (tr.torque_constant * tr.input_gain / tr.resistance_ohm,
-                                 tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
-                                 tr.drag, tr.inertia_kgm2, tr.inertia_kgm2)
+    t_kc, t_kv, t_b, t_J = (tr.torque_constant * tr.input_gain / tr.resistance_ohm,
+                            tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
+                            tr.drag, tr.inertia_kgm2)
     m_kc, m_kv, m_b, m_J = (mr.torque_constant * mr.input_gain / mr.resistance_ohm,
                             mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
                             mr.drag, mr.inertia_kgm2)

@@ -1,7 +1,8 @@
-"""Offline trials: the in-process plant, the controller and the ILC, faster than real time.
+"""Trials: read → update → write over an I/O backend, learning between trials.
 
-This is the orchestration layer (it holds the RNG and the loop); the math it
-calls is pure. ``trms-rt simulate`` is a thin CLI over :func:`run_trials`.
+This is the orchestration layer (the loop lives here; the RNG and the plant live in the
+backend); the math it calls is pure. ``trms-rt simulate`` and ``trms-rt hil`` are thin CLIs
+over :func:`iterate_trials`.
 """
 
 from __future__ import annotations
@@ -21,9 +22,7 @@ from trms_rt.design import LinearModel, linear_model
 from trms_rt.ilc import (IlcDesign, IlcState, UpdateResult, design_ilc, ilc_update, initial_state,
                          model_inverse_feedforward)
 from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
-from trms_rt.model import TrmsParameters, derive_parameters
 from trms_rt.backends.base import IoBackend
-from trms_rt.plant import angle_resolution_rad
 from trms_rt.references import learning_reference, raw_reference
 
 
@@ -32,7 +31,6 @@ class Scenario:
     """Everything fixed across trials, derived once from the config."""
 
     cfg: Config
-    plant: TrmsParameters
     controller: ControllerParams
     model: LinearModel
     ilc: IlcDesign
@@ -41,9 +39,6 @@ class Scenario:
     per_outer: int
     n_inner: int
     n_outer: int
-    substeps: int
-    delay_substeps: int
-    resolution_rad: float
 
 
 @dataclass
@@ -102,11 +97,8 @@ def make_scenario(cfg: Config) -> Scenario:
     n_inner = n_outer * per_outer
     t = np.arange(n_inner + 1) * ts
     model = linear_model(cfg.control.gamma1, cfg.control.gamma2, cfg.ilc.period_s)
-    substeps = round(cfg.plant.integration_rate_hz * ts)
-    delay = round(cfg.plant.sensing.actuation_delay_s * cfg.plant.integration_rate_hz)
-    return Scenario(cfg, derive_parameters(cfg.plant), controller_params(cfg), model,
-                    design_ilc(cfg.ilc, model, n_outer), t, raw_reference(cfg.reference, t), per_outer,
-                    n_inner, n_outer, substeps, delay, angle_resolution_rad(cfg.plant))
+    return Scenario(cfg, controller_params(cfg), model, design_ilc(cfg.ilc, model, n_outer), t,
+                    raw_reference(cfg.reference, t), per_outer, n_inner, n_outer)
 
 
 def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray

@@ -7,7 +7,6 @@ import subprocess
 import sys
 import time
 
-import cantools
 import pytest
 
 from tests.hil.conftest import ROOT, with_bus

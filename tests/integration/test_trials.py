@@ -63,4 +63,4 @@ def test_robust_to_parameter_error(make_config, inertia, thrust):
 
 def test_scenario_grid(shipped_config):
     sc = make_scenario(shipped_config)
-    assert sc.n_inner == 3000 and sc.per_outer == 10 and sc.n_outer == 300 and sc.substeps == 10
+    assert sc.n_inner == 3000 and sc.per_outer == 10 and sc.n_outer == 300

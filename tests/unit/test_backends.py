@@ -1,6 +1,5 @@
 """Backend registry and the sim backend."""
 
-import numpy as np
 import pytest
 
 from trms_rt.backends import BACKENDS, backend_class

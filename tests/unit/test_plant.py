@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 import pytest
 
 from trms_rt.model import derive_parameters, gravity_torque, rest_pitch_rad, thrust_inverse_rad_s, steady_voltage_V
