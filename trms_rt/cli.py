@@ -7,6 +7,7 @@ aborted), 2 bad input (config, arguments).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
@@ -56,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true",
                      help="print one JSON object per trial on stdout (keys in README) instead of the table")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    sim.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     sim.add_argument("--backend", choices=("sim", "can"), default="sim",
                      help="sim: plant in-process (default); can: the I/O node on bus.channel (e.g. an emulator)")
     sim.add_argument("--channel", help="with --backend can: override bus.channel")
@@ -95,7 +97,24 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law")
     hil.add_argument("--json", action="store_true", help="one JSON object per trial instead of the table")
     hil.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    hil.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     hil.add_argument("--fault", action="append", default=[], metavar="SPEC", help="passed to the emulator")
+
+    log = sub.add_parser("log", help="inspect or recover an MCAP log")
+    logsub = log.add_subparsers(dest="log_command", required=True, metavar="ACTION")
+    info = logsub.add_parser("info", help="channels, counts, trials, duration, problems")
+    info.add_argument("file", type=Path)
+    rec = logsub.add_parser("recover", help="rewrite a killed (unindexed) log into an indexed one")
+    rec.add_argument("src", type=Path)
+    rec.add_argument("dst", type=Path)
+
+    rep = sub.add_parser("report", help="PNG figures (paper Figs. 4-11) and a Markdown summary from a log",
+                         description="Figures of one trial (angles vs reference, errors, torques, control "
+                                     "signals, disturbance estimates, input disturbances, rotor speeds and "
+                                     "their derivatives), the convergence curve over trials, and summary.md.")
+    rep.add_argument("file", type=Path, help="MCAP log from simulate/hil --log")
+    rep.add_argument("-o", "--out", type=Path, default=Path("report"), help="output directory (default ./report)")
+    rep.add_argument("--trial", type=int, help="trial to plot (default: the last one)")
 
     show = sub.add_parser("show-config", help="print the effective config as commented YAML",
                           description="Print the config (all defaults filled in) as YAML with every key's "
@@ -154,17 +173,42 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write(f"trms-rt simulate: --trials {args.trials} must be at least 1\n")
         return 2
     cfg = with_overrides(load_config(args.config), args.ilc)
-    if args.backend == "sim":
-        return _run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed), args, out, err)
-    from trms_rt.backends import backend_class
+    with _recorder(cfg, args.log, err) as recorder:
+        if args.backend == "sim":
+            return _run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder),
+                                  args, out, err)
+        from trms_rt.backends import backend_class
 
-    cfg = _bus_overrides(cfg, args)
-    backend = backend_class(args.backend)(cfg)
+        cfg = _bus_overrides(cfg, args)
+        backend = backend_class(args.backend)(cfg)
+        try:
+            return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder),
+                                  args, out, err,
+                                  extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
+        finally:
+            backend.close()
+
+
+@contextlib.contextmanager
+def _recorder(cfg, path: Path | None, err: TextIO):
+    """A started Recorder for ``--log FILE`` (config and DBC attached), or None."""
+    if path is None:
+        yield None
+        return
+    from trms_rt.recorder import Recorder
+
+    attachments = {}
+    if Path(cfg.source).is_file():
+        attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
+    if Path(cfg.bus.dbc_file).is_file():
+        attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
+    rec = Recorder(path, metadata={"config": str(cfg.source)}, attachments=attachments).start()
     try:
-        return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend), args, out, err,
-                              extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
+        yield rec
     finally:
-        backend.close()
+        stats = rec.close()
+        err.write(f"log {path}: {stats['written']} records written, {stats['dropped']} dropped"
+                  + (f", ERROR: {stats['error']}" if stats["error"] else "") + "\n")
 
 
 def _run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: TextIO, extra: str = "") -> int:
@@ -250,10 +294,12 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write(f"trms-rt hil: --trials {args.trials} must be at least 1\n")
         return 2
     cfg = with_overrides(_bus_overrides(load_config(args.config), args), args.ilc)
-    with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg:
+    with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg, \
+            _recorder(live_cfg, args.log, err) as recorder:
         backend = CanBackend(live_cfg)
         try:
-            code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend), args, out, err,
+            code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder),
+                                  args, out, err,
                                   extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} "
                                         f"({live_cfg.emulator.mode})")
             rt = np.asarray(backend.round_trip_s) * 1e3
@@ -355,6 +401,39 @@ def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 2
 
 
+def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.logtools import log_info_text
+    from trms_rt.recorder import recover
+
+    if args.log_command == "info":
+        if not args.file.is_file():
+            err.write(f"trms-rt log info: {args.file} not found\n")
+            return 2
+        text, ok = log_info_text(args.file)
+        out.write(text)
+        return 0 if ok else 1
+    if not args.src.is_file():
+        err.write(f"trms-rt log recover: {args.src} not found\n")
+        return 2
+    rep = recover(args.src, args.dst)
+    out.write(f"recovered {sum(rep['messages'].values())} messages into {args.dst} (indexed): "
+              + ", ".join(f"{t} {n}" for t, n in sorted(rep["messages"].items()))
+              + f"; truncated tail dropped: {'yes' if rep['truncated_tail'] else 'no'}\n")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.report import write_report
+
+    if not args.file.is_file():
+        err.write(f"trms-rt report: {args.file} not found; make one with `trms-rt simulate --log FILE.mcap`\n")
+        return 2
+    files, _ = write_report(args.file, args.out, args.trial)
+    for f in files:
+        out.write(f"{f}\n")
+    return 0
+
+
 def cmd_show_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.config import Config, render_yaml
 
@@ -370,7 +449,8 @@ CONFIG_HEADER = """\
 # Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config"""
 
 COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
-            "show-config": cmd_show_config, "emulate": cmd_emulate, "hub": cmd_hub, "hil": cmd_hil}
+            "show-config": cmd_show_config, "emulate": cmd_emulate, "hub": cmd_hub, "hil": cmd_hil,
+            "log": cmd_log, "report": cmd_report}
 
 
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:

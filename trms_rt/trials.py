@@ -101,8 +101,8 @@ def make_scenario(cfg: Config) -> Scenario:
                     raw_reference(cfg.reference, t), per_outer, n_inner, n_outer)
 
 
-def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray
-              ) -> TrialRecord:
+def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray,
+              recorder=None, trial: int = 0, t0_ns: int = 0) -> TrialRecord:
     """Run one trial: n_inner cycles of read → update → write, and a last read for the final state.
 
     Parameters
@@ -114,32 +114,48 @@ def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] 
         the first measurement (``trial.start: continue``).
     feedforward : (n_outer, 2) array
         ILC feedforward μ_k, rad/s².
+    recorder : Recorder, optional
+        Gets one cycle record per control cycle (enqueue only); log time ``t0_ns`` + t.
     """
     gc_was_enabled = gc.isenabled()
     gc.disable()  # a generation-2 collection of a trial's objects stalled the 100 Hz loop by 30+ ms
     try:
-        return _run_trial(sc, backend, start_pose, feedforward)
+        return _run_trial(sc, backend, start_pose, feedforward, recorder, trial, t0_ns)
     finally:
         if gc_was_enabled:
             gc.enable()
 
 
 def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None,
-               feedforward: np.ndarray) -> TrialRecord:
+               feedforward: np.ndarray, recorder, trial: int, t0_ns: int) -> TrialRecord:
     limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
-    m = backend.read(0).measurement
+    wake = time.perf_counter_ns()
+    sample = backend.read(0)
+    m = sample.measurement
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
+    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose) if recorder else None
     ctrl = initial_controller_state(m)
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
     aborted = None
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
+    raw = sc.raw_reference
     for i in range(sc.n_inner):
-        ctrl, out = controller_step(cp, ctrl, m, ff[i // per_outer])
-        outs.append(out)
+        c0 = time.perf_counter_ns()
+        mu = ff[i // per_outer]
+        ctrl, out = controller_step(cp, ctrl, m, mu)
         backend.write(i, out.command)
-        m = backend.read(i + 1).measurement
+        if recorder is not None:
+            recorder.cycle(t0_ns + int(i * ts * 1e9), (
+                trial, i, i * ts, wake, time.perf_counter_ns() - c0, m.yaw, m.pitch, out.rate[0], out.rate[1],
+                out.disturbance_estimate[0], out.disturbance_estimate[1], mu[0], mu[1], out.torque_cmd[0],
+                out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
+                learn[i, 0], learn[i, 1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, False, ""))
+        outs.append(out)
+        wake = time.perf_counter_ns()
+        sample = backend.read(i + 1)
+        m = sample.measurement
         meas.append(m)
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
             aborted = (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
@@ -215,10 +231,12 @@ def with_overrides(cfg: Config, law: str | None = None) -> Config:
 
 def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                    on_record: Callable[[int, TrialRecord], None] | None = None,
-                   backend: IoBackend | None = None) -> Iterator[TrialResult]:
+                   backend: IoBackend | None = None, recorder=None) -> Iterator[TrialResult]:
     """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
 
-    ``backend`` defaults to the in-process plant (:class:`SimBackend`).
+    ``backend`` defaults to the in-process plant (:class:`SimBackend`). With a ``recorder``
+    every cycle, each trial's summary and feedforward, and the learning events are logged;
+    log times are consecutive trial times from the start of the run.
     """
     sc = make_scenario(cfg)
     if backend is None:
@@ -228,16 +246,31 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
     x0 = cfg.trial.initial_angles_rad
     pose: tuple[float, float] | None = x0
     state: IlcState = initial_state(initial_feedforward(sc, x0))
+    run_ns = time.time_ns()
+    trial_ns = int(cfg.trial.duration_s * 1e9)
     for k in range(1, trials + 1):
         t0 = time.perf_counter()
+        t0_ns = run_ns + (k - 1) * trial_ns
         backend.begin_trial(pose, k)
-        rec = run_trial(sc, backend, pose, state.feedforward)
+        ff_used = state.feedforward
+        rec = run_trial(sc, backend, pose, ff_used, recorder, k, t0_ns)
         usable = rec.aborted is None
+        if recorder is not None and recorder.failed:
+            usable = False
         state, upd = ilc_update(sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated),
-                                usable, why_not=f"trial aborted: {rec.aborted}" if rec.aborted else "")
+                                usable, why_not=f"trial aborted: {rec.aborted}" if rec.aborted else
+                                ("logging failed" if not usable else ""))
         if on_record is not None:
             on_record(k, rec)
         result = evaluate(sc, k, rec, upd, time.perf_counter() - t0)
+        if recorder is not None:
+            end_ns = t0_ns + trial_ns - 1
+            recorder.feedforward(t0_ns, k, cfg.ilc.period_s, ff_used)
+            recorder.trial_summary(end_ns, result.as_dict())
+            if rec.aborted:
+                recorder.event(end_ns, "trial_aborted", trial=k, reason=rec.aborted)
+            if not upd.accepted:
+                recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0

@@ -1,0 +1,355 @@
+"""MCAP logging: every control cycle, trial summaries, events, feedforwards; the only module using mcap.
+
+Writing happens on a mostly idle thread behind a bounded queue: :meth:`Recorder.cycle`
+never blocks (a full queue drops the record and counts it), the chunk is flushed at least
+every ``flush_period_s`` so a killed process loses at most that much, and an I/O error
+(disk full) never propagates into the control loop: it is reported in :attr:`Recorder.error`
+and the policy decides (``continue`` without log, or ``stop``: :attr:`Recorder.failed` asks
+the loop for a safe stop).
+
+Channels (JSON messages with jsonschema schemas, Foxglove-viewable; times as {sec, nsec}):
+
+* ``/trms/cycle``: one per control cycle (see :data:`CYCLE_FIELDS`)
+* ``/trms/trial_summary``: one per trial, the ``simulate --json`` object
+* ``/trms/ilc_feedforward``: the feedforward μ each trial ran with, for replay and resume
+* ``/trms/event``: arm, fault, stop, update rejected, log problems
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Iterator
+
+from trms_rt import __version__
+
+# The order of a cycle tuple (what the hot path enqueues); grouped into objects when written.
+CYCLE_FIELDS = ("trial", "sample", "t_s", "wake_ns", "compute_ns",
+                "yaw_rad", "pitch_rad", "yaw_rate_rad_s", "pitch_rate_rad_s",
+                "phi_hat_yaw", "phi_hat_pitch", "mu_yaw", "mu_pitch",
+                "torque_yaw_Nm", "torque_pitch_Nm", "command_tail", "command_main",
+                "omega_tail_rad_s", "omega_main_rad_s", "ref_yaw_rad", "ref_pitch_rad",
+                "learn_ref_yaw_rad", "learn_ref_pitch_rad", "saturated_tail", "saturated_main",
+                "fresh", "frame_status", "overrun", "fault")
+
+_PAIR = {"type": "object", "properties": {"yaw": {"type": "number"}, "pitch": {"type": "number"}}}
+_ROTORS = {"type": "object", "properties": {"tail": {"type": "number"}, "main": {"type": "number"}}}
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+
+SCHEMAS: dict[str, dict] = {
+    "/trms/cycle": {
+        "title": "trms.Cycle", "type": "object",
+        "properties": {
+            "timestamp": _TIME, "trial": {"type": "integer"}, "sample": {"type": "integer"},
+            "t_s": {"type": "number", "description": "time in the trial, s"},
+            "wake_ns": {"type": "integer", "description": "monotonic time the cycle started, ns"},
+            "compute_us": {"type": "number", "description": "controller step time, µs"},
+            "angles_rad": _PAIR, "rates_rad_s": _PAIR,
+            "disturbance_estimate": {**_PAIR, "description": "φ̂ of eq. 24, rad/s²"},
+            "feedforward": {**_PAIR, "description": "ILC μ, rad/s²"},
+            "torque_cmd_Nm": _PAIR, "command": {**_ROTORS, "description": "motor voltages, V"},
+            "rotor_speed_rad_s": _ROTORS, "reference_rad": _PAIR, "learning_reference_rad": _PAIR,
+            "error_rad": {**_PAIR, "description": "raw reference − angle"},
+            "flags": {"type": "object", "properties": {
+                "saturated_tail": {"type": "boolean"}, "saturated_main": {"type": "boolean"},
+                "fresh": {"type": "boolean"}, "frame_status": {"type": "string"},
+                "overrun": {"type": "boolean"}, "fault": {"type": "string"}}},
+        },
+    },
+    "/trms/trial_summary": {"title": "trms.TrialSummary", "type": "object",
+                            "properties": {"timestamp": _TIME, "trial": {"type": "integer"}}},
+    "/trms/ilc_feedforward": {"title": "trms.Feedforward", "type": "object", "properties": {
+        "timestamp": _TIME, "trial": {"type": "integer"}, "period_s": {"type": "number"},
+        "mu_yaw": {"type": "array", "items": {"type": "number"}},
+        "mu_pitch": {"type": "array", "items": {"type": "number"}}}},
+    "/trms/event": {"title": "trms.Event", "type": "object", "properties": {
+        "timestamp": _TIME, "event": {"type": "string"}, "detail": {"type": "object"}}},
+}
+
+
+def _stamp(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def cycle_message(values: tuple) -> dict:
+    """The ``/trms/cycle`` JSON object for one cycle tuple (order :data:`CYCLE_FIELDS`)."""
+    v = dict(zip(CYCLE_FIELDS, values))
+    return {
+        "trial": v["trial"], "sample": v["sample"], "t_s": v["t_s"], "wake_ns": v["wake_ns"],
+        "compute_us": v["compute_ns"] / 1000.0,
+        "angles_rad": {"yaw": v["yaw_rad"], "pitch": v["pitch_rad"]},
+        "rates_rad_s": {"yaw": v["yaw_rate_rad_s"], "pitch": v["pitch_rate_rad_s"]},
+        "disturbance_estimate": {"yaw": v["phi_hat_yaw"], "pitch": v["phi_hat_pitch"]},
+        "feedforward": {"yaw": v["mu_yaw"], "pitch": v["mu_pitch"]},
+        "torque_cmd_Nm": {"yaw": v["torque_yaw_Nm"], "pitch": v["torque_pitch_Nm"]},
+        "command": {"tail": v["command_tail"], "main": v["command_main"]},
+        "rotor_speed_rad_s": {"tail": v["omega_tail_rad_s"], "main": v["omega_main_rad_s"]},
+        "reference_rad": {"yaw": v["ref_yaw_rad"], "pitch": v["ref_pitch_rad"]},
+        "learning_reference_rad": {"yaw": v["learn_ref_yaw_rad"], "pitch": v["learn_ref_pitch_rad"]},
+        "error_rad": {"yaw": v["ref_yaw_rad"] - v["yaw_rad"], "pitch": v["ref_pitch_rad"] - v["pitch_rad"]},
+        "flags": {"saturated_tail": bool(v["saturated_tail"]), "saturated_main": bool(v["saturated_main"]),
+                  "fresh": bool(v["fresh"]), "frame_status": v["frame_status"], "overrun": bool(v["overrun"]),
+                  "fault": v["fault"]},
+    }
+
+
+class Recorder:
+    """Background MCAP writer.
+
+    Parameters
+    ----------
+    output : path or binary stream
+    metadata : dict of str
+        Written as MCAP metadata ``trms-rt``.
+    attachments : dict name → (media type, bytes)
+        E.g. the config and the DBC.
+    policy : "continue" or "stop"
+        What an I/O error means for the loop (see :attr:`failed`).
+    """
+
+    def __init__(self, output: str | Path | IO[bytes], metadata: dict[str, str] | None = None,
+                 attachments: dict[str, tuple[str, bytes]] | None = None, policy: str = "continue",
+                 queue_size: int = 8192, flush_period_s: float = 1.0):
+        self._output = output
+        self.metadata = {"version": __version__, **(metadata or {})}
+        self.attachments = attachments or {}
+        self.policy = policy
+        self.flush_period_s = flush_period_s
+        self.q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.dropped = 0
+        self.written = 0
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._started = threading.Event()
+        self._stream: IO[bytes] | None = None
+
+    # ------------------------------------------------------------------ hot path (control loop)
+
+    def cycle(self, log_time_ns: int, values: tuple) -> None:
+        """Enqueue one cycle record; never blocks (a full queue drops and counts it)."""
+        try:
+            self.q.put_nowait((0, log_time_ns, values))
+        except queue.Full:
+            self.dropped += 1
+
+    @property
+    def failed(self) -> bool:
+        """True when logging failed and the policy asks the loop for a safe stop."""
+        return self.error is not None and self.policy == "stop"
+
+    # ------------------------------------------------------------------ occasional records
+
+    def trial_summary(self, log_time_ns: int, summary: dict) -> None:
+        self._put((1, log_time_ns, summary))
+
+    def feedforward(self, log_time_ns: int, trial: int, period_s: float, mu) -> None:
+        self._put((2, log_time_ns, {"trial": trial, "period_s": period_s,
+                                    "mu_yaw": [float(x) for x in mu[:, 0]], "mu_pitch": [float(x) for x in mu[:, 1]]}))
+
+    def event(self, log_time_ns: int, name: str, **detail: Any) -> None:
+        self._put((3, log_time_ns, {"event": name, "detail": detail}))
+
+    def _put(self, item) -> None:
+        try:
+            self.q.put(item, timeout=1.0)  # rare records may wait a little, never forever
+        except queue.Full:
+            self.dropped += 1
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> "Recorder":
+        self._thread.start()
+        self._started.wait(5.0)
+        return self
+
+    def close(self, timeout_s: float = 30.0) -> dict:
+        """Finish the file (index, summary) and stop the thread; returns the statistics."""
+        self.q.put((None, 0, None))
+        self._thread.join(timeout_s)
+        return {"written": self.written, "dropped": self.dropped, "error": self.error}
+
+    def __enter__(self) -> "Recorder":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _run(self) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        writer = None
+        try:
+            self._stream = open(self._output, "wb") if isinstance(self._output, (str, Path)) else self._output
+            writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
+            writer.start(profile="", library=f"trms-rt {__version__}")
+            channels = {}
+            for kind, topic in enumerate(("/trms/cycle", "/trms/trial_summary", "/trms/ilc_feedforward", "/trms/event")):
+                sid = writer.register_schema(name=SCHEMAS[topic]["title"], encoding="jsonschema",
+                                             data=json.dumps(SCHEMAS[topic]).encode())
+                channels[kind] = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            writer.add_metadata("trms-rt", self.metadata)
+            now = time.time_ns()
+            for name, (media, data) in self.attachments.items():
+                writer.add_attachment(create_time=now, log_time=now, name=name, media_type=media, data=data)
+            writer.flush()
+        except OSError as exc:
+            self._fail(exc)
+        self._started.set()
+        seq = [0, 0, 0, 0]
+        last_flush = time.monotonic()
+        while True:
+            try:
+                kind, t_ns, payload = self.q.get(timeout=0.1)
+            except queue.Empty:
+                kind = -1
+            if kind is None:
+                break
+            if self.error is None and kind >= 0:
+                msg = cycle_message(payload) if kind == 0 else dict(payload)
+                msg["timestamp"] = _stamp(t_ns)
+                try:
+                    writer.add_message(channels[kind], log_time=t_ns, data=json.dumps(msg).encode(),
+                                       publish_time=t_ns, sequence=seq[kind])
+                    seq[kind] += 1
+                    self.written += 1
+                except OSError as exc:
+                    self._fail(exc)
+            elif kind >= 0:
+                self.dropped += 1  # logging is off after an error: counted, never silent
+            if self.error is None and time.monotonic() - last_flush >= self.flush_period_s:
+                try:
+                    writer.flush()  # closes the chunk: a killed process loses at most this period
+                except OSError as exc:
+                    self._fail(exc)
+                last_flush = time.monotonic()
+        if writer is not None and self.error is None:
+            try:
+                if self.dropped:
+                    writer.add_message(channels[3], log_time=time.time_ns(), publish_time=time.time_ns(),
+                                       data=json.dumps({"event": "log_dropped", "detail": {"records": self.dropped},
+                                                        "timestamp": _stamp(time.time_ns())}).encode(),
+                                       sequence=seq[3])
+                writer.finish()
+            except OSError as exc:
+                self._fail(exc)
+        if isinstance(self._output, (str, Path)) and self._stream is not None:
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+
+    def _fail(self, exc: OSError) -> None:
+        if self.error is None:
+            self.error = f"logging to {self._output!s} failed: {exc.strerror or exc}; policy {self.policy}"
+            import sys
+
+            print(f"trms-rt: {self.error}", file=sys.stderr)
+        self._started.set()
+
+
+# ---------------------------------------------------------------------------- reading
+
+
+@dataclass
+class LogContents:
+    """A decoded log: messages per topic (JSON objects, in log order) and the file's facts."""
+
+    messages: dict[str, list[dict]] = field(default_factory=dict)
+    metadata: dict[str, dict] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    indexed: bool = True
+    problems: list[str] = field(default_factory=list)
+
+
+def _iter_stream(path: str | Path) -> Iterator[tuple[str, Any]]:
+    """Every record of a possibly truncated file, front to back (StreamReader)."""
+    from mcap.records import Attachment, Channel, Message, Metadata
+    from mcap.stream_reader import StreamReader
+
+    channels: dict[int, str] = {}
+    with open(path, "rb") as fh:
+        reader = StreamReader(fh, skip_magic=False)
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message):
+                    yield "message", (channels.get(rec.channel_id, "?"), rec)
+                elif isinstance(rec, Metadata):
+                    yield "metadata", rec
+                elif isinstance(rec, Attachment):
+                    yield "attachment", rec
+        except Exception as exc:  # the truncated tail of a killed file
+            yield "truncated", exc
+
+
+def read_log(path: str | Path) -> LogContents:
+    """Read a log with the seeking reader, or front to back if it was never finished."""
+    from mcap.reader import make_reader
+
+    out = LogContents()
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            summary = reader.get_summary()
+            if summary is None:
+                raise ValueError("no summary")
+            for _, channel, message in reader.iter_messages():
+                out.messages.setdefault(channel.topic, []).append(json.loads(message.data))
+            for m in reader.iter_metadata():
+                out.metadata[m.name] = dict(m.metadata)
+            for a in reader.iter_attachments():
+                out.attachments[a.name] = a.data
+        return out
+    except Exception:
+        out = LogContents(indexed=False)
+    for kind, rec in _iter_stream(path):
+        if kind == "message":
+            topic, msg = rec
+            out.messages.setdefault(topic, []).append(json.loads(msg.data))
+        elif kind == "metadata":
+            out.metadata[rec.name] = dict(rec.metadata)
+        elif kind == "attachment":
+            out.attachments[rec.name] = rec.data
+        else:
+            out.problems.append(f"file ends in a truncated record ({rec.__class__.__name__})")
+    out.problems.insert(0, "file was not finished (no index): killed while logging? `trms-rt log recover` rewrites it")
+    return out
+
+
+def recover(src: str | Path, dst: str | Path) -> dict:
+    """Rewrite a killed (unindexed) log into an indexed one; returns what was kept and lost."""
+    from mcap.writer import CompressionType, Writer
+
+    topics: dict[str, int] = {}
+    counts: dict[str, int] = {}
+    last_ns = 0
+    truncated = False
+    with open(dst, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="", library=f"trms-rt {__version__} (recovered)")
+        for topic, schema in SCHEMAS.items():
+            sid = w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
+            topics[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        for kind, rec in _iter_stream(src):
+            if kind == "message":
+                topic, msg = rec
+                if topic not in topics:
+                    continue
+                w.add_message(topics[topic], log_time=msg.log_time, data=msg.data, publish_time=msg.publish_time,
+                              sequence=msg.sequence)
+                counts[topic] = counts.get(topic, 0) + 1
+                last_ns = max(last_ns, msg.log_time)
+            elif kind == "metadata":
+                w.add_metadata(rec.name, dict(rec.metadata))
+            elif kind == "attachment":
+                w.add_attachment(create_time=rec.create_time, log_time=rec.log_time, name=rec.name,
+                                 media_type=rec.media_type, data=rec.data)
+            else:
+                truncated = True
+        w.finish()
+    return {"messages": counts, "last_log_time_ns": last_ns, "truncated_tail": truncated}

@@ -1,0 +1,146 @@
+"""``trms-rt report``: the paper's Figs. 4-11 for one trial, the convergence curve, a summary table.
+
+Headless matplotlib (Agg). :func:`report_data` returns the arrays behind every figure, so a
+test can check them against the log without looking at pixels.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from trms_rt.recorder import read_log
+
+
+def _pairs(cycles: list[dict], key: str, names=("yaw", "pitch")) -> np.ndarray:
+    return np.array([[c[key][n] for n in names] for c in cycles], dtype=float)
+
+
+def report_data(path: str | Path, trial: int | None = None) -> dict:
+    """The data of every figure, from the log.
+
+    Returns
+    -------
+    dict with ``trial``, ``t_s`` (n,), arrays (n, 2) for angles, references, errors, torques,
+    feedforward, disturbance estimates, input disturbances, voltages, rotor speeds and their
+    derivatives, and per-trial ``convergence`` (trial, RMS and max error per axis).
+    """
+    log = read_log(path)
+    cycles_all = log.messages.get("/trms/cycle", [])
+    trials = sorted({c["trial"] for c in cycles_all})
+    if not trials:
+        raise ValueError(f"{path}: no /trms/cycle records; log a run with --log")
+    k = trials[-1] if trial is None else trial
+    if k not in trials:
+        raise ValueError(f"{path}: trial {k} is not in the log (trials {trials[0]}..{trials[-1]})")
+    cyc = [c for c in cycles_all if c["trial"] == k]
+    t = np.array([c["t_s"] for c in cyc])
+    ts = t[1] - t[0] if len(t) > 1 else 0.01
+    angles = _pairs(cyc, "angles_rad")
+    rates = _pairs(cyc, "rates_rad_s")
+    phi = _pairs(cyc, "disturbance_estimate")
+    speeds = _pairs(cyc, "rotor_speed_rad_s", ("tail", "main"))
+    cfg_text = log.attachments.get("config.yaml")
+    gamma1, gamma2, mbar = (2.0, 4.0), (3.0, 4.0), (0.062, 0.065)
+    if cfg_text:
+        import yaml
+
+        c = yaml.safe_load(cfg_text).get("control", {})
+        gamma1, gamma2, mbar = c.get("gamma1", gamma1), c.get("gamma2", gamma2), c.get("input_gain_kgm2", mbar)
+    # the input disturbance part of φ̂ (eq. 13 without the designed feedback), in N·m
+    tau_d = (phi - angles * np.asarray(gamma1) - rates * np.asarray(gamma2)) * np.asarray(mbar)
+    conv = [(s["trial"], s["rms_rad"]["yaw"], s["rms_rad"]["pitch"], s["max_abs_error_rad"]["yaw"],
+             s["max_abs_error_rad"]["pitch"]) for s in log.messages.get("/trms/trial_summary", [])]
+    return {
+        "trial": k, "t_s": t, "angles": angles, "reference": _pairs(cyc, "reference_rad"),
+        "learning_reference": _pairs(cyc, "learning_reference_rad"), "error": _pairs(cyc, "error_rad"),
+        "torque": _pairs(cyc, "torque_cmd_Nm"), "feedforward": _pairs(cyc, "feedforward"),
+        "disturbance_estimate": phi, "input_disturbance": tau_d,
+        "voltage": _pairs(cyc, "command", ("tail", "main")), "rotor_speed": speeds,
+        "rotor_acceleration": np.gradient(speeds, ts, axis=0),
+        "convergence": np.array(conv, dtype=float).reshape(-1, 5),
+        "summaries": log.messages.get("/trms/trial_summary", []),
+    }
+
+
+FIGURES = [
+    ("fig04_angles.png", "Fig. 4: yaw and pitch angles vs reference (trial {k})", [("angles", "angle"), ("reference", "raw reference"), ("learning_reference", "learning reference")], "rad"),
+    ("fig05_errors.png", "Fig. 5: tracking errors, reference − angle (trial {k})", [("error", "error")], "rad"),
+    ("fig06_torques.png", "Fig. 6: total commanded torques τ = M̄(μ − φ̂) (trial {k})", [("torque", "torque")], "N·m"),
+    ("fig07_control.png", "Fig. 7: ILC control signal μ (trial {k})", [("feedforward", "μ")], "rad/s²"),
+    ("fig08_disturbance_estimate.png", "Fig. 8: disturbance estimate φ̂, eq. 24 (trial {k})", [("disturbance_estimate", "φ̂")], "rad/s²"),
+    ("fig09_input_disturbance.png", "Fig. 9: input disturbance M̄(φ̂ − Γ1 q − Γ2 q̇) (trial {k})", [("input_disturbance", "τ_d estimate")], "N·m"),
+]
+
+
+def _step_cell(st: dict) -> str:
+    settle = "never" if st["settling_s"] is None else f"{st['settling_s']:.2f}"
+    ratio = "" if st["ratio"] is None else f" / {st['ratio']:.2f}x"
+    return f"{st['axis']}@{st['t_s']:g}s: {settle}{ratio}, {st['overshoot_pct']:.1f}%"
+
+
+def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None) -> tuple[list[Path], dict]:
+    """Write the PNG figures and summary.md; returns the files and the data behind them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = report_data(path, trial)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    k, t = d["trial"], d["t_s"]
+    for name, title, series, unit in FIGURES:
+        fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+        for a, axis in enumerate(("yaw", "pitch")):
+            for key, label in series:
+                style = {"reference": "k-", "learning_reference": "k:"}.get(key, "-")
+                axes[a].plot(t, d[key][:, a], style, label=label, lw=1.2 if key == series[0][0] else 0.9)
+            axes[a].set_ylabel(f"{axis} [{unit}]")
+            axes[a].grid(alpha=0.3)
+            axes[a].legend(loc="upper right", fontsize=8)
+        axes[1].set_xlabel("t [s]")
+        fig.suptitle(title.format(k=k))
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=80)
+        plt.close(fig)
+        files.append(out / name)
+    for name, rotor, col in (("fig10_main_rotor.png", "main (vertical)", 1), ("fig11_tail_rotor.png", "tail (horizontal)", 0)):
+        fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+        axes[0].plot(t, d["rotor_speed"][:, col])
+        axes[0].set_ylabel("ω [rad/s]")
+        axes[1].plot(t, d["rotor_acceleration"][:, col])
+        axes[1].set_ylabel("dω/dt [rad/s²]")
+        axes[1].set_xlabel("t [s]")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+        fig.suptitle(f"Fig. {10 if col else 11}: {rotor} rotor speed and its derivative (trial {k})")
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=80)
+        plt.close(fig)
+        files.append(out / name)
+    conv = d["convergence"]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    if len(conv):
+        for col, label in ((1, "RMS yaw"), (2, "RMS pitch"), (3, "max yaw"), (4, "max pitch")):
+            ax.plot(conv[:, 0], conv[:, col], "o-" if col < 3 else "s--", label=label)
+    ax.set_xlabel("trial")
+    ax.set_ylabel("error [rad]")
+    ax.set_title("Convergence over trials (errors against the raw reference)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "convergence.png", dpi=80)
+    plt.close(fig)
+    files.append(out / "convergence.png")
+    md = ["| trial | RMS yaw | RMS pitch | max yaw | max pitch | steps (settling s / ratio, overshoot) | update |",
+          "|---:|---:|---:|---:|---:|---|---|"]
+    for s in d["summaries"]:
+        steps = "; ".join(_step_cell(st) for st in s["steps"])
+        md.append(f"| {s['trial']} | {s['rms_rad']['yaw']:.4f} | {s['rms_rad']['pitch']:.4f} | "
+                  f"{s['max_abs_error_rad']['yaw']:.4f} | {s['max_abs_error_rad']['pitch']:.4f} | {steps} | {s['update']} |")
+    (out / "summary.md").write_text(f"# trms-rt report: {Path(path).name}\n\nFigures for trial {k}.\n\n" + "\n".join(md) + "\n")
+    files.append(out / "summary.md")
+    return files, d
