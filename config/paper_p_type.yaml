@@ -135,3 +135,7 @@ emulator:  # The plant emulator acting as the CAN I/O node (hil/).
   hub_port: 54701  # int >= 1024 <= 65535 [TCP port of the loopback hub on 127.0.0.1]; default 54701
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between node heartbeats]; default 0.1
   faults: []  # One fault the emulator injects (hil/). Each entry has: kind, frame, at_cycle, count, every, probability, delay_s
+log:  # MCAP logging (``--log``; ``serve`` logs to its LogsDirectory).
+  on_error: "continue"  # one of continue, stop; default "continue"
+  queue_size: 8192  # int >= 64 <= 1e+06 [records buffered for the writer thread (full → dropped and counted)]; default 8192
+  flush_period_s: 1  # float >= 0.05 <= 10 [s between chunk flushes: the most a killed process loses]; default 1

@@ -173,7 +173,7 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write(f"trms-rt simulate: --trials {args.trials} must be at least 1\n")
         return 2
     cfg = with_overrides(load_config(args.config), args.ilc)
-    with _recorder(cfg, args.log, err) as recorder:
+    with _recorder(cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime") as recorder:
         if args.backend == "sim":
             return _run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder),
                                   args, out, err)
@@ -190,7 +190,7 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 
 @contextlib.contextmanager
-def _recorder(cfg, path: Path | None, err: TextIO):
+def _recorder(cfg, path: Path | None, err: TextIO, realtime: bool = False):
     """A started Recorder for ``--log FILE`` (config and DBC attached), or None."""
     if path is None:
         yield None
@@ -202,7 +202,9 @@ def _recorder(cfg, path: Path | None, err: TextIO):
         attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
     if Path(cfg.bus.dbc_file).is_file():
         attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
-    rec = Recorder(path, metadata={"config": str(cfg.source)}, attachments=attachments).start()
+    rec = Recorder(path, metadata={"config": str(cfg.source)}, attachments=attachments, policy=cfg.log.on_error,
+                   queue_size=cfg.log.queue_size, flush_period_s=cfg.log.flush_period_s,
+                   wait_when_full=not realtime).start()
     try:
         yield rec
     finally:
@@ -295,7 +297,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         return 2
     cfg = with_overrides(_bus_overrides(load_config(args.config), args), args.ilc)
     with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg, \
-            _recorder(live_cfg, args.log, err) as recorder:
+            _recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as recorder:
         backend = CanBackend(live_cfg)
         try:
             code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder),

@@ -256,6 +256,18 @@ class EmulatorConfig:
 
 
 @dataclass(frozen=True)
+class LogConfig:
+    """MCAP logging (``--log``; ``serve`` logs to its LogsDirectory)."""
+
+    on_error: str = spec("continue", choices=("continue", "stop"),
+                         unit="disk full / I/O error: continue without log, or safe stop")
+    queue_size: int = spec(8192, unit="records buffered for the writer thread (full → dropped and counted)",
+                           lo=64, hi=1_000_000)
+    flush_period_s: float = spec(1.0, unit="s between chunk flushes: the most a killed process loses",
+                                 lo=0.05, hi=10.0)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole trms-rt configuration."""
 
@@ -266,6 +278,7 @@ class Config:
     plant: PlantConfig = field(default_factory=PlantConfig)
     bus: BusConfig = field(default_factory=BusConfig)
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
+    log: LogConfig = field(default_factory=LogConfig)
     source: str = field(default="<defaults>", compare=False)
 
 

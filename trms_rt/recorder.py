@@ -17,8 +17,10 @@ Channels (JSON messages with jsonschema schemas, Foxglove-viewable; times as {se
 
 from __future__ import annotations
 
+import collections
 import json
-import queue
+import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -76,7 +78,8 @@ def _stamp(ns: int) -> dict:
 
 
 def cycle_message(values: tuple) -> dict:
-    """The ``/trms/cycle`` JSON object for one cycle tuple (order :data:`CYCLE_FIELDS`)."""
+    """The ``/trms/cycle`` JSON object for one cycle tuple (order :data:`CYCLE_FIELDS`); the reference
+    for :func:`cycle_json`, which writes the same object faster."""
     v = dict(zip(CYCLE_FIELDS, values))
     return {
         "trial": v["trial"], "sample": v["sample"], "t_s": v["t_s"], "wake_ns": v["wake_ns"],
@@ -97,6 +100,48 @@ def cycle_message(values: tuple) -> dict:
     }
 
 
+# One printf template for the whole cycle object: 3x faster than building dicts for json.dumps.
+# Numbers as %.9g (more than the encoders' and the float32 CAN signals' precision).
+_CYCLE_TEMPLATE = (
+    '{"trial":%d,"sample":%d,"t_s":%.9g,"wake_ns":%d,"compute_us":%.9g,'
+    '"angles_rad":{"yaw":%.9g,"pitch":%.9g},"rates_rad_s":{"yaw":%.9g,"pitch":%.9g},'
+    '"disturbance_estimate":{"yaw":%.9g,"pitch":%.9g},"feedforward":{"yaw":%.9g,"pitch":%.9g},'
+    '"torque_cmd_Nm":{"yaw":%.9g,"pitch":%.9g},"command":{"tail":%.9g,"main":%.9g},'
+    '"rotor_speed_rad_s":{"tail":%.9g,"main":%.9g},"reference_rad":{"yaw":%.9g,"pitch":%.9g},'
+    '"learning_reference_rad":{"yaw":%.9g,"pitch":%.9g},"error_rad":{"yaw":%.9g,"pitch":%.9g},'
+    '"flags":{"saturated_tail":%s,"saturated_main":%s,"fresh":%s,"frame_status":%s,"overrun":%s,"fault":%s},'
+    '"timestamp":{"sec":%d,"nsec":%d}}')
+_BOOL = ("false", "true")
+
+
+def cycle_json(log_time_ns: int, v: tuple) -> bytes:
+    """The ``/trms/cycle`` message (with its timestamp) as JSON bytes.
+
+    Non-finite numbers (a fault being logged) are written as ``null``: JSON has no NaN.
+    """
+    text = _CYCLE_TEMPLATE % (
+        v[0], v[1], v[2], v[3], v[4] / 1000.0, v[5], v[6], v[7], v[8], v[9], v[10], v[11], v[12], v[13], v[14],
+        v[15], v[16], v[17], v[18], v[19], v[20], v[21], v[22], v[19] - v[5], v[20] - v[6],
+        _BOOL[bool(v[23])], _BOOL[bool(v[24])], _BOOL[bool(v[25])], json.dumps(v[26]), _BOOL[bool(v[27])],
+        json.dumps(v[28]), log_time_ns // 1_000_000_000, log_time_ns % 1_000_000_000)
+    if "nan" in text or "inf" in text:  # no key has these; a fault string may (then only slower)
+        return _cycle_json_slow(log_time_ns, v)
+    return text.encode()
+
+
+def _cycle_json_slow(log_time_ns: int, v: tuple) -> bytes:
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(y) for k, y in x.items()}
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        return x
+
+    msg = clean(cycle_message(tuple(float(x) if isinstance(x, float) else x for x in v)))
+    msg["timestamp"] = _stamp(log_time_ns)
+    return json.dumps(msg).encode()
+
+
 class Recorder:
     """Background MCAP writer.
 
@@ -109,17 +154,28 @@ class Recorder:
         E.g. the config and the DBC.
     policy : "continue" or "stop"
         What an I/O error means for the loop (see :attr:`failed`).
+    queue_size : int
+        Records buffered for the writer thread.
+    flush_period_s : float
+        Longest time between chunk flushes, s: what a killed process loses at most.
+    wait_when_full : bool
+        Wait for room instead of dropping (only where there is no deadline: offline, lockstep).
     """
 
     def __init__(self, output: str | Path | IO[bytes], metadata: dict[str, str] | None = None,
                  attachments: dict[str, tuple[str, bytes]] | None = None, policy: str = "continue",
-                 queue_size: int = 8192, flush_period_s: float = 1.0):
+                 queue_size: int = 8192, flush_period_s: float = 1.0, wait_when_full: bool = False):
         self._output = output
         self.metadata = {"version": __version__, **(metadata or {})}
         self.attachments = attachments or {}
         self.policy = policy
         self.flush_period_s = flush_period_s
-        self.q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.poll_period_s = min(0.02, flush_period_s / 4)
+        self.queue_size = queue_size
+        self.wait_when_full = wait_when_full
+        # deque append/popleft are atomic: the loop never takes a lock or wakes the writer
+        self.q: collections.deque = collections.deque()
+        self._closing = False
         self.dropped = 0
         self.written = 0
         self.error: str | None = None
@@ -130,10 +186,17 @@ class Recorder:
     # ------------------------------------------------------------------ hot path (control loop)
 
     def cycle(self, log_time_ns: int, values: tuple) -> None:
-        """Enqueue one cycle record; never blocks (a full queue drops and counts it)."""
-        try:
-            self.q.put_nowait((0, log_time_ns, values))
-        except queue.Full:
+        """Enqueue one cycle record (order :data:`CYCLE_FIELDS`).
+
+        Never blocks in real time: a full queue drops the record and counts it. With
+        ``wait_when_full`` (offline and lockstep runs, where no deadline exists) it waits
+        for room instead, so a faster-than-real-time run loses nothing.
+        """
+        if len(self.q) < self.queue_size:
+            self.q.append((0, log_time_ns, values))
+        elif self.wait_when_full and self.error is None:
+            self._put((0, log_time_ns, values))
+        else:
             self.dropped += 1
 
     @property
@@ -154,9 +217,12 @@ class Recorder:
         self._put((3, log_time_ns, {"event": name, "detail": detail}))
 
     def _put(self, item) -> None:
-        try:
-            self.q.put(item, timeout=1.0)  # rare records may wait a little, never forever
-        except queue.Full:
+        deadline = time.monotonic() + 1.0  # may wait a little for room, never forever
+        while len(self.q) >= self.queue_size and time.monotonic() < deadline and self._thread.is_alive():
+            time.sleep(0.0005)
+        if len(self.q) < self.queue_size:
+            self.q.append(item)
+        else:
             self.dropped += 1
 
     # ------------------------------------------------------------------ lifecycle
@@ -168,8 +234,9 @@ class Recorder:
 
     def close(self, timeout_s: float = 30.0) -> dict:
         """Finish the file (index, summary) and stop the thread; returns the statistics."""
-        self.q.put((None, 0, None))
-        self._thread.join(timeout_s)
+        self._closing = True
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
         return {"written": self.written, "dropped": self.dropped, "error": self.error}
 
     def __enter__(self) -> "Recorder":
@@ -202,22 +269,26 @@ class Recorder:
         seq = [0, 0, 0, 0]
         last_flush = time.monotonic()
         while True:
-            try:
-                kind, t_ns, payload = self.q.get(timeout=0.1)
-            except queue.Empty:
+            if not self.q:
+                if self._closing:
+                    break
                 kind = -1
-            if kind is None:
-                break
+                time.sleep(self.poll_period_s)  # mostly idle: wakes a few times per flush period
+            else:
+                kind, t_ns, payload = self.q.popleft()
             if self.error is None and kind >= 0:
-                msg = cycle_message(payload) if kind == 0 else dict(payload)
-                msg["timestamp"] = _stamp(t_ns)
+                if kind == 0:
+                    data = cycle_json(t_ns, payload)
+                else:
+                    data = json.dumps({**payload, "timestamp": _stamp(t_ns)}).encode()
                 try:
-                    writer.add_message(channels[kind], log_time=t_ns, data=json.dumps(msg).encode(),
-                                       publish_time=t_ns, sequence=seq[kind])
+                    writer.add_message(channels[kind], log_time=t_ns, data=data, publish_time=t_ns,
+                                       sequence=seq[kind])
                     seq[kind] += 1
                     self.written += 1
                 except OSError as exc:
                     self._fail(exc)
+                os.sched_yield()  # releases the GIL after every record: the loop thread never waits long
             elif kind >= 0:
                 self.dropped += 1  # logging is off after an error: counted, never silent
             if self.error is None and time.monotonic() - last_flush >= self.flush_period_s:

@@ -141,13 +141,14 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     aborted = None
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
     raw = sc.raw_reference
+    ts_ns = round(ts * 1e9)
     for i in range(sc.n_inner):
         c0 = time.perf_counter_ns()
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu)
         backend.write(i, out.command)
         if recorder is not None:
-            recorder.cycle(t0_ns + int(i * ts * 1e9), (
+            recorder.cycle(t0_ns + i * ts_ns, (
                 trial, i, i * ts, wake, time.perf_counter_ns() - c0, m.yaw, m.pitch, out.rate[0], out.rate[1],
                 out.disturbance_estimate[0], out.disturbance_estimate[1], mu[0], mu[1], out.torque_cmd[0],
                 out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
@@ -160,6 +161,9 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
             aborted = (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
+            break
+        if recorder is not None and recorder.failed:
+            aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
             break
     if aborted:
         backend.write(len(outs), (0.0, 0.0))
@@ -247,7 +251,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
     pose: tuple[float, float] | None = x0
     state: IlcState = initial_state(initial_feedforward(sc, x0))
     run_ns = time.time_ns()
-    trial_ns = int(cfg.trial.duration_s * 1e9)
+    trial_ns = round(cfg.trial.duration_s * 1e9)
     for k in range(1, trials + 1):
         t0 = time.perf_counter()
         t0_ns = run_ns + (k - 1) * trial_ns
@@ -273,4 +277,6 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                 recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
+        if recorder is not None and recorder.failed:
+            return  # log.on_error: stop — no further trials without a log
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
