@@ -135,3 +135,19 @@ log:  # MCAP logging (``--log``; ``serve`` logs to its LogsDirectory).
   on_error: "continue"  # one of continue, stop; default "continue"
   queue_size: 8192  # int >= 64 <= 1e+06 [records buffered for the writer thread (full → dropped and counted)]; default 8192
   flush_period_s: 1  # float >= 0.05 <= 10 [s between chunk flushes: the most a killed process loses]; default 1
+loop:  # The real-time loop of ``run`` and ``serve`` (the rate is control.sample_time_s).
+  overrun_limit: 5  # int >= 1 <= 100000 [overruns within overrun_window_s → safe stop]; default 5
+  overrun_window_s: 1  # float >= 0.01 <= 3600 [s]; default 1
+  grace_s: 1  # float >= 0 <= 600 [s after start in which overruns are counted but never stop]; default 1
+  pause_s: 2  # float >= 0 <= 3600 [s between trials (0 V, node disarmed; the ILC update runs here)]; default 2
+  safe_stop_ramp_s: 0.5  # float >= 0 <= 10 [s to ramp the voltages to 0 on a safe stop]; default 0.5
+  sched_priority: 80  # int >= 0 <= 99 [SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)]; default 80
+  lock_memory: true  # bool [mlockall(MCL_CURRENT | MCL_FUTURE) after start-up]; default true
+  timer_slack_ns: 1  # int >= 0 <= 1e+06 [ns prctl(PR_SET_TIMERSLACK) of the control thread (0 = leave)]; default 1
+  cpu_dma_latency_us: -1  # int >= -1 <= 10000 [µs to hold /dev/cpu_dma_latency at while running (-1 = off)]; default -1
+  gil_switch_interval_s: 0.0005  # float >= 1e-05 <= 0.1 [s sys.setswitchinterval: longest the log thread can hold the GIL]; default 0.0005
+service:  # ``trms-rt serve``: where state, logs and the control socket live.
+  state_dir: ""  # str [learned feedforward; empty = $STATE_DIRECTORY (systemd) or ./state]; default ""
+  log_dir: ""  # str [MCAP logs; empty = $LOGS_DIRECTORY (systemd) or ./logs]; default ""
+  control_socket: ""  # str [Unix socket of `trms-rt ctl`; empty = $RUNTIME_DIRECTORY/control.sock or /run/trms-rt/control.sock]; default ""
+  socket_mode: "0660"  # one of 0600, 0660; default "0660"

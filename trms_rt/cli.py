@@ -182,11 +182,23 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         cfg = _bus_overrides(cfg, args)
         backend = backend_class(args.backend)(cfg)
         try:
-            return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder),
+            return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder,
+                                                 loop=_loop_for(cfg, backend)),
                                   args, out, err,
                                   extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
         finally:
             backend.close()
+
+
+def _loop_for(cfg, backend):
+    """A wall-clock FixedRateLoop for a real-time backend, None for lockstep/offline ones."""
+    if not backend.realtime:
+        return None
+    from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
+
+    lc = cfg.loop
+    return FixedRateLoop(cfg.control.sample_time_s, WallClock(),
+                         OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s))
 
 
 @contextlib.contextmanager
@@ -300,7 +312,8 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             _recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as recorder:
         backend = CanBackend(live_cfg)
         try:
-            code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder),
+            code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder,
+                                                 loop=_loop_for(live_cfg, backend)),
                                   args, out, err,
                                   extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} "
                                         f"({live_cfg.emulator.mode})")

@@ -268,6 +268,32 @@ class LogConfig:
 
 
 @dataclass(frozen=True)
+class LoopConfig:
+    """The real-time loop of ``run`` and ``serve`` (the rate is control.sample_time_s)."""
+
+    overrun_limit: int = spec(5, unit="overruns within overrun_window_s → safe stop", lo=1, hi=100000)
+    overrun_window_s: float = spec(1.0, unit="s", lo=0.01, hi=3600.0)
+    grace_s: float = spec(1.0, unit="s after start in which overruns are counted but never stop", lo=0.0, hi=600.0)
+    pause_s: float = spec(2.0, unit="s between trials (0 V, node disarmed; the ILC update runs here)", lo=0.0, hi=3600.0)
+    safe_stop_ramp_s: float = spec(0.5, unit="s to ramp the voltages to 0 on a safe stop", lo=0.0, hi=10.0)
+    sched_priority: int = spec(80, unit="SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)", lo=0, hi=99)
+    lock_memory: bool = spec(True, unit="mlockall(MCL_CURRENT | MCL_FUTURE) after start-up")
+    timer_slack_ns: int = spec(1, unit="ns prctl(PR_SET_TIMERSLACK) of the control thread (0 = leave)", lo=0, hi=1_000_000)
+    cpu_dma_latency_us: int = spec(-1, unit="µs to hold /dev/cpu_dma_latency at while running (-1 = off)", lo=-1, hi=10000)
+    gil_switch_interval_s: float = spec(0.0005, unit="s sys.setswitchinterval: longest the log thread can hold the GIL", lo=1e-5, hi=0.1)
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """``trms-rt serve``: where state, logs and the control socket live."""
+
+    state_dir: str = spec("", unit="learned feedforward; empty = $STATE_DIRECTORY (systemd) or ./state")
+    log_dir: str = spec("", unit="MCAP logs; empty = $LOGS_DIRECTORY (systemd) or ./logs")
+    control_socket: str = spec("", unit="Unix socket of `trms-rt ctl`; empty = $RUNTIME_DIRECTORY/control.sock or /run/trms-rt/control.sock")
+    socket_mode: str = spec("0660", choices=("0600", "0660"), unit="permission bits of the control socket")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole trms-rt configuration."""
 
@@ -279,6 +305,8 @@ class Config:
     bus: BusConfig = field(default_factory=BusConfig)
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
     source: str = field(default="<defaults>", compare=False)
 
 

@@ -23,6 +23,7 @@ from trms_rt.ilc import (IlcDesign, IlcState, UpdateResult, design_ilc, ilc_upda
                          model_inverse_feedforward)
 from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
 from trms_rt.backends.base import IoBackend
+from trms_rt.loop import FixedRateLoop
 from trms_rt.references import learning_reference, raw_reference
 
 
@@ -57,6 +58,7 @@ class TrialRecord:
     rotor_speed_rad_s: np.ndarray  # (n, 2) [tail, main]
     saturated: np.ndarray  # (n, 2) bool
     aborted: str | None
+    overruns: int = 0  # cycles that missed their deadline (real time)
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class TrialResult:
     update: UpdateResult
     aborted: str | None
     wall_s: float
+    overruns: int = 0
 
     def as_dict(self) -> dict:
         """The ``simulate --json`` object (keys documented in README)."""
@@ -85,6 +88,7 @@ class TrialResult:
             "update": "accepted" if self.update.accepted else "rejected",
             "update_reason": self.update.reason,
             "aborted": self.aborted,
+            "overruns": self.overruns,
             "wall_s": self.wall_s,
         }
 
@@ -101,8 +105,12 @@ def make_scenario(cfg: Config) -> Scenario:
                     raw_reference(cfg.reference, t), per_outer, n_inner, n_outer)
 
 
+Supervisor = Callable[[int], "str | None"]  # called once per cycle; a reason stops the trial safely
+
+
 def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray,
-              recorder=None, trial: int = 0, t0_ns: int = 0) -> TrialRecord:
+              recorder=None, trial: int = 0, t0_ns: int = 0, loop: FixedRateLoop | None = None,
+              supervise: Supervisor | None = None) -> TrialRecord:
     """Run one trial: n_inner cycles of read → update → write, and a last read for the final state.
 
     Parameters
@@ -116,20 +124,31 @@ def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] 
         ILC feedforward μ_k, rad/s².
     recorder : Recorder, optional
         Gets one cycle record per control cycle (enqueue only); log time ``t0_ns`` + t.
+    loop : FixedRateLoop, optional
+        Paces the cycles (real time) and applies the overrun policy; None: as fast as the
+        backend answers (offline, lockstep).
+    supervise : callable(cycle) -> str or None, optional
+        Called after each command is written (watchdog, stop requests); a returned reason
+        ends the trial with a safe stop.
     """
     gc_was_enabled = gc.isenabled()
     gc.disable()  # a generation-2 collection of a trial's objects stalled the 100 Hz loop by 30+ ms
     try:
-        return _run_trial(sc, backend, start_pose, feedforward, recorder, trial, t0_ns)
+        return _run_trial(sc, backend, start_pose, feedforward, recorder, trial, t0_ns, loop, supervise)
     finally:
         if gc_was_enabled:
             gc.enable()
 
 
 def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None,
-               feedforward: np.ndarray, recorder, trial: int, t0_ns: int) -> TrialRecord:
+               feedforward: np.ndarray, recorder, trial: int, t0_ns: int, loop: FixedRateLoop | None,
+               supervise: Supervisor | None) -> TrialRecord:
     limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
-    wake = time.perf_counter_ns()
+    if loop is not None:
+        loop.start()
+        wake = loop.wait().wake_ns
+    else:
+        wake = time.perf_counter_ns()
     sample = backend.read(0)
     m = sample.measurement
     if start_pose is None:
@@ -139,6 +158,8 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
     aborted = None
+    overruns = 0
+    overrun = False
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
     raw = sc.raw_reference
     ts_ns = round(ts * 1e9)
@@ -147,14 +168,29 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu)
         backend.write(i, out.command)
+        if loop is not None:
+            overrun = loop.done(sample.received_ns or None)
+            overruns += overrun
         if recorder is not None:
             recorder.cycle(t0_ns + i * ts_ns, (
                 trial, i, i * ts, wake, time.perf_counter_ns() - c0, m.yaw, m.pitch, out.rate[0], out.rate[1],
                 out.disturbance_estimate[0], out.disturbance_estimate[1], mu[0], mu[1], out.torque_cmd[0],
                 out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
-                learn[i, 0], learn[i, 1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, False, ""))
+                learn[i, 0], learn[i, 1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
         outs.append(out)
-        wake = time.perf_counter_ns()
+        if supervise is not None:
+            why = supervise(i)
+            if why:
+                aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
+                break
+        if loop is not None:
+            why = loop.stop_requested
+            if why:
+                aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
+                break
+            wake = loop.wait().wake_ns
+        else:
+            wake = time.perf_counter_ns()
         sample = backend.read(i + 1)
         m = sample.measurement
         meas.append(m)
@@ -166,8 +202,55 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
             aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
             break
     if aborted:
-        backend.write(len(outs), (0.0, 0.0))
-    return _record(sc, start_pose, meas, outs, feedforward, aborted)
+        last = outs[-1].command if outs else (0.0, 0.0)
+        safe_stop(backend, loop, last, sc.cfg.loop.safe_stop_ramp_s, len(outs))
+    if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
+        meas.append(m)
+    rec = _record(sc, start_pose, meas, outs, feedforward, aborted)
+    rec.overruns = overruns
+    return rec
+
+
+def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tuple[float, float], ramp_s: float,
+              cycle: int) -> None:
+    """Ramp the voltages linearly from ``last_command`` to 0 within ``ramp_s`` (real time), then 0.
+
+    Without a loop (offline, lockstep) there is no time to ramp in: the output goes to 0 at once.
+    """
+    if loop is not None and ramp_s > 0:
+        n = max(1, round(ramp_s * 1e9 / loop.period_ns))
+        for j in range(1, n + 1):
+            loop.wait()
+            backend.read(cycle + j)
+            scale = 1.0 - j / n
+            backend.write(cycle + j, (last_command[0] * scale, last_command[1] * scale))
+            loop.done()
+        cycle += n
+    backend.write(cycle, (0.0, 0.0))
+
+
+def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supervise: Supervisor | None = None,
+                until: Callable[[], bool] | None = None) -> str | None:
+    """Keep the bus alive with disarmed 0 V cycles for ``duration_s`` (or until ``until()``).
+
+    Returns the supervisor's stop reason if it gave one.
+    """
+    loop.start()
+    n = round(duration_s * 1e9 / loop.period_ns)
+    i = 0
+    while i < n or duration_s == float("inf"):
+        loop.wait()
+        sample = backend.read(i)
+        backend.idle(i)
+        loop.done(sample.received_ns or None)
+        if supervise is not None:
+            why = supervise(-1)
+            if why:
+                return why
+        if until is not None and until():
+            return None
+        i += 1
+    return None
 
 
 def _record(sc: Scenario, start_pose: tuple[float, float], meas: list, outs: list, feedforward: np.ndarray,
@@ -223,7 +306,7 @@ def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_
     sat = rec.saturated.mean(axis=0) if len(rec.saturated) else np.zeros(2)
     return TrialResult(k, tuple(map(float, rms(err))), tuple(map(float, np.max(np.abs(err), axis=0))),
                        tuple(map(float, rms(lerr))), tuple(steps), tuple(map(float, sat)), update,
-                       rec.aborted, wall_s)
+                       rec.aborted, wall_s, rec.overruns)
 
 
 def with_overrides(cfg: Config, law: str | None = None) -> Config:
@@ -235,12 +318,29 @@ def with_overrides(cfg: Config, law: str | None = None) -> Config:
 
 def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                    on_record: Callable[[int, TrialRecord], None] | None = None,
-                   backend: IoBackend | None = None, recorder=None) -> Iterator[TrialResult]:
+                   backend: IoBackend | None = None, recorder=None, loop: FixedRateLoop | None = None,
+                   supervise: Supervisor | None = None, feedforward: np.ndarray | None = None,
+                   on_learned: Callable[[int, IlcState], None] | None = None) -> Iterator[TrialResult]:
     """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
 
-    ``backend`` defaults to the in-process plant (:class:`SimBackend`). With a ``recorder``
-    every cycle, each trial's summary and feedforward, and the learning events are logged;
-    log times are consecutive trial times from the start of the run.
+    Parameters
+    ----------
+    backend : IoBackend, optional
+        Defaults to the in-process plant (:class:`SimBackend`).
+    recorder : Recorder, optional
+        Every cycle, each trial's summary and feedforward, and the learning events are
+        logged; log times are consecutive trial times from the start of the run (offline), or
+        the wall clock (with a loop).
+    loop : FixedRateLoop, optional
+        Real-time pacing: trials are separated by ``loop.pause_s`` of disarmed 0 V cycles
+        (the ILC update runs at the start of the pause), overruns are counted, and a trial
+        with overruns is not learned from.
+    supervise : callable, optional
+        Per-cycle supervisor (see :func:`run_trial`); a reason ends the trial and the run.
+    feedforward : (n_outer, 2) array, optional
+        Resume learning from this feedforward μ instead of the initial one.
+    on_learned : callable(trial, IlcState), optional
+        Called after each update (e.g. to save the feedforward).
     """
     sc = make_scenario(cfg)
     if backend is None:
@@ -249,34 +349,50 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
         backend = SimBackend(cfg, seed)
     x0 = cfg.trial.initial_angles_rad
     pose: tuple[float, float] | None = x0
-    state: IlcState = initial_state(initial_feedforward(sc, x0))
+    state: IlcState = initial_state(initial_feedforward(sc, x0) if feedforward is None else feedforward)
     run_ns = time.time_ns()
     trial_ns = round(cfg.trial.duration_s * 1e9)
     for k in range(1, trials + 1):
         t0 = time.perf_counter()
-        t0_ns = run_ns + (k - 1) * trial_ns
+        t0_ns = run_ns + (k - 1) * trial_ns if loop is None else time.time_ns()
         backend.begin_trial(pose, k)
         ff_used = state.feedforward
-        rec = run_trial(sc, backend, pose, ff_used, recorder, k, t0_ns)
-        usable = rec.aborted is None
-        if recorder is not None and recorder.failed:
-            usable = False
+        if recorder is not None and loop is not None:
+            recorder.event(t0_ns, "trial_start", trial=k)
+        rec = run_trial(sc, backend, pose, ff_used, recorder, k, t0_ns, loop, supervise)
+        if loop is not None:
+            backend.idle(sc.n_inner + 1)  # disarm at once: the node must not time out while we learn
+        why_not = ""
+        if rec.aborted:
+            why_not = f"trial aborted: {rec.aborted}"
+        elif rec.overruns:
+            why_not = f"{rec.overruns} deadline overrun(s) in the trial"
+        elif recorder is not None and recorder.failed:
+            why_not = "logging failed"
         state, upd = ilc_update(sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated),
-                                usable, why_not=f"trial aborted: {rec.aborted}" if rec.aborted else
-                                ("logging failed" if not usable else ""))
+                                not why_not, why_not=why_not)
+        if on_learned is not None:
+            on_learned(k, state)
         if on_record is not None:
             on_record(k, rec)
         result = evaluate(sc, k, rec, upd, time.perf_counter() - t0)
         if recorder is not None:
-            end_ns = t0_ns + trial_ns - 1
+            end_ns = t0_ns + trial_ns - 1 if loop is None else time.time_ns()
             recorder.feedforward(t0_ns, k, cfg.ilc.period_s, ff_used)
             recorder.trial_summary(end_ns, result.as_dict())
             if rec.aborted:
                 recorder.event(end_ns, "trial_aborted", trial=k, reason=rec.aborted)
             if not upd.accepted:
                 recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
+            if loop is not None:
+                recorder.event(end_ns, "loop_timing", trial=k, **loop.stats())
         gc.collect()  # between trials, where a pause costs nothing
         yield result
-        if recorder is not None and recorder.failed:
-            return  # log.on_error: stop — no further trials without a log
+        stopped = rec.aborted is not None and rec.aborted.startswith("safe stop")
+        if stopped or (recorder is not None and recorder.failed):
+            return  # a safe stop (supervisor, overrun policy, log.on_error: stop) ends the run
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
+        if loop is not None and k < trials:
+            why = idle_cycles(backend, loop, cfg.loop.pause_s, supervise)
+            if why:
+                return

@@ -33,4 +33,4 @@ def test_sim_backend_noise_is_reproducible():
     a, b = SimBackend(Config(), seed=5), SimBackend(Config(), seed=5)
     for be in (a, b):
         be.begin_trial((0.1, 0.1), 1)
-    assert [a.read(i) for i in range(3)] == [b.read(i) for i in range(3)]
+    assert [a.read(i).measurement for i in range(3)] == [b.read(i).measurement for i in range(3)]

@@ -14,6 +14,7 @@ class Sample(NamedTuple):
     measurement: Measurement  # the value the control law may use (held if the fresh one was invalid)
     fresh: bool  # False: no valid new measurement this cycle, the last valid one is repeated
     status: str  # "ok" or why the sample is not fresh (E2E status, timeout)
+    received_ns: int = 0  # CLOCK_MONOTONIC when the measurement was complete (0: not measured)
 
 
 class IoBackend(ABC):
@@ -30,6 +31,15 @@ class IoBackend(ABC):
     @abstractmethod
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         """Apply ``command`` ([tail, main] V, or torques for an ideal-torque plant) for this cycle."""
+
+    def idle(self, cycle: int) -> None:
+        """Hold the outputs at 0 between trials (a bus node is told it is disarmed, so it does not time out)."""
+        self.write(cycle, (0.0, 0.0))
+
+    @property
+    def realtime(self) -> bool:
+        """True if the plant runs on the wall clock (the loop must pace the cycles)."""
+        return False
 
     def close(self) -> None:
         """Release the backend (zero outputs first where it drives hardware)."""

@@ -60,7 +60,6 @@ class CanBackend(IoBackend):
         self.node_boot_count: int | None = None
         self.last_valid: Measurement | None = None
         self._last_hb = 0.0
-        self._t0: float | None = None
         self.wait_for_node(cfg.bus.node_wait_s)
 
     # ------------------------------------------------------------------ helpers
@@ -126,16 +125,13 @@ class CanBackend(IoBackend):
         keep = pose_rad is None
         yaw, pitch = (0.0, 0.0) if keep else pose_rad
         self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
-        self._t0 = None
+
+    @property
+    def realtime(self) -> bool:
+        return not self.lockstep
 
     def read(self, cycle: int) -> Sample:
-        if not self.lockstep:  # real time: cycle k starts at t0 + k·Ts (absolute deadlines, no drift)
-            now = time.perf_counter()
-            if self._t0 is None:
-                self._t0 = now - cycle * self.ts
-            wait = self._t0 + cycle * self.ts - now
-            if wait > 0:
-                time.sleep(wait)
+        """Send SYNC for ``cycle`` and collect its measurement frames (the caller paces real time)."""
         self._heartbeat(NMT_OPERATIONAL)
         tag = cycle & 0xFFFF
         t_sync = time.perf_counter()
@@ -178,11 +174,12 @@ class CanBackend(IoBackend):
             else:
                 angles = d
         if angles is not None and rotor is not None:
-            self.round_trip_s.append(time.perf_counter() - t_sync)
+            t_rx = time.perf_counter()
+            self.round_trip_s.append(t_rx - t_sync)
             m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
                             rotor.values["OmegaMain"])
             self.last_valid = m
-            return Sample(m, True, "ok")
+            return Sample(m, True, "ok", time.monotonic_ns())
         held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
         return Sample(held, False, status)
 
@@ -194,6 +191,10 @@ class CanBackend(IoBackend):
         lim = self.v_lim
         self._send("CMD", {"Arm": ARM_ARMED, "Cycle": cycle & 0xFFFF,
                            "VoltageTail": min(lim, max(-lim, u_t)), "VoltageMain": min(lim, max(-lim, u_m))})
+
+    def idle(self, cycle: int) -> None:
+        self._heartbeat(NMT_OPERATIONAL)
+        self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": cycle & 0xFFFF, "VoltageTail": 0.0, "VoltageMain": 0.0})
 
     def close(self) -> None:
         try:

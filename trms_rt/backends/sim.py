@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from trms_rt.backends.base import IoBackend, Sample
@@ -52,7 +54,7 @@ class SimBackend(IoBackend):
             self.prev = self.cmd
         m = measure(self.state, self.resolution, self.noise[min(self.k, len(self.noise) - 1)])
         self.k += 1
-        return Sample(m, True, "ok")
+        return Sample(m, True, "ok", time.monotonic_ns())
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         self.cmd = command
