@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
+import queue
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Iterator, TextIO
@@ -93,3 +96,31 @@ def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), lo
         stop(hub)
         if events_path:
             events.close()
+
+
+def event_queue(proc: subprocess.Popen) -> "queue.Queue[dict]":
+    """The emulator's JSON-line events (stdout), parsed on a thread, in a queue."""
+    q: queue.Queue = queue.Queue()
+
+    def pump():
+        for line in proc.stdout:
+            try:
+                q.put(json.loads(line))
+            except ValueError:
+                pass
+
+    threading.Thread(target=pump, daemon=True).start()
+    return q
+
+
+def wait_event(q: "queue.Queue[dict]", name: str, timeout_s: float = 20.0, **match) -> dict:
+    """The next event ``name`` whose fields match, or AssertionError after ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            ev = q.get(timeout=max(0.01, end - time.monotonic()))
+        except queue.Empty:
+            break
+        if ev["event"] == name and all(ev.get(k) == v for k, v in match.items()):
+            return ev
+    raise AssertionError(f"no {name} event within {timeout_s} s")

@@ -125,6 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Validate a config file; print every problem with its key, the value "
                                      "and what is allowed. Exit 0 when valid, 2 otherwise.")
     chk.add_argument("file", type=Path, help="YAML config to check")
+
+    from trms_rt.cli_service import add_parsers
+
+    add_parsers(sub, _config_arg)
     return parser
 
 
@@ -468,13 +472,21 @@ COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_
             "log": cmd_log, "report": cmd_report}
 
 
+def _command(name: str):
+    if name in COMMANDS:
+        return COMMANDS[name]
+    from trms_rt.cli_service import COMMANDS as SERVICE_COMMANDS
+
+    return SERVICE_COMMANDS[name]
+
+
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:
     """Entry point of the ``trms-rt`` console script; returns the exit code."""
     out = out or sys.stdout
     err = err or sys.stderr
     args = build_parser().parse_args(argv)
     try:
-        return COMMANDS[args.command](args, out, err)
+        return _command(args.command)(args, out, err)
     except TrmsError as exc:
         err.write(f"trms-rt {args.command}: {exc}\n")
         return 2

@@ -19,3 +19,7 @@ class DesignError(TrmsError, ValueError):
 
 class TrialAborted(TrmsError, RuntimeError):
     """A trial was stopped early by a safeguard (soft limit, NaN, error bound)."""
+
+
+class ControlSocketError(TrmsError, OSError):
+    """The control socket of ``trms-rt serve`` could not be reached, bound or answered badly."""

@@ -126,7 +126,8 @@ class FixedRateLoop:
         self.policy = policy
         window = stats_window or max(100, round(60.0 / period_s))
         self.wake_latency_us = RunningStats(window)
-        self.compute_us = RunningStats(window)
+        self.compute_us = RunningStats(window)  # measurement complete → command sent
+        self.cycle_us = RunningStats(window)  # wake → command sent (includes the bus round trip)
         self.measurement_age_us = RunningStats(window)
         self.overruns = 0
         self.skipped_cycles = 0
@@ -158,18 +159,24 @@ class FixedRateLoop:
         self.wake_latency_us.add((wake - deadline) / 1000.0)
         return self._tick
 
-    def done(self, measurement_ns: int | None = None) -> bool:
+    def done(self, received_ns: int | None = None, sampled_ns: int | None = None) -> bool:
         """End the cycle (command written); returns True if it overran its period.
 
-        ``measurement_ns``: when the measurement used in this cycle was received (clock
-        time), for the measurement-to-command age.
+        Parameters
+        ----------
+        received_ns : int, optional
+            Clock time the cycle's measurement was complete: compute time is measured from
+            there to now (control law, encode, send). Without it, from the wake-up.
+        sampled_ns : int, optional
+            Clock time the measurement was sampled (the SYNC): measurement age = now − that.
         """
         tick = self._tick
         assert tick is not None, "wait() first"
         end = self.clock.now_ns()
-        self.compute_us.add((end - tick.wake_ns) / 1000.0)
-        if measurement_ns is not None:
-            self.measurement_age_us.add((end - measurement_ns) / 1000.0)
+        self.cycle_us.add((end - tick.wake_ns) / 1000.0)
+        self.compute_us.add((end - (received_ns or tick.wake_ns)) / 1000.0)
+        if sampled_ns:
+            self.measurement_age_us.add((end - sampled_ns) / 1000.0)
         self.cycles += 1
         next_k = self._k + 1
         overrun = end > self._start_ns + next_k * self.period_ns
@@ -208,4 +215,5 @@ class FixedRateLoop:
         """Timing statistics for the log and ``status`` (µs)."""
         return {"rate_hz": 1e9 / self.period_ns, "cycles": self.cycles, "overruns": self.overruns,
                 "skipped_cycles": self.skipped_cycles, "wake_latency_us": self.wake_latency_us.summary(),
-                "compute_us": self.compute_us.summary(), "measurement_age_us": self.measurement_age_us.summary()}
+                "compute_us": self.compute_us.summary(), "cycle_us": self.cycle_us.summary(),
+                "measurement_age_us": self.measurement_age_us.summary()}

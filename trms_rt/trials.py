@@ -105,7 +105,8 @@ def make_scenario(cfg: Config) -> Scenario:
                     raw_reference(cfg.reference, t), per_outer, n_inner, n_outer)
 
 
-Supervisor = Callable[[int], "str | None"]  # called once per cycle; a reason stops the trial safely
+# called once per cycle with (cycle, error [yaw, pitch] rad); -1 = idle cycle; a reason stops the trial safely
+Supervisor = Callable[[int, tuple[float, float]], "str | None"]
 
 
 def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray,
@@ -127,9 +128,9 @@ def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] 
     loop : FixedRateLoop, optional
         Paces the cycles (real time) and applies the overrun policy; None: as fast as the
         backend answers (offline, lockstep).
-    supervise : callable(cycle) -> str or None, optional
-        Called after each command is written (watchdog, stop requests); a returned reason
-        ends the trial with a safe stop.
+    supervise : callable(cycle, error_rad) -> str or None, optional
+        Called after each command is written (watchdog, stop requests, progress); a returned
+        reason ends the trial with a safe stop (one starting with "e-stop": 0 V at once).
     """
     gc_was_enabled = gc.isenabled()
     gc.disable()  # a generation-2 collection of a trial's objects stalled the 100 Hz loop by 30+ ms
@@ -169,7 +170,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         ctrl, out = controller_step(cp, ctrl, m, mu)
         backend.write(i, out.command)
         if loop is not None:
-            overrun = loop.done(sample.received_ns or None)
+            overrun = loop.done(sample.received_ns, sample.sampled_ns)
             overruns += overrun
         if recorder is not None:
             recorder.cycle(t0_ns + i * ts_ns, (
@@ -179,7 +180,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
                 learn[i, 0], learn[i, 1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
         outs.append(out)
         if supervise is not None:
-            why = supervise(i)
+            why = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch))
             if why:
                 aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
                 break
@@ -203,7 +204,8 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
             break
     if aborted:
         last = outs[-1].command if outs else (0.0, 0.0)
-        safe_stop(backend, loop, last, sc.cfg.loop.safe_stop_ramp_s, len(outs))
+        ramp = 0.0 if "e-stop" in aborted else sc.cfg.loop.safe_stop_ramp_s
+        safe_stop(backend, loop, last, ramp, len(outs))
     if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
         meas.append(m)
     rec = _record(sc, start_pose, meas, outs, feedforward, aborted)
@@ -236,15 +238,15 @@ def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supe
     Returns the supervisor's stop reason if it gave one.
     """
     loop.start()
-    n = round(duration_s * 1e9 / loop.period_ns)
+    n = None if duration_s == float("inf") else round(duration_s * 1e9 / loop.period_ns)
     i = 0
-    while i < n or duration_s == float("inf"):
+    while n is None or i < n:
         loop.wait()
         sample = backend.read(i)
         backend.idle(i)
-        loop.done(sample.received_ns or None)
+        loop.done(sample.received_ns, sample.sampled_ns)
         if supervise is not None:
-            why = supervise(-1)
+            why = supervise(-1, (0.0, 0.0))
             if why:
                 return why
         if until is not None and until():
@@ -320,7 +322,8 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                    on_record: Callable[[int, TrialRecord], None] | None = None,
                    backend: IoBackend | None = None, recorder=None, loop: FixedRateLoop | None = None,
                    supervise: Supervisor | None = None, feedforward: np.ndarray | None = None,
-                   on_learned: Callable[[int, IlcState], None] | None = None) -> Iterator[TrialResult]:
+                   on_learned: Callable[[int, IlcState], None] | None = None,
+                   first_trial: int = 1) -> Iterator[TrialResult]:
     """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
 
     Parameters
@@ -341,6 +344,8 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
         Resume learning from this feedforward μ instead of the initial one.
     on_learned : callable(trial, IlcState), optional
         Called after each update (e.g. to save the feedforward).
+    first_trial : int
+        Number of the first trial (a service numbers its trials across batches).
     """
     sc = make_scenario(cfg)
     if backend is None:
@@ -352,9 +357,9 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
     state: IlcState = initial_state(initial_feedforward(sc, x0) if feedforward is None else feedforward)
     run_ns = time.time_ns()
     trial_ns = round(cfg.trial.duration_s * 1e9)
-    for k in range(1, trials + 1):
+    for k in range(first_trial, first_trial + trials):
         t0 = time.perf_counter()
-        t0_ns = run_ns + (k - 1) * trial_ns if loop is None else time.time_ns()
+        t0_ns = run_ns + (k - first_trial) * trial_ns if loop is None else time.time_ns()
         backend.begin_trial(pose, k)
         ff_used = state.feedforward
         if recorder is not None and loop is not None:
@@ -392,7 +397,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
         if stopped or (recorder is not None and recorder.failed):
             return  # a safe stop (supervisor, overrun policy, log.on_error: stop) ends the run
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
-        if loop is not None and k < trials:
+        if loop is not None and k < first_trial + trials - 1:
             why = idle_cycles(backend, loop, cfg.loop.pause_s, supervise)
             if why:
                 return

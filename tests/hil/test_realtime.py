@@ -2,42 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 
-from hil.processes import _env
-
-
-def _events(proc) -> "queue.Queue[dict]":
-    q: queue.Queue = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            try:
-                q.put(json.loads(line))
-            except ValueError:
-                pass
-
-    threading.Thread(target=pump, daemon=True).start()
-    return q
-
-
-def _wait(q, name, timeout_s=20.0, **match):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            ev = q.get(timeout=max(0.01, end - time.monotonic()))
-        except queue.Empty:
-            break
-        if ev["event"] == name and all(ev.get(k) == v for k, v in match.items()):
-            return ev
-    raise AssertionError(f"no {name} event within {timeout_s} s")
+from hil.processes import _env, event_queue as _events, wait_event as _wait
 
 
 def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emulator):

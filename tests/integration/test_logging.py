@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from trms_rt.cli import main
 from trms_rt.logtools import check_cycles
 from trms_rt.recorder import read_log
-from trms_rt.report import FIGURES, report_data, write_report
+from trms_rt.report import FIGURES, report_data
 
 TRIALS = 10
 SAMPLES = 3000  # 30 s at 100 Hz

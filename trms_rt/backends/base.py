@@ -15,6 +15,7 @@ class Sample(NamedTuple):
     fresh: bool  # False: no valid new measurement this cycle, the last valid one is repeated
     status: str  # "ok" or why the sample is not fresh (E2E status, timeout)
     received_ns: int = 0  # CLOCK_MONOTONIC when the measurement was complete (0: not measured)
+    sampled_ns: int = 0  # CLOCK_MONOTONIC when the node sampled it (SYNC sent; 0: not measured)
 
 
 class IoBackend(ABC):

@@ -135,6 +135,7 @@ class CanBackend(IoBackend):
         self._heartbeat(NMT_OPERATIONAL)
         tag = cycle & 0xFFFF
         t_sync = time.perf_counter()
+        sync_ns = time.monotonic_ns()
         self.bus.send(self._can.Message(arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}),
                                         is_extended_id=False))
         angles = rotor = None
@@ -179,7 +180,7 @@ class CanBackend(IoBackend):
             m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
                             rotor.values["OmegaMain"])
             self.last_valid = m
-            return Sample(m, True, "ok", time.monotonic_ns())
+            return Sample(m, True, "ok", time.monotonic_ns(), sync_ns)
         held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
         return Sample(held, False, status)
 

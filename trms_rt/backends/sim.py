@@ -54,7 +54,8 @@ class SimBackend(IoBackend):
             self.prev = self.cmd
         m = measure(self.state, self.resolution, self.noise[min(self.k, len(self.noise) - 1)])
         self.k += 1
-        return Sample(m, True, "ok", time.monotonic_ns())
+        now = time.monotonic_ns()
+        return Sample(m, True, "ok", now, now)
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         self.cmd = command

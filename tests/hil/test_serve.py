@@ -1,0 +1,165 @@
+"""`trms-rt serve` as systemd would run it: a fake NOTIFY_SOCKET, the emulator on the bus, ctl, SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.processes import _env, event_queue as _events, wait_event as _wait
+from trms_rt.recorder import read_log
+from trms_rt.store import config_fingerprint, load_feedforward
+
+
+class NotifySocket:
+    """A datagram socket standing in for systemd's NOTIFY_SOCKET; records (time, fields)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.messages: list[tuple[float, dict]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._pump, daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(4096)
+            except socket.timeout:
+                continue
+            fields = dict(line.split("=", 1) for line in data.decode().splitlines() if "=" in line)
+            self.messages.append((time.monotonic(), fields))
+
+    def wait_for(self, key: str, value: str | None = None, timeout_s: float = 20.0, after: float = 0.0) -> float:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for t, f in list(self.messages):
+                if t >= after and key in f and (value is None or f[key] == value):
+                    return t
+            time.sleep(0.02)
+        raise AssertionError(f"no {key}={value} on the notify socket within {timeout_s} s; got {self.messages[-5:]}")
+
+    def times(self, key: str) -> list[float]:
+        return [t for t, f in self.messages if key in f]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+        self.sock.close()
+
+
+def ctl(cfg: Path, *args: str) -> dict:
+    out = subprocess.run([sys.executable, "-m", "trms_rt", "ctl", "-c", str(cfg), "--json", *args],
+                         capture_output=True, text=True, timeout=20, env=_env())
+    assert out.returncode == 0, out.stderr + out.stdout
+    return json.loads(out.stdout)
+
+
+def wait_status(cfg: Path, pred, timeout_s: float = 30.0) -> dict:
+    end = time.monotonic() + timeout_s
+    st = {}
+    while time.monotonic() < end:
+        st = ctl(cfg, "status")["status"]
+        if pred(st):
+            return st
+        time.sleep(0.2)
+    raise AssertionError(f"status never matched; last: {st}")
+
+
+@pytest.fixture
+def serve_setup(tmp_path, hil_config, transport, emulator):
+    interface, channel = transport[:2]
+    cfg = hil_config({
+        "trial": {"duration_s": 3.0, "step_bounds": []},
+        "loop": {"pause_s": 0.5, "safe_stop_ramp_s": 0.3},
+        "bus": {"interface": interface, "channel": channel},
+        "service": {"state_dir": str(tmp_path / "state"), "log_dir": str(tmp_path / "logs"),
+                    "control_socket": str(tmp_path / "control.sock")},
+    })
+    emu = emulator(cfg, interface, channel, mode="realtime")
+    events = _events(emu)
+    _wait(events, "boot")
+    notify = NotifySocket(tmp_path / "notify.sock")
+    procs: list[subprocess.Popen] = []
+
+    def start_serve() -> subprocess.Popen:
+        env = {**_env(), "NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "1000000"}
+        p = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env=env)
+        procs.append(p)
+        return p
+
+    yield cfg, events, notify, start_serve, tmp_path
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+    notify.close()
+
+
+def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
+    cfg, events, notify, start_serve, tmp = serve_setup
+    srv = start_serve()
+    t_ready = notify.wait_for("READY", "1", timeout_s=30)
+    assert wait_status(cfg, lambda s: s["state"] == "idle")["trials_done"] == 0
+
+    assert ctl(cfg, "trials", "2")["ok"]
+    _wait(events, "armed", timeout_s=10)
+    st = wait_status(cfg, lambda s: s["trials_done"] == 2 and s["state"] == "idle", timeout_s=30)
+    assert st["last_trial"]["trial"] == 2 and st["last_trial"]["aborted"] is None
+    assert st["saved_feedforward_trial"] == 2  # learned from 2 trials, saved after each update
+    assert st["loop"]["cycles"] > 600
+
+    # WATCHDOG=1 from the loop, every half WATCHDOG_USEC (0.5 s), idle and in trials alike
+    pings = [t for t in notify.times("WATCHDOG") if t > t_ready]
+    assert len(pings) >= 8, pings
+    gaps = [b - a for a, b in zip(pings, pings[1:])]
+    assert max(gaps) < 0.9, f"watchdog gaps {max(gaps):.3f} s (WATCHDOG_USEC 1 s)"
+    assert any("STATUS" in f for _, f in notify.messages)
+
+    # SIGTERM in the middle of a trial: ramp to 0 V, disarm, save, finish the log, exit 0
+    assert ctl(cfg, "trials", "5")["ok"]
+    _wait(events, "armed", timeout_s=10)
+    time.sleep(1.0)
+    t_term = time.time()
+    srv.send_signal(signal.SIGTERM)
+    zeroed = _wait(events, "outputs_zeroed", timeout_s=5)
+    assert zeroed["why"] == "disarmed"  # told by the controller, not the node's timeout
+    assert zeroed["wall"] - t_term < 0.3 + 0.2  # safe_stop_ramp_s + margin
+    assert srv.wait(15) == 0, srv.stderr.read()
+    err = srv.stderr.read()
+    assert "feedforward saved" in err
+    notify.wait_for("STOPPING", "1", timeout_s=1)
+
+    logs = sorted((tmp / "logs").glob("*.mcap"))
+    assert len(logs) == 1
+    log = read_log(logs[0])
+    assert log.indexed, log.problems  # finished, not just flushed
+    names = [e["event"] for e in log.messages["/trms/event"]]
+    assert names[0] == "service_start" and names[-1] == "stop" and "trial_aborted" in names
+    assert [s["trial"] for s in log.messages["/trms/trial_summary"]] == [1, 2, 3]
+
+    from trms_rt.config import load_config
+    from trms_rt.trials import make_scenario
+
+    c = load_config(cfg)
+    mu, msg, learned = load_feedforward(tmp / "state" / "feedforward.json", config_fingerprint(c), (make_scenario(c).n_outer, 2))
+    assert mu is not None and learned == 2, msg  # the aborted third trial was not learned from
+
+    # restart: it resumes that feedforward and says so
+    srv2 = start_serve()
+    notify.wait_for("READY", "1", timeout_s=30, after=time.monotonic())
+    srv2.send_signal(signal.SIGTERM)
+    assert srv2.wait(15) == 0
+    err2 = srv2.stderr.read()
+    assert "resumed the feedforward learned from 2 trial(s)" in err2, err2

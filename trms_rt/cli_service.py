@@ -1,0 +1,209 @@
+"""``trms-rt run``, ``trms-rt serve`` and ``trms-rt ctl``: the real-time commands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import time
+from pathlib import Path
+from typing import TextIO
+
+from trms_rt.errors import ConfigError
+
+RUN_HELP = """\
+Run N trials in the foreground against the configured bus (the rig's I/O node, or an
+emulator: `trms-rt emulate -c FILE --mode realtime`), on the real-time loop at the
+configured rate: arm, trial, pause (0 V, node disarmed, ILC update), next trial. A live
+progress line shows the trial, time, error and overruns; the per-trial table follows.
+Ctrl-C (or SIGTERM) is a safe stop: the voltages ramp to 0 within loop.safe_stop_ramp_s.
+Exit code 0, or 1 if a trial was stopped by a safeguard."""
+
+SERVE_HELP = """\
+The daemon (systemd Type=notify): connects to the bus, waits for the node, resumes the
+saved feedforward if it was learned with this config, then idles (disarmed, 0 V, bus
+alive) until `trms-rt ctl trials N`. READY=1 once the node is up; STATUS lines; WATCHDOG=1
+from the loop itself, only while it meets its deadlines (WATCHDOG_USEC). SIGTERM: safe
+stop, 0 V, the feedforward saved atomically, the log finished, exit 0."""
+
+
+def add_parsers(sub, config_arg) -> None:
+    """Add run/serve/ctl to the ``trms-rt`` sub-command parser."""
+    run = sub.add_parser("run", help="N trials in real time against the configured bus (foreground)",
+                         description=RUN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    config_arg(run)
+    run.add_argument("--trials", type=int, default=1, help="number of trials (default 1)")
+    run.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
+    run.add_argument("--json", action="store_true", help="one JSON object per trial on stdout instead of the table")
+    run.add_argument("--no-progress", action="store_true", help="no live progress line on stderr")
+    run.add_argument("--channel", help="override bus.channel")
+    run.add_argument("--interface", help="override bus.interface")
+    run.add_argument("--resume", type=Path, metavar="FEEDFORWARD.json",
+                     help="start from a feedforward saved by `serve` (checked against this config)")
+
+    srv = sub.add_parser("serve", help="the daemon: real-time loop, control socket, systemd notify",
+                         description=SERVE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    config_arg(srv)
+    srv.add_argument("--channel", help="override bus.channel")
+    srv.add_argument("--interface", help="override bus.interface")
+
+    ctl = sub.add_parser("ctl", help="ask the running service: status, trials N, stop, estop",
+                         description="Talk to `trms-rt serve` over its control socket. stop = safe stop "
+                                     "(ramp to 0 V) and drop queued trials; estop = 0 V at once.")
+    ctl.add_argument("action", choices=("status", "trials", "stop", "estop"))
+    ctl.add_argument("n", nargs="?", type=int, help="with `trials`: how many")
+    ctl.add_argument("-c", "--config", type=Path, help="config whose service.control_socket to use")
+    ctl.add_argument("--socket", type=Path, help="control socket path (default: from the config, "
+                                                 "$RUNTIME_DIRECTORY/control.sock, or /run/trms-rt/control.sock)")
+    ctl.add_argument("--json", action="store_true", help="print the raw JSON answer")
+
+
+def _cfg(args):
+    from trms_rt.cli import _bus_overrides
+    from trms_rt.config import load_config
+
+    return _bus_overrides(load_config(args.config), args)
+
+
+def _print_rt(rep, err: TextIO) -> None:
+    for line in rep.lines():
+        err.write(f"trms-rt: real-time setup: {line}\n")
+
+
+def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.cli import _recorder, _table_header, _table_row
+    from trms_rt.rtsetup import prepare_realtime
+    from trms_rt.session import Session, initial_feedforward_for, stderr_is_tty
+
+    if args.trials < 1:
+        err.write(f"trms-rt run: --trials {args.trials} must be at least 1\n")
+        return 2
+    cfg = _cfg(args)
+    ff, learned = None, 0
+    if args.resume is not None:
+        ff, msg, learned = initial_feedforward_for(cfg, args.resume)
+        err.write(f"trms-rt run: {msg}\n")
+    with _recorder(cfg, args.log, err, realtime=True) as recorder:  # writer thread before the RT setup
+        backend = CanBackend(cfg, lockstep=False)
+        rt = prepare_realtime(cfg.loop)
+        _print_rt(rt, err)
+        session = Session(cfg, backend, err, recorder=recorder, feedforward=ff, trials_learned=learned,
+                          progress=not args.no_progress and stderr_is_tty(err))
+        session.install_signal_handlers(signal.SIGINT, signal.SIGTERM)
+        try:
+            results = session.run_batch(args.trials, out, args.json)
+        finally:
+            session.shutdown()
+            backend.close()
+            rt.release()
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    st = session.loop.stats()
+    if not args.json and results:
+        out.write(_table_header(results[0]) + "  overruns\n")
+        for r in results:
+            out.write(_table_row(r) + f"  {r.overruns:8d}\n")
+    err.write(f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
+              f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
+              f"{st['compute_us']['p99']:.0f} µs\n")
+    if session.terminating:
+        err.write(f"trms-rt run: stopped by {session.terminating} after {len(results)} trial(s)\n")
+    return 1 if any(r.aborted for r in results) else 0
+
+
+def _dir(configured: str, env: str, fallback: str) -> Path:
+    if configured:
+        return Path(configured)
+    value = os.environ.get(env, "").split(":")[0]
+    return Path(value or fallback)
+
+
+def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.control_socket import ControlServer, default_socket_path
+    from trms_rt.notify import Notifier
+    from trms_rt.recorder import Recorder
+    from trms_rt.rtsetup import prepare_realtime
+    from trms_rt.session import Session, initial_feedforward_for
+
+    cfg = _cfg(args)
+    svc = cfg.service
+    state_file = _dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
+    log_dir = _dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
+    notifier = Notifier()
+    ff, msg, learned = initial_feedforward_for(cfg, state_file)
+    err.write(f"trms-rt serve: {msg}\n")
+    # helper threads first: they must not inherit SCHED_FIFO
+    log_dir.mkdir(parents=True, exist_ok=True)
+    log_path = log_dir / time.strftime("trms-%Y%m%dT%H%M%S.mcap")
+    attachments = {}
+    if Path(cfg.source).is_file():
+        attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
+    if Path(cfg.bus.dbc_file).is_file():
+        attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
+    recorder = Recorder(log_path, metadata={"config": str(cfg.source), "command": "serve"}, attachments=attachments,
+                        policy=cfg.log.on_error, queue_size=cfg.log.queue_size,
+                        flush_period_s=cfg.log.flush_period_s).start()
+    session: Session | None = None
+    control = ControlServer(default_socket_path(svc.control_socket), int(svc.socket_mode, 8),
+                            lambda: session.status() if session else {"state": "starting"}).start()
+    backend = None
+    try:
+        notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
+        backend = CanBackend(cfg, lockstep=False)
+        rt = prepare_realtime(cfg.loop)
+        _print_rt(rt, err)
+        session = Session(cfg, backend, err, recorder=recorder, notifier=notifier, control=control,
+                          feedforward=ff, state_file=state_file, trials_learned=learned)
+        session.messages.append(msg)
+        session.install_signal_handlers(signal.SIGTERM, signal.SIGINT)
+        recorder.event(time.time_ns(), "service_start", resume=msg, realtime=rt.as_dict(), log=str(log_path))
+        err.write(f"trms-rt serve: ready; control socket {control.path}, log {log_path}, state {state_file}\n")
+        try:
+            session.serve_forever()
+        finally:
+            session.shutdown()
+            rt.release()
+    finally:
+        control.close()
+        if backend is not None:
+            backend.close()
+        stats = recorder.close()
+        err.write(f"trms-rt serve: log {log_path}: {stats['written']} records, {stats['dropped']} dropped"
+                  + (f", ERROR: {stats['error']}" if stats["error"] else "") + "\n")
+        notifier.close()
+    err.write(f"trms-rt serve: stopped ({session.terminating if session else 'error'}); "
+              f"feedforward saved to {state_file}\n")
+    return 0
+
+
+def cmd_ctl(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.config import load_config
+    from trms_rt.control_socket import ctl_request, default_socket_path
+
+    if args.action == "trials" and (args.n is None or args.n < 1):
+        raise ConfigError("trms-rt ctl trials N: give N >= 1, e.g. `trms-rt ctl trials 10`")
+    path = args.socket or default_socket_path(load_config(args.config).service.control_socket if args.config else "")
+    req = {"cmd": args.action, **({"n": args.n} if args.action == "trials" else {})}
+    reply = ctl_request(path, req)
+    if args.json:
+        out.write(json.dumps(reply) + "\n")
+    elif not reply.get("ok"):
+        err.write(f"trms-rt ctl: {reply.get('error')}\n")
+    elif args.action == "status":
+        st = reply["status"]
+        lp = st.get("loop", {})
+        out.write(f"{st.get('line', st.get('state'))}\n")
+        if lp:
+            out.write(f"loop {lp['rate_hz']:g} Hz: {lp['cycles']} cycles, {lp['overruns']} overruns, wake latency "
+                      f"p99 {lp['wake_latency_us']['p99']:.0f} µs, compute p99 {lp['compute_us']['p99']:.0f} µs\n")
+        for m in st.get("messages", []):
+            out.write(f"  {m}\n")
+    else:
+        out.write(f"{args.action}: queued\n")
+    return 0 if reply.get("ok") else 1
+
+
+COMMANDS = {"run": cmd_run, "serve": cmd_serve, "ctl": cmd_ctl}
