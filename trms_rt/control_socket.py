@@ -70,7 +70,8 @@ class ControlServer:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread.is_alive():
+            self._thread.join(2.0)
         self.sock.close()
         try:
             self.path.unlink()
