@@ -201,7 +201,7 @@ def _loop_for(cfg, backend):
     from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 
     lc = cfg.loop
-    return FixedRateLoop(cfg.control.sample_time_s, WallClock(),
+    return FixedRateLoop(cfg.control.sample_time_s, WallClock(cfg.loop.spin_us),
                          OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s))
 
 

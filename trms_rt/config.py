@@ -274,6 +274,7 @@ class LoopConfig:
     overrun_limit: int = spec(5, unit="overruns within overrun_window_s → safe stop", lo=1, hi=100000)
     overrun_window_s: float = spec(1.0, unit="s", lo=0.01, hi=3600.0)
     grace_s: float = spec(1.0, unit="s after start in which overruns are counted but never stop", lo=0.0, hi=600.0)
+    spin_us: float = spec(100.0, unit="µs before each deadline spent spinning instead of sleeping (hides the kernel's wake-up latency; 0 = sleep only)", lo=0.0, hi=5000.0)
     pause_s: float = spec(2.0, unit="s between trials (0 V, node disarmed; the ILC update runs here)", lo=0.0, hi=3600.0)
     safe_stop_ramp_s: float = spec(0.5, unit="s to ramp the voltages to 0 on a safe stop", lo=0.0, hi=10.0)
     sched_priority: int = spec(80, unit="SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)", lo=0, hi=99)

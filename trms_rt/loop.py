@@ -26,15 +26,26 @@ class Clock(Protocol):
 
 
 class WallClock:
-    """CLOCK_MONOTONIC; ``time.sleep`` uses clock_nanosleep on Linux (timer slack applies)."""
+    """CLOCK_MONOTONIC; sleeps with clock_nanosleep (``time.sleep``), then spins the last ``spin_us``.
+
+    The spin turns the kernel's wake-up latency (tens to hundreds of µs on a VM) into a
+    little CPU time: with 200 µs at 100 Hz the loop burns 2 % of a core.
+    """
+
+    def __init__(self, spin_us: float = 0.0) -> None:
+        self.spin_ns = round(spin_us * 1000)
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
     def sleep_until(self, deadline_ns: int) -> None:
-        left = deadline_ns - time.monotonic_ns()
+        left = deadline_ns - self.spin_ns - time.monotonic_ns()
         if left > 0:
             time.sleep(left * 1e-9)
+        if self.spin_ns:
+            now = time.monotonic_ns
+            while now() < deadline_ns:
+                pass
 
 
 class SimClock:

@@ -28,7 +28,7 @@ from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenar
 def make_loop(cfg: Config) -> FixedRateLoop:
     """The wall-clock loop at control.sample_time_s with the configured overrun policy."""
     lc = cfg.loop
-    return FixedRateLoop(cfg.control.sample_time_s, WallClock(),
+    return FixedRateLoop(cfg.control.sample_time_s, WallClock(cfg.loop.spin_us),
                          OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s))
 
 

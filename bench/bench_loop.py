@@ -1,0 +1,120 @@
+"""The trms-rt loop against the OS's own timer latency (cyclictest), back to back, same machine.
+
+For each rate: cyclictest (Debian rt-tests) for ``--duration`` at the same interval and
+priority, then the trms-rt loop for as long — real trials (controller + in-process plant +
+MCAP logging) paced by the FixedRateLoop on the wall clock. Printed per rate: wake latency
+p50/p99/max of both and the p99 ratio (goal ≤ 1.5×), compute p99 (measurement complete →
+command sent; goal ≤ 100 µs), overruns.
+
+    python bench/bench_loop.py --duration 600 --rates 100      # the ≥ 10 min run at 100 Hz
+    python bench/bench_loop.py --duration 60 --rates 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import math
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from trms_rt.config import load_config
+from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
+from trms_rt.recorder import Recorder
+from trms_rt.rtsetup import prepare_realtime
+from trms_rt.trials import iterate_trials
+
+
+def cyclictest(rate_hz: float, duration_s: float, priority: int) -> dict:
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        raise SystemExit("cyclictest not found: apt-get install rt-tests")
+    interval_us = round(1e6 / rate_hz)
+    cmd = [exe, "-m", "-q", "-t", "1", "-i", str(interval_us), "-D", f"{int(duration_s)}s", "-h", "20000"]
+    cmd += ["-p", str(priority)] if priority else []
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    hist = [(int(a), int(b)) for a, b in re.findall(r"^(\d+)\s+(\d+)\s*$", out, flags=re.M)]
+    lat = np.array([a for a, _ in hist], dtype=float)
+    cnt = np.array([b for _, b in hist], dtype=float)
+    cum = np.cumsum(cnt) / cnt.sum()
+    overflows = re.search(r"# Histogram Overflows: (\d+)", out)
+    mx = re.search(r"# Max Latencies: (\d+)", out)
+    return {"p50": float(lat[np.searchsorted(cum, 0.5)]), "p99": float(lat[np.searchsorted(cum, 0.99)]),
+            "max": float(mx.group(1)) if mx else float(lat[cnt > 0].max()), "n": int(cnt.sum()),
+            "overflows": int(overflows.group(1)) if overflows else 0}
+
+
+def trms_loop(config: str, rate_hz: float, duration_s: float, log_dir: Path | None,
+              switch_interval_s: float | None = None, spin_us: float | None = None) -> dict:
+    cfg = load_config(config)
+    loop_cfg = dataclasses.replace(cfg.loop, pause_s=1.0, overrun_limit=10**5)
+    if spin_us is not None:
+        loop_cfg = dataclasses.replace(loop_cfg, spin_us=spin_us)
+    if switch_interval_s:
+        loop_cfg = dataclasses.replace(loop_cfg, gil_switch_interval_s=switch_interval_s)
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, sample_time_s=1.0 / rate_hz), loop=loop_cfg)
+    cfg = dataclasses.replace(cfg, trial=dataclasses.replace(cfg.trial, duration_s=min(cfg.trial.duration_s, duration_s)))
+    n_cycles = math.ceil(duration_s * rate_hz * 1.2)
+    loop = FixedRateLoop(cfg.control.sample_time_s, WallClock(cfg.loop.spin_us), OverrunPolicy(10**5, 1.0, 0.0),
+                         stats_window=n_cycles)
+    trial_s = cfg.trial.duration_s + cfg.loop.pause_s
+    trials = max(1, math.ceil(duration_s / trial_s))
+    rec = Recorder(log_dir / f"loop{rate_hz:g}.mcap") if log_dir else contextlib.nullcontext()
+    with rec:  # the writer thread exists before the RT setup
+        rec = rec if log_dir else None
+        rt = prepare_realtime(cfg.loop)
+        for line in rt.lines():
+            print(f"  real-time setup: {line}")
+        t0 = time.monotonic()
+        results = list(iterate_trials(cfg, trials, recorder=rec, loop=loop))
+        wall = time.monotonic() - t0
+        rt.release()
+    st = loop.stats()
+    return {"wake": st["wake_latency_us"], "compute": st["compute_us"], "cycle": st["cycle_us"],
+            "overruns": st["overruns"], "cycles": st["cycles"], "wall_s": wall, "trials": len(results),
+            "dropped": rec.dropped if rec else 0, "aborted": sum(r.aborted is not None for r in results)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("-c", "--config", default="config/trms.yaml")
+    ap.add_argument("--duration", type=float, default=600.0, help="s per measurement (each of cyclictest and trms-rt)")
+    ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 1000.0], help="Hz")
+    ap.add_argument("--no-log", action="store_true", help="without the MCAP writer thread (to see its cost)")
+    ap.add_argument("--switch-interval", type=float, help="override loop.gil_switch_interval_s")
+    ap.add_argument("--spin", type=float, nargs="+", default=[None],
+                    help="loop.spin_us values to measure (default: the config's); 0 = sleep only")
+    ap.add_argument("--skip-cyclictest", action="store_true")
+    args = ap.parse_args()
+    prio = load_config(args.config).loop.sched_priority
+    with tempfile.TemporaryDirectory() as d:
+        for rate in args.rates:
+            print(f"== {rate:g} Hz, {args.duration:g} s each ==")
+            ct = {"p50": 0, "p99": 0, "max": 0, "n": 0, "overflows": 0} if args.skip_cyclictest else \
+                cyclictest(rate, args.duration, prio)
+            print(f"cyclictest : wake p50 {ct['p50']:.0f} µs  p99 {ct['p99']:.0f} µs  max {ct['max']:.0f} µs  "
+                  f"({ct['n']} samples, {ct['overflows']} over 20 ms)")
+            for spin in args.spin:
+                tl = trms_loop(args.config, rate, args.duration, None if args.no_log else Path(d),
+                               args.switch_interval, spin)
+                w, c = tl["wake"], tl["compute"]
+                label = "trms-rt" if spin is None else f"spin {spin:g}"
+                print(f"{label:11s}: wake p50 {w['p50']:.0f} µs  p99 {w['p99']:.0f} µs  max {w['max']:.0f} µs  "
+                      f"({tl['cycles']} cycles, {tl['trials']} trials, {tl['wall_s']:.0f} s)")
+                print(f"             compute p50 {c['p50']:.0f} µs  p99 {c['p99']:.0f} µs  max {c['max']:.0f} µs "
+                      f"(goal p99 ≤ 100 µs); cycle incl. plant p99 {tl['cycle']['p99']:.0f} µs")
+                print(f"             overruns {tl['overruns']} of {tl['cycles']}; log drops {tl['dropped']}; "
+                      f"aborted trials {tl['aborted']}")
+                ratio = w["p99"] / max(ct["p99"], 1.0)
+                print(f"             ratio p99 wake latency / cyclictest = {ratio:.2f}x (goal ≤ 1.5x)")
+
+
+if __name__ == "__main__":
+    main()
