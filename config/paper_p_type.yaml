@@ -129,6 +129,8 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between controller heartbeats]; default 0.1
   node_wait_s: 5  # float >= 0.1 <= 600 [s to wait for the I/O node's heartbeat at start]; default 5
+  measurement_hold_cycles: 2  # int >= 0 <= 100 [cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V]; default 2
+  node_heartbeat_timeout_s: 0.35  # float >= 0.05 <= 60 [s without a valid node heartbeat → fault (node gone)]; default 0.35
   max_lost_frames: 2  # int >= 0 <= 14 [frames a counter may skip and still be OK_SOME_LOST]; default 2
 emulator:  # The plant emulator acting as the CAN I/O node (hil/).
   mode: "lockstep"  # one of lockstep, realtime; default "lockstep"

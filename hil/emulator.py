@@ -110,13 +110,14 @@ class IoNode:
     def _emit(self, name: str, values: dict, cycle: int) -> None:
         faults = self.faults.active(cycle, name)
         kinds = {f.kind for f in faults}
-        if cycle <= self._silent_until_cycle or "drop" in kinds:
+        if cycle <= self._silent_until_cycle:
             return
+        counter = self.tx[name]
+        self.tx[name] = (counter + 1) & 0x0F
         if "stale_counter" in kinds:
-            counter = (self.tx[name] - 1) & 0x0F  # repeat the previous frame's counter
-        else:
-            counter = self.tx[name]
-            self.tx[name] = (counter + 1) & 0x0F
+            counter = (counter - 1) & 0x0F  # a stuck alive counter: repeats the previous frame's value once
+        if "drop" in kinds:
+            return  # lost on the wire: the node did send it, so its counter is used up
         try:
             data = bytearray(self.proto.encode(name, values, counter))
         except ValueError:  # the rig left the DBC range: report a fault value instead
@@ -261,7 +262,10 @@ class IoNode:
                         self.on_reset(d)
         if self.mode == "realtime":
             now = time.perf_counter()
-            if self.armed and self.last_cmd_wall is not None and now - self.last_cmd_wall >= self.timeout_cycles * self.ts:
+            # like firmware serving its CAN interrupt first: frames already queued are handled before
+            # the timeout is judged, so a stall of this process is not mistaken for a silent controller
+            if (msg is None and self.armed and self.last_cmd_wall is not None
+                    and now - self.last_cmd_wall >= self.timeout_cycles * self.ts):
                 self._zero("timeout", now - self.last_cmd_wall)
             self._flush_held(now, -1)
         self.heartbeat(cycle=self.k)

@@ -50,8 +50,9 @@ def add_parsers(sub, config_arg) -> None:
 
     ctl = sub.add_parser("ctl", help="ask the running service: status, trials N, stop, estop",
                          description="Talk to `trms-rt serve` over its control socket. stop = safe stop "
-                                     "(ramp to 0 V) and drop queued trials; estop = 0 V at once.")
-    ctl.add_argument("action", choices=("status", "trials", "stop", "estop"))
+                                     "(ramp to 0 V) and drop queued trials; estop = 0 V at once; rearm = "
+                                     "clear a fault (the service refuses trials until then).")
+    ctl.add_argument("action", choices=("status", "trials", "stop", "estop", "rearm"))
     ctl.add_argument("n", nargs="?", type=int, help="with `trials`: how many")
     ctl.add_argument("-c", "--config", type=Path, help="config whose service.control_socket to use")
     ctl.add_argument("--socket", type=Path, help="control socket path (default: from the config, "
@@ -108,6 +109,8 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     err.write(f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
               f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
               f"{st['compute_us']['p99']:.0f} µs\n")
+    problems = {k: v for k, v in getattr(backend, "stats", {}).items() if not k.endswith((":ok", ":initial"))}
+    err.write("bus: " + (", ".join(f"{k} {v}" for k, v in sorted(problems.items())) or "no frame problems") + "\n")
     if session.terminating:
         err.write(f"trms-rt run: stopped by {session.terminating} after {len(results)} trial(s)\n")
     return 1 if any(r.aborted for r in results) else 0
@@ -148,7 +151,8 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
                         flush_period_s=cfg.log.flush_period_s).start()
     session: Session | None = None
     control = ControlServer(default_socket_path(svc.control_socket), int(svc.socket_mode, 8),
-                            lambda: session.status() if session else {"state": "starting"}).start()
+                            lambda: session.status() if session else {"state": "starting"},
+                            lambda req: session.refuse(req) if session else "starting up; try again").start()
     backend = None
     try:
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")

@@ -227,6 +227,8 @@ class BusConfig:
     send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
     heartbeat_period_s: float = spec(0.1, unit="s between controller heartbeats", lo=0.01, hi=10.0)
     node_wait_s: float = spec(5.0, unit="s to wait for the I/O node's heartbeat at start", lo=0.1, hi=600.0)
+    measurement_hold_cycles: int = spec(2, unit="cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V", lo=0, hi=100)
+    node_heartbeat_timeout_s: float = spec(0.35, unit="s without a valid node heartbeat → fault (node gone)", lo=0.05, hi=60.0)
     max_lost_frames: int = spec(2, unit="frames a counter may skip and still be OK_SOME_LOST", lo=0, hi=14)
 
 

@@ -19,7 +19,7 @@ from typing import Callable
 
 from trms_rt.errors import ControlSocketError
 
-COMMANDS = ("status", "trials", "stop", "estop")
+COMMANDS = ("status", "trials", "stop", "estop", "rearm")
 
 
 def default_socket_path(configured: str) -> Path:
@@ -40,11 +40,15 @@ class ControlServer:
         Permission bits of the socket file (0o660 or 0o600).
     status : callable returning a dict
         Answers ``status`` (called on the server thread; must be cheap and thread-safe).
+    refuse : callable(request) -> str or None, optional
+        Why a valid request cannot be taken now (e.g. trials while faulted).
     """
 
-    def __init__(self, path: Path, mode: int, status: Callable[[], dict]) -> None:
+    def __init__(self, path: Path, mode: int, status: Callable[[], dict],
+                 refuse: Callable[[dict], str | None] | None = None) -> None:
         self.path = Path(path)
         self.status = status
+        self.refuse = refuse
         self.commands: collections.deque[dict] = collections.deque()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists() or self.path.is_symlink():
@@ -106,6 +110,9 @@ class ControlServer:
             n = req.get("n")
             if not isinstance(n, int) or isinstance(n, bool) or n < 1:
                 return {"ok": False, "error": f"trials: n = {n!r}; give a whole number >= 1"}
+        why = self.refuse(req) if self.refuse is not None else None
+        if why:
+            return {"ok": False, "error": why}
         self.commands.append(req)
         return {"ok": True, "queued": cmd}
 

@@ -85,6 +85,7 @@ class Session:
         self.trials_learned = trials_learned
         self._batch_learned = 0
         self.messages: list[str] = []
+        self.fault: str | None = None  # set when a batch ends in a fault; cleared only by `ctl rearm`
         self._next_watchdog = 0
         self._cycle = 0
         self._batch_start = 1
@@ -135,7 +136,18 @@ class Session:
         elif cmd == "estop":
             self.pending_trials = 0
             self.stop_request = "e-stop requested (trms-rt ctl estop)"
+        elif cmd == "rearm":
+            self.fault = None
+            self.backend.clear_fault()
         self._event("command", **req)
+
+    def refuse(self, req: dict) -> str | None:
+        """Why ``ctl`` cannot have this now (called on the control-socket thread)."""
+        if req["cmd"] == "trials" and self.fault:
+            return f"faulted: {self.fault}; find the cause, then `trms-rt ctl rearm`"
+        if req["cmd"] == "rearm" and not self.fault:
+            return "not faulted: nothing to re-arm"
+        return None
 
     def _event(self, name: str, **detail) -> None:
         if self.recorder is not None:
@@ -159,7 +171,7 @@ class Session:
     def status(self) -> dict:
         """What ``trms-rt ctl status`` shows (called from the control-socket thread)."""
         last = self.results[-1].as_dict() if self.results else None
-        return {"state": self.state, "line": self.status_line(), "trial": self.trial, "t_s": self.t_s,
+        return {"state": self.state, "fault": self.fault, "line": self.status_line(), "trial": self.trial, "t_s": self.t_s,
                 "error_rad": {"yaw": self.last_error[0], "pitch": self.last_error[1]},
                 "pending_trials": self.pending_trials, "trials_done": self.trials_done,
                 "saved_feedforward_trial": self.saved_trial, "loop": self.loop.stats(),
@@ -195,6 +207,13 @@ class Session:
                 self.err.write("\n")
         self.backend.idle(0)
         self.state = "idle"
+        last = results[-1].aborted if results else None
+        if last and last.startswith("fault"):
+            self.fault = last
+            self.state = "fault"
+            self.messages.append(f"FAULT: {last}; disarmed until `trms-rt ctl rearm`")
+            self.err.write(f"trms-rt: FAULT: {last}\n")
+            self._event("fault", reason=last)
         self._event("disarm", trials=len(results))
         return results
 
@@ -237,7 +256,8 @@ class Session:
             if self.terminating:
                 break
             n, self.pending_trials = self.pending_trials, 0
-            self.run_batch(n)
+            if not self.fault:
+                self.run_batch(n)
 
     def shutdown(self) -> None:
         """0 V and disarmed (the trial's safe stop has already ramped), feedforward saved."""

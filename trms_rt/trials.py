@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
@@ -164,10 +165,17 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
     raw = sc.raw_reference
     ts_ns = round(ts * 1e9)
+    hold = sc.cfg.bus.measurement_hold_cycles
+    missing = 0
+    isfinite = math.isfinite
     for i in range(sc.n_inner):
         c0 = time.perf_counter_ns()
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu)
+        if not (isfinite(out.command[0]) and isfinite(out.command[1])):
+            aborted = (f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
+                       "never sent")
+            break
         backend.write(i, out.command)
         if loop is not None:
             overrun = loop.done(sample.received_ns, sample.sampled_ns)
@@ -195,6 +203,22 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         sample = backend.read(i + 1)
         m = sample.measurement
         meas.append(m)
+        if sample.fresh:
+            missing = 0
+        else:  # the backend holds the last valid value; this decides how long that is acceptable
+            missing += 1
+            if sample.status == "out_of_range":
+                aborted = (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); "
+                           "never used")
+                break
+            if missing > hold:
+                aborted = (f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
+                           f"(last: {sample.status}; bus.measurement_hold_cycles {hold})")
+                break
+        fault = backend.fault
+        if fault:
+            aborted = f"fault at t={(i + 1) * ts:.2f} s: {fault}"
+            break
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
             aborted = (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
@@ -204,7 +228,8 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
             break
     if aborted:
         last = outs[-1].command if outs else (0.0, 0.0)
-        ramp = 0.0 if "e-stop" in aborted else sc.cfg.loop.safe_stop_ramp_s
+        # faults (bus, node, NaN) and e-stop: 0 V at once; everything else ramps down
+        ramp = 0.0 if ("e-stop" in aborted or aborted.startswith("fault")) else sc.cfg.loop.safe_stop_ramp_s
         safe_stop(backend, loop, last, ramp, len(outs))
     if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
         meas.append(m)
@@ -215,9 +240,10 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
 
 def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tuple[float, float], ramp_s: float,
               cycle: int) -> None:
-    """Ramp the voltages linearly from ``last_command`` to 0 within ``ramp_s`` (real time), then 0.
+    """Ramp the voltages linearly from ``last_command`` to 0 within ``ramp_s`` (real time), then disarm.
 
     Without a loop (offline, lockstep) there is no time to ramp in: the output goes to 0 at once.
+    The last command is a disarm (0 V, not armed), so a node that rebooted is never armed again.
     """
     if loop is not None and ramp_s > 0:
         n = max(1, round(ramp_s * 1e9 / loop.period_ns))
@@ -228,7 +254,7 @@ def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tupl
             backend.write(cycle + j, (last_command[0] * scale, last_command[1] * scale))
             loop.done()
         cycle += n
-    backend.write(cycle, (0.0, 0.0))
+    backend.idle(cycle)
 
 
 def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supervise: Supervisor | None = None,
@@ -391,11 +417,14 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                 recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
             if loop is not None:
                 recorder.event(end_ns, "loop_timing", trial=k, **loop.stats())
+            bus_stats = getattr(backend, "stats", None)
+            if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
+                recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats))
         gc.collect()  # between trials, where a pause costs nothing
         yield result
-        stopped = rec.aborted is not None and rec.aborted.startswith("safe stop")
+        stopped = rec.aborted is not None and rec.aborted.startswith(("safe stop", "fault"))
         if stopped or (recorder is not None and recorder.failed):
-            return  # a safe stop (supervisor, overrun policy, log.on_error: stop) ends the run
+            return  # a safe stop or a fault ends the run: disarmed until an explicit re-arm
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
         if loop is not None and k < first_trial + trials - 1:
             why = idle_cycles(backend, loop, cfg.loop.pause_s, supervise)

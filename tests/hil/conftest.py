@@ -6,6 +6,7 @@ vcan0 where the kernel has it, skipped with the reason elsewhere.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import socket
 import subprocess
@@ -66,7 +67,7 @@ def hil_config(tmp_path):
                 a[k] = merge(a.get(k, {}), v) if isinstance(v, dict) else v
             return a
 
-        data = merge(base, overrides or {})
+        data = merge(copy.deepcopy(base), overrides or {})
         p = tmp_path / name
         p.write_text(yaml.safe_dump(data))
         return p

@@ -92,8 +92,8 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
 def test_faults_are_classified_and_never_used(transport, hil_config, emulator):
     interface, channel = transport[:2]
     path = hil_config({"trial": {"duration_s": 3.0, "step_bounds": []}})
-    faults = ["corrupt_crc:angles:50", "stale_counter:rotor:80", "drop:measurements:120",
-              "bad_value:angles:150", "duplicate:angles:200", "nan_value:angles:240"]
+    # faults the loop rides through (one cycle held each); NaN/out-of-range are faults: test_fault_matrix
+    faults = ["corrupt_crc:angles:50", "stale_counter:rotor:80", "drop:measurements:120", "duplicate:angles:200"]
     emulator(path, interface, channel, mode="lockstep", faults=faults)
     cfg = with_bus(load_config(path), interface, channel)
     backend = CanBackend(cfg, lockstep=True)
@@ -113,8 +113,7 @@ def test_faults_are_classified_and_never_used(transport, hil_config, emulator):
     st = backend.stats
     assert st["MEAS_ANGLES:wrong_crc"] == 1
     assert st["MEAS_ROTOR:repeated"] == 1
-    assert st["MEAS_ANGLES:out_of_range"] == 2  # bad value and the NaN marker
     assert st["MEAS_ANGLES:repeated"] >= 1  # the duplicate
     not_fresh = {c for c, f, _ in fresh if not f}
-    assert {50, 80, 120, 150, 240} <= not_fresh
+    assert {50, 80, 120} <= not_fresh
     assert 200 not in not_fresh  # the first copy of a duplicate is good data

@@ -109,8 +109,9 @@ def test_estop_ends_the_trial_at_zero_volts_at_once(short_config):
     s.supervise = supervise
     r = s.run_batch(3)
     assert len(r) == 1 and "e-stop" in r[0].aborted and r[0].update.accepted is False
-    cmds = [c for k, c in be.log if k == "cmd"]
-    assert len(cmds) == 52 and cmds[-1] == (0.0, 0.0) and cmds[-2] != (0.0, 0.0)  # no ramp: 0 V next
+    kinds = [k for k, _ in be.log]
+    assert kinds[:51] == ["cmd"] * 51 and kinds[51] == "idle"  # no ramp: disarmed at 0 V in the next cycle
+    assert be.log[50][1] != (0.0, 0.0)
 
 
 def test_stop_ramps_down_and_sigterm_stops_the_batch(short_config):
@@ -128,7 +129,8 @@ def test_stop_ramps_down_and_sigterm_stops_the_batch(short_config):
     assert len(r) == 1 and r[0].aborted.startswith("safe stop") and "SIGTERM" in r[0].aborted
     cmds = [c for k, c in be.log if k == "cmd"]
     ramp = cmds[81:]
-    assert len(ramp) == 10 + 1  # safe_stop_ramp_s 0.1 s = 10 cycles, then 0 V
+    assert len(ramp) == 10  # safe_stop_ramp_s 0.1 s = 10 cycles down to 0 V, then disarmed
+    assert be.log[[k for k, _ in be.log].index("idle") - 1][1] == (0.0, 0.0)
     main = [abs(c[1]) for c in ramp]
     assert all(a >= b for a, b in zip(main, main[1:])) and main[-1] == 0.0
 

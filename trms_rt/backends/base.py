@@ -38,6 +38,17 @@ class IoBackend(ABC):
         self.write(cycle, (0.0, 0.0))
 
     @property
+    def fault(self) -> str | None:
+        """Why the I/O side is no longer trustworthy (node rebooted, heartbeat lost), or None.
+
+        A fault stays until :meth:`clear_fault` (an explicit re-arm by the operator).
+        """
+        return None
+
+    def clear_fault(self) -> None:
+        """Explicit re-arm after a fault."""
+
+    @property
     def realtime(self) -> bool:
         """True if the plant runs on the wall clock (the loop must pace the cycles)."""
         return False

@@ -59,6 +59,9 @@ class CanBackend(IoBackend):
         self.node_state: int | None = None
         self.node_boot_count: int | None = None
         self.last_valid: Measurement | None = None
+        self._fault: str | None = None
+        self._last_node_hb = time.monotonic()
+        self._pair_offset: int | None = None
         self._last_hb = 0.0
         self.wait_for_node(cfg.bus.node_wait_s)
 
@@ -89,9 +92,15 @@ class CanBackend(IoBackend):
     def _handle_heartbeat(self, d) -> None:
         self.e2e["HB_IONODE"], status, _ = e2e_check(self.e2e["HB_IONODE"], d.counter, d.crc_ok,
                                                      self.cfg.bus.max_lost_frames)
+        # a rebooted node restarts its alive counter, so the sequence check fails on exactly the
+        # frame that announces the reboot: any heartbeat with a valid CRC counts for the boot count
+        if d.crc_ok and self.node_boot_count is not None and d.values["BootCount"] != self.node_boot_count:
+            self.stats["node_reboot"] += 1
+            self._fault = self._fault or (f"I/O node rebooted (boot count {self.node_boot_count} → "
+                                          f"{int(d.values['BootCount'])}): not re-enabled until re-armed")
+            self.node_boot_count = int(d.values["BootCount"])
         if status.usable or status is E2EStatus.REPEATED:
-            if self.node_boot_count is not None and d.values["BootCount"] != self.node_boot_count:
-                self.stats["node_reboot"] += 1
+            self._last_node_hb = time.monotonic()
             self.node_state = int(d.values["State"])
             self.node_boot_count = int(d.values["BootCount"])
         else:
@@ -125,10 +134,24 @@ class CanBackend(IoBackend):
         keep = pose_rad is None
         yaw, pitch = (0.0, 0.0) if keep else pose_rad
         self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
+        self._pair_offset = None
 
     @property
     def realtime(self) -> bool:
         return not self.lockstep
+
+    @property
+    def fault(self) -> str | None:
+        if self._fault is None and self.realtime:
+            silent = time.monotonic() - self._last_node_hb
+            if silent > self.cfg.bus.node_heartbeat_timeout_s:
+                self._fault = (f"no valid I/O node heartbeat for {silent * 1e3:.0f} ms "
+                               f"(bus.node_heartbeat_timeout_s {self.cfg.bus.node_heartbeat_timeout_s:g})")
+        return self._fault
+
+    def clear_fault(self) -> None:
+        self._fault = None
+        self._last_node_hb = time.monotonic()
 
     def read(self, cycle: int) -> Sample:
         """Send SYNC for ``cycle`` and collect its measurement frames (the caller paces real time)."""
@@ -138,14 +161,20 @@ class CanBackend(IoBackend):
         sync_ns = time.monotonic_ns()
         self.bus.send(self._can.Message(arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}),
                                         is_extended_id=False))
-        angles = rotor = None
+        candidates: list = []  # valid MEAS_ANGLES frames of this cycle's window
+        rotor = angles = None
         status = "ok"
         end = t_sync + self.timeout
-        while angles is None or rotor is None:
+        while True:
+            if rotor is not None and candidates:
+                angles = self._pair(candidates, rotor)
+                if angles is not None:
+                    break
             left = end - time.perf_counter()
             if left <= 0:
-                status = E2EStatus.NO_NEW_DATA.value
-                self.stats[status] += 1
+                if status == "ok":
+                    status = "stale" if candidates else E2EStatus.NO_NEW_DATA.value
+                self.stats[f"cycle:{status}"] += 1
                 break
             msg = self.bus.recv(left)
             if msg is None:
@@ -161,9 +190,9 @@ class CanBackend(IoBackend):
             if lost:
                 self.stats[f"{d.name}:lost_frames"] += lost
             if not st.usable:
-                status = st.value
+                status = status if status != "ok" else st.value
                 continue
-            if not d.in_range:
+            if not d.in_range:  # NaN or outside the DBC range: never used, and it wins over other reasons
                 self.stats[f"{d.name}:out_of_range"] += 1
                 status = "out_of_range"
                 continue
@@ -173,7 +202,9 @@ class CanBackend(IoBackend):
                     continue
                 rotor = d
             else:
-                angles = d
+                candidates.append(d)
+        if status == "out_of_range":
+            angles = None
         if angles is not None and rotor is not None:
             t_rx = time.perf_counter()
             self.round_trip_s.append(t_rx - t_sync)
@@ -183,6 +214,23 @@ class CanBackend(IoBackend):
             return Sample(m, True, "ok", time.monotonic_ns(), sync_ns)
         held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
         return Sample(held, False, status)
+
+    def _pair(self, candidates: list, rotor) -> object | None:
+        """The angles frame sampled at the same SYNC as ``rotor`` (which carries the cycle tag).
+
+        The node advances both frames' alive counters once per SYNC, so their difference is
+        constant; an angles frame with another difference was sampled at another SYNC (delayed,
+        reordered): stale, never used. The difference is learned from the first pair of a trial.
+        """
+        if self._pair_offset is None:
+            self._pair_offset = (candidates[-1].counter - rotor.counter) & 0x0F
+        for c in candidates:
+            if (c.counter - rotor.counter) & 0x0F == self._pair_offset:
+                stale = len(candidates) - 1
+                if stale:
+                    self.stats["MEAS_ANGLES:stale"] += stale
+                return c
+        return None
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         u_t, u_m = command

@@ -1,0 +1,65 @@
+"""`trms-rt run` in real time against the emulated node: trials, the table, the log, Ctrl-C = safe stop."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+from hil.processes import _env, event_queue, wait_event
+from trms_rt.recorder import read_log
+
+
+def start_run(cfg, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+
+
+def test_run_two_trials_in_real_time_with_log(transport, hil_config, emulator, tmp_path):
+    interface, channel = transport[:2]
+    cfg = hil_config({"trial": {"duration_s": 2.0, "step_bounds": []}, "loop": {"pause_s": 0.5},
+                      "bus": {"interface": interface, "channel": channel}})
+    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
+    wait_event(events, "boot")
+    log = tmp_path / "run.mcap"
+    t0 = time.monotonic()
+    proc = start_run(cfg, "--trials", "2", "--json", "--log", str(log))
+    out, err = proc.communicate(timeout=60)
+    wall = time.monotonic() - t0
+    assert proc.returncode == 0, err
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [r["trial"] for r in rows] == [1, 2] and all(r["aborted"] is None for r in rows)
+    assert wall >= 2 * 2.0 + 0.5  # paced by the wall clock: two 2 s trials and the pause
+    assert "real-time setup:" in err and "loop 100 Hz" in err
+    # the node never timed out: between trials it was told it is disarmed
+    seen = []
+    while not events.empty():
+        seen.append(events.get())
+    assert not [e for e in seen if e["event"] == "outputs_zeroed" and e.get("why") == "timeout"], seen
+    rec = read_log(log)
+    assert rec.indexed and len(rec.messages["/trms/cycle"]) == 2 * 200
+    timing = [e for e in rec.messages["/trms/event"] if e["event"] == "loop_timing"]
+    assert len(timing) == 2 and timing[-1]["detail"]["wake_latency_us"]["n"] > 0
+
+
+def test_ctrl_c_is_a_safe_stop(transport, hil_config, emulator):
+    interface, channel = transport[:2]
+    cfg = hil_config({"trial": {"duration_s": 10.0, "step_bounds": []}, "loop": {"safe_stop_ramp_s": 0.3},
+                      "bus": {"interface": interface, "channel": channel}})
+    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
+    wait_event(events, "boot")
+    proc = start_run(cfg, "--trials", "3")
+    wait_event(events, "armed", timeout_s=20)
+    time.sleep(1.0)
+    t_int = time.time()
+    proc.send_signal(signal.SIGINT)
+    zeroed = wait_event(events, "outputs_zeroed", timeout_s=5)
+    out, err = proc.communicate(timeout=20)
+    # 0 V by the controller's ramp and disarm; on this shared VM the loopback hub sometimes stalls for
+    # 30+ ms during the ramp, and then the node's own timeout gets there first: both are 0 V in time
+    assert zeroed["why"] in ("disarmed", "timeout") and zeroed["wall"] - t_int < 0.3 + 0.2
+    assert proc.returncode == 1, err  # a trial ended by a safe stop
+    assert "stopped by SIGINT after 1 trial(s)" in err
+    assert "safe stop" in out and "SIGINT" in out
