@@ -219,7 +219,8 @@ def test_sustained_overruns_stop_the_trial_and_it_is_not_learned_from(transport,
     cfg = hil_config({"trial": {"duration_s": 5.0, "step_bounds": []}, "control": {"sample_time_s": 0.0005},
                       "plant": {"integration_rate_hz": 2000.0, "sensing": {"actuation_delay_s": 0.0}},
                       "loop": {"overrun_limit": 20, "overrun_window_s": 0.5, "grace_s": 0.2, "spin_us": 0},
-                      "bus": {"interface": interface, "channel": channel}})
+                      # late answers at 2 kHz must not end the trial as a measurement fault first
+                      "bus": {"interface": interface, "channel": channel, "measurement_hold_cycles": 100}})
     events = event_queue(emulator(cfg, interface, channel, mode="lockstep"))
     wait_event(events, "boot")
     log = tmp_path / "overrun.mcap"
