@@ -76,9 +76,9 @@ def main() -> None:
                 if r["aborted"]:
                     endings[r["aborted"].split(" at t=")[0] + ": " + r["aborted"].split(": ", 1)[-1][:60]] += 1
             rec = read_log(log)
-            for e in rec.messages.get("/trms/event", []):
-                if e["event"] == "bus_stats":
-                    counts.update(e["detail"]["counts"])
+            stats = [e for e in rec.messages.get("/trms/event", []) if e["event"] == "bus_stats"]
+            if stats:  # cumulative over the run: the last one has it all
+                counts.update(stats[-1]["detail"]["counts"])
             print(f"run {runs}: {len(rows)} trial(s), last: {rows[-1]['aborted'] if rows else 'none'}", flush=True)
     finally:
         stop(emu)
