@@ -88,7 +88,7 @@ def main() -> None:
     print(f"\nsoak: {args.minutes:g} min, {runs} run(s), {trials} trial(s)")
     print("injected by the emulator (per frame):", json.dumps(injected))
     for kind, keys in DETECTED_AS.items():
-        got = sum(v for k, v in counts.items() if k.split(":")[-1] in keys)
+        got = sum(v for k, v in counts.items() if not k.startswith("cycle:") and k.split(":")[-1] in keys)
         print(f"  {kind:14s} injected {injected.get(kind, 0):5d}   controller counted {keys}: {got}")
     print("cycles without a fresh measurement:", {k: v for k, v in counts.items() if k.startswith("cycle:")})
     print("run endings:", dict(endings))

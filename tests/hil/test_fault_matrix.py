@@ -204,6 +204,7 @@ def test_sigstop_of_the_controller_zeroes_the_node_within_30ms(transport, hil_co
         time.sleep(1.0)
         os.kill(ctrl.pid, signal.SIGSTOP)  # hung, not dead
         zeroed = wait_event(events, "outputs_zeroed", timeout_s=5.0, why="timeout")
+        print(f"SIGSTOP: node zeroed {zeroed['since_last_command_ms']:.1f} ms after the last command")
         assert zeroed["since_last_command_ms"] <= 30.0 + 10.0  # 3 cycles; one cycle of detection grain
         os.kill(ctrl.pid, signal.SIGCONT)
         time.sleep(0.5)
