@@ -198,11 +198,26 @@ def _loop_for(cfg, backend):
     """A wall-clock FixedRateLoop for a real-time backend, None for lockstep/offline ones."""
     if not backend.realtime:
         return None
-    from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
+    from trms_rt.session import make_loop
 
-    lc = cfg.loop
-    return FixedRateLoop(cfg.control.sample_time_s, WallClock(cfg.loop.spin_us),
-                         OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s))
+    return make_loop(cfg)
+
+
+def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
+    """A started Recorder on ``path`` with the config and the DBC attached and the log.* settings.
+
+    ``realtime``: drop (and count) records when the queue is full instead of waiting for room.
+    """
+    from trms_rt.recorder import Recorder
+
+    attachments = {}
+    if Path(cfg.source).is_file():
+        attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
+    if Path(cfg.bus.dbc_file).is_file():
+        attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
+    return Recorder(path, metadata={"config": str(cfg.source), **metadata}, attachments=attachments,
+                    policy=cfg.log.on_error, queue_size=cfg.log.queue_size, flush_period_s=cfg.log.flush_period_s,
+                    wait_when_full=not realtime).start()
 
 
 @contextlib.contextmanager
@@ -211,16 +226,7 @@ def _recorder(cfg, path: Path | None, err: TextIO, realtime: bool = False):
     if path is None:
         yield None
         return
-    from trms_rt.recorder import Recorder
-
-    attachments = {}
-    if Path(cfg.source).is_file():
-        attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
-    if Path(cfg.bus.dbc_file).is_file():
-        attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
-    rec = Recorder(path, metadata={"config": str(cfg.source)}, attachments=attachments, policy=cfg.log.on_error,
-                   queue_size=cfg.log.queue_size, flush_period_s=cfg.log.flush_period_s,
-                   wait_when_full=not realtime).start()
+    rec = start_recorder(cfg, path, realtime)
     try:
         yield rec
     finally:

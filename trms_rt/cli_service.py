@@ -126,8 +126,8 @@ def _dir(configured: str, env: str, fallback: str) -> Path:
 def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.control_socket import ControlServer, default_socket_path
+    from trms_rt.cli import start_recorder
     from trms_rt.notify import Notifier
-    from trms_rt.recorder import Recorder
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import Session, initial_feedforward_for
 
@@ -141,14 +141,7 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     # helper threads first: they must not inherit SCHED_FIFO
     log_dir.mkdir(parents=True, exist_ok=True)
     log_path = log_dir / time.strftime("trms-%Y%m%dT%H%M%S.mcap")
-    attachments = {}
-    if Path(cfg.source).is_file():
-        attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
-    if Path(cfg.bus.dbc_file).is_file():
-        attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
-    recorder = Recorder(log_path, metadata={"config": str(cfg.source), "command": "serve"}, attachments=attachments,
-                        policy=cfg.log.on_error, queue_size=cfg.log.queue_size,
-                        flush_period_s=cfg.log.flush_period_s).start()
+    recorder = start_recorder(cfg, log_path, realtime=True, command="serve")
     session: Session | None = None
     control = ControlServer(default_socket_path(svc.control_socket), int(svc.socket_mode, 8),
                             lambda: session.status() if session else {"state": "starting"},

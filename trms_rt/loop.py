@@ -206,10 +206,7 @@ class FixedRateLoop:
         """Why the overrun policy asks for a safe stop, or None."""
         if not self._recent or self._start_ns is None:
             return None
-        now = self.clock.now_ns()
-        horizon = now - round(self.policy.window_s * 1e9)
-        while self._recent and self._recent[0] < horizon:
-            self._recent.popleft()
+        self._prune()
         grace_end = self._start_ns + round(self.policy.grace_s * 1e9)
         late = [t for t in self._recent if t >= grace_end]
         if len(late) >= self.policy.limit:
@@ -219,8 +216,14 @@ class FixedRateLoop:
 
     def overruns_in_window(self) -> int:
         """Overruns within the policy window (what the watchdog looks at)."""
-        _ = self.stop_requested  # prunes the window
+        self._prune()
         return len(self._recent)
+
+    def _prune(self) -> None:
+        """Forget overruns older than the policy window."""
+        horizon = self.clock.now_ns() - round(self.policy.window_s * 1e9)
+        while self._recent and self._recent[0] < horizon:
+            self._recent.popleft()
 
     def stats(self) -> dict:
         """Timing statistics for the log and ``status`` (µs)."""

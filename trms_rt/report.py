@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from trms_rt.config import ControlConfig
 from trms_rt.recorder import read_log
 
 
@@ -42,7 +43,8 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
     phi = _pairs(cyc, "disturbance_estimate")
     speeds = _pairs(cyc, "rotor_speed_rad_s", ("tail", "main"))
     cfg_text = log.attachments.get("config.yaml")
-    gamma1, gamma2, mbar = (2.0, 4.0), (3.0, 4.0), (0.062, 0.065)
+    ctl = ControlConfig()  # the defaults, for keys the attached config leaves out
+    gamma1, gamma2, mbar = ctl.gamma1, ctl.gamma2, ctl.input_gain_kgm2
     if cfg_text:
         import yaml
 

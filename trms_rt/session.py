@@ -163,7 +163,7 @@ class Session:
 
     def status_line(self) -> str:
         if self.state == "trial":
-            return (f"trial {self.trial} ({self.trial - self.batch_start + 1}/{self.batch_end - self.batch_start + 1}) "
+            return (f"trial {self.trial} ({self.trial - self._batch_start + 1}/{self.batch_end - self._batch_start + 1}) "
                     f"t {self.t_s:5.1f} s  error yaw {self.last_error[0]:+.3f} pitch {self.last_error[1]:+.3f} rad  "
                     f"overruns {self.loop.overruns}")
         return f"{self.state}; {self.trials_done} trial(s) done, overruns {self.loop.overruns}"
@@ -179,10 +179,6 @@ class Session:
                 "messages": self.messages[-5:]}
 
     # ------------------------------------------------------------------ batches
-
-    @property
-    def batch_start(self) -> int:
-        return self._batch_start
 
     def run_batch(self, n: int, out: TextIO | None = None, json_lines: bool = False) -> list[TrialResult]:
         """Run ``n`` trials (pause between them), learning and saving after each; results in order."""
@@ -207,8 +203,8 @@ class Session:
                 self.err.write("\n")
         self.backend.idle(0)
         self.state = "idle"
-        last = results[-1].aborted if results else None
-        if last and last.startswith("fault"):
+        if results and results[-1].stop == "fault":
+            last = results[-1].aborted
             self.fault = last
             self.state = "fault"
             self.messages.append(f"FAULT: {last}; disarmed until `trms-rt ctl rearm`")

@@ -60,6 +60,7 @@ class TrialRecord:
     saturated: np.ndarray  # (n, 2) bool
     aborted: str | None
     overruns: int = 0  # cycles that missed their deadline (real time)
+    stop: str | None = None  # how the trial ended early: "limit", "fault", "e_stop" or "safe_stop"
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ class TrialResult:
     aborted: str | None
     wall_s: float
     overruns: int = 0
+    stop: str | None = None  # TrialRecord.stop
 
     def as_dict(self) -> dict:
         """The ``simulate --json`` object (keys documented in README)."""
@@ -155,11 +157,11 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     m = sample.measurement
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
-    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose) if recorder else None
+    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
     ctrl = initial_controller_state(m)
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
-    aborted = None
+    aborted = stop = None
     overruns = 0
     overrun = False
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
@@ -173,7 +175,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
-            aborted = (f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
+            stop, aborted = "fault", (f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
                        "never sent")
             break
         backend.write(i, out.command)
@@ -187,16 +189,14 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
                 out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
                 learn[i, 0], learn[i, 1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
         outs.append(out)
-        if supervise is not None:
-            why = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch))
-            if why:
-                aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
-                break
-        if loop is not None:
+        why = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch)) if supervise is not None else None
+        if not why and loop is not None:
             why = loop.stop_requested
-            if why:
-                aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
-                break
+        if why:
+            stop = "e_stop" if why.startswith("e-stop") else "safe_stop"
+            aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
+            break
+        if loop is not None:
             wake = loop.wait().wake_ns
         else:
             wake = time.perf_counter_ns()
@@ -208,33 +208,33 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         else:  # the backend holds the last valid value; this decides how long that is acceptable
             missing += 1
             if sample.status == "out_of_range":
-                aborted = (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); "
+                stop, aborted = "fault", (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); "
                            "never used")
                 break
             if missing > hold:
-                aborted = (f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
+                stop, aborted = "fault", (f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
                            f"(last: {sample.status}; bus.measurement_hold_cycles {hold})")
                 break
         fault = backend.fault
         if fault:
-            aborted = f"fault at t={(i + 1) * ts:.2f} s: {fault}"
+            stop, aborted = "fault", f"fault at t={(i + 1) * ts:.2f} s: {fault}"
             break
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
-            aborted = (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
+            stop, aborted = "limit", (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
             break
         if recorder is not None and recorder.failed:
-            aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
+            stop, aborted = "safe_stop", f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
             break
     if aborted:
         last = outs[-1].command if outs else (0.0, 0.0)
         # faults (bus, node, NaN) and e-stop: 0 V at once; everything else ramps down
-        ramp = 0.0 if ("e-stop" in aborted or aborted.startswith("fault")) else sc.cfg.loop.safe_stop_ramp_s
+        ramp = 0.0 if stop in ("fault", "e_stop") else sc.cfg.loop.safe_stop_ramp_s
         safe_stop(backend, loop, last, ramp, len(outs))
     if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
         meas.append(m)
-    rec = _record(sc, start_pose, meas, outs, feedforward, aborted)
-    rec.overruns = overruns
+    rec = _record(sc, learn, meas, outs, feedforward, aborted)
+    rec.overruns, rec.stop = overruns, stop
     return rec
 
 
@@ -281,13 +281,12 @@ def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supe
     return None
 
 
-def _record(sc: Scenario, start_pose: tuple[float, float], meas: list, outs: list, feedforward: np.ndarray,
+def _record(sc: Scenario, learn: np.ndarray, meas: list, outs: list, feedforward: np.ndarray,
             aborted: str | None) -> TrialRecord:
     n = len(outs)
     mm = np.array(meas)
     angles = mm[:, :2]
     t = sc.t_s[: n + 1]
-    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
     idx = np.arange(n) // sc.per_outer
     o = np.array(outs, dtype=float).reshape(n, len(ControlOutput._fields), 2)  # one conversion for all fields
     f = ControlOutput._fields
@@ -334,7 +333,7 @@ def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_
     sat = rec.saturated.mean(axis=0) if len(rec.saturated) else np.zeros(2)
     return TrialResult(k, tuple(map(float, rms(err))), tuple(map(float, np.max(np.abs(err), axis=0))),
                        tuple(map(float, rms(lerr))), tuple(steps), tuple(map(float, sat)), update,
-                       rec.aborted, wall_s, rec.overruns)
+                       rec.aborted, wall_s, rec.overruns, rec.stop)
 
 
 def with_overrides(cfg: Config, law: str | None = None) -> Config:
@@ -422,8 +421,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                 recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats))
         gc.collect()  # between trials, where a pause costs nothing
         yield result
-        stopped = rec.aborted is not None and rec.aborted.startswith(("safe stop", "fault"))
-        if stopped or (recorder is not None and recorder.failed):
+        if rec.stop in ("fault", "e_stop", "safe_stop") or (recorder is not None and recorder.failed):
             return  # a safe stop or a fault ends the run: disarmed until an explicit re-arm
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
         if loop is not None and k < first_trial + trials - 1:

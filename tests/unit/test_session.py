@@ -96,17 +96,22 @@ def test_watchdog_pings_only_while_deadlines_are_met(short_config):
     assert sum("WATCHDOG" in m for m in n.sent) == ok_pings  # systemd will see the watchdog expire
 
 
+def at_cycle(session: Session, cycle: int, action) -> None:
+    """Run ``action()`` when the trial reaches ``cycle``, just before the session supervises it."""
+    real = session.supervise
+
+    def supervise(c, err):
+        if c == cycle:
+            action()
+        return real(c, err)
+
+    session.supervise = supervise
+
+
 def test_estop_ends_the_trial_at_zero_volts_at_once(short_config):
     ctl = Commands()
     s, be = make_session(short_config, control=ctl)
-    real = s.supervise
-
-    def supervise(cycle, err):
-        if cycle == 50:
-            ctl.commands.append({"cmd": "estop"})
-        return real(cycle, err)
-
-    s.supervise = supervise
+    at_cycle(s, 50, lambda: ctl.commands.append({"cmd": "estop"}))
     r = s.run_batch(3)
     assert len(r) == 1 and "e-stop" in r[0].aborted and r[0].update.accepted is False
     kinds = [k for k, _ in be.log]
@@ -115,16 +120,8 @@ def test_estop_ends_the_trial_at_zero_volts_at_once(short_config):
 
 
 def test_stop_ramps_down_and_sigterm_stops_the_batch(short_config):
-    ctl = Commands()
-    s, be = make_session(short_config, control=ctl)
-    real = s.supervise
-
-    def supervise(cycle, err):
-        if cycle == 80:
-            s._on_signal(signal.SIGTERM, None)
-        return real(cycle, err)
-
-    s.supervise = supervise
+    s, be = make_session(short_config, control=Commands())
+    at_cycle(s, 80, lambda: s._on_signal(signal.SIGTERM, None))
     r = s.run_batch(3)
     assert len(r) == 1 and r[0].aborted.startswith("safe stop") and "SIGTERM" in r[0].aborted
     cmds = [c for k, c in be.log if k == "cmd"]

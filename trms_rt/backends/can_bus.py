@@ -8,6 +8,7 @@ the last valid measurement is held and the sample is marked not fresh.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from collections import Counter as Tally
@@ -55,7 +56,8 @@ class CanBackend(IoBackend):
         self.e2e = {"MEAS_ANGLES": E2EState(), "MEAS_ROTOR": E2EState(), "HB_IONODE": E2EState()}
         self.tx_counter = Tally()
         self.stats: Tally = Tally()  # E2E statuses, send failures, stale frames, ...
-        self.round_trip_s: list[float] = []  # SYNC sent → both measurement frames received
+        # SYNC sent → both measurement frames received, s; bounded (≈ 17 min at 100 Hz): a service runs for weeks
+        self.round_trip_s: collections.deque[float] = collections.deque(maxlen=100_000)
         self.node_state: int | None = None
         self.node_boot_count: int | None = None
         self.last_valid: Measurement | None = None
@@ -206,8 +208,7 @@ class CanBackend(IoBackend):
         if status == "out_of_range":
             angles = None
         if angles is not None and rotor is not None:
-            t_rx = time.perf_counter()
-            self.round_trip_s.append(t_rx - t_sync)
+            self.round_trip_s.append(time.perf_counter() - t_sync)
             m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
                             rotor.values["OmegaMain"])
             self.last_valid = m
