@@ -25,6 +25,7 @@ control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with 
     speed_rate_limit_rad_s2: [300, 1500]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [300, 1500]
     reverse_rate_scale: [1, 1]  # float >= 0.1 <= 10 [× on both rate limits while ω < 0 [tail, main]]; default [1, 1]
     speed_rise_rate_limit_rad_s2: [300, 1500]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [300, 1500]
+    voltage_rate_limit_V_s: [100, 100]  # float >= 0 [V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off]; default [100, 100]
 ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   law: "p_type"  # one of p_type, norm_optimal; default "norm_optimal"
   period_s: 0.1  # float >= 0.0001 <= 1 [s (outer-loop sample period; multiple of Ts)]; default 0.1
@@ -125,6 +126,7 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   interface_options: {}  # extra keyword arguments for can.Bus (e.g. bitrate: 1000000)
   dbc_file: "trms.dbc"  # str [path, relative to this config file]; default "trms.dbc"
   receive_timeout_s: 0.008  # float > 0 <= 1 [s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)]; default 0.008
+  frame_age_limit_s: [0.006, 0.006]  # float > 0 <= 1 [s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)]; default [0.006, 0.006]
   lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between controller heartbeats]; default 0.1

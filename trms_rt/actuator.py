@@ -32,29 +32,32 @@ class RotorGains(NamedTuple):
     visc: float  # steady-voltage coefficients: V = visc ω + drag |ω| ω
     drag: float
     v_lim: float
+    v_step: float  # V per sample the command may change (inf = no limit)
 
 
 def rotor_gains(r: RotorParameters, arm_m: float, speed_gain: float, rate_limit: float,
                 v_lim: float, ts_s: float, linear_speed: float = 0.0, rise_limit: float = 0.0,
-                reverse_scale: float = 1.0) -> RotorGains:
-    """Discrete constants of one rotor's voltage law."""
+                reverse_scale: float = 1.0, voltage_rate_limit: float = 0.0) -> RotorGains:
+    """Discrete constants of one rotor's voltage law (``voltage_rate_limit`` in V/s, 0 = off)."""
     k = r.resistance_ohm / (r.torque_constant * r.input_gain)
     w_max = steady_speed_rad_s(r, v_lim)
     return RotorGains(arm_m, linear_speed, r.thrust_pos, r.thrust_neg, -w_max, w_max, speed_gain,
                       rate_limit * ts_s if rate_limit > 0 else math.inf,
                       rise_limit * ts_s if rise_limit > 0 else math.inf, reverse_scale,
-                      r.viscous * k + r.back_emf / r.input_gain, r.drag * k, v_lim)
+                      r.viscous * k + r.back_emf / r.input_gain, r.drag * k, v_lim,
+                      voltage_rate_limit * ts_s if voltage_rate_limit > 0 else math.inf)
 
 
 def actuator_gains(p: TrmsParameters, speed_gain: tuple[float, float], rate_limit: tuple[float, float],
                    v_lim: float, ts_s: float, linear_speed: tuple[float, float] = (0.0, 0.0),
                    rise_limit: tuple[float, float] = (0.0, 0.0),
-                   reverse_scale: tuple[float, float] = (1.0, 1.0)) -> tuple[RotorGains, RotorGains]:
+                   reverse_scale: tuple[float, float] = (1.0, 1.0),
+                   voltage_rate_limit: tuple[float, float] = (0.0, 0.0)) -> tuple[RotorGains, RotorGains]:
     """[tail, main] constants from the nominal model."""
     return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s, linear_speed[0], rise_limit[0],
-                        reverse_scale[0]),
+                        reverse_scale[0], voltage_rate_limit[0]),
             rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s, linear_speed[1], rise_limit[1],
-                        reverse_scale[1]))
+                        reverse_scale[1], voltage_rate_limit[1]))
 
 
 def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, bool]:
@@ -104,6 +107,20 @@ def voltage(g: RotorGains, target_prev: float, target: float, omega_meas: float,
     if u < -g.v_lim:
         return target, -g.v_lim, True
     return target, u, False
+
+
+def slew_voltage(g: RotorGains, previous_V: float, command_V: float) -> tuple[float, bool]:
+    """``command_V`` moved at most ``g.v_step`` from ``previous_V``; and whether it was limited.
+
+    A last guard on the command itself: the speed-target rate limits already keep
+    normal commands slower, but a bad tachometer value or an estimate spike would
+    otherwise swing the motor from −2.5 V to +2.5 V in one sample.
+    """
+    if command_V > previous_V + g.v_step:
+        return previous_V + g.v_step, True
+    if command_V < previous_V - g.v_step:
+        return previous_V - g.v_step, True
+    return command_V, False
 
 
 def applied_torques(gains: tuple[RotorGains, RotorGains], omega_tail: float, omega_main: float,

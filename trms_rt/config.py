@@ -141,6 +141,7 @@ class ActuatorConfig:
     speed_rate_limit_rad_s2: Pair = spec((300.0, 1500.0), unit="rad/s² [tail, main] while |ω| falls (0 = off)", lo=0.0)
     reverse_rate_scale: Pair = spec((1.0, 1.0), unit="× on both rate limits while ω < 0 [tail, main]", lo=0.1, hi=10.0)
     speed_rise_rate_limit_rad_s2: Pair = spec((300.0, 1500.0), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0)
+    voltage_rate_limit_V_s: Pair = spec((100.0, 100.0), unit="V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off", lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -223,6 +224,7 @@ class BusConfig:
     interface_options: dict = spec({}, unit="extra keyword arguments for can.Bus (e.g. bitrate: 1000000)")
     dbc_file: str = spec("trms.dbc", unit="path, relative to this config file")
     receive_timeout_s: float = spec(0.008, unit="s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)", lo=0.0, lo_open=True, hi=1.0)
+    frame_age_limit_s: Pair = spec((0.006, 0.006), unit="s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)", lo=0.0, lo_open=True, hi=1.0)
     lockstep_timeout_s: float = spec(2.0, unit="s to wait for the node in lockstep mode", lo=0.0, lo_open=True, hi=60.0)
     send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
     heartbeat_period_s: float = spec(0.1, unit="s between controller heartbeats", lo=0.01, hi=10.0)
@@ -435,6 +437,10 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append(f"control.actuator.output: {cfg.control.actuator.output!r} does not fit "
                       f"plant.actuator {cfg.plant.actuator!r}; use output torque with ideal_torque "
                       f"and output voltage with rotor")
+    for i, age in enumerate(cfg.bus.frame_age_limit_s):
+        if age > cfg.bus.receive_timeout_s:
+            errors.append(f"bus.frame_age_limit_s[{i}]: {age!r} is longer than bus.receive_timeout_s "
+                          f"({cfg.bus.receive_timeout_s!r}), so it never applies; lower it or raise the timeout")
     if cfg.reference.kind == "csv" and not cfg.reference.csv_file:
         errors.append("reference.csv_file: empty; kind csv needs a file with columns t_s,yaw_rad,pitch_rad")
     for i, b in enumerate(cfg.trial.step_bounds):

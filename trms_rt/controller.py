@@ -10,7 +10,7 @@ import dataclasses
 import math
 from typing import NamedTuple
 
-from trms_rt.actuator import RotorGains, actuator_gains, applied_torques, speed_target, voltage
+from trms_rt.actuator import RotorGains, actuator_gains, applied_torques, slew_voltage, speed_target, voltage
 from trms_rt.config import Config
 from trms_rt.estimator import (AxisEstimatorState, EstimatorGains, compensate, estimate_axis,
                                estimator_gains, initial_axis_state)
@@ -38,6 +38,7 @@ class ControllerState(NamedTuple):
     speed_target: tuple[float, float]  # [tail, main] rad/s
     torque_cmd: tuple[float, float]  # last [yaw, pitch] torque command, N·m
     rotor_speed: tuple[float, float]  # last measured [tail, main] rad/s
+    voltage: tuple[float, float] = (0.0, 0.0)  # last [tail, main] command, V
 
 
 class ControlOutput(NamedTuple):
@@ -60,7 +61,7 @@ def controller_params(cfg: Config) -> ControllerParams:
                                 c.sample_time_s, literal) for i in range(2))
     rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
                             a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s,
-                            a.speed_rise_rate_limit_rad_s2, a.reverse_rate_scale)
+                            a.speed_rise_rate_limit_rad_s2, a.reverse_rate_scale, a.voltage_rate_limit_V_s)
     # an axis whose estimate may not cancel the other rotor's reaction counts it as applied torque
     reactions = (0.0 if e.reaction_compensation == "both" else nominal.k_m,
                  0.0 if e.reaction_compensation in ("pitch", "both") else nominal.k_t)
@@ -113,6 +114,8 @@ def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
     w_m, clamp_m = speed_target(main, tau_p, main.arm_m)
     w_t, u_t, sat_t = voltage(tail, s.speed_target[0], w_t, m.omega_tail, p.ts)
     w_m, u_m, sat_m = voltage(main, s.speed_target[1], w_m, m.omega_main, p.ts)
+    u_t, slew_t = slew_voltage(tail, s.voltage[0], u_t)
+    u_m, slew_m = slew_voltage(main, s.voltage[1], u_m)
     out = ControlOutput((u_t, u_m), (tau_y, tau_p), (phi_y, phi_p), (rate_y, rate_p),
-                        (sat_t or clamp_t, sat_m or clamp_m))
-    return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main)), out
+                        (sat_t or clamp_t or slew_t, sat_m or clamp_m or slew_m))
+    return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m)), out

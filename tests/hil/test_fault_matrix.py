@@ -114,6 +114,32 @@ def test_delayed_frames_beyond_the_age_limit_are_never_used(run_with_fault):
     assert zero_command_cycle(r) - FAULT_AT == 2
 
 
+def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(transport, hil_config, emulator,
+                                                                               tmp_path):
+    # real time: from cycle 100 on the node sends every angles frame 3 ms late; the angles age
+    # limit is 2 ms while the rotor frames keep 6 ms, so each late frame arrives inside the 8 ms
+    # receive window, CRC and counter valid, and is still refused for its age
+    interface, channel = transport[:2]
+    late = {"kind": "delay", "frame": "angles", "at_cycle": FAULT_AT, "count": 10_000, "delay_s": 0.003}
+    cfg = hil_config({"trial": TRIAL, "emulator": {"faults": [late]},
+                      "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.006]}})
+    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
+    wait_event(events, "boot")
+    log = tmp_path / "late.mcap"
+    proc = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
+                           "--mode", "realtime", "--trials", "1", "--json", "--no-progress", "--log", str(log)],
+                          capture_output=True, text=True, timeout=60, env=_env())
+    time.sleep(0.3)
+    r = Run(proc, log, drain(events))
+    assert r.code == 1 and "without a valid measurement" in r.rows[0]["aborted"], r.stderr
+    after = [c for c in r.cycles if c["sample"] >= FAULT_AT]
+    assert after and not any(c["flags"]["fresh"] for c in after)
+    assert "too_old" in {c["flags"]["frame_status"] for c in after}
+    assert r.bus_counts.get("MEAS_ANGLES:too_old", 0) >= 1
+    assert r.bus_counts.get("MEAS_ROTOR:too_old", 0) == 0  # the other kind's limit is its own
+    assert zero_command_cycle(r) - FAULT_AT == 2  # held twice, 0 V on the third
+
+
 @pytest.mark.parametrize("kind, status_key", [("duplicate", "MEAS_ANGLES:repeated"),
                                               ("stale_counter", "MEAS_ANGLES:repeated"),
                                               ("reorder", "MEAS_ANGLES:stale")])

@@ -110,6 +110,12 @@ def test_cross_check_actuator_output_matches_plant():
     assert errors and errors[0].startswith("control.actuator.output")
 
 
+def test_cross_check_frame_age_limit_inside_the_receive_window():
+    _, errors = validate({"bus": {"receive_timeout_s": 0.004, "frame_age_limit_s": [0.003, 0.005]}})
+    assert errors == ["bus.frame_age_limit_s[1]: 0.005 is longer than bus.receive_timeout_s (0.004), "
+                      "so it never applies; lower it or raise the timeout"]
+
+
 def test_missing_file_names_the_fix(tmp_path):
     with pytest.raises(ConfigError, match="not found; pass an existing file with -c"):
         load_config(tmp_path / "nope.yaml")

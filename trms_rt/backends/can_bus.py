@@ -49,6 +49,9 @@ class CanBackend(IoBackend):
         self.proto = protocol or Protocol.load(cfg.bus.dbc_file, cfg.plant.sensing.encoder_counts_per_rev)
         self.lockstep = cfg.emulator.mode == "lockstep" if lockstep is None else lockstep
         self.timeout = cfg.bus.lockstep_timeout_s if self.lockstep else cfg.bus.receive_timeout_s
+        # lockstep time is simulated: a frame's wall-clock age says nothing about its data
+        ages = (math.inf, math.inf) if self.lockstep else cfg.bus.frame_age_limit_s
+        self.age_limit_s = {"MEAS_ANGLES": ages[0], "MEAS_ROTOR": ages[1]}
         self.ts = cfg.control.sample_time_s
         self.v_lim = cfg.control.actuator.voltage_limit_V
         self.bus = bus or open_bus(cfg)
@@ -181,6 +184,7 @@ class CanBackend(IoBackend):
             msg = self.bus.recv(left)
             if msg is None:
                 continue
+            age_s = time.perf_counter() - t_sync
             d = self.proto.decode(msg.arbitration_id, msg.data)
             if d is None or d.name not in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE"):
                 continue
@@ -197,6 +201,10 @@ class CanBackend(IoBackend):
             if not d.in_range:  # NaN or outside the DBC range: never used, and it wins over other reasons
                 self.stats[f"{d.name}:out_of_range"] += 1
                 status = "out_of_range"
+                continue
+            if age_s > self.age_limit_s[d.name]:  # valid but too old to describe this cycle
+                self.stats[f"{d.name}:too_old"] += 1
+                status = status if status != "ok" else "too_old"
                 continue
             if d.name == "MEAS_ROTOR":
                 if d.values["Cycle"] != tag:  # answers an older SYNC: stale
