@@ -109,6 +109,7 @@ class IoNode:
 
     def _emit(self, name: str, values: dict, cycle: int) -> None:
         faults = self.faults.active(cycle, name)
+        self._report_random(faults, name, cycle)
         kinds = {f.kind for f in faults}
         if cycle <= self._silent_until_cycle:
             return
@@ -168,9 +169,17 @@ class IoNode:
             self.state = advance(self.params, self.state, self.cmd, self.cmd, self.dt, n, 0, self.ideal)
             self.t_plant += n * self.dt
 
+    def _report_random(self, faults: list, frame: str, cycle: int) -> None:
+        # random faults (a soak) are announced one by one, so each can be matched with its detection
+        for f in faults:
+            if f.probability > 0:
+                self.event("fault_injected", kind=f.kind, frame=frame, cycle=cycle)
+
     def on_sync(self, cycle: int) -> None:
         now = time.perf_counter()
-        for f in self.faults.active(cycle, "SYNC"):
+        sync_faults = self.faults.active(cycle, "SYNC")
+        self._report_random(sync_faults, "SYNC", cycle)
+        for f in sync_faults:
             if f.kind == "silence":
                 self._silent_until_cycle = cycle + f.count - 1
             if f.kind == "reboot" and cycle == f.at_cycle:
