@@ -130,6 +130,9 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   measurement_hold_cycles: 2  # int >= 0 <= 100 [cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V]; default 2
   node_heartbeat_timeout_s: 0.35  # float >= 0.05 <= 60 [s without a valid node heartbeat → fault (node gone)]; default 0.35
   max_lost_frames: 2  # int >= 0 <= 14 [frames a counter may skip and still be OK_SOME_LOST]; default 2
+  e2e_window_cycles: 20  # int >= 1 <= 64 [cycles in each measurement frame kind's E2E window (AUTOSAR E2E_SM style)]; default 20
+  e2e_max_errors: 5  # int >= 0 <= 64 [cycles without a usable frame of a kind within the window; more → that kind is invalid → fault (catches intermittent loss that never reaches measurement_hold_cycles in a row)]; default 5
+  e2e_min_ok: 1  # int >= 1 <= 64 [usable cycles within the window before a kind is valid (arming needs both measurement kinds valid)]; default 1
 emulator:  # The plant emulator acting as the CAN I/O node (hil/).
   mode: "lockstep"  # one of lockstep, realtime; default "lockstep"
   hub_port: 54701  # int >= 1024 <= 65535 [TCP port of the loopback hub on 127.0.0.1]; default 54701

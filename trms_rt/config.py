@@ -232,6 +232,9 @@ class BusConfig:
     measurement_hold_cycles: int = spec(2, unit="cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V", lo=0, hi=100)
     node_heartbeat_timeout_s: float = spec(0.35, unit="s without a valid node heartbeat → fault (node gone)", lo=0.05, hi=60.0)
     max_lost_frames: int = spec(2, unit="frames a counter may skip and still be OK_SOME_LOST", lo=0, hi=14)
+    e2e_window_cycles: int = spec(20, unit="cycles in each measurement frame kind's E2E window (AUTOSAR E2E_SM style)", lo=1, hi=64)
+    e2e_max_errors: int = spec(5, unit="cycles without a usable frame of a kind within the window; more → that kind is invalid → fault (catches intermittent loss that never reaches measurement_hold_cycles in a row)", lo=0, hi=64)
+    e2e_min_ok: int = spec(1, unit="usable cycles within the window before a kind is valid (arming needs both measurement kinds valid)", lo=1, hi=64)
 
 
 @dataclass(frozen=True)
@@ -437,6 +440,12 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
         errors.append(f"control.actuator.output: {cfg.control.actuator.output!r} does not fit "
                       f"plant.actuator {cfg.plant.actuator!r}; use output torque with ideal_torque "
                       f"and output voltage with rotor")
+    if cfg.bus.e2e_max_errors >= cfg.bus.e2e_window_cycles:
+        errors.append(f"bus.e2e_max_errors: {cfg.bus.e2e_max_errors!r} must be less than bus.e2e_window_cycles "
+                      f"({cfg.bus.e2e_window_cycles!r}), or a kind could never become invalid")
+    if cfg.bus.e2e_min_ok > cfg.bus.e2e_window_cycles:
+        errors.append(f"bus.e2e_min_ok: {cfg.bus.e2e_min_ok!r} must not exceed bus.e2e_window_cycles "
+                      f"({cfg.bus.e2e_window_cycles!r}), or a kind could never become valid")
     for i, age in enumerate(cfg.bus.frame_age_limit_s):
         if age > cfg.bus.receive_timeout_s:
             errors.append(f"bus.frame_age_limit_s[{i}]: {age!r} is longer than bus.receive_timeout_s "

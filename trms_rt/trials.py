@@ -154,7 +154,25 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     else:
         wake = time.perf_counter_ns()
     sample = backend.read(0)
+    hold = sc.cfg.bus.measurement_hold_cycles
+    waited = 0
+    # arming needs a valid measurement: until there is one only disarmed 0 V frames are sent
+    while not (sample.fresh and backend.measurements_valid) and waited < hold and not backend.fault:
+        backend.idle(waited)
+        waited += 1
+        if loop is not None:
+            loop.done()
+            wake = loop.wait().wake_ns
+        sample = backend.read(waited)
     m = sample.measurement
+    if not (sample.fresh and backend.measurements_valid) or backend.fault:
+        why = backend.fault or (f"no valid measurement in {waited} cycle(s) before arming (last: {sample.status}; "
+                                f"bus.measurement_hold_cycles {hold})")
+        backend.idle(waited)
+        rec = _record(sc, learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch)), [m], [],
+                      feedforward, f"fault at t=0.00 s: {why}; never armed")
+        rec.stop = "fault"
+        return rec
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
@@ -167,7 +185,6 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
     raw = sc.raw_reference
     ts_ns = round(ts * 1e9)
-    hold = sc.cfg.bus.measurement_hold_cycles
     missing = 0
     isfinite = math.isfinite
     for i in range(sc.n_inner):
@@ -418,7 +435,8 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                 recorder.event(end_ns, "loop_timing", trial=k, **loop.stats())
             bus_stats = getattr(backend, "stats", None)
             if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
-                recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats))
+                recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats),
+                               e2e={kind: w.state for kind, w in getattr(backend, "window", {}).items()})
         gc.collect()  # between trials, where a pause costs nothing
         yield result
         if rec.stop in ("fault", "e_stop", "safe_stop") or (recorder is not None and recorder.failed):

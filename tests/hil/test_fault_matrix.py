@@ -114,6 +114,21 @@ def test_delayed_frames_beyond_the_age_limit_are_never_used(run_with_fault):
     assert zero_command_cycle(r) - FAULT_AT == 2
 
 
+def test_intermittent_corruption_never_three_in_a_row_makes_the_kind_invalid(run_with_fault):
+    # every 3rd angles frame corrupted from cycle 100: each is a 1-cycle hold, never 3 in a row,
+    # but the E2E window (20 cycles, at most 5 without a usable frame) sees a degraded link
+    r = run_with_fault(f"corrupt_crc:angles:{FAULT_AT}:1:3")
+    assert r.code == 1, r.stderr
+    why = r.rows[0]["aborted"]
+    assert "MEAS_ANGLES invalid: 6 of the last 20 cycles" in why and "bus.e2e_max_errors 5" in why
+    held = [c["sample"] for c in r.cycles if not c["flags"]["fresh"]]
+    assert held == list(range(FAULT_AT, FAULT_AT + 15, 3))  # the 5 tolerated ones were held, one cycle each
+    assert zero_command_cycle(r) == FAULT_AT + 15  # 0 V in the cycle of the 6th error
+    assert r.bus_counts.get("MEAS_ANGLES:window_invalid") == 1
+    assert r.events("bus_stats")[-1]["detail"]["e2e"] == {"MEAS_ANGLES": "invalid", "MEAS_ROTOR": "valid"}
+    assert any(e["event"] == "outputs_zeroed" for e in r.node)
+
+
 def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(transport, hil_config, emulator,
                                                                                tmp_path):
     # real time: from cycle 100 on the node sends every angles frame 3 ms late; the angles age

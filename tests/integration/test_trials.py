@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from trms_rt.trials import iterate_trials, make_scenario
+from trms_rt.backends.sim import SimBackend
+from trms_rt.trials import iterate_trials, make_scenario, run_trial
 
 PAPER_INNER = {"plant": {"actuator": "ideal_torque"},
                "control": {"actuator": {"output": "torque"}, "estimator": {"mode": "paper_literal"}},
@@ -64,3 +65,45 @@ def test_robust_to_parameter_error(make_config, inertia, thrust):
 def test_scenario_grid(shipped_config):
     sc = make_scenario(shipped_config)
     assert sc.n_inner == 3000 and sc.per_outer == 10 and sc.n_outer == 300
+
+
+class SilentAtFirst(SimBackend):
+    """The emulated rig, but its first ``n`` reads bring no valid measurement; records what was sent."""
+
+    def __init__(self, cfg, n):
+        super().__init__(cfg)
+        self.n, self.reads, self.sent = n, 0, []
+
+    def read(self, cycle):
+        s = super().read(cycle)
+        self.reads += 1
+        return s._replace(fresh=False, status="no_new_data") if self.reads <= self.n else s
+
+    def write(self, cycle, command):
+        self.sent.append(("armed", command))
+        super().write(cycle, command)
+
+    def idle(self, cycle):
+        self.sent.append(("idle", (0.0, 0.0)))
+        super().write(cycle, (0.0, 0.0))
+
+
+@pytest.mark.parametrize("silent", [1, 2])
+def test_arming_waits_for_a_valid_measurement(shipped_config, silent):
+    sc = make_scenario(shipped_config)
+    backend = SilentAtFirst(shipped_config, silent)
+    backend.begin_trial(shipped_config.trial.initial_angles_rad, 1)
+    rec = run_trial(sc, backend, shipped_config.trial.initial_angles_rad, np.zeros((sc.n_outer, 2)))
+    assert rec.aborted is None
+    assert [k for k, _ in backend.sent[:silent + 1]] == ["idle"] * silent + ["armed"]
+
+
+def test_no_valid_measurement_before_arming_is_a_fault_and_nothing_is_sent(shipped_config):
+    sc = make_scenario(shipped_config)
+    hold = shipped_config.bus.measurement_hold_cycles
+    backend = SilentAtFirst(shipped_config, hold + 1)
+    backend.begin_trial(shipped_config.trial.initial_angles_rad, 1)
+    rec = run_trial(sc, backend, shipped_config.trial.initial_angles_rad, np.zeros((sc.n_outer, 2)))
+    assert rec.stop == "fault" and "before arming" in rec.aborted and rec.aborted.endswith("never armed")
+    assert {k for k, _ in backend.sent} == {"idle"} and all(c == (0.0, 0.0) for _, c in backend.sent)
+    assert len(rec.command) == 0

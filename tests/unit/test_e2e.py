@@ -2,7 +2,7 @@
 
 import pytest
 
-from trms_rt.protocol.e2e import E2EState, E2EStatus, crc8_j1850, e2e_check, frame_crc
+from trms_rt.protocol.e2e import E2EState, E2EStatus, E2EWindow, crc8_j1850, e2e_check, e2e_window, frame_crc
 
 
 def test_crc8_j1850_check_value():
@@ -35,3 +35,33 @@ def test_bad_crc_keeps_state_and_first_frame_is_initial():
     assert st is E2EStatus.WRONG_CRC and s.last_counter == 3 and not st.usable
     s, st, _ = e2e_check(E2EState(), 9, True, 2)
     assert st is E2EStatus.INITIAL and st.usable and s.last_counter == 9
+
+
+def feed(results, size=10, max_errors=3, min_ok=1):
+    w = E2EWindow()
+    states = []
+    for usable in results:
+        w = e2e_window(w, usable, size, max_errors, min_ok)
+        states.append(w.state)
+    return states
+
+
+def test_window_waits_for_data_then_needs_min_ok_usable_cycles():
+    assert feed([False, False]) == ["nodata", "nodata"]  # nothing heard yet is not an error window
+    assert feed([True, True, True], min_ok=3) == ["init", "init", "valid"]
+    assert feed([True, False, True, True], min_ok=3) == ["init", "init", "init", "valid"]
+
+
+def test_window_goes_invalid_on_intermittent_loss_that_is_never_three_in_a_row():
+    # every third cycle lost: the hold rule (3 in a row) never fires, the window does
+    states = feed([True] * 5 + [i % 3 != 0 for i in range(30)], size=10, max_errors=3)
+    first_invalid = states.index("invalid")
+    assert states[:first_invalid].count("invalid") == 0 and first_invalid == 5 + 9  # the 4th loss in 10 cycles
+    assert "valid" in states[:5]
+
+
+def test_window_recovers_when_the_errors_leave_it():
+    states = feed([True] * 3 + [False] * 4 + [True] * 10, size=10, max_errors=3)
+    assert states[6] == "invalid"
+    # the 4 losses (cycles 3-6) stay in the 10-cycle window until cycle 12; one leaves at 13
+    assert states[12] == "invalid" and states[13:] == ["valid"] * 4

@@ -49,6 +49,11 @@ class IoBackend(ABC):
         """Explicit re-arm after a fault."""
 
     @property
+    def measurements_valid(self) -> bool:
+        """Whether the measurement path is trustworthy enough to arm (a bus: every frame kind's E2E window valid)."""
+        return True
+
+    @property
     def realtime(self) -> bool:
         """True if the plant runs on the wall clock (the loop must pace the cycles)."""
         return False

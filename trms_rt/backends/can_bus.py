@@ -18,7 +18,7 @@ from trms_rt.config import Config
 from trms_rt.errors import TrmsError
 from trms_rt.plant import Measurement
 from trms_rt.protocol.codec import ARM_ARMED, ARM_DISARMED, NMT_OPERATIONAL, NMT_STOPPED, Protocol
-from trms_rt.protocol.e2e import E2EState, E2EStatus, e2e_check
+from trms_rt.protocol.e2e import E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window
 
 
 class BusError(TrmsError, ConnectionError):
@@ -57,6 +57,7 @@ class CanBackend(IoBackend):
         self.bus = bus or open_bus(cfg)
         self.ids = {name: f.frame_id for name, f in self.proto.frames.items()}
         self.e2e = {"MEAS_ANGLES": E2EState(), "MEAS_ROTOR": E2EState(), "HB_IONODE": E2EState()}
+        self.window = {"MEAS_ANGLES": E2EWindow(), "MEAS_ROTOR": E2EWindow()}  # per-cycle valid/invalid state
         self.tx_counter = Tally()
         self.stats: Tally = Tally()  # E2E statuses, send failures, stale frames, ...
         # SYNC sent → both measurement frames received, s; bounded (≈ 17 min at 100 Hz): a service runs for weeks
@@ -157,6 +158,7 @@ class CanBackend(IoBackend):
     def clear_fault(self) -> None:
         self._fault = None
         self._last_node_hb = time.monotonic()
+        self.window = {name: E2EWindow() for name in self.window}  # re-armed: the link is judged afresh
 
     def read(self, cycle: int) -> Sample:
         """Send SYNC for ``cycle`` and collect its measurement frames (the caller paces real time)."""
@@ -215,6 +217,8 @@ class CanBackend(IoBackend):
                 candidates.append(d)
         if status == "out_of_range":
             angles = None
+        self._window("MEAS_ANGLES", angles is not None)
+        self._window("MEAS_ROTOR", rotor is not None)
         if angles is not None and rotor is not None:
             self.round_trip_s.append(time.perf_counter() - t_sync)
             m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
@@ -223,6 +227,21 @@ class CanBackend(IoBackend):
             return Sample(m, True, "ok", time.monotonic_ns(), sync_ns)
         held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
         return Sample(held, False, status)
+
+    def _window(self, name: str, usable: bool) -> None:
+        b = self.cfg.bus
+        w = self.window[name] = e2e_window(self.window[name], usable, b.e2e_window_cycles, b.e2e_max_errors,
+                                           b.e2e_min_ok)
+        if w.state == "invalid" and self._fault is None:
+            self.stats[f"{name}:window_invalid"] += 1
+            self._fault = (f"{name} invalid: {bin(w.history).count('1')} of the last {w.cycles} cycles without a "
+                           f"usable frame (bus.e2e_max_errors {b.e2e_max_errors} in bus.e2e_window_cycles "
+                           f"{b.e2e_window_cycles}): the link is degraded")
+
+    @property
+    def measurements_valid(self) -> bool:
+        """Both measurement kinds' E2E windows are valid (the arming condition)."""
+        return all(w.state == "valid" for w in self.window.values())
 
     def _pair(self, candidates: list, rotor) -> object | None:
         """The angles frame sampled at the same SYNC as ``rotor`` (which carries the cycle tag).

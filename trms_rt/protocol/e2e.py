@@ -86,3 +86,45 @@ def e2e_check(state: E2EState, counter: int, crc_ok: bool, max_lost: int) -> tup
         return E2EState(counter), E2EStatus.OK_SOME_LOST, delta - 1
     # resynchronise on the new counter, but do not use this frame (AUTOSAR P1 behaviour)
     return E2EState(counter), E2EStatus.WRONG_SEQUENCE, 0
+
+
+class E2EWindow(NamedTuple):
+    """State machine of one frame kind over a sliding window of cycles (AUTOSAR E2E_SM style).
+
+    ``history`` holds one bit per cycle, newest in bit 0: 1 = no usable frame of this kind
+    in that cycle (lost, corrupted, repeated, stale, too old, out of range).
+    """
+
+    state: str = "nodata"  # nodata → init → valid ⇄ invalid
+    history: int = 0
+    cycles: int = 0  # cycles seen, at most the window size
+
+
+def e2e_window(w: E2EWindow, usable: bool, size: int, max_errors: int, min_ok: int) -> E2EWindow:
+    """One cycle's result into the window; the new state.
+
+    Parameters
+    ----------
+    usable : bool
+        Whether a usable frame of this kind arrived in this cycle.
+    size : int
+        Window length in cycles.
+    max_errors : int
+        More errors than this in the window → ``invalid``.
+    min_ok : int
+        Usable cycles in the window needed to leave ``init`` (and ``invalid``) for ``valid``.
+    """
+    if w.state == "nodata" and not usable:
+        return w
+    mask = (1 << size) - 1
+    history = ((w.history << 1) | (0 if usable else 1)) & mask
+    cycles = min(size, w.cycles + 1)
+    errors = bin(history).count("1")
+    ok = cycles - errors
+    if errors > max_errors:
+        state = "invalid"
+    elif ok >= min_ok:
+        state = "valid"
+    else:
+        state = "init" if w.state in ("nodata", "init") else w.state
+    return E2EWindow(state, history, cycles)
