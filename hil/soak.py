@@ -132,7 +132,7 @@ def main() -> None:
                          if cause.startswith("injected") else cause)] += 1
                 line += f"\n    cause: {cause}; {t_in:.2f} s into the trial; last 4 cycles: {tail}"
             elif last:
-                endings[(last.split(" at t=")[0][:60], "")] += 1
+                endings[(last.split(" at t=")[0] + ": " + last.split(": ", 1)[-1][:50], "")] += 1
             print(line, flush=True)
     finally:
         stop(emu)

@@ -36,6 +36,20 @@ def test_default_scenario_learns(shipped_config):
     assert all(s.bound_s for s in results[0].steps)
 
 
+def test_default_scenario_steps_settle_after_learning(shipped_config):
+    """Issue 2's figure on the shipped config, default seed: trials 6-10 (the distribution
+    over seeds is bench/bench_scenario.py). Pitch within 1.5x of its minimum-time bound; yaw,
+    whose bound needs more reverse tail thrust than the rig has, at least beats the paper's
+    10 s in 4 of the 5 trials; overshoot within 2 % (+0.5 % for one encoder count of slack)."""
+    late = list(iterate_trials(shipped_config, 10))[5:]
+    for r in late:
+        by = {(s.axis, s.t_s): s for s in r.steps}
+        assert by["pitch", 0.0].ratio <= 1.5 and by["pitch", 15.0].ratio <= 1.5
+        assert all(s.overshoot_pct <= 2.5 for s in r.steps)
+    yaw = [dict(((s.axis, s.t_s), s) for s in r.steps)["yaw", 15.0].settling_s for r in late]
+    assert sum(t is not None and t < 10.0 for t in yaw) >= 4, yaw
+
+
 def test_same_seed_same_result(shipped_config):
     a = next(iterate_trials(shipped_config, 1))
     b = next(iterate_trials(shipped_config, 1))
