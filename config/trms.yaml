@@ -122,7 +122,7 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   interface_options: {}  # extra keyword arguments for can.Bus (e.g. bitrate: 1000000)
   dbc_file: "trms.dbc"  # str [path, relative to this config file]; default "trms.dbc"
   receive_timeout_s: 0.008  # float > 0 <= 1 [s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)]; default 0.008
-  frame_age_limit_s: [0.006, 0.006]  # float > 0 <= 1 [s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)]; default [0.006, 0.006]
+  frame_age_limit_s: [0.008, 0.008]  # float > 0 <= 1 [s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)]; default [0.008, 0.008]
   lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between controller heartbeats]; default 0.1

@@ -224,7 +224,7 @@ class BusConfig:
     interface_options: dict = spec({}, unit="extra keyword arguments for can.Bus (e.g. bitrate: 1000000)")
     dbc_file: str = spec("trms.dbc", unit="path, relative to this config file")
     receive_timeout_s: float = spec(0.008, unit="s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)", lo=0.0, lo_open=True, hi=1.0)
-    frame_age_limit_s: Pair = spec((0.006, 0.006), unit="s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)", lo=0.0, lo_open=True, hi=1.0)
+    frame_age_limit_s: Pair = spec((0.008, 0.008), unit="s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)", lo=0.0, lo_open=True, hi=1.0)
     lockstep_timeout_s: float = spec(2.0, unit="s to wait for the node in lockstep mode", lo=0.0, lo_open=True, hi=60.0)
     send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
     heartbeat_period_s: float = spec(0.1, unit="s between controller heartbeats", lo=0.01, hi=10.0)

@@ -132,12 +132,12 @@ def test_intermittent_corruption_never_three_in_a_row_makes_the_kind_invalid(run
 def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(transport, hil_config, emulator,
                                                                                tmp_path):
     # real time: from cycle 100 on the node sends every angles frame 3 ms late; the angles age
-    # limit is 2 ms while the rotor frames keep 6 ms, so each late frame arrives inside the 8 ms
-    # receive window, CRC and counter valid, and is still refused for its age
+    # limit is 2 ms while the rotor frames may take the whole 8 ms receive window, so each late
+    # angles frame arrives inside the window, CRC and counter valid, and is still refused for its age
     interface, channel = transport[:2]
     late = {"kind": "delay", "frame": "angles", "at_cycle": FAULT_AT, "count": 10_000, "delay_s": 0.003}
     cfg = hil_config({"trial": TRIAL, "emulator": {"faults": [late]},
-                      "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.006]}})
+                      "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.008]}})
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
     log = tmp_path / "late.mcap"

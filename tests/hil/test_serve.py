@@ -81,6 +81,9 @@ def serve_setup(tmp_path, hil_config, transport, emulator):
     interface, channel = transport[:2]
     cfg = hil_config({
         "trial": {"duration_s": 3.0, "step_bounds": []},
+        # this test is about saving after each update: 3 s trials in real time vary more than 5 %
+        # from one to the next, so the rejection of worse updates (tested elsewhere) is widened here
+        "ilc": {"reject_margin": 10.0},
         "loop": {"pause_s": 0.5, "safe_stop_ramp_s": 0.3},
         "bus": {"interface": interface, "channel": channel},
         "service": {"state_dir": str(tmp_path / "state"), "log_dir": str(tmp_path / "logs"),

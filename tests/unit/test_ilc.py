@@ -37,8 +37,13 @@ def _run_on_model(d, model, state, trials, z0=np.zeros(4)):
     return out, state
 
 
+# properties of the laws themselves: every sample weighted, the same Δμ penalty on both axes
+# (the shipped tuning ignores the yaw error of the first seconds, see config/trms.yaml)
+PLAIN = {"learn_after_s": (0.0, 0.0), "change_weight": (1e-4, 1e-4)}
+
+
 def test_norm_optimal_decreases_error_monotonically(model):
-    d = design_ilc(IlcConfig(law="norm_optimal", q_filter_s=(0.0, 0.0), reject_margin=10.0), model, N)
+    d = design_ilc(IlcConfig(law="norm_optimal", q_filter_s=(0.0, 0.0), reject_margin=10.0, **PLAIN), model, N)
     errs, _ = _run_on_model(d, model, initial_state(np.zeros((N, 2))), 12)
     assert all(b < a for a, b in zip(errs, errs[1:])), errs
     assert errs[-1] < 0.05 * errs[0]
@@ -46,7 +51,7 @@ def test_norm_optimal_decreases_error_monotonically(model):
 
 def test_p_type_converges_eventually(model):
     d = design_ilc(IlcConfig(law="p_type", learning_gain=(100.0, 100.0), q_filter_s=(0.0, 0.0),
-                             reject_margin=1e9, feedforward_limit=(1e6, 1e6)), model, 20)
+                             reject_margin=1e9, feedforward_limit=(1e6, 1e6), **PLAIN), model, 20)
     errs, _ = _run_on_model(d, model, initial_state(np.zeros((20, 2))), 200)
     assert errs[-1] < 1e-3 * errs[0]
 
