@@ -35,6 +35,7 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   saturation_aware: true  # bool; default true
   feedforward_limit: [20, 20]  # float > 0 [rad/s² |μ| bound [yaw, pitch]]; default [20, 20]
   reject_margin: 0.05  # float >= 0 <= 10 [fraction over the best trial's error]; default 0.05
+  max_saturation_share: 0.6  # float >= 0 <= 1 [fraction of a trial's samples with a saturated rotor (either) above which the trial is not learned from (normal runs ≤ 0.28; 1 = off)]; default 0.6
 reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
   kind: "square"  # one of square, sine, smoothed_square, csv; default "square"
   amplitude_rad: [0.4, 0.4]  # float >= 0 <= 1.5 [rad [yaw, pitch]]; default [0.4, 0.4]
@@ -51,6 +52,7 @@ trial:  # One trial of the repeated experiment.
   start: "rest"  # one of rest, continue; default "rest"
   yaw_limit_rad: 2  # float > 0 [rad |yaw| soft limit → abort]; default 2
   pitch_limit_rad: 1.2  # float > 0 [rad |pitch| soft limit → abort]; default 1.2
+  max_error_rad: [1, 0.6]  # float > 0 [rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.59 / 0.28, robustness corners included)]; default [1, 0.6]
   settle_band: 0.02  # float > 0 <= 0.5 [fraction of the step]; default 0.02
   step_bounds:  # Minimum-time settling bound of one reference step (DESIGN.md §2 table). Each entry has: t_s, axis, bound_s
     - {t_s: 0, axis: "pitch", bound_s: 4.4}

@@ -172,6 +172,7 @@ class IlcConfig:
     saturation_aware: bool = spec(True)
     feedforward_limit: Pair = spec((20.0, 20.0), unit="rad/s² |μ| bound [yaw, pitch]", lo=0.0, lo_open=True)
     reject_margin: float = spec(0.05, unit="fraction over the best trial's error", lo=0.0, hi=10.0)
+    max_saturation_share: float = spec(0.6, unit="fraction of a trial's samples with a saturated rotor (either) above which the trial is not learned from (normal runs ≤ 0.28; 1 = off)", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -211,6 +212,7 @@ class TrialConfig:
     start: str = spec("rest", choices=("rest", "continue"))
     yaw_limit_rad: float = spec(2.0, unit="rad |yaw| soft limit → abort", lo=0.0, lo_open=True)
     pitch_limit_rad: float = spec(1.2, unit="rad |pitch| soft limit → abort", lo=0.0, lo_open=True)
+    max_error_rad: Pair = spec((1.0, 0.6), unit="rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.59 / 0.28, robustness corners included)", lo=0.0, lo_open=True)
     settle_band: float = spec(0.02, unit="fraction of the step", lo=0.0, lo_open=True, hi=0.5)
     step_bounds: tuple[StepBound, ...] = field(default_factory=_default_bounds)
 

@@ -148,6 +148,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
                feedforward: np.ndarray, recorder, trial: int, t0_ns: int, loop: FixedRateLoop | None,
                supervise: Supervisor | None) -> TrialRecord:
     limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
+    max_error = sc.cfg.trial.max_error_rad
     if loop is not None:
         loop.start()
         wake = loop.wait().wake_ns
@@ -239,6 +240,12 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
             stop, aborted = "limit", (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
+            break
+        e_yaw, e_pitch = learn[i + 1, 0] - m.yaw, learn[i + 1, 1] - m.pitch
+        if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
+            stop, aborted = "limit", (f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
+                                      f"{e_pitch:+.3g} rad (trial.max_error_rad {list(max_error)}): the trial is "
+                                      "diverging")
             break
         if recorder is not None and recorder.failed:
             stop, aborted = "safe_stop", f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
@@ -414,6 +421,9 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
             why_not = f"trial aborted: {rec.aborted}"
         elif rec.overruns:
             why_not = f"{rec.overruns} deadline overrun(s) in the trial"
+        elif len(rec.saturated) and rec.saturated.mean(axis=0).max() > cfg.ilc.max_saturation_share:
+            why_not = (f"saturated in {100 * rec.saturated.mean(axis=0).max():.0f} % of the trial "
+                       f"(ilc.max_saturation_share {cfg.ilc.max_saturation_share:g})")
         elif recorder is not None and recorder.failed:
             why_not = "logging failed"
         state, upd = ilc_update(sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated),

@@ -59,6 +59,9 @@ def transport(request):
 def hil_config(tmp_path):
     """Write a config (shipped one + overrides) next to a copy of the DBC; returns a builder."""
     base = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    # the HIL tests run short trials from rest, which are mostly the rotors' spin-up with the
+    # tail saturated (80-90 % of a 2-5 s trial): learning from them is what those tests check
+    base["ilc"]["max_saturation_share"] = 1.0
     (tmp_path / "trms.dbc").write_text((ROOT / "config" / "trms.dbc").read_text())
 
     def build(overrides: dict | None = None, name: str = "hil.yaml") -> Path:

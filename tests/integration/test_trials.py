@@ -15,7 +15,7 @@ def test_literal_compensator_diverges_on_appendix_parameters(make_config):
     """DESIGN.md §2.1: τ = μ − φ̂ with unit input gain violates 0 < M̄ < 2M and diverges."""
     cfg = make_config({**PAPER_INNER, "control": {**PAPER_INNER["control"], "input_gain_kgm2": [1.0, 1.0]}})
     (r,) = list(iterate_trials(cfg, 1))
-    assert r.aborted is not None and "soft limit" in r.aborted
+    assert r.aborted is not None and r.aborted.startswith("error bound at t=0.0")  # caught within 0.1 s
     assert not r.update.accepted
 
 
@@ -121,3 +121,17 @@ def test_no_valid_measurement_before_arming_is_a_fault_and_nothing_is_sent(shipp
     assert rec.stop == "fault" and "before arming" in rec.aborted and rec.aborted.endswith("never armed")
     assert {k for k, _ in backend.sent} == {"idle"} and all(c == (0.0, 0.0) for _, c in backend.sent)
     assert len(rec.command) == 0
+
+
+def test_running_error_beyond_its_bound_aborts_the_trial(make_config):
+    cfg = make_config({"trial": {"max_error_rad": [1.0, 0.1]}})  # the pitch lags its reference by 0.2 rad at start
+    r = next(iterate_trials(cfg, 1))
+    assert r.aborted.startswith("error bound at t=") and "trial.max_error_rad [1.0, 0.1]" in r.aborted
+    assert r.stop == "limit" and not r.update.accepted
+
+
+def test_trial_saturated_beyond_the_share_is_not_learned_from(make_config):
+    cfg = make_config({"ilc": {"max_saturation_share": 0.05}})  # the tail saturates in ~20 % of trial 1
+    r = next(iterate_trials(cfg, 1))
+    assert r.aborted is None and not r.update.accepted
+    assert "ilc.max_saturation_share 0.05" in r.update.reason and max(r.saturation_share) > 0.05

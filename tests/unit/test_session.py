@@ -50,7 +50,8 @@ class RecordingBackend(SimBackend):
 
 @pytest.fixture
 def short_config(make_config):
-    return make_config({"trial": {"duration_s": 2.0, "step_bounds": []},
+    # 2 s from rest is mostly the spin-up, with the tail saturated: learn from it anyway
+    return make_config({"trial": {"duration_s": 2.0, "step_bounds": []}, "ilc": {"max_saturation_share": 1.0},
                         "loop": {"pause_s": 0.2, "safe_stop_ramp_s": 0.1}})
 
 
