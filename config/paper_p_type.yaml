@@ -154,6 +154,7 @@ loop:  # The real-time loop of ``run`` and ``serve`` (the rate is control.sample
   grace_s: 1  # float >= 0 <= 600 [s after start in which overruns are counted but never stop]; default 1
   spin_us: 100  # float >= 0 <= 5000 [µs before each deadline spent spinning instead of sleeping (hides the kernel's wake-up latency; 0 = sleep only)]; default 100
   pause_s: 2  # float >= 0 <= 3600 [s between trials (0 V, node disarmed; the ILC update runs here)]; default 2
+  warmup_s: 0.3  # float >= 0 <= 60 [s of disarmed 0 V cycles before the first trial of a run: the link proves itself (E2E windows valid, start-up transients of the processes over) before anything is armed]; default 0.3
   safe_stop_ramp_s: 0.5  # float >= 0 <= 10 [s to ramp the voltages to 0 on a safe stop]; default 0.5
   sched_priority: 80  # int >= 0 <= 99 [SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)]; default 80
   lock_memory: true  # bool [mlockall(MCL_CURRENT | MCL_FUTURE) after start-up]; default true

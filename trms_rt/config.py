@@ -285,6 +285,7 @@ class LoopConfig:
     grace_s: float = spec(1.0, unit="s after start in which overruns are counted but never stop", lo=0.0, hi=600.0)
     spin_us: float = spec(100.0, unit="µs before each deadline spent spinning instead of sleeping (hides the kernel's wake-up latency; 0 = sleep only)", lo=0.0, hi=5000.0)
     pause_s: float = spec(2.0, unit="s between trials (0 V, node disarmed; the ILC update runs here)", lo=0.0, hi=3600.0)
+    warmup_s: float = spec(0.3, unit="s of disarmed 0 V cycles before the first trial of a run: the link proves itself (E2E windows valid, start-up transients of the processes over) before anything is armed", lo=0.0, hi=60.0)
     safe_stop_ramp_s: float = spec(0.5, unit="s to ramp the voltages to 0 on a safe stop", lo=0.0, hi=10.0)
     sched_priority: int = spec(80, unit="SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)", lo=0, hi=99)
     lock_memory: bool = spec(True, unit="mlockall(MCL_CURRENT | MCL_FUTURE) after start-up")

@@ -404,6 +404,11 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
     x0 = cfg.trial.initial_angles_rad
     pose: tuple[float, float] | None = x0
     state: IlcState = initial_state(initial_feedforward(sc, x0) if feedforward is None else feedforward)
+    if loop is not None and cfg.loop.warmup_s > 0:
+        # a run's first cycles can meet start-up transients (new process, new bus connection): in the
+        # soak one in ~20 runs lost 3 cycles 0.03 s into its first trial. Disarmed, that costs nothing.
+        if idle_cycles(backend, loop, cfg.loop.warmup_s, supervise):
+            return
     run_ns = time.time_ns()
     trial_ns = round(cfg.trial.duration_s * 1e9)
     for k in range(first_trial, first_trial + trials):

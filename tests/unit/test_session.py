@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import signal
 
@@ -51,8 +52,9 @@ class RecordingBackend(SimBackend):
 @pytest.fixture
 def short_config(make_config):
     # 2 s from rest is mostly the spin-up, with the tail saturated: learn from it anyway
+    # the batch test below checks the warm-up; the others count cycles from the first trial
     return make_config({"trial": {"duration_s": 2.0, "step_bounds": []}, "ilc": {"max_saturation_share": 1.0},
-                        "loop": {"pause_s": 0.2, "safe_stop_ramp_s": 0.1}})
+                        "loop": {"pause_s": 0.2, "safe_stop_ramp_s": 0.1, "warmup_s": 0.0}})
 
 
 def make_session(cfg, tmp_path=None, notifier=None, control=None):
@@ -64,13 +66,17 @@ def make_session(cfg, tmp_path=None, notifier=None, control=None):
 
 
 def test_a_batch_runs_pauses_disarmed_and_saves_after_each_update(short_config, tmp_path):
-    s, be = make_session(short_config, tmp_path)
+    cfg = dataclasses.replace(short_config, loop=dataclasses.replace(short_config.loop, warmup_s=0.1))
+    s, be = make_session(cfg, tmp_path)
     results = s.run_batch(2)
     assert [r.trial for r in results] == [1, 2] and all(r.aborted is None and r.overruns == 0 for r in results)
     kinds = [k for k, _ in be.log]
-    # 200 commands, disarm, 20 idle pause cycles (0.2 s), 200 commands, disarm, final disarm
+    # 10 disarmed warm-up cycles (0.1 s), 200 commands, disarm, 20 idle pause cycles (0.2 s),
+    # 200 commands, disarm, final disarm
+    assert kinds[:10] == ["idle"] * 10 and kinds[10] == "cmd"
+    kinds = kinds[10:]
     assert kinds.count("cmd") == 400 and kinds[200] == "idle" and kinds[200:221] == ["idle"] * 21
-    assert s.loop.cycles == 200 + 20 + 200
+    assert s.loop.cycles == 10 + 200 + 20 + 200
     mu, msg, n = initial_feedforward_for(short_config, tmp_path / "ff.json")
     assert mu is not None and n == s.trials_learned == 2 and np.array_equal(mu, s.feedforward)
     s2, _ = make_session(short_config)

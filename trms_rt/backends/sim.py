@@ -52,7 +52,10 @@ class SimBackend(IoBackend):
             self.state = advance(self.params, self.state, self.prev, self.cmd, self.dt, self.substeps, self.delay,
                                  self.ideal)
             self.prev = self.cmd
-        m = measure(self.state, self.resolution, self.noise[min(self.k, len(self.noise) - 1)])
+        # before the first trial (a real-time run's warm-up) there is no trial noise drawn yet, and
+        # drawing some here would shift the seeded noise the HIL emulator reproduces
+        noise = self.noise[min(self.k, len(self.noise) - 1)] if self.noise else (0.0, 0.0, 0.0, 0.0)
+        m = measure(self.state, self.resolution, noise)
         self.k += 1
         now = time.monotonic_ns()
         return Sample(m, True, "ok", now, now)
