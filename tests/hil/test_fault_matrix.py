@@ -200,7 +200,9 @@ def test_ilc_divergence_is_caught_and_the_best_feedforward_kept(run_with_fault):
     bad = [row for row in r.rows if row["aborted"] or row["update"] == "rejected"]
     assert bad, r.rows  # an inflated gain is noticed: trial aborted or update rejected
     ffs = r.log.messages["/trms/ilc_feedforward"]
-    best = min(r.rows, key=lambda row: row["rms_rad"]["yaw"] + row["rms_rad"]["pitch"])
+    # an aborted trial's RMS covers only its start, so it cannot be the best one
+    best = min((row for row in r.rows if row["aborted"] is None),
+               key=lambda row: row["rms_rad"]["yaw"] + row["rms_rad"]["pitch"])
     # after a rejection the next trial runs the best trial's feedforward again
     for i, row in enumerate(r.rows[:-1]):
         if row["update"] == "rejected" and best["trial"] <= row["trial"]:
