@@ -120,7 +120,9 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     _wait(events, "armed", timeout_s=10)
     st = wait_status(cfg, lambda s: s["trials_done"] == 2 and s["state"] == "idle", timeout_s=30)
     assert st["last_trial"]["trial"] == 2 and st["last_trial"]["aborted"] is None
-    assert st["saved_feedforward_trial"] == 2  # learned from 2 trials, saved after each update
+    # learned from both and saved after each update; on a noisy machine a deadline overrun in
+    # trial 2 means it is (rightly) not learned from, which the log check below accounts for
+    assert st["saved_feedforward_trial"] == 2 or st["last_trial"]["overruns"] > 0, st["last_trial"]
     assert st["loop"]["cycles"] > 600
 
     # WATCHDOG=1 from the loop, every half WATCHDOG_USEC (0.5 s), idle and in trials alike
@@ -151,13 +153,17 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     names = [e["event"] for e in log.messages["/trms/event"]]
     assert names[0] == "service_start" and names[-1] == "stop" and "trial_aborted" in names
     assert [s["trial"] for s in log.messages["/trms/trial_summary"]] == [1, 2, 3]
+    summaries = log.messages["/trms/trial_summary"]
+    assert all(x["update"] == "accepted" or x["overruns"] > 0 for x in summaries[:2]), summaries
+    n_learned = sum(x["update"] == "accepted" for x in summaries)
+    assert n_learned >= 1 and summaries[2]["update"] == "rejected"
 
     from trms_rt.config import load_config
     from trms_rt.trials import make_scenario
 
     c = load_config(cfg)
     mu, msg, learned = load_feedforward(tmp / "state" / "feedforward.json", config_fingerprint(c), (make_scenario(c).n_outer, 2))
-    assert mu is not None and learned == 2, msg  # the aborted third trial was not learned from
+    assert mu is not None and learned == n_learned, msg  # the aborted third trial was not learned from
 
     # restart: it resumes that feedforward and says so
     srv2 = start_serve()
@@ -165,4 +171,4 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     srv2.send_signal(signal.SIGTERM)
     assert srv2.wait(15) == 0
     err2 = srv2.stderr.read()
-    assert "resumed the feedforward learned from 2 trial(s)" in err2, err2
+    assert f"resumed the feedforward learned from {n_learned} trial(s)" in err2, err2
