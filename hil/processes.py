@@ -113,6 +113,14 @@ def event_queue(proc: subprocess.Popen) -> "queue.Queue[dict]":
     return q
 
 
+def drain(q: "queue.Queue[dict]") -> list[dict]:
+    """Every event the process has printed so far, without waiting."""
+    out = []
+    while not q.empty():
+        out.append(q.get())
+    return out
+
+
 def wait_event(q: "queue.Queue[dict]", name: str, timeout_s: float = 20.0, **match) -> dict:
     """The next event ``name`` whose fields match, or AssertionError after ``timeout_s``."""
     end = time.monotonic() + timeout_s

@@ -24,7 +24,7 @@ from pathlib import Path
 import yaml
 
 from hil.hub import LOOPBACK, free_port
-from hil.processes import _env, event_queue, start_emulator, start_hub, stop, wait_event
+from hil.processes import _env, drain, event_queue, start_emulator, start_hub, stop, wait_event
 from trms_rt.recorder import read_log
 
 # kind, frame, probability per cycle: about one fault every 10-20 s in each class at 100 Hz
@@ -44,13 +44,6 @@ DETECTED_AS = [(("drop", "corrupt_crc", "reorder", "stale_counter"), ("lost_fram
                (("nan_value",), ("out_of_range",))]
 
 
-def drain(events) -> list[dict]:
-    out = []
-    while not events.empty():
-        out.append(events.get())
-    return out
-
-
 def set_priority(proc: subprocess.Popen, priority: int) -> str:
     """SCHED_FIFO ``priority`` for a harness process (hub, emulator); what happened, for the report."""
     if priority <= 0:
@@ -62,16 +55,16 @@ def set_priority(proc: subprocess.Popen, priority: int) -> str:
         return f"normal scheduling (SCHED_FIFO refused: {exc})"
 
 
-def explain_ending(reason: str, last_cycle: dict | None, injected: list[dict]) -> str:
-    """Which injected fault ended a run, or why none did (the last cycles' frame status)."""
+def explain_ending(last_cycle: dict | None, injected: list[dict]) -> tuple[str, str]:
+    """(cause, detail): which injected fault ended a run and how far from it in time, or why none did."""
     if last_cycle is None:
-        return "no cycle logged"
+        return "no cycle logged", ""
     t = last_cycle["timestamp"]["sec"] + last_cycle["timestamp"]["nsec"] * 1e-9
     near = [f for f in injected if abs(f["wall"] - t) <= MATCH_WINDOW_S and f["kind"] in ENDS_A_RUN]
     if near:
         f = min(near, key=lambda f: abs(f["wall"] - t))
-        return f"injected {f['kind']}:{f['frame']} {1e3 * (t - f['wall']):+.0f} ms"
-    return "not injected"
+        return f"injected {f['kind']}:{f['frame']}", f" {1e3 * (t - f['wall']):+.0f} ms"
+    return "not injected", ""
 
 
 def main() -> None:
@@ -125,12 +118,11 @@ def main() -> None:
             last = rows[-1]["aborted"] if rows else None
             line = f"run {runs} at {(time.monotonic() - t_start) / 60:5.1f} min: {len(rows)} trial(s), last: {last or 'none'}"
             if last and last.startswith("fault"):
-                cause = explain_ending(last, cycles[-1] if cycles else None, injected)
+                cause, detail = explain_ending(cycles[-1] if cycles else None, injected)
                 tail = [c["flags"]["frame_status"] for c in cycles[-4:]]
                 t_in = cycles[-1]["t_s"] if cycles else float("nan")
-                endings[("fault: " + last.split(": ", 1)[-1][:50], cause.split(" ")[0] + " " + cause.split(" ")[1]
-                         if cause.startswith("injected") else cause)] += 1
-                line += f"\n    cause: {cause}; {t_in:.2f} s into the trial; last 4 cycles: {tail}"
+                endings[("fault: " + last.split(": ", 1)[-1][:50], cause)] += 1
+                line += f"\n    cause: {cause}{detail}; {t_in:.2f} s into the trial; last 4 cycles: {tail}"
             elif last:
                 endings[(last.split(" at t=")[0] + ": " + last.split(": ", 1)[-1][:50], "")] += 1
             print(line, flush=True)

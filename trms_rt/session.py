@@ -176,7 +176,7 @@ class Session:
                 "pending_trials": self.pending_trials, "trials_done": self.trials_done,
                 "saved_feedforward_trial": self.saved_trial, "loop": self.loop.stats(),
                 "bus": dict(getattr(self.backend, "stats", {})), "last_trial": last,
-                "e2e": {kind: w.state for kind, w in getattr(self.backend, "window", {}).items()},
+                "e2e": self.backend.e2e_states,
                 "messages": self.messages[-5:]}
 
     # ------------------------------------------------------------------ batches

@@ -157,8 +157,12 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     sample = backend.read(0)
     hold = sc.cfg.bus.measurement_hold_cycles
     waited = 0
+
+    def armable() -> bool:
+        return sample.fresh and backend.measurements_valid and not backend.fault
+
     # arming needs a valid measurement: until there is one only disarmed 0 V frames are sent
-    while not (sample.fresh and backend.measurements_valid) and waited < hold and not backend.fault:
+    while not armable() and waited < hold and not backend.fault:
         backend.idle(waited)
         waited += 1
         if loop is not None:
@@ -166,7 +170,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
             wake = loop.wait().wake_ns
         sample = backend.read(waited)
     m = sample.measurement
-    if not (sample.fresh and backend.measurements_valid) or backend.fault:
+    if not armable():
         why = backend.fault or (f"no valid measurement in {waited} cycle(s) before arming (last: {sample.status}; "
                                 f"bus.measurement_hold_cycles {hold})")
         backend.idle(waited)
@@ -177,6 +181,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
+    learn_rows = learn.tolist()  # the cycle reads it twice: list indexing, not numpy scalars
     ctrl = initial_controller_state(m)
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
@@ -205,7 +210,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
                 trial, i, i * ts, wake, time.perf_counter_ns() - c0, m.yaw, m.pitch, out.rate[0], out.rate[1],
                 out.disturbance_estimate[0], out.disturbance_estimate[1], mu[0], mu[1], out.torque_cmd[0],
                 out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
-                learn[i, 0], learn[i, 1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
+                *learn_rows[i], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
         outs.append(out)
         why = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch)) if supervise is not None else None
         if not why and loop is not None:
@@ -241,7 +246,8 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
             stop, aborted = "limit", (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
             break
-        e_yaw, e_pitch = learn[i + 1, 0] - m.yaw, learn[i + 1, 1] - m.pitch
+        r_yaw, r_pitch = learn_rows[i + 1]
+        e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch
         if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
             stop, aborted = "limit", (f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
                                       f"{e_pitch:+.3g} rad (trial.max_error_rad {list(max_error)}): the trial is "
@@ -422,12 +428,13 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
         if loop is not None:
             backend.idle(sc.n_inner + 1)  # disarm at once: the node must not time out while we learn
         why_not = ""
+        sat_share = float(rec.saturated.mean(axis=0).max()) if len(rec.saturated) else 0.0
         if rec.aborted:
             why_not = f"trial aborted: {rec.aborted}"
         elif rec.overruns:
             why_not = f"{rec.overruns} deadline overrun(s) in the trial"
-        elif len(rec.saturated) and rec.saturated.mean(axis=0).max() > cfg.ilc.max_saturation_share:
-            why_not = (f"saturated in {100 * rec.saturated.mean(axis=0).max():.0f} % of the trial "
+        elif sat_share > cfg.ilc.max_saturation_share:
+            why_not = (f"saturated in {100 * sat_share:.0f} % of the trial "
                        f"(ilc.max_saturation_share {cfg.ilc.max_saturation_share:g})")
         elif recorder is not None and recorder.failed:
             why_not = "logging failed"
@@ -451,7 +458,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
             bus_stats = getattr(backend, "stats", None)
             if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
                 recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats),
-                               e2e={kind: w.state for kind, w in getattr(backend, "window", {}).items()})
+                               e2e=backend.e2e_states)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
         if rec.stop in ("fault", "e_stop", "safe_stop") or (recorder is not None and recorder.failed):

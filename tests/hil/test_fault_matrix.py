@@ -19,18 +19,11 @@ from pathlib import Path
 
 import pytest
 
-from hil.processes import _env, event_queue, wait_event
+from hil.processes import _env, drain, event_queue, wait_event
 from trms_rt.recorder import read_log
 
 FAULT_AT = 100  # SYNC cycle of the injected fault
 TRIAL = {"duration_s": 3.0, "step_bounds": []}
-
-
-def drain(events) -> list[dict]:
-    out = []
-    while not events.empty():
-        out.append(events.get())
-    return out
 
 
 class Run:

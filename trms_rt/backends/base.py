@@ -49,6 +49,11 @@ class IoBackend(ABC):
         """Explicit re-arm after a fault."""
 
     @property
+    def e2e_states(self) -> dict[str, str]:
+        """E2E window state per received frame kind (``ctl status``, ``bus_stats``); none without a bus."""
+        return {}
+
+    @property
     def measurements_valid(self) -> bool:
         """Whether the measurement path is trustworthy enough to arm (a bus: every frame kind's E2E window valid)."""
         return True

@@ -186,7 +186,7 @@ class CanBackend(IoBackend):
             msg = self.bus.recv(left)
             if msg is None:
                 continue
-            age_s = time.perf_counter() - t_sync
+            t_recv = time.perf_counter()
             d = self.proto.decode(msg.arbitration_id, msg.data)
             if d is None or d.name not in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE"):
                 continue
@@ -204,7 +204,7 @@ class CanBackend(IoBackend):
                 self.stats[f"{d.name}:out_of_range"] += 1
                 status = "out_of_range"
                 continue
-            if age_s > self.age_limit_s[d.name]:  # valid but too old to describe this cycle
+            if t_recv - t_sync > self.age_limit_s[d.name]:  # valid but too old to describe this cycle
                 self.stats[f"{d.name}:too_old"] += 1
                 status = status if status != "ok" else "too_old"
                 continue
@@ -234,9 +234,13 @@ class CanBackend(IoBackend):
                                            b.e2e_min_ok)
         if w.state == "invalid" and self._fault is None:
             self.stats[f"{name}:window_invalid"] += 1
-            self._fault = (f"{name} invalid: {bin(w.history).count('1')} of the last {w.cycles} cycles without a "
+            self._fault = (f"{name} invalid: {w.history.bit_count()} of the last {w.cycles} cycles without a "
                            f"usable frame (bus.e2e_max_errors {b.e2e_max_errors} in bus.e2e_window_cycles "
                            f"{b.e2e_window_cycles}): the link is degraded")
+
+    @property
+    def e2e_states(self) -> dict[str, str]:
+        return {name: w.state for name, w in self.window.items()}
 
     @property
     def measurements_valid(self) -> bool:

@@ -119,7 +119,7 @@ def e2e_window(w: E2EWindow, usable: bool, size: int, max_errors: int, min_ok: i
     mask = (1 << size) - 1
     history = ((w.history << 1) | (0 if usable else 1)) & mask
     cycles = min(size, w.cycles + 1)
-    errors = bin(history).count("1")
+    errors = history.bit_count()
     ok = cycles - errors
     if errors > max_errors:
         state = "invalid"
