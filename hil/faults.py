@@ -14,16 +14,18 @@ def parse_fault(text: str) -> FaultConfig:
     """``KIND[:FRAME[:AT_CYCLE[:COUNT[:EVERY]]]]`` from the command line, e.g. ``drop:angles:200:3``."""
     from trms_rt.config import validate
 
+    from trms_rt.errors import ConfigError
+
     parts = text.split(":")
     keys = ["kind", "frame", "at_cycle", "count", "every"]
-    raw = {}
+    if len(parts) > len(keys):
+        raise ConfigError(f"--fault {text[:60]!r}: {len(parts)} fields; the form is KIND:FRAME:AT:COUNT:EVERY")
+    raw: dict = {}
     for k, v in zip(keys, parts):
-        raw[k] = v if k in ("kind", "frame") else (int(v) if v.lstrip("-").isdigit() else v)
+        raw[k] = v if k in ("kind", "frame") or not (v.lstrip("-").isdigit() and len(v) < 19) else int(v)
     cfg, errors = validate({"emulator": {"faults": [raw]}})
     if errors:
-        from trms_rt.errors import ConfigError
-
-        raise ConfigError(f"--fault {text!r}: " + "; ".join(errors) + "; form KIND:FRAME:AT:COUNT:EVERY")
+        raise ConfigError(f"--fault {text[:60]!r}: " + "; ".join(errors) + "; form KIND:FRAME:AT:COUNT:EVERY")
     return cfg.emulator.faults[0]
 
 

@@ -10,6 +10,8 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import logging
+import os
 import sys
 from pathlib import Path
 from typing import Sequence, TextIO
@@ -32,6 +34,35 @@ examples:
 """
 
 
+def int_arg(lo: int, hi: int):
+    """An argparse type: a whole number in lo..hi, else a message naming the range."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text) if len(text) < 20 else None
+        except ValueError:
+            value = None
+        if value is None or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text[:30]!r} is not a whole number from {lo} to {hi}")
+        return value
+
+    parse.__name__ = "whole number"
+    return parse
+
+
+def seconds_arg(text: str) -> float:
+    """An argparse type: a finite duration > 0 s."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < 1e7):
+        raise argparse.ArgumentTypeError(f"{text[:30]!r} is not a duration in seconds (> 0)")
+    return value
+
+
+TRIALS = int_arg(1, 100_000)
+
+
 def _config_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("-c", "--config", type=Path, default=DEFAULT_CONFIG,
                    help="YAML config (default: the shipped config/trms.yaml)")
@@ -51,9 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "quantised encoders, rotor dynamics and voltage limits), learning "
                                      "between trials, and print a per-trial table.")
     _config_arg(sim)
-    sim.add_argument("-n", "--trials", type=int, default=10, help="number of trials (default 10)")
+    sim.add_argument("-n", "--trials", type=TRIALS, default=10, help="number of trials (default 10)")
     sim.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law from the config")
-    sim.add_argument("--seed", type=int, help="override plant.seed (sensor noise)")
+    sim.add_argument("--seed", type=int_arg(0, 2**32 - 1), help="override plant.seed (sensor noise), 0..2^32-1")
     sim.add_argument("--json", action="store_true",
                      help="print one JSON object per trial on stdout (keys in README) instead of the table")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -81,18 +112,18 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--fault", action="append", default=[], metavar="KIND:FRAME:AT[:COUNT[:EVERY]]",
                      help="inject a fault, e.g. drop:angles:200:3 (repeatable); kinds: drop delay duplicate "
                           "reorder corrupt_crc stale_counter bad_value nan_value reboot silence")
-    emu.add_argument("--seconds", type=float, help="stop after this many seconds (default: run until killed)")
+    emu.add_argument("--seconds", type=seconds_arg, help="stop after this many seconds (default: run until killed)")
 
     hub = sub.add_parser("hub", help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
                          description="A python-can bus shared by processes over 127.0.0.1 (for CI and "
                                      "machines without vcan). Binds loopback only.")
-    hub.add_argument("--port", type=int, default=54701, help="TCP port (default 54701)")
+    hub.add_argument("--port", type=int_arg(1, 65535), default=54701, help="TCP port (default 54701)")
 
     hil = sub.add_parser("hil", help="emulator + controller as separate processes over the loopback bus",
                          description="Start the loopback hub and the emulated I/O node as separate processes, "
                                      "then run N trials over the bus (CAN backend) and print the per-trial table.")
     _config_arg(hil)
-    hil.add_argument("-n", "--trials", type=int, default=10, help="number of trials (default 10)")
+    hil.add_argument("-n", "--trials", type=TRIALS, default=10, help="number of trials (default 10)")
     hil.add_argument("--mode", choices=("lockstep", "realtime"), help="override emulator.mode")
     hil.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law")
     hil.add_argument("--json", action="store_true", help="one JSON object per trial instead of the table")
@@ -102,11 +133,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     log = sub.add_parser("log", help="inspect or recover an MCAP log")
     logsub = log.add_subparsers(dest="log_command", required=True, metavar="ACTION")
-    info = logsub.add_parser("info", help="channels, counts, trials, duration, problems")
+    info = logsub.add_parser("info", help="channels, counts, trials, duration, problems",
+                             description="What a log holds and what is wrong with it. Exit 0: complete and "
+                                         "consistent; 1: problems found (listed); 2: not a readable MCAP file.")
     info.add_argument("file", type=Path)
-    rec = logsub.add_parser("recover", help="rewrite a killed (unindexed) log into an indexed one")
-    rec.add_argument("src", type=Path)
-    rec.add_argument("dst", type=Path)
+    rec = logsub.add_parser("recover", help="rewrite a killed (unindexed) log into an indexed one",
+                            description="Read a log front to back (as a killed writer left it) and write every "
+                                        "whole record into a new, indexed file. The input is only read; OUT must "
+                                        "not exist (it is written beside itself, then renamed into place). Exit 0: "
+                                        "recovered; 1: nothing to recover; 2: unusable input or output.")
+    rec.add_argument("src", type=Path, metavar="IN")
+    rec.add_argument("dst", type=Path, metavar="OUT")
 
     rep = sub.add_parser("report", help="PNG figures (paper Figs. 4-11) and a Markdown summary from a log",
                          description="Figures of one trial (angles vs reference, errors, torques, control "
@@ -114,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "their derivatives), the convergence curve over trials, and summary.md.")
     rep.add_argument("file", type=Path, help="MCAP log from simulate/hil --log")
     rep.add_argument("-o", "--out", type=Path, default=Path("report"), help="output directory (default ./report)")
-    rep.add_argument("--trial", type=int, help="trial to plot (default: the last one)")
+    rep.add_argument("--trial", type=int_arg(1, 10**9), help="trial to plot (default: the last one)")
 
     show = sub.add_parser("show-config", help="print the effective config as commented YAML",
                           description="Print the config (all defaults filled in) as YAML with every key's "
@@ -173,9 +210,6 @@ def _progress(out: TextIO, k: int, n: int, r) -> None:
 def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.trials import iterate_trials, with_overrides
 
-    if args.trials < 1:
-        err.write(f"trms-rt simulate: --trials {args.trials} must be at least 1\n")
-        return 2
     cfg = with_overrides(load_config(args.config), args.ilc)
     with _recorder(cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime") as recorder:
         if args.backend == "sim":
@@ -287,7 +321,7 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.protocol.codec import Protocol
 
     cfg = _bus_overrides(load_config(args.config), args)
-    proto = Protocol.load(cfg.bus.dbc_file, cfg.plant.sensing.encoder_counts_per_rev)
+    proto = Protocol.for_config(cfg)
     bus = open_bus(cfg)
     node = IoNode(cfg, bus, proto, events=out)
 
@@ -314,9 +348,6 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.trials import iterate_trials, with_overrides
 
-    if args.trials < 1:
-        err.write(f"trms-rt hil: --trials {args.trials} must be at least 1\n")
-        return 2
     cfg = with_overrides(_bus_overrides(load_config(args.config), args), args.ilc)
     with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg, \
             _recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as recorder:
@@ -416,7 +447,17 @@ def cmd_design(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 # ---------------------------------------------------------------------------- check-config
 
 def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.errors import DbcError
+    from trms_rt.protocol.codec import Protocol
+
     problems = config_errors(args.file)
+    if not problems:  # the DBC is part of the config: it is checked against what the config needs
+        try:
+            Protocol.for_config(load_config(args.file))
+        except DbcError as exc:
+            problems = exc.problems
+        except TrmsError as exc:
+            problems = [str(exc)]
     if not problems:
         out.write(f"{args.file}: OK\n")
         return 0
@@ -431,28 +472,20 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.recorder import recover
 
     if args.log_command == "info":
-        if not args.file.is_file():
-            err.write(f"trms-rt log info: {args.file} not found\n")
-            return 2
         text, ok = log_info_text(args.file)
         out.write(text)
         return 0 if ok else 1
-    if not args.src.is_file():
-        err.write(f"trms-rt log recover: {args.src} not found\n")
-        return 2
     rep = recover(args.src, args.dst)
-    out.write(f"recovered {sum(rep['messages'].values())} messages into {args.dst} (indexed): "
-              + ", ".join(f"{t} {n}" for t, n in sorted(rep["messages"].items()))
+    n = sum(rep["messages"].values())
+    out.write(f"recovered {n} messages into {args.dst} (indexed): "
+              + (", ".join(f"{t} {k}" for t, k in sorted(rep["messages"].items())) or "none")
               + f"; truncated tail dropped: {'yes' if rep['truncated_tail'] else 'no'}\n")
-    return 0
+    return 0 if n else 1
 
 
 def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.report import write_report
 
-    if not args.file.is_file():
-        err.write(f"trms-rt report: {args.file} not found; make one with `trms-rt simulate --log FILE.mcap`\n")
-        return 2
     files, _ = write_report(args.file, args.out, args.trial)
     for f in files:
         out.write(f"{f}\n")
@@ -490,15 +523,32 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
     """Entry point of the ``trms-rt`` console script; returns the exit code."""
     out = out or sys.stdout
     err = err or sys.stderr
-    args = build_parser().parse_args(argv)
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):  # usage and --help go where told
+            args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a bad argument (2, message printed)
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return _command(args.command)(args, out, err)
     except TrmsError as exc:
         err.write(f"trms-rt {args.command}: {exc}\n")
         return 2
+    except OSError as exc:  # a file or device the user named (permissions, full disk, not a directory)
+        where = f"{exc.filename}: " if exc.filename else ""
+        err.write(f"trms-rt {args.command}: {where}{exc.strerror or exc}\n")
+        return 2
     except KeyboardInterrupt:
         err.write(f"\ntrms-rt {args.command}: interrupted\n")
         return 130
+    except Exception as exc:  # a bug met by some input: one line for the user, the traceback for a report
+        logging.getLogger("trms_rt").debug("unexpected error", exc_info=True)
+        err.write(f"trms-rt {args.command}: unexpected error {type(exc).__name__}: {str(exc)[:200]}; "
+                  "this is a bug: rerun with TRMS_RT_DEBUG=1 for the traceback and report it\n")
+        if os.environ.get("TRMS_RT_DEBUG"):
+            import traceback
+
+            traceback.print_exc(file=err)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -30,10 +30,12 @@ stop, 0 V, the feedforward saved atomically, the log finished, exit 0."""
 
 def add_parsers(sub, config_arg) -> None:
     """Add run/serve/ctl to the ``trms-rt`` sub-command parser."""
+    from trms_rt.cli import TRIALS
+
     run = sub.add_parser("run", help="N trials in real time against the configured bus (foreground)",
                          description=RUN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     config_arg(run)
-    run.add_argument("--trials", type=int, default=1, help="number of trials (default 1)")
+    run.add_argument("--trials", type=TRIALS, default=1, help="number of trials (default 1)")
     run.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     run.add_argument("--json", action="store_true", help="one JSON object per trial on stdout instead of the table")
     run.add_argument("--no-progress", action="store_true", help="no live progress line on stderr")
@@ -53,7 +55,7 @@ def add_parsers(sub, config_arg) -> None:
                                      "(ramp to 0 V) and drop queued trials; estop = 0 V at once; rearm = "
                                      "clear a fault (the service refuses trials until then).")
     ctl.add_argument("action", choices=("status", "trials", "stop", "estop", "rearm"))
-    ctl.add_argument("n", nargs="?", type=int, help="with `trials`: how many")
+    ctl.add_argument("n", nargs="?", type=TRIALS, help="with `trials`: how many (1..100000)")
     ctl.add_argument("-c", "--config", type=Path, help="config whose service.control_socket to use")
     ctl.add_argument("--socket", type=Path, help="control socket path (default: from the config, "
                                                  "$RUNTIME_DIRECTORY/control.sock, or /run/trms-rt/control.sock)")
@@ -78,9 +80,6 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import Session, initial_feedforward_for, stderr_is_tty
 
-    if args.trials < 1:
-        err.write(f"trms-rt run: --trials {args.trials} must be at least 1\n")
-        return 2
     cfg = _cfg(args)
     ff, learned = None, 0
     if args.resume is not None:
@@ -124,26 +123,38 @@ def _dir(configured: str, env: str, fallback: str) -> Path:
 
 
 def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.control_socket import InstanceLock, default_socket_path
+
+    cfg = _cfg(args)
+    svc = cfg.service
+    socket_path = default_socket_path(svc.control_socket)
+    lock = InstanceLock(socket_path)  # before anything a running instance owns: socket, state, bus
+    try:
+        return _serve_locked(cfg, socket_path, err)
+    finally:
+        lock.release()
+
+
+def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.control_socket import ControlServer, default_socket_path
+    from trms_rt.control_socket import ControlServer
     from trms_rt.cli import start_recorder
     from trms_rt.notify import Notifier
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import Session, initial_feedforward_for
 
-    cfg = _cfg(args)
     svc = cfg.service
     state_file = _dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
     log_dir = _dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
     notifier = Notifier()
-    ff, msg, learned = initial_feedforward_for(cfg, state_file)
+    ff, msg, learned = initial_feedforward_for(cfg, state_file, move_aside=True)
     err.write(f"trms-rt serve: {msg}\n")
     # helper threads first: they must not inherit SCHED_FIFO
     log_dir.mkdir(parents=True, exist_ok=True)
     log_path = log_dir / time.strftime("trms-%Y%m%dT%H%M%S.mcap")
     recorder = start_recorder(cfg, log_path, realtime=True, command="serve")
     session: Session | None = None
-    control = ControlServer(default_socket_path(svc.control_socket), int(svc.socket_mode, 8),
+    control = ControlServer(socket_path, int(svc.socket_mode, 8),
                             lambda: session.status() if session else {"state": "starting"},
                             lambda req: session.refuse(req) if session else "starting up; try again").start()
     backend = None

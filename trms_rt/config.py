@@ -343,19 +343,19 @@ def _check_number(key: str, value: Any, meta: dict[str, Any], kind: type, errors
     if isinstance(value, str) and _FLOAT_TEXT.match(value.strip()):
         value = float(value)  # PyYAML (YAML 1.1) reads 1e-4 as a string; users mean the number
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        errors.append(f"{key}: {value!r} is not a number; expected {_describe(meta, kind.__name__)}")
+        errors.append(f"{key}: {_short(value)} is not a number; expected {_describe(meta, kind.__name__)}")
         return None
     if kind is int and not float(value).is_integer():
-        errors.append(f"{key}: {value!r} is not a whole number; expected {_describe(meta, 'int')}")
+        errors.append(f"{key}: {_short(value)} is not a whole number; expected {_describe(meta, 'int')}")
         return None
     if not math.isfinite(value):
-        errors.append(f"{key}: {value!r} is not finite; expected {_describe(meta, kind.__name__)}")
+        errors.append(f"{key}: {_short(value)} is not finite; expected {_describe(meta, kind.__name__)}")
         return None
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
-        errors.append(f"{key}: {value!r} is out of range; expected {_describe(meta, kind.__name__)}")
+        errors.append(f"{key}: {_short(value)} is out of range; expected {_describe(meta, kind.__name__)}")
     elif hi is not None and value > hi:
-        errors.append(f"{key}: {value!r} is out of range; expected {_describe(meta, kind.__name__)}")
+        errors.append(f"{key}: {_short(value)} is out of range; expected {_describe(meta, kind.__name__)}")
     return kind(value)
 
 
@@ -363,14 +363,14 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        errors.append(f"{prefix or 'top level'}: expected a mapping of keys, got {type(data).__name__}")
+        errors.append(f"{prefix.rstrip('.') or 'top level'}: expected a mapping of keys, got {type(data).__name__}")
         return cls()
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "source"}
     for key in data:
         if key not in fields:
             near = ", ".join(sorted(fields))
-            errors.append(f"{prefix}{key}: unknown key; valid keys here: {near}")
+            errors.append(f"{prefix}{_short(key, 40) if not isinstance(key, str) else key[:60]}: unknown key; valid keys here: {near}")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name not in data:
@@ -384,13 +384,13 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
         elif get_origin(kind) is tuple and dataclasses.is_dataclass(get_args(kind)[0]):
             item_cls = get_args(kind)[0]
             if not isinstance(value, list):
-                errors.append(f"{key}: expected a list of mappings, got {value!r}")
+                errors.append(f"{key}: expected a list of mappings, got {_short(value)}")
                 continue
             kwargs[name] = tuple(_build(item_cls, v, f"{key}[{i}].", errors) for i, v in enumerate(value))
         elif get_origin(kind) is tuple:
             n = len(get_args(kind))
             if not isinstance(value, (list, tuple)) or len(value) != n:
-                errors.append(f"{key}: {value!r} must be a list of {n} numbers; expected each {_describe(meta, 'float')}")
+                errors.append(f"{key}: {_short(value)} must be a list of {n} numbers; expected each {_describe(meta, 'float')}")
                 continue
             items = [_check_number(f"{key}[{i}]", v, meta, float, errors) for i, v in enumerate(value)]
             if all(v is not None for v in items):
@@ -398,19 +398,19 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
         elif kind is dict:
             if not isinstance(value, dict) or not all(isinstance(k, str) and isinstance(v, (str, int, float, bool))
                                                      for k, v in value.items()):
-                errors.append(f"{key}: {value!r} must be a mapping of names to plain values")
+                errors.append(f"{key}: {_short(value)} must be a mapping of names to plain values")
             else:
                 kwargs[name] = dict(value)
         elif kind is bool:
             if not isinstance(value, bool):
-                errors.append(f"{key}: {value!r} is not true/false")
+                errors.append(f"{key}: {_short(value)} is not true/false")
             else:
                 kwargs[name] = value
         elif kind is str:
             if not isinstance(value, str):
-                errors.append(f"{key}: {value!r} is not a string; expected {_describe(meta, 'string')}")
+                errors.append(f"{key}: {_short(value)} is not a string; expected {_describe(meta, 'string')}")
             elif meta.get("choices") and value not in meta["choices"]:
-                errors.append(f"{key}: {value!r} is not allowed; expected {_describe(meta, 'string')}")
+                errors.append(f"{key}: {_short(value)} is not allowed; expected {_describe(meta, 'string')}")
             else:
                 kwargs[name] = value
         elif kind in (int, float):
@@ -422,12 +422,37 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
     return cls(**kwargs)
 
 
+MAX_TRIAL_MEMORY_BYTES = 4 << 30
+_BYTES_PER_INNER_SAMPLE = 2000  # trial record, noise, references, log queue (measured: 1.6 kB)
+_BYTES_PER_LIFTED_ENTRY = 64  # the norm-optimal design holds ~7 n_outer² float64 matrices (measured: 58 B)
+_BASE_BYTES = 100 << 20
+
+
+def trial_memory_bytes(cfg: Config) -> int:
+    """Memory a trial of this config needs, estimated from its sizes (bytes).
+
+    ``n_inner = trial.duration_s / control.sample_time_s`` samples cost ~2 kB each and the
+    lifted ILC matrices grow with ``n_outer² = (trial.duration_s / ilc.period_s)²``.
+    """
+    n_inner = cfg.trial.duration_s / cfg.control.sample_time_s
+    n_outer = cfg.trial.duration_s / cfg.ilc.period_s
+    return int(_BASE_BYTES + _BYTES_PER_INNER_SAMPLE * n_inner + _BYTES_PER_LIFTED_ENTRY * n_outer ** 2)
+
+
 def _cross_checks(cfg: Config, errors: list[str]) -> None:
     ts = cfg.control.sample_time_s
     ratio = cfg.ilc.period_s / ts
     if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
         errors.append(f"ilc.period_s: {cfg.ilc.period_s!r} must be a whole multiple of "
                       f"control.sample_time_s ({ts!r}); e.g. {ts * max(1, round(ratio)):g}")
+    need = trial_memory_bytes(cfg)
+    if need > MAX_TRIAL_MEMORY_BYTES:
+        n_outer = cfg.trial.duration_s / cfg.ilc.period_s
+        errors.append(f"trial.duration_s: {cfg.trial.duration_s:g} s with ilc.period_s {cfg.ilc.period_s:g} s "
+                      f"({n_outer:.0f} learning samples) and control.sample_time_s {ts:g} s needs about "
+                      f"{need / (1 << 30):.1f} GiB per trial, more than the {MAX_TRIAL_MEMORY_BYTES >> 30} GiB "
+                      f"allowed; shorten the trial or lengthen ilc.period_s")
+        return  # the checks below would only repeat the sizes
     steps = cfg.trial.duration_s / cfg.ilc.period_s
     if abs(steps - round(steps)) > 1e-6:
         errors.append(f"trial.duration_s: {cfg.trial.duration_s!r} must be a whole multiple of "
@@ -484,30 +509,110 @@ def validate(data: Any, source: str = "<mapping>") -> tuple[Config, list[str]]:
     return cfg, errors
 
 
-def load_config(path: str | Path) -> Config:
-    """Load and validate a YAML config file.
+MAX_CONFIG_BYTES = 1 << 20  # the shipped config is ~25 kB
+MAX_YAML_DEPTH = 12  # the schema nests 4 deep
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that refuses what a config never needs and an attacker uses.
+
+    Aliases (``*name``: the "billion laughs" expansion), duplicate keys (the later one
+    would silently win) and nesting deeper than :data:`MAX_YAML_DEPTH` are errors.
+    """
+
+    _depth = 0
+
+    def compose_node(self, parent, index):  # type: ignore[override]
+        if self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise ConfigError(f"line {mark.line + 1}: YAML aliases (*{self.peek_event().anchor}) are not "
+                              "allowed in a config; write the value out")
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                mark = self.peek_event().start_mark
+                raise ConfigError(f"line {mark.line + 1}: nested more than {MAX_YAML_DEPTH} levels deep; "
+                                  "a config nests at most 4 (see `trms-rt show-config`)")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node, deep=False):  # type: ignore[override]
+        seen: dict = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                hash(key)
+            except TypeError:
+                raise ConfigError(f"line {key_node.start_mark.line + 1}: a mapping key must be a plain name, "
+                                  f"not {type(key).__name__}") from None
+            if key in seen:
+                raise ConfigError(f"line {key_node.start_mark.line + 1}: duplicate key {_short(key)} (first on "
+                                  f"line {seen[key] + 1}); YAML would silently keep only the last: remove one")
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep)
+
+
+def parse_config_text(text: bytes | str, source: str = "<text>") -> Config:
+    """Parse and validate config YAML (pure: no file access, relative paths left as written).
 
     Raises
     ------
     ConfigError
-        Missing or unreadable file, YAML syntax error, or any invalid value; the
-        message lists every problem with its key, value and the allowed values.
+        Too large, not UTF-8, not YAML, empty, aliases, duplicate keys, too deep, or any
+        invalid value; the message lists every problem with its key, value and the fix.
+    """
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config {source!r} is {len(text)} bytes; a config is at most {MAX_CONFIG_BYTES >> 10} kB "
+                          "(the shipped one is ~25 kB): is this the right file?")
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"config {source!r} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except ConfigError as exc:
+        raise ConfigError(f"config {source!r}: {exc}") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"config {source!r} is not valid YAML{where}: {str(what)[:200]}") from None
+    except RecursionError:
+        raise ConfigError(f"config {source!r} is nested too deeply to be a config") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ConfigError(f"config {source!r}: a value cannot be read: {str(exc)[:120]}") from None
+    if data is None:
+        raise ConfigError(f"config {source!r} is empty; start from `trms-rt show-config > FILE` "
+                          "(every key with its default)")
+    cfg, errors = validate(data, source=source)
+    if errors:
+        shown = errors[:50] + ([f"... and {len(errors) - 50} more"] if len(errors) > 50 else [])
+        raise ConfigError(f"{source}: {len(errors)} problem(s):\n  " + "\n  ".join(shown))
+    return cfg
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a YAML config file; relative file paths in it are made relative to it.
+
+    Raises
+    ------
+    ConfigError
+        Missing or unreadable file, and everything :func:`parse_config_text` refuses.
     """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        if p.is_dir():
+            raise ConfigError(f"config {str(p)!r} is a directory; pass a YAML file with -c")
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"config file {str(p)!r} not found; pass an existing file with -c "
                           f"(the shipped default is config/trms.yaml)") from None
     except OSError as exc:
         raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {str(p)!r} is not valid YAML: {exc}") from None
-    cfg, errors = validate(data, source=str(p))
-    if errors:
-        raise ConfigError(f"{p}: {len(errors)} problem(s):\n  " + "\n  ".join(errors))
+    cfg = parse_config_text(raw, str(p))
     base = p.parent
     if not Path(cfg.bus.dbc_file).is_absolute():
         cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, dbc_file=str(base / cfg.bus.dbc_file)))
@@ -515,6 +620,12 @@ def load_config(path: str | Path) -> Config:
         cfg = dataclasses.replace(cfg, reference=dataclasses.replace(
             cfg.reference, csv_file=str(base / cfg.reference.csv_file)))
     return cfg
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters: a message never echoes a whole file."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def config_errors(path: str | Path) -> list[str]:

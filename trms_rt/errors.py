@@ -13,6 +13,14 @@ class ConfigError(TrmsError, ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range."""
 
 
+class DbcError(ConfigError):
+    """The DBC does not describe the protocol the config needs; ``problems`` lists each finding."""
+
+    def __init__(self, message: str, problems: list[str] | None = None) -> None:
+        super().__init__(message)
+        self.problems = problems or [message]
+
+
 class DesignError(TrmsError, ValueError):
     """A controller design condition does not hold (e.g. A not Hurwitz)."""
 
@@ -23,3 +31,7 @@ class TrialAborted(TrmsError, RuntimeError):
 
 class ControlSocketError(TrmsError, OSError):
     """The control socket of ``trms-rt serve`` could not be reached, bound or answered badly."""
+
+
+class LogError(TrmsError, ValueError):
+    """An MCAP log cannot be read, or an output cannot be written (the message names the file and the fix)."""

@@ -1,50 +1,117 @@
-"""``trms-rt log info``: what a log holds and what is wrong with it."""
+"""``trms-rt log info``: what a log holds and what is wrong with it, read in bounded memory."""
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
-from trms_rt.recorder import LogContents, read_log
+from trms_rt.recorder import LogContents, iter_log
+
+MAX_LISTED_PROBLEMS = 20  # per kind; the rest are counted
+
+
+def _int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+class CycleCheck:
+    """Per-trial cycle counts and ordering problems, one message at a time."""
+
+    def __init__(self) -> None:
+        self.per_trial: dict[int, int] = {}
+        self.last: dict[int, int] = {}
+        self.problems: list[str] = []
+        self.malformed = 0
+
+    def add(self, c: dict) -> None:
+        k, i = c.get("trial"), c.get("sample")
+        if not (_int(k) and _int(i)):
+            self.malformed += 1
+            return
+        if k in self.last and i != self.last[k] + 1:
+            self._problem(f"trial {k}: sample {i} follows {self.last[k]} (gap or disorder)")
+        elif k not in self.last and i != 0:
+            self._problem(f"trial {k}: first sample is {i}, not 0")
+        self.last[k] = i
+        self.per_trial[k] = self.per_trial.get(k, 0) + 1
+
+    def _problem(self, text: str) -> None:
+        if len(self.problems) < MAX_LISTED_PROBLEMS:
+            self.problems.append(text)
+        elif len(self.problems) == MAX_LISTED_PROBLEMS:
+            self.problems.append("(more ordering problems not listed)")
+
+    def all_problems(self) -> list[str]:
+        extra = [f"{self.malformed} /trms/cycle message(s) without whole-number trial and sample"] \
+            if self.malformed else []
+        return self.problems + extra
 
 
 def check_cycles(log: LogContents) -> tuple[dict[int, int], list[str]]:
     """Cycle records per trial, and problems: samples out of order or missing."""
-    per_trial: dict[int, int] = {}
-    last: dict[int, int] = {}
-    problems = []
+    chk = CycleCheck()
     for c in log.messages.get("/trms/cycle", []):
-        k, i = c["trial"], c["sample"]
-        if k in last and i != last[k] + 1:
-            problems.append(f"trial {k}: sample {i} follows {last[k]} (gap or disorder)")
-        elif k not in last and i != 0:
-            problems.append(f"trial {k}: first sample is {i}, not 0")
-        last[k] = i
-        per_trial[k] = per_trial.get(k, 0) + 1
-    return per_trial, problems
+        chk.add(c)
+    return chk.per_trial, chk.all_problems()
+
+
+def _seconds(stamp: object) -> float | None:
+    if isinstance(stamp, dict) and _int(stamp.get("sec")) and _int(stamp.get("nsec")):
+        return stamp["sec"] + stamp["nsec"] * 1e-9
+    return None
 
 
 def log_info_text(path: str | Path) -> tuple[str, bool]:
-    """The ``log info`` report and whether the log is complete and consistent."""
-    log = read_log(path)
-    per_trial, problems = check_cycles(log)
-    problems = log.problems + problems
-    summaries = {s["trial"] for s in log.messages.get("/trms/trial_summary", [])}
-    missing = sorted(set(per_trial) - summaries)
+    """The ``log info`` report and whether the log is complete and consistent.
+
+    Raises
+    ------
+    LogError
+        Not an MCAP file, or unreadable.
+    """
+    counts: Counter = Counter()
+    chk = CycleCheck()
+    problems: list[str] = []
+    summaries: set = set()
+    metadata: dict[str, dict] = {}
+    attachments: list[str] = []
+    indexed = True
+    first_t = last_t = None
+    for rec in iter_log(path):
+        if rec.kind == "message":
+            counts[rec.name] += 1
+            m = rec.value
+            if rec.name == "/trms/cycle":
+                chk.add(m)
+                t = _seconds(m.get("timestamp"))
+                if t is not None:
+                    first_t = t if first_t is None else first_t
+                    last_t = t
+            elif rec.name == "/trms/trial_summary" and _int(m.get("trial")):
+                summaries.add(m["trial"])
+            elif rec.name == "/trms/event" and m.get("event") == "log_dropped":
+                detail = m.get("detail")
+                n = detail.get("records", "?") if isinstance(detail, dict) else "?"
+                problems.append(f"{n} record(s) dropped by a full queue")
+        elif rec.kind == "metadata":
+            metadata[rec.name] = rec.value
+        elif rec.kind == "attachment":
+            attachments.append(rec.name)
+        else:
+            indexed = indexed and rec.value is not False
+            problems.append(rec.name)
+    problems += chk.all_problems()
+    missing = sorted(set(chk.per_trial) - summaries)
     if missing:
-        problems.append(f"trials without a summary: {missing}")
-    for e in log.messages.get("/trms/event", []):
-        if e["event"] == "log_dropped":
-            problems.append(f"{e['detail']['records']} record(s) dropped by a full queue")
-    cycles = log.messages.get("/trms/cycle", [])
-    dur = 0.0
-    if cycles:
-        t0, t1 = cycles[0]["timestamp"], cycles[-1]["timestamp"]
-        dur = (t1["sec"] - t0["sec"]) + (t1["nsec"] - t0["nsec"]) * 1e-9
-    lines = [f"{path}: {'indexed' if log.indexed else 'NOT indexed'}, trms-rt {log.metadata.get('trms-rt', {}).get('version', '?')}",
-             "channels:"]
-    lines += [f"  {t:24s} {len(m):8d} messages" for t, m in sorted(log.messages.items())]
-    lines.append(f"trials: {len(per_trial)} ({', '.join(f'{k}: {n} cycles' for k, n in sorted(per_trial.items()))})")
-    lines.append(f"duration: {dur:.2f} s of log time; attachments: {', '.join(sorted(log.attachments)) or 'none'}")
+        problems.append(f"trials without a summary: {missing[:20]}{' ...' if len(missing) > 20 else ''}")
+    dur = (last_t - first_t) if first_t is not None and last_t is not None else 0.0
+    version = metadata.get("trms-rt", {}).get("version", "?")
+    lines = [f"{path}: {'indexed' if indexed else 'NOT indexed'}, trms-rt {str(version)[:40]}", "channels:"]
+    lines += [f"  {t[:60]:24s} {n:8d} messages" for t, n in sorted(counts.items())]
+    trials = ", ".join(f"{k}: {n} cycles" for k, n in sorted(chk.per_trial.items())[:50])
+    lines.append(f"trials: {len(chk.per_trial)} ({trials}{', ...' if len(chk.per_trial) > 50 else ''})")
+    lines.append(f"duration: {dur:.2f} s of log time; attachments: "
+                 f"{', '.join(sorted(a[:60] for a in attachments)) or 'none'}")
     lines.append("problems: " + ("none" if not problems else ""))
     lines += [f"  - {p}" for p in problems]
     return "\n".join(lines) + "\n", not problems

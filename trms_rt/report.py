@@ -10,12 +10,28 @@ from pathlib import Path
 
 import numpy as np
 
-from trms_rt.config import ControlConfig
-from trms_rt.recorder import read_log
+from trms_rt.config import ControlConfig, parse_config_text
+from trms_rt.errors import ConfigError, LogError
+from trms_rt.recorder import iter_log, read_log
 
 
 def _pairs(cycles: list[dict], key: str, names=("yaw", "pitch")) -> np.ndarray:
-    return np.array([[c[key][n] for n in names] for c in cycles], dtype=float)
+    try:
+        return np.array([[c[key][n] for n in names] for c in cycles], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise LogError(f"cycle records lack numeric {key}.{'/'.join(names)}: not a trms-rt log "
+                       "(or one of another version)") from None
+
+
+def _attached_gains(text: bytes | None) -> tuple:
+    """Γ1, Γ2, M̄ of the config attached to the log (the defaults if none, or if it is not valid)."""
+    ctl = ControlConfig()
+    if text:
+        try:
+            ctl = parse_config_text(text, "attached config.yaml").control
+        except ConfigError:
+            pass
+    return ctl.gamma1, ctl.gamma2, ctl.input_gain_kgm2
 
 
 def report_data(path: str | Path, trial: int | None = None) -> dict:
@@ -26,34 +42,35 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
     dict with ``trial``, ``t_s`` (n,), arrays (n, 2) for angles, references, errors, torques,
     feedforward, disturbance estimates, input disturbances, voltages, rotor speeds and their
     derivatives, and per-trial ``convergence`` (trial, RMS and max error per axis).
+
+    Raises
+    ------
+    LogError
+        Not an MCAP log, no cycles, no such trial, or records that are not trms-rt's.
     """
-    log = read_log(path)
-    cycles_all = log.messages.get("/trms/cycle", [])
-    trials = sorted({c["trial"] for c in cycles_all})
+    trials = sorted({r.value["trial"] for r in iter_log(path) if r.kind == "message" and r.name == "/trms/cycle"
+                     and isinstance(r.value.get("trial"), int)})
     if not trials:
-        raise ValueError(f"{path}: no /trms/cycle records; log a run with --log")
+        raise LogError(f"{path}: no /trms/cycle records; log a run with `trms-rt simulate --log FILE.mcap`")
     k = trials[-1] if trial is None else trial
     if k not in trials:
-        raise ValueError(f"{path}: trial {k} is not in the log (trials {trials[0]}..{trials[-1]})")
-    cyc = [c for c in cycles_all if c["trial"] == k]
-    t = np.array([c["t_s"] for c in cyc])
+        raise LogError(f"--trial {k} is not in {path} (trials {trials[0]}..{trials[-1]}); pick one of those")
+    log = read_log(path, keep=lambda topic, m: topic != "/trms/cycle" or m.get("trial") == k)
+    cyc = log.messages["/trms/cycle"]
+    try:
+        t = np.array([c["t_s"] for c in cyc], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise LogError(f"{path}: cycle records lack a numeric t_s: not a trms-rt log") from None
     ts = t[1] - t[0] if len(t) > 1 else 0.01
     angles = _pairs(cyc, "angles_rad")
     rates = _pairs(cyc, "rates_rad_s")
     phi = _pairs(cyc, "disturbance_estimate")
     speeds = _pairs(cyc, "rotor_speed_rad_s", ("tail", "main"))
-    cfg_text = log.attachments.get("config.yaml")
-    ctl = ControlConfig()  # the defaults, for keys the attached config leaves out
-    gamma1, gamma2, mbar = ctl.gamma1, ctl.gamma2, ctl.input_gain_kgm2
-    if cfg_text:
-        import yaml
-
-        c = yaml.safe_load(cfg_text).get("control", {})
-        gamma1, gamma2, mbar = c.get("gamma1", gamma1), c.get("gamma2", gamma2), c.get("input_gain_kgm2", mbar)
-    # the input disturbance part of φ̂ (eq. 13 without the designed feedback), in N·m
+    gamma1, gamma2, mbar = _attached_gains(log.attachments.get("config.yaml"))
     tau_d = (phi - angles * np.asarray(gamma1) - rates * np.asarray(gamma2)) * np.asarray(mbar)
+    summaries = [s for s in log.messages.get("/trms/trial_summary", []) if _summary_ok(s)]
     conv = [(s["trial"], s["rms_rad"]["yaw"], s["rms_rad"]["pitch"], s["max_abs_error_rad"]["yaw"],
-             s["max_abs_error_rad"]["pitch"]) for s in log.messages.get("/trms/trial_summary", [])]
+             s["max_abs_error_rad"]["pitch"]) for s in summaries]
     return {
         "trial": k, "t_s": t, "angles": angles, "reference": _pairs(cyc, "reference_rad"),
         "learning_reference": _pairs(cyc, "learning_reference_rad"), "error": _pairs(cyc, "error_rad"),
@@ -62,8 +79,19 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
         "voltage": _pairs(cyc, "command", ("tail", "main")), "rotor_speed": speeds,
         "rotor_acceleration": np.gradient(speeds, ts, axis=0),
         "convergence": np.array(conv, dtype=float).reshape(-1, 5),
-        "summaries": log.messages.get("/trms/trial_summary", []),
+        "summaries": summaries,
     }
+
+
+def _summary_ok(s: dict) -> bool:
+    """A trial summary with the fields the report reads (others are left out, not fatal)."""
+    try:
+        float(s["trial"]) + s["rms_rad"]["yaw"] + s["rms_rad"]["pitch"] + s["max_abs_error_rad"]["yaw"] \
+            + s["max_abs_error_rad"]["pitch"]
+        return isinstance(s["steps"], list) and all(isinstance(st, dict) for st in s["steps"]) and "update" in s \
+            and all(_step_cell(st) for st in s["steps"])
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 FIGURES = [
@@ -89,9 +117,14 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    d = report_data(path, trial)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise LogError(f"-o {out}: exists and is not a directory; give a directory for the figures")
+    d = report_data(path, trial)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise LogError(f"-o {out}: cannot create the directory ({exc.strerror})") from None
     files = []
     k, t = d["trial"], d["t_s"]
     for name, title, series, unit in FIGURES:

@@ -17,7 +17,7 @@ import numpy as np
 
 from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
-from trms_rt.control_socket import ControlServer
+from trms_rt.control_socket import Command, ControlRequest, ControlServer
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
@@ -126,26 +126,25 @@ class Session:
             return why if cycle >= 0 else None  # idle: nothing to stop, the pending trials are dropped
         return None
 
-    def _command(self, req: dict) -> None:
-        cmd = req["cmd"]
-        if cmd == "trials":
-            self.pending_trials += int(req["n"])
-        elif cmd == "stop":
+    def _command(self, req: ControlRequest) -> None:
+        if req.cmd is Command.TRIALS:
+            self.pending_trials += req.n
+        elif req.cmd is Command.STOP:
             self.pending_trials = 0
             self.stop_request = "stop requested (trms-rt ctl stop)"
-        elif cmd == "estop":
+        elif req.cmd is Command.ESTOP:
             self.pending_trials = 0
             self.stop_request = "e-stop requested (trms-rt ctl estop)"
-        elif cmd == "rearm":
+        elif req.cmd is Command.REARM:
             self.fault = None
             self.backend.clear_fault()
-        self._event("command", **req)
+        self._event("command", cmd=req.cmd.value, **({"n": req.n} if req.cmd is Command.TRIALS else {}))
 
-    def refuse(self, req: dict) -> str | None:
+    def refuse(self, req: ControlRequest) -> str | None:
         """Why ``ctl`` cannot have this now (called on the control-socket thread)."""
-        if req["cmd"] == "trials" and self.fault:
+        if req.cmd is Command.TRIALS and self.fault:
             return f"faulted: {self.fault}; find the cause, then `trms-rt ctl rearm`"
-        if req["cmd"] == "rearm" and not self.fault:
+        if req.cmd is Command.REARM and not self.fault:
             return "not faulted: nothing to re-arm"
         return None
 
@@ -268,12 +267,16 @@ class Session:
         self._event("stop", reason=self.terminating or "done", trials=self.trials_done)
 
 
-def initial_feedforward_for(cfg: Config, state_file: Path) -> tuple[np.ndarray | None, str, int]:
-    """The saved μ from ``state_file`` if it fits this config, what happened, and from how many trials."""
+def initial_feedforward_for(cfg: Config, state_file: Path, move_aside: bool = False):
+    """The saved μ from ``state_file`` if it fits this config (a :class:`~trms_rt.store.Resumed`).
+
+    ``move_aside``: a refused file is renamed out of the way (the service's own state file).
+    """
     from trms_rt.store import load_feedforward
 
     sc = make_scenario(cfg)
-    return load_feedforward(state_file, config_fingerprint(cfg), (sc.n_outer, 2))
+    return load_feedforward(state_file, config_fingerprint(cfg), (sc.n_outer, 2), cfg.ilc.feedforward_limit,
+                            move_aside)
 
 
 def stderr_is_tty(err: TextIO) -> bool:

@@ -3,6 +3,7 @@
 import io
 import json
 import shutil
+from pathlib import Path
 import subprocess
 
 import pytest
@@ -39,7 +40,7 @@ def test_simulate_table(shipped_config_path):
 
 def test_simulate_rejects_zero_trials(shipped_config_path):
     code, _, err = run("simulate", "-c", str(shipped_config_path), "--trials", "0")
-    assert code == 2 and "at least 1" in err
+    assert code == 2 and "from 1 to" in err
 
 
 def test_bad_config_refuses_with_key(tmp_path):
@@ -82,6 +83,9 @@ def test_show_config_is_a_valid_template(tmp_path):
     assert code == 0
     p = tmp_path / "t.yaml"
     p.write_text(out)
+    code, _, err = run("check-config", str(p))
+    assert code == 2 and "bus.dbc_file" in err and "not found" in err  # check-config opens the DBC too
+    shutil.copy(Path(__file__).resolve().parents[2] / "config" / "trms.dbc", tmp_path / "trms.dbc")
     assert run("check-config", str(p))[0] == 0
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from trms_rt.backends.sim import SimBackend
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, SimClock
+from trms_rt.control_socket import Command, ControlRequest
 from trms_rt.session import Session, initial_feedforward_for
 
 
@@ -118,7 +119,7 @@ def at_cycle(session: Session, cycle: int, action) -> None:
 def test_estop_ends_the_trial_at_zero_volts_at_once(short_config):
     ctl = Commands()
     s, be = make_session(short_config, control=ctl)
-    at_cycle(s, 50, lambda: ctl.commands.append({"cmd": "estop"}))
+    at_cycle(s, 50, lambda: ctl.commands.append(ControlRequest(Command.ESTOP)))
     r = s.run_batch(3)
     assert len(r) == 1 and "e-stop" in r[0].aborted and r[0].update.accepted is False
     kinds = [k for k, _ in be.log]
@@ -142,8 +143,8 @@ def test_stop_ramps_down_and_sigterm_stops_the_batch(short_config):
 def test_idle_stop_drops_pending_trials(short_config):
     ctl = Commands()
     s, _ = make_session(short_config, control=ctl)
-    ctl.commands.extend([{"cmd": "trials", "n": 4}, {"cmd": "stop"}])
+    ctl.commands.extend([ControlRequest(Command.TRIALS, 4), ControlRequest(Command.STOP)])
     assert s.supervise(-1, (0.0, 0.0)) is None and s.pending_trials == 0
-    ctl.commands.append({"cmd": "trials", "n": 2})
+    ctl.commands.append(ControlRequest(Command.TRIALS, 2))
     s.supervise(-1, (0.0, 0.0))
     assert s.pending_trials == 2 and s.status()["pending_trials"] == 2

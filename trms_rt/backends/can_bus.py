@@ -46,7 +46,7 @@ class CanBackend(IoBackend):
 
         self._can = can
         self.cfg = cfg
-        self.proto = protocol or Protocol.load(cfg.bus.dbc_file, cfg.plant.sensing.encoder_counts_per_rev)
+        self.proto = protocol or Protocol.for_config(cfg)
         self.lockstep = cfg.emulator.mode == "lockstep" if lockstep is None else lockstep
         self.timeout = cfg.bus.lockstep_timeout_s if self.lockstep else cfg.bus.receive_timeout_s
         # lockstep time is simulated: a frame's wall-clock age says nothing about its data

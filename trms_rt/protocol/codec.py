@@ -11,27 +11,121 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
-from trms_rt.errors import ConfigError
+from trms_rt.errors import ConfigError, DbcError
 from trms_rt.protocol.e2e import frame_crc
 
-# frame name → (role, required signals without prefix); CRC/Counter are the E2E fields
-REQUIRED = {
-    "SYNC": ("SYNC", ["Cycle"]),
-    "CMD": ("CMD", ["CRC", "Counter", "Arm", "Cycle", "VoltageTail", "VoltageMain"]),
-    "MEAS_ANGLES": ("ANG", ["CRC", "Counter", "NodeState", "Yaw", "Pitch"]),
-    "MEAS_ROTOR": ("ROT", ["CRC", "Counter", "Flags", "Cycle", "OmegaTail", "OmegaMain"]),
-    "HB_CONTROLLER": ("HBC", ["CRC", "Counter", "State"]),
-    "HB_IONODE": ("HBN", ["CRC", "Counter", "State", "BootCount"]),
-    "EMU_RESET": ("EMU", ["Yaw", "Pitch", "Trial", "KeepState"]),
-}
+class SignalLayout(NamedTuple):
+    """Where a signal sits and how it scales; what the protocol (docs/protocol.md) fixes."""
 
-# node states (ANG_NodeState) and CANopen NMT states (heartbeats)
-NODE_BOOT, NODE_READY, NODE_ARMED, NODE_TIMEOUT_ZEROED, NODE_FAULT = 0, 1, 2, 3, 4
-NMT_BOOTUP, NMT_STOPPED, NMT_OPERATIONAL, NMT_PREOPERATIONAL = 0, 4, 5, 127
-ARM_DISARMED, ARM_ARMED, ARM_ESTOP = 0, 1, 2
-FLAG_TIMEOUT_ZEROED, FLAG_COMMAND_REJECTED = 1, 2
+    start: int  # bit, little-endian (Intel) numbering
+    length: int  # bits
+    signed: bool
+    scale: float | None  # None: 2π / plant.sensing.encoder_counts_per_rev (the encoders)
+    needed: float  # the largest magnitude the protocol puts in it (the DBC range must cover it)
+
+
+def _e2e_header() -> dict[str, SignalLayout]:
+    return {"CRC": SignalLayout(0, 8, False, 1.0, 255), "Counter": SignalLayout(8, 4, False, 1.0, 14)}
+
+
+# frame name → (signal prefix, payload bytes, signals without prefix)
+LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
+    "SYNC": ("SYNC", 2, {"Cycle": SignalLayout(0, 16, False, 1.0, 65535)}),
+    "CMD": ("CMD", 8, {**_e2e_header(), "Arm": SignalLayout(12, 2, False, 1.0, 2),
+                       "Cycle": SignalLayout(16, 16, False, 1.0, 65535),
+                       "VoltageTail": SignalLayout(32, 16, True, 1e-4, 0.0),
+                       "VoltageMain": SignalLayout(48, 16, True, 1e-4, 0.0)}),
+    "MEAS_ANGLES": ("ANG", 8, {**_e2e_header(), "NodeState": SignalLayout(12, 4, False, 1.0, 4),
+                               "Yaw": SignalLayout(16, 24, True, None, 0.0),
+                               "Pitch": SignalLayout(40, 24, True, None, 0.0)}),
+    "MEAS_ROTOR": ("ROT", 8, {**_e2e_header(), "Flags": SignalLayout(12, 4, False, 1.0, 3),
+                              "Cycle": SignalLayout(16, 16, False, 1.0, 65535),
+                              "OmegaTail": SignalLayout(32, 16, True, 0.05, 0.0),
+                              "OmegaMain": SignalLayout(48, 16, True, 0.05, 0.0)}),
+    "HB_CONTROLLER": ("HBC", 3, {**_e2e_header(), "State": SignalLayout(16, 8, False, 1.0, 127)}),
+    "HB_IONODE": ("HBN", 4, {**_e2e_header(), "State": SignalLayout(16, 8, False, 1.0, 127),
+                             "BootCount": SignalLayout(24, 8, False, 1.0, 255)}),
+    "EMU_RESET": ("EMU", 6, {"Yaw": SignalLayout(0, 16, True, 1e-4, 0.0), "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
+                             "Trial": SignalLayout(32, 15, False, 1.0, 32767),
+                             "KeepState": SignalLayout(47, 1, False, 1.0, 1)}),
+}
+REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
+PERIODIC_10MS = ("SYNC", "CMD", "MEAS_ANGLES", "MEAS_ROTOR")  # one per control cycle
+NODE_TIMEOUT_CYCLES_RANGE = (1, 10)
+
+
+class DbcExpectations(NamedTuple):
+    """What the config needs of the DBC (ranges that must be representable, the cycle time)."""
+
+    counts_per_rev: int | None = None
+    voltage_limit_V: float = 0.0
+    angle_limits_rad: tuple[float, float] = (0.0, 0.0)  # [yaw, pitch] soft limits
+    initial_angles_rad: tuple[float, float] = (0.0, 0.0)
+    sample_time_s: float | None = None
+    node_heartbeat_timeout_s: float | None = None
+
+    @classmethod
+    def of(cls, cfg) -> "DbcExpectations":
+        t = cfg.trial
+        return cls(cfg.plant.sensing.encoder_counts_per_rev, cfg.control.actuator.voltage_limit_V,
+                   (t.yaw_limit_rad, t.pitch_limit_rad), tuple(abs(a) for a in t.initial_angles_rad),
+                   cfg.control.sample_time_s, cfg.bus.node_heartbeat_timeout_s)
+
+
+def _needed(name: str, sig: str, lay: SignalLayout, exp: DbcExpectations) -> float:
+    if name == "CMD" and sig.startswith("Voltage"):
+        return exp.voltage_limit_V
+    if name == "MEAS_ANGLES":
+        return exp.angle_limits_rad[0 if sig == "Yaw" else 1]
+    if name == "EMU_RESET" and sig in ("Yaw", "Pitch"):
+        return exp.initial_angles_rad[0 if sig == "Yaw" else 1]
+    return lay.needed
+
+
+def check_signals(name: str, msg: Any, exp: DbcExpectations) -> list[str]:
+    """Problems of one frame's signals against :data:`LAYOUT` and the config (pure)."""
+    prefix, _, layout = LAYOUT[name]
+    problems = []
+    found = {s.name: s for s in msg.signals}
+    extra = sorted(set(found) - {f"{prefix}_{k}" for k in layout})
+    if extra:
+        problems.append(f"frame {name} has signal(s) the protocol does not define: {', '.join(extra[:5])}")
+    for sig, lay in layout.items():
+        s = found.get(f"{prefix}_{sig}")
+        if s is None:
+            continue  # reported as missing by the caller
+        full = f"{prefix}_{sig}"
+        scale = lay.scale if lay.scale is not None else (
+            2 * math.pi / exp.counts_per_rev if exp.counts_per_rev else s.scale)
+        got = (s.start, s.length, s.byte_order, bool(s.is_signed))
+        want = (lay.start, lay.length, "little_endian", lay.signed)
+        if got != want:
+            problems.append(f"{full} is at bit {s.start}, {s.length} bits, {s.byte_order}, "
+                            f"{'signed' if s.is_signed else 'unsigned'}; the protocol needs bit {lay.start}, "
+                            f"{lay.length} bits, little_endian, {'signed' if lay.signed else 'unsigned'}")
+            continue
+        if not (math.isclose(s.scale, scale, rel_tol=1e-9) and s.offset == 0):
+            what = (f"2π/{exp.counts_per_rev} (plant.sensing.encoder_counts_per_rev {exp.counts_per_rev})"
+                    if lay.scale is None
+                    else f"{scale:g}")
+            problems.append(f"{full} scale {s.scale!r} offset {s.offset!r}; the protocol needs scale {what}, offset 0")
+            continue
+        raw_lo = -(1 << (lay.length - 1)) if lay.signed else 0
+        raw_hi = (1 << (lay.length - 1)) - 1 if lay.signed else (1 << lay.length) - 1
+        lo, hi = s.minimum, s.maximum
+        need = _needed(name, sig, lay, exp)
+        if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+            problems.append(f"{full} has no valid [min|max] range; give one, e.g. as in the shipped config/trms.dbc")
+        elif lo < raw_lo * scale - 1e-9 or hi > raw_hi * scale + 1e-9:
+            problems.append(f"{full} range [{lo:g}|{hi:g}] exceeds what {lay.length} bits at scale {scale:g} "
+                            f"hold [{raw_lo * scale:g}|{raw_hi * scale:g}]")
+        elif hi < need - 1e-9 or (lay.signed and lo > -need + 1e-9):
+            span = f"±{need:g}" if lay.signed else f"0..{need:g}"
+            problems.append(f"{full} range [{lo:g}|{hi:g}] does not cover {span}, which "
+                            f"{'the config' if need != lay.needed else 'the protocol'} needs")
+    return problems
 
 
 @dataclass(frozen=True)
@@ -69,60 +163,100 @@ class Protocol:
         self.source = source
 
     @classmethod
-    def load(cls, path: str | Path, counts_per_rev: int | None = None) -> "Protocol":
+    def for_config(cls, cfg) -> "Protocol":
+        """The DBC of ``cfg.bus.dbc_file``, checked against what ``cfg`` needs of it."""
+        return cls.load(cfg.bus.dbc_file, expect=DbcExpectations.of(cfg))
+
+    @classmethod
+    def load(cls, path: str | Path, counts_per_rev: int | None = None,
+             expect: DbcExpectations | None = None) -> "Protocol":
         """Read and validate a DBC file.
 
         Raises
         ------
         ConfigError
-            Missing file, syntax error, a missing frame or signal, a protected frame without
-            an E2EDataID, or encoder scaling that does not match ``counts_per_rev``.
+            Missing file, syntax error, a missing frame or signal, a signal whose place, length,
+            byte order, signedness, scale, offset or range differs from :data:`LAYOUT` or does not
+            cover what the config needs, extended or duplicate frame IDs, a protected frame
+            without a unique E2EDataID, cycle times that differ from the control period, or
+            NodeTimeoutCycles outside 1..10.
         """
         import cantools
 
+        exp = expect or DbcExpectations(counts_per_rev)
         p = Path(path)
         if not p.is_file():
             raise ConfigError(f"bus.dbc_file: {str(p)!r} not found; point it at the DBC "
                               "(the shipped one is config/trms.dbc)")
         try:
-            db = cantools.database.load_file(str(p), database_format="dbc")
+            if p.stat().st_size > (4 << 20):
+                raise ValueError(f"{p.stat().st_size} bytes; a DBC for this node is a few kB")
+            db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+        except RecursionError:
+            raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: nested too deeply") from None
         except Exception as exc:  # cantools raises several unrelated types for bad files
-            raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: {exc}") from None
+            raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: {str(exc)[:300]}") from None
         frames: dict[str, FrameSpec] = {}
         problems: list[str] = []
-        for name, (prefix, sigs) in REQUIRED.items():
+        data_ids: dict[int, str] = {}
+        frame_ids: dict[int, str] = {}
+        for name, (prefix, length, layout) in LAYOUT.items():
             try:
                 msg = db.get_message_by_name(name)
             except KeyError:
                 problems.append(f"frame {name} is missing")
                 continue
             names = {s.name for s in msg.signals}
-            missing = [f"{prefix}_{s}" for s in sigs if f"{prefix}_{s}" not in names]
+            missing = [f"{prefix}_{s}" for s in layout if f"{prefix}_{s}" not in names]
             if missing:
                 problems.append(f"frame {name} lacks signal(s) {', '.join(missing)}")
                 continue
+            if msg.is_extended_frame or not 0 <= msg.frame_id <= 0x7FF:
+                problems.append(f"frame {name} has ID 0x{msg.frame_id:X}{' (extended)' if msg.is_extended_frame else ''}; "
+                                "the protocol uses 11-bit standard IDs only")
+            if getattr(msg, "is_fd", False) or msg.length != length:
+                problems.append(f"frame {name} is {msg.length} bytes{' (CAN FD)' if getattr(msg, 'is_fd', False) else ''}; "
+                                f"the protocol needs {length} (classic CAN)")
+            if msg.frame_id in frame_ids:
+                problems.append(f"frames {frame_ids[msg.frame_id]} and {name} share ID 0x{msg.frame_id:X}")
+            frame_ids[msg.frame_id] = name
+            problems += check_signals(name, msg, exp)
             attrs = msg.dbc.attributes if msg.dbc else {}
             data_id = attrs["E2EDataID"].value if "E2EDataID" in attrs else None
-            if "CRC" in sigs and not data_id:
-                problems.append(f"frame {name} has a CRC but no E2EDataID attribute")
+            protected = "CRC" in layout
+            if protected:
+                if not isinstance(data_id, int) or not 1 <= data_id <= 0xFFFF:
+                    problems.append(f"frame {name} has a CRC but no E2EDataID in 1..65535 (got {data_id!r})")
+                elif data_id in data_ids:
+                    problems.append(f"frames {data_ids[data_id]} and {name} share E2EDataID {data_id}: "
+                                    "a frame of one could pass as the other")
+                else:
+                    data_ids[data_id] = name
             if not msg.cycle_time:
                 problems.append(f"frame {name} has no GenMsgCycleTime")
+            elif name in PERIODIC_10MS and exp.sample_time_s and \
+                    not math.isclose(msg.cycle_time, exp.sample_time_s * 1000, abs_tol=1e-6):
+                problems.append(f"frame {name} GenMsgCycleTime {msg.cycle_time} ms differs from "
+                                f"control.sample_time_s ({exp.sample_time_s * 1000:g} ms)")
+            elif name == "HB_IONODE" and exp.node_heartbeat_timeout_s and \
+                    msg.cycle_time / 1000 * 2 > exp.node_heartbeat_timeout_s:
+                problems.append(f"frame HB_IONODE every {msg.cycle_time} ms: bus.node_heartbeat_timeout_s "
+                                f"{exp.node_heartbeat_timeout_s:g} s must allow at least two periods")
             ranges = {s.name[len(prefix) + 1:]: (s.minimum, s.maximum) for s in msg.signals}
             frames[name] = FrameSpec(name, prefix, msg.frame_id, msg.length, (msg.cycle_time or 0) / 1000.0,
-                                     data_id if "CRC" in sigs else None, msg, ranges)
-        if "MEAS_ANGLES" in frames and counts_per_rev:
-            scale = frames["MEAS_ANGLES"].message.get_signal_by_name("ANG_Yaw").scale
-            if not math.isclose(scale, 2 * math.pi / counts_per_rev, rel_tol=1e-9):
-                problems.append(f"ANG_Yaw scale {scale!r} rad/count does not match "
-                                f"plant.sensing.encoder_counts_per_rev {counts_per_rev} "
-                                f"(2π/{counts_per_rev} = {2 * math.pi / counts_per_rev!r})")
+                                     data_id if protected else None, msg, ranges)
         timeout = 3
         for node in db.nodes:
             if node.name == "IONODE" and node.dbc and "NodeTimeoutCycles" in node.dbc.attributes:
-                timeout = int(node.dbc.attributes["NodeTimeoutCycles"].value)
+                timeout = node.dbc.attributes["NodeTimeoutCycles"].value
+        lo, hi = NODE_TIMEOUT_CYCLES_RANGE
+        if not isinstance(timeout, int) or not lo <= timeout <= hi:
+            problems.append(f"NodeTimeoutCycles {timeout!r} of IONODE is outside {lo}..{hi} cycles: the node must "
+                            "zero its outputs within 100 ms of the last command, and not on every cycle")
         if problems:
-            raise ConfigError(f"bus.dbc_file: {str(p)!r}: " + "; ".join(problems)
-                              + "; compare with the shipped config/trms.dbc")
+            shown = problems[:20] + ([f"... {len(problems) - 20} more"] if len(problems) > 20 else [])
+            raise DbcError(f"bus.dbc_file: {str(p)!r}: " + "; ".join(shown)
+                           + "; compare with the shipped config/trms.dbc", [f"bus.dbc_file {p.name}: {x}" for x in shown])
         return cls(frames, timeout, str(p))
 
     # ------------------------------------------------------------------ encode / decode
