@@ -29,7 +29,7 @@ from trms_rt.model import derive_parameters
 from trms_rt.plant import advance, angle_resolution_rad, measure, rest_state
 from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, FLAG_COMMAND_REJECTED, FLAG_TIMEOUT_ZEROED,
                                     NMT_BOOTUP, NMT_OPERATIONAL, NMT_PREOPERATIONAL, NODE_ARMED, NODE_READY,
-                                    NODE_TIMEOUT_ZEROED, Protocol)
+                                    NODE_TIMEOUT_ZEROED, Protocol, frame_rejection)
 from trms_rt.protocol.e2e import E2EState, e2e_check, frame_crc
 
 
@@ -68,6 +68,8 @@ class IoNode:
         self._held: list[tuple[float, str, bytes]] = []  # delayed / reordered frames
         self._last_hb = 0.0
         self._silent_until_cycle = -1
+        self._deaf_until_cycle = -1
+        self._sync_cycle = -1
         self.running = True
 
     # ------------------------------------------------------------------ state
@@ -182,8 +184,11 @@ class IoNode:
         for f in sync_faults:
             if f.kind == "silence":
                 self._silent_until_cycle = cycle + f.count - 1
+            if f.kind == "deaf":
+                self._deaf_until_cycle = cycle + f.count - 1
             if f.kind == "reboot" and cycle == f.at_cycle:
                 self.reboot()
+        self._sync_cycle = cycle
         if self.mode == "lockstep":
             if self.k > 0:
                 self.state = advance(self.params, self.state, self.prev, self.cmd, self.dt, self.substeps,
@@ -203,6 +208,9 @@ class IoNode:
                                   "OmegaMain": max(-400.0, min(400.0, m.omega_main))}, cycle)
 
     def on_command(self, d) -> None:
+        if self._sync_cycle <= self._deaf_until_cycle:
+            self.stats["cmd_ignored_deaf"] = self.stats.get("cmd_ignored_deaf", 0) + 1
+            return
         self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
         v = d.values
         ok = status.usable and d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))
@@ -258,6 +266,9 @@ class IoNode:
     def step(self, timeout_s: float) -> None:
         """Handle at most one frame, then the periodic duties (heartbeat, command timeout)."""
         msg = self.bus.recv(timeout_s)
+        if msg is not None and frame_rejection(msg) is not None:  # not a frame of the protocol
+            self.stats["rx_ignored"] = self.stats.get("rx_ignored", 0) + 1
+            msg = None
         if msg is not None:
             name = self.ids.get(msg.arbitration_id)
             if name in ("SYNC", "CMD", "EMU_RESET"):

@@ -29,6 +29,9 @@ def parse_fault(text: str) -> FaultConfig:
     return cfg.emulator.faults[0]
 
 
+SYNC_LEVEL_KINDS = ("silence", "reboot", "deaf")  # whole-node faults, judged once per SYNC
+
+
 class FaultInjector:
     """Decides, per cycle and frame, which configured faults are active."""
 
@@ -41,7 +44,7 @@ class FaultInjector:
         """Faults that hit ``frame`` (a DBC frame name) at SYNC cycle ``cycle``."""
         out = []
         for f in self.faults:
-            if frame not in FRAME_KINDS[f.frame] and f.kind not in ("silence", "reboot"):
+            if frame not in FRAME_KINDS[f.frame] and f.kind not in SYNC_LEVEL_KINDS:
                 continue
             if f.probability > 0:
                 hit = self.rng.random() < f.probability

@@ -14,17 +14,71 @@ import logging
 import socket
 import sys
 import threading
+from urllib.parse import urlsplit
 
 LOOPBACK = "127.0.0.1"
 
 
+_LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+log = logging.getLogger("hil.hub")
+
+
+def loopback_authority(value: str) -> bool:
+    """Whether a Host header (``host[:port]``) or an Origin (``scheme://host[:port]``) is loopback."""
+    v = value.strip()
+    netloc = urlsplit(v).netloc if "://" in v else v
+    try:
+        host = urlsplit("//" + netloc).hostname
+    except ValueError:
+        return False
+    return host in _LOOPBACK_HOSTS
+
+
+def _quiet_error(request, client_address) -> None:
+    """A client that breaks the websocket protocol ends its own connection: one log line, no traceback."""
+    exc = sys.exc_info()[1]
+    log.warning("hub: dropped client %s: %s: %s", client_address, type(exc).__name__, str(exc)[:120])
+
+
+def _handler_class():
+    from can_remote.server import ClientRequestHandler
+
+    class HubRequestHandler(ClientRequestHandler):
+        """The hub's websocket endpoint only: no files, and no browser page from another origin.
+
+        python-can-remote's own handler serves its package directory over HTTP (with path
+        traversal) and accepts a websocket from any Origin, so any web page open on the lab PC
+        could put frames on the bus. Here a request is refused unless it is a websocket upgrade
+        of ``/`` whose Host and (if a browser sent one) Origin are loopback.
+        """
+
+        def do_GET(self) -> None:  # noqa: N802 - http.server's name
+            if self.headers.get("Upgrade", "").lower() != "websocket" or self.path != "/":
+                self.send_error(404, "this hub serves only its websocket endpoint at /")
+                return
+            origin = self.headers.get("Origin")
+            if not loopback_authority(self.headers.get("Host", "")) or (origin is not None
+                                                                       and not loopback_authority(origin)):
+                self.send_error(403, "only loopback clients may use this hub")
+                return
+            if not self.headers.get("Sec-WebSocket-Key"):
+                self.send_error(400, "missing Sec-WebSocket-Key")
+                return
+            self.start_websocket()
+
+    return HubRequestHandler
+
+
 def make_hub(port: int, channel: str = "trms-hub"):
-    """A not-yet-serving hub bound to 127.0.0.1:``port`` (0 = any free port)."""
+    """A not-yet-serving hub bound to 127.0.0.1:``port`` (0 = any free port), websocket endpoint only."""
     from can_remote.server import RemoteServer
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)
-    return RemoteServer(host=LOOPBACK, port=port, interface="virtual", channel=channel, ignore_config=True,
-                        receive_own_messages=False)
+    server = RemoteServer(host=LOOPBACK, port=port, interface="virtual", channel=channel, ignore_config=True,
+                          receive_own_messages=False)
+    server.RequestHandlerClass = _handler_class()
+    server.handle_error = _quiet_error  # type: ignore[method-assign]
+    return server
 
 
 def start_hub_thread(port: int = 0):

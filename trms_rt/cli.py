@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--interface", help="override bus.interface (remote, socketcan, virtual)")
     emu.add_argument("--fault", action="append", default=[], metavar="KIND:FRAME:AT[:COUNT[:EVERY]]",
                      help="inject a fault, e.g. drop:angles:200:3 (repeatable); kinds: drop delay duplicate "
-                          "reorder corrupt_crc stale_counter bad_value nan_value reboot silence")
+                          "reorder corrupt_crc stale_counter bad_value nan_value reboot silence deaf")
     emu.add_argument("--seconds", type=seconds_arg, help="stop after this many seconds (default: run until killed)")
 
     hub = sub.add_parser("hub", help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",

@@ -112,7 +112,9 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     err.write("bus: " + (", ".join(f"{k} {v}" for k, v in sorted(problems.items())) or "no frame problems") + "\n")
     if session.terminating:
         err.write(f"trms-rt run: stopped by {session.terminating} after {len(results)} trial(s)\n")
-    return 1 if any(r.aborted for r in results) else 0
+    if session.fault:
+        err.write(f"trms-rt run: FAULT: {session.fault}\n")
+    return 1 if session.fault or any(r.aborted for r in results) else 0
 
 
 def _dir(configured: str, env: str, fallback: str) -> Path:

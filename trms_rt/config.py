@@ -244,7 +244,8 @@ class FaultConfig:
     """One fault the emulator injects (hil/)."""
 
     kind: str = spec("drop", choices=("drop", "delay", "duplicate", "reorder", "corrupt_crc", "stale_counter",
-                                     "bad_value", "nan_value", "reboot", "silence"))
+                                     "bad_value", "nan_value", "reboot", "silence", "deaf"),
+                 unit="deaf: the node ignores commands (its own timeout then zeroes the outputs)")
     frame: str = spec("angles", choices=("angles", "rotor", "heartbeat", "measurements"))
     at_cycle: int = spec(100, unit="first SYNC cycle affected", lo=0)
     count: int = spec(1, unit="consecutive cycles affected (burst)", lo=1)

@@ -119,6 +119,11 @@ class Session:
                 self._command(self.control.commands.popleft())
         if self._cycle % 50 == 0:
             self._report_progress()
+        if cycle < 0 and self.fault is None and self.backend.fault:  # between trials or idle: still supervised
+            in_batch = self.state == "pause"
+            self._enter_fault(self.backend.fault)
+            if in_batch:  # ends the batch; serve's idle goes on, disarmed, refusing trials
+                return f"fault: {self.fault}"
         if self.terminating:
             return f"{self.terminating}: stopping"
         if self.stop_request:
@@ -138,6 +143,8 @@ class Session:
         elif req.cmd is Command.REARM:
             self.fault = None
             self.backend.clear_fault()
+            if self.state == "fault":
+                self.state = "idle"
         self._event("command", cmd=req.cmd.value, **({"n": req.n} if req.cmd is Command.TRIALS else {}))
 
     def refuse(self, req: ControlRequest) -> str | None:
@@ -174,7 +181,7 @@ class Session:
                 "error_rad": {"yaw": self.last_error[0], "pitch": self.last_error[1]},
                 "pending_trials": self.pending_trials, "trials_done": self.trials_done,
                 "saved_feedforward_trial": self.saved_trial, "loop": self.loop.stats(),
-                "bus": dict(getattr(self.backend, "stats", {})), "last_trial": last,
+                "bus": _copy(getattr(self.backend, "stats", {})), "last_trial": last,
                 "e2e": self.backend.e2e_states,
                 "messages": self.messages[-5:]}
 
@@ -203,15 +210,21 @@ class Session:
                 self.err.write("\n")
         self.backend.idle(0)
         self.state = "idle"
-        if results and results[-1].stop == "fault":
-            last = results[-1].aborted
-            self.fault = last
+        if self.fault is None and results and results[-1].stop == "fault":
+            self._enter_fault(results[-1].aborted)
+        elif self.fault is not None:
             self.state = "fault"
-            self.messages.append(f"FAULT: {last}; disarmed until `trms-rt ctl rearm`")
-            self.err.write(f"trms-rt: FAULT: {last}\n")
-            self._event("fault", reason=last)
         self._event("disarm", trials=len(results))
         return results
+
+    def _enter_fault(self, reason: str) -> None:
+        """Disarmed and refusing trials until ``ctl rearm``; said on stderr, in status and in the log."""
+        self.fault = reason
+        self.state = "fault"
+        self.pending_trials = 0
+        self.messages.append(f"FAULT: {reason}; disarmed until `trms-rt ctl rearm`")
+        self.err.write(f"trms-rt: FAULT: {reason}\n")
+        self._event("fault", reason=reason)
 
     def _supervise_trial(self, cycle: int, error_rad: tuple[float, float]) -> str | None:
         if cycle == 0:
@@ -252,7 +265,7 @@ class Session:
             if self.terminating:
                 break
             n, self.pending_trials = self.pending_trials, 0
-            if not self.fault:
+            if n and not self.fault:
                 self.run_batch(n)
 
     def shutdown(self) -> None:
@@ -265,6 +278,16 @@ class Session:
             self.err.write(f"trms-rt: could not send the final 0 V command: {exc}\n")
         self.save()
         self._event("stop", reason=self.terminating or "done", trials=self.trials_done)
+
+
+def _copy(d: dict) -> dict:
+    """A copy of a dict the loop thread may be adding keys to (a resize mid-copy raises: retry)."""
+    for _ in range(5):
+        try:
+            return dict(d)
+        except RuntimeError:
+            continue
+    return {}
 
 
 def initial_feedforward_for(cfg: Config, state_file: Path, move_aside: bool = False):

@@ -174,9 +174,12 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         why = backend.fault or (f"no valid measurement in {waited} cycle(s) before arming (last: {sample.status}; "
                                 f"bus.measurement_hold_cycles {hold})")
         backend.idle(waited)
-        rec = _record(sc, learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch)), [m], [],
-                      feedforward, f"fault at t=0.00 s: {why}; never armed")
+        learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))
+        rec = _record(sc, learn, [m], [], feedforward, f"fault at t=0.00 s: {why}; never armed")
         rec.stop = "fault"
+        if recorder is not None:
+            _log_stop_cycle(recorder, sc, trial, t0_ns, 0, m, [], [tuple(r) for r in feedforward], learn.tolist(),
+                            sample, (0.0, 0.0), rec.aborted)
         return rec
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
@@ -260,12 +263,29 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         last = outs[-1].command if outs else (0.0, 0.0)
         # faults (bus, node, NaN) and e-stop: 0 V at once; everything else ramps down
         ramp = 0.0 if stop in ("fault", "e_stop") else sc.cfg.loop.safe_stop_ramp_s
+        if recorder is not None:  # the stop cycle itself, with its reason and the first stop output
+            _log_stop_cycle(recorder, sc, trial, t0_ns, len(outs), m, outs, ff, learn_rows, sample,
+                            last if ramp else (0.0, 0.0), aborted)
         safe_stop(backend, loop, last, ramp, len(outs))
     if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
         meas.append(m)
     rec = _record(sc, learn, meas, outs, feedforward, aborted)
     rec.overruns, rec.stop = overruns, stop
     return rec
+
+
+def _log_stop_cycle(recorder, sc: Scenario, trial: int, t0_ns: int, i: int, m, outs: list, ff: list,
+                    learn_rows: list, sample, command: tuple[float, float], reason: str) -> None:
+    """Log the cycle in which a trial stopped: its measurement, flags, the stop output and why."""
+    ts = sc.cfg.control.sample_time_s
+    o = outs[-1] if outs else None
+    rate, phi, torque = (o.rate, o.disturbance_estimate, o.torque_cmd) if o else ((0.0, 0.0),) * 3
+    mu = ff[min(i, sc.n_inner - 1) // sc.per_outer]
+    raw = sc.raw_reference
+    recorder.cycle(t0_ns + i * round(ts * 1e9), (
+        trial, i, i * ts, time.perf_counter_ns(), 0, m.yaw, m.pitch, rate[0], rate[1], phi[0], phi[1], mu[0], mu[1],
+        torque[0], torque[1], command[0], command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
+        *learn_rows[i], False, False, sample.fresh, sample.status, False, reason))
 
 
 def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tuple[float, float], ramp_s: float,

@@ -72,8 +72,12 @@ def run_with_fault(transport, hil_config, emulator, tmp_path):
 
 
 def zero_command_cycle(r: Run) -> int:
-    """The cycle whose command was the 0 V safe-stop output: one past the last logged control cycle."""
-    return r.cycles[-1]["sample"] + 1
+    """The cycle whose command was the 0 V fault output: the logged stop cycle, with its reason in flags.fault."""
+    stops = [c for c in r.cycles if c["flags"]["fault"]]
+    assert len(stops) == 1 and stops[0] is r.cycles[-1], "exactly one stop cycle, the last one logged"
+    assert stops[0]["command"] == {"tail": 0.0, "main": 0.0}
+    assert stops[0]["flags"]["fault"] == r.rows[0]["aborted"]
+    return stops[0]["sample"]
 
 
 def test_one_lost_measurement_frame_is_held_and_flagged_not_a_fault(run_with_fault):
@@ -114,7 +118,7 @@ def test_intermittent_corruption_never_three_in_a_row_makes_the_kind_invalid(run
     assert r.code == 1, r.stderr
     why = r.rows[0]["aborted"]
     assert "MEAS_ANGLES invalid: 6 of the last 20 cycles" in why and "bus.e2e_max_errors 5" in why
-    held = [c["sample"] for c in r.cycles if not c["flags"]["fresh"]]
+    held = [c["sample"] for c in r.cycles if not c["flags"]["fresh"] and not c["flags"]["fault"]]
     assert held == list(range(FAULT_AT, FAULT_AT + 15, 3))  # the 5 tolerated ones were held, one cycle each
     assert zero_command_cycle(r) == FAULT_AT + 15  # 0 V in the cycle of the 6th error
     assert r.bus_counts.get("MEAS_ANGLES:window_invalid") == 1

@@ -172,3 +172,46 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     assert srv2.wait(15) == 0
     err2 = srv2.stderr.read()
     assert f"resumed the feedforward learned from {n_learned} trial(s)" in err2, err2
+
+
+def _raw_ctl(path: Path, data: bytes) -> dict:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5)
+    s.connect(str(path))
+    s.sendall(data)
+    reply = json.loads(s.makefile("rb").readline())
+    s.close()
+    return reply
+
+
+def test_serve_survives_hostile_requests_own_state_files_and_a_second_instance(serve_setup):
+    cfg, events, notify, start_serve, tmp = serve_setup
+    state = tmp / "state"
+    state.mkdir()
+    (state / "feedforward.json").write_text("[]")  # not a feedforward: refused and moved aside, never a crash loop
+    srv = start_serve()
+    notify.wait_for("READY", "1", timeout_s=30)
+    sock = tmp / "control.sock"
+    for line in (b'{"cmd":"trials","n":1,"name":"x"}\n', b"[" * 900 + b"\n", b'{"cmd":"trials","n":true}\n',
+                 b"\xff\n"):
+        reply = _raw_ctl(sock, line)
+        assert reply["ok"] is False, reply
+    # idle clients do not take the e-stop away
+    idle = [socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) for _ in range(16)]
+    for c in idle:
+        c.connect(str(sock))
+    assert ctl(cfg, "estop")["ok"]
+    for c in idle:
+        c.close()
+    # a second serve is refused before it touches the live socket, the state or the bus
+    second = start_serve()
+    assert second.wait(30) == 2
+    err2 = second.stderr.read()
+    assert f"pid {srv.pid}" in err2 and "another trms-rt serve" in err2, err2
+    assert wait_status(cfg, lambda s: s["state"] == "idle")["fault"] is None  # the first is untouched
+    srv.send_signal(signal.SIGTERM)
+    assert srv.wait(15) == 0
+    err = srv.stderr.read()
+    assert "is not a feedforward file" in err and "moved aside" in err, err
+    assert "Traceback" not in err
+    assert list(state.glob("feedforward.json.rejected-*"))

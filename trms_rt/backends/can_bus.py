@@ -17,7 +17,8 @@ from trms_rt.backends.base import IoBackend, Sample
 from trms_rt.config import Config
 from trms_rt.errors import TrmsError
 from trms_rt.plant import Measurement
-from trms_rt.protocol.codec import ARM_ARMED, ARM_DISARMED, NMT_OPERATIONAL, NMT_STOPPED, Protocol
+from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, CONTROLLER_FRAMES, NMT_OPERATIONAL, NMT_STOPPED, Arm,
+                                    Protocol, frame_rejection, node_conformance)
 from trms_rt.protocol.e2e import E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window
 
 
@@ -69,7 +70,14 @@ class CanBackend(IoBackend):
         self._last_node_hb = time.monotonic()
         self._pair_offset: int | None = None
         self._last_hb = 0.0
-        self.wait_for_node(cfg.bus.node_wait_s)
+        self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
+        self.node_reported: tuple[int, int] | None = None  # (ANG_NodeState, ROT_Flags) of the last measurement
+        try:
+            self.wait_for_node(cfg.bus.node_wait_s)
+        except BaseException:
+            if bus is None:  # ours to close
+                self.bus.shutdown()
+            raise
 
     # ------------------------------------------------------------------ helpers
 
@@ -81,6 +89,8 @@ class CanBackend(IoBackend):
             self.stats["not_sent_out_of_range"] += 1
             return False
         self.tx_counter[name] = (self.tx_counter[name] + 1) & 0x0F
+        if name == "CMD":
+            self._sent_arm.append(Arm(values["Arm"]))
         msg = self._can.Message(arbitration_id=f.frame_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=self.cfg.bus.send_timeout_s)
@@ -112,6 +122,36 @@ class CanBackend(IoBackend):
         else:
             self.stats[f"HB_IONODE:{status.value}"] += 1
 
+    def _receive(self, msg):
+        """Decode a received message, or None (counted) for anything that is not the node's frame.
+
+        Extended, remote, error and FD frames and wrong lengths are never decoded; a frame that
+        only a controller sends (SYNC, CMD, HB_CONTROLLER, EMU_RESET) means another controller
+        or a forger is on the bus: an alarm and a fault.
+        """
+        why = frame_rejection(msg)
+        if why is not None:
+            self.stats[f"rx:{why}"] += 1
+            return None
+        d = self.proto.decode(msg.arbitration_id, msg.data)
+        if d is None:
+            if msg.arbitration_id in self.proto.by_id:
+                self.stats["rx:wrong_length"] += 1
+            return None
+        if d.name in CONTROLLER_FRAMES:
+            self.stats[f"foreign:{d.name}"] += 1
+            if self._fault is None:
+                self._fault = (f"another sender of {d.name} (0x{msg.arbitration_id:X}) on the bus: a second "
+                               "controller or a forged frame; this controller stops and stays disarmed")
+            return None
+        return d
+
+    def _commanded(self) -> Arm | None:
+        """What the node was told by the last two commands, or None in a transition."""
+        if len(self._sent_arm) == 2 and self._sent_arm[0] == self._sent_arm[1]:
+            return self._sent_arm[0]
+        return None
+
     def wait_for_node(self, timeout_s: float) -> None:
         """Block until the I/O node's heartbeat is heard.
 
@@ -126,10 +166,14 @@ class CanBackend(IoBackend):
             msg = self.bus.recv(0.05)
             if msg is None:
                 continue
-            d = self.proto.decode(msg.arbitration_id, msg.data)
+            d = self._receive(msg)
+            if self._fault is not None:
+                raise BusError(f"{self._fault} (heard while waiting for the I/O node on "
+                               f"{self.cfg.bus.interface}:{self.cfg.bus.channel}); is another trms-rt running?")
             if d is not None and d.name == "HB_IONODE":
                 self._handle_heartbeat(d)
-                return
+                if d.crc_ok:
+                    return
         raise BusError(f"no I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
                        f"{self.cfg.bus.interface}:{self.cfg.bus.channel} within {timeout_s:g} s; "
                        "is the node (or `trms-rt emulate`) running on that bus?")
@@ -137,6 +181,9 @@ class CanBackend(IoBackend):
     # ------------------------------------------------------------------ IoBackend
 
     def begin_trial(self, pose_rad: tuple[float, float] | None, trial: int) -> None:
+        # disarmed before the reset: the node never carries an armed state into a new trial
+        self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": 0, "VoltageTail": 0.0, "VoltageMain": 0.0})
+        self._sent_arm.clear()
         keep = pose_rad is None
         yaw, pitch = (0.0, 0.0) if keep else pose_rad
         self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
@@ -164,6 +211,7 @@ class CanBackend(IoBackend):
         """Send SYNC for ``cycle`` and collect its measurement frames (the caller paces real time)."""
         self._heartbeat(NMT_OPERATIONAL)
         tag = cycle & 0xFFFF
+        commanded = self._commanded()
         t_sync = time.perf_counter()
         sync_ns = time.monotonic_ns()
         self.bus.send(self._can.Message(arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}),
@@ -187,8 +235,8 @@ class CanBackend(IoBackend):
             if msg is None:
                 continue
             t_recv = time.perf_counter()
-            d = self.proto.decode(msg.arbitration_id, msg.data)
-            if d is None or d.name not in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE"):
+            d = self._receive(msg)
+            if d is None:
                 continue
             if d.name == "HB_IONODE":
                 self._handle_heartbeat(d)
@@ -221,6 +269,12 @@ class CanBackend(IoBackend):
         self._window("MEAS_ROTOR", rotor is not None)
         if angles is not None and rotor is not None:
             self.round_trip_s.append(time.perf_counter() - t_sync)
+            self.node_reported = (int(angles.values["NodeState"]), int(rotor.values["Flags"]))
+            problem = node_conformance(*self.node_reported, commanded)
+            if problem is not None:
+                self.stats["node:nonconforming"] += 1
+                if self._fault is None:
+                    self._fault = problem
             m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
                             rotor.values["OmegaMain"])
             self.last_valid = m

@@ -8,6 +8,7 @@ the DBC range are reported as invalid.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,99 @@ from typing import Any, NamedTuple
 
 from trms_rt.errors import ConfigError, DbcError
 from trms_rt.protocol.e2e import frame_crc
+
+class NodeState(enum.IntEnum):
+    """ANG_NodeState: what the I/O node says it is doing."""
+
+    BOOT = 0
+    READY = 1  # disarmed, outputs 0 V
+    ARMED = 2
+    TIMEOUT_ZEROED = 3  # outputs zeroed by its command timeout; needs Disarmed, then Armed
+    FAULT = 4
+
+
+class Nmt(enum.IntEnum):
+    """CANopen NMT states carried by the heartbeats."""
+
+    BOOTUP = 0
+    STOPPED = 4
+    OPERATIONAL = 5
+    PREOPERATIONAL = 127
+
+
+class Arm(enum.IntEnum):
+    """CMD_Arm."""
+
+    DISARMED = 0
+    ARMED = 1
+    ESTOP = 2
+
+
+class NodeFlag(enum.IntFlag):
+    """ROT_Flags."""
+
+    TIMEOUT_ZEROED = 1  # outputs zeroed by timeout since the last arm
+    COMMAND_REJECTED = 2  # the last command was refused (CRC, counter or range)
+
+
+NODE_BOOT, NODE_READY, NODE_ARMED, NODE_TIMEOUT_ZEROED, NODE_FAULT = NodeState
+NMT_BOOTUP, NMT_STOPPED, NMT_OPERATIONAL, NMT_PREOPERATIONAL = Nmt
+ARM_DISARMED, ARM_ARMED, ARM_ESTOP = Arm
+FLAG_TIMEOUT_ZEROED, FLAG_COMMAND_REJECTED = NodeFlag.TIMEOUT_ZEROED, NodeFlag.COMMAND_REJECTED
+CONTROLLER_FRAMES = ("SYNC", "CMD", "HB_CONTROLLER", "EMU_RESET")  # sent only by the controller
+
+
+def frame_rejection(msg: Any) -> str | None:
+    """Why a received python-can message is never decoded, or None for an 11-bit classic data frame.
+
+    The protocol uses standard IDs only: an extended, remote, error or CAN FD frame that happens
+    to carry one of its IDs is not one of its frames.
+    """
+    if msg.is_error_frame:
+        return "error_frame"
+    if msg.is_remote_frame:
+        return "remote_frame"
+    if msg.is_extended_id:
+        return "extended_id"
+    if getattr(msg, "is_fd", False):
+        return "fd_frame"
+    return None
+
+
+def node_conformance(node_state: int, flags: int, commanded: Arm | None) -> str | None:
+    """Whether the node's reported state fits what it was told (pure); the problem if not.
+
+    Parameters
+    ----------
+    node_state, flags : int
+        ANG_NodeState and ROT_Flags of one measurement.
+    commanded : Arm or None
+        What the last two commands before its SYNC said (None: they differed, a transition,
+        in which either state is right).
+    """
+    if node_state == NodeState.FAULT:
+        return "the I/O node reports state Fault"
+    if commanded is Arm.ARMED:
+        if node_state != NodeState.ARMED or flags & (NodeFlag.TIMEOUT_ZEROED | NodeFlag.COMMAND_REJECTED):
+            return (f"the I/O node is {_state_name(node_state)} with flags {_flag_names(flags)} although "
+                    "commanded Armed: its outputs are not what this controller sends")
+    elif commanded is not None and node_state == NodeState.ARMED:
+        return ("the I/O node reports Armed although this controller commands "
+                f"{commanded.name.title()}: another sender of CMD on the bus?")
+    return None
+
+
+def _state_name(state: int) -> str:
+    try:
+        return NodeState(state).name.title().replace("_", "")
+    except ValueError:
+        return f"state {state}"
+
+
+def _flag_names(flags: int) -> str:
+    names = [f.name.lower() for f in NodeFlag if flags & f]
+    return "+".join(names) if names else "none"
+
 
 class SignalLayout(NamedTuple):
     """Where a signal sits and how it scales; what the protocol (docs/protocol.md) fixes."""
@@ -52,7 +146,6 @@ LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
                              "KeepState": SignalLayout(47, 1, False, 1.0, 1)}),
 }
 REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
-PERIODIC_10MS = ("SYNC", "CMD", "MEAS_ANGLES", "MEAS_ROTOR")  # one per control cycle
 NODE_TIMEOUT_CYCLES_RANGE = (1, 10)
 
 
@@ -63,7 +156,6 @@ class DbcExpectations(NamedTuple):
     voltage_limit_V: float = 0.0
     angle_limits_rad: tuple[float, float] = (0.0, 0.0)  # [yaw, pitch] soft limits
     initial_angles_rad: tuple[float, float] = (0.0, 0.0)
-    sample_time_s: float | None = None
     node_heartbeat_timeout_s: float | None = None
 
     @classmethod
@@ -71,7 +163,7 @@ class DbcExpectations(NamedTuple):
         t = cfg.trial
         return cls(cfg.plant.sensing.encoder_counts_per_rev, cfg.control.actuator.voltage_limit_V,
                    (t.yaw_limit_rad, t.pitch_limit_rad), tuple(abs(a) for a in t.initial_angles_rad),
-                   cfg.control.sample_time_s, cfg.bus.node_heartbeat_timeout_s)
+                   cfg.bus.node_heartbeat_timeout_s)
 
 
 def _needed(name: str, sig: str, lay: SignalLayout, exp: DbcExpectations) -> float:
@@ -178,7 +270,7 @@ class Protocol:
             Missing file, syntax error, a missing frame or signal, a signal whose place, length,
             byte order, signedness, scale, offset or range differs from :data:`LAYOUT` or does not
             cover what the config needs, extended or duplicate frame IDs, a protected frame
-            without a unique E2EDataID, cycle times that differ from the control period, or
+            without a unique E2EDataID, a node heartbeat too slow for its timeout, or
             NodeTimeoutCycles outside 1..10.
         """
         import cantools
@@ -234,10 +326,6 @@ class Protocol:
                     data_ids[data_id] = name
             if not msg.cycle_time:
                 problems.append(f"frame {name} has no GenMsgCycleTime")
-            elif name in PERIODIC_10MS and exp.sample_time_s and \
-                    not math.isclose(msg.cycle_time, exp.sample_time_s * 1000, abs_tol=1e-6):
-                problems.append(f"frame {name} GenMsgCycleTime {msg.cycle_time} ms differs from "
-                                f"control.sample_time_s ({exp.sample_time_s * 1000:g} ms)")
             elif name == "HB_IONODE" and exp.node_heartbeat_timeout_s and \
                     msg.cycle_time / 1000 * 2 > exp.node_heartbeat_timeout_s:
                 problems.append(f"frame HB_IONODE every {msg.cycle_time} ms: bus.node_heartbeat_timeout_s "
