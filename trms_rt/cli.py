@@ -451,9 +451,13 @@ def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.protocol.codec import Protocol
 
     problems = config_errors(args.file)
-    if not problems:  # the DBC is part of the config: it is checked against what the config needs
+    if not problems:  # the DBC and a CSV reference are part of the config: checked against what it needs
+        from trms_rt.trials import make_scenario
+
         try:
-            Protocol.for_config(load_config(args.file))
+            cfg = load_config(args.file)
+            Protocol.for_config(cfg)
+            make_scenario(cfg)
         except DbcError as exc:
             problems = exc.problems
         except TrmsError as exc:

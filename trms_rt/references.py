@@ -25,6 +25,9 @@ def quintic(s: np.ndarray) -> np.ndarray:
     return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
+MAX_CSV_BYTES = 64 << 20
+
+
 def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
     """Read a reference CSV with columns t_s, yaw_rad, pitch_rad (header row allowed).
 
@@ -34,6 +37,10 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
     """
     rows: list[tuple[float, float, float]] = []
     try:
+        size = Path(path).stat().st_size
+        if size > MAX_CSV_BYTES:
+            raise ConfigError(f"reference.csv_file: {path!r} is {size >> 20} MiB; a reference is at most "
+                              f"{MAX_CSV_BYTES >> 20} MiB (a 1 h trial at 1 kHz is ~40 MiB)")
         with Path(path).open(newline="", encoding="utf-8") as fh:
             for n, row in enumerate(csv.reader(fh)):
                 if not row or row[0].strip().startswith("#"):
@@ -43,8 +50,11 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
                 except (ValueError, IndexError):
                     if n == 0:
                         continue  # header
-                    raise ConfigError(f"reference.csv_file: {path!r} line {n + 1} is {row!r}; "
+                    raise ConfigError(f"reference.csv_file: {path!r} line {n + 1} is {repr(row)[:60]}; "
                                       "expected three numbers t_s,yaw_rad,pitch_rad") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ConfigError(f"reference.csv_file: {path!r} is not a CSV of numbers ({str(exc)[:80]}); "
+                          "expected lines t_s,yaw_rad,pitch_rad") from None
     except OSError as exc:
         raise ConfigError(f"reference.csv_file: {path!r} cannot be read ({exc.strerror}); "
                           "give an existing CSV file") from None

@@ -65,7 +65,12 @@ class Resumed(NamedTuple):
 def _refuse(path: Path, why: str, move_aside: bool) -> Resumed:
     note = "learning starts afresh"
     if move_aside:
-        aside = path.with_name(f"{path.name}.rejected-{time.strftime('%Y%m%dT%H%M%S')}")
+        stamp = time.strftime('%Y%m%dT%H%M%S')
+        aside = path.with_name(f"{path.name}.rejected-{stamp}")
+        k = 1
+        while aside.exists():  # never over an earlier rejected file
+            aside = path.with_name(f"{path.name}.rejected-{stamp}-{k}")
+            k += 1
         try:
             os.replace(path, aside)
             note = f"moved aside to {aside.name}; learning starts afresh"

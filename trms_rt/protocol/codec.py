@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -147,6 +148,25 @@ LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
 }
 REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
 NODE_TIMEOUT_CYCLES_RANGE = (1, 10)
+MAX_DBC_BYTES = 1 << 20
+_BO = re.compile(r"^[ \t]*BO_[ \t]+\S+[ \t]+(\S+?)[ \t]*:[ \t]*(\S+)", re.M)
+_SG = re.compile(r"^[ \t]*SG_[ \t]+(\S+)[^:\n]*:[ \t]*([^|\s]+)\|([^@\s]+)@", re.M)
+
+
+def dbc_size_problem(text: str) -> str | None:
+    """Frame lengths and signal positions a CAN DBC can have, checked before cantools parses it.
+
+    cantools takes minutes over a frame declared 65536 bytes long or a signal at bit 2**32:
+    such a file is refused here in microseconds.
+    """
+    for name, length in _BO.findall(text):
+        if length.isdigit() and int(length) > 64:
+            return f"frame {name[:40]} is declared {length[:12]} bytes long; CAN frames have at most 64"
+    for name, start, length in _SG.findall(text):
+        for what, v, hi in (("start bit", start, 511), ("length", length, 64)):
+            if v.lstrip("-").isdigit() and not 0 <= int(v) <= hi:
+                return f"signal {name[:40]} has {what} {v[:12]}; a CAN signal lies within bits 0..511"
+    return None
 
 
 class DbcExpectations(NamedTuple):
@@ -281,9 +301,13 @@ class Protocol:
             raise ConfigError(f"bus.dbc_file: {str(p)!r} not found; point it at the DBC "
                               "(the shipped one is config/trms.dbc)")
         try:
-            if p.stat().st_size > (4 << 20):
+            if p.stat().st_size > MAX_DBC_BYTES:
                 raise ValueError(f"{p.stat().st_size} bytes; a DBC for this node is a few kB")
-            db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+            text = p.read_text(encoding="utf-8", errors="strict")
+            sizes = dbc_size_problem(text)
+            if sizes:
+                raise ValueError(sizes)
+            db = cantools.database.load_string(text, database_format="dbc", strict=True)
         except RecursionError:
             raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: nested too deeply") from None
         except Exception as exc:  # cantools raises several unrelated types for bad files

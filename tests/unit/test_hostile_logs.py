@@ -1,0 +1,156 @@
+"""Log tools on hostile and damaged files: a LogError with a reason, never a traceback or a lost input."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.writer import Writer
+
+from trms_rt.cli import main
+from trms_rt.errors import LogError
+from trms_rt.logtools import log_info_text
+from trms_rt.recorder import MCAP_MAGIC, Recorder, read_log, recover
+from trms_rt.report import report_data
+
+
+def run(*argv):
+    import io
+
+    out, err = io.StringIO(), io.StringIO()
+    code = main(list(argv), out, err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def good_log(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("log") / "good.mcap"
+    with Recorder(p, metadata={"config": "x"}) as rec:
+        for i in range(400):
+            rec.cycle(i * 10_000_000, (1, i, i * 0.01, i, 1000) + (0.1,) * 18 + (False, False, True, "ok", False, ""))
+        rec.trial_summary(4_000_000_000, {"trial": 1})
+    return p
+
+
+def foreign_log(path: Path) -> Path:
+    """An MCAP file from another tool: binary payloads on our topic names and on its own."""
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(name="x", encoding="protobuf", data=b"\x00\x01")
+        for topic in ("/trms/cycle", "/camera"):
+            ch = w.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
+            for i in range(5):
+                w.add_message(ch, log_time=i, data=bytes([0xFF, i, 0x00]), publish_time=i)
+        w.finish()
+    return path
+
+
+def test_another_tools_mcap_is_read_with_problems_not_a_traceback(tmp_path):
+    p = foreign_log(tmp_path / "other.mcap")
+    text, ok = log_info_text(p)
+    assert not ok and "5 message(s) on /trms/cycle are not JSON objects" in text and "/camera" in text
+    code, _, err = run("report", str(p), "-o", str(tmp_path / "r"))
+    assert code == 2 and "no /trms/cycle records" in err
+
+
+def test_report_on_a_log_without_cycles_or_without_that_trial(tmp_path, good_log):
+    empty = tmp_path / "empty.mcap"
+    with Recorder(empty):
+        pass
+    code, _, err = run("report", str(empty), "-o", str(tmp_path / "r"))
+    assert code == 2 and "no /trms/cycle records" in err
+    code, _, err = run("report", str(good_log), "--trial", "99", "-o", str(tmp_path / "r"))
+    assert code == 2 and "--trial 99 is not in" in err
+    (tmp_path / "afile").write_text("x")
+    code, _, err = run("report", str(good_log), "-o", str(tmp_path / "afile"))
+    assert code == 2 and "is not a directory" in err and (tmp_path / "afile").read_text() == "x"
+
+
+def test_recover_never_writes_over_its_input(tmp_path, good_log):
+    src = tmp_path / "k.mcap"
+    src.write_bytes(good_log.read_bytes())
+    size = src.stat().st_size
+    os.symlink(src, tmp_path / "sym.mcap")
+    os.link(src, tmp_path / "hard.mcap")
+    for dst in (src, tmp_path / "sym.mcap", tmp_path / "hard.mcap"):
+        code, _, err = run("log", "recover", str(src), str(dst))
+        assert code == 2 and "is the input" in err
+        code, _, err = run("log", "recover", str(dst), str(src))
+        assert code == 2 and "is the input" in err
+    assert src.stat().st_size == size and read_log(src).messages["/trms/cycle"]
+
+
+@pytest.mark.parametrize("dst, words", [("missing/x.mcap", "does not exist"), (".", "already exists"),
+                                        ("/dev/full", "already exists"), ("/dev/null", "already exists")])
+def test_recover_refuses_outputs_it_cannot_or_must_not_write(tmp_path, good_log, dst, words):
+    target = dst if dst.startswith("/") or dst == "." else str(tmp_path / dst)
+    code, _, err = run("log", "recover", str(good_log), target)
+    assert code == 2 and words in err, err
+
+
+def test_recover_on_random_bytes_is_unusable_input(tmp_path):
+    p = tmp_path / "rand.mcap"
+    p.write_bytes(os.urandom(4096))
+    code, _, err = run("log", "recover", str(p), str(tmp_path / "out.mcap"))
+    assert code == 2 and "not an MCAP file" in err and not (tmp_path / "out.mcap").exists()
+    code, _, err = run("log", "info", str(p))
+    assert code == 2 and "not an MCAP file" in err
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cut=st.integers(0, 100_000), junk=st.binary(max_size=64))
+def test_any_truncation_or_damage_reads_or_is_a_log_error(tmp_path_factory, good_log, cut, junk):
+    data = good_log.read_bytes()
+    cut %= len(data)
+    d = tmp_path_factory.mktemp("fz")
+    p = d / "d.mcap"
+    p.write_bytes(data[:cut] + junk + data[cut + len(junk):] if cut % 2 else data[:cut])
+    for fn in (lambda: log_info_text(p), lambda: read_log(p), lambda: recover(p, d / "out.mcap"),
+               lambda: report_data(p)):
+        try:
+            fn()
+        except LogError:
+            pass
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=st.binary(max_size=512))
+def test_any_bytes_after_the_magic_read_or_are_a_log_error(tmp_path_factory, body):
+    d = tmp_path_factory.mktemp("fz")
+    p = d / "m.mcap"
+    p.write_bytes(MCAP_MAGIC + body)
+    for fn in (lambda: log_info_text(p), lambda: recover(p, d / "out.mcap")):
+        try:
+            fn()
+        except LogError:
+            pass
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(msgs=st.lists(st.recursive(st.none() | st.integers() | st.text(max_size=5) | st.floats(),
+                                  lambda i: st.lists(i, max_size=3) | st.dictionaries(
+                                      st.sampled_from(["trial", "sample", "timestamp", "event", "detail", "t_s",
+                                                       "angles_rad", "steps", "rms_rad"]), i, max_size=4)),
+                     min_size=1, max_size=6),
+       topic=st.sampled_from(["/trms/cycle", "/trms/event", "/trms/trial_summary"]))
+def test_json_of_the_wrong_shape_on_our_topics_is_a_problem_or_a_log_error(tmp_path_factory, msgs, topic):
+    d = tmp_path_factory.mktemp("fz")
+    p = d / "j.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
+        ch = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        for i, m in enumerate(msgs):
+            w.add_message(ch, log_time=i, data=json.dumps(m).encode(), publish_time=i)
+        w.finish()
+    log_info_text(p)
+    try:
+        report_data(p)
+    except LogError:
+        pass
