@@ -30,7 +30,7 @@ from trms_rt.plant import advance, angle_resolution_rad, measure, rest_state
 from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, FLAG_COMMAND_REJECTED, FLAG_TIMEOUT_ZEROED,
                                     NMT_BOOTUP, NMT_OPERATIONAL, NMT_PREOPERATIONAL, NODE_ARMED, NODE_READY,
                                     NODE_TIMEOUT_ZEROED, Protocol, frame_rejection)
-from trms_rt.protocol.e2e import E2EState, e2e_check, frame_crc
+from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
 
 
 class IoNode:
@@ -116,9 +116,9 @@ class IoNode:
         if cycle <= self._silent_until_cycle:
             return
         counter = self.tx[name]
-        self.tx[name] = (counter + 1) & 0x0F
+        self.tx[name] = next_counter(counter)
         if "stale_counter" in kinds:
-            counter = (counter - 1) & 0x0F  # a stuck alive counter: repeats the previous frame's value once
+            counter = (counter - 1) % COUNTER_MODULO  # a stuck alive counter: repeats the previous frame's value once
         if "drop" in kinds:
             return  # lost on the wire: the node did send it, so its counter is used up
         try:
@@ -129,7 +129,7 @@ class IoNode:
         if name == "MEAS_ANGLES" and kinds & {"bad_value", "nan_value"}:
             raw = 0x7FFFFF if "bad_value" in kinds else 0x800000  # max count / invalid marker
             data[2:5] = raw.to_bytes(3, "little")
-            data[0] = frame_crc(self.proto.frames[name].data_id, data)
+            protect(data, self.proto.frames[name].data_id)
         if "corrupt_crc" in kinds:
             data[0] ^= 0x5A
         data = bytes(data)
@@ -157,8 +157,9 @@ class IoNode:
 
     def heartbeat(self, force: bool = False, cycle: int = -1) -> None:
         now = time.monotonic()
-        if force or now - self._last_hb >= self.cfg.emulator.heartbeat_period_s:
-            self._last_hb = now
+        period = self.cfg.emulator.heartbeat_period_s
+        if force or now >= self._last_hb + period:
+            self._last_hb = now if now - self._last_hb > 2 * period else self._last_hb + period  # fixed schedule
             self._emit("HB_IONODE", {"State": self.nmt, "BootCount": self.boot_count & 0xFF}, cycle)
             if self.nmt == NMT_BOOTUP:
                 self.nmt = NMT_PREOPERATIONAL

@@ -121,8 +121,12 @@ def drain(q: "queue.Queue[dict]") -> list[dict]:
     return out
 
 
+SLOW = float(os.environ.get("TRMS_RT_SLOW", "1") or 1)  # > 1 under emulation (the SocketCAN VM): waits scale
+
+
 def wait_event(q: "queue.Queue[dict]", name: str, timeout_s: float = 20.0, **match) -> dict:
-    """The next event ``name`` whose fields match, or AssertionError after ``timeout_s``."""
+    """The next event ``name`` whose fields match, or AssertionError after ``timeout_s`` (× TRMS_RT_SLOW)."""
+    timeout_s *= SLOW
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         try:

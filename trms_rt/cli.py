@@ -269,6 +269,11 @@ def _recorder(cfg, path: Path | None, err: TextIO, realtime: bool = False):
                   + (f", ERROR: {stats['error']}" if stats["error"] else "") + "\n")
 
 
+def _ratio(x: float) -> str:
+    """A speed against real time that stays readable below 1× (0.04×, not 0×)."""
+    return f"{x:.0f}x" if x >= 10 else f"{x:.2g}x"
+
+
 def _run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: TextIO, extra: str = "") -> int:
     show = not args.no_progress and err.isatty()
     results = []
@@ -291,7 +296,7 @@ def _run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err:
             out.write(_table_row(r) + "\n")
         wall = sum(r.wall_s for r in results)
         out.write(f"{len(results)} trial(s) in {wall:.2f} s wall = "
-                  f"{len(results) * cfg.trial.duration_s / wall:.0f}x real time{extra}\n")
+                  f"{_ratio(len(results) * cfg.trial.duration_s / wall)} real time{extra}\n")
     return 1 if any(r.aborted for r in results) else 0
 
 

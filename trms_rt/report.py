@@ -77,7 +77,7 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
         "torque": _pairs(cyc, "torque_cmd_Nm"), "feedforward": _pairs(cyc, "feedforward"),
         "disturbance_estimate": phi, "input_disturbance": tau_d,
         "voltage": _pairs(cyc, "command", ("tail", "main")), "rotor_speed": speeds,
-        "rotor_acceleration": np.gradient(speeds, ts, axis=0),
+        "rotor_acceleration": np.gradient(speeds, ts, axis=0) if len(speeds) > 1 else np.zeros_like(speeds),
         "convergence": np.array(conv, dtype=float).reshape(-1, 5),
         "summaries": summaries,
     }

@@ -171,7 +171,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         sample = backend.read(waited)
     m = sample.measurement
     if not armable():
-        why = backend.fault or (f"no valid measurement in {waited} cycle(s) before arming (last: {sample.status}; "
+        why = backend.fault or (f"no valid measurement in {waited + 1} cycle(s) before arming (last: {sample.status}; "
                                 f"bus.measurement_hold_cycles {hold})")
         backend.idle(waited)
         learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))

@@ -22,6 +22,7 @@ import time
 import can
 
 from trms_rt.protocol.codec import Arm, Protocol
+from trms_rt.protocol.e2e import next_counter
 
 
 def say(event: str, **fields) -> None:
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
             if msg.arbitration_id == ids["MEAS_ANGLES"]:
                 node_counter = msg.data[1] & 0x0F
             elif args.mode == "shadow" and msg.arbitration_id == ids["SYNC"]:
-                data = proto.encode("MEAS_ANGLES", {"NodeState": 2, "Yaw": 3.0, "Pitch": 0.0}, (node_counter + 1) & 0x0F)
+                data = proto.encode("MEAS_ANGLES", {"NodeState": 2, "Yaw": 3.0, "Pitch": 0.0}, next_counter(node_counter))
                 aid = ids["MEAS_ANGLES"]
                 for kw in ({"is_extended_id": True}, {"is_remote_frame": True, "dlc": 8},
                            {"is_error_frame": True}, {"is_fd": True}):
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                     disarmed += 1
                     if disarmed == args.after:
                         data = proto.encode("CMD", {"Arm": int(Arm.ARMED), "Cycle": int(d.values["Cycle"]),
-                                                    "VoltageTail": 0.0, "VoltageMain": 2.0}, (d.counter + 1) & 0x0F)
+                                                    "VoltageTail": 0.0, "VoltageMain": 2.0}, next_counter(d.counter))
                         bus.send(can.Message(arbitration_id=ids["CMD"], data=data, is_extended_id=False))
                         say("forged_cmd", after_cycle=int(d.values["Cycle"]))
                         sent += 1

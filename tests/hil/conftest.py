@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from hil.hub import LOOPBACK, free_port
-from hil.processes import start_emulator, start_hub, stop
+from hil.processes import SLOW, start_emulator, start_hub, stop
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -62,6 +62,8 @@ def hil_config(tmp_path):
     # the HIL tests run short trials from rest, which are mostly the rotors' spin-up with the
     # tail saturated (80-90 % of a 2-5 s trial): learning from them is what those tests check
     base["ilc"]["max_saturation_share"] = 1.0
+    if SLOW > 1:  # under software emulation a Python process needs ~10 s to start: wait for the node longer
+        base["bus"].update(node_wait_s=60.0, node_heartbeat_timeout_s=5.0)
     (tmp_path / "trms.dbc").write_text((ROOT / "config" / "trms.dbc").read_text())
 
     def build(overrides: dict | None = None, name: str = "hil.yaml") -> Path:

@@ -1,26 +1,65 @@
-"""E2E protection: CRC-8 SAE J1850 and alive-counter classification."""
+"""E2E protection: AUTOSAR E2E Profile 1 (checked against the profile's definition) and classification."""
+
+import os
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from trms_rt.protocol.e2e import E2EState, E2EStatus, E2EWindow, crc8_j1850, e2e_check, e2e_window, frame_crc
+from trms_rt.protocol.e2e import (COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, crc_ok, e2e_check, e2e_window,
+                                  next_counter, protect)
 
 
-def test_crc8_j1850_check_value():
-    assert crc8_j1850(b"123456789") == 0x4B  # the standard check value of CRC-8/SAE-J1850
-    assert crc8_j1850(b"") == 0x00
+def reference_p01_crc(data_id: int, payload: bytes) -> int:
+    """P01's CRC written from the profile's text: CRC-8 SAE J1850 (poly 0x1D) with start value 0x00 and no
+    final XOR (the profile XORs the library CRC's 0xFF in and out) over id low, id high, payload[1:]."""
+    crc = 0x00
+    for b in bytes([data_id & 0xFF, data_id >> 8]) + payload[1:]:
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+def test_crc8_sae_j1850_check_value_of_the_reference():
+    # CRC-8/SAE-J1850 (init 0xFF, xorout 0xFF) of "123456789" is 0x4B; P01 differs only in init/xorout
+    crc = 0xFF
+    for b in b"123456789":
+        crc ^= b
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    assert crc ^ 0xFF == 0x4B
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8))
+def test_protect_is_p01_as_the_profile_defines_it(data_id, payload):
+    data = bytearray(payload)
+    protect(data, data_id)
+    assert data[0] == reference_p01_crc(data_id, bytes(payload))
+    assert data[1:] == bytearray(payload[1:])  # the counter is the caller's
+    assert crc_ok(data, data_id)
 
 
 def test_frame_crc_covers_data_id_and_payload():
-    payload = bytes([0, 1, 2, 3, 4, 5, 6, 7])
-    a = frame_crc(0x1100, payload)
-    assert a == crc8_j1850(bytes([0x00, 0x11]) + payload[1:])
-    assert frame_crc(0x1101, payload) != a  # wrong data ID is detected
-    assert frame_crc(0x1100, payload[:3] + b"\x09" + payload[4:]) != a
-    assert frame_crc(0x1100, b"\xff" + payload[1:]) == a  # byte 0 holds the CRC itself
+    payload = bytearray([0, 1, 2, 3, 4, 5, 6, 7])
+    protect(payload, 0x1100)
+    assert crc_ok(payload, 0x1100)
+    assert not crc_ok(payload, 0x1101)  # wrong data ID is detected
+    bad = bytearray(payload)
+    bad[3] ^= 0x08
+    assert not crc_ok(bad, 0x1100)
+
+
+def test_counter_runs_0_to_14():
+    assert [next_counter(c) for c in (0, 13, 14)] == [1, 14, 0] and COUNTER_MODULO == 15
+    s, st_, _ = e2e_check(E2EState(14), 15, True, 2)
+    assert st_ is E2EStatus.WRONG_SEQUENCE and s.last_counter == 14  # 15 is never sent: not a valid frame
 
 
 @pytest.mark.parametrize("last,counter,status,lost", [
-    (5, 6, E2EStatus.OK, 0), (15, 0, E2EStatus.OK, 0), (5, 5, E2EStatus.REPEATED, 0),
+    (5, 6, E2EStatus.OK, 0), (14, 0, E2EStatus.OK, 0), (13, 1, E2EStatus.OK_SOME_LOST, 2),
+    (5, 5, E2EStatus.REPEATED, 0),
     (5, 7, E2EStatus.OK_SOME_LOST, 1), (5, 8, E2EStatus.OK_SOME_LOST, 2), (5, 9, E2EStatus.WRONG_SEQUENCE, 0),
     (5, 4, E2EStatus.WRONG_SEQUENCE, 0)])
 def test_counter_classification(last, counter, status, lost):

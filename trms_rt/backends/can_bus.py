@@ -19,7 +19,8 @@ from trms_rt.errors import TrmsError
 from trms_rt.plant import Measurement
 from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, CONTROLLER_FRAMES, NMT_OPERATIONAL, NMT_STOPPED, Arm,
                                     Protocol, frame_rejection, node_conformance)
-from trms_rt.protocol.e2e import E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window
+from trms_rt.protocol.e2e import (COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window,
+                                  next_counter)
 
 
 class BusError(TrmsError, ConnectionError):
@@ -70,6 +71,7 @@ class CanBackend(IoBackend):
         self._last_node_hb = time.monotonic()
         self._pair_offset: int | None = None
         self._last_hb = 0.0
+        self.hb_period_s = self.proto.frames["HB_CONTROLLER"].cycle_s or cfg.bus.heartbeat_period_s  # the DBC's
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
         self.node_reported: tuple[int, int] | None = None  # (ANG_NodeState, ROT_Flags) of the last measurement
         try:
@@ -88,7 +90,7 @@ class CanBackend(IoBackend):
         except ValueError:
             self.stats["not_sent_out_of_range"] += 1
             return False
-        self.tx_counter[name] = (self.tx_counter[name] + 1) & 0x0F
+        self.tx_counter[name] = next_counter(self.tx_counter[name])
         if name == "CMD":
             self._sent_arm.append(Arm(values["Arm"]))
         msg = self._can.Message(arbitration_id=f.frame_id, data=data, is_extended_id=False)
@@ -101,8 +103,10 @@ class CanBackend(IoBackend):
 
     def _heartbeat(self, state: int, force: bool = False) -> None:
         now = time.monotonic()
-        if force or now - self._last_hb >= self.cfg.bus.heartbeat_period_s:
-            self._last_hb = now
+        if force or now >= self._last_hb + self.hb_period_s:
+            # on a fixed schedule (not "period after the last one", which drifts by up to a cycle);
+            # after a long gap the schedule restarts from now instead of sending a burst
+            self._last_hb = now if now - self._last_hb > 2 * self.hb_period_s else self._last_hb + self.hb_period_s
             self._send("HB_CONTROLLER", {"State": state})
 
     def _handle_heartbeat(self, d) -> None:
@@ -195,7 +199,8 @@ class CanBackend(IoBackend):
 
     @property
     def fault(self) -> str | None:
-        if self._fault is None and self.realtime:
+        # wall clock in lockstep too: the node sends its heartbeat on its own clock whatever the SYNC pace
+        if self._fault is None:
             silent = time.monotonic() - self._last_node_hb
             if silent > self.cfg.bus.node_heartbeat_timeout_s:
                 self._fault = (f"no valid I/O node heartbeat for {silent * 1e3:.0f} ms "
@@ -309,9 +314,9 @@ class CanBackend(IoBackend):
         reordered): stale, never used. The difference is learned from the first pair of a trial.
         """
         if self._pair_offset is None:
-            self._pair_offset = (candidates[-1].counter - rotor.counter) & 0x0F
+            self._pair_offset = (candidates[-1].counter - rotor.counter) % COUNTER_MODULO
         for c in candidates:
-            if (c.counter - rotor.counter) & 0x0F == self._pair_offset:
+            if (c.counter - rotor.counter) % COUNTER_MODULO == self._pair_offset:
                 stale = len(candidates) - 1
                 if stale:
                     self.stats["MEAS_ANGLES:stale"] += stale

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from trms_rt.errors import ConfigError, DbcError
-from trms_rt.protocol.e2e import frame_crc
+from trms_rt.protocol.e2e import COUNTER_MODULO, crc_ok, protect
 
 class NodeState(enum.IntEnum):
     """ANG_NodeState: what the I/O node says it is doing."""
@@ -341,6 +341,12 @@ class Protocol:
             data_id = attrs["E2EDataID"].value if "E2EDataID" in attrs else None
             protected = "CRC" in layout
             if protected:
+                profile = attrs["E2EProfile"].value if "E2EProfile" in attrs else None
+                mode = attrs["E2EDataIDMode"].value if "E2EDataIDMode" in attrs else None
+                if (profile, mode) != ("P01", "BOTH"):
+                    problems.append(f"frame {name} declares E2EProfile {profile!r} E2EDataIDMode {mode!r}; this "
+                                    "controller speaks AUTOSAR E2E Profile 1 with data-ID mode BOTH: declare "
+                                    '"P01" and "BOTH" (see docs/protocol.md)')
                 if not isinstance(data_id, int) or not 1 <= data_id <= 0xFFFF:
                     problems.append(f"frame {name} has a CRC but no E2EDataID in 1..65535 (got {data_id!r})")
                 elif data_id in data_ids:
@@ -390,11 +396,11 @@ class Protocol:
                 raise ValueError(f"{name}.{k} = {v!r} outside the DBC range [{lo}, {hi}]; not sent")
             full[f"{f.prefix}_{k}"] = v
         if f.data_id is not None:
-            full[f"{f.prefix}_Counter"] = counter & 0x0F
+            full[f"{f.prefix}_Counter"] = counter % COUNTER_MODULO
             full[f"{f.prefix}_CRC"] = 0
         data = bytearray(f.message.encode(full, scaling=True, padding=True, strict=False))
         if f.data_id is not None:
-            data[0] = frame_crc(f.data_id, data)
+            protect(data, f.data_id)
         return bytes(data)
 
     def decode(self, frame_id: int, data: bytes | bytearray) -> Decoded | None:
@@ -407,6 +413,5 @@ class Protocol:
         values = {k[n:]: v for k, v in raw.items()}
         if f.data_id is None:
             return Decoded(f.name, values, 0, True, True)
-        crc_ok = data[0] == frame_crc(f.data_id, data)
         in_range = all(lo is None or hi is None or lo <= values[k] <= hi for k, (lo, hi) in f.ranges.items())
-        return Decoded(f.name, values, int(values["Counter"]), crc_ok, in_range)
+        return Decoded(f.name, values, int(values["Counter"]), crc_ok(data, f.data_id), in_range)

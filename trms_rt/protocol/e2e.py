@@ -1,9 +1,12 @@
-"""End-to-end protection, AUTOSAR E2E profile 1 style; pure.
+"""End-to-end protection: AUTOSAR E2E Profile 1 (P01), data-ID mode BOTH; pure.
 
-Every protected frame carries in byte 0 a CRC-8 SAE J1850 (polynomial 0x1D, initial
-value 0xFF, final XOR 0xFF) computed over the 16-bit data ID (low byte first) and the
-payload bytes 1..n-1, and a 4-bit alive counter (0..15, wrapping) in the low nibble of
-byte 1. A receiver classifies each frame against the last valid one.
+Every protected frame carries in byte 0 the P01 CRC — CRC-8 SAE J1850 (polynomial 0x1D) over
+the 16-bit data ID (low byte, then high byte) and the payload bytes 1..n-1, start value 0x00,
+no final XOR, as the profile specifies — and in the low nibble of byte 1 the alive counter,
+0..14 (15 is never sent), incremented by one per frame and wrapping 14 → 0. The CRC is
+computed and checked by the ``autosar-e2e`` package (C core, ``e2e.p01``), a kept
+implementation of the standard; a node set up for P01 with these data IDs accepts these
+frames. A receiver classifies each frame against the last valid one (the P01 check's states).
 """
 
 from __future__ import annotations
@@ -11,35 +14,30 @@ from __future__ import annotations
 import enum
 from typing import NamedTuple
 
+from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 
-def _table() -> tuple[int, ...]:
-    out = []
-    for b in range(256):
-        crc = b
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        out.append(crc)
-    return tuple(out)
+COUNTER_MODULO = 15  # P01: the alive counter runs 0..14
 
 
-_CRC_TABLE = _table()
+def next_counter(counter: int) -> int:
+    """The alive counter after ``counter`` (14 wraps to 0)."""
+    return (counter + 1) % COUNTER_MODULO
 
 
-def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
-    """CRC-8 SAE J1850 of ``data`` (check value of b"123456789" is 0x4B)."""
-    for b in data:
-        crc = _CRC_TABLE[crc ^ b]
-    return crc ^ 0xFF
+def protect(data: bytearray, data_id: int) -> None:
+    """Write the P01 CRC into ``data[0]`` (the counter in byte 1 is left as it is)."""
+    e2e_p01_protect(data, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
 
 
-def frame_crc(data_id: int, payload: bytes | bytearray) -> int:
-    """CRC of a protected frame: over the data ID (low, high byte) and payload[1:]."""
-    crc = 0xFF
-    for b in (data_id & 0xFF, (data_id >> 8) & 0xFF):
-        crc = _CRC_TABLE[crc ^ b]
-    for b in memoryview(payload)[1:]:
-        crc = _CRC_TABLE[crc ^ b]
-    return crc ^ 0xFF
+def crc_ok(data: bytes | bytearray, data_id: int) -> bool:
+    """Whether ``data[0]`` is the P01 CRC of the frame for ``data_id`` (the counter is judged by :func:`e2e_check`).
+
+    The library's own check also fails a frame whose counter is 15; comparing CRCs keeps that
+    apart, so such a frame is classified as a bad sequence, not as corruption.
+    """
+    ref = bytearray(data)
+    e2e_p01_protect(ref, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+    return ref[0] == data[0]
 
 
 class E2EStatus(enum.Enum):
@@ -75,9 +73,11 @@ def e2e_check(state: E2EState, counter: int, crc_ok: bool, max_lost: int) -> tup
     """
     if not crc_ok:
         return state, E2EStatus.WRONG_CRC, 0
+    if not 0 <= counter < COUNTER_MODULO:  # 15 is never sent by a P01 sender: not a valid frame
+        return state, E2EStatus.WRONG_SEQUENCE, 0
     if state.last_counter < 0:
         return E2EState(counter), E2EStatus.INITIAL, 0
-    delta = (counter - state.last_counter) % 16
+    delta = (counter - state.last_counter) % COUNTER_MODULO
     if delta == 0:
         return state, E2EStatus.REPEATED, 0
     if delta == 1:

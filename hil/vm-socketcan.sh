@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Real SocketCAN for the HIL tests: boot a Linux guest over this machine's filesystem
+# (virtme-ng + qemu, software emulation: no KVM needed), create vcan0 in it, and run the
+# socketcan variants of a chosen set of HIL tests there. CI runs this after the main tests.
+#
+#   hil/vm-socketcan.sh [PYTEST -k EXPRESSION]
+#
+# Installs what it needs (apt: qemu-system-x86, linux-image-amd64, busybox-static; pip:
+# virtme-ng), skipping what is present. Skips (exit 0, with the reason) only where those
+# cannot be installed. Exit code: pytest's inside the guest.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+repo=$(pwd)
+py=$(python -c 'import sys; print(sys.executable)')
+say() { printf 'vm-socketcan: %s\n' "$*"; }
+
+if ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null 2>&1 || ! command -v busybox >/dev/null; then
+  say "installing qemu-system-x86 linux-image-amd64 busybox-static (apt)"
+  if ! { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+         qemu-system-x86 linux-image-amd64 busybox-static; } >/tmp/vm-socketcan-apt.log 2>&1; then
+    say "SKIPPED: qemu or the kernel package cannot be installed here (apt-get failed; /tmp/vm-socketcan-apt.log)"
+    exit 0
+  fi
+fi
+if ! command -v vng >/dev/null; then
+  say "installing virtme-ng (pip)"
+  "$py" -m pip install --quiet --disable-pip-version-check virtme-ng >/tmp/vm-socketcan-pip.log 2>&1 || {
+    say "SKIPPED: virtme-ng cannot be installed (/tmp/vm-socketcan-pip.log)"; exit 0; }
+  hash -r
+fi
+kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
+select=${1:-"socketcan and (no_node or capture or one_lost or three_lost or crc_corruption or nan_or or reboot or zeroes_outputs_within)"}
+out="$repo/.vm-socketcan"  # inside the shared tree: the guest's /tmp is its own tmpfs
+rm -rf "$out" && mkdir -p "$out"
+say "booting $(basename "$kernel") under qemu (no KVM), tests: $select"
+start=$(date +%s)
+# TRMS_RT_SLOW scales the tests' waits: the guest runs ~30x slower than this machine
+vng --run "$kernel" --disable-kvm --memory 4G --cpus 2 --rwdir "$repo" --exec \
+  "cd '$repo' && modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 && \
+   TRMS_RT_SLOW=4 PYTHONDONTWRITEBYTECODE=1 '$py' -m pytest -q -p no:cacheprovider -o addopts='' -rfEs \
+     tests/hil -k '$select'; echo \$? > '$out/rc'" 2>&1 | grep -v "^\[ *[0-9.]*\]"
+rc=$(cat "$out/rc" 2>/dev/null || echo 3)
+say "guest pytest exit $rc after $(( $(date +%s) - start )) s"
+exit "$rc"
