@@ -242,8 +242,15 @@ def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
 
     ``realtime``: drop (and count) records when the queue is full instead of waiting for room.
     """
+    from trms_rt.errors import LogError
     from trms_rt.recorder import Recorder
 
+    p = Path(path)
+    if p.is_dir() or not p.parent.is_dir():
+        raise LogError(f"--log {p}: {'is a directory' if p.is_dir() else f'directory {p.parent} does not exist'}; "
+                       "give a file path in an existing directory")
+    if p.is_file() and p.stat().st_size > 0:  # never over an earlier log (a device such as /dev/full is fine)
+        raise LogError(f"--log {p}: exists; give a new file name (logs are never overwritten)")
     attachments = {}
     if Path(cfg.source).is_file():
         attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())

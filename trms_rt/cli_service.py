@@ -153,7 +153,11 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     err.write(f"trms-rt serve: {msg}\n")
     # helper threads first: they must not inherit SCHED_FIFO
     log_dir.mkdir(parents=True, exist_ok=True)
-    log_path = log_dir / time.strftime("trms-%Y%m%dT%H%M%S.mcap")
+    stamp = time.strftime("trms-%Y%m%dT%H%M%S")
+    log_path = log_dir / f"{stamp}.mcap"
+    k = 1
+    while log_path.exists():  # a restart within the same second: never over the last log
+        log_path, k = log_dir / f"{stamp}-{k}.mcap", k + 1
     recorder = start_recorder(cfg, log_path, realtime=True, command="serve")
     session: Session | None = None
     control = ControlServer(socket_path, int(svc.socket_mode, 8),

@@ -604,8 +604,8 @@ def load_config(path: str | Path) -> Config:
     """
     p = Path(path)
     try:
-        if p.is_dir():
-            raise ConfigError(f"config {str(p)!r} is a directory; pass a YAML file with -c")
+        if p.exists() and not p.is_file():  # a directory, a FIFO (reading it would block), a device
+            raise ConfigError(f"config {str(p)!r} is not a regular file; pass a YAML file with -c")
         with open(p, "rb") as fh:
             raw = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:

@@ -382,6 +382,9 @@ def _read_line(conn: socket.socket, limit: int) -> bytes:
 
 def ctl_request(path: Path, request: dict, timeout_s: float = 5.0) -> dict:
     """Send one request to a running ``serve`` and return its answer (a JSON object)."""
+    if Path(path).exists() and not stat.S_ISSOCK(Path(path).stat().st_mode):
+        raise ControlSocketError(f"{path} is not a socket; pass the service's control socket with --socket "
+                                 "(default $RUNTIME_DIRECTORY/control.sock)")
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(timeout_s)
     try:

@@ -37,6 +37,8 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
     """
     rows: list[tuple[float, float, float]] = []
     try:
+        if Path(path).exists() and not Path(path).is_file():
+            raise ConfigError(f"reference.csv_file: {path!r} is not a regular file; give a CSV file")
         size = Path(path).stat().st_size
         if size > MAX_CSV_BYTES:
             raise ConfigError(f"reference.csv_file: {path!r} is {size >> 20} MiB; a reference is at most "

@@ -61,8 +61,11 @@ def main(argv: list[str] | None = None) -> int:
                     frame = can.Message(arbitration_id=aid, data=None if kw.get("is_remote_frame") else data,
                                         is_extended_id=kw.get("is_extended_id", False),
                                         **{k: v for k, v in kw.items() if k != "is_extended_id"})
-                    bus.send(frame)
-                    sent += 1
+                    try:
+                        bus.send(frame)
+                        sent += 1
+                    except (can.CanError, ValueError, OSError):  # a transport that cannot carry this kind
+                        pass
             elif args.mode == "forged-cmd" and msg.arbitration_id == ids["CMD"]:
                 d = proto.decode(msg.arbitration_id, msg.data)
                 if d is not None and d.crc_ok and int(d.values["Arm"]) == Arm.DISARMED:

@@ -41,30 +41,29 @@ def bus_counts(log) -> dict:
     return ev[-1]["detail"]["counts"] if ev else {}
 
 
-def test_frames_of_other_kinds_with_the_measurement_id_are_never_used(hil_config, emulator, tmp_path):
-    port_proc = _hub(tmp_path)
-    channel, hub = port_proc
-    try:
-        cfg = hil_config({"trial": TRIAL, "bus": {"interface": "remote", "channel": channel}})
-        events = event_queue(emulator(cfg, "remote", channel, mode="lockstep"))
-        wait_event(events, "boot")
-        atk = attacker(channel, tmp_path / "trms.dbc", "shadow")
-        assert json.loads(atk.stdout.readline())["event"] == "ready"
-        proc = controller(cfg, tmp_path / "run.mcap")
-        atk.terminate()
-        atk.wait(10)
-        assert proc.returncode == 0, proc.stderr
-        row = json.loads(proc.stdout.splitlines()[0])
-        assert row["aborted"] is None
-        log = read_log(tmp_path / "run.mcap")
-        yaws = [c["angles_rad"]["yaw"] for c in log.messages["/trms/cycle"]]
-        assert max(abs(y) for y in yaws) < 1.0  # the forged 3.0 rad never reached the control law
-        counts = bus_counts(log)
-        print("ignored:", {k: v for k, v in counts.items() if k.startswith("rx:")})
-        for kind in ("rx:extended_id", "rx:remote_frame", "rx:error_frame", "rx:fd_frame"):
-            assert counts.get(kind, 0) >= 100, (kind, counts)
-    finally:
-        _stop(hub)
+def test_frames_of_other_kinds_with_the_measurement_id_are_never_used(transport, hil_config, emulator, tmp_path):
+    interface, channel = transport[:2]
+    cfg = hil_config({"trial": TRIAL, "bus": {"interface": interface, "channel": channel}})
+    events = event_queue(emulator(cfg, interface, channel, mode="lockstep"))
+    wait_event(events, "boot")
+    atk = attacker(channel, tmp_path / "trms.dbc", "shadow", "--interface", interface)
+    assert json.loads(atk.stdout.readline())["event"] == "ready"
+    proc = controller(cfg, tmp_path / "run.mcap")
+    atk.terminate()
+    atk.wait(10)
+    assert proc.returncode == 0, proc.stderr
+    row = json.loads(proc.stdout.splitlines()[0])
+    assert row["aborted"] is None
+    log = read_log(tmp_path / "run.mcap")
+    yaws = [c["angles_rad"]["yaw"] for c in log.messages["/trms/cycle"]]
+    assert max(abs(y) for y in yaws) < 1.0  # the forged 3.0 rad never reached the control law
+    counts = bus_counts(log)
+    print("ignored:", {k: v for k, v in counts.items() if k.startswith("rx:")})
+    # what reaches a receiver depends on the transport: SocketCAN delivers error frames only to
+    # sockets that ask for them, and FD frames only to FD sockets; each that arrives is refused
+    kinds = ("rx:extended_id", "rx:remote_frame") + (("rx:error_frame", "rx:fd_frame") if interface == "remote" else ())
+    for kind in kinds:
+        assert counts.get(kind, 0) >= 100, (kind, counts)
 
 
 def test_a_forged_arm_command_while_disarmed_is_a_fault(hil_config, emulator, tmp_path):
