@@ -493,6 +493,9 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         return 0 if ok else 1
     rep = recover(args.src, args.dst)
     n = sum(rep["messages"].values())
+    if not n:
+        err.write(f"trms-rt log recover: no whole message in {args.src}; {args.dst} not written\n")
+        return 1
     out.write(f"recovered {n} messages into {args.dst} (indexed): "
               + (", ".join(f"{t} {k}" for t, k in sorted(rep["messages"].items())) or "none")
               + f"; truncated tail dropped: {'yes' if rep['truncated_tail'] else 'no'}\n")

@@ -289,8 +289,9 @@ class ControlServer:
                 conn, _ = self.sock.accept()
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError as exc:  # EMFILE and the like: leave the backlog for the next round
+            except OSError as exc:  # EMFILE and the like: leave the backlog, and do not spin on it
                 log.warning("control socket: accept failed: %s", exc)
+                time.sleep(0.05)
                 return
             conn.setblocking(False)
             while len(self._clients) >= self.max_clients:

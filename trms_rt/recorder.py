@@ -490,7 +490,8 @@ def recover(src: str | Path, dst: str | Path) -> dict:
     """Rewrite a killed (unindexed) log into an indexed one; returns what was kept and lost.
 
     ``dst`` is written beside itself as a temporary file, fsynced, then renamed into place:
-    an interrupted recovery leaves no half file, and the input is never written.
+    an interrupted recovery leaves no half file, and the input is never written. When no
+    message could be recovered, ``dst`` is not created.
 
     Raises
     ------
@@ -543,7 +544,8 @@ def recover(src: str | Path, dst: str | Path) -> dict:
             w.finish()
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, dst)
+        if counts:  # nothing recovered: no output file at all
+            os.replace(tmp, dst)
     except OSError as exc:
         raise LogError(f"cannot write {dst}: {exc.strerror or exc}; nothing was written") from None
     finally:

@@ -46,7 +46,8 @@ def test_frames_of_other_kinds_with_the_measurement_id_are_never_used(transport,
     cfg = hil_config({"trial": TRIAL, "bus": {"interface": interface, "channel": channel}})
     events = event_queue(emulator(cfg, interface, channel, mode="lockstep"))
     wait_event(events, "boot")
-    atk = attacker(channel, tmp_path / "trms.dbc", "shadow", "--interface", interface)
+    # lives until terminated below (under emulation the controller alone needs ~20 s to start)
+    atk = attacker(channel, tmp_path / "trms.dbc", "shadow", "--interface", interface, "--seconds", "600")
     assert json.loads(atk.stdout.readline())["event"] == "ready"
     proc = controller(cfg, tmp_path / "run.mcap")
     atk.terminate()

@@ -72,14 +72,18 @@ def test_e2e_window_is_invalid_exactly_when_too_many_errors(usable, size, data):
     w = E2EWindow()
     hist: list[bool] = []
     for u in usable:
+        before = w.state
         w = e2e_window(w, u, size, max_errors, min_ok)
         if hist or u:
             hist.append(u)
         recent = hist[-size:]
-        if recent and sum(not x for x in recent) > max_errors:
+        errors = sum(not x for x in recent)
+        if recent and errors > max_errors:
             assert w.state == "invalid"
         if w.state == "valid":
-            assert sum(recent) >= min_ok
+            assert errors <= max_errors
+            if before != "valid":  # entering valid (from init or invalid) needs min_ok usable cycles
+                assert sum(recent) >= min_ok
 
 
 @settings(max_examples=1000, deadline=None)
