@@ -131,7 +131,7 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   frame_age_limit_s: [0.006, 0.006]  # float > 0 <= 1 [s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)]; default [0.008, 0.008]
   lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
-  heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between controller heartbeats]; default 0.1
+  heartbeat_period_s: 0  # float >= 0 <= 10 [s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)]; default 0
   node_wait_s: 5  # float >= 0.1 <= 600 [s to wait for the I/O node's heartbeat at start]; default 5
   measurement_hold_cycles: 2  # int >= 0 <= 100 [cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V]; default 2
   node_heartbeat_timeout_s: 0.35  # float >= 0.05 <= 60 [s without a valid node heartbeat → fault (node gone)]; default 0.35

@@ -229,7 +229,7 @@ class BusConfig:
     frame_age_limit_s: Pair = spec((0.008, 0.008), unit="s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)", lo=0.0, lo_open=True, hi=1.0)
     lockstep_timeout_s: float = spec(2.0, unit="s to wait for the node in lockstep mode", lo=0.0, lo_open=True, hi=60.0)
     send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
-    heartbeat_period_s: float = spec(0.1, unit="s between controller heartbeats", lo=0.01, hi=10.0)
+    heartbeat_period_s: float = spec(0.0, unit="s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)", lo=0.0, hi=10.0)
     node_wait_s: float = spec(5.0, unit="s to wait for the I/O node's heartbeat at start", lo=0.1, hi=600.0)
     measurement_hold_cycles: int = spec(2, unit="cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V", lo=0, hi=100)
     node_heartbeat_timeout_s: float = spec(0.35, unit="s without a valid node heartbeat → fault (node gone)", lo=0.05, hi=60.0)

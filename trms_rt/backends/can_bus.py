@@ -71,7 +71,7 @@ class CanBackend(IoBackend):
         self._last_node_hb = time.monotonic()
         self._pair_offset: int | None = None
         self._last_hb = 0.0
-        self.hb_period_s = self.proto.frames["HB_CONTROLLER"].cycle_s or cfg.bus.heartbeat_period_s  # the DBC's
+        self.hb_period_s = cfg.bus.heartbeat_period_s or self.proto.frames["HB_CONTROLLER"].cycle_s
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
         self.node_reported: tuple[int, int] | None = None  # (ANG_NodeState, ROT_Flags) of the last measurement
         try:
