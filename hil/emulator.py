@@ -68,8 +68,7 @@ class IoNode:
         self._held: list[tuple[float, str, bytes]] = []  # delayed / reordered frames
         self._last_hb = 0.0
         self._silent_until_cycle = -1
-        self._deaf_until_cycle = -1
-        self._sync_cycle = -1
+        self._deaf = False  # commands are ignored while a "deaf" fault is active (judged at each SYNC)
         self.running = True
 
     # ------------------------------------------------------------------ state
@@ -79,6 +78,7 @@ class IoNode:
         self.cmd_e2e = E2EState()
         self.armed = False
         self.zeroed_by_timeout = False
+        self.needs_disarm = True  # a node that (re)booted arms only after a Disarmed command, like after a timeout
         self.seen_disarm = False
         self.node_state = NODE_READY
         self.flags = 0
@@ -185,11 +185,9 @@ class IoNode:
         for f in sync_faults:
             if f.kind == "silence":
                 self._silent_until_cycle = cycle + f.count - 1
-            if f.kind == "deaf":
-                self._deaf_until_cycle = cycle + f.count - 1
             if f.kind == "reboot" and cycle == f.at_cycle:
                 self.reboot()
-        self._sync_cycle = cycle
+        self._deaf = any(f.kind == "deaf" for f in sync_faults)
         if self.mode == "lockstep":
             if self.k > 0:
                 self.state = advance(self.params, self.state, self.prev, self.cmd, self.dt, self.substeps,
@@ -209,7 +207,7 @@ class IoNode:
                                   "OmegaMain": max(-400.0, min(400.0, m.omega_main))}, cycle)
 
     def on_command(self, d) -> None:
-        if self._sync_cycle <= self._deaf_until_cycle:
+        if self._deaf:
             self.stats["cmd_ignored_deaf"] = self.stats.get("cmd_ignored_deaf", 0) + 1
             return
         self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
@@ -233,9 +231,10 @@ class IoNode:
             self._zero("estop")
             return
         if not self.armed:
-            if self.zeroed_by_timeout and not self.seen_disarm:
-                return  # no silent re-enable after a timeout: needs Disarmed, then Armed
-            self.armed, self.zeroed_by_timeout, self.seen_disarm = True, False, False
+            if (self.zeroed_by_timeout or self.needs_disarm) and not self.seen_disarm:
+                self.stats["arm_refused_needs_disarm"] = self.stats.get("arm_refused_needs_disarm", 0) + 1
+                return  # no silent re-enable after a timeout or a reboot: needs Disarmed, then Armed
+            self.armed, self.zeroed_by_timeout, self.seen_disarm, self.needs_disarm = True, False, False, False
             self.node_state, self.nmt = NODE_ARMED, NMT_OPERATIONAL
             self.flags &= ~FLAG_TIMEOUT_ZEROED
             self.event("armed")
