@@ -29,7 +29,7 @@ from trms_rt.model import derive_parameters
 from trms_rt.plant import advance, angle_resolution_rad, measure, rest_state
 from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, FLAG_COMMAND_REJECTED, FLAG_TIMEOUT_ZEROED,
                                     NMT_BOOTUP, NMT_OPERATIONAL, NMT_PREOPERATIONAL, NODE_ARMED, NODE_READY,
-                                    NODE_TIMEOUT_ZEROED, Protocol, frame_rejection)
+                                    NODE_TIMEOUT_ZEROED, Protocol, frame_rejection, heartbeat_slot)
 from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
 
 
@@ -159,7 +159,7 @@ class IoNode:
         now = time.monotonic()
         period = self.cfg.emulator.heartbeat_period_s
         if force or now >= self._last_hb + period:
-            self._last_hb = now if now - self._last_hb > 2 * period else self._last_hb + period  # fixed schedule
+            self._last_hb = heartbeat_slot(self._last_hb, now, period)
             self._emit("HB_IONODE", {"State": self.nmt, "BootCount": self.boot_count & 0xFF}, cycle)
             if self.nmt == NMT_BOOTUP:
                 self.nmt = NMT_PREOPERATIONAL

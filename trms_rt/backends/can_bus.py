@@ -18,7 +18,7 @@ from trms_rt.config import Config
 from trms_rt.errors import TrmsError
 from trms_rt.plant import Measurement
 from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, CONTROLLER_FRAMES, NMT_OPERATIONAL, NMT_STOPPED, Arm,
-                                    Protocol, frame_rejection, node_conformance)
+                                    Protocol, frame_rejection, heartbeat_slot, node_conformance)
 from trms_rt.protocol.e2e import (COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window,
                                   next_counter)
 
@@ -73,7 +73,6 @@ class CanBackend(IoBackend):
         self._last_hb = 0.0
         self.hb_period_s = cfg.bus.heartbeat_period_s or self.proto.frames["HB_CONTROLLER"].cycle_s
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
-        self.node_reported: tuple[int, int] | None = None  # (ANG_NodeState, ROT_Flags) of the last measurement
         try:
             self.wait_for_node(cfg.bus.node_wait_s)
         except BaseException:
@@ -92,7 +91,7 @@ class CanBackend(IoBackend):
             return False
         self.tx_counter[name] = next_counter(self.tx_counter[name])
         if name == "CMD":
-            self._sent_arm.append(Arm(values["Arm"]))
+            self._sent_arm.append(values["Arm"])  # an Arm member: no conversion on the cycle path
         msg = self._can.Message(arbitration_id=f.frame_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=self.cfg.bus.send_timeout_s)
@@ -104,9 +103,7 @@ class CanBackend(IoBackend):
     def _heartbeat(self, state: int, force: bool = False) -> None:
         now = time.monotonic()
         if force or now >= self._last_hb + self.hb_period_s:
-            # on a fixed schedule (not "period after the last one", which drifts by up to a cycle);
-            # after a long gap the schedule restarts from now instead of sending a burst
-            self._last_hb = now if now - self._last_hb > 2 * self.hb_period_s else self._last_hb + self.hb_period_s
+            self._last_hb = heartbeat_slot(self._last_hb, now, self.hb_period_s)
             self._send("HB_CONTROLLER", {"State": state})
 
     def _handle_heartbeat(self, d) -> None:
@@ -274,8 +271,7 @@ class CanBackend(IoBackend):
         self._window("MEAS_ROTOR", rotor is not None)
         if angles is not None and rotor is not None:
             self.round_trip_s.append(time.perf_counter() - t_sync)
-            self.node_reported = (int(angles.values["NodeState"]), int(rotor.values["Flags"]))
-            problem = node_conformance(*self.node_reported, commanded)
+            problem = node_conformance(int(angles.values["NodeState"]), int(rotor.values["Flags"]), commanded)
             if problem is not None:
                 self.stats["node:nonconforming"] += 1
                 if self._fault is None:

@@ -76,6 +76,15 @@ def frame_rejection(msg: Any) -> str | None:
     return None
 
 
+def heartbeat_slot(last_s: float, now_s: float, period_s: float) -> float:
+    """The time slot of a heartbeat sent at ``now_s``: on a fixed schedule ``last_s + period_s``.
+
+    "A period after the last one" drifts by up to one cycle per heartbeat; after a gap of more
+    than two periods the schedule restarts from ``now_s`` instead of sending a burst.
+    """
+    return now_s if now_s - last_s > 2 * period_s else last_s + period_s
+
+
 def node_conformance(node_state: int, flags: int, commanded: Arm | None) -> str | None:
     """Whether the node's reported state fits what it was told (pure); the problem if not.
 
