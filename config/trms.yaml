@@ -128,6 +128,7 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
   heartbeat_period_s: 0  # float >= 0 <= 10 [s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)]; default 0
+  reset_ack_timeout_s: 0.5  # float >= 0 <= 60 [s to wait for EMU_RESET_ACK before a trial (emulation); none then: warned once, not awaited again (a real node ignores EMU_RESET); 0 = never wait]; default 0.5
   node_wait_s: 5  # float >= 0.1 <= 600 [s to wait for the I/O node's heartbeat at start]; default 5
   measurement_hold_cycles: 2  # int >= 0 <= 100 [cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V]; default 2
   node_heartbeat_timeout_s: 0.35  # float >= 0.05 <= 60 [s without a valid node heartbeat → fault (node gone)]; default 0.35
@@ -162,3 +163,5 @@ service:  # ``trms-rt serve``: where state, logs and the control socket live.
   log_dir: ""  # str [MCAP logs; empty = $LOGS_DIRECTORY (systemd) or ./logs]; default ""
   control_socket: ""  # str [Unix socket of `trms-rt ctl`; empty = $RUNTIME_DIRECTORY/control.sock or /run/trms-rt/control.sock]; default ""
   socket_mode: "0660"  # one of 0600, 0660; default "0660"
+node_check:  # ``trms-rt node-check``: the conformance check of an I/O node (docs/protocol.md).
+  test_voltage_V: 0.5  # float >= 0.05 <= 1 [V: the only non-zero voltage the check commands, both rotors forward (at most 1 V)]; default 0.5

@@ -67,7 +67,7 @@ class IoNode:
         self.stats: dict[str, int] = {}
         self._held: list[tuple[float, str, bytes]] = []  # delayed / reordered frames
         self._last_hb = 0.0
-        self._silent_until_cycle = -1
+        self._silence = range(0)  # SYNC cycles in which the node sends nothing (a silence fault)
         self._deaf = False  # commands are ignored while a "deaf" fault is active (judged at each SYNC)
         self.running = True
 
@@ -113,7 +113,7 @@ class IoNode:
         faults = self.faults.active(cycle, name)
         self._report_random(faults, name, cycle)
         kinds = {f.kind for f in faults}
-        if cycle <= self._silent_until_cycle:
+        if cycle in self._silence:
             return
         counter = self.tx[name]
         self.tx[name] = next_counter(counter)
@@ -184,7 +184,7 @@ class IoNode:
         self._report_random(sync_faults, "SYNC", cycle)
         for f in sync_faults:
             if f.kind == "silence":
-                self._silent_until_cycle = cycle + f.count - 1
+                self._silence = range(cycle, cycle + f.count)
             if f.kind == "reboot" and cycle == f.at_cycle:
                 self.reboot()
         self._deaf = any(f.kind == "deaf" for f in sync_faults)
@@ -254,6 +254,10 @@ class IoNode:
         self.t_plant = time.perf_counter()
         self.last_cmd_wall, self.syncs_since_cmd = None, 0
         self.event("trial_reset", trial=int(d.values["Trial"]), keep_state=keep)
+        if "EMU_RESET_ACK" in self.proto.frames:  # the reset is applied: the next SYNC measures this pose
+            pose = {"Yaw": max(-3.2, min(3.2, self.state.yaw)), "Pitch": max(-1.6, min(1.6, self.state.pitch))}
+            self._send_raw("EMU_RESET_ACK", self.proto.encode("EMU_RESET_ACK", {
+                **pose, "Trial": int(d.values["Trial"]), "KeepState": int(keep)}))
 
     def reboot(self) -> None:
         self.boot_count += 1

@@ -131,6 +131,30 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     hil.add_argument("--fault", action="append", default=[], metavar="SPEC", help="passed to the emulator")
 
+    nc = sub.add_parser(
+        "node-check", help="conformance check of the I/O node on the bus (docs/protocol.md), one line per clause",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Drive the I/O node on the configured bus through a 3.8 s script — disarmed, armed at the test "
+                    "voltage, broken commands (bad CRC, repeated counter, wrong data ID), commands stopped, "
+                    "re-arm, e-stop — and judge every clause of docs/protocol.md with the measured figure. "
+                    "Never commands more than node_check.test_voltage_V (≤ 1 V), forward only; leaves the node "
+                    "disarmed. Nothing else may drive the node meanwhile.\n\n"
+                    "exit status: 0 every clause passed, 1 some clause failed, 2 no node answered (or bad input)",
+        epilog="examples:\n"
+               "  trms-rt node-check -c config/trms.yaml --interface socketcan --channel can0\n"
+               "  trms-rt node-check --wait-boot        then power the node up: judges its boot-up too")
+    _config_arg(nc)
+    nc.add_argument("--channel", help="override bus.channel (e.g. can0, vcan0, ws://127.0.0.1:PORT/)")
+    nc.add_argument("--interface", help="override bus.interface (socketcan, remote, virtual)")
+    nc.add_argument("--test-voltage", type=float, metavar="V",
+                    help="override node_check.test_voltage_V (0.05..1 V)")
+    nc.add_argument("--wait-boot", action="store_true",
+                    help="wait for the node's boot-up heartbeat (power it up after starting) and judge it")
+    nc.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                    help="stretch the cycle and the answer budget X times (1..100; only for an emulated node in "
+                         "lockstep mode on a slow, emulated machine)")
+    nc.add_argument("--json", action="store_true", help="one JSON object per clause instead of the table")
+
     log = sub.add_parser("log", help="inspect or recover an MCAP log")
     logsub = log.add_subparsers(dest="log_command", required=True, metavar="ACTION")
     info = logsub.add_parser("info", help="channels, counts, trials, duration, problems",
@@ -381,6 +405,52 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return code
 
 
+def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.backends.can_bus import open_bus
+    from trms_rt.conformance import CLAUSES, judge
+    from trms_rt.nodecheck import NoNode, NodeChecker
+    from trms_rt.protocol.codec import Protocol
+
+    cfg = _bus_overrides(load_config(args.config), args)
+    volts = cfg.node_check.test_voltage_V if args.test_voltage is None else args.test_voltage
+    if not 0.05 <= volts <= min(1.0, cfg.control.actuator.voltage_limit_V):
+        err.write(f"trms-rt node-check: --test-voltage {volts!r} V is outside 0.05..1 V (and the config's "
+                  f"voltage_limit_V {cfg.control.actuator.voltage_limit_V:g} V); the check drives the rotors at it\n")
+        return 2
+    if not 1.0 <= args.time_scale <= 100.0:
+        err.write(f"trms-rt node-check: --time-scale {args.time_scale!r} is outside 1..100\n")
+        return 2
+    proto = Protocol.for_config(cfg)
+    bus = open_bus(cfg)
+    try:
+        checker = NodeChecker(cfg, bus, proto, volts, args.time_scale, args.wait_boot,
+                              progress=lambda m: err.write(f"node-check: {m}\n"))
+        try:
+            trace = checker.run()
+        except NoNode as exc:
+            err.write(f"trms-rt node-check: {exc}\n")
+            return 2
+    finally:
+        bus.shutdown()
+    results = judge(trace)
+    if args.json:
+        for r in results:
+            out.write(json.dumps({"clause": r.clause, "verdict": r.verdict.value, "figure": r.figure,
+                                  "rule": CLAUSES[r.clause]}) + "\n")
+    else:
+        out.write(f"node-check of {cfg.bus.interface}:{cfg.bus.channel} against docs/protocol.md "
+                  f"(DBC {proto.source}), {len(trace.cycles)} cycles, test voltage {volts:g} V\n")
+        width = max(len(c) for c in CLAUSES)
+        for r in results:
+            out.write(f"{r.verdict.value:4}  {r.clause:{width}}  {r.figure}\n")
+        failed = [r.clause for r in results if not r.passed]
+        out.write(f"{len(results) - len(failed)}/{len(results)} clauses pass"
+                  + (f"; failed: {', '.join(failed)}" if failed else "") + "\n")
+        if trace.other_traffic:
+            out.write(f"other traffic heard (ignored): {trace.other_traffic}\n")
+    return 0 if all(r.passed for r in results) else 1
+
+
 # ---------------------------------------------------------------------------- design
 
 def design_report(cfg) -> dict:
@@ -527,7 +597,7 @@ CONFIG_HEADER = """\
 
 COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
             "show-config": cmd_show_config, "emulate": cmd_emulate, "hub": cmd_hub, "hil": cmd_hil,
-            "log": cmd_log, "report": cmd_report}
+            "log": cmd_log, "report": cmd_report, "node-check": cmd_node_check}
 
 
 def _command(name: str):

@@ -230,6 +230,7 @@ class BusConfig:
     lockstep_timeout_s: float = spec(2.0, unit="s to wait for the node in lockstep mode", lo=0.0, lo_open=True, hi=60.0)
     send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
     heartbeat_period_s: float = spec(0.0, unit="s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)", lo=0.0, hi=10.0)
+    reset_ack_timeout_s: float = spec(0.5, unit="s to wait for EMU_RESET_ACK before a trial (emulation); none then: warned once, not awaited again (a real node ignores EMU_RESET); 0 = never wait", lo=0.0, hi=60.0)
     node_wait_s: float = spec(5.0, unit="s to wait for the I/O node's heartbeat at start", lo=0.1, hi=600.0)
     measurement_hold_cycles: int = spec(2, unit="cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V", lo=0, hi=100)
     node_heartbeat_timeout_s: float = spec(0.35, unit="s without a valid node heartbeat → fault (node gone)", lo=0.05, hi=60.0)
@@ -306,6 +307,13 @@ class ServiceConfig:
 
 
 @dataclass(frozen=True)
+class NodeCheckConfig:
+    """``trms-rt node-check``: the conformance check of an I/O node (docs/protocol.md)."""
+
+    test_voltage_V: float = spec(0.5, unit="V: the only non-zero voltage the check commands, both rotors forward (at most 1 V)", lo=0.05, hi=1.0)
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole trms-rt configuration."""
 
@@ -319,6 +327,7 @@ class Config:
     log: LogConfig = field(default_factory=LogConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
+    node_check: NodeCheckConfig = field(default_factory=NodeCheckConfig)
     source: str = field(default="<defaults>", compare=False)
 
 

@@ -39,7 +39,7 @@ def test_only_classic_standard_frames_of_the_node_are_decoded(msg):
     d = b._receive(msg)
     if d is not None:
         assert frame_rejection(msg) is None and not msg.is_extended_id and not msg.is_remote_frame
-        assert d.name in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE")
+        assert d.name in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE", "EMU_RESET_ACK")
         assert len(msg.data) == PROTO.frames[d.name].length
     elif frame_rejection(msg) is None and msg.arbitration_id in PROTO.by_id and \
             len(msg.data) == PROTO.by_id[msg.arbitration_id].length:

@@ -9,6 +9,7 @@ the last valid measurement is held and the sample is marked not fresh.
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import time
 from collections import Counter as Tally
@@ -21,6 +22,8 @@ from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, CONTROLLER_FRAMES, 
                                     Protocol, frame_rejection, heartbeat_slot, node_conformance)
 from trms_rt.protocol.e2e import (COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window,
                                   next_counter)
+
+log = logging.getLogger("trms_rt.backends.can_bus")
 
 
 class BusError(TrmsError, ConnectionError):
@@ -73,6 +76,8 @@ class CanBackend(IoBackend):
         self._last_hb = 0.0
         self.hb_period_s = cfg.bus.heartbeat_period_s or self.proto.frames["HB_CONTROLLER"].cycle_s
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
+        self._reset_acked: bool | None = None  # None: not known yet; False: this node does not acknowledge
+        self.reset_ack_s: float | None = None  # EMU_RESET → its acknowledgement, last trial
         try:
             self.wait_for_node(cfg.bus.node_wait_s)
         except BaseException:
@@ -189,6 +194,40 @@ class CanBackend(IoBackend):
         yaw, pitch = (0.0, 0.0) if keep else pose_rad
         self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
         self._pair_offset = None
+        self._await_reset_ack(trial & 0x7FFF)
+
+    def _await_reset_ack(self, trial: int) -> None:
+        """Wait for the emulator's EMU_RESET_ACK of ``trial`` (docs/protocol.md, "Trials and EMU_RESET").
+
+        Frames meanwhile are handled as usual (heartbeats supervised, foreign frames a fault);
+        measurements of the previous trial are dropped. A node that does not acknowledge within
+        ``bus.reset_ack_timeout_s`` (a real node, or an emulator without the frame) is warned
+        about once and not waited for again.
+        """
+        timeout = self.cfg.bus.reset_ack_timeout_s
+        if "EMU_RESET_ACK" not in self.proto.frames or not timeout or self._reset_acked is False:
+            return
+        t0 = time.monotonic()
+        while (left := t0 + timeout - time.monotonic()) > 0 and self._fault is None:
+            self._heartbeat(NMT_OPERATIONAL)
+            msg = self.bus.recv(min(left, 0.05))
+            d = self._receive(msg) if msg is not None else None
+            if d is None:
+                continue
+            if d.name == "HB_IONODE":
+                self._handle_heartbeat(d)
+            elif d.name == "EMU_RESET_ACK" and int(d.values["Trial"]) == trial:
+                self._reset_acked = True
+                self.reset_ack_s = time.monotonic() - t0
+                return
+            else:
+                self.stats[f"{d.name}:before_reset_ack"] += 1
+        if self._fault is None:
+            self.stats["reset_not_acknowledged"] += 1
+            if self._reset_acked is None:
+                log.warning("the node did not acknowledge EMU_RESET within %g s (bus.reset_ack_timeout_s): a real "
+                            "node ignores it; trials go on without waiting for it", timeout)
+                self._reset_acked = False
 
     @property
     def realtime(self) -> bool:
@@ -242,6 +281,9 @@ class CanBackend(IoBackend):
                 continue
             if d.name == "HB_IONODE":
                 self._handle_heartbeat(d)
+                continue
+            if d.name not in self.window:  # a late or forged EMU_RESET_ACK: not a measurement
+                self.stats[f"rx:{d.name}"] += 1
                 continue
             self.e2e[d.name], st, lost = e2e_check(self.e2e[d.name], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
             self.stats[f"{d.name}:{st.value}"] += 1

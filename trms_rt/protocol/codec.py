@@ -154,7 +154,11 @@ LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
     "EMU_RESET": ("EMU", 6, {"Yaw": SignalLayout(0, 16, True, 1e-4, 0.0), "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
                              "Trial": SignalLayout(32, 15, False, 1.0, 32767),
                              "KeepState": SignalLayout(47, 1, False, 1.0, 1)}),
+    "EMU_RESET_ACK": ("EMA", 6, {"Yaw": SignalLayout(0, 16, True, 1e-4, 0.0), "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
+                                 "Trial": SignalLayout(32, 15, False, 1.0, 32767),
+                                 "KeepState": SignalLayout(47, 1, False, 1.0, 1)}),
 }
+OPTIONAL_FRAMES = frozenset({"EMU_RESET_ACK"})  # a DBC without it: EMU_RESET is not acknowledged
 REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
 NODE_TIMEOUT_CYCLES_RANGE = (1, 10)
 MAX_DBC_BYTES = 1 << 20
@@ -200,7 +204,7 @@ def _needed(name: str, sig: str, lay: SignalLayout, exp: DbcExpectations) -> flo
         return exp.voltage_limit_V
     if name == "MEAS_ANGLES":
         return exp.angle_limits_rad[0 if sig == "Yaw" else 1]
-    if name == "EMU_RESET" and sig in ("Yaw", "Pitch"):
+    if name in ("EMU_RESET", "EMU_RESET_ACK") and sig in ("Yaw", "Pitch"):
         return exp.initial_angles_rad[0 if sig == "Yaw" else 1]
     return lay.needed
 
@@ -329,7 +333,8 @@ class Protocol:
             try:
                 msg = db.get_message_by_name(name)
             except KeyError:
-                problems.append(f"frame {name} is missing")
+                if name not in OPTIONAL_FRAMES:
+                    problems.append(f"frame {name} is missing")
                 continue
             names = {s.name for s in msg.signals}
             missing = [f"{prefix}_{s}" for s in layout if f"{prefix}_{s}" not in names]

@@ -1,0 +1,105 @@
+"""``trms-rt node-check`` as a separate process against the emulated node on a real bus: all
+clauses pass against a healthy node, each injected fault fails the clause that names it, no
+node is exit 2, and the check never commands more than its test voltage."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hil.processes import SLOW, _env
+
+FAULT_ROWS = [  # fault (in the armed phase: cycles 100-199) → the clause it must fail
+    ("drop:measurements:150", "sync.answer"),
+    ("delay:angles:150", "sync.answer"),
+    ("duplicate:rotor:150", "sync.pairing"),
+    ("reorder:angles:150", "sync.pairing"),
+    ("corrupt_crc:angles:150", "e2e.crc"),
+    ("stale_counter:rotor:150", "e2e.counter"),
+    ("bad_value:angles:150", "values.range"),
+    ("nan_value:angles:150", "values.range"),
+    ("reboot:angles:150", "boot.stable"),
+    ("silence:measurements:150:5", "sync.answer"),
+    ("deaf:angles:150:10", "state.armed"),
+    ("drop:heartbeat:20:10", "heartbeat.period"),
+]
+TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch the cycle (lockstep node)
+
+
+def node_check(cfg, *extra: str, timeout_s: float = 120) -> tuple[int, list[dict], str]:
+    proc = subprocess.run([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json",
+                           "--time-scale", TIME_SCALE, *extra],
+                          capture_output=True, text=True, timeout=timeout_s * SLOW, env=_env())
+    rows = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    return proc.returncode, rows, proc.stderr
+
+
+def failed(rows: list[dict]) -> set[str]:
+    return {r["clause"] for r in rows if r["verdict"] == "FAIL"}
+
+
+def test_every_clause_passes_against_the_emulated_node(transport, hil_config, emulator):
+    interface, channel = transport[:2]
+    mode = "lockstep" if SLOW > 1 else "realtime"  # a real node's timing where the machine allows it
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel}})
+    emulator(cfg, interface, channel, mode=mode)
+    code, rows, err = node_check(cfg)
+    assert code == 0, (failed(rows), rows, err[-2000:])
+    by = {r["clause"]: r for r in rows}
+    assert by["boot.announced"]["verdict"] == "n/a"
+    assert sum(r["verdict"] == "PASS" for r in rows) == len(rows) - 1
+    assert "max |V| sent 0.5 V" in by["safety"]["figure"]
+    assert "376/376 SYNCs answered" in by["sync.answer"]["figure"]
+
+
+@pytest.mark.parametrize("fault, clause", FAULT_ROWS, ids=[f for f, _ in FAULT_ROWS])
+def test_an_injected_fault_fails_its_clause(fault, clause, transport, hil_config, emulator):
+    interface, channel = transport[:2]
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel}})
+    emulator(cfg, interface, channel, mode="lockstep", faults=[fault])
+    code, rows, err = node_check(cfg)
+    assert code == 1, (rows, err[-2000:])
+    assert clause in failed(rows), (failed(rows), rows)
+    assert "safety" not in failed(rows)
+
+
+def test_no_node_is_exit_2_naming_the_bus(transport, hil_config):
+    interface, channel = transport[:2]
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel, "node_wait_s": 0.5}})
+    t0 = time.monotonic()
+    code, rows, err = node_check(cfg)
+    assert code == 2 and rows == []
+    assert "no valid HB_IONODE" in err and channel in err and "bus.node_wait_s" in err
+    assert time.monotonic() - t0 < 30 * SLOW
+
+
+def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
+    interface, channel = transport[:2]
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel, "node_wait_s": 30.0 * SLOW}})
+    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json",
+                             "--wait-boot", "--time-scale", TIME_SCALE],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+    time.sleep(1.0 * SLOW)  # the check is listening before the node powers up
+    emulator(cfg, interface, channel, mode="lockstep")
+    out, err = proc.communicate(timeout=120 * SLOW)
+    rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    by = {r["clause"]: r for r in rows}
+    assert by["boot.announced"]["verdict"] == "PASS", (by.get("boot.announced"), err[-1500:])
+    assert proc.returncode == 0, (failed(rows), err[-1500:])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--test-voltage", "5"], "--test-voltage 5.0 V is outside 0.05..1 V"),
+    (["--test-voltage", "nan"], "outside 0.05..1 V"),
+    (["--time-scale", "0"], "--time-scale 0.0 is outside 1..100"),
+])
+def test_bad_flags_are_refused_before_the_bus_is_touched(args, needle, hil_config):
+    cfg = hil_config({"bus": {"interface": "remote", "channel": "ws://127.0.0.1:9/"}})
+    proc = subprocess.run([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), *args],
+                          capture_output=True, text=True, timeout=60, env=_env())
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -1,0 +1,153 @@
+"""The conformance judge against a simulated node: a conforming one passes every clause, and
+each way a node can break the protocol fails the clause that names it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from trms_rt.conformance import (CLAUSES, BROKEN_KINDS, CheckTrace, CmdKind, CycleRecord, Heartbeat, Phase, RxFrame,
+                                 Verdict, check_plan, judge)
+from trms_rt.protocol.codec import Arm, NodeFlag, NodeState, Nmt
+
+TS = 0.01
+
+
+@dataclasses.dataclass
+class Quirks:
+    """Ways a node can misbehave (all False: a conforming node)."""
+
+    accepts_broken: bool = False
+    no_timeout: bool = False
+    rearms_without_disarm: bool = False
+    ignores_estop: bool = False
+    outputs_dead: bool = False
+    answer_s: float = 0.001
+    counter_15: bool = False
+    stuck_flag: bool = False
+    reboot_at: int | None = None
+    hb_period_s: float = 0.1
+
+
+def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: int = 3) -> CheckTrace:
+    """A node following (or, per ``q``, breaking) docs/protocol.md, answering the check's plan."""
+    plan = check_plan(test_voltage)
+    state, flags, since_cmd, need_disarm, seen_disarm = NodeState.READY, 0, 0, True, False
+    omega = [0.0, 0.0]
+    counter = 0
+    cycles, boot = [], 0
+    for k, p in enumerate(plan):
+        if q.reboot_at == k:
+            boot += 1
+            state, flags, need_disarm, seen_disarm = NodeState.READY, 0, True, False
+        # the SYNC: the timeout is judged on the node's clock, then it samples
+        since_cmd += 1
+        if state == NodeState.ARMED and since_cmd > timeout_cycles and not q.no_timeout:
+            state, flags = NodeState.TIMEOUT_ZEROED, flags | NodeFlag.TIMEOUT_ZEROED
+        volts = test_voltage if state == NodeState.ARMED and not q.outputs_dead else 0.0
+        omega = [w + (volts * 200 - w) * 0.05 for w in omega]
+        c = 15 if q.counter_15 and k == 200 else counter
+        rec = CycleRecord(k, p, k * TS)
+        rec.frames.append(RxFrame("MEAS_ANGLES", q.answer_s, c, True, True,
+                                  {"NodeState": int(state), "Yaw": 0.4, "Pitch": -0.5, "CRC": 0, "Counter": c}))
+        rec.frames.append(RxFrame("MEAS_ROTOR", q.answer_s, c, True, True,
+                                  {"Flags": int(flags), "Cycle": k, "OmegaTail": omega[0], "OmegaMain": omega[1],
+                                   "CRC": 0, "Counter": c}))
+        counter = (counter + 1) % 15
+        cycles.append(rec)
+        if p.kind is CmdKind.NONE:
+            continue
+        rec.cmd_t_s, rec.cmd_counter = k * TS + 0.002, 0
+        if p.kind in BROKEN_KINDS and not q.accepts_broken:
+            flags |= NodeFlag.COMMAND_REJECTED
+            continue
+        if not q.stuck_flag:
+            flags &= ~NodeFlag.COMMAND_REJECTED
+        since_cmd = 0
+        if p.arm is Arm.DISARMED:
+            seen_disarm = True
+            if state == NodeState.ARMED:
+                state = NodeState.READY
+        elif p.arm is Arm.ESTOP:
+            if not q.ignores_estop and state == NodeState.ARMED:
+                state = NodeState.READY
+        elif state != NodeState.ARMED:
+            blocked = (state == NodeState.TIMEOUT_ZEROED or need_disarm) and not seen_disarm
+            if not blocked or q.rearms_without_disarm:
+                state, flags, need_disarm, seen_disarm = NodeState.ARMED, flags & ~NodeFlag.TIMEOUT_ZEROED, False, False
+    n_hb = int(len(plan) * TS / q.hb_period_s)
+    hbs = [Heartbeat(i * q.hb_period_s, i % 15, True, int(Nmt.PREOPERATIONAL),
+                     boot if q.reboot_at is not None and i * q.hb_period_s > q.reboot_at * TS else 0)
+           for i in range(n_hb)]
+    return CheckTrace(cycles, hbs, TS, 0.1, timeout_cycles, 0.008, 2, test_voltage, test_voltage, (2.0, 1.2))
+
+
+def failed(trace: CheckTrace) -> set[str]:
+    return {r.clause for r in judge(trace) if r.verdict is Verdict.FAIL}
+
+
+def test_a_conforming_node_passes_every_clause():
+    results = judge(simulate())
+    assert [r.clause for r in results] == list(CLAUSES)
+    assert {r.clause for r in results if r.verdict is not Verdict.PASS} == {"boot.announced"}  # not asked for
+    assert all(r.figure for r in results)
+
+
+@pytest.mark.parametrize("quirk, clauses", [
+    (Quirks(accepts_broken=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id"}),
+    (Quirks(no_timeout=True), {"timeout.zero"}),
+    (Quirks(rearms_without_disarm=True), {"timeout.held"}),
+    (Quirks(ignores_estop=True), {"estop"}),
+    (Quirks(outputs_dead=True), {"state.armed", "timeout.zero", "estop"}),
+    (Quirks(answer_s=0.009), {"sync.answer"}),
+    (Quirks(counter_15=True), {"e2e.counter"}),
+    (Quirks(stuck_flag=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id", "timeout.rearm"}),
+    (Quirks(hb_period_s=0.2), {"heartbeat.period"}),
+])
+def test_each_misbehaviour_fails_its_clause(quirk, clauses):
+    got = failed(simulate(quirk))
+    assert clauses <= got, got
+    assert "safety" not in got
+
+
+def test_a_reboot_fails_boot_stable():
+    assert "boot.stable" in failed(simulate(Quirks(reboot_at=150)))
+
+
+def test_voltage_over_the_test_voltage_fails_safety():
+    trace = dataclasses.replace(simulate(), max_sent_V=0.7)
+    assert failed(trace) == {"safety"}
+
+
+def test_boot_up_is_judged_when_waited_for():
+    trace = simulate()
+    hbs = [trace.heartbeats[0]._replace(state=int(Nmt.BOOTUP))] + trace.heartbeats[1:]
+    ok = dataclasses.replace(trace, heartbeats=hbs, waited_for_boot=True)
+    assert next(r for r in judge(ok) if r.clause == "boot.announced").verdict is Verdict.PASS
+    missing = dataclasses.replace(trace, waited_for_boot=True)  # no NMT 0 seen
+    assert "boot.announced" in failed(missing)
+
+
+def test_plan_never_exceeds_the_test_voltage_and_broken_commands_disarm():
+    plan = check_plan(0.3)
+    assert max(max(abs(p.voltage_tail_V), abs(p.voltage_main_V)) for p in plan) == 0.3
+    assert all(min(p.voltage_tail_V, p.voltage_main_V) >= 0 for p in plan)
+    broken = [p for p in plan if p.kind in BROKEN_KINDS]
+    assert len(broken) == 3 and all(p.arm is Arm.DISARMED and p.voltage_main_V == 0 for p in broken)
+    assert plan[-1].phase is Phase.END and plan[-1].arm is Arm.DISARMED
+
+
+def test_missing_answers_fail_sync_answer_only():
+    trace = simulate()
+    for r in trace.cycles[120:123]:
+        r.frames.clear()
+    assert failed(trace) == {"sync.answer"}
+
+
+def test_an_early_stop_fails_the_phases_not_run():
+    trace = simulate()
+    cut = next(i for i, r in enumerate(trace.cycles) if r.planned.phase is Phase.TIMEOUT)
+    short = dataclasses.replace(trace, cycles=trace.cycles[:cut], aborted="|pitch| 1.30 rad beyond the limit")
+    got = failed(short)
+    assert {"timeout.zero", "timeout.held", "timeout.rearm", "estop", "safety"} <= got
