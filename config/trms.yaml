@@ -140,6 +140,7 @@ emulator:  # The plant emulator acting as the CAN I/O node (hil/).
   mode: "lockstep"  # one of lockstep, realtime; default "lockstep"
   hub_port: 54701  # int >= 1024 <= 65535 [TCP port of the loopback hub on 127.0.0.1]; default 54701
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between node heartbeats]; default 0.1
+  sched_priority: 70  # int >= 0 <= 99 [SCHED_FIFO priority of the emulator and the hub in realtime mode, below the controller's loop.sched_priority (0 = leave SCHED_OTHER); memory locked and collections held between trials as for the loop]; default 70
   faults: []  # One fault the emulator injects (hil/). Each entry has: kind, frame, at_cycle, count, every, probability, delay_s
 log:  # MCAP logging (``--log``; ``serve`` logs to its LogsDirectory).
   on_error: "continue"  # one of continue, stop; default "continue"

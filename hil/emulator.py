@@ -15,6 +15,7 @@ command, then Armed, or a new trial). Events go to stdout as JSON lines.
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import sys
@@ -33,8 +34,16 @@ from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, FLAG_COMMAND_REJECT
 from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
 
 
+TIMING_ROWS = 1 << 18  # ≈ 44 min of SYNCs at 100 Hz; older rows are overwritten
+
+
 class IoNode:
-    """Emulated I/O node + rig on one python-can bus."""
+    """Emulated I/O node + rig on one python-can bus.
+
+    ``timing`` holds one row per SYNC, ``(trial, cycle, received_ns, answered_ns)`` on
+    CLOCK_MONOTONIC (shared by every process of the machine, so a bench can join it with the
+    controller's SYNC times); a ring of :data:`TIMING_ROWS` rows.
+    """
 
     def __init__(self, cfg: Config, bus, protocol: Protocol, mode: str | None = None,
                  events: TextIO | None = None):
@@ -70,6 +79,12 @@ class IoNode:
         self._silence = range(0)  # SYNC cycles in which the node sends nothing (a silence fault)
         self._deaf = False  # commands are ignored while a "deaf" fault is active (judged at each SYNC)
         self.running = True
+        self.trial = 0
+        self.timing = np.zeros((TIMING_ROWS, 4), dtype=np.int64)
+        self.timing_rows = 0  # rows written so far (the ring holds the last TIMING_ROWS)
+        self._rx_ns = 0
+        self._last_sync_wall = time.monotonic()
+        self.hold_collections = False  # realtime setup: no garbage collection while a trial runs
 
     # ------------------------------------------------------------------ state
 
@@ -205,6 +220,10 @@ class IoNode:
         self._emit("MEAS_ROTOR", {"Flags": self.flags, "Cycle": cycle & 0xFFFF,
                                   "OmegaTail": max(-600.0, min(600.0, m.omega_tail)),
                                   "OmegaMain": max(-400.0, min(400.0, m.omega_main))}, cycle)
+        row = self.timing[self.timing_rows % TIMING_ROWS]
+        row[0], row[1], row[2], row[3] = self.trial, cycle, self._rx_ns, time.monotonic_ns()
+        self.timing_rows += 1
+        self._last_sync_wall = time.monotonic()
 
     def on_command(self, d) -> None:
         if self._deaf:
@@ -253,6 +272,9 @@ class IoNode:
         self.flags = 0
         self.t_plant = time.perf_counter()
         self.last_cmd_wall, self.syncs_since_cmd = None, 0
+        self.trial = int(d.values["Trial"])
+        if self.hold_collections:
+            gc.collect()  # between trials, where a pause costs nothing
         self.event("trial_reset", trial=int(d.values["Trial"]), keep_state=keep)
         if "EMU_RESET_ACK" in self.proto.frames:  # the reset is applied: the next SYNC measures this pose
             pose = {"Yaw": max(-3.2, min(3.2, self.state.yaw)), "Pitch": max(-1.6, min(1.6, self.state.pitch))}
@@ -270,6 +292,7 @@ class IoNode:
     def step(self, timeout_s: float) -> None:
         """Handle at most one frame, then the periodic duties (heartbeat, command timeout)."""
         msg = self.bus.recv(timeout_s)
+        self._rx_ns = time.monotonic_ns()
         if msg is not None and frame_rejection(msg) is not None:  # not a frame of the protocol
             self.stats["rx_ignored"] = self.stats.get("rx_ignored", 0) + 1
             msg = None
@@ -284,6 +307,9 @@ class IoNode:
                         self.on_command(d)
                     else:
                         self.on_reset(d)
+        if self.hold_collections and msg is None and time.monotonic() - self._last_sync_wall > 0.5 \
+                and gc.get_count()[0] > 1000:
+            gc.collect()  # no SYNC for 0.5 s: the controller is not running a trial
         if self.mode == "realtime":
             now = time.perf_counter()
             # like firmware serving its CAN interrupt first: frames already queued are handled before
@@ -300,4 +326,24 @@ class IoNode:
         end = None if max_seconds is None else time.monotonic() + max_seconds
         while self.running and (end is None or time.monotonic() < end):
             self.step(0.001 if self.mode == "realtime" else 0.05)
-        self.event("stopped", stats=self.stats, faults_injected=self.faults.injected)
+        self.event("stopped", stats=self.stats, faults_injected=self.faults.injected, timing=self.timing_summary())
+
+    def timing_rows_in_order(self) -> np.ndarray:
+        """The recorded ``(trial, cycle, received_ns, answered_ns)`` rows, oldest first, shape (n, 4)."""
+        n = self.timing_rows
+        if n <= TIMING_ROWS:
+            return self.timing[:n].copy()
+        k = n % TIMING_ROWS
+        return np.concatenate([self.timing[k:], self.timing[:k]])
+
+    def timing_summary(self) -> dict:
+        """SYNC received → answered, and SYNC inter-arrival, in ms (p50/p99/max)."""
+        rows = self.timing_rows_in_order()
+        if len(rows) < 2:
+            return {}
+        answer = (rows[:, 3] - rows[:, 2]) / 1e6
+        gaps = np.diff(rows[:, 2]) / 1e6
+        gaps = gaps[np.diff(rows[:, 1]) == 1]  # within a trial
+        pct = lambda x: {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),  # noqa: E731
+                         "max": float(x.max())} if len(x) else {}
+        return {"syncs": len(rows), "answer_ms": pct(answer), "sync_interval_ms": pct(gaps)}

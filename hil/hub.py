@@ -88,6 +88,31 @@ def start_hub_thread(port: int = 0):
     return server, f"ws://{LOOPBACK}:{server.server_port}/"
 
 
+def realtime_care(priority: int) -> None:
+    """Real-time setup of the hub process, before its threads start (they inherit it).
+
+    Each frame crosses two of the hub's threads; with CPython's default 5 ms GIL switch
+    interval one thread running can hold the frame's next thread for up to 5 ms, so the
+    interval is cut to 0.5 ms, the threads get SCHED_FIFO and memory is locked. The hub's
+    objects live for the whole run: frozen out of the collector's view, later collections
+    are short. Each step is optional and reported when refused.
+    """
+    import ctypes
+    import gc
+    import os
+
+    sys.setswitchinterval(0.0005)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        log.warning("hub: SCHED_FIFO %d refused (%s); running SCHED_OTHER", priority, exc)
+    libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    if libc.mlockall(3) != 0:
+        log.warning("hub: mlockall refused (%s)", os.strerror(ctypes.get_errno()))
+    gc.collect()
+    gc.freeze()
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket() as s:
@@ -99,7 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hil.hub", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--port", type=int, default=54701, help="TCP port on 127.0.0.1 (default 54701)")
+    ap.add_argument("--sched-priority", type=int, default=0, choices=range(0, 100), metavar="0..99",
+                    help="SCHED_FIFO priority for the hub's threads (0 = leave SCHED_OTHER; real-time HIL)")
     args = ap.parse_args(argv)
+    if args.sched_priority:
+        realtime_care(args.sched_priority)
     try:
         server = make_hub(args.port)
     except OSError as exc:

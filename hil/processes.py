@@ -30,9 +30,10 @@ def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
     raise TimeoutError(f"hub on {LOOPBACK}:{port} did not start within {timeout_s:g} s")
 
 
-def start_hub(port: int) -> subprocess.Popen:
-    """``python -m hil.hub --port PORT`` as a child process, once it listens."""
-    proc = subprocess.Popen([sys.executable, "-m", "hil.hub", "--port", str(port)], stdout=subprocess.DEVNULL,
+def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
+    """``python -m hil.hub --port PORT`` as a child process, once it listens (SCHED_FIFO if a priority is given)."""
+    proc = subprocess.Popen([sys.executable, "-m", "hil.hub", "--port", str(port),
+                             "--sched-priority", str(sched_priority)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, env=_env())
     try:
         wait_for_port(port)
@@ -80,7 +81,7 @@ def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), lo
     """
     port = free_port()
     channel = f"ws://{LOOPBACK}:{port}/"
-    hub = start_hub(port)
+    hub = start_hub(port, cfg.emulator.sched_priority if cfg.emulator.mode == "realtime" else 0)
     emu = None
     events = open(events_path, "w") if events_path else subprocess.DEVNULL
     try:

@@ -20,7 +20,7 @@ import numpy as np
 
 from trms_rt import __version__
 from trms_rt.config import config_errors, load_config
-from trms_rt.errors import TrmsError
+from trms_rt.errors import LogError, TrmsError
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "trms.yaml"
 
@@ -113,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="inject a fault, e.g. drop:angles:200:3 (repeatable); kinds: drop delay duplicate "
                           "reorder corrupt_crc stale_counter bad_value nan_value reboot silence deaf")
     emu.add_argument("--seconds", type=seconds_arg, help="stop after this many seconds (default: run until killed)")
+    emu.add_argument("--timing", type=Path, metavar="FILE.npy",
+                     help="at exit, write one row per SYNC: trial, cycle, received and answered (monotonic ns)")
 
     hub = sub.add_parser("hub", help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
                          description="A python-can bus shared by processes over 127.0.0.1 (for CI and "
@@ -244,12 +246,35 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         cfg = _bus_overrides(cfg, args)
         backend = backend_class(args.backend)(cfg)
         try:
-            return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder,
-                                                 loop=_loop_for(cfg, backend)),
-                                  args, out, err,
-                                  extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
+            with _realtime_setup(cfg, backend, err):
+                return _run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder,
+                                                     loop=_loop_for(cfg, backend)),
+                                      args, out, err,
+                                      extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
         finally:
             backend.close()
+
+
+@contextlib.contextmanager
+def _realtime_setup(cfg, backend, err: TextIO):
+    """The loop's real-time setup (SCHED_FIFO, locked memory, ...) around a real-time run, as for ``run``.
+
+    Entered after the log writer thread started (it must not inherit SCHED_FIFO); refused
+    steps are printed, the rest is silent.
+    """
+    if not backend.realtime:
+        yield
+        return
+    from trms_rt.rtsetup import prepare_realtime
+
+    rt = prepare_realtime(cfg.loop)
+    for line in rt.lines():
+        if line.startswith("WARN"):
+            err.write(f"trms-rt: real-time setup: {line}\n")
+    try:
+        yield
+    finally:
+        rt.release()
 
 
 def _loop_for(cfg, backend):
@@ -358,8 +383,22 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     cfg = _bus_overrides(load_config(args.config), args)
     proto = Protocol.for_config(cfg)
+    if args.timing is not None and (args.timing.exists() or not args.timing.parent.is_dir()):
+        raise LogError(f"--timing {args.timing}: {'exists' if args.timing.exists() else 'no such directory'}; "
+                       "give a new file in an existing directory")
     bus = open_bus(cfg)
     node = IoNode(cfg, bus, proto, events=out)
+    if cfg.emulator.mode == "realtime" and cfg.emulator.sched_priority:
+        import gc
+
+        from trms_rt.rtsetup import prepare_realtime
+
+        rep = prepare_realtime(dataclasses.replace(cfg.loop, sched_priority=cfg.emulator.sched_priority))
+        for line in rep.lines():
+            if line.startswith("WARN"):
+                err.write(f"emulate: {line}\n")
+        gc.disable()  # collected between trials (EMU_RESET) and while no SYNC comes
+        node.hold_collections = True
 
     def stop(*_):
         node.running = False
@@ -370,6 +409,8 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         node.run(args.seconds)
     finally:
         bus.shutdown()
+        if args.timing is not None:
+            np.save(args.timing, node.timing_rows_in_order())
     return 0
 
 
@@ -389,17 +430,18 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             _recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as recorder:
         backend = CanBackend(live_cfg)
         try:
-            code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder,
-                                                 loop=_loop_for(live_cfg, backend)),
-                                  args, out, err,
-                                  extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} "
-                                        f"({live_cfg.emulator.mode})")
-            rt = np.asarray(backend.round_trip_s) * 1e3
-            if len(rt) and not args.json:
-                bad = {k: v for k, v in backend.stats.items() if not k.endswith((":ok", ":initial"))}
-                out.write(f"SYNC→measurement round trip: p50 {np.percentile(rt, 50):.3f} ms, "
-                          f"p99 {np.percentile(rt, 99):.3f} ms over {len(rt)} cycles; "
-                          f"frame problems: {bad or 'none'}\n")
+            with _realtime_setup(live_cfg, backend, err):
+                code = _run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder,
+                                                     loop=_loop_for(live_cfg, backend)),
+                                      args, out, err,
+                                      extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} "
+                                            f"({live_cfg.emulator.mode})")
+                rt = np.asarray(backend.round_trip_s) * 1e3
+                if len(rt) and not args.json:
+                    bad = {k: v for k, v in backend.stats.items() if not k.endswith((":ok", ":initial"))}
+                    out.write(f"SYNC→measurement round trip: p50 {np.percentile(rt, 50):.3f} ms, "
+                              f"p99 {np.percentile(rt, 99):.3f} ms over {len(rt)} cycles; "
+                              f"frame problems: {bad or 'none'}\n")
         finally:
             backend.close()
     return code

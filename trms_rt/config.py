@@ -263,6 +263,7 @@ class EmulatorConfig:
                      unit="lockstep: one Ts per SYNC; realtime: wall clock, plant at integration_rate_hz")
     hub_port: int = spec(54701, unit="TCP port of the loopback hub on 127.0.0.1", lo=1024, hi=65535)
     heartbeat_period_s: float = spec(0.1, unit="s between node heartbeats", lo=0.01, hi=10.0)
+    sched_priority: int = spec(70, unit="SCHED_FIFO priority of the emulator and the hub in realtime mode, below the controller's loop.sched_priority (0 = leave SCHED_OTHER); memory locked and collections held between trials as for the loop", lo=0, hi=99)
     faults: tuple[FaultConfig, ...] = field(default_factory=tuple)
 
 
