@@ -25,9 +25,10 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.hub import LOOPBACK, free_port  # noqa: E402
-from hil.processes import _env, event_queue, start_emulator, start_hub, stop, wait_event  # noqa: E402
+from hil.harness import event_queue, wait_event  # noqa: E402
 from trms_rt.control_socket import ctl_request  # noqa: E402
+from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
+from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
 
 
 def main() -> None:
@@ -50,7 +51,7 @@ def main() -> None:
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True, env=_env())
+                               stderr=subprocess.PIPE, text=True, env=child_env())
         sock = tmp / "control.sock"
         end = time.monotonic() + 30
         while time.monotonic() < end:

@@ -27,8 +27,9 @@ from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.hub import LOOPBACK, free_port  # noqa: E402
-from hil.processes import _env, event_queue, start_emulator, start_hub, stop, wait_event  # noqa: E402
+from hil.harness import event_queue, wait_event  # noqa: E402
+from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
+from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
 from trms_rt.protocol.codec import Protocol  # noqa: E402
 
 
@@ -75,7 +76,7 @@ def main() -> None:
         wait_event(event_queue(emu), "boot")
         t.start()
         r = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--trials", str(args.trials),
-                            "--no-progress", "--json"], capture_output=True, text=True, env=_env())
+                            "--no-progress", "--json"], capture_output=True, text=True, env=child_env())
         print(f"trms-rt run exit {r.returncode}; {r.stderr.strip().splitlines()[-1] if r.stderr else ''}")
     finally:
         done.set()

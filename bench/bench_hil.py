@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.processes import hil_session
 from trms_rt.backends.can_bus import CanBackend
 from trms_rt.config import load_config
+from trms_rt.emulator.launcher import hil_session
 from trms_rt.trials import iterate_trials
 
 

@@ -133,7 +133,7 @@ def main() -> None:
                 over = sum(r["overruns"] for r in runs)
                 n = len(w)
                 label = "trms-rt" if spin is None else f"spin {spin:g}"
-                p = lambda x, q: float(np.percentile(x, q))  # noqa: E731
+                p = lambda x, q: float(np.percentile(x, q))
                 print(f"{label:11s}: wake p50 {p(w, 50):.0f} µs  p99 {p(w, 99):.0f} µs  max {w.max():.0f} µs  "
                       f"({n} cycles, {sum(r['trials'] for r in runs)} trials)")
                 print(f"             compute p50 {p(c, 50):.0f} µs  p99 {p(c, 99):.0f} µs  max {c.max():.0f} µs "

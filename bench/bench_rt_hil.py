@@ -32,8 +32,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.hub import LOOPBACK, free_port  # noqa: E402
-from hil.processes import _env, start_hub, stop  # noqa: E402
+from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
+from trms_rt.emulator.launcher import child_env, start_hub, stop  # noqa: E402
 from trms_rt.recorder import iter_log  # noqa: E402
 
 
@@ -49,11 +49,11 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
     timing, log = tmp / f"node{k}.npy", tmp / f"run{k}.mcap"
     emu = subprocess.Popen([sys.executable, "-m", "trms_rt", "emulate", "-c", str(cfg_path), "--mode", "realtime",
                             "--channel", channel, "--timing", str(timing)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=_env())
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=child_env())
     try:
         ctl = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg_path), "--backend", "can",
                               "--mode", "realtime", "--channel", channel, "-n", str(trials), "--json",
-                              "--log", str(log)], capture_output=True, text=True, env=_env(), timeout=60 * trials + 120)
+                              "--log", str(log)], capture_output=True, text=True, env=child_env(), timeout=60 * trials + 120)
     finally:
         stop(emu)
         stop(hub)

@@ -33,7 +33,7 @@ def main() -> None:
     n = len(rec.command)
     t, yaw, pitch = rec.t_s[:n], rec.angles_rad[:n, 0], rec.angles_rad[:n, 1]
     w_tail, w_main = rec.rotor_speed_rad_s[:, 0], rec.rotor_speed_rad_s[:, 1]
-    tr, mr = p.tail, p.main
+    tr = p.tail
     tail_torque = np.array([p.l_t * thrust_N(w, tr.thrust_pos, tr.thrust_neg) * math.cos(q) for w, q in zip(w_tail, pitch)])
     # the tachometer noise (1 rad/s at 100 Hz) would dominate a raw difference: 0.15 s average first
     w_main_smooth = np.convolve(w_main, np.ones(15) / 15, mode="same")

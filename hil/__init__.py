@@ -1,4 +1,2 @@
-"""Hardware-in-the-loop: the TRMS plant emulator acting as the CAN I/O node, and a loopback hub.
-
-Separate processes from the controller; they share nothing but a python-can bus.
-"""
+"""Hardware-in-the-loop tooling of this repository (not installed): the test harness, the soak, and
+the vcan / SocketCAN-VM scripts. The emulator itself is :mod:`trms_rt.emulator`."""

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import yaml
 
-from hil.hub import LOOPBACK, free_port
-from hil.processes import _env, drain, event_queue, start_emulator, start_hub, stop, wait_event
+from hil.harness import drain, event_queue, wait_event
+from trms_rt.emulator.hub import LOOPBACK, free_port
+from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
 from trms_rt.recorder import read_log
 
 # kind, frame, probability per cycle: about one fault every 10-20 s in each class at 100 Hz
@@ -101,7 +102,7 @@ def main() -> None:
             log = args.out / f"run{runs:03d}.mcap"
             ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg_path), "--channel", channel,
                                      "--trials", "10000", "--json", "--no-progress", "--log", str(log)],
-                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=_env())
+                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=child_env())
             try:
                 ctrl.wait(max(1.0, end - time.monotonic()))
             except subprocess.TimeoutExpired:

@@ -31,7 +31,7 @@ fi
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
 # lockstep rows (correctness); the real-time rows stay on the loopback transport: at ~30x slower
 # the guest cannot hold 100 Hz, so a real-time controller there faults before it arms
-select=${1:-"socketcan and (no_node or capture or one_lost or three_lost or crc_corruption or nan_or or reboot or intermittent or classified_and_never or other_kinds)"}
+select=${1:-"socketcan and (no_node or capture or one_lost or three_lost or crc_corruption or nan_or or reboot or intermittent or classified_and_never or other_kinds or every_clause_passes or (fails_its_clause and (corrupt_crc or deaf)))"}
 out="$repo/.vm-socketcan"  # inside the shared tree: the guest's /tmp is its own tmpfs
 rm -rf "$out" && mkdir -p "$out"
 say "booting $(basename "$kernel") under qemu (no KVM), tests: $select"

@@ -1,4 +1,5 @@
-from trms_rt.cli import main
 import sys
+
+from trms_rt.cli import main
 
 sys.exit(main())

@@ -582,7 +582,7 @@ def parse_config_text(text: bytes | str, source: str = "<text>") -> Config:
         except UnicodeDecodeError as exc:
             raise ConfigError(f"config {source!r} is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
     try:
-        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+        data = yaml.load(text, Loader=_StrictLoader)
     except ConfigError as exc:
         raise ConfigError(f"config {source!r}: {exc}") from None
     except yaml.YAMLError as exc:

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from trms_rt.protocol.codec import Arm, NodeFlag, NodeState, Nmt
+from trms_rt.protocol.codec import Arm, Nmt, NodeFlag, NodeState
 from trms_rt.protocol.e2e import COUNTER_MODULO
 
 

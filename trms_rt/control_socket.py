@@ -27,8 +27,9 @@ import socket
 import stat
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 from trms_rt.errors import ControlSocketError, TrmsError
 
@@ -241,7 +242,7 @@ class ControlServer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="control-socket", daemon=True)
 
-    def start(self) -> "ControlServer":
+    def start(self) -> ControlServer:
         self._thread.start()
         return self
 
@@ -403,7 +404,7 @@ def ctl_request(path: Path, request: dict, timeout_s: float = 5.0) -> dict:
     except ConnectionRefusedError:
         raise ControlSocketError(f"{path}: connection refused: the service that made it is gone "
                                  "(systemctl status trms-rt)") from None
-    except socket.timeout:
+    except TimeoutError:
         raise ControlSocketError(f"{path}: no answer within {timeout_s:g} s; is the service hung? "
                                  "(systemctl status trms-rt)") from None
     except (OSError, ValueError) as exc:

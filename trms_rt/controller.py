@@ -12,8 +12,14 @@ from typing import NamedTuple
 
 from trms_rt.actuator import RotorGains, actuator_gains, applied_torques, slew_voltage, speed_target, voltage
 from trms_rt.config import Config
-from trms_rt.estimator import (AxisEstimatorState, EstimatorGains, compensate, estimate_axis,
-                               estimator_gains, initial_axis_state)
+from trms_rt.estimator import (
+    AxisEstimatorState,
+    EstimatorGains,
+    compensate,
+    estimate_axis,
+    estimator_gains,
+    initial_axis_state,
+)
 from trms_rt.model import derive_parameters
 from trms_rt.plant import Measurement
 

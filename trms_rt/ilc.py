@@ -19,8 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from trms_rt.config import IlcConfig
-from trms_rt.design import (LinearModel, lifted_matrix, markov_parameters, norm_optimal_gain,
-                            p_type_phi, q_filter_matrix)
+from trms_rt.design import LinearModel, lifted_matrix, markov_parameters, norm_optimal_gain, p_type_phi, q_filter_matrix
 
 
 @dataclass(frozen=True)

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from trms_rt.backends.can_bus import BusError
 from trms_rt.config import Config
-from trms_rt.conformance import (CheckTrace, CmdKind, CycleRecord, Heartbeat, Phase, PlannedCycle, RxFrame,
-                                 check_plan)
+from trms_rt.conformance import CheckTrace, CmdKind, CycleRecord, Heartbeat, Phase, PlannedCycle, RxFrame, check_plan
 from trms_rt.errors import TrmsError
 from trms_rt.protocol.codec import CONTROLLER_FRAMES, Arm, Nmt, Protocol, frame_rejection, heartbeat_slot
 from trms_rt.protocol.e2e import COUNTER_MODULO, next_counter, protect

@@ -9,7 +9,8 @@ numpy's per-call overhead on 2-vectors would dominate.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 from trms_rt.config import PlantConfig
 from trms_rt.model import TrmsParameters

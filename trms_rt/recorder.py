@@ -23,10 +23,11 @@ import math
 import os
 import threading
 import time
+from collections import Counter
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections import Counter
-from typing import IO, Any, Callable, Iterator, NamedTuple
+from typing import IO, Any, NamedTuple
 
 from trms_rt import __version__
 from trms_rt.errors import LogError
@@ -229,7 +230,7 @@ class Recorder:
 
     # ------------------------------------------------------------------ lifecycle
 
-    def start(self) -> "Recorder":
+    def start(self) -> Recorder:
         self._thread.start()
         self._started.wait(5.0)
         return self
@@ -241,7 +242,7 @@ class Recorder:
             self._thread.join(timeout_s)
         return {"written": self.written, "dropped": self.dropped, "error": self.error}
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 
 from trms_rt.config import Config
 
+
 def config_fingerprint(cfg: Config) -> str:
     """sha256 of what gives μ its meaning: inner loop, ILC, reference and trial settings."""
     parts = {name: dataclasses.asdict(getattr(cfg, name)) for name in ("control", "ilc", "reference", "trial")}

@@ -11,20 +11,32 @@ import dataclasses
 import gc
 import math
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterator
 
 import numpy as np
 
-from trms_rt.config import Config
-from trms_rt.controller import (ControlOutput, ControllerParams, controller_params, controller_step,
-                                initial_controller_state)
-from trms_rt.design import LinearModel, linear_model
-from trms_rt.ilc import (IlcDesign, IlcState, UpdateResult, design_ilc, ilc_update, initial_state,
-                         model_inverse_feedforward)
-from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
 from trms_rt.backends.base import IoBackend
+from trms_rt.config import Config
+from trms_rt.controller import (
+    ControllerParams,
+    ControlOutput,
+    controller_params,
+    controller_step,
+    initial_controller_state,
+)
+from trms_rt.design import LinearModel, linear_model
+from trms_rt.ilc import (
+    IlcDesign,
+    IlcState,
+    UpdateResult,
+    design_ilc,
+    ilc_update,
+    initial_state,
+    model_inverse_feedforward,
+)
 from trms_rt.loop import FixedRateLoop
+from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
 from trms_rt.references import learning_reference, raw_reference
 
 

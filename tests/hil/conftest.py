@@ -15,8 +15,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hil.hub import LOOPBACK, free_port
-from hil.processes import SLOW, start_emulator, start_hub, stop
+from hil.harness import SLOW
+from trms_rt.emulator.hub import LOOPBACK, free_port
+from trms_rt.emulator.launcher import start_emulator, start_hub, stop
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.processes import _env, drain, event_queue, wait_event
+from hil.harness import drain, event_queue, wait_event
+from trms_rt.emulator.launcher import child_env
 from trms_rt.recorder import read_log
 
 FAULT_AT = 100  # SYNC cycle of the injected fault
@@ -64,7 +65,7 @@ def run_with_fault(transport, hil_config, emulator, tmp_path):
         log = tmp_path / f"run{time.monotonic_ns()}.mcap"
         proc = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
                                "--trials", str(trials), "--json", "--no-progress", "--log", str(log)],
-                              capture_output=True, text=True, timeout=120, env=_env())
+                              capture_output=True, text=True, timeout=120, env=child_env())
         time.sleep(0.3)
         return Run(proc, log, drain(events))
 
@@ -140,7 +141,7 @@ def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(tra
     log = tmp_path / "late.mcap"
     proc = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
                            "--mode", "realtime", "--trials", "1", "--json", "--no-progress", "--log", str(log)],
-                          capture_output=True, text=True, timeout=60, env=_env())
+                          capture_output=True, text=True, timeout=60, env=child_env())
     time.sleep(0.3)
     r = Run(proc, log, drain(events))
     assert r.code == 1 and "without a valid measurement" in r.rows[0]["aborted"], r.stderr
@@ -214,7 +215,7 @@ def test_bad_config_bad_dbc_and_missing_file_refuse_to_start(transport, hil_conf
 
     def controller(cfg: Path) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
-                              capture_output=True, text=True, timeout=60, env=_env())
+                              capture_output=True, text=True, timeout=60, env=child_env())
 
     bad = hil_config({"trial": TRIAL, "bus": {"interface": interface, "channel": channel},
                       "control": {"sample_time_s": -0.01}}, name="bad.yaml")
@@ -238,7 +239,7 @@ def test_sigstop_of_the_controller_zeroes_the_node_within_30ms(transport, hil_co
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
     ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env())
     try:
         wait_event(events, "armed", timeout_s=20)
         time.sleep(1.0)
@@ -266,7 +267,7 @@ def test_sustained_overruns_stop_the_trial_and_it_is_not_learned_from(transport,
     wait_event(events, "boot")
     log = tmp_path / "overrun.mcap"
     proc = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", "--json",
-                           "--trials", "2", "--log", str(log)], capture_output=True, text=True, timeout=60, env=_env())
+                           "--trials", "2", "--log", str(log)], capture_output=True, text=True, timeout=60, env=child_env())
     rows = [json.loads(line) for line in proc.stdout.splitlines()]
     assert proc.returncode == 1 and len(rows) == 1, proc.stderr
     why = rows[0]["aborted"]
@@ -284,7 +285,7 @@ def test_disk_full_while_logging_in_real_time(transport, hil_config, emulator):
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
     proc = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", "--json",
-                           "--log", "/dev/full"], capture_output=True, text=True, timeout=60, env=_env())
+                           "--log", "/dev/full"], capture_output=True, text=True, timeout=60, env=child_env())
     assert proc.returncode == 0, proc.stderr  # the loop survived
     assert json.loads(proc.stdout)["aborted"] is None
     assert "No space left on device" in proc.stderr and "policy continue" in proc.stderr

@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import can
-import pytest
 
-from hil.hub import LOOPBACK
-from hil.processes import _env, drain, event_queue, wait_event
+from hil.harness import drain, event_queue, wait_event
+from trms_rt.emulator.hub import LOOPBACK
+from trms_rt.emulator.launcher import child_env
 from trms_rt.recorder import read_log
 
 ATTACKER = Path(__file__).with_name("attacker.py")
@@ -27,13 +27,13 @@ TRIAL = {"duration_s": 3.0, "step_bounds": []}
 
 def attacker(channel: str, dbc: Path, mode: str, *args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, str(ATTACKER), mode, "--channel", channel, "--dbc", str(dbc), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
 
 
 def controller(cfg: Path, log: Path, *extra: str, timeout_s: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
                            "--json", "--no-progress", "--log", str(log), *extra],
-                          capture_output=True, text=True, timeout=timeout_s, env=_env())
+                          capture_output=True, text=True, timeout=timeout_s, env=child_env())
 
 
 def bus_counts(log) -> dict:
@@ -78,7 +78,7 @@ def test_a_forged_arm_command_while_disarmed_is_a_fault(hil_config, emulator, tm
         assert json.loads(atk.stdout.readline())["event"] == "ready"
         log = tmp_path / "run.mcap"
         proc = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--json", "--no-progress",
-                               "--log", str(log)], capture_output=True, text=True, timeout=60, env=_env())
+                               "--log", str(log)], capture_output=True, text=True, timeout=60, env=child_env())
         out, _ = atk.communicate(timeout=40)
         forged = [json.loads(x) for x in out.splitlines() if '"forged_cmd"' in x]
         assert forged, out
@@ -108,7 +108,7 @@ def test_two_controllers_on_one_bus_are_an_alarm(hil_config, emulator, tmp_path)
         wait_event(events, "boot")
         first = subprocess.Popen([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
                                   "--json", "--no-progress", "--log", str(tmp_path / "first.mcap"), "-n", "3"],
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
         wait_event(events, "armed", timeout_s=30)
         second = controller(cfg, tmp_path / "second.mcap", "-n", "1")
         out1, err1 = first.communicate(timeout=120)
@@ -146,15 +146,15 @@ def test_a_node_that_stops_obeying_is_a_fault_and_not_learned_from(hil_config, e
 
 
 def _hub(tmp_path):
-    from hil.hub import free_port
-    from hil.processes import start_hub
+    from trms_rt.emulator.hub import free_port
+    from trms_rt.emulator.launcher import start_hub
 
     port = free_port()
     return f"ws://{LOOPBACK}:{port}/", start_hub(port)
 
 
 def _stop(proc):
-    from hil.processes import stop
+    from trms_rt.emulator.launcher import stop
 
     stop(proc)
 

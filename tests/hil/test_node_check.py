@@ -11,7 +11,8 @@ import time
 
 import pytest
 
-from hil.processes import SLOW, _env
+from hil.harness import SLOW
+from trms_rt.emulator.launcher import child_env
 
 FAULT_ROWS = [  # fault (in the armed phase: cycles 100-199) → the clause it must fail
     ("drop:measurements:150", "sync.answer"),
@@ -33,7 +34,7 @@ TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch t
 def node_check(cfg, *extra: str, timeout_s: float = 120) -> tuple[int, list[dict], str]:
     proc = subprocess.run([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json",
                            "--time-scale", TIME_SCALE, *extra],
-                          capture_output=True, text=True, timeout=timeout_s * SLOW, env=_env())
+                          capture_output=True, text=True, timeout=timeout_s * SLOW, env=child_env())
     rows = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
     return proc.returncode, rows, proc.stderr
 
@@ -82,7 +83,7 @@ def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
     cfg = hil_config({"bus": {"interface": interface, "channel": channel, "node_wait_s": 30.0 * SLOW}})
     proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json",
                              "--wait-boot", "--time-scale", TIME_SCALE],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
     time.sleep(1.0 * SLOW)  # the check is listening before the node powers up
     emulator(cfg, interface, channel, mode="lockstep")
     out, err = proc.communicate(timeout=120 * SLOW)
@@ -100,6 +101,6 @@ def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
 def test_bad_flags_are_refused_before_the_bus_is_touched(args, needle, hil_config):
     cfg = hil_config({"bus": {"interface": "remote", "channel": "ws://127.0.0.1:9/"}})
     proc = subprocess.run([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), *args],
-                          capture_output=True, text=True, timeout=60, env=_env())
+                          capture_output=True, text=True, timeout=60, env=child_env())
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

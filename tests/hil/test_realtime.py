@@ -8,7 +8,9 @@ import subprocess
 import sys
 import time
 
-from hil.processes import _env, event_queue as _events, wait_event as _wait
+from hil.harness import event_queue as _events
+from hil.harness import wait_event as _wait
+from trms_rt.emulator.launcher import child_env
 
 
 def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emulator):
@@ -19,7 +21,7 @@ def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emula
     _wait(events, "boot")
     ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "simulate", "-c", str(path), "--backend", "can",
                              "--mode", "realtime", "--interface", interface, "--channel", channel, "--trials", "1",
-                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env())
     try:
         _wait(events, "armed")
         time.sleep(1.0)  # controlling at 100 Hz

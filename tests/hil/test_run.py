@@ -8,13 +8,14 @@ import subprocess
 import sys
 import time
 
-from hil.processes import _env, event_queue, wait_event
+from hil.harness import event_queue, wait_event
+from trms_rt.emulator.launcher import child_env
 from trms_rt.recorder import read_log
 
 
 def start_run(cfg, *args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
 
 
 def test_run_two_trials_in_real_time_with_log(transport, hil_config, emulator, tmp_path):

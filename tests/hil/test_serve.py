@@ -13,7 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from hil.processes import _env, event_queue as _events, wait_event as _wait
+from hil.harness import event_queue as _events
+from hil.harness import wait_event as _wait
+from trms_rt.emulator.launcher import child_env
 from trms_rt.recorder import read_log
 from trms_rt.store import config_fingerprint, load_feedforward
 
@@ -35,7 +37,7 @@ class NotifySocket:
         while not self._stop.is_set():
             try:
                 data = self.sock.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             fields = dict(line.split("=", 1) for line in data.decode().splitlines() if "=" in line)
             self.messages.append((time.monotonic(), fields))
@@ -60,7 +62,7 @@ class NotifySocket:
 
 def ctl(cfg: Path, *args: str) -> dict:
     out = subprocess.run([sys.executable, "-m", "trms_rt", "ctl", "-c", str(cfg), "--json", *args],
-                         capture_output=True, text=True, timeout=20, env=_env())
+                         capture_output=True, text=True, timeout=20, env=child_env())
     assert out.returncode == 0, out.stderr + out.stdout
     return json.loads(out.stdout)
 
@@ -96,7 +98,7 @@ def serve_setup(tmp_path, hil_config, transport, emulator):
     procs: list[subprocess.Popen] = []
 
     def start_serve() -> subprocess.Popen:
-        env = {**_env(), "NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "1000000"}
+        env = {**child_env(), "NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "1000000"}
         p = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)], stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, env=env)
         procs.append(p)

@@ -3,8 +3,8 @@
 import io
 import json
 import shutil
-from pathlib import Path
 import subprocess
+from pathlib import Path
 
 import pytest
 import yaml

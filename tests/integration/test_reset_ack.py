@@ -12,8 +12,8 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.emulator import IoNode
 from trms_rt.backends.can_bus import CanBackend
+from trms_rt.emulator.node import IoNode
 from trms_rt.protocol.codec import Protocol
 
 DBC = str(Path(__file__).resolve().parents[2] / "config" / "trms.dbc")

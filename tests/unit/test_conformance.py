@@ -7,9 +7,20 @@ import dataclasses
 
 import pytest
 
-from trms_rt.conformance import (CLAUSES, BROKEN_KINDS, CheckTrace, CmdKind, CycleRecord, Heartbeat, Phase, RxFrame,
-                                 Verdict, check_plan, judge)
-from trms_rt.protocol.codec import Arm, NodeFlag, NodeState, Nmt
+from trms_rt.conformance import (
+    BROKEN_KINDS,
+    CLAUSES,
+    CheckTrace,
+    CmdKind,
+    CycleRecord,
+    Heartbeat,
+    Phase,
+    RxFrame,
+    Verdict,
+    check_plan,
+    judge,
+)
+from trms_rt.protocol.codec import Arm, Nmt, NodeFlag, NodeState
 
 TS = 0.01
 

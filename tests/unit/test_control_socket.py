@@ -2,24 +2,31 @@
 
 from __future__ import annotations
 
-import stat
-
-import pytest
-
-from trms_rt.control_socket import Command, ControlRequest, ControlServer, ctl_request, default_socket_path
-from trms_rt.errors import ControlSocketError
 import json
 import os
 import socket
+import stat
 import subprocess
 import sys
 import threading
 import time
 
-from hypothesis import HealthCheck, given, settings
+import pytest
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trms_rt.control_socket import MAX_LINE_BYTES, InstanceLock, RequestError, parse_request
+from trms_rt.control_socket import (
+    MAX_LINE_BYTES,
+    Command,
+    ControlRequest,
+    ControlServer,
+    InstanceLock,
+    RequestError,
+    ctl_request,
+    default_socket_path,
+    parse_request,
+)
+from trms_rt.errors import ControlSocketError
 
 
 @pytest.fixture

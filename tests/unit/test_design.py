@@ -5,9 +5,18 @@ import pytest
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
-from trms_rt.design import (free_response, lifted_matrix, linear_model, lower_triangular_radius,
-                            markov_parameters, norm_optimal_gain, p_type_phi, q_filter_matrix,
-                            spectral_radius, two_norm)
+from trms_rt.design import (
+    free_response,
+    lifted_matrix,
+    linear_model,
+    lower_triangular_radius,
+    markov_parameters,
+    norm_optimal_gain,
+    p_type_phi,
+    q_filter_matrix,
+    spectral_radius,
+    two_norm,
+)
 from trms_rt.errors import DesignError
 
 

@@ -1,13 +1,21 @@
 """E2E protection: AUTOSAR E2E Profile 1 (checked against the profile's definition) and classification."""
 
-import os
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trms_rt.protocol.e2e import (COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, crc_ok, e2e_check, e2e_window,
-                                  next_counter, protect)
+from trms_rt.protocol.e2e import (
+    COUNTER_MODULO,
+    E2EState,
+    E2EStatus,
+    E2EWindow,
+    crc_ok,
+    e2e_check,
+    e2e_window,
+    next_counter,
+    protect,
+)
 
 
 def reference_p01_crc(data_id: int, payload: bytes) -> int:

@@ -2,7 +2,7 @@
 
 import pytest
 
-from hil.faults import FaultInjector, parse_fault
+from trms_rt.emulator.faults import FaultInjector, parse_fault
 from trms_rt.errors import ConfigError
 
 

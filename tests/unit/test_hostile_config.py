@@ -9,8 +9,15 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trms_rt.config import (MAX_CONFIG_BYTES, MAX_TRIAL_MEMORY_BYTES, Config, parse_config_text,
-                            render_yaml, trial_memory_bytes, validate)
+from trms_rt.config import (
+    MAX_CONFIG_BYTES,
+    MAX_TRIAL_MEMORY_BYTES,
+    Config,
+    parse_config_text,
+    render_yaml,
+    trial_memory_bytes,
+    validate,
+)
 from trms_rt.errors import ConfigError
 
 BILLION_LAUGHS = b"""

@@ -5,7 +5,7 @@ import pytest
 
 from trms_rt.config import IlcConfig
 from trms_rt.design import free_response, linear_model
-from trms_rt.ilc import (design_ilc, ilc_update, initial_state, learning_map, model_inverse_feedforward)
+from trms_rt.ilc import design_ilc, ilc_update, initial_state, learning_map, model_inverse_feedforward
 
 N = 150
 

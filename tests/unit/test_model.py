@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from trms_rt.model import (gravity_torque, inertia_matrix, rest_pitch_rad, steady_speed_rad_s,
-                           steady_voltage_V, thrust_N, thrust_inverse_rad_s)
+from trms_rt.model import (
+    gravity_torque,
+    inertia_matrix,
+    rest_pitch_rad,
+    steady_speed_rad_s,
+    steady_voltage_V,
+    thrust_inverse_rad_s,
+    thrust_N,
+)
 
 
 def test_J1_J2_from_the_appendix_table(params):

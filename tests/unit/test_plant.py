@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from trms_rt.model import derive_parameters, gravity_torque, rest_pitch_rad, thrust_inverse_rad_s, steady_voltage_V
-from trms_rt.plant import advance, measure, rest_state
 from trms_rt.config import PlantConfig
+from trms_rt.model import derive_parameters, gravity_torque, rest_pitch_rad, steady_voltage_V, thrust_inverse_rad_s
+from trms_rt.plant import advance, measure, rest_state
 
 
 def _run(params, s, cmd, seconds, rate=1000, ideal=False):

@@ -66,7 +66,7 @@ class IoBackend(ABC):
     def close(self) -> None:
         """Release the backend (zero outputs first where it drives hardware)."""
 
-    def __enter__(self) -> "IoBackend":
+    def __enter__(self) -> IoBackend:
         return self
 
     def __exit__(self, *exc) -> None:

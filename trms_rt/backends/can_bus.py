@@ -18,10 +18,19 @@ from trms_rt.backends.base import IoBackend, Sample
 from trms_rt.config import Config
 from trms_rt.errors import TrmsError
 from trms_rt.plant import Measurement
-from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, CONTROLLER_FRAMES, NMT_OPERATIONAL, NMT_STOPPED, Arm,
-                                    Protocol, frame_rejection, heartbeat_slot, node_conformance)
-from trms_rt.protocol.e2e import (COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window,
-                                  next_counter)
+from trms_rt.protocol.codec import (
+    ARM_ARMED,
+    ARM_DISARMED,
+    CONTROLLER_FRAMES,
+    NMT_OPERATIONAL,
+    NMT_STOPPED,
+    Arm,
+    Protocol,
+    frame_rejection,
+    heartbeat_slot,
+    node_conformance,
+)
+from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window, next_counter
 
 log = logging.getLogger("trms_rt.backends.can_bus")
 
@@ -39,7 +48,7 @@ def open_bus(cfg: Config):
                        **cfg.bus.interface_options)
     except Exception as exc:  # python-can raises CanError, OSError, ImportError... depending on interface
         raise BusError(f"bus.interface {cfg.bus.interface!r} channel {cfg.bus.channel!r} cannot be opened: "
-                       f"{exc}; for the loopback hub start `trms-rt hub` (or `python -m hil.hub`) first, "
+                       f"{exc}; for the loopback hub start `trms-rt hub` (or `python -m trms_rt.emulator.hub`) first, "
                        f"for vcan0 run hil/setup-vcan.sh") from None
 
 

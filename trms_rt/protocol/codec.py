@@ -18,6 +18,7 @@ from typing import Any, NamedTuple
 from trms_rt.errors import ConfigError, DbcError
 from trms_rt.protocol.e2e import COUNTER_MODULO, crc_ok, protect
 
+
 class NodeState(enum.IntEnum):
     """ANG_NodeState: what the I/O node says it is doing."""
 
@@ -192,7 +193,7 @@ class DbcExpectations(NamedTuple):
     node_heartbeat_timeout_s: float | None = None
 
     @classmethod
-    def of(cls, cfg) -> "DbcExpectations":
+    def of(cls, cfg) -> DbcExpectations:
         t = cfg.trial
         return cls(cfg.plant.sensing.encoder_counts_per_rev, cfg.control.actuator.voltage_limit_V,
                    (t.yaw_limit_rad, t.pitch_limit_rad), tuple(abs(a) for a in t.initial_angles_rad),
@@ -288,13 +289,13 @@ class Protocol:
         self.source = source
 
     @classmethod
-    def for_config(cls, cfg) -> "Protocol":
+    def for_config(cls, cfg) -> Protocol:
         """The DBC of ``cfg.bus.dbc_file``, checked against what ``cfg`` needs of it."""
         return cls.load(cfg.bus.dbc_file, expect=DbcExpectations.of(cfg))
 
     @classmethod
     def load(cls, path: str | Path, counts_per_rev: int | None = None,
-             expect: DbcExpectations | None = None) -> "Protocol":
+             expect: DbcExpectations | None = None) -> Protocol:
         """Read and validate a DBC file.
 
         Raises

@@ -13,7 +13,6 @@ FRAME_KINDS = {"angles": ("MEAS_ANGLES",), "rotor": ("MEAS_ROTOR",), "heartbeat"
 def parse_fault(text: str) -> FaultConfig:
     """``KIND[:FRAME[:AT_CYCLE[:COUNT[:EVERY]]]]`` from the command line, e.g. ``drop:angles:200:3``."""
     from trms_rt.config import validate
-
     from trms_rt.errors import ConfigError
 
     parts = text.split(":")

@@ -24,15 +24,26 @@ from typing import TextIO
 
 import numpy as np
 
-from hil.faults import FaultInjector
 from trms_rt.config import Config
+from trms_rt.emulator.faults import FaultInjector
 from trms_rt.model import derive_parameters
 from trms_rt.plant import advance, angle_resolution_rad, measure, rest_state
-from trms_rt.protocol.codec import (ARM_ARMED, ARM_DISARMED, FLAG_COMMAND_REJECTED, FLAG_TIMEOUT_ZEROED,
-                                    NMT_BOOTUP, NMT_OPERATIONAL, NMT_PREOPERATIONAL, NODE_ARMED, NODE_READY,
-                                    NODE_TIMEOUT_ZEROED, Protocol, frame_rejection, heartbeat_slot)
+from trms_rt.protocol.codec import (
+    ARM_ARMED,
+    ARM_DISARMED,
+    FLAG_COMMAND_REJECTED,
+    FLAG_TIMEOUT_ZEROED,
+    NMT_BOOTUP,
+    NMT_OPERATIONAL,
+    NMT_PREOPERATIONAL,
+    NODE_ARMED,
+    NODE_READY,
+    NODE_TIMEOUT_ZEROED,
+    Protocol,
+    frame_rejection,
+    heartbeat_slot,
+)
 from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
-
 
 TIMING_ROWS = 1 << 18  # ≈ 44 min of SYNCs at 100 Hz; older rows are overwritten
 
@@ -344,6 +355,6 @@ class IoNode:
         answer = (rows[:, 3] - rows[:, 2]) / 1e6
         gaps = np.diff(rows[:, 2]) / 1e6
         gaps = gaps[np.diff(rows[:, 1]) == 1]  # within a trial
-        pct = lambda x: {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),  # noqa: E731
+        pct = lambda x: {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
                          "max": float(x.max())} if len(x) else {}
         return {"syncs": len(rows), "answer_ms": pct(answer), "sync_interval_ms": pct(gaps)}

@@ -10,6 +10,15 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from trms_rt.cli.common import (
+    TRIALS,
+    bus_overrides,
+    config_arg,
+    optional_recorder,
+    start_recorder,
+    table_header,
+    table_row,
+)
 from trms_rt.errors import ConfigError
 
 RUN_HELP = """\
@@ -28,10 +37,8 @@ from the loop itself, only while it meets its deadlines (WATCHDOG_USEC). SIGTERM
 stop, 0 V, the feedforward saved atomically, the log finished, exit 0."""
 
 
-def add_parsers(sub, config_arg) -> None:
+def add_parsers(sub) -> None:
     """Add run/serve/ctl to the ``trms-rt`` sub-command parser."""
-    from trms_rt.cli import TRIALS
-
     run = sub.add_parser("run", help="N trials in real time against the configured bus (foreground)",
                          description=RUN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     config_arg(run)
@@ -63,10 +70,9 @@ def add_parsers(sub, config_arg) -> None:
 
 
 def _cfg(args):
-    from trms_rt.cli import _bus_overrides
     from trms_rt.config import load_config
 
-    return _bus_overrides(load_config(args.config), args)
+    return bus_overrides(load_config(args.config), args)
 
 
 def _print_rt(rep, err: TextIO) -> None:
@@ -76,7 +82,6 @@ def _print_rt(rep, err: TextIO) -> None:
 
 def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.cli import _recorder, _table_header, _table_row
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import Session, initial_feedforward_for, stderr_is_tty
 
@@ -85,7 +90,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.resume is not None:
         ff, msg, learned = initial_feedforward_for(cfg, args.resume)
         err.write(f"trms-rt run: {msg}\n")
-    with _recorder(cfg, args.log, err, realtime=True) as recorder:  # writer thread before the RT setup
+    with optional_recorder(cfg, args.log, err, realtime=True) as recorder:  # writer thread before the RT setup
         backend = CanBackend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         _print_rt(rt, err)
@@ -102,9 +107,9 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
     st = session.loop.stats()
     if not args.json and results:
-        out.write(_table_header(results[0]) + "  overruns\n")
+        out.write(table_header(results[0]) + "  overruns\n")
         for r in results:
-            out.write(_table_row(r) + f"  {r.overruns:8d}\n")
+            out.write(table_row(r) + f"  {r.overruns:8d}\n")
     err.write(f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
               f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
               f"{st['compute_us']['p99']:.0f} µs\n")
@@ -140,7 +145,6 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.control_socket import ControlServer
-    from trms_rt.cli import start_recorder
     from trms_rt.notify import Notifier
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import Session, initial_feedforward_for

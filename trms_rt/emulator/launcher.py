@@ -1,22 +1,20 @@
-"""Start the loopback hub and the emulator as separate OS processes (for ``trms-rt hil`` and tests)."""
+"""Start the loopback hub and the emulated node as separate OS processes (``trms-rt hil``, tests, benches)."""
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
-import queue
 import socket
 import subprocess
 import sys
-import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator, TextIO
+from typing import TextIO
 
-from hil.hub import LOOPBACK, free_port
 from trms_rt.config import Config
+from trms_rt.emulator.hub import LOOPBACK, free_port
 
 
 def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
@@ -31,10 +29,10 @@ def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
 
 
 def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
-    """``python -m hil.hub --port PORT`` as a child process, once it listens (SCHED_FIFO if a priority is given)."""
-    proc = subprocess.Popen([sys.executable, "-m", "hil.hub", "--port", str(port),
+    """``trms-rt hub --port PORT`` as a child process, once it listens (SCHED_FIFO if a priority is given)."""
+    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "hub", "--port", str(port),
                              "--sched-priority", str(sched_priority)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, env=_env())
+                            stderr=subprocess.PIPE, env=child_env())
     try:
         wait_for_port(port)
     except TimeoutError:
@@ -45,18 +43,20 @@ def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
 
 def start_emulator(config_path: str | Path, channel: str, mode: str | None = None, faults: list[str] = (),
                    interface: str = "remote", events_file=subprocess.PIPE) -> subprocess.Popen:
-    """``trms-rt emulate`` (as ``python -m hil``) as a child process on ``channel``."""
-    cmd = [sys.executable, "-m", "hil", "-c", str(config_path), "--channel", channel, "--interface", interface]
+    """``trms-rt emulate`` as a child process on ``channel``."""
+    cmd = [sys.executable, "-m", "trms_rt", "emulate", "-c", str(config_path), "--channel", channel, "--interface", interface]
     if mode:
         cmd += ["--mode", mode]
     for f in faults:
         cmd += ["--fault", f]
-    return subprocess.Popen(cmd, stdout=events_file, stderr=subprocess.PIPE, text=True, env=_env())
+    return subprocess.Popen(cmd, stdout=events_file, stderr=subprocess.PIPE, text=True, env=child_env())
 
 
-def _env() -> dict:
+def child_env() -> dict:
+    """This environment, with the directory holding this ``trms_rt`` first on PYTHONPATH (a source
+    tree or site-packages): a child process runs the same code as its parent."""
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 
@@ -97,43 +97,3 @@ def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), lo
         stop(hub)
         if events_path:
             events.close()
-
-
-def event_queue(proc: subprocess.Popen) -> "queue.Queue[dict]":
-    """The emulator's JSON-line events (stdout), parsed on a thread, in a queue."""
-    q: queue.Queue = queue.Queue()
-
-    def pump():
-        for line in proc.stdout:
-            try:
-                q.put(json.loads(line))
-            except ValueError:
-                pass
-
-    threading.Thread(target=pump, daemon=True).start()
-    return q
-
-
-def drain(q: "queue.Queue[dict]") -> list[dict]:
-    """Every event the process has printed so far, without waiting."""
-    out = []
-    while not q.empty():
-        out.append(q.get())
-    return out
-
-
-SLOW = float(os.environ.get("TRMS_RT_SLOW", "1") or 1)  # > 1 under emulation (the SocketCAN VM): waits scale
-
-
-def wait_event(q: "queue.Queue[dict]", name: str, timeout_s: float = 20.0, **match) -> dict:
-    """The next event ``name`` whose fields match, or AssertionError after ``timeout_s`` (× TRMS_RT_SLOW)."""
-    timeout_s *= SLOW
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            ev = q.get(timeout=max(0.01, end - time.monotonic()))
-        except queue.Empty:
-            break
-        if ev["event"] == name and all(ev.get(k) == v for k, v in match.items()):
-            return ev
-    raise AssertionError(f"no {name} event within {timeout_s} s")

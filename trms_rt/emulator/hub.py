@@ -4,7 +4,7 @@ Every client connection gets a ``virtual`` bus inside this process on one channe
 virtual buses of one process see each other's frames: a multi-process CAN bus without
 kernel vcan. It binds 127.0.0.1 only (never 0.0.0.0) and sends no multicast.
 
-    python -m hil.hub [--port 54701]
+    python -m trms_rt.emulator.hub [--port 54701]
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ LOOPBACK = "127.0.0.1"
 
 
 _LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-log = logging.getLogger("hil.hub")
+log = logging.getLogger("trms_rt.emulator.hub")
 
 
 def loopback_authority(value: str) -> bool:
@@ -52,7 +52,7 @@ def _handler_class():
         of ``/`` whose Host and (if a browser sent one) Origin are loopback.
         """
 
-        def do_GET(self) -> None:  # noqa: N802 - http.server's name
+        def do_GET(self) -> None:
             if self.headers.get("Upgrade", "").lower() != "websocket" or self.path != "/":
                 self.send_error(404, "this hub serves only its websocket endpoint at /")
                 return
@@ -121,7 +121,7 @@ def free_port() -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hil.hub", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m trms_rt.emulator.hub", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--port", type=int, default=54701, help="TCP port on 127.0.0.1 (default 54701)")
     ap.add_argument("--sched-priority", type=int, default=0, choices=range(0, 100), metavar="0..99",
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         server = make_hub(args.port)
     except OSError as exc:
-        print(f"hil.hub: cannot listen on {LOOPBACK}:{args.port}: {exc.strerror}; "
+        print(f"trms_rt.emulator.hub: cannot listen on {LOOPBACK}:{args.port}: {exc.strerror}; "
               f"is another hub running? choose another --port", file=sys.stderr)
         return 2
     print(f"hub: ws://{LOOPBACK}:{server.server_port}/", flush=True)

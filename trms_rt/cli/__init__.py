@@ -1,0 +1,78 @@
+"""``trms-rt`` command line: one module per command group, helpers in :mod:`trms_rt.cli.common`.
+
+Exit codes: 0 success, 1 the job ran but a figure failed (e.g. a trial aborted, a clause
+failed), 2 bad input (config, arguments, no node).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import sys
+from collections.abc import Callable, Sequence
+from typing import TextIO
+
+from trms_rt import __version__
+from trms_rt.cli import fieldbus, logs, offline, service
+from trms_rt.errors import TrmsError
+
+EPILOG = """\
+examples:
+  trms-rt simulate -c config/trms.yaml --trials 10       the paper's experiment, offline
+  trms-rt simulate -c config/trms.yaml --ilc p_type      the paper's P-type law (eq. 30)
+  trms-rt simulate -c config/trms.yaml --json > t.jsonl  one JSON object per trial
+  trms-rt design -c config/trms.yaml                     A, Â, B̂, ρ(Φ), ‖Φ‖₂ and checks
+  trms-rt check-config config/trms.yaml                  every problem of a config at once
+  trms-rt node-check --interface socketcan --channel can0  is the rig's I/O node conformant?
+"""
+
+GROUPS = (offline, fieldbus, logs, service)  # each: add_parsers(sub) and COMMANDS
+COMMANDS: dict[str, Callable[[argparse.Namespace, TextIO, TextIO], int]] = {
+    name: cmd for group in GROUPS for name, cmd in group.COMMANDS.items()}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (also used to render ``--help``)."""
+    parser = argparse.ArgumentParser(
+        prog="trms-rt", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description="Model-free feedback linearisation (eq. 14, 24) and iterative learning control "
+                    "(eq. 30) for the Twin Rotor MIMO System.")
+    parser.add_argument("--version", action="version", version=f"trms-rt {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for group in GROUPS:
+        group.add_parsers(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    """Entry point of the ``trms-rt`` console script; returns the exit code."""
+    out = out or sys.stdout
+    err = err or sys.stderr
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):  # usage and --help go where told
+            args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a bad argument (2, message printed)
+        return exc.code if isinstance(exc.code, int) else 2
+    try:
+        return COMMANDS[args.command](args, out, err)
+    except TrmsError as exc:
+        err.write(f"trms-rt {args.command}: {exc}\n")
+        return 2
+    except OSError as exc:  # a file or device the user named (permissions, full disk, not a directory)
+        where = f"{exc.filename}: " if exc.filename else ""
+        err.write(f"trms-rt {args.command}: {where}{exc.strerror or exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        err.write(f"\ntrms-rt {args.command}: interrupted\n")
+        return 130
+    except Exception as exc:  # a bug met by some input: one line for the user, the traceback for a report
+        logging.getLogger("trms_rt").debug("unexpected error", exc_info=True)
+        err.write(f"trms-rt {args.command}: unexpected error {type(exc).__name__}: {str(exc)[:200]}; "
+                  "this is a bug: rerun with TRMS_RT_DEBUG=1 for the traceback and report it\n")
+        if os.environ.get("TRMS_RT_DEBUG"):
+            import traceback
+
+            traceback.print_exc(file=err)
+        return 2

@@ -1,0 +1,203 @@
+"""What the command modules share: argument types, config and bus overrides, the recorder, the
+real-time setup, and the per-trial table. Imports nothing from the other CLI modules."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+from pathlib import Path
+from typing import TextIO
+
+from trms_rt import __version__
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "trms.yaml"
+
+
+def int_arg(lo: int, hi: int):
+    """An argparse type: a whole number in lo..hi, else a message naming the range."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text) if len(text) < 20 else None
+        except ValueError:
+            value = None
+        if value is None or not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text[:30]!r} is not a whole number from {lo} to {hi}")
+        return value
+
+    parse.__name__ = "whole number"
+    return parse
+
+
+def seconds_arg(text: str) -> float:
+    """An argparse type: a finite duration > 0 s."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < 1e7):
+        raise argparse.ArgumentTypeError(f"{text[:30]!r} is not a duration in seconds (> 0)")
+    return value
+
+
+TRIALS = int_arg(1, 100_000)
+
+
+def config_arg(p: argparse.ArgumentParser) -> None:
+    """``-c/--config`` with the shipped config as default."""
+    p.add_argument("-c", "--config", type=Path, default=DEFAULT_CONFIG,
+                   help="YAML config (default: the shipped config/trms.yaml)")
+
+
+def bus_overrides(cfg, args):
+    bus = cfg.bus
+    if getattr(args, "channel", None):
+        bus = dataclasses.replace(bus, channel=args.channel)
+    if getattr(args, "interface", None):
+        bus = dataclasses.replace(bus, interface=args.interface)
+    emu = cfg.emulator
+    if getattr(args, "mode", None):
+        emu = dataclasses.replace(emu, mode=args.mode)
+    if getattr(args, "fault", None):
+        from trms_rt.emulator.faults import parse_fault
+
+        emu = dataclasses.replace(emu, faults=emu.faults + tuple(parse_fault(f) for f in args.fault))
+    return dataclasses.replace(cfg, bus=bus, emulator=emu)
+
+
+def fmt_s(x: float | None) -> str:
+    return "  -  " if x is None else f"{x:5.2f}"
+
+
+def step_label(s) -> str:
+    return f"{s.axis[0]}@{s.t_s:g}s"
+
+
+def table_header(first) -> str:
+    steps = "  ".join(f"{step_label(s):>16}" for s in first.steps)
+    return (f"{'trial':>5} {'RMS yaw':>8} {'RMS pit':>8} {'max yaw':>8} {'max pit':>8} "
+            f"{'learn y':>8} {'learn p':>8}  {steps}  {'sat t/m %':>9}  update")
+
+
+def table_row(r) -> str:
+    cells = []
+    for s in r.steps:
+        ratio = "" if s.ratio is None else f"/{s.ratio:4.2f}x"
+        cells.append(f"{fmt_s(s.settling_s)}{ratio:>7} {s.overshoot_pct:3.0f}%")
+    sat = f"{100 * r.saturation_share[0]:3.0f}/{100 * r.saturation_share[1]:<3.0f}"
+    upd = "accepted" if r.update.accepted else f"rejected ({r.update.reason})"
+    if r.aborted:
+        upd = f"ABORTED: {r.aborted}"
+    return (f"{r.trial:5d} {r.rms_rad[0]:8.4f} {r.rms_rad[1]:8.4f} {r.max_abs_error_rad[0]:8.4f} "
+            f"{r.max_abs_error_rad[1]:8.4f} {r.learning_rms_rad[0]:8.4f} {r.learning_rms_rad[1]:8.4f}  "
+            + "  ".join(f"{c:>16}" for c in cells) + f"  {sat:>9}  {upd}")
+
+
+def progress(out: TextIO, k: int, n: int, r) -> None:
+    width = 24
+    done = int(width * k / n)
+    out.write(f"\r[{'#' * done}{'.' * (width - done)}] trial {k}/{n}  RMS yaw {r.rms_rad[0]:.4f} "
+              f"pitch {r.rms_rad[1]:.4f} rad  ({r.wall_s:.2f} s)")
+    out.flush()
+
+
+@contextlib.contextmanager
+def realtime_setup(cfg, backend, err: TextIO):
+    """The loop's real-time setup (SCHED_FIFO, locked memory, ...) around a real-time run, as for ``run``.
+
+    Entered after the log writer thread started (it must not inherit SCHED_FIFO); refused
+    steps are printed, the rest is silent.
+    """
+    if not backend.realtime:
+        yield
+        return
+    from trms_rt.rtsetup import prepare_realtime
+
+    rt = prepare_realtime(cfg.loop)
+    for line in rt.lines():
+        if line.startswith("WARN"):
+            err.write(f"trms-rt: real-time setup: {line}\n")
+    try:
+        yield
+    finally:
+        rt.release()
+
+
+def loop_for(cfg, backend):
+    """A wall-clock FixedRateLoop for a real-time backend, None for lockstep/offline ones."""
+    if not backend.realtime:
+        return None
+    from trms_rt.session import make_loop
+
+    return make_loop(cfg)
+
+
+def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
+    """A started Recorder on ``path`` with the config and the DBC attached and the log.* settings.
+
+    ``realtime``: drop (and count) records when the queue is full instead of waiting for room.
+    """
+    from trms_rt.errors import LogError
+    from trms_rt.recorder import Recorder
+
+    p = Path(path)
+    if p.is_dir() or not p.parent.is_dir():
+        raise LogError(f"--log {p}: {'is a directory' if p.is_dir() else f'directory {p.parent} does not exist'}; "
+                       "give a file path in an existing directory")
+    if p.is_file() and p.stat().st_size > 0:  # never over an earlier log (a device such as /dev/full is fine)
+        raise LogError(f"--log {p}: exists; give a new file name (logs are never overwritten)")
+    attachments = {}
+    if Path(cfg.source).is_file():
+        attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
+    if Path(cfg.bus.dbc_file).is_file():
+        attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
+    return Recorder(path, metadata={"config": str(cfg.source), **metadata}, attachments=attachments,
+                    policy=cfg.log.on_error, queue_size=cfg.log.queue_size, flush_period_s=cfg.log.flush_period_s,
+                    wait_when_full=not realtime).start()
+
+
+@contextlib.contextmanager
+def optional_recorder(cfg, path: Path | None, err: TextIO, realtime: bool = False):
+    """A started Recorder for ``--log FILE`` (config and DBC attached), or None."""
+    if path is None:
+        yield None
+        return
+    rec = start_recorder(cfg, path, realtime)
+    try:
+        yield rec
+    finally:
+        stats = rec.close()
+        err.write(f"log {path}: {stats['written']} records written, {stats['dropped']} dropped"
+                  + (f", ERROR: {stats['error']}" if stats["error"] else "") + "\n")
+
+
+def ratio(x: float) -> str:
+    """A speed against real time that stays readable below 1× (0.04×, not 0×)."""
+    return f"{x:.0f}x" if x >= 10 else f"{x:.2g}x"
+
+
+def run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: TextIO, extra: str = "") -> int:
+    show = not args.no_progress and err.isatty()
+    results = []
+    for r in trials_iter:
+        results.append(r)
+        if show:
+            progress(err, r.trial, args.trials, r)
+        if args.json:
+            out.write(json.dumps(r.as_dict()) + "\n")
+            out.flush()
+    if show:
+        err.write("\n")
+    if not args.json:
+        out.write(f"trms-rt {__version__}  config {cfg.source}  law {cfg.ilc.law}  "
+                  f"{args.trials} trial(s) of {cfg.trial.duration_s:g} s\n")
+        out.write("errors in rad against the raw reference; steps: settling s / ratio to the "
+                  "minimum-time bound, overshoot %\n")
+        out.write(table_header(results[0]) + "\n")
+        for r in results:
+            out.write(table_row(r) + "\n")
+        wall = sum(r.wall_s for r in results)
+        out.write(f"{len(results)} trial(s) in {wall:.2f} s wall = "
+                  f"{ratio(len(results) * cfg.trial.duration_s / wall)} real time{extra}\n")
+    return 1 if any(r.aborted for r in results) else 0

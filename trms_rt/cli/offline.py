@@ -1,0 +1,159 @@
+"""``simulate``, ``design``, ``check-config``, ``show-config``: the commands that need no bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import TextIO
+
+from trms_rt.cli.common import (
+    TRIALS,
+    bus_overrides,
+    config_arg,
+    int_arg,
+    loop_for,
+    optional_recorder,
+    realtime_setup,
+    run_and_print,
+)
+from trms_rt.config import config_errors, load_config
+from trms_rt.errors import TrmsError
+
+
+def add_parsers(sub) -> None:
+    """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    sim = sub.add_parser("simulate", help="run N trials offline on the plant model, faster than real time",
+                         description="Run N trials of the configured scenario in-process (plant model with "
+                                     "quantised encoders, rotor dynamics and voltage limits), learning "
+                                     "between trials, and print a per-trial table.")
+    config_arg(sim)
+    sim.add_argument("-n", "--trials", type=TRIALS, default=10, help="number of trials (default 10)")
+    sim.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law from the config")
+    sim.add_argument("--seed", type=int_arg(0, 2**32 - 1), help="override plant.seed (sensor noise), 0..2^32-1")
+    sim.add_argument("--json", action="store_true",
+                     help="print one JSON object per trial on stdout (keys in README) instead of the table")
+    sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    sim.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
+    sim.add_argument("--backend", choices=("sim", "can"), default="sim",
+                     help="sim: plant in-process (default); can: the I/O node on bus.channel (e.g. an emulator)")
+    sim.add_argument("--channel", help="with --backend can: override bus.channel")
+    sim.add_argument("--interface", help="with --backend can: override bus.interface")
+    sim.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
+
+    des = sub.add_parser("design", help="print the designed model and the ILC convergence checks",
+                         description="Print A, Â, B̂, eig(A), ρ(Φ) of eq. 35 (Theorem 2) and the lifted 2-norm "
+                                     "(monotonic convergence) for the configured law, and whether each holds.")
+    config_arg(des)
+    des.add_argument("--json", action="store_true", help="machine-readable output")
+
+    show = sub.add_parser("show-config", help="print the effective config as commented YAML",
+                          description="Print the config (all defaults filled in) as YAML with every key's "
+                                      "unit, allowed values and default; a template for a new config file.")
+    show.add_argument("-c", "--config", type=Path, help="config to show (default: built-in defaults)")
+
+    chk = sub.add_parser("check-config", help="validate a config file and list every problem",
+                         description="Validate a config file; print every problem with its key, the value "
+                                     "and what is allowed. Exit 0 when valid, 2 otherwise.")
+    chk.add_argument("file", type=Path, help="YAML config to check")
+
+
+def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.trials import iterate_trials, with_overrides
+
+    cfg = with_overrides(load_config(args.config), args.ilc)
+    with optional_recorder(cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime") as recorder:
+        if args.backend == "sim":
+            return run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder),
+                                  args, out, err)
+        from trms_rt.backends import backend_class
+
+        cfg = bus_overrides(cfg, args)
+        backend = backend_class(args.backend)(cfg)
+        try:
+            with realtime_setup(cfg, backend, err):
+                return run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder,
+                                                     loop=loop_for(cfg, backend)),
+                                      args, out, err,
+                                      extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
+        finally:
+            backend.close()
+
+
+def _matrix(out: TextIO, name: str, m: list) -> None:
+    out.write(f"{name} =\n")
+    for row in m:
+        out.write("  [" + " ".join(f"{v:11.4g}" for v in row) + "]\n")
+
+
+def cmd_design(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.convergence import convergence_report
+
+    cfg = load_config(args.config)
+    rep = convergence_report(cfg)
+    if args.json:
+        out.write(json.dumps(rep, indent=2) + "\n")
+        return 0
+    ok = {True: "holds", False: "DOES NOT HOLD"}
+    out.write(f"designed model (eq. 16), Γ1 = diag{cfg.control.gamma1}, Γ2 = diag{cfg.control.gamma2}; "
+              f"outer loop T = {rep['period_s']:g} s, N = {rep['samples_per_trial']}\n")
+    _matrix(out, "A", rep["A"])
+    _matrix(out, "Â = e^{A T}", rep["A_hat"])
+    _matrix(out, "B̂ = ∫ e^{A s} B ds", rep["B_hat"])
+    out.write("eig(A) = " + ", ".join(f"{r:.3g}{i:+.3g}j" for r, i in rep["eig_A"])
+              + f"   A Hurwitz: {ok[rep['A_hurwitz']]}\n\n")
+    for name, v in rep["axes"].items():
+        out.write(f"{name:5s}: C B̂ = {v['CB_hat']:.4g}; P-type K = {v['p_type_gain']:g}: "
+                  f"ρ(Φ) = |1 − C B̂ K| = {v['p_type_rho_phi']:.4f}, ‖Φ‖₂ = {v['p_type_phi_2norm']:.4g}\n")
+        out.write(f"       {rep['law']}: learning map ρ = {v['law_learning_map_rho']:.4f}, "
+                  f"‖·‖₂ = {v['law_learning_map_2norm']:.4f}; error map ρ = {v['law_error_map_rho']:.4f}, "
+                  f"‖·‖₂ = {v['law_error_map_2norm']:.4f}\n")
+    out.write(f"\nTheorem 2 (P-type Φ Schur): {ok[rep['theorem2_p_type_schur']]}\n")
+    out.write(f"P-type monotonic (‖Φ‖₂ < 1): {ok[rep['p_type_monotonic']]}\n")
+    out.write(f"{rep['law']} converges on the designed model (ρ < 1): {ok[rep['law_converges']]}\n")
+    out.write(f"{rep['law']} monotonic on the designed model (‖·‖₂ ≤ 1): {ok[rep['law_monotonic']]}\n")
+    return 0
+
+
+def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.errors import DbcError
+    from trms_rt.protocol.codec import Protocol
+
+    problems = config_errors(args.file)
+    if not problems:  # the DBC and a CSV reference are part of the config: checked against what it needs
+        from trms_rt.trials import make_scenario
+
+        try:
+            cfg = load_config(args.file)
+            Protocol.for_config(cfg)
+            make_scenario(cfg)
+        except DbcError as exc:
+            problems = exc.problems
+        except TrmsError as exc:
+            problems = [str(exc)]
+    if not problems:
+        out.write(f"{args.file}: OK\n")
+        return 0
+    err.write(f"{args.file}: {len(problems)} problem(s)\n")
+    for p in problems:
+        err.write(f"  {p}\n")
+    return 2
+
+
+CONFIG_HEADER = """\
+# trms-rt configuration. Units are in the key names or in the comment after each value;
+# each comment also gives the allowed range and the built-in default.
+# Axis order is always [yaw, pitch]; rotor order [tail, main] (tail drives yaw).
+# Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config"""
+
+
+def cmd_show_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.config import Config, render_yaml
+
+    cfg = load_config(args.config) if args.config else Config()
+    out.write(render_yaml(cfg, header=CONFIG_HEADER))
+    return 0
+
+
+COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
+            "show-config": cmd_show_config}
