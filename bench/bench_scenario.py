@@ -1,7 +1,7 @@
 """The paper's scenario on the realistic plant: P-type (paper) against the best law, per trial.
 
 Reports per-trial RMS, the trial-to-trial change of the best law's error, and each step's
-settling time as a ratio to its minimum-time bound (DESIGN.md §2) with overshoot.
+settling time as a ratio to its minimum-time bound (docs/design.md, minimum-time bounds) with overshoot.
 
     python bench/bench_scenario.py [--trials 10] [--json out.json] [--seeds 32]
 

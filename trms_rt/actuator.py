@@ -2,7 +2,7 @@
 
 τ_yaw = l_t F_h(ω_h) cos φ_v and τ_pitch = l_m F_v(ω_v) (eq. 7-10) are inverted
 for the speed target; the target is rate-limited (without it the voltages go
-bang-bang and limit-cycle, DESIGN.md §2.7) and tracked by a proportional speed
+bang-bang and limit-cycle, docs/design.md §7) and tracked by a proportional speed
 loop on the tachometer around the rotor's steady-state voltage (an
 acceleration feedforward was tried: it turns estimate noise into volts). The rotor model is the nominal one (Tastemirov et al. 2017); the
 inner loop corrects its errors as part of the disturbance.
@@ -93,7 +93,7 @@ def voltage(g: RotorGains, target_prev: float, target: float, omega_meas: float,
     """
     step = target - target_prev
     # |ω| rising spins the rotor up: its reaction torque on the other axis has the sign
-    # of ω̇·ω, and the two directions are limited separately (DESIGN.md §2.6)
+    # of ω̇·ω, and the two directions are limited separately (docs/design.md §6)
     up = g.max_rise if step * target_prev > 0 or (target_prev == 0 and step != 0) else g.max_step
     if target_prev < 0.0:
         up *= g.reverse_scale  # reverse thrust is weaker: the same torque change needs a larger speed change

@@ -100,11 +100,11 @@ class PlantConfig:
     friction_pitch_coulomb_Nm: float = spec(5.69e-4, unit="N·m", lo=0.0)
     cable_stiffness_Nm_per_rad: float = spec(0.0016, unit="N·m/rad", lo=0.0)
     cable_offset_rad: float = spec(0.0002, unit="rad", lo=-1.0, hi=1.0)
-    # rotors (DESIGN.md §2.4)
+    # rotors (docs/design.md §4)
     main_rotor: RotorConfig = field(default_factory=_main_rotor)
     tail_rotor: RotorConfig = field(default_factory=_tail_rotor)
     sensing: SensingConfig = field(default_factory=SensingConfig)
-    # model choices (DESIGN.md §2.8)
+    # model choices (docs/design.md §8)
     gyroscopic: str = spec("yaw_rate", choices=("yaw_rate", "paper_literal", "off"))
     coriolis: str = spec("christoffel", choices=("christoffel", "paper_literal"))
     actuator: str = spec("rotor", choices=("rotor", "ideal_torque"))
@@ -192,7 +192,7 @@ class ReferenceConfig:
 
 @dataclass(frozen=True)
 class StepBound:
-    """Minimum-time settling bound of one reference step (DESIGN.md §2 table)."""
+    """Minimum-time settling bound of one reference step (docs/design.md, minimum-time bounds)."""
 
     t_s: float = spec(0.0, unit="s, time of the step in the trial", lo=0.0)
     axis: str = spec("pitch", choices=("yaw", "pitch"))
@@ -390,7 +390,7 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
         value = data[name]
         kind = hints[name]
         meta = dict(f.metadata)
-        if dataclasses.is_dataclass(kind):
+        if isinstance(kind, type) and dataclasses.is_dataclass(kind):
             kwargs[name] = _build(kind, value, key + ".", errors)
         elif get_origin(kind) is tuple and dataclasses.is_dataclass(get_args(kind)[0]):
             item_cls = get_args(kind)[0]
@@ -533,7 +533,7 @@ class _StrictLoader(yaml.SafeLoader):
 
     _depth = 0
 
-    def compose_node(self, parent, index):  # type: ignore[override]
+    def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
             mark = self.peek_event().start_mark
             raise ConfigError(f"line {mark.line + 1}: YAML aliases (*{self.peek_event().anchor}) are not "
@@ -548,7 +548,7 @@ class _StrictLoader(yaml.SafeLoader):
         finally:
             self._depth -= 1
 
-    def construct_mapping(self, node, deep=False):  # type: ignore[override]
+    def construct_mapping(self, node, deep=False):
         seen: dict = {}
         for key_node, _ in node.value:
             key = self.construct_object(key_node, deep=True)
@@ -620,7 +620,7 @@ def load_config(path: str | Path) -> Config:
             raw = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(f"config file {str(p)!r} not found; pass an existing file with -c "
-                          f"(the shipped default is config/trms.yaml)") from None
+                          "(without -c the shipped one is used; `trms-rt init DIR` writes an editable copy to DIR)") from None
     except OSError as exc:
         raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror}") from None
     cfg = parse_config_text(raw, str(p))

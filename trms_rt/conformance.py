@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -122,7 +123,7 @@ class RxFrame(NamedTuple):
     counter: int
     crc_ok: bool
     in_range: bool
-    values: dict  # signal name without prefix → value
+    values: dict[str, float]  # signal name without prefix → value
 
 
 class Heartbeat(NamedTuple):
@@ -163,7 +164,7 @@ class CheckTrace:
     angle_limits_rad: tuple[float, float]  # |yaw|, |pitch|
     waited_for_boot: bool = False
     aborted: str | None = None  # why the check stopped early (the safety monitor)
-    other_traffic: dict = field(default_factory=dict)  # non-protocol frames heard: kind → count
+    other_traffic: dict[str, int] = field(default_factory=dict)  # non-protocol frames heard: kind → count
 
 
 class ClauseResult(NamedTuple):
@@ -233,14 +234,14 @@ def _speed_change(recs: list[CycleRecord], n_avg: int = 5) -> np.ndarray | None:
     w = _speeds(recs)
     if len(w) < 2 * n_avg:
         return None
-    return w[-n_avg:].mean(axis=0) - w[:n_avg].mean(axis=0)
+    return np.asarray(w[-n_avg:].mean(axis=0) - w[:n_avg].mean(axis=0), dtype=float)
 
 
 def _states_after_settle(recs: list[CycleRecord]) -> list[tuple[int, tuple[int, int] | None]]:
     return [(r.cycle, _reported(r)) for r in recs[SETTLE_CYCLES:]]
 
 
-def _first_matching(recs: list[CycleRecord], pred) -> CycleRecord | None:
+def _first_matching(recs: list[CycleRecord], pred: Callable[[int, int], bool]) -> CycleRecord | None:
     for r in recs:
         rep = _reported(r)
         if rep is not None and pred(*rep):
@@ -449,10 +450,11 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
         return [_result(c, False, "phase not run (the check stopped early)")
                 for c in ("timeout.zero", "timeout.held", "timeout.rearm")]
     last_cmd_s = before[-1].cmd_t_s
+    assert last_cmd_s is not None  # `before` holds cycles with a CMD only
     limit_s = trace.node_timeout_cycles * trace.sample_time_s
     # the first SYNC that comes after the node's deadline (+1 ms for its clock) must report it
     due = next((r for r in timeout if r.sync_t_s - last_cmd_s >= limit_s + 1e-3), None)
-    first = _first_matching(timeout, lambda s, f: s == NodeState.TIMEOUT_ZEROED and f & NodeFlag.TIMEOUT_ZEROED)
+    first = _first_matching(timeout, lambda s, f: s == NodeState.TIMEOUT_ZEROED and bool(f & NodeFlag.TIMEOUT_ZEROED))
     held = _phase(trace, Phase.HELD)
     fall = _speed_change(timeout + held)
     if first is None:

@@ -109,7 +109,7 @@ def parse_request(line: bytes) -> ControlRequest:
         raise RequestError("request is nested; send a flat JSON object, e.g. {\"cmd\": \"trials\", \"n\": 3}")
     try:
         req = json.loads(text)
-    except ValueError as exc:
+    except json.JSONDecodeError as exc:
         raise RequestError(f"request is not JSON ({exc.msg}); e.g. {{\"cmd\": \"status\"}}") from None
     if not isinstance(req, dict):
         raise RequestError(f"request is a JSON {type(req).__name__}, not an object; e.g. {{\"cmd\": \"status\"}}")

@@ -63,8 +63,10 @@ def controller_params(cfg: Config) -> ControllerParams:
                                                     friction_scale=1.0))
     c, e, a = cfg.control, cfg.control.estimator, cfg.control.actuator
     literal = e.mode == "paper_literal"
-    est = tuple(estimator_gains(c.gamma1[i], c.gamma2[i], e.rate_filter_hz[i], e.disturbance_filter_hz[i],
-                                c.sample_time_s, literal) for i in range(2))
+    est = (estimator_gains(c.gamma1[0], c.gamma2[0], e.rate_filter_hz[0], e.disturbance_filter_hz[0],
+                           c.sample_time_s, literal),
+           estimator_gains(c.gamma1[1], c.gamma2[1], e.rate_filter_hz[1], e.disturbance_filter_hz[1],
+                           c.sample_time_s, literal))
     rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
                             a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s,
                             a.speed_rise_rate_limit_rad_s2, a.reverse_rate_scale, a.voltage_rate_limit_V_s)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from trms_rt.config import Config
 
 
-def convergence_report(cfg: Config) -> dict:
+def convergence_report(cfg: Config) -> dict[str, Any]:
     """Everything ``trms-rt design`` prints, as plain data."""
     from trms_rt.design import linear_model, lower_triangular_radius, p_type_phi, spectral_radius, two_norm
     from trms_rt.ilc import design_ilc, error_map, learning_map

@@ -90,7 +90,7 @@ def q_filter_matrix(n: int, sigma_samples: float) -> np.ndarray:
     idx = np.arange(n)
     k = np.exp(-0.5 * ((idx[:, None] - idx[None, :]) / sigma_samples) ** 2)
     d = 1.0 / np.sqrt(k.sum(axis=1))
-    return k * d[:, None] * d[None, :]
+    return np.asarray(k * d[:, None] * d[None, :], dtype=float)
 
 
 def p_type_phi(G: np.ndarray, gain: float) -> np.ndarray:

@@ -5,13 +5,13 @@ Two modes:
 * ``paper_literal``: eq. 24 exactly, rates and accelerations by first
   differences, applied torque taken as μ_i − φ̂_{i−1}:
   φ̂_i = q̈_i + Γ1 q_i + Γ2 q̇_i − (μ_i − φ̂_{i−1}).
-* ``filtered`` (default, DESIGN.md §2.3, §2.7): a 2nd-order state-variable
+* ``filtered`` (default, docs/design.md §3, §7): a 2nd-order state-variable
   filter H(s) = ω_f² / (s² + √2 ω_f s + ω_f²) gives q̇ and q̈ from quantised
   angles; the applied torque (from measured rotor speed) passes through the
   same H so that the estimate d̂ = H(q̈ − τ') is aligned in time; d̂ is then
   low-passed once more. φ̂ = Γ1 q + Γ2 q̇ + d̂, which is eq. 24 with filters.
 
-The compensator with nominal input gain M̄ (DESIGN.md §2.1) is
+The compensator with nominal input gain M̄ (docs/design.md §1) is
 τ = M̄ (μ − φ̂); M̄ = I reproduces eq. 14.
 """
 

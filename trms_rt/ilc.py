@@ -5,7 +5,7 @@ takes the learning state and one trial's error and returns the next state. The
 learning acts on the outer-loop grid (period ``ilc.period_s``, paper 0.1 s);
 μ is held over each outer sample.
 
-Beyond the paper (DESIGN.md §2.2, §2.5): the error is shifted by the relative
+Beyond the paper (docs/design.md §2, §5): the error is shifted by the relative
 degree, a zero-phase Q-filter smooths each update, samples where an actuator
 saturated are not updated (no windup), μ is bounded, and an update from a trial
 whose error exceeds the best trial's by more than ``reject_margin`` is rejected,
@@ -64,13 +64,13 @@ def design_ilc(cfg: IlcConfig, model: LinearModel, n: int) -> IlcDesign:
     h = markov_parameters(model, n, cfg.shift)
     lifted = (lifted_matrix(h[:, 0]), lifted_matrix(h[:, 1]))
     t_err = (np.arange(n) + cfg.shift) * model.period_s  # time of the error sample paired with μ(i)
-    weights = tuple(np.where(t_err >= cfg.learn_after_s[a], 1.0, 0.0) for a in range(2))
+    weights = (np.where(t_err >= cfg.learn_after_s[0], 1.0, 0.0), np.where(t_err >= cfg.learn_after_s[1], 1.0, 0.0))
     if cfg.law == "p_type":
-        mats = tuple(cfg.learning_gain[a] * np.diag(weights[a]) for a in range(2))
+        mats = (cfg.learning_gain[0] * np.diag(weights[0]), cfg.learning_gain[1] * np.diag(weights[1]))
     else:
-        mats = tuple(norm_optimal_gain(G, cfg.error_weight * weights[a], cfg.change_weight[a])
-                     for a, G in enumerate(lifted))
-    q = tuple(q_filter_matrix(n, cfg.q_filter_s[a] / model.period_s) for a in range(2))
+        mats = (norm_optimal_gain(lifted[0], cfg.error_weight * weights[0], cfg.change_weight[0]),
+                norm_optimal_gain(lifted[1], cfg.error_weight * weights[1], cfg.change_weight[1]))
+    q = (q_filter_matrix(n, cfg.q_filter_s[0] / model.period_s), q_filter_matrix(n, cfg.q_filter_s[1] / model.period_s))
     return IlcDesign(cfg.law, n, cfg.shift, mats, weights, q, lifted, cfg.feedforward_limit,
                      cfg.saturation_aware, cfg.reject_margin)
 
@@ -78,14 +78,14 @@ def design_ilc(cfg: IlcConfig, model: LinearModel, n: int) -> IlcDesign:
 def learning_map(d: IlcDesign, axis: int) -> np.ndarray:
     """Trial-to-trial map of μ on the designed model: μ_{k+1} = Q (I − L G) μ_k + const; (n, n)."""
     n = d.n
-    return d.q_filters[axis] @ (np.eye(n) - d.learning_matrices[axis] @ d.lifted[axis])
+    return np.asarray(d.q_filters[axis] @ (np.eye(n) - d.learning_matrices[axis] @ d.lifted[axis]), dtype=float)
 
 
 def error_map(d: IlcDesign, axis: int) -> np.ndarray:
     """Trial-to-trial map of the error without Q-filter: e_{k+1} = (I − G L) e_k (Φ of eq. 35 for P-type)."""
     if d.law == "p_type":
         return p_type_phi(d.lifted[axis], float(d.learning_matrices[axis][0, 0]))
-    return np.eye(d.n) - d.lifted[axis] @ d.learning_matrices[axis]
+    return np.asarray(np.eye(d.n) - d.lifted[axis] @ d.learning_matrices[axis], dtype=float)
 
 
 def initial_state(feedforward: np.ndarray) -> IlcState:
@@ -115,7 +115,7 @@ def model_inverse_feedforward(reference_rad: np.ndarray, sample_time_s: float, p
     rdd = np.gradient(rd, sample_time_s, axis=0)
     mu = rdd + rd * np.asarray(gamma2) + r * np.asarray(gamma1)
     n_outer = (len(r) - 1) // per_outer
-    return mu[: n_outer * per_outer].reshape(n_outer, per_outer, 2).mean(axis=1)
+    return np.asarray(mu[: n_outer * per_outer].reshape(n_outer, per_outer, 2).mean(axis=1), dtype=float)
 
 
 def shifted_error(d: IlcDesign, error_outer_rad: np.ndarray) -> np.ndarray:

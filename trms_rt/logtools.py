@@ -25,7 +25,7 @@ class CycleCheck:
 
     def add(self, c: dict) -> None:
         k, i = c.get("trial"), c.get("sample")
-        if not (_int(k) and _int(i)):
+        if not (isinstance(k, int) and isinstance(i, int) and _int(k) and _int(i)):
             self.malformed += 1
             return
         if k in self.last and i != self.last[k] + 1:

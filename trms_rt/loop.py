@@ -190,6 +190,7 @@ class FixedRateLoop:
             self.measurement_age_us.add((end - sampled_ns) / 1000.0)
         self.cycles += 1
         next_k = self._k + 1
+        assert self._start_ns is not None, "wait() first"
         overrun = end > self._start_ns + next_k * self.period_ns
         if overrun:
             self.overruns += 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ class StepMetric:
     bound_s: float | None
     ratio: float | None
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -84,4 +85,4 @@ def step_metrics(t_s: np.ndarray, y_rad: np.ndarray, raw_rad: np.ndarray, start_
 
 def rms(x: np.ndarray) -> np.ndarray:
     """Root mean square along axis 0."""
-    return np.sqrt(np.mean(np.square(x), axis=0))
+    return np.asarray(np.sqrt(np.mean(np.square(x), axis=0)), dtype=float)

@@ -3,7 +3,7 @@
 Axis order everywhere: index 0 = yaw φ_h (tail rotor ω_h), index 1 = pitch φ_v
 (main rotor ω_v).
 
-Model choices (DESIGN.md §2.8), all documented in README:
+Model choices (docs/design.md §8):
 
 * gyroscopic torque ``yaw_rate`` (default): ``k_g F_v(ω_v) φ̇_h cos φ_v`` (Feedback
   manual form); ``paper_literal``: ``k_g F_v(ω_v) ω̇_h cos φ_v`` as printed;

@@ -107,7 +107,7 @@ class NodeChecker:
         if p.kind is CmdKind.BAD_CRC:
             data[0] ^= 0xFF
         elif p.kind is CmdKind.WRONG_DATA_ID:
-            protect(data, self.proto.frames["MEAS_ANGLES"].data_id)  # a valid ID, but another frame's
+            protect(data, self.proto.frames["MEAS_ANGLES"].data_id or 0)  # a valid ID, but another frame's
         self._send("CMD", bytes(data))
         self.max_sent_V = max(self.max_sent_V, abs(p.voltage_tail_V), abs(p.voltage_main_V))
         return counter

@@ -280,6 +280,7 @@ class Recorder:
             else:
                 kind, t_ns, payload = self.q.popleft()
             if self.error is None and kind >= 0:
+                assert writer is not None  # error is None: the file is open
                 if kind == 0:
                     data = cycle_json(t_ns, payload)
                 else:
@@ -294,7 +295,7 @@ class Recorder:
                 os.sched_yield()  # releases the GIL after every record: the loop thread never waits long
             elif kind >= 0:
                 self.dropped += 1  # logging is off after an error: counted, never silent
-            if self.error is None and time.monotonic() - last_flush >= self.flush_period_s:
+            if self.error is None and writer is not None and time.monotonic() - last_flush >= self.flush_period_s:
                 try:
                     writer.flush()  # closes the chunk: a killed process loses at most this period
                 except OSError as exc:

@@ -1,6 +1,6 @@
 """Reference trajectories: square (section IV), sine, smoothed steps, CSV; pure.
 
-The *feasible* reference (DESIGN.md §2.5) replaces every jump of the raw
+The *feasible* reference (docs/design.md §5) replaces every jump of the raw
 reference by a quintic (minimum-jerk) transition and blends from the start
 pose into the reference; learning tracks it while errors are still reported
 against the raw reference.
@@ -22,7 +22,7 @@ JUMP_RAD_PER_SAMPLE = 0.05  # a change larger than this in one sample is a step,
 def quintic(s: np.ndarray) -> np.ndarray:
     """Minimum-jerk blend 10s³ − 15s⁴ + 6s⁵ on s ∈ [0, 1] (clipped outside)."""
     s = np.clip(s, 0.0, 1.0)
-    return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    return np.asarray(s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s), dtype=float)
 
 
 MAX_CSV_BYTES = 64 << 20
@@ -71,7 +71,7 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
 def _square(c: ReferenceConfig, t: np.ndarray) -> np.ndarray:
     high = np.mod(t, c.period_s) < c.duty * c.period_s
     sign = np.where(high, 1.0, -1.0)[:, None]
-    return np.asarray(c.offset_rad) + sign * np.asarray(c.amplitude_rad)
+    return np.asarray(np.asarray(c.offset_rad) + sign * np.asarray(c.amplitude_rad), dtype=float)
 
 
 def smooth_jumps(t_s: np.ndarray, r_rad: np.ndarray, transition_s: tuple[float, float]) -> np.ndarray:
@@ -98,7 +98,7 @@ def raw_reference(c: ReferenceConfig, t_s: np.ndarray) -> np.ndarray:
         return smooth_jumps(t_s, _square(c, t_s), c.transition_s)
     if c.kind == "sine":
         phase = np.sin(2 * np.pi * t_s / c.period_s)[:, None]
-        return np.asarray(c.offset_rad) + phase * np.asarray(c.amplitude_rad)
+        return np.asarray(np.asarray(c.offset_rad) + phase * np.asarray(c.amplitude_rad), dtype=float)
     tc, vc = load_csv(c.csv_file)
     return np.column_stack([np.interp(t_s, tc, vc[:, a]) for a in range(2)])
 

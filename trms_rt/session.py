@@ -211,7 +211,7 @@ class Session:
         self.backend.idle(0)
         self.state = "idle"
         if self.fault is None and results and results[-1].stop == "fault":
-            self._enter_fault(results[-1].aborted)
+            self._enter_fault(results[-1].aborted or "the last trial ended in a fault")
         elif self.fault is not None:
             self.state = "fault"
         self._event("disarm", trials=len(results))

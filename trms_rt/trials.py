@@ -183,7 +183,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         sample = backend.read(waited)
     m = sample.measurement
     if not armable():
-        why = backend.fault or (f"no valid measurement in {waited + 1} cycle(s) before arming (last: {sample.status}; "
+        why: str | None = backend.fault or (f"no valid measurement in {waited + 1} cycle(s) before arming (last: {sample.status}; "
                                 f"bus.measurement_hold_cycles {hold})")
         backend.idle(waited)
         learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))
@@ -191,7 +191,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         rec.stop = "fault"
         if recorder is not None:
             _log_stop_cycle(recorder, sc, trial, t0_ns, 0, m, [], [tuple(r) for r in feedforward], learn.tolist(),
-                            sample, (0.0, 0.0), rec.aborted)
+                            sample, (0.0, 0.0), rec.aborted or "")
         return rec
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
@@ -360,10 +360,15 @@ def _record(sc: Scenario, learn: np.ndarray, meas: list, outs: list, feedforward
         rotor_speed_rad_s=mm[:-1, 2:4], saturated=o[:, f.index("saturated")] > 0.5, aborted=aborted)
 
 
+def _axes(x: np.ndarray) -> tuple[float, float]:
+    """A per-axis (or per-rotor) pair of a length-2 array."""
+    return float(x[0]), float(x[1])
+
+
 def _outer_saturation(sc: Scenario, sat: np.ndarray) -> np.ndarray:
     full = np.ones((sc.n_inner, 2), dtype=bool)
     full[: len(sat)] = sat
-    return full.reshape(sc.n_outer, sc.per_outer, 2).any(axis=1)
+    return np.asarray(full.reshape(sc.n_outer, sc.per_outer, 2).any(axis=1), dtype=bool)
 
 
 def learning_error(sc: Scenario, rec: TrialRecord) -> np.ndarray:
@@ -393,8 +398,8 @@ def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_
                          (float(rec.angles_rad[0, 0]), float(rec.angles_rad[0, 1])),
                          sc.cfg.trial.settle_band, sc.cfg.trial.step_bounds, sc.cfg.control.sample_time_s)
     sat = rec.saturated.mean(axis=0) if len(rec.saturated) else np.zeros(2)
-    return TrialResult(k, tuple(map(float, rms(err))), tuple(map(float, np.max(np.abs(err), axis=0))),
-                       tuple(map(float, rms(lerr))), tuple(steps), tuple(map(float, sat)), update,
+    return TrialResult(k, _axes(rms(err)), _axes(np.max(np.abs(err), axis=0)), _axes(rms(lerr)), tuple(steps),
+                       _axes(sat), update,
                        rec.aborted, wall_s, rec.overruns, rec.stop)
 
 

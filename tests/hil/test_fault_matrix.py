@@ -1,4 +1,4 @@
-"""The fault matrix (issue 6 / DESIGN.md §5): each row a multi-process HIL test.
+"""The fault matrix (docs/safety.md): each row a multi-process HIL test.
 
 The controller (`trms-rt simulate --backend can`, lockstep: deterministic cycle numbers) and
 the emulated node run as separate processes on the bus; the node injects the fault at a

@@ -12,7 +12,7 @@ PAPER_INNER = {"plant": {"actuator": "ideal_torque"},
 
 
 def test_literal_compensator_diverges_on_appendix_parameters(make_config):
-    """DESIGN.md §2.1: τ = μ − φ̂ with unit input gain violates 0 < M̄ < 2M and diverges."""
+    """docs/design.md §1: τ = μ − φ̂ with unit input gain violates 0 < M̄ < 2M and diverges."""
     cfg = make_config({**PAPER_INNER, "control": {**PAPER_INNER["control"], "input_gain_kgm2": [1.0, 1.0]}})
     (r,) = list(iterate_trials(cfg, 1))
     assert r.aborted is not None and r.aborted.startswith("error bound at t=0.0")  # caught within 0.1 s

@@ -64,7 +64,7 @@ def test_theorem2_schur_iff_scalar_condition(gain):
 
 
 def test_p_type_schur_but_not_monotonic():
-    """DESIGN.md §2.2: a Schur Φ can still have ‖Φ‖₂ > 1 (transient growth)."""
+    """docs/design.md §2: a Schur Φ can still have ‖Φ‖₂ > 1 (transient growth)."""
     m = linear_model((2.0, 4.0), (3.0, 4.0), 0.1)
     phi = p_type_phi(lifted_matrix(markov_parameters(m, 300)[:, 0]), 100.0)
     assert spectral_radius(phi) < 1.0 < two_norm(phi)

@@ -56,7 +56,7 @@ def test_tail_thrust_asymmetry(params):
     forward = params.l_t * thrust_N(w, r.thrust_pos, r.thrust_neg)
     reverse = params.l_t * thrust_N(-w, r.thrust_pos, r.thrust_neg)
     assert forward == pytest.approx(0.095, abs=0.002)
-    assert reverse == pytest.approx(-0.011, abs=0.001)  # DESIGN.md §2.6: 8x weaker in reverse
+    assert reverse == pytest.approx(-0.011, abs=0.001)  # docs/design.md §6: 8x weaker in reverse
 
 
 @pytest.mark.parametrize("volts", [-2.5, -0.3, 0.0, 1.0, 2.5])

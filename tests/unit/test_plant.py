@@ -38,7 +38,7 @@ def test_hover_voltage_holds_pitch(params):
 
 def test_main_rotor_reaction_turns_yaw(params):
     s = _run(params, rest_state(0.0, 0.0), (0.0, 2.5), 0.5)
-    assert s.omega_main > 50 and s.yaw_rate > 0.05  # k_m ω̇_v cos φ_v, DESIGN.md §2.6
+    assert s.omega_main > 50 and s.yaw_rate > 0.05  # k_m ω̇_v cos φ_v, docs/design.md §6
 
 
 def test_integration_converges_with_rate(params):

@@ -22,8 +22,9 @@ class IoBackend(ABC):
     """A source of measurements and a sink of motor commands."""
 
     @abstractmethod
-    def begin_trial(self, pose_rad: tuple[float, float], trial: int) -> None:
-        """Prepare a trial that starts at rest at ``pose_rad`` (an emulated rig is reset; a real one is not)."""
+    def begin_trial(self, pose_rad: tuple[float, float] | None, trial: int) -> None:
+        """Prepare a trial that starts at rest at ``pose_rad`` (an emulated rig is reset; a real one is not);
+        None: the trial continues from the rig's current state (``trial.start: continue``)."""
 
     @abstractmethod
     def read(self, cycle: int) -> Sample:

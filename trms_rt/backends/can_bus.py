@@ -25,6 +25,7 @@ from trms_rt.protocol.codec import (
     NMT_OPERATIONAL,
     NMT_STOPPED,
     Arm,
+    Decoded,
     Protocol,
     frame_rejection,
     heartbeat_slot,
@@ -72,7 +73,7 @@ class CanBackend(IoBackend):
         self.ids = {name: f.frame_id for name, f in self.proto.frames.items()}
         self.e2e = {"MEAS_ANGLES": E2EState(), "MEAS_ROTOR": E2EState(), "HB_IONODE": E2EState()}
         self.window = {"MEAS_ANGLES": E2EWindow(), "MEAS_ROTOR": E2EWindow()}  # per-cycle valid/invalid state
-        self.tx_counter = Tally()
+        self.tx_counter: Tally[str] = Tally()
         self.stats: Tally = Tally()  # E2E statuses, send failures, stale frames, ...
         # SYNC sent → both measurement frames received, s; bounded (≈ 17 min at 100 Hz): a service runs for weeks
         self.round_trip_s: collections.deque[float] = collections.deque(maxlen=100_000)
@@ -200,7 +201,7 @@ class CanBackend(IoBackend):
         self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": 0, "VoltageTail": 0.0, "VoltageMain": 0.0})
         self._sent_arm.clear()
         keep = pose_rad is None
-        yaw, pitch = (0.0, 0.0) if keep else pose_rad
+        yaw, pitch = pose_rad if pose_rad is not None else (0.0, 0.0)
         self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
         self._pair_offset = None
         self._await_reset_ack(trial & 0x7FFF)
@@ -353,7 +354,7 @@ class CanBackend(IoBackend):
         """Both measurement kinds' E2E windows are valid (the arming condition)."""
         return all(w.state == "valid" for w in self.window.values())
 
-    def _pair(self, candidates: list, rotor) -> object | None:
+    def _pair(self, candidates: list[Decoded], rotor: Decoded) -> Decoded | None:
         """The angles frame sampled at the same SYNC as ``rotor`` (which carries the cycle tag).
 
         The node advances both frames' alive counters once per SYNC, so their difference is

@@ -12,7 +12,8 @@ from typing import TextIO
 
 from trms_rt import __version__
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "trms.yaml"
+DATA = Path(__file__).resolve().parents[1] / "data"  # package data: the shipped config and DBC
+DEFAULT_CONFIG = DATA / "trms.yaml"
 
 
 def int_arg(lo: int, hi: int):
@@ -47,7 +48,7 @@ TRIALS = int_arg(1, 100_000)
 def config_arg(p: argparse.ArgumentParser) -> None:
     """``-c/--config`` with the shipped config as default."""
     p.add_argument("-c", "--config", type=Path, default=DEFAULT_CONFIG,
-                   help="YAML config (default: the shipped config/trms.yaml)")
+                   help="YAML config (default: the shipped one; `trms-rt init DIR` writes an editable copy)")
 
 
 def bus_overrides(cfg, args):

@@ -178,7 +178,7 @@ def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     bus = open_bus(cfg)
     try:
         checker = NodeChecker(cfg, bus, proto, volts, args.time_scale, args.wait_boot,
-                              progress=lambda m: err.write(f"node-check: {m}\n"))
+                              progress=lambda m: print(f"node-check: {m}", file=err))
         try:
             trace = checker.run()
         except NoNode as exc:

@@ -23,6 +23,12 @@ from trms_rt.errors import TrmsError
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    ini = sub.add_parser("init", help="write the shipped config and DBC into a directory, to edit for a rig",
+                         description="Write trms.yaml and trms.dbc (the shipped config and its DBC) into DIR, "
+                                     "created if missing. Existing files are never overwritten. Then edit "
+                                     "DIR/trms.yaml and pass it with -c; `trms-rt check-config DIR/trms.yaml` "
+                                     "lists every problem.")
+    ini.add_argument("dir", type=Path, metavar="DIR")
     sim = sub.add_parser("simulate", help="run N trials offline on the plant model, faster than real time",
                          description="Run N trials of the configured scenario in-process (plant model with "
                                      "quantised encoders, rotor dynamics and voltage limits), learning "
@@ -155,5 +161,27 @@ def cmd_show_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-COMMANDS = {"simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
+def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.cli.common import DATA
+
+    names = ("trms.yaml", "trms.dbc")
+    if args.dir.exists() and not args.dir.is_dir():
+        err.write(f"trms-rt init: {args.dir} exists and is not a directory; give a directory\n")
+        return 2
+    taken = [n for n in names if (args.dir / n).exists() or (args.dir / n).is_symlink()]
+    if taken:
+        err.write(f"trms-rt init: {', '.join(str(args.dir / n) for n in taken)} already exist(s); nothing written "
+                  "(files are never overwritten: choose another directory or move them away)\n")
+        return 2
+    args.dir.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        tmp = args.dir / f".{n}.tmp"
+        tmp.write_bytes((DATA / n).read_bytes())
+        tmp.replace(args.dir / n)
+    out.write(f"wrote {args.dir / names[0]} and {args.dir / names[1]}; edit them for your rig, then "
+              f"`trms-rt check-config {args.dir / names[0]}` and `trms-rt simulate -c {args.dir / names[0]}`\n")
+    return 0
+
+
+COMMANDS = {"init": cmd_init, "simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
             "show-config": cmd_show_config}

@@ -77,7 +77,7 @@ def make_hub(port: int, channel: str = "trms-hub"):
     server = RemoteServer(host=LOOPBACK, port=port, interface="virtual", channel=channel, ignore_config=True,
                           receive_own_messages=False)
     server.RequestHandlerClass = _handler_class()
-    server.handle_error = _quiet_error  # type: ignore[method-assign]
+    server.handle_error = _quiet_error
     return server
 
 

@@ -9,9 +9,9 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import IO, Any, TextIO
 
 from trms_rt.config import Config
 from trms_rt.emulator.hub import LOOPBACK, free_port
@@ -41,7 +41,7 @@ def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
     return proc
 
 
-def start_emulator(config_path: str | Path, channel: str, mode: str | None = None, faults: list[str] = (),
+def start_emulator(config_path: str | Path, channel: str, mode: str | None = None, faults: Sequence[str] = (),
                    interface: str = "remote", events_file=subprocess.PIPE) -> subprocess.Popen:
     """``trms-rt emulate`` as a child process on ``channel``."""
     cmd = [sys.executable, "-m", "trms_rt", "emulate", "-c", str(config_path), "--channel", channel, "--interface", interface]
@@ -73,7 +73,7 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 
 
 @contextlib.contextmanager
-def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), log: TextIO | None = None,
+def hil_session(cfg: Config, config_path: str | Path, faults: Sequence[str] = (), log: TextIO | None = None,
                 events_path: str | Path | None = None) -> Iterator[Config]:
     """Hub + emulator processes on a free loopback port; yields ``cfg`` pointed at that bus.
 
@@ -83,7 +83,7 @@ def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), lo
     channel = f"ws://{LOOPBACK}:{port}/"
     hub = start_hub(port, cfg.emulator.sched_priority if cfg.emulator.mode == "realtime" else 0)
     emu = None
-    events = open(events_path, "w") if events_path else subprocess.DEVNULL
+    events: IO[Any] | int = open(events_path, "w") if events_path else subprocess.DEVNULL
     try:
         emu = start_emulator(config_path, channel, cfg.emulator.mode, faults, events_file=events)
         yield dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, interface="remote", channel=channel))
@@ -95,5 +95,5 @@ def hil_session(cfg: Config, config_path: str | Path, faults: list[str] = (), lo
                 if tail.strip():
                     log.write("emulator: " + tail[-2000:])
         stop(hub)
-        if events_path:
+        if not isinstance(events, int):
             events.close()

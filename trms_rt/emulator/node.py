@@ -109,7 +109,7 @@ class IoNode:
         self.node_state = NODE_READY
         self.flags = 0
         self.cmd = self.prev = (0.0, 0.0)
-        self.last_cmd_wall = None
+        self.last_cmd_wall: float | None = None
         self.syncs_since_cmd = 0
         self.nmt = NMT_BOOTUP
 
@@ -155,21 +155,21 @@ class IoNode:
         if name == "MEAS_ANGLES" and kinds & {"bad_value", "nan_value"}:
             raw = 0x7FFFFF if "bad_value" in kinds else 0x800000  # max count / invalid marker
             data[2:5] = raw.to_bytes(3, "little")
-            protect(data, self.proto.frames[name].data_id)
+            protect(data, self.proto.frames[name].data_id or 0)
         if "corrupt_crc" in kinds:
             data[0] ^= 0x5A
-        data = bytes(data)
+        frame = bytes(data)
         delay = next((f.delay_s for f in faults if f.kind == "delay"), None)
         if delay is not None:
             due = time.perf_counter() + delay if self.mode == "realtime" else cycle + 1
-            self._held.append((due, name, data))
+            self._held.append((due, name, frame))
             return
         if "reorder" in kinds:
-            self._held.append((cycle + 1, name, data))  # goes out after the next frame of the cycle after
+            self._held.append((cycle + 1, name, frame))  # goes out after the next frame of the cycle after
             return
-        self._send_raw(name, data)
+        self._send_raw(name, frame)
         if "duplicate" in kinds:
-            self._send_raw(name, data)
+            self._send_raw(name, frame)
 
     def _flush_held(self, now_wall: float, cycle: int) -> None:
         keep = []

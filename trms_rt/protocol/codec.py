@@ -117,7 +117,7 @@ def _state_name(state: int) -> str:
 
 
 def _flag_names(flags: int) -> str:
-    names = [f.name.lower() for f in NodeFlag if flags & f]
+    names = [(f.name or "").lower() for f in NodeFlag if flags & f]
     return "+".join(names) if names else "none"
 
 
@@ -332,7 +332,7 @@ class Protocol:
         frame_ids: dict[int, str] = {}
         for name, (prefix, length, layout) in LAYOUT.items():
             try:
-                msg = db.get_message_by_name(name)
+                msg = db.get_message_by_name(name)  # type: ignore[union-attr]  # load_string(..., "dbc") is a CAN database
             except KeyError:
                 if name not in OPTIONAL_FRAMES:
                     problems.append(f"frame {name} is missing")
@@ -377,9 +377,9 @@ class Protocol:
                                 f"{exp.node_heartbeat_timeout_s:g} s must allow at least two periods")
             ranges = {s.name[len(prefix) + 1:]: (s.minimum, s.maximum) for s in msg.signals}
             frames[name] = FrameSpec(name, prefix, msg.frame_id, msg.length, (msg.cycle_time or 0) / 1000.0,
-                                     data_id if protected else None, msg, ranges)
-        timeout = 3
-        for node in db.nodes:
+                                     data_id if protected and isinstance(data_id, int) else None, msg, ranges)
+        timeout: Any = 3
+        for node in db.nodes:  # type: ignore[union-attr]
             if node.name == "IONODE" and node.dbc and "NodeTimeoutCycles" in node.dbc.attributes:
                 timeout = node.dbc.attributes["NodeTimeoutCycles"].value
         lo, hi = NODE_TIMEOUT_CYCLES_RANGE

@@ -1,0 +1,105 @@
+"""The product's import graph: no cycle (function-level imports included), one direction.
+
+Every ``import`` and ``from … import`` statement of every module under ``trms_rt/`` is read
+with ``ast`` (wherever it stands: top level, function, try block), resolved to a module of the
+package, and the graph is searched for a cycle. The controller side never imports the emulator,
+and nothing installed imports the repository's ``hil/`` or ``tests/``.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[2] / "trms_rt"
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(PKG.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    modules = {module_name(p): p for p in PKG.rglob("*.py")}
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for mod, path in modules.items():
+        is_pkg = path.name == "__init__.py"
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: resolve against this module's package
+                    pkg = mod.split(".") if is_pkg else mod.split(".")[:-1]
+                    base = ".".join(pkg[: len(pkg) - node.level + 1] + ([base] if base else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+            for t in targets:
+                while t and t not in modules:  # `import trms_rt.x.y` names the deepest module that exists
+                    t = t.rpartition(".")[0]
+                if t and t != mod and t.startswith("trms_rt"):
+                    graph[mod].add(t)
+    return graph
+
+
+def external_imports() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {}
+    for path in PKG.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            for n in names:
+                out.setdefault(n.split(".")[0], set()).add(module_name(path))
+    return out
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}  # 1 on the stack, 2 done
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str] | None:
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph[m]):
+            if state.get(n) == 1:
+                return stack[stack.index(n):] + [n]
+            if n not in state and (c := visit(n)):
+                return c
+        stack.pop()
+        state[m] = 2
+        return None
+
+    for m in sorted(graph):
+        if m not in state and (c := visit(m)):
+            return c
+    return None
+
+
+def test_the_graph_is_read():
+    g = import_graph()
+    assert "trms_rt.cli.fieldbus" in g and "trms_rt.cli.common" in g["trms_rt.cli.fieldbus"]
+    assert "trms_rt.emulator.node" in g["trms_rt.cli.fieldbus"]  # a function-level import is seen
+
+
+def test_no_import_cycle_anywhere_in_the_product():
+    assert find_cycle(import_graph()) is None, " → ".join(find_cycle(import_graph()) or [])
+
+
+def test_a_cycle_would_be_found():
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
+    assert find_cycle(g) == ["a", "b", "c", "a"]
+
+
+def test_the_controller_side_never_imports_the_emulator():
+    g = import_graph()
+    controller = [m for m in g if not m.startswith(("trms_rt.emulator", "trms_rt.cli"))]
+    offenders = {m: sorted(t for t in g[m] if t.startswith("trms_rt.emulator")) for m in controller}
+    assert not {m: t for m, t in offenders.items() if t}
+
+
+def test_nothing_installed_imports_the_repository_tooling():
+    ext = external_imports()
+    assert "hil" not in ext and "tests" not in ext and "bench" not in ext, {k: ext[k] for k in ("hil", "tests", "bench") if k in ext}
