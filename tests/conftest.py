@@ -50,3 +50,11 @@ def make_config() -> Callable[..., Config]:
         return cfg
 
     return build
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test under tests/hil is marked ``hil`` (and ``slow``): ``-m 'not hil'`` runs the rest."""
+    for item in items:
+        if "/tests/hil/" in str(item.path):
+            item.add_marker(pytest.mark.hil)
+            item.add_marker(pytest.mark.slow)

@@ -25,10 +25,6 @@ class DesignError(TrmsError, ValueError):
     """A controller design condition does not hold (e.g. A not Hurwitz)."""
 
 
-class TrialAborted(TrmsError, RuntimeError):
-    """A trial was stopped early by a safeguard (soft limit, NaN, error bound)."""
-
-
 class ControlSocketError(TrmsError, OSError):
     """The control socket of ``trms-rt serve`` could not be reached, bound or answered badly."""
 

@@ -47,7 +47,10 @@ class IlcState:
     best_error_rms_rad: float = float("inf")
     trials_learned: int = 0
     step_scale: float = 1.0  # halved after each rejected update
-    history: tuple[str, ...] = field(default_factory=tuple)
+    history: tuple[str, ...] = field(default_factory=tuple)  # the last HISTORY_LENGTH outcomes, newest last
+
+
+HISTORY_LENGTH = 100  # update outcomes kept in IlcState.history
 
 
 @dataclass(frozen=True)
@@ -164,11 +167,16 @@ def ilc_update(d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, satur
         mu = d.q_filters[a] @ (state.feedforward[:, a] + delta)
         nxt[:, a] = np.clip(mu, -d.feedforward_limit[a], d.feedforward_limit[a])
     new = IlcState(nxt, best_ff, best_rms, state.trials_learned + 1, state.step_scale,
-                   state.history + ("accepted",))
+                   _remember(state.history, "accepted"))
     return new, UpdateResult(True, "", rms)
 
 
 def _fallback(state: IlcState, reason: str) -> IlcState:
     return IlcState(state.best_feedforward.copy(), state.best_feedforward, state.best_error_rms_rad,
                     state.trials_learned, state.step_scale * 0.5,
-                    state.history + ("rejected: " + reason,))
+                    _remember(state.history, "rejected: " + reason))
+
+
+def _remember(history: tuple[str, ...], outcome: str) -> tuple[str, ...]:
+    """``history`` with ``outcome`` appended, bounded: a service learns for weeks."""
+    return (history + (outcome,))[-HISTORY_LENGTH:]

@@ -83,13 +83,19 @@ class RunningStats:
         return self._n
 
     def summary(self) -> dict[str, float]:
-        """``{"p50", "p99", "max", "max_all", "n"}`` of the window (zeros before the first value)."""
-        vals = self._buf[: min(self._n, len(self._buf))]
+        """``{"p50", "p99", "max", "max_all", "n"}`` of the window (zeros before the first value).
+
+        Safe from another thread (``ctl status``): the window is copied in one step while the GIL is
+        held, and the percentiles are computed on that private copy, never on the buffer the
+        control thread is writing.
+        """
+        n = self._n
+        vals = self._buf.copy()[: min(n, len(self._buf))]
         if not len(vals):
             return {"p50": 0.0, "p99": 0.0, "max": 0.0, "max_all": 0.0, "n": 0}
         p50, p99 = np.percentile(vals, (50, 99))
         return {"p50": float(p50), "p99": float(p99), "max": float(vals.max()), "max_all": self.max_all,
-                "n": self._n}
+                "n": n}
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import math
 import os
 import threading
@@ -32,14 +33,45 @@ from typing import IO, Any, NamedTuple
 from trms_rt import __version__
 from trms_rt.errors import LogError
 
-# The order of a cycle tuple (what the hot path enqueues); grouped into objects when written.
-CYCLE_FIELDS = ("trial", "sample", "t_s", "wake_ns", "compute_ns",
-                "yaw_rad", "pitch_rad", "yaw_rate_rad_s", "pitch_rate_rad_s",
-                "phi_hat_yaw", "phi_hat_pitch", "mu_yaw", "mu_pitch",
-                "torque_yaw_Nm", "torque_pitch_Nm", "command_tail", "command_main",
-                "omega_tail_rad_s", "omega_main_rad_s", "ref_yaw_rad", "ref_pitch_rad",
-                "learn_ref_yaw_rad", "learn_ref_pitch_rad", "saturated_tail", "saturated_main",
-                "fresh", "frame_status", "overrun", "fault")
+log = logging.getLogger("trms_rt.recorder")
+
+
+class LoggedCycle(NamedTuple):
+    """One control cycle as the loop hands it to the recorder (``/trms/cycle``); angles rad, rates
+    rad/s, φ̂ and μ rad/s², torques N·m, commands V (or N·m), rotor speeds rad/s, times ns."""
+
+    trial: int
+    sample: int
+    t_s: float
+    wake_ns: int
+    compute_ns: int
+    yaw_rad: float
+    pitch_rad: float
+    yaw_rate_rad_s: float
+    pitch_rate_rad_s: float
+    phi_hat_yaw: float
+    phi_hat_pitch: float
+    mu_yaw: float
+    mu_pitch: float
+    torque_yaw_Nm: float
+    torque_pitch_Nm: float
+    command_tail: float
+    command_main: float
+    omega_tail_rad_s: float
+    omega_main_rad_s: float
+    ref_yaw_rad: float
+    ref_pitch_rad: float
+    learn_ref_yaw_rad: float
+    learn_ref_pitch_rad: float
+    saturated_tail: bool
+    saturated_main: bool
+    fresh: bool
+    frame_status: str
+    overrun: bool
+    fault: str  # why the trial stopped in this cycle, or ""
+
+
+CYCLE_FIELDS = LoggedCycle._fields
 
 _PAIR = {"type": "object", "properties": {"yaw": {"type": "number"}, "pitch": {"type": "number"}}}
 _ROTORS = {"type": "object", "properties": {"tail": {"type": "number"}, "main": {"type": "number"}}}
@@ -80,10 +112,10 @@ def _stamp(ns: int) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
-def cycle_message(values: tuple) -> dict:
-    """The ``/trms/cycle`` JSON object for one cycle tuple (order :data:`CYCLE_FIELDS`); the reference
-    for :func:`cycle_json`, which writes the same object faster."""
-    v = dict(zip(CYCLE_FIELDS, values))
+def cycle_message(values: LoggedCycle) -> dict[str, Any]:
+    """The ``/trms/cycle`` JSON object for one cycle; the reference for :func:`cycle_json`, which
+    writes the same object faster."""
+    v: dict[str, Any] = values._asdict()
     return {
         "trial": v["trial"], "sample": v["sample"], "t_s": v["t_s"], "wake_ns": v["wake_ns"],
         "compute_us": v["compute_ns"] / 1000.0,
@@ -117,22 +149,24 @@ _CYCLE_TEMPLATE = (
 _BOOL = ("false", "true")
 
 
-def cycle_json(log_time_ns: int, v: tuple) -> bytes:
+def cycle_json(log_time_ns: int, v: LoggedCycle) -> bytes:
     """The ``/trms/cycle`` message (with its timestamp) as JSON bytes.
 
     Non-finite numbers (a fault being logged) are written as ``null``: JSON has no NaN.
     """
     text = _CYCLE_TEMPLATE % (
-        v[0], v[1], v[2], v[3], v[4] / 1000.0, v[5], v[6], v[7], v[8], v[9], v[10], v[11], v[12], v[13], v[14],
-        v[15], v[16], v[17], v[18], v[19], v[20], v[21], v[22], v[19] - v[5], v[20] - v[6],
-        _BOOL[bool(v[23])], _BOOL[bool(v[24])], _BOOL[bool(v[25])], json.dumps(v[26]), _BOOL[bool(v[27])],
-        json.dumps(v[28]), log_time_ns // 1_000_000_000, log_time_ns % 1_000_000_000)
+        v.trial, v.sample, v.t_s, v.wake_ns, v.compute_ns / 1000.0, v.yaw_rad, v.pitch_rad, v.yaw_rate_rad_s,
+        v.pitch_rate_rad_s, v.phi_hat_yaw, v.phi_hat_pitch, v.mu_yaw, v.mu_pitch, v.torque_yaw_Nm, v.torque_pitch_Nm,
+        v.command_tail, v.command_main, v.omega_tail_rad_s, v.omega_main_rad_s, v.ref_yaw_rad, v.ref_pitch_rad,
+        v.learn_ref_yaw_rad, v.learn_ref_pitch_rad, v.ref_yaw_rad - v.yaw_rad, v.ref_pitch_rad - v.pitch_rad,
+        _BOOL[bool(v.saturated_tail)], _BOOL[bool(v.saturated_main)], _BOOL[bool(v.fresh)], json.dumps(v.frame_status),
+        _BOOL[bool(v.overrun)], json.dumps(v.fault), log_time_ns // 1_000_000_000, log_time_ns % 1_000_000_000)
     if "nan" in text or "inf" in text:  # no key has these; a fault string may (then only slower)
         return _cycle_json_slow(log_time_ns, v)
     return text.encode()
 
 
-def _cycle_json_slow(log_time_ns: int, v: tuple) -> bytes:
+def _cycle_json_slow(log_time_ns: int, v: LoggedCycle) -> bytes:
     def clean(x):
         if isinstance(x, dict):
             return {k: clean(y) for k, y in x.items()}
@@ -140,7 +174,7 @@ def _cycle_json_slow(log_time_ns: int, v: tuple) -> bytes:
             return None
         return x
 
-    msg = clean(cycle_message(tuple(float(x) if isinstance(x, float) else x for x in v)))
+    msg = clean(cycle_message(v))
     msg["timestamp"] = _stamp(log_time_ns)
     return json.dumps(msg).encode()
 
@@ -188,7 +222,7 @@ class Recorder:
 
     # ------------------------------------------------------------------ hot path (control loop)
 
-    def cycle(self, log_time_ns: int, values: tuple) -> None:
+    def cycle(self, log_time_ns: int, values: LoggedCycle) -> None:
         """Enqueue one cycle record (order :data:`CYCLE_FIELDS`).
 
         Never blocks in real time: a full queue drops the record and counts it. With
@@ -320,9 +354,8 @@ class Recorder:
     def _fail(self, exc: OSError) -> None:
         if self.error is None:
             self.error = f"logging to {self._output!s} failed: {exc.strerror or exc}; policy {self.policy}"
-            import sys
 
-            print(f"trms-rt: {self.error}", file=sys.stderr)
+            log.error("trms-rt: %s", self.error)
         self._started.set()
 
 

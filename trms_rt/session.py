@@ -8,6 +8,7 @@ flag or queues a command; the loop acts on it in :meth:`Session.supervise`, betw
 
 from __future__ import annotations
 
+import logging
 import signal
 import time
 from pathlib import Path
@@ -21,9 +22,11 @@ from trms_rt.control_socket import Command, ControlRequest, ControlServer
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
+from trms_rt.stops import StopKind, StopRequest
 from trms_rt.store import config_fingerprint, save_feedforward
 from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
 
+log = logging.getLogger("trms_rt.session")
 
 def make_loop(cfg: Config) -> FixedRateLoop:
     """The wall-clock loop at control.sample_time_s with the configured overrun policy."""
@@ -72,7 +75,7 @@ class Session:
         self.ts = cfg.control.sample_time_s
         self.fingerprint = config_fingerprint(cfg)
         self.state = "starting"
-        self.stop_request: str | None = None  # consumed by the next trial cycle (or cleared when idle)
+        self.stop_request: StopRequest | None = None  # consumed by the next trial cycle (or cleared when idle)
         self.terminating: str | None = None  # SIGTERM/SIGINT: leave after a safe stop
         self.pending_trials = 0
         self.trial = 0
@@ -102,8 +105,8 @@ class Session:
 
     # ------------------------------------------------------------------ per cycle
 
-    def supervise(self, cycle: int, error_rad: tuple[float, float]) -> str | None:
-        """Called by the loop after every command: watchdog, commands, progress; a reason stops the trial."""
+    def supervise(self, cycle: int, error_rad: tuple[float, float]) -> StopRequest | None:
+        """Called by the loop after every command: watchdog, commands, progress; a request stops the trial."""
         now = self.loop.clock.now_ns()
         self._cycle += 1
         wd = self.notifier.watchdog_period_ns
@@ -123,9 +126,9 @@ class Session:
             in_batch = self.state == "pause"
             self._enter_fault(self.backend.fault)
             if in_batch:  # ends the batch; serve's idle goes on, disarmed, refusing trials
-                return f"fault: {self.fault}"
+                return StopRequest(StopKind.FAULT, f"fault: {self.fault}")
         if self.terminating:
-            return f"{self.terminating}: stopping"
+            return StopRequest(StopKind.SAFE_STOP, f"{self.terminating}: stopping")
         if self.stop_request:
             why, self.stop_request = self.stop_request, None
             return why if cycle >= 0 else None  # idle: nothing to stop, the pending trials are dropped
@@ -136,10 +139,10 @@ class Session:
             self.pending_trials += req.n
         elif req.cmd is Command.STOP:
             self.pending_trials = 0
-            self.stop_request = "stop requested (trms-rt ctl stop)"
+            self.stop_request = StopRequest(StopKind.SAFE_STOP, "stop requested (trms-rt ctl stop)")
         elif req.cmd is Command.ESTOP:
             self.pending_trials = 0
-            self.stop_request = "e-stop requested (trms-rt ctl estop)"
+            self.stop_request = StopRequest(StopKind.E_STOP, "e-stop requested (trms-rt ctl estop)")
         elif req.cmd is Command.REARM:
             self.fault = None
             self.backend.clear_fault()
@@ -181,7 +184,7 @@ class Session:
                 "error_rad": {"yaw": self.last_error[0], "pitch": self.last_error[1]},
                 "pending_trials": self.pending_trials, "trials_done": self.trials_done,
                 "saved_feedforward_trial": self.saved_trial, "loop": self.loop.stats(),
-                "bus": _copy(getattr(self.backend, "stats", {})), "last_trial": last,
+                "bus": _copy(self.backend.stats), "last_trial": last,
                 "e2e": self.backend.e2e_states,
                 "messages": self.messages[-5:]}
 
@@ -210,7 +213,7 @@ class Session:
                 self.err.write("\n")
         self.backend.idle(0)
         self.state = "idle"
-        if self.fault is None and results and results[-1].stop == "fault":
+        if self.fault is None and results and results[-1].stop is StopKind.FAULT:
             self._enter_fault(results[-1].aborted or "the last trial ended in a fault")
         elif self.fault is not None:
             self.state = "fault"
@@ -223,10 +226,10 @@ class Session:
         self.state = "fault"
         self.pending_trials = 0
         self.messages.append(f"FAULT: {reason}; disarmed until `trms-rt ctl rearm`")
-        self.err.write(f"trms-rt: FAULT: {reason}\n")
+        log.error("trms-rt: FAULT: %s", reason)
         self._event("fault", reason=reason)
 
-    def _supervise_trial(self, cycle: int, error_rad: tuple[float, float]) -> str | None:
+    def _supervise_trial(self, cycle: int, error_rad: tuple[float, float]) -> StopRequest | None:
         if cycle == 0:
             self.trial = self.trials_done + 1
             self.state = "trial"
@@ -251,7 +254,7 @@ class Session:
         except OSError as exc:
             msg = f"could not save the feedforward to {self.state_file}: {exc.strerror or exc}"
             self.messages.append(msg)
-            self.err.write(f"trms-rt: {msg}\n")
+            log.warning("trms-rt: %s", msg)
 
     # ------------------------------------------------------------------ daemon
 
@@ -275,7 +278,7 @@ class Session:
         try:
             self.backend.idle(0)
         except Exception as exc:  # the bus may be gone; the node zeroes by itself after 3 cycles
-            self.err.write(f"trms-rt: could not send the final 0 V command: {exc}\n")
+            log.error("trms-rt: could not send the final 0 V command: %s", exc)
         self.save()
         self._event("stop", reason=self.terminating or "done", trials=self.trials_done)
 

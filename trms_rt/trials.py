@@ -37,7 +37,9 @@ from trms_rt.ilc import (
 )
 from trms_rt.loop import FixedRateLoop
 from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
+from trms_rt.recorder import LoggedCycle
 from trms_rt.references import learning_reference, raw_reference
+from trms_rt.stops import StopKind, StopRequest
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ class TrialRecord:
     saturated: np.ndarray  # (n, 2) bool
     aborted: str | None
     overruns: int = 0  # cycles that missed their deadline (real time)
-    stop: str | None = None  # how the trial ended early: "limit", "fault", "e_stop" or "safe_stop"
+    stop: StopKind | None = None  # how the trial ended early
 
 
 @dataclass(frozen=True)
@@ -89,7 +91,7 @@ class TrialResult:
     aborted: str | None
     wall_s: float
     overruns: int = 0
-    stop: str | None = None  # TrialRecord.stop
+    stop: StopKind | None = None  # TrialRecord.stop
 
     def as_dict(self) -> dict:
         """The ``simulate --json`` object (keys documented in README)."""
@@ -121,7 +123,7 @@ def make_scenario(cfg: Config) -> Scenario:
 
 
 # called once per cycle with (cycle, error [yaw, pitch] rad); -1 = idle cycle; a reason stops the trial safely
-Supervisor = Callable[[int, tuple[float, float]], "str | None"]
+Supervisor = Callable[[int, tuple[float, float]], "StopRequest | None"]
 
 
 def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray,
@@ -143,9 +145,9 @@ def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] 
     loop : FixedRateLoop, optional
         Paces the cycles (real time) and applies the overrun policy; None: as fast as the
         backend answers (offline, lockstep).
-    supervise : callable(cycle, error_rad) -> str or None, optional
+    supervise : callable(cycle, error_rad) -> StopRequest or None, optional
         Called after each command is written (watchdog, stop requests, progress); a returned
-        reason ends the trial with a safe stop (one starting with "e-stop": 0 V at once).
+        request ends the trial as its kind says (an e-stop or a fault: 0 V at once).
     """
     gc_was_enabled = gc.isenabled()
     gc.disable()  # a generation-2 collection of a trial's objects stalled the 100 Hz loop by 30+ ms
@@ -188,7 +190,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         backend.idle(waited)
         learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))
         rec = _record(sc, learn, [m], [], feedforward, f"fault at t=0.00 s: {why}; never armed")
-        rec.stop = "fault"
+        rec.stop = StopKind.FAULT
         if recorder is not None:
             _log_stop_cycle(recorder, sc, trial, t0_ns, 0, m, [], [tuple(r) for r in feedforward], learn.tolist(),
                             sample, (0.0, 0.0), rec.aborted or "")
@@ -200,7 +202,8 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     ctrl = initial_controller_state(m)
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
-    aborted = stop = None
+    aborted: str | None = None
+    stop: StopKind | None = None
     overruns = 0
     overrun = False
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
@@ -213,7 +216,7 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
-            stop, aborted = "fault", (f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
+            stop, aborted = StopKind.FAULT, (f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
                        "never sent")
             break
         backend.write(i, out.command)
@@ -221,18 +224,18 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
             overrun = loop.done(sample.received_ns, sample.sampled_ns)
             overruns += overrun
         if recorder is not None:
-            recorder.cycle(t0_ns + i * ts_ns, (
+            recorder.cycle(t0_ns + i * ts_ns, LoggedCycle(
                 trial, i, i * ts, wake, time.perf_counter_ns() - c0, m.yaw, m.pitch, out.rate[0], out.rate[1],
                 out.disturbance_estimate[0], out.disturbance_estimate[1], mu[0], mu[1], out.torque_cmd[0],
                 out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
-                *learn_rows[i], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
+                learn_rows[i][0], learn_rows[i][1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
         outs.append(out)
-        why = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch)) if supervise is not None else None
-        if not why and loop is not None:
-            why = loop.stop_requested
-        if why:
-            stop = "e_stop" if why.startswith("e-stop") else "safe_stop"
-            aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {why}"
+        req = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch)) if supervise is not None else None
+        if req is None and loop is not None and loop.stop_requested:
+            req = StopRequest(StopKind.SAFE_STOP, loop.stop_requested)
+        if req is not None:
+            stop = req.kind
+            aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {req.reason}"
             break
         if loop is not None:
             wake = loop.wait().wake_ns
@@ -246,35 +249,35 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         else:  # the backend holds the last valid value; this decides how long that is acceptable
             missing += 1
             if sample.status == "out_of_range":
-                stop, aborted = "fault", (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); "
+                stop, aborted = StopKind.FAULT, (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); "
                            "never used")
                 break
             if missing > hold:
-                stop, aborted = "fault", (f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
+                stop, aborted = StopKind.FAULT, (f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
                            f"(last: {sample.status}; bus.measurement_hold_cycles {hold})")
                 break
         fault = backend.fault
         if fault:
-            stop, aborted = "fault", f"fault at t={(i + 1) * ts:.2f} s: {fault}"
+            stop, aborted = StopKind.FAULT, f"fault at t={(i + 1) * ts:.2f} s: {fault}"
             break
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
-            stop, aborted = "limit", (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
+            stop, aborted = StopKind.LIMIT, (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
                        f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
             break
         r_yaw, r_pitch = learn_rows[i + 1]
         e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch
         if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
-            stop, aborted = "limit", (f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
+            stop, aborted = StopKind.LIMIT, (f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
                                       f"{e_pitch:+.3g} rad (trial.max_error_rad {list(max_error)}): the trial is "
                                       "diverging")
             break
         if recorder is not None and recorder.failed:
-            stop, aborted = "safe_stop", f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
+            stop, aborted = StopKind.SAFE_STOP, f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
             break
     if aborted:
         last = outs[-1].command if outs else (0.0, 0.0)
         # faults (bus, node, NaN) and e-stop: 0 V at once; everything else ramps down
-        ramp = 0.0 if stop in ("fault", "e_stop") else sc.cfg.loop.safe_stop_ramp_s
+        ramp = 0.0 if stop is not None and stop.immediate else sc.cfg.loop.safe_stop_ramp_s
         if recorder is not None:  # the stop cycle itself, with its reason and the first stop output
             _log_stop_cycle(recorder, sc, trial, t0_ns, len(outs), m, outs, ff, learn_rows, sample,
                             last if ramp else (0.0, 0.0), aborted)
@@ -294,10 +297,10 @@ def _log_stop_cycle(recorder, sc: Scenario, trial: int, t0_ns: int, i: int, m, o
     rate, phi, torque = (o.rate, o.disturbance_estimate, o.torque_cmd) if o else ((0.0, 0.0),) * 3
     mu = ff[min(i, sc.n_inner - 1) // sc.per_outer]
     raw = sc.raw_reference
-    recorder.cycle(t0_ns + i * round(ts * 1e9), (
+    recorder.cycle(t0_ns + i * round(ts * 1e9), LoggedCycle(
         trial, i, i * ts, time.perf_counter_ns(), 0, m.yaw, m.pitch, rate[0], rate[1], phi[0], phi[1], mu[0], mu[1],
         torque[0], torque[1], command[0], command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
-        *learn_rows[i], False, False, sample.fresh, sample.status, False, reason))
+        learn_rows[i][0], learn_rows[i][1], False, False, sample.fresh, sample.status, False, reason))
 
 
 def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tuple[float, float], ramp_s: float,
@@ -320,10 +323,10 @@ def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tupl
 
 
 def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supervise: Supervisor | None = None,
-                until: Callable[[], bool] | None = None) -> str | None:
+                until: Callable[[], bool] | None = None) -> StopRequest | None:
     """Keep the bus alive with disarmed 0 V cycles for ``duration_s`` (or until ``until()``).
 
-    Returns the supervisor's stop reason if it gave one.
+    Returns the supervisor's stop request if it gave one.
     """
     loop.start()
     n = None if duration_s == float("inf") else round(duration_s * 1e9 / loop.period_ns)
@@ -334,9 +337,9 @@ def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supe
         backend.idle(i)
         loop.done(sample.received_ns, sample.sampled_ns)
         if supervise is not None:
-            why = supervise(-1, (0.0, 0.0))
-            if why:
-                return why
+            req = supervise(-1, (0.0, 0.0))
+            if req is not None:
+                return req
         if until is not None and until():
             return None
         i += 1
@@ -450,7 +453,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
     if loop is not None and cfg.loop.warmup_s > 0:
         # a run's first cycles can meet start-up transients (new process, new bus connection): in the
         # soak one in ~20 runs lost 3 cycles 0.03 s into its first trial. Disarmed, that costs nothing.
-        if idle_cycles(backend, loop, cfg.loop.warmup_s, supervise):
+        if idle_cycles(backend, loop, cfg.loop.warmup_s, supervise) is not None:
             return
     run_ns = time.time_ns()
     trial_ns = round(cfg.trial.duration_s * 1e9)
@@ -492,16 +495,15 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                 recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
             if loop is not None:
                 recorder.event(end_ns, "loop_timing", trial=k, **loop.stats())
-            bus_stats = getattr(backend, "stats", None)
+            bus_stats = backend.stats
             if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
                 recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats),
                                e2e=backend.e2e_states)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
-        if rec.stop in ("fault", "e_stop", "safe_stop") or (recorder is not None and recorder.failed):
+        if (rec.stop is not None and rec.stop.ends_run) or (recorder is not None and recorder.failed):
             return  # a safe stop or a fault ends the run: disarmed until an explicit re-arm
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
         if loop is not None and k < first_trial + trials - 1:
-            why = idle_cycles(backend, loop, cfg.loop.pause_s, supervise)
-            if why:
+            if idle_cycles(backend, loop, cfg.loop.pause_s, supervise) is not None:
                 return

@@ -20,7 +20,7 @@ IDS = sorted(PROTO.by_id)
 def receiver() -> CanBackend:
     """The backend's classifier alone (no bus, no node): what `read` applies to every message."""
     b = object.__new__(CanBackend)
-    b.proto, b.stats, b._fault = PROTO, Counter(), None
+    b.proto, b._stats, b._fault = PROTO, Counter(), None
     return b
 
 

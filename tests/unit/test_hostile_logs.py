@@ -14,7 +14,7 @@ from mcap.writer import Writer
 from trms_rt.cli import main
 from trms_rt.errors import LogError
 from trms_rt.logtools import log_info_text
-from trms_rt.recorder import MCAP_MAGIC, Recorder, read_log, recover
+from trms_rt.recorder import MCAP_MAGIC, LoggedCycle, Recorder, read_log, recover
 from trms_rt.report import report_data
 
 
@@ -31,7 +31,7 @@ def good_log(tmp_path_factory) -> Path:
     p = tmp_path_factory.mktemp("log") / "good.mcap"
     with Recorder(p, metadata={"config": "x"}) as rec:
         for i in range(400):
-            rec.cycle(i * 10_000_000, (1, i, i * 0.01, i, 1000) + (0.1,) * 18 + (False, False, True, "ok", False, ""))
+            rec.cycle(i * 10_000_000, LoggedCycle(*((1, i, i * 0.01, i, 1000) + (0.1,) * 18 + (False, False, True, "ok", False, ""))))
         rec.trial_summary(4_000_000_000, {"trial": 1})
     return p
 

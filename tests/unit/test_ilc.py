@@ -102,3 +102,16 @@ def test_model_inverse_holds_a_constant():
     mu = model_inverse_feedforward(r, 0.01, 10, (2.0, 4.0), (3.0, 4.0))
     assert mu.shape == (10, 2)
     assert np.allclose(mu, [[0.8, 1.6]] * 10)
+
+
+def test_the_update_history_is_bounded(shipped_config):
+    from trms_rt.design import linear_model
+    from trms_rt.ilc import HISTORY_LENGTH, design_ilc, ilc_update, initial_state
+
+    model = linear_model(shipped_config.control.gamma1, shipped_config.control.gamma2, shipped_config.ilc.period_s)
+    d = design_ilc(shipped_config.ilc, model, 30)
+    state = initial_state(np.zeros((30, 2)))
+    err = np.full((30, 2), 0.01)
+    for _ in range(HISTORY_LENGTH + 20):
+        state, _ = ilc_update(d, state, err, np.zeros((30, 2), dtype=bool), True)
+    assert len(state.history) == HISTORY_LENGTH and state.trials_learned >= 1

@@ -11,16 +11,16 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from trms_rt.recorder import CYCLE_FIELDS, SCHEMAS, Recorder, read_log, recover
+from trms_rt.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder, read_log, recover
 
 
-def cycle_values(trial: int, sample: int) -> tuple:
+def cycle_values(trial: int, sample: int) -> LoggedCycle:
     v = {name: 0.0 for name in CYCLE_FIELDS}
     v.update(trial=trial, sample=sample, t_s=sample * 0.01, wake_ns=sample, compute_ns=12_000,
              yaw_rad=0.1 * sample, pitch_rad=-0.2, ref_yaw_rad=0.4, ref_pitch_rad=0.0,
              saturated_tail=sample % 2 == 0, saturated_main=False, fresh=True, frame_status="OK",
              overrun=False, fault="")
-    return tuple(v[name] for name in CYCLE_FIELDS)
+    return LoggedCycle(**v)
 
 
 def write_cycles(rec: Recorder, n: int, trial: int = 1, t0_ns: int = 1_000_000_000) -> None:
@@ -182,7 +182,7 @@ def test_cycle_json_is_the_reference_message_and_writes_nan_as_null():
     bad = list(v)
     bad[CYCLE_FIELDS.index("pitch_rad")] = float("nan")
     bad[CYCLE_FIELDS.index("command_main")] = float("inf")
-    msg = json.loads(cycle_json(0, tuple(bad)))  # strict JSON: NaN/Inf would not parse in other tools
+    msg = json.loads(cycle_json(0, LoggedCycle(*bad)))  # strict JSON: NaN/Inf would not parse in other tools
     assert msg["angles_rad"]["pitch"] is None and msg["command"]["main"] is None and msg["error_rad"]["pitch"] is None
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections import Counter
 from typing import NamedTuple
 
 from trms_rt.plant import Measurement
@@ -48,6 +49,15 @@ class IoBackend(ABC):
 
     def clear_fault(self) -> None:
         """Explicit re-arm after a fault."""
+
+    @property
+    def stats(self) -> Counter[str]:
+        """Counts of what the I/O side saw (frame classifications, send failures); none without a bus."""
+        return Counter()
+
+    def problems(self) -> dict[str, int]:
+        """The :attr:`stats` that are not a normal frame (``…:ok``, ``…:initial``), for a summary line."""
+        return {k: v for k, v in self.stats.items() if not k.endswith((":ok", ":initial"))}
 
     @property
     def e2e_states(self) -> dict[str, str]:

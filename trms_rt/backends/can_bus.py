@@ -31,7 +31,16 @@ from trms_rt.protocol.codec import (
     heartbeat_slot,
     node_conformance,
 )
-from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, E2EStatus, E2EWindow, e2e_check, e2e_window, next_counter
+from trms_rt.protocol.e2e import (
+    COUNTER_MODULO,
+    E2EState,
+    E2EStatus,
+    E2EWindow,
+    WindowState,
+    e2e_check,
+    e2e_window,
+    next_counter,
+)
 
 log = logging.getLogger("trms_rt.backends.can_bus")
 
@@ -74,7 +83,7 @@ class CanBackend(IoBackend):
         self.e2e = {"MEAS_ANGLES": E2EState(), "MEAS_ROTOR": E2EState(), "HB_IONODE": E2EState()}
         self.window = {"MEAS_ANGLES": E2EWindow(), "MEAS_ROTOR": E2EWindow()}  # per-cycle valid/invalid state
         self.tx_counter: Tally[str] = Tally()
-        self.stats: Tally = Tally()  # E2E statuses, send failures, stale frames, ...
+        self._stats: Tally[str] = Tally()  # E2E statuses, send failures, stale frames, ...
         # SYNC sent → both measurement frames received, s; bounded (≈ 17 min at 100 Hz): a service runs for weeks
         self.round_trip_s: collections.deque[float] = collections.deque(maxlen=100_000)
         self.node_state: int | None = None
@@ -102,7 +111,7 @@ class CanBackend(IoBackend):
         try:
             data = self.proto.encode(name, values, self.tx_counter[name])
         except ValueError:
-            self.stats["not_sent_out_of_range"] += 1
+            self._stats["not_sent_out_of_range"] += 1
             return False
         self.tx_counter[name] = next_counter(self.tx_counter[name])
         if name == "CMD":
@@ -111,7 +120,7 @@ class CanBackend(IoBackend):
         try:
             self.bus.send(msg, timeout=self.cfg.bus.send_timeout_s)
         except self._can.CanError:
-            self.stats["send_failed"] += 1
+            self._stats["send_failed"] += 1
             return False
         return True
 
@@ -127,7 +136,7 @@ class CanBackend(IoBackend):
         # a rebooted node restarts its alive counter, so the sequence check fails on exactly the
         # frame that announces the reboot: any heartbeat with a valid CRC counts for the boot count
         if d.crc_ok and self.node_boot_count is not None and d.values["BootCount"] != self.node_boot_count:
-            self.stats["node_reboot"] += 1
+            self._stats["node_reboot"] += 1
             self._fault = self._fault or (f"I/O node rebooted (boot count {self.node_boot_count} → "
                                           f"{int(d.values['BootCount'])}): not re-enabled until re-armed")
             self.node_boot_count = int(d.values["BootCount"])
@@ -136,7 +145,7 @@ class CanBackend(IoBackend):
             self.node_state = int(d.values["State"])
             self.node_boot_count = int(d.values["BootCount"])
         else:
-            self.stats[f"HB_IONODE:{status.value}"] += 1
+            self._stats[f"HB_IONODE:{status.value}"] += 1
 
     def _receive(self, msg):
         """Decode a received message, or None (counted) for anything that is not the node's frame.
@@ -147,15 +156,15 @@ class CanBackend(IoBackend):
         """
         why = frame_rejection(msg)
         if why is not None:
-            self.stats[f"rx:{why}"] += 1
+            self._stats[f"rx:{why}"] += 1
             return None
         d = self.proto.decode(msg.arbitration_id, msg.data)
         if d is None:
             if msg.arbitration_id in self.proto.by_id:
-                self.stats["rx:wrong_length"] += 1
+                self._stats["rx:wrong_length"] += 1
             return None
         if d.name in CONTROLLER_FRAMES:
-            self.stats[f"foreign:{d.name}"] += 1
+            self._stats[f"foreign:{d.name}"] += 1
             if self._fault is None:
                 self._fault = (f"another sender of {d.name} (0x{msg.arbitration_id:X}) on the bus: a second "
                                "controller or a forged frame; this controller stops and stays disarmed")
@@ -231,9 +240,9 @@ class CanBackend(IoBackend):
                 self.reset_ack_s = time.monotonic() - t0
                 return
             else:
-                self.stats[f"{d.name}:before_reset_ack"] += 1
+                self._stats[f"{d.name}:before_reset_ack"] += 1
         if self._fault is None:
-            self.stats["reset_not_acknowledged"] += 1
+            self._stats["reset_not_acknowledged"] += 1
             if self._reset_acked is None:
                 log.warning("the node did not acknowledge EMU_RESET within %g s (bus.reset_ack_timeout_s): a real "
                             "node ignores it; trials go on without waiting for it", timeout)
@@ -280,7 +289,7 @@ class CanBackend(IoBackend):
             if left <= 0:
                 if status == "ok":
                     status = "stale" if candidates else E2EStatus.NO_NEW_DATA.value
-                self.stats[f"cycle:{status}"] += 1
+                self._stats[f"cycle:{status}"] += 1
                 break
             msg = self.bus.recv(left)
             if msg is None:
@@ -293,26 +302,26 @@ class CanBackend(IoBackend):
                 self._handle_heartbeat(d)
                 continue
             if d.name not in self.window:  # a late or forged EMU_RESET_ACK: not a measurement
-                self.stats[f"rx:{d.name}"] += 1
+                self._stats[f"rx:{d.name}"] += 1
                 continue
             self.e2e[d.name], st, lost = e2e_check(self.e2e[d.name], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
-            self.stats[f"{d.name}:{st.value}"] += 1
+            self._stats[f"{d.name}:{st.value}"] += 1
             if lost:
-                self.stats[f"{d.name}:lost_frames"] += lost
+                self._stats[f"{d.name}:lost_frames"] += lost
             if not st.usable:
                 status = status if status != "ok" else st.value
                 continue
             if not d.in_range:  # NaN or outside the DBC range: never used, and it wins over other reasons
-                self.stats[f"{d.name}:out_of_range"] += 1
+                self._stats[f"{d.name}:out_of_range"] += 1
                 status = "out_of_range"
                 continue
             if t_recv - t_sync > self.age_limit_s[d.name]:  # valid but too old to describe this cycle
-                self.stats[f"{d.name}:too_old"] += 1
+                self._stats[f"{d.name}:too_old"] += 1
                 status = status if status != "ok" else "too_old"
                 continue
             if d.name == "MEAS_ROTOR":
                 if d.values["Cycle"] != tag:  # answers an older SYNC: stale
-                    self.stats["MEAS_ROTOR:stale_cycle"] += 1
+                    self._stats["MEAS_ROTOR:stale_cycle"] += 1
                     continue
                 rotor = d
             else:
@@ -325,7 +334,7 @@ class CanBackend(IoBackend):
             self.round_trip_s.append(time.perf_counter() - t_sync)
             problem = node_conformance(int(angles.values["NodeState"]), int(rotor.values["Flags"]), commanded)
             if problem is not None:
-                self.stats["node:nonconforming"] += 1
+                self._stats["node:nonconforming"] += 1
                 if self._fault is None:
                     self._fault = problem
             m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
@@ -339,11 +348,16 @@ class CanBackend(IoBackend):
         b = self.cfg.bus
         w = self.window[name] = e2e_window(self.window[name], usable, b.e2e_window_cycles, b.e2e_max_errors,
                                            b.e2e_min_ok)
-        if w.state == "invalid" and self._fault is None:
-            self.stats[f"{name}:window_invalid"] += 1
+        if w.state is WindowState.INVALID and self._fault is None:
+            self._stats[f"{name}:window_invalid"] += 1
             self._fault = (f"{name} invalid: {w.history.bit_count()} of the last {w.cycles} cycles without a "
                            f"usable frame (bus.e2e_max_errors {b.e2e_max_errors} in bus.e2e_window_cycles "
                            f"{b.e2e_window_cycles}): the link is degraded")
+
+    @property
+    def stats(self) -> Tally[str]:
+        """E2E statuses per frame kind, send failures, stale and foreign frames, reboots, ... (counts)."""
+        return self._stats
 
     @property
     def e2e_states(self) -> dict[str, str]:
@@ -352,7 +366,7 @@ class CanBackend(IoBackend):
     @property
     def measurements_valid(self) -> bool:
         """Both measurement kinds' E2E windows are valid (the arming condition)."""
-        return all(w.state == "valid" for w in self.window.values())
+        return all(w.state is WindowState.VALID for w in self.window.values())
 
     def _pair(self, candidates: list[Decoded], rotor: Decoded) -> Decoded | None:
         """The angles frame sampled at the same SYNC as ``rotor`` (which carries the cycle tag).
@@ -367,14 +381,14 @@ class CanBackend(IoBackend):
             if (c.counter - rotor.counter) % COUNTER_MODULO == self._pair_offset:
                 stale = len(candidates) - 1
                 if stale:
-                    self.stats["MEAS_ANGLES:stale"] += stale
+                    self._stats["MEAS_ANGLES:stale"] += stale
                 return c
         return None
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         u_t, u_m = command
         if not (math.isfinite(u_t) and math.isfinite(u_m)):
-            self.stats["non_finite_command"] += 1
+            self._stats["non_finite_command"] += 1
             u_t = u_m = 0.0
         lim = self.v_lim
         self._send("CMD", {"Arm": ARM_ARMED, "Cycle": cycle & 0xFFFF,

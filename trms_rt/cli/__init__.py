@@ -16,6 +16,7 @@ from typing import TextIO
 
 from trms_rt import __version__
 from trms_rt.cli import fieldbus, logs, offline, service
+from trms_rt.cli.logsetup import configure_logging
 from trms_rt.errors import TrmsError
 
 EPILOG = """\
@@ -55,6 +56,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
             args = build_parser().parse_args(argv)
     except SystemExit as exc:  # argparse: --help (0) or a bad argument (2, message printed)
         return exc.code if isinstance(exc.code, int) else 2
+    configure_logging(err)
     try:
         return COMMANDS[args.command](args, out, err)
     except TrmsError as exc:

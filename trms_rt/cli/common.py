@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import logging
 from pathlib import Path
 from typing import TextIO
 
@@ -118,7 +119,7 @@ def realtime_setup(cfg, backend, err: TextIO):
     rt = prepare_realtime(cfg.loop)
     for line in rt.lines():
         if line.startswith("WARN"):
-            err.write(f"trms-rt: real-time setup: {line}\n")
+            logging.getLogger("trms_rt.rtsetup").warning("trms-rt: real-time setup: %s", line)
     try:
         yield
     finally:

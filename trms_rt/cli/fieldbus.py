@@ -45,7 +45,8 @@ def add_parsers(sub) -> None:
     hub = sub.add_parser("hub", help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
                          description="A python-can bus shared by processes over 127.0.0.1 (for CI and "
                                      "machines without vcan). Binds loopback only.")
-    hub.add_argument("--port", type=int_arg(1, 65535), default=54701, help="TCP port (default 54701)")
+    config_arg(hub)
+    hub.add_argument("--port", type=int_arg(1, 65535), help="TCP port (default: emulator.hub_port of the config, 54701)")
     hub.add_argument("--sched-priority", type=int_arg(0, 99), default=0, metavar="0..99",
                      help="SCHED_FIFO priority of the hub's threads (0 = leave SCHED_OTHER; real-time HIL)")
 
@@ -129,7 +130,8 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.emulator.hub import main as hub_main
 
-    return hub_main(["--port", str(args.port), "--sched-priority", str(args.sched_priority)])
+    port = args.port if args.port is not None else load_config(args.config).emulator.hub_port
+    return hub_main(["--port", str(port), "--sched-priority", str(args.sched_priority)])
 
 
 def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
@@ -150,7 +152,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
                                             f"({live_cfg.emulator.mode})")
                 rt = np.asarray(backend.round_trip_s) * 1e3
                 if len(rt) and not args.json:
-                    bad = {k: v for k, v in backend.stats.items() if not k.endswith((":ok", ":initial"))}
+                    bad = backend.problems()
                     out.write(f"SYNC→measurement round trip: p50 {np.percentile(rt, 50):.3f} ms, "
                               f"p99 {np.percentile(rt, 99):.3f} ms over {len(rt)} cycles; "
                               f"frame problems: {bad or 'none'}\n")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import time
@@ -19,7 +20,10 @@ from trms_rt.cli.common import (
     table_header,
     table_row,
 )
+from trms_rt.control_socket import Command
 from trms_rt.errors import ConfigError
+
+log = logging.getLogger("trms_rt.cli.service")
 
 RUN_HELP = """\
 Run N trials in the foreground against the configured bus (the rig's I/O node, or an
@@ -61,7 +65,7 @@ def add_parsers(sub) -> None:
                          description="Talk to `trms-rt serve` over its control socket. stop = safe stop "
                                      "(ramp to 0 V) and drop queued trials; estop = 0 V at once; rearm = "
                                      "clear a fault (the service refuses trials until then).")
-    ctl.add_argument("action", choices=("status", "trials", "stop", "estop", "rearm"))
+    ctl.add_argument("action", choices=[c.value for c in Command])
     ctl.add_argument("n", nargs="?", type=TRIALS, help="with `trials`: how many (1..100000)")
     ctl.add_argument("-c", "--config", type=Path, help="config whose service.control_socket to use")
     ctl.add_argument("--socket", type=Path, help="control socket path (default: from the config, "
@@ -77,7 +81,7 @@ def _cfg(args):
 
 def _print_rt(rep, err: TextIO) -> None:
     for line in rep.lines():
-        err.write(f"trms-rt: real-time setup: {line}\n")
+        (log.warning if line.startswith("WARN") else log.info)("trms-rt: real-time setup: %s", line)
 
 
 def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
@@ -113,12 +117,12 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     err.write(f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
               f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
               f"{st['compute_us']['p99']:.0f} µs\n")
-    problems = {k: v for k, v in getattr(backend, "stats", {}).items() if not k.endswith((":ok", ":initial"))}
+    problems = backend.problems()
     err.write("bus: " + (", ".join(f"{k} {v}" for k, v in sorted(problems.items())) or "no frame problems") + "\n")
     if session.terminating:
         err.write(f"trms-rt run: stopped by {session.terminating} after {len(results)} trial(s)\n")
     if session.fault:
-        err.write(f"trms-rt run: FAULT: {session.fault}\n")
+        log.error("trms-rt run: FAULT: %s", session.fault)
     return 1 if session.fault or any(r.aborted for r in results) else 0
 
 
@@ -154,7 +158,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     log_dir = _dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
     notifier = Notifier()
     ff, msg, learned = initial_feedforward_for(cfg, state_file, move_aside=True)
-    err.write(f"trms-rt serve: {msg}\n")
+    log.info("trms-rt serve: %s", msg)
     # helper threads first: they must not inherit SCHED_FIFO
     log_dir.mkdir(parents=True, exist_ok=True)
     stamp = time.strftime("trms-%Y%m%dT%H%M%S")
@@ -178,7 +182,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
         session.messages.append(msg)
         session.install_signal_handlers(signal.SIGTERM, signal.SIGINT)
         recorder.event(time.time_ns(), "service_start", resume=msg, realtime=rt.as_dict(), log=str(log_path))
-        err.write(f"trms-rt serve: ready; control socket {control.path}, log {log_path}, state {state_file}\n")
+        log.info("trms-rt serve: ready; control socket %s, log %s, state %s", control.path, log_path, state_file)
         try:
             session.serve_forever()
         finally:

@@ -13,7 +13,6 @@ import argparse
 import logging
 import socket
 import sys
-import threading
 from urllib.parse import urlsplit
 
 LOOPBACK = "127.0.0.1"
@@ -79,13 +78,6 @@ def make_hub(port: int, channel: str = "trms-hub"):
     server.RequestHandlerClass = _handler_class()
     server.handle_error = _quiet_error
     return server
-
-
-def start_hub_thread(port: int = 0):
-    """Serve a hub from a daemon thread of this process; returns (server, ws:// channel)."""
-    server = make_hub(port)
-    threading.Thread(target=server.serve_forever, daemon=True, name="can-hub").start()
-    return server, f"ws://{LOOPBACK}:{server.server_port}/"
 
 
 def realtime_care(priority: int) -> None:

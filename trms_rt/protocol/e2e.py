@@ -88,6 +88,15 @@ def e2e_check(state: E2EState, counter: int, crc_ok: bool, max_lost: int) -> tup
     return E2EState(counter), E2EStatus.WRONG_SEQUENCE, 0
 
 
+class WindowState(enum.StrEnum):
+    """State of one frame kind's E2E window (AUTOSAR E2E_SM: NODATA → INIT → VALID ⇄ INVALID)."""
+
+    NODATA = "nodata"
+    INIT = "init"
+    VALID = "valid"
+    INVALID = "invalid"
+
+
 class E2EWindow(NamedTuple):
     """State machine of one frame kind over a sliding window of cycles (AUTOSAR E2E_SM style).
 
@@ -95,7 +104,7 @@ class E2EWindow(NamedTuple):
     in that cycle (lost, corrupted, repeated, stale, too old, out of range).
     """
 
-    state: str = "nodata"  # nodata → init → valid ⇄ invalid
+    state: WindowState = WindowState.NODATA
     history: int = 0
     cycles: int = 0  # cycles seen, at most the window size
 
@@ -114,7 +123,7 @@ def e2e_window(w: E2EWindow, usable: bool, size: int, max_errors: int, min_ok: i
     min_ok : int
         Usable cycles in the window needed to leave ``init`` (and ``invalid``) for ``valid``.
     """
-    if w.state == "nodata" and not usable:
+    if w.state is WindowState.NODATA and not usable:
         return w
     mask = (1 << size) - 1
     history = ((w.history << 1) | (0 if usable else 1)) & mask
@@ -122,9 +131,9 @@ def e2e_window(w: E2EWindow, usable: bool, size: int, max_errors: int, min_ok: i
     errors = history.bit_count()
     ok = cycles - errors
     if errors > max_errors:
-        state = "invalid"
+        state = WindowState.INVALID
     elif ok >= min_ok:
-        state = "valid"
+        state = WindowState.VALID
     else:
-        state = "init" if w.state in ("nodata", "init") else w.state
+        state = WindowState.INIT if w.state in (WindowState.NODATA, WindowState.INIT) else w.state
     return E2EWindow(state, history, cycles)
