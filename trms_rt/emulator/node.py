@@ -26,8 +26,6 @@ import numpy as np
 
 from trms_rt.config import Config
 from trms_rt.emulator.faults import FaultInjector
-from trms_rt.model import derive_parameters
-from trms_rt.plant import advance, angle_resolution_rad, measure, rest_state
 from trms_rt.protocol.codec import (
     ARM_ARMED,
     ARM_DISARMED,
@@ -44,6 +42,7 @@ from trms_rt.protocol.codec import (
     heartbeat_slot,
 )
 from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
+from trms_rt.rig import SimulatedRig
 
 TIMING_ROWS = 1 << 18  # ≈ 44 min of SYNCs at 100 Hz; older rows are overwritten
 
@@ -64,26 +63,13 @@ class IoNode:
         self.cfg, self.bus, self.proto = cfg, bus, protocol
         self.mode = mode or cfg.emulator.mode
         self.events = events or sys.stdout
-        self.params = derive_parameters(cfg.plant)  # the "true" rig, robustness scales included
         self.ts = cfg.control.sample_time_s
-        self.dt = 1.0 / cfg.plant.integration_rate_hz
-        self.substeps = round(cfg.plant.integration_rate_hz * self.ts)
-        self.delay = round(cfg.plant.sensing.actuation_delay_s * cfg.plant.integration_rate_hz)
-        self.resolution = angle_resolution_rad(cfg.plant)
-        self.ideal = cfg.plant.actuator == "ideal_torque"
-        self.rng = np.random.default_rng(cfg.plant.seed)
-        s = cfg.plant.sensing
-        self.sigma = np.array([s.angle_noise_rad, s.angle_noise_rad, s.tacho_noise_rad_s, s.tacho_noise_rad_s])
-        self.n_samples = round(cfg.trial.duration_s / self.ts) + 1
+        self.rig = SimulatedRig(cfg)  # the same plant, noise and delay as the in-process `sim` backend
         self.timeout_cycles = protocol.node_timeout_cycles
         self.faults = FaultInjector(cfg.emulator.faults, seed=cfg.plant.seed)
         self.ids = {f.frame_id: n for n, f in protocol.frames.items()}
         self.boot_count = 0
         self._boot()
-        self.state = rest_state(*cfg.trial.initial_angles_rad)
-        self.noise = (self.rng.standard_normal((self.n_samples, 4)) * self.sigma).tolist()
-        self.k = 0
-        self.t_plant = time.perf_counter()
         self.stats: dict[str, int] = {}
         self._held: list[tuple[float, str, bytes]] = []  # delayed / reordered frames
         self._last_hb = 0.0
@@ -108,7 +94,7 @@ class IoNode:
         self.seen_disarm = False
         self.node_state = NODE_READY
         self.flags = 0
-        self.cmd = self.prev = (0.0, 0.0)
+        self.rig.zero()
         self.last_cmd_wall: float | None = None
         self.syncs_since_cmd = 0
         self.nmt = NMT_BOOTUP
@@ -118,7 +104,7 @@ class IoNode:
         self.events.flush()
 
     def _zero(self, why: str, since_s: float | None = None) -> None:
-        self.cmd = self.prev = (0.0, 0.0)
+        self.rig.zero()
         if self.armed:
             self.armed = False
             self.zeroed_by_timeout = why == "timeout"
@@ -192,12 +178,6 @@ class IoNode:
 
     # ------------------------------------------------------------------ plant
 
-    def _integrate_to(self, now: float) -> None:
-        n = int((now - self.t_plant) / self.dt)
-        if n > 0:
-            self.state = advance(self.params, self.state, self.cmd, self.cmd, self.dt, n, 0, self.ideal)
-            self.t_plant += n * self.dt
-
     def _report_random(self, faults: list, frame: str, cycle: int) -> None:
         # random faults (a soak) are announced one by one, so each can be matched with its detection
         for f in faults:
@@ -215,17 +195,13 @@ class IoNode:
                 self.reboot()
         self._deaf = any(f.kind == "deaf" for f in sync_faults)
         if self.mode == "lockstep":
-            if self.k > 0:
-                self.state = advance(self.params, self.state, self.prev, self.cmd, self.dt, self.substeps,
-                                     self.delay, self.ideal)
-                self.prev = self.cmd
+            m = self.rig.step()  # the timeout below zeroes from the next period on, as a real node's would
             self.syncs_since_cmd += 1
             if self.armed and self.syncs_since_cmd > self.timeout_cycles:
                 self._zero("timeout", self.syncs_since_cmd * self.ts)
         else:
-            self._integrate_to(now)
-        m = measure(self.state, self.resolution, self.noise[min(self.k, len(self.noise) - 1)])
-        self.k += 1
+            self.rig.run_until(now)
+            m = self.rig.sample()
         self._flush_held(now, cycle)
         self._emit("MEAS_ANGLES", {"NodeState": self.node_state, "Yaw": m.yaw, "Pitch": m.pitch}, cycle)
         self._emit("MEAS_ROTOR", {"Flags": self.flags, "Cycle": cycle & 0xFFFF,
@@ -250,7 +226,7 @@ class IoNode:
             return
         self.flags &= ~FLAG_COMMAND_REJECTED
         if self.mode == "realtime":
-            self._integrate_to(time.perf_counter())
+            self.rig.run_until(time.perf_counter())
         arm = int(v["Arm"])
         if arm == ARM_DISARMED:
             self.seen_disarm = True
@@ -268,27 +244,24 @@ class IoNode:
             self.node_state, self.nmt = NODE_ARMED, NMT_OPERATIONAL
             self.flags &= ~FLAG_TIMEOUT_ZEROED
             self.event("armed")
-        self.cmd = (float(v["VoltageTail"]), float(v["VoltageMain"]))
+        self.rig.apply((float(v["VoltageTail"]), float(v["VoltageMain"])))
         self.last_cmd_wall, self.syncs_since_cmd = time.perf_counter(), 0
 
     def on_reset(self, d) -> None:
         keep = bool(d.values["KeepState"])
-        if not keep:
-            self.state = rest_state(d.values["Yaw"], d.values["Pitch"])
-        self.noise = (self.rng.standard_normal((self.n_samples, 4)) * self.sigma).tolist()
-        self.k = 0
-        self.cmd = self.prev = (0.0, 0.0)
+        self.rig.reset(None if keep else (d.values["Yaw"], d.values["Pitch"]),
+                       time.perf_counter() if self.mode == "realtime" else None)
         self.armed = self.zeroed_by_timeout = False
         self.node_state = NODE_READY
         self.flags = 0
-        self.t_plant = time.perf_counter()
         self.last_cmd_wall, self.syncs_since_cmd = None, 0
         self.trial = int(d.values["Trial"])
         if self.hold_collections:
             gc.collect()  # between trials, where a pause costs nothing
         self.event("trial_reset", trial=int(d.values["Trial"]), keep_state=keep)
         if "EMU_RESET_ACK" in self.proto.frames:  # the reset is applied: the next SYNC measures this pose
-            pose = {"Yaw": max(-3.2, min(3.2, self.state.yaw)), "Pitch": max(-1.6, min(1.6, self.state.pitch))}
+            st = self.rig.state
+            pose = {"Yaw": max(-3.2, min(3.2, st.yaw)), "Pitch": max(-1.6, min(1.6, st.pitch))}
             self._send_raw("EMU_RESET_ACK", self.proto.encode("EMU_RESET_ACK", {
                 **pose, "Trial": int(d.values["Trial"]), "KeepState": int(keep)}))
 
@@ -329,7 +302,7 @@ class IoNode:
                     and now - self.last_cmd_wall >= self.timeout_cycles * self.ts):
                 self._zero("timeout", now - self.last_cmd_wall)
             self._flush_held(now, -1)
-        self.heartbeat(cycle=self.k)
+        self.heartbeat(cycle=self.rig.k)
 
     def run(self, max_seconds: float | None = None) -> None:
         self.heartbeat(force=True)
