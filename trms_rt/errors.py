@@ -29,5 +29,18 @@ class ControlSocketError(TrmsError, OSError):
     """The control socket of ``trms-rt serve`` could not be reached, bound or answered badly."""
 
 
+class MissingExtra(TrmsError, ImportError):
+    """An optional dependency is not installed; the message names the ``pip install`` that adds it."""
+
+
+def require_extra(module: str, extra: str, what: str) -> None:
+    """Raise :class:`MissingExtra` unless ``module`` can be imported."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise MissingExtra(f"{what} needs the Python package {module!r}, which is not installed: "
+                           f"pip install 'trms-rt[{extra}]'")
+
+
 class LogError(TrmsError, ValueError):
     """An MCAP log cannot be read, or an output cannot be written (the message names the file and the fix)."""

@@ -57,9 +57,11 @@ def open_bus(cfg: Config):
         return can.Bus(interface=cfg.bus.interface, channel=cfg.bus.channel, ignore_config=True,
                        **cfg.bus.interface_options)
     except Exception as exc:  # python-can raises CanError, OSError, ImportError... depending on interface
+        hint = ("for the loopback hub start `trms-rt hub` first (it and this interface need "
+                "pip install 'trms-rt[hub]')" if cfg.bus.interface == "remote" else
+                "for vcan0 run hil/setup-vcan.sh; for the rig check the cable and `ip link show`")
         raise BusError(f"bus.interface {cfg.bus.interface!r} channel {cfg.bus.channel!r} cannot be opened: "
-                       f"{exc}; for the loopback hub start `trms-rt hub` (or `python -m trms_rt.emulator.hub`) first, "
-                       f"for vcan0 run hil/setup-vcan.sh") from None
+                       f"{exc}; {hint}") from None
 
 
 class CanBackend(IoBackend):

@@ -54,8 +54,10 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 
 def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.errors import require_extra
     from trms_rt.report import write_report
 
+    require_extra("matplotlib", "report", "trms-rt report")
     files, _ = write_report(args.file, args.out, args.trial)
     for f in files:
         out.write(f"{f}\n")

@@ -119,6 +119,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sched-priority", type=int, default=0, choices=range(0, 100), metavar="0..99",
                     help="SCHED_FIFO priority for the hub's threads (0 = leave SCHED_OTHER; real-time HIL)")
     args = ap.parse_args(argv)
+    from trms_rt.errors import MissingExtra, require_extra
+
+    try:
+        require_extra("can_remote", "hub", "the loopback CAN hub")
+    except MissingExtra as exc:
+        print(f"trms-rt hub: {exc}", file=sys.stderr)
+        return 2
     if args.sched_priority:
         realtime_care(args.sched_priority)
     try:
