@@ -135,12 +135,16 @@ def _short(value: Any, limit: int = 40) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def default_socket_path(configured: str) -> Path:
-    """``service.control_socket``, else $RUNTIME_DIRECTORY/control.sock, else /run/trms-rt/control.sock."""
+def service_dir(configured: str, env: str, fallback: str) -> Path:
+    """A service directory: the configured path, else systemd's ``$env`` (its first entry), else ``fallback``."""
     if configured:
         return Path(configured)
-    runtime = os.environ.get("RUNTIME_DIRECTORY", "").split(":")[0]
-    return Path(runtime or "/run/trms-rt") / "control.sock"
+    return Path(os.environ.get(env, "").split(":")[0] or fallback)
+
+
+def default_socket_path(configured: str) -> Path:
+    """``service.control_socket``, else $RUNTIME_DIRECTORY/control.sock, else /run/trms-rt/control.sock."""
+    return Path(configured) if configured else service_dir("", "RUNTIME_DIRECTORY", "/run/trms-rt") / "control.sock"
 
 
 class InstanceLock:

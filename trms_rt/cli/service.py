@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import signal
 import time
 from pathlib import Path
@@ -126,13 +125,6 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 1 if session.fault or any(r.aborted for r in results) else 0
 
 
-def _dir(configured: str, env: str, fallback: str) -> Path:
-    if configured:
-        return Path(configured)
-    value = os.environ.get(env, "").split(":")[0]
-    return Path(value or fallback)
-
-
 def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.control_socket import InstanceLock, default_socket_path
 
@@ -148,14 +140,14 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.control_socket import ControlServer
+    from trms_rt.control_socket import ControlServer, service_dir
     from trms_rt.notify import Notifier
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import Session, initial_feedforward_for
 
     svc = cfg.service
-    state_file = _dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
-    log_dir = _dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
+    state_file = service_dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
+    log_dir = service_dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
     notifier = Notifier()
     ff, msg, learned = initial_feedforward_for(cfg, state_file, move_aside=True)
     log.info("trms-rt serve: %s", msg)
