@@ -65,7 +65,9 @@ class SensingConfig:
     encoder_counts_per_rev: int = spec(4096, unit="counts/rev (0 = no quantisation)", lo=0, hi=1 << 24)
     angle_noise_rad: float = spec(0.0, unit="rad (1σ)", lo=0.0, hi=0.1)
     tacho_noise_rad_s: float = spec(1.0, unit="rad/s (1σ)", lo=0.0, hi=100.0)
-    actuation_delay_s: float = spec(0.001, unit="s, command to motor", lo=0.0, hi=0.009)
+    actuation_delay_s: float = spec(0.001, unit="s, command to motor (several cycles allowed; whole integration steps)", lo=0.0, hi=0.05)
+    measurement_delay_s: float = spec(0.0, unit="s, rig to the reported sample (whole control periods, rounded)", lo=0.0, hi=0.05)
+    tacho_bias_rad_s: Pair = spec((0.0, 0.0), unit="rad/s [tail, main] added to the tachometer readings", lo=-50.0, hi=50.0)
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,9 @@ class PlantConfig:
     inertia_scale: float = spec(1.0, unit="×", lo=0.1, hi=10.0)
     thrust_scale: float = spec(1.0, unit="×", lo=0.1, hi=10.0)
     friction_scale: float = spec(1.0, unit="×", lo=0.0, hi=10.0)
+    rotor_inertia_scale: float = spec(1.0, unit="× on both rotors' inertia (their time constants)", lo=0.1, hi=10.0)
+    reverse_thrust_scale: float = spec(1.0, unit="× on reverse thrust only (thrust asymmetry)", lo=0.1, hi=10.0)
+    motor_dead_zone_V: Pair = spec((0.0, 0.0), unit="V [tail, main]: |u| below gives no torque, above is reduced by it", lo=0.0, hi=2.0)
     integration_rate_hz: float = spec(1000.0, unit="Hz", lo=1000.0, hi=100000.0)
     seed: int = spec(1, unit="RNG seed of the sensor noise", lo=0)
 
@@ -472,9 +477,11 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
     if abs(sub - round(sub)) > 1e-6:
         errors.append(f"plant.integration_rate_hz: {cfg.plant.integration_rate_hz!r} times "
                       f"control.sample_time_s must be a whole number of substeps")
-    if cfg.plant.sensing.actuation_delay_s >= ts:
-        errors.append(f"plant.sensing.actuation_delay_s: {cfg.plant.sensing.actuation_delay_s!r} "
-                      f"must be shorter than control.sample_time_s ({ts!r})")
+    for key in ("actuation_delay_s", "measurement_delay_s"):
+        delay = getattr(cfg.plant.sensing, key)
+        if delay > 5 * ts + 1e-12:  # the rig keeps a few periods of history, not a trial's
+            errors.append(f"plant.sensing.{key}: {delay!r} s is more than 5 control periods "
+                          f"(control.sample_time_s {ts!r}); give at most {5 * ts:g} s")
     if (cfg.plant.actuator == "ideal_torque") != (cfg.control.actuator.output == "torque"):
         errors.append(f"control.actuator.output: {cfg.control.actuator.output!r} does not fit "
                       f"plant.actuator {cfg.plant.actuator!r}; use output torque with ideal_torque "

@@ -11,7 +11,7 @@ import math
 from typing import NamedTuple
 
 from trms_rt.actuator import RotorGains, actuator_gains, applied_torques, slew_voltage, speed_target, voltage
-from trms_rt.config import Config
+from trms_rt.config import Config, PlantConfig
 from trms_rt.estimator import (
     AxisEstimatorState,
     EstimatorGains,
@@ -57,10 +57,15 @@ class ControlOutput(NamedTuple):
     saturated: tuple[bool, bool]
 
 
+def nominal_plant(plant: PlantConfig) -> PlantConfig:
+    """``plant`` without its robustness knobs: what the rig may differ by, and the controller must not know."""
+    return dataclasses.replace(plant, inertia_scale=1.0, thrust_scale=1.0, friction_scale=1.0,
+                               rotor_inertia_scale=1.0, reverse_thrust_scale=1.0)
+
+
 def controller_params(cfg: Config) -> ControllerParams:
     """Build the controller's constants from the *nominal* plant (robustness scales ignored)."""
-    nominal = derive_parameters(dataclasses.replace(cfg.plant, inertia_scale=1.0, thrust_scale=1.0,
-                                                    friction_scale=1.0))
+    nominal = derive_parameters(nominal_plant(cfg.plant))
     c, e, a = cfg.control, cfg.control.estimator, cfg.control.actuator
     literal = e.mode == "paper_literal"
     est = (estimator_gains(c.gamma1[0], c.gamma2[0], e.rate_filter_hz[0], e.disturbance_filter_hz[0],

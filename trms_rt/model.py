@@ -70,11 +70,12 @@ class TrmsParameters:
     coriolis: str
 
 
-def _rotor(r: RotorConfig, thrust_scale: float) -> RotorParameters:
+def _rotor(r: RotorConfig, thrust_scale: float, inertia_scale: float = 1.0,
+           reverse_scale: float = 1.0) -> RotorParameters:
     return RotorParameters(r.resistance_ohm, r.torque_constant_Nm_per_A, r.back_emf_V_s_per_rad,
-                           r.input_gain, r.inertia_kgm2, r.viscous_Nm_s_per_rad,
+                           r.input_gain, r.inertia_kgm2 * inertia_scale, r.viscous_Nm_s_per_rad,
                            r.drag_Nm_s2_per_rad2, r.thrust_pos_N_s2_per_rad2 * thrust_scale,
-                           r.thrust_neg_N_s2_per_rad2 * thrust_scale)
+                           r.thrust_neg_N_s2_per_rad2 * thrust_scale * reverse_scale)
 
 
 def derive_parameters(c: PlantConfig) -> TrmsParameters:
@@ -97,7 +98,8 @@ def derive_parameters(c: PlantConfig) -> TrmsParameters:
         fric_pitch_visc=c.friction_pitch_viscous_Nm_s * f,
         fric_pitch_coul=c.friction_pitch_coulomb_Nm * f,
         cable_k=c.cable_stiffness_Nm_per_rad, cable_offset=c.cable_offset_rad,
-        tail=_rotor(c.tail_rotor, c.thrust_scale), main=_rotor(c.main_rotor, c.thrust_scale),
+        tail=_rotor(c.tail_rotor, c.thrust_scale, c.rotor_inertia_scale, c.reverse_thrust_scale),
+        main=_rotor(c.main_rotor, c.thrust_scale, c.rotor_inertia_scale, c.reverse_thrust_scale),
         inertia_scale=c.inertia_scale, gyroscopic=c.gyroscopic, coriolis=c.coriolis)
 
 

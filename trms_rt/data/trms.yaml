@@ -109,13 +109,18 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
     encoder_counts_per_rev: 4096  # int >= 0 <= 1.67772e+07 [counts/rev (0 = no quantisation)]; default 4096
     angle_noise_rad: 0  # float >= 0 <= 0.1 [rad (1σ)]; default 0
     tacho_noise_rad_s: 1  # float >= 0 <= 100 [rad/s (1σ)]; default 1
-    actuation_delay_s: 0.001  # float >= 0 <= 0.009 [s, command to motor]; default 0.001
+    actuation_delay_s: 0.001  # float >= 0 <= 0.05 [s, command to motor (several cycles allowed; whole integration steps)]; default 0.001
+    measurement_delay_s: 0  # float >= 0 <= 0.05 [s, rig to the reported sample (whole control periods, rounded)]; default 0
+    tacho_bias_rad_s: [0, 0]  # float >= -50 <= 50 [rad/s [tail, main] added to the tachometer readings]; default [0, 0]
   gyroscopic: "yaw_rate"  # one of yaw_rate, paper_literal, off; default "yaw_rate"
   coriolis: "christoffel"  # one of christoffel, paper_literal; default "christoffel"
   actuator: "rotor"  # one of rotor, ideal_torque; default "rotor"
   inertia_scale: 1  # float >= 0.1 <= 10 [×]; default 1
   thrust_scale: 1  # float >= 0.1 <= 10 [×]; default 1
   friction_scale: 1  # float >= 0 <= 10 [×]; default 1
+  rotor_inertia_scale: 1  # float >= 0.1 <= 10 [× on both rotors' inertia (their time constants)]; default 1
+  reverse_thrust_scale: 1  # float >= 0.1 <= 10 [× on reverse thrust only (thrust asymmetry)]; default 1
+  motor_dead_zone_V: [0, 0]  # float >= 0 <= 2 [V [tail, main]: |u| below gives no torque, above is reduced by it]; default [0, 0]
   integration_rate_hz: 1000  # float >= 1000 <= 100000 [Hz]; default 1000
   seed: 1  # int >= 0 [RNG seed of the sensor noise]; default 1
 bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.

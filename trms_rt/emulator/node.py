@@ -244,7 +244,8 @@ class IoNode:
             self.node_state, self.nmt = NODE_ARMED, NMT_OPERATIONAL
             self.flags &= ~FLAG_TIMEOUT_ZEROED
             self.event("armed")
-        self.rig.apply((float(v["VoltageTail"]), float(v["VoltageMain"])))
+        self.rig.apply((float(v["VoltageTail"]), float(v["VoltageMain"])),
+                       time.perf_counter() if self.mode == "realtime" else None)
         self.last_cmd_wall, self.syncs_since_cmd = time.perf_counter(), 0
 
     def on_reset(self, d) -> None:
