@@ -22,7 +22,7 @@ from trms_rt.control_socket import Command, ControlRequest, ControlServer
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
-from trms_rt.stops import StopKind, StopRequest
+from trms_rt.stops import SessionState, StopKind, StopRequest
 from trms_rt.store import config_fingerprint, save_feedforward
 from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
 
@@ -74,7 +74,7 @@ class Session:
         self.loop = make_loop(cfg)
         self.ts = cfg.control.sample_time_s
         self.fingerprint = config_fingerprint(cfg)
-        self.state = "starting"
+        self.state = SessionState.STARTING
         self.stop_request: StopRequest | None = None  # consumed by the next trial cycle (or cleared when idle)
         self.terminating: str | None = None  # SIGTERM/SIGINT: leave after a safe stop
         self.pending_trials = 0
@@ -123,7 +123,7 @@ class Session:
         if self._cycle % 50 == 0:
             self._report_progress()
         if cycle < 0 and self.fault is None and self.backend.fault:  # between trials or idle: still supervised
-            in_batch = self.state == "pause"
+            in_batch = self.state is SessionState.PAUSE
             self._enter_fault(self.backend.fault)
             if in_batch:  # ends the batch; serve's idle goes on, disarmed, refusing trials
                 return StopRequest(StopKind.FAULT, f"fault: {self.fault}")
@@ -146,8 +146,8 @@ class Session:
         elif req.cmd is Command.REARM:
             self.fault = None
             self.backend.clear_fault()
-            if self.state == "fault":
-                self.state = "idle"
+            if self.state is SessionState.FAULT:
+                self.state = SessionState.IDLE
         self._event("command", cmd=req.cmd.value, **({"n": req.n} if req.cmd is Command.TRIALS else {}))
 
     def refuse(self, req: ControlRequest) -> str | None:
@@ -171,7 +171,7 @@ class Session:
             self.notifier.notify(STATUS=st)
 
     def status_line(self) -> str:
-        if self.state == "trial":
+        if self.state is SessionState.TRIAL:
             return (f"trial {self.trial} ({self.trial - self._batch_start + 1}/{self.batch_end - self._batch_start + 1}) "
                     f"t {self.t_s:5.1f} s  error yaw {self.last_error[0]:+.3f} pitch {self.last_error[1]:+.3f} rad  "
                     f"overruns {self.loop.overruns}")
@@ -197,7 +197,7 @@ class Session:
         self._batch_start = self.trials_done + 1
         self._batch_learned = 0
         self.batch_end = self.trials_done + n
-        self.state = "trial"
+        self.state = SessionState.TRIAL
         self._event("arm", trials=n, first=self._batch_start)
         results = []
         for r in iterate_trials(self.cfg, n, backend=self.backend, recorder=self.recorder, loop=self.loop,
@@ -212,18 +212,18 @@ class Session:
             if self.progress:
                 self.err.write("\n")
         self.backend.idle(0)
-        self.state = "idle"
+        self.state = SessionState.IDLE
         if self.fault is None and results and results[-1].stop is StopKind.FAULT:
             self._enter_fault(results[-1].aborted or "the last trial ended in a fault")
         elif self.fault is not None:
-            self.state = "fault"
+            self.state = SessionState.FAULT
         self._event("disarm", trials=len(results))
         return results
 
     def _enter_fault(self, reason: str) -> None:
         """Disarmed and refusing trials until ``ctl rearm``; said on stderr, in status and in the log."""
         self.fault = reason
-        self.state = "fault"
+        self.state = SessionState.FAULT
         self.pending_trials = 0
         self.messages.append(f"FAULT: {reason}; disarmed until `trms-rt ctl rearm`")
         log.error("trms-rt: FAULT: %s", reason)
@@ -232,9 +232,9 @@ class Session:
     def _supervise_trial(self, cycle: int, error_rad: tuple[float, float]) -> StopRequest | None:
         if cycle == 0:
             self.trial = self.trials_done + 1
-            self.state = "trial"
+            self.state = SessionState.TRIAL
         elif cycle < 0:
-            self.state = "pause"
+            self.state = SessionState.PAUSE
         return self.supervise(cycle, error_rad)
 
     def _learned(self, k: int, state: IlcState) -> None:
@@ -260,7 +260,7 @@ class Session:
 
     def serve_forever(self) -> None:
         """Idle (disarmed, 0 V, bus alive) until ``ctl trials N``; run; repeat; until SIGTERM."""
-        self.state = "idle"
+        self.state = SessionState.IDLE
         self.notifier.notify(READY=1, STATUS=f"idle; ready for `trms-rt ctl trials N`; {self.messages[-1] if self.messages else ''}")
         while not self.terminating:
             idle_cycles(self.backend, self.loop, float("inf"), self.supervise,
@@ -273,7 +273,7 @@ class Session:
 
     def shutdown(self) -> None:
         """0 V and disarmed (the trial's safe stop has already ramped), feedforward saved."""
-        self.state = "stopping"
+        self.state = SessionState.STOPPING
         self.notifier.notify(STOPPING=1, STATUS="stopping: 0 V, saving the feedforward, finishing the log")
         try:
             self.backend.idle(0)

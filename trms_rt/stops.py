@@ -1,4 +1,4 @@
-"""How a trial ends early: the stop kinds and the request that crosses session → trials; pure."""
+"""The service's states and how a trial ends early: the vocabulary session, trials and ``ctl status`` share; pure."""
 
 from __future__ import annotations
 
@@ -30,3 +30,14 @@ class StopRequest(NamedTuple):
 
     kind: StopKind
     reason: str  # for people: what asked, e.g. "stop requested (trms-rt ctl stop)"
+
+
+class SessionState(enum.StrEnum):
+    """What the service is doing (``ctl status`` ``state``; a string in JSON)."""
+
+    STARTING = "starting"
+    IDLE = "idle"  # disarmed, bus alive, waiting for `ctl trials N`
+    TRIAL = "trial"
+    PAUSE = "pause"  # between the trials of a batch (0 V, the learning update)
+    FAULT = "fault"  # disarmed, trials refused until `ctl rearm`
+    STOPPING = "stopping"

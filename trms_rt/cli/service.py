@@ -21,6 +21,7 @@ from trms_rt.cli.common import (
 )
 from trms_rt.control_socket import Command
 from trms_rt.errors import ConfigError
+from trms_rt.stops import SessionState
 
 log = logging.getLogger("trms_rt.cli.service")
 
@@ -161,7 +162,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     recorder = start_recorder(cfg, log_path, realtime=True, command="serve")
     session: Session | None = None
     control = ControlServer(socket_path, int(svc.socket_mode, 8),
-                            lambda: session.status() if session else {"state": "starting"},
+                            lambda: session.status() if session else {"state": SessionState.STARTING},
                             lambda req: session.refuse(req) if session else "starting up; try again").start()
     backend = None
     try:
