@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from pathlib import Path
 
+from trms_rt.identify import LoggedRun
 from trms_rt.recorder import LogContents, iter_log
 
 MAX_LISTED_PROBLEMS = 20  # per kind; the rest are counted
@@ -115,3 +116,33 @@ def log_info_text(path: str | Path) -> tuple[str, bool]:
     lines.append("problems: " + ("none" if not problems else ""))
     lines += [f"  - {p}" for p in problems]
     return "\n".join(lines) + "\n", not problems
+
+
+def logged_runs(path: str | Path, ts_s: float, min_samples: int = 200) -> list[LoggedRun]:
+    """The trials of a log as :class:`~trms_rt.identify.LoggedRun` (cycles with every field finite).
+
+    Trials shorter than ``min_samples`` cycles are left out (too short to differentiate).
+    """
+    import math
+
+    import numpy as np
+
+    rows: dict[int, list[tuple[float, ...]]] = {}
+    for rec in iter_log(path):
+        if rec.kind != "message" or rec.name != "/trms/cycle" or not isinstance(rec.value, dict):
+            continue
+        m = rec.value
+        try:
+            row = (float(m["angles_rad"]["yaw"]), float(m["angles_rad"]["pitch"]),
+                   float(m["rotor_speed_rad_s"]["tail"]), float(m["rotor_speed_rad_s"]["main"]),
+                   float(m["command"]["tail"]), float(m["command"]["main"]))
+        except (KeyError, TypeError, ValueError):
+            continue
+        if all(math.isfinite(v) for v in row) and isinstance(m.get("trial"), int):
+            rows.setdefault(m["trial"], []).append(row)
+    runs = []
+    for _, r in sorted(rows.items()):
+        if len(r) >= min_samples:
+            a = np.asarray(r, dtype=float)
+            runs.append(LoggedRun(ts_s, a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5]))
+    return runs

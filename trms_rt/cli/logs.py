@@ -1,4 +1,4 @@
-"""``log info``, ``log recover``, ``report``: reading what a run left."""
+"""``log info``, ``log recover``, ``report``, ``identify``: reading what a run left."""
 
 from __future__ import annotations
 
@@ -6,11 +6,27 @@ import argparse
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt.cli.common import int_arg
+from trms_rt.cli.common import config_arg, int_arg
+from trms_rt.config import load_config
+from trms_rt.errors import LogError
 
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    idf = sub.add_parser(
+        "identify", help="fit the rig's inertia, thrust, rotor inertia and delay from logged runs",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Fit, from the cycles of one or more MCAP logs (simulate/hil/run/serve --log; trials from "
+                    "rest are enough), the beam inertia and thrust scales, the rotors' inertia scale and the "
+                    "command → measurement delay, with 95 % intervals, by equation error against the nominal "
+                    "plant of the config. Writes the config overlay to OUT (never over an existing file) and "
+                    "prints the fit and the replay RMS of angles and rotor speeds (1 s windows) before and "
+                    "after.\n\nexit status: 0 fitted, 1 too little data, 2 unreadable input",
+        epilog="example:\n  trms-rt identify run1.mcap run2.mcap -c config/trms.yaml -o rig.yaml\n"
+               "  then merge rig.yaml's plant: keys into a copy of the config and `trms-rt simulate -c` it")
+    config_arg(idf)
+    idf.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap")
+    idf.add_argument("-o", "--out", type=Path, required=True, metavar="rig.yaml", help="the fitted overlay (new file)")
     log = sub.add_parser("log", help="inspect or recover an MCAP log")
     logsub = log.add_subparsers(dest="log_command", required=True, metavar="ACTION")
     info = logsub.add_parser("info", help="channels, counts, trials, duration, problems",
@@ -64,4 +80,51 @@ def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-COMMANDS = {"log": cmd_log, "report": cmd_report}
+def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import dataclasses
+
+    import yaml
+
+    from trms_rt.identify import fit_rig, replay_rms
+    from trms_rt.logtools import logged_runs
+    from trms_rt.recorder import check_mcap
+
+    cfg = load_config(args.config)
+    if args.out.exists() or not args.out.parent.is_dir():
+        raise LogError(f"-o {args.out}: {'exists' if args.out.exists() else 'its directory does not exist'}; "
+                       "give a new file name in an existing directory (nothing is overwritten)")
+    runs = []
+    for path in args.logs:
+        check_mcap(path)
+        runs += logged_runs(path, cfg.control.sample_time_s)
+    seconds = sum(len(r.yaw_rad) for r in runs) * cfg.control.sample_time_s
+    if seconds < 5.0:
+        err.write(f"trms-rt identify: {seconds:.1f} s of usable cycles in {len(args.logs)} log(s); give at least "
+                  "5 s (one trial from rest of the shipped scenario is 30 s)\n")
+        return 1
+    fit = fit_rig(runs, cfg.plant)
+    before = replay_rms(runs, cfg.plant, cfg.plant.sensing.actuation_delay_s + cfg.plant.sensing.measurement_delay_s)
+    fitted = dataclasses.replace(cfg.plant, inertia_scale=fit.inertia_scale.value, thrust_scale=fit.thrust_scale.value,
+                                 rotor_inertia_scale=fit.rotor_inertia_scale.value)
+    after = replay_rms(runs, fitted, fit.total_delay_s)
+    header = (f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
+              f"# against the nominal plant of {cfg.source}; merge these keys into a copy of that config\n")
+    tmp = args.out.with_name(f".{args.out.name}.tmp")
+    tmp.write_text(header + yaml.safe_dump(fit.overlay(), sort_keys=False))
+    tmp.replace(args.out)
+    out.write(f"{len(runs)} run(s), {seconds:.0f} s, {fit.samples} equation rows\n"
+              f"  plant.inertia_scale          {fit.inertia_scale}\n"
+              f"  plant.thrust_scale           {fit.thrust_scale}\n"
+              f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}\n"
+              f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
+              f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
+              f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)\n"
+              f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
+              f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)\n"
+              f"  intervals are statistical; the method's own bias, measured on plants with known knobs, "
+              f"is up to 7 % (docs/design.md)\n"
+              f"wrote {args.out}\n")
+    return 0
+
+
+COMMANDS = {"log": cmd_log, "report": cmd_report, "identify": cmd_identify}

@@ -1,0 +1,77 @@
+"""`trms-rt identify` recovers a plant's knobs from a 90 s log of ordinary trials from rest."""
+
+from __future__ import annotations
+
+import copy
+import io
+from pathlib import Path
+
+import pytest
+import yaml
+
+from trms_rt.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+TRUE = {"thrust_scale": 0.8, "inertia_scale": 1.3, "rotor_inertia_scale": 1.2}
+MEASUREMENT_DELAY_S = 0.010
+
+
+def run(*argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    code = main(list(argv), out, err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def perturbed_log(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("ident")
+    cfg = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    cfg = copy.deepcopy(cfg)
+    cfg["plant"].update(TRUE)
+    cfg["plant"]["sensing"]["measurement_delay_s"] = MEASUREMENT_DELAY_S
+    cfg["bus"]["dbc_file"] = str(ROOT / "config" / "trms.dbc")
+    (d / "rig.yaml").write_text(yaml.safe_dump(cfg))
+    code, _, err = run("simulate", "-c", str(d / "rig.yaml"), "-n", "3", "--log", str(d / "runs.mcap"))
+    assert code == 0, err
+    return d / "runs.mcap"
+
+
+def test_identify_recovers_each_knob_within_10_percent_and_the_delay_within_2_ms(perturbed_log, tmp_path):
+    code, out, err = run("identify", str(perturbed_log), "-o", str(tmp_path / "fit.yaml"))
+    assert code == 0, err
+    fit = yaml.safe_load((tmp_path / "fit.yaml").read_text())["plant"]
+    for key, true in TRUE.items():
+        assert fit[key] == pytest.approx(true, rel=0.10), (key, fit[key], out)
+    assert fit["sensing"]["measurement_delay_s"] == pytest.approx(MEASUREMENT_DELAY_S, abs=0.002)
+    before, after = out.split("replay RMS (1 s windows): angles ")[1].split(" rad")[0].split(" → ")
+    assert float(after) < 0.25 * float(before)  # the fitted plant replays the log far better
+
+
+def test_the_nominal_plant_is_found_nominal(tmp_path):
+    code, _, err = run("simulate", "-n", "2", "--log", str(tmp_path / "nominal.mcap"))
+    assert code == 0, err
+    code, out, err = run("identify", str(tmp_path / "nominal.mcap"), "-o", str(tmp_path / "fit.yaml"))
+    assert code == 0, err
+    fit = yaml.safe_load((tmp_path / "fit.yaml").read_text())["plant"]
+    for key in TRUE:
+        assert fit[key] == pytest.approx(1.0, rel=0.10), (key, out)
+
+
+def test_identify_never_overwrites_and_refuses_too_little_data(perturbed_log, tmp_path):
+    taken = tmp_path / "fit.yaml"
+    taken.write_text("mine\n")
+    code, _, err = run("identify", str(perturbed_log), "-o", str(taken))
+    assert code == 2 and "exists" in err and taken.read_text() == "mine\n"
+    code, _, err = run("simulate", "-n", "1", "--log", str(tmp_path / "short.mcap"), "-c", str(_short_config(tmp_path)))
+    assert code == 0, err
+    code, _, err = run("identify", str(tmp_path / "short.mcap"), "-o", str(tmp_path / "short-fit.yaml"))
+    assert code == 1 and "at least 5 s" in err and not (tmp_path / "short-fit.yaml").exists()
+
+
+def _short_config(tmp_path: Path) -> Path:
+    cfg = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    cfg["trial"].update(duration_s=3.0, step_bounds=[])
+    cfg["bus"]["dbc_file"] = str(ROOT / "config" / "trms.dbc")
+    p = tmp_path / "short.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p

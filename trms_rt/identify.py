@@ -1,0 +1,238 @@
+"""Fit the rig's robustness knobs from logged runs by equation error; pure (arrays in, fit out).
+
+Every logged cycle holds the angles, the rotor speeds and the voltages sent. Derivatives come
+from a Savitzky-Golay filter (cubic, ``window`` samples), and the model's equations, evaluated
+on the measured signals, are linear in the unknown scales:
+
+* rotors: ω̇ = (k_c u(t − D) − k_v ω − b|ω|ω) / (s_r J_r), for both rotors with one
+  ``rotor_inertia_scale`` s_r, and the total delay D (command → measured speed) chosen by the
+  best fit on a grid of whole substeps;
+* beam (eq. 3–10): s_J (M q̈ + C q̇) = s_F τ_F(ω) + τ_reaction(ω̇) − friction − cable − G for
+  ``inertia_scale`` s_J and ``thrust_scale`` s_F, yaw and pitch rows stacked.
+
+Both are ordinary least squares; the 95 % intervals come from the residual variance. The split
+of D into actuation and measurement delay is not observable from commands and measurements
+alone: the measurement delay is reported as D minus the configured actuation delay.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from trms_rt.config import PlantConfig
+from trms_rt.controller import nominal_plant
+from trms_rt.model import derive_parameters
+
+Z95 = 1.96
+
+
+@dataclass(frozen=True)
+class LoggedRun:
+    """One logged trial: sample period ``ts_s`` and per-cycle arrays, shape (n,) each."""
+
+    ts_s: float
+    yaw_rad: np.ndarray
+    pitch_rad: np.ndarray
+    omega_tail_rad_s: np.ndarray
+    omega_main_rad_s: np.ndarray
+    u_tail_V: np.ndarray
+    u_main_V: np.ndarray
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One fitted quantity with its 95 % interval."""
+
+    value: float
+    ci95: float  # half width
+
+    def __str__(self) -> str:
+        return f"{self.value:.4g} ± {self.ci95:.2g}"
+
+
+@dataclass(frozen=True)
+class RigFit:
+    """What :func:`fit_rig` found; ``rms_*`` are the equation residuals with the nominal and the fitted plant."""
+
+    inertia_scale: Estimate
+    thrust_scale: Estimate
+    rotor_inertia_scale: Estimate
+    total_delay_s: float
+    measurement_delay_s: float
+    samples: int
+    rms_rotor_nominal: float  # rad/s², rotor equation residual
+    rms_rotor_fitted: float
+    rms_beam_nominal: float  # kg·m²·rad/s² (M q̈ + C q̇), beam equation residual
+    rms_beam_fitted: float
+
+    def overlay(self) -> dict[str, dict[str, object]]:
+        """The config overlay (``plant:`` keys) that makes the simulated rig this one."""
+        return {"plant": {"inertia_scale": round(self.inertia_scale.value, 4),
+                          "thrust_scale": round(self.thrust_scale.value, 4),
+                          "rotor_inertia_scale": round(self.rotor_inertia_scale.value, 4),
+                          "sensing": {"measurement_delay_s": round(self.measurement_delay_s, 4)}}}
+
+
+def _derivatives(x: np.ndarray, ts_s: float, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    from scipy.signal import savgol_filter
+
+    return (savgol_filter(x, window, 3), savgol_filter(x, window, 3, deriv=1, delta=ts_s),
+            savgol_filter(x, window, 3, deriv=2, delta=ts_s))
+
+
+def _ols(a: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Least squares y ≈ a @ θ: θ, the 95 % half widths, the residual RMS."""
+    theta, *_ = np.linalg.lstsq(a, y, rcond=None)
+    r = y - a @ theta
+    dof = max(1, len(y) - a.shape[1])
+    s2 = float(r @ r) / dof
+    cov = s2 * np.linalg.pinv(a.T @ a)
+    return theta, Z95 * np.sqrt(np.diag(cov)), math.sqrt(float(r @ r) / len(y))
+
+
+def _shifted(u: np.ndarray, delay_s: float, ts_s: float) -> np.ndarray:
+    """``u`` held (ZOH) and seen ``delay_s`` later: u(t − delay), linear between samples of the hold."""
+    whole, frac = divmod(delay_s / ts_s, 1.0)
+    k = int(whole)
+    held = np.concatenate([np.zeros(k + 1), u])[: len(u) + 1]
+    return (1.0 - frac) * held[1:] + frac * held[:-1]
+
+
+def fit_rig(runs: list[LoggedRun], plant: PlantConfig, window: int = 15, rotor_window: int = 7,
+            max_delay_s: float = 0.05, trim: int = 10) -> RigFit:
+    """Fit inertia, thrust and rotor-inertia scales and the command → measurement delay.
+
+    Parameters
+    ----------
+    runs : list of LoggedRun
+        At least a few seconds with the rotors moving (a trial from rest is enough).
+    plant : PlantConfig
+        The nominal plant (its robustness knobs are ignored: they are what is fitted).
+    window, rotor_window : int
+        Savitzky-Golay windows for the angles and the rotor speeds, samples (odd): wider smooths
+        the encoders' quantisation, narrower flattens the rotors' fast transients less.
+    max_delay_s : float
+        Largest total delay tried, s (grid of 1 ms).
+    trim : int
+        Samples dropped at each end of a run (the filter's edges).
+    """
+    p = derive_parameters(nominal_plant(plant))
+    rotors = (p.tail, p.main)
+    kc = [r.torque_constant * r.input_gain / r.resistance_ohm for r in rotors]
+    kv = [r.torque_constant * r.back_emf / r.resistance_ohm + r.viscous for r in rotors]
+    signals, narrow = [], []
+    for run in runs:
+        speeds = (run.omega_tail_rad_s, run.omega_main_rad_s)
+        w = [_derivatives(x, run.ts_s, window) for x in speeds]
+        q = [_derivatives(x, run.ts_s, window) for x in (run.yaw_rad, run.pitch_rad)]
+        signals.append((run, w, q))
+        narrow.append((run, [_derivatives(x, run.ts_s, rotor_window) for x in speeds], q))
+
+    def rotor_rows(sig: list, delay_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """ω̇ and (k_c u(t − D) − k_v ω − b|ω|ω) / J0 of both rotors, stacked."""
+        xs, ys = [], []
+        for run, w, _ in sig:
+            for i, (r, u) in enumerate(zip(rotors, (run.u_tail_V, run.u_main_V))):
+                om, omd = w[i][0][trim:-trim], w[i][1][trim:-trim]
+                # u(k) acts from sample k on (zero-order hold): at sample times the derivative sees
+                # it half a period later than the physical delay
+                rhs = (kc[i] * _shifted(u, delay_s + run.ts_s / 2, run.ts_s)[trim:-trim] - kv[i] * om
+                       - r.drag * np.abs(om) * om)
+                xs.append(rhs / r.inertia_kgm2)
+                ys.append(omd)
+        return np.concatenate(xs), np.concatenate(ys)
+
+    # rotors: ω̇ = (1/s_r) x for the delay that fits best (1 ms grid; the wide window is steadier
+    # there), then the slope again from the narrow window, which flattens the transients less
+    fits = []
+    for d_ms in range(0, int(round(max_delay_s * 1000)) + 1):
+        x, y = rotor_rows(signals, d_ms / 1000.0)
+        fits.append((_ols(x[:, None], y)[2], d_ms))
+    d_ms = min(fits)[1]
+    x, y = rotor_rows(narrow, d_ms / 1000.0)
+    theta_r, ci_r, rms_rotor = _ols(x[:, None], y)
+    inv_s, inv_ci = float(theta_r[0]), float(ci_r[0])
+    rotor_scale = Estimate(1.0 / inv_s, inv_ci / inv_s ** 2)
+    rms_rotor_nominal = math.sqrt(float(np.mean((y - x) ** 2)))
+
+    # beam: s_J (M q̈ + C q̇) − s_F τ_F = τ_reaction − friction − cable − G, yaw and pitch rows
+    rows_a, rows_y = [], []
+    for _, w, q in signals:
+        yaw, wy, ay = (v[trim:-trim] for v in q[0])
+        pitch, wp, ap = (v[trim:-trim] for v in q[1])
+        wt, wdt = w[0][0][trim:-trim], w[0][1][trim:-trim]
+        wm, wdm = w[1][0][trim:-trim], w[1][1][trim:-trim]
+        c, sn = np.cos(pitch), np.sin(pitch)
+        a1, a2 = p.m_T1 * p.l_T1, p.m_T2 * p.l_T2
+        hh = p.h * p.h * (p.m_T1 + p.m_T2) + p.J3
+        m11 = p.J1 * c * c + p.J2 * sn * sn + hh
+        m12 = p.h * (a1 * sn - a2 * c)
+        m22 = np.full_like(c, p.J1 + p.J2)
+        cs = (p.J2 - p.J1) * sn * c
+        if p.coriolis == "christoffel":
+            cq1 = 2.0 * cs * wp * wy + p.h * (a1 * c + a2 * sn) * wp * wp
+        else:
+            cq1 = 2.0 * cs * wp * wy + p.h * a1 * c * wp
+        cq2 = -cs * wy * wy
+        fh = np.where(wt >= 0, p.tail.thrust_pos, p.tail.thrust_neg) * np.abs(wt) * wt
+        fv = np.where(wm >= 0, p.main.thrust_pos, p.main.thrust_neg) * np.abs(wm) * wm
+        thrust_yaw = p.l_t * fh * c
+        thrust_pitch = p.l_m * fv + (p.k_g * fv * wy * c if p.gyroscopic == "yaw_rate" else 0.0)
+        fric_y = p.fric_yaw_visc * wy + p.fric_yaw_coul * np.sign(wy)
+        fric_p = p.fric_pitch_visc * wp + p.fric_pitch_coul * np.sign(wp)
+        known_yaw = p.k_m * wdm * c - fric_y - p.cable_k * (yaw + p.cable_offset)
+        known_pitch = p.k_t * wdt - fric_p - p.g * (a1 * c + a2 * sn)
+        # the inertia side (from q̈, the noisiest signal) is the dependent variable, so its noise
+        # does not bias the slopes: M q̈ + C q̇ = (1/s_J) known + (s_F/s_J) τ_F
+        rows_y.append(m11 * ay + m12 * ap + cq1)
+        rows_a.append(np.column_stack([known_yaw, thrust_yaw]))
+        rows_y.append(m12 * ay + m22 * ap + cq2)
+        rows_a.append(np.column_stack([known_pitch, thrust_pitch]))
+    a, yb = np.concatenate(rows_a), np.concatenate(rows_y)
+    theta, ci, rms_beam = _ols(a, yb)
+    inv_j, f_over_j = float(theta[0]), float(theta[1])
+    s_j = 1.0 / inv_j
+    s_f = f_over_j * s_j
+    # first-order propagation of the intervals through s_J = 1/θ0, s_F = θ1/θ0
+    ci_j = float(ci[0]) * s_j * s_j
+    ci_f = math.hypot(float(ci[1]) * s_j, f_over_j * float(ci[0]) * s_j * s_j)
+    rms_beam_nominal = math.sqrt(float(np.mean((yb - a @ np.array([1.0, 1.0])) ** 2)))
+    total = d_ms / 1000.0
+    return RigFit(Estimate(s_j, ci_j), Estimate(s_f, ci_f), rotor_scale,
+                  total, max(0.0, total - plant.sensing.actuation_delay_s), len(yb), rms_rotor_nominal, rms_rotor,
+                  rms_beam_nominal, rms_beam)
+
+
+def replay_rms(runs: list[LoggedRun], plant: PlantConfig, total_delay_s: float, window_s: float = 1.0,
+               rate_hz: float = 1000.0) -> tuple[float, float]:
+    """RMS of (angles rad, rotor speeds rad/s) when ``plant`` replays the logged voltages.
+
+    Each run is cut into windows of ``window_s``; each window starts from the logged (smoothed)
+    state and is integrated with the logged voltages, ``total_delay_s`` late, to its end. Short
+    windows: yaw integrates any torque error, so a whole-run open-loop replay would measure drift.
+    """
+    from trms_rt.plant import PlantState, advance
+
+    p = derive_parameters(plant)
+    err_q: list[float] = []
+    err_w: list[float] = []
+    for run in runs:
+        q = [_derivatives(x, run.ts_s, 15) for x in (run.yaw_rad, run.pitch_rad)]
+        substeps = round(rate_hz * run.ts_s)
+        dt = 1.0 / rate_hz
+        whole, part = divmod(round(total_delay_s * rate_hz), substeps)
+        n = max(1, round(window_s / run.ts_s))
+        u = list(zip(run.u_tail_V.tolist(), run.u_main_V.tolist()))
+        for k0 in range(whole + 1, len(u) - n, n):
+            s = PlantState(float(q[0][0][k0]), float(q[1][0][k0]), float(q[0][1][k0]), float(q[1][1][k0]),
+                           float(run.omega_tail_rad_s[k0]), float(run.omega_main_rad_s[k0]), 0.0, 0.0, 0.0)
+            for k in range(k0, k0 + n):
+                s = advance(p, s, u[k - whole - 1], u[k - whole], dt, substeps, part, False)
+            end = k0 + n
+            err_q += [s.yaw - float(run.yaw_rad[end]), s.pitch - float(run.pitch_rad[end])]
+            err_w += [s.omega_tail - float(run.omega_tail_rad_s[end]), s.omega_main - float(run.omega_main_rad_s[end])]
+    rms = lambda e: math.sqrt(sum(x * x for x in e) / len(e)) if e else float("nan")
+    return rms(err_q), rms(err_w)
