@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 from typing import TextIO
 
@@ -18,11 +19,38 @@ from trms_rt.cli.common import (
     run_and_print,
 )
 from trms_rt.config import config_errors, load_config
-from trms_rt.errors import TrmsError
+from trms_rt.errors import LogError, TrmsError
+from trms_rt.tuning import CORNERS
 
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    tun = sub.add_parser(
+        "tune", help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Search the settings of trms_rt.tuning.SPACE (rate and disturbance filters, speed gains, "
+                    "ILC change weights and Q-filters) with Optuna (TPE), each candidate scored on trials "
+                    "--score-from.. of --trials offline trials over the plant corners x --seeds noise seeds: "
+                    "the mean excess of each step's median settling ratio over its goal (pitch@0 1.25, later "
+                    "pitch 1.05, yaw 1.5), +10 per abort, +0.5 per rejected update beyond the first. "
+                    "Evaluations run on a local process pool (--workers) or a Dask cluster (--scheduler). "
+                    "Every candidate is appended to --results (CSV); --resume continues from it. The best "
+                    "settings are written as a config overlay to -o.\n\n"
+                    "corners: " + ", ".join(CORNERS),
+        epilog="examples:\n  trms-rt tune -c config/trms.yaml --budget 40 --workers 2 -o tuned.yaml\n"
+               "  trms-rt tune --scheduler tcp://127.0.0.1:8786 --results runs.csv --resume -o tuned.yaml")
+    config_arg(tun)
+    tun.add_argument("-o", "--out", type=Path, required=True, metavar="tuned.yaml", help="best settings (new file)")
+    tun.add_argument("--results", type=Path, default=Path("tune-results.csv"), help="CSV of every candidate")
+    tun.add_argument("--resume", action="store_true", help="continue the study in --results")
+    tun.add_argument("--budget", type=int_arg(1, 100_000), default=30, help="candidates in all (default 30)")
+    tun.add_argument("--trials", type=int_arg(1, 1000), default=10, help="trials per evaluation (default 10)")
+    tun.add_argument("--score-from", type=int_arg(1, 1000), default=6, help="first scored trial (default 6)")
+    tun.add_argument("--seeds", type=int_arg(1, 1000), default=2, help="noise seeds per plant (default 2)")
+    tun.add_argument("--plants", default="corners", help="'corners' (all), 'nominal', or names joined by ','")
+    tun.add_argument("--workers", type=int_arg(1, 256), default=os.cpu_count() or 1,
+                     help="local worker processes (default: the CPU count)")
+    tun.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler (tcp://host:port) instead")
     ini = sub.add_parser("init", help="write the shipped config and DBC into a directory, to edit for a rig",
                          description="Write trms.yaml and trms.dbc (the shipped config and its DBC) into DIR, "
                                      "created if missing. Existing files are never overwritten. Then edit "
@@ -183,5 +211,76 @@ def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-COMMANDS = {"init": cmd_init, "simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
+def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import time
+
+    import yaml
+
+    from trms_rt.errors import ConfigError, require_extra
+    from trms_rt.tuning import CORNERS, evaluate, params_overlay, run_study
+
+    require_extra("optuna", "tune", "trms-rt tune")
+    cfg = load_config(args.config)  # validates the file (and its DBC path) once, up front
+    base = yaml.safe_load(Path(args.config).read_text())
+    base.setdefault("bus", {})["dbc_file"] = cfg.bus.dbc_file  # absolute: evaluations run anywhere
+    if args.plants == "corners":
+        corners = list(CORNERS)
+    else:
+        corners = [c.strip() for c in args.plants.split(",") if c.strip()]
+        unknown = [c for c in corners if c not in CORNERS]
+        if unknown or not corners:
+            raise ConfigError(f"--plants {args.plants!r}: unknown corner(s) {unknown}; give 'corners' or names "
+                              f"from: {', '.join(CORNERS)}")
+    if args.score_from > args.trials:
+        raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
+    if args.out.exists():
+        raise LogError(f"-o {args.out}: exists; give a new file name (nothing is overwritten)")
+    if args.results.exists() and args.results.stat().st_size and not args.resume:
+        raise LogError(f"--results {args.results}: exists; add --resume to continue that study, or give a new file")
+    seeds = [cfg.plant.seed + i for i in range(args.seeds)]
+    if args.scheduler:
+        require_extra("distributed", "tune", "trms-rt tune --scheduler")
+        from distributed import Client
+
+        client = Client(args.scheduler, timeout=10)
+        submit_all = lambda tasks: client.gather(client.map(evaluate, tasks, pure=False))
+        where = f"dask scheduler {args.scheduler} ({len(client.scheduler_info()['workers'])} workers)"
+        close = client.close
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(args.workers)
+        submit_all = lambda tasks: list(pool.map(evaluate, tasks))
+        where = f"{args.workers} local worker process(es)"
+        close = pool.shutdown
+    show = err.isatty()
+    t0 = time.perf_counter()
+
+    def progress(n: int, total: int, score: float, best: float) -> None:
+        line = f"candidate {n}/{total}  score {score:.4f}  best {best:.4f}  {time.perf_counter() - t0:.0f} s"
+        if show:
+            err.write("\r" + line.ljust(70))
+            err.flush()
+        elif n == total or n % 10 == 0:
+            err.write(line + "\n")
+
+    err.write(f"trms-rt tune: {args.budget} candidate(s) x {len(corners)} plant(s) x {len(seeds)} seed(s) x "
+              f"{args.trials} trial(s) on {where}; results in {args.results}\n")
+    try:
+        best, score, evaluated = run_study(base, corners, seeds, args.trials, args.score_from, args.budget,
+                                           args.results, submit_all, resume=args.resume, progress=progress)
+    finally:
+        close()
+    if show:
+        err.write("\n")
+    wall = time.perf_counter() - t0
+    overlay = params_overlay(best, base)
+    args.out.write_text(f"# trms-rt tune: best of {args.results} (score {score:.4g}); merge into {args.config}\n"
+                        + yaml.safe_dump(overlay, sort_keys=False))
+    out.write(f"{evaluated} candidate(s) evaluated in {wall:.1f} s ({wall / max(1, evaluated):.2f} s each); "
+              f"best score {score:.4g}; wrote {args.out}\n")
+    return 0
+
+
+COMMANDS = {"tune": cmd_tune, "init": cmd_init, "simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
             "show-config": cmd_show_config}

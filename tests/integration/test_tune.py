@@ -1,0 +1,99 @@
+"""`trms-rt tune`: Optuna over plants x seeds on a process pool or a Dask cluster; resumable CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import pytest
+import yaml
+
+from trms_rt.cli import main
+from trms_rt.tuning import CSV_FIELDS, SPACE, apply_params, current_params, read_rows, score_results
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run(*argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    return main(list(argv), out, err), out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def short_config(tmp_path) -> Path:
+    c = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    c["trial"].update(duration_s=8.0, step_bounds=[{"t_s": 0, "axis": "pitch", "bound_s": 4.4}])
+    c["ilc"]["max_saturation_share"] = 1.0
+    c["bus"]["dbc_file"] = str(ROOT / "config" / "trms.dbc")
+    p = tmp_path / "short.yaml"
+    p.write_text(yaml.safe_dump(c))
+    return p
+
+
+def tune(cfg: Path, tmp: Path, *extra: str, budget: int = 3, out: str = "tuned.yaml") -> tuple[int, str, str]:
+    return run("tune", "-c", str(cfg), "--budget", str(budget), "--trials", "2", "--score-from", "2", "--seeds", "1",
+               "--plants", "nominal,thrust x0.8", "--results", str(tmp / "r.csv"), "-o", str(tmp / out), *extra)
+
+
+def test_a_study_writes_every_candidate_and_the_best_overlay_and_resumes(short_config, tmp_path):
+    code, out, err = tune(short_config, tmp_path, "--workers", "2")
+    assert code == 0, err
+    rows = list(csv.DictReader(open(tmp_path / "r.csv")))
+    assert [int(r["candidate"]) for r in rows] == [1, 2, 3] and list(rows[0]) == CSV_FIELDS
+    first = {k: float(rows[0][k]) for k in SPACE}  # the config's own settings are tried first
+    base = yaml.safe_load(short_config.read_text())
+    assert first == pytest.approx(current_params(base), rel=1e-5)
+    overlay = yaml.safe_load((tmp_path / "tuned.yaml").read_text())
+    assert set(overlay) == {"control", "ilc"} and len(overlay["ilc"]["q_filter_s"]) == 2
+    code, out, err = tune(short_config, tmp_path, "--workers", "1", "--resume", budget=5, out="tuned2.yaml")
+    assert code == 0, err
+    assert "2 candidate(s) evaluated" in out
+    assert [int(r["candidate"]) for r in csv.DictReader(open(tmp_path / "r.csv"))] == [1, 2, 3, 4, 5]
+
+
+def test_a_dask_cluster_runs_the_evaluations(short_config, tmp_path):
+    distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed (pip install 'trms-rt[tune]')")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster:
+        code, out, err = tune(short_config, tmp_path, "--scheduler", cluster.scheduler_address, budget=2)
+    assert code == 0, err
+    assert "dask scheduler tcp://127.0.0.1:" in err and "(2 workers)" in err
+    assert len(read_rows(tmp_path / "r.csv")) == 2
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--plants", "moon"], "unknown corner(s) ['moon']"),
+    (["--score-from", "3"], "--score-from 3 is after the last trial"),
+])
+def test_bad_arguments_are_refused(short_config, tmp_path, extra, needle):
+    code, _, err = run("tune", "-c", str(short_config), "--trials", "2", "-o", str(tmp_path / "t.yaml"),
+                       "--results", str(tmp_path / "r.csv"), *extra)
+    assert code == 2 and needle in err and not (tmp_path / "t.yaml").exists()
+
+
+def test_nothing_is_overwritten_and_a_foreign_csv_is_not_resumed(short_config, tmp_path):
+    (tmp_path / "r.csv").write_text("a,b\n1,2\n")
+    code, _, err = tune(short_config, tmp_path)
+    assert code == 2 and "add --resume" in err
+    code, _, err = tune(short_config, tmp_path, "--resume")
+    assert code == 2 and "not those of `trms-rt tune` results" in err
+    (tmp_path / "tuned.yaml").write_text("mine\n")
+    code, _, err = run("tune", "-c", str(short_config), "-o", str(tmp_path / "tuned.yaml"), "--results",
+                       str(tmp_path / "new.csv"))
+    assert code == 2 and "exists" in err and (tmp_path / "tuned.yaml").read_text() == "mine\n"
+
+
+def test_the_score_counts_ratios_aborts_and_rejections():
+    def trial(k, ratio, aborted=None, update="accepted"):
+        return {"trial": k, "steps": [{"axis": "pitch", "t_s": 0, "ratio": ratio}], "aborted": aborted, "update": update}
+
+    assert score_results([trial(1, 3.0), trial(2, 1.0)], 2)[0] == 0.0  # at its goal (1.25) from trial 2 on
+    assert score_results([trial(1, 1.0), trial(2, 2.5)], 2)[0] == pytest.approx(1.0)  # 2.5 / 1.25 − 1
+    assert score_results([trial(1, 1.0, "fault")], 1)[0] >= 10
+    assert score_results([trial(k, 1.0, update="rejected") for k in (1, 2, 3)], 1)[0] == pytest.approx(1.0)
+
+
+def test_params_land_on_pair_elements():
+    out = apply_params({"ilc": {"q_filter_s": [1.0, 2.0]}}, {"ilc.q_filter_s[1]": 0.3})
+    assert out == {"ilc": {"q_filter_s": [1.0, 0.3]}}

@@ -1,0 +1,249 @@
+"""Robust tuning: candidate settings scored over a set of plants × noise seeds (``trms-rt tune``).
+
+One *evaluation* runs ``trials`` offline trials of one candidate on one plant with one seed and
+scores trials ``score_from``.. by how far each reference step is from its target ratio to the
+minimum-time bound; the candidate's score is the mean over the plants × seeds. Evaluations are
+plain functions of plain data (:class:`Evaluation` → :class:`Outcome`), so they run in a local
+process pool or on a Dask cluster alike. The optimiser is Optuna (TPE, seeded); every finished
+candidate is appended to a CSV file, which ``--resume`` reads back into the study.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+# the searched settings: dotted key (``[i]`` an element of a pair) → (low, high, log scale)
+SPACE: dict[str, tuple[float, float, bool]] = {
+    "control.estimator.rate_filter_hz[0]": (2.0, 10.0, True),
+    "control.estimator.rate_filter_hz[1]": (2.0, 10.0, True),
+    "control.estimator.disturbance_filter_hz[0]": (0.1, 2.0, True),
+    "control.estimator.disturbance_filter_hz[1]": (0.1, 2.0, True),
+    "control.actuator.speed_gain_V_s_per_rad[0]": (0.01, 0.08, True),
+    "control.actuator.speed_gain_V_s_per_rad[1]": (0.01, 0.08, True),
+    "ilc.change_weight[0]": (1e-5, 1e-2, True),
+    "ilc.change_weight[1]": (1e-5, 1e-2, True),
+    "ilc.q_filter_s[0]": (0.2, 2.0, True),
+    "ilc.q_filter_s[1]": (0.05, 0.5, True),
+}
+
+# plant corners: what a lab's rig may differ by (issue figures: inertia ±30 %, thrust ±20 %, delay)
+CORNERS: dict[str, dict[str, Any]] = {
+    "nominal": {},
+    "inertia x0.7": {"plant": {"inertia_scale": 0.7}},
+    "inertia x1.3": {"plant": {"inertia_scale": 1.3}},
+    "thrust x0.8": {"plant": {"thrust_scale": 0.8}},
+    "thrust x1.2": {"plant": {"thrust_scale": 1.2}},
+    "delay +10 ms": {"plant": {"sensing": {"actuation_delay_s": 0.011}}},
+    "delay +20 ms": {"plant": {"sensing": {"actuation_delay_s": 0.021}}},
+}
+TARGETS = {"pitch": (1.25, 1.05), "yaw": (1.5, 1.5)}  # ratio goal at t = 0 and at later steps
+ABORT_PENALTY = 10.0
+REJECT_PENALTY = 0.5  # per rejected update beyond the first
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One run of one candidate: the config as a plain dict, its overlays, the seed, the trial count."""
+
+    candidate: int
+    base: dict[str, Any]  # the config file's contents (plain YAML data)
+    params: dict[str, float]  # SPACE key → value
+    corner: str
+    seed: int
+    trials: int
+    score_from: int  # 1-based first trial that is scored
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one evaluation measured."""
+
+    candidate: int
+    corner: str
+    seed: int
+    score: float
+    aborted: int
+    rejected: int
+    median_ratios: dict[str, float]  # step label → median ratio over the scored trials
+    wall_s: float
+
+
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over`` merged in, nested dicts key by key (neither is changed)."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = merge(out.get(k, {}), v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def apply_params(data: dict[str, Any], params: dict[str, float]) -> dict[str, Any]:
+    """``data`` with each ``SPACE`` key set (``[i]`` sets one element of a pair)."""
+    out = copy.deepcopy(data)
+    for key, value in params.items():
+        path, _, index = key.partition("[")
+        *parents, leaf = path.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        if index:
+            pair = list(node.get(leaf, [0.0, 0.0]))
+            pair[int(index.rstrip("]"))] = float(value)
+            node[leaf] = pair
+        else:
+            node[leaf] = float(value)
+    return out
+
+
+def score_results(results: list[dict[str, Any]], score_from: int) -> tuple[float, int, int, dict[str, float]]:
+    """(score, aborts, rejections, median ratios) of one run's ``TrialResult.as_dict()`` list; lower is better."""
+    scored = [r for r in results if r["trial"] >= score_from] or results[-1:]
+    aborted = sum(1 for r in results if r.get("aborted"))
+    rejected = sum(1 for r in results if r.get("update") == "rejected")
+    ratios: dict[str, list[float]] = {}
+    for r in scored:
+        for s in r["steps"]:
+            label = f"{s['axis']}@{s['t_s']:g}"
+            ratios.setdefault(label, []).append(s["ratio"] if s["ratio"] is not None else 10.0)
+    medians = {k: statistics.median(v) for k, v in ratios.items()}
+    excess = [max(0.0, m / TARGETS[k.split("@")[0]][0 if k.endswith("@0") else 1] - 1.0)
+              for k, m in medians.items() if k.split("@")[0] in TARGETS]
+    score = (sum(excess) / len(excess) if excess else 0.0) + ABORT_PENALTY * aborted \
+        + REJECT_PENALTY * max(0, rejected - 1)
+    return score, aborted, rejected, medians
+
+
+def evaluate(task: Evaluation) -> Outcome:
+    """Run one evaluation offline (in whatever process or Dask worker calls it)."""
+    import time
+
+    from trms_rt.config import validate
+    from trms_rt.trials import iterate_trials
+
+    data = merge(apply_params(task.base, task.params), CORNERS[task.corner])
+    data = merge(data, {"plant": {"seed": task.seed}})
+    cfg, errors = validate(data)
+    if errors:
+        return Outcome(task.candidate, task.corner, task.seed, math.inf, 0, 0, {"invalid": 1.0}, 0.0)
+    t0 = time.perf_counter()
+    results = [r.as_dict() for r in iterate_trials(cfg, task.trials)]
+    score, aborted, rejected, medians = score_results(results, task.score_from)
+    return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians,
+                   time.perf_counter() - t0)
+
+
+def candidate_score(outcomes: list[Outcome]) -> float:
+    """A candidate's score: the mean over its plants × seeds."""
+    return sum(o.score for o in outcomes) / len(outcomes)
+
+
+CSV_FIELDS = ["candidate", "score", *SPACE, "aborted", "rejected", "wall_s", "worst_corner"]
+
+
+def write_row(path: Path, candidate: int, params: dict[str, float], outcomes: list[Outcome]) -> None:
+    """Append one finished candidate to the results CSV (header first in a new file)."""
+    new = not path.exists() or path.stat().st_size == 0
+    worst = max(outcomes, key=lambda o: o.score)
+    with open(path, "a", newline="") as fh:
+        w = csv.DictWriter(fh, CSV_FIELDS)
+        if new:
+            w.writeheader()
+        w.writerow({"candidate": candidate, "score": f"{candidate_score(outcomes):.6g}",
+                    **{k: f"{params[k]:.6g}" for k in SPACE}, "aborted": sum(o.aborted for o in outcomes),
+                    "rejected": sum(o.rejected for o in outcomes), "wall_s": f"{sum(o.wall_s for o in outcomes):.3f}",
+                    "worst_corner": worst.corner})
+        fh.flush()
+
+
+def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
+    """(params, score) of every candidate in a results CSV written by :func:`write_row`.
+
+    Raises
+    ------
+    ValueError
+        The file is not such a CSV (the message says which row and column).
+    """
+    rows = []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None or list(reader.fieldnames) != CSV_FIELDS:
+            raise ValueError(f"{path}: its columns are not those of `trms-rt tune` results ({', '.join(CSV_FIELDS[:3])}, ...)")
+        for n, row in enumerate(reader, start=2):
+            try:
+                params = {k: float(row[k]) for k in SPACE}
+                score = float(row["score"])
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: row {n} has a value that is not a number") from None
+            if not all(SPACE[k][0] <= v <= SPACE[k][1] for k, v in params.items()):
+                raise ValueError(f"{path}: row {n} has a setting outside the search space")
+            rows.append((params, score))
+    return rows
+
+
+def run_study(base: dict[str, Any], corners: list[str], seeds: list[int], trials: int, score_from: int,
+              budget: int, results_csv: Path, submit_all: Any, resume: bool = False, sampler_seed: int = 1,
+              progress: Any = None) -> tuple[dict[str, float], float, int]:
+    """Optimise with Optuna; ``submit_all(list[Evaluation]) -> list[Outcome]`` runs a candidate's evaluations.
+
+    Returns the best (params, score) and how many candidates were evaluated in this call.
+    """
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    dists: dict[str, optuna.distributions.BaseDistribution] = {
+        k: optuna.distributions.FloatDistribution(lo, hi, log=log) for k, (lo, hi, log) in SPACE.items()}
+    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
+    done = 0
+    if resume and results_csv.exists():
+        for params, score in read_rows(results_csv):
+            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=score))
+            done += 1
+    else:  # the config's own settings first: the search starts from what is shipped
+        study.enqueue_trial(current_params(base))
+    evaluated = 0
+    for _ in range(max(0, budget - done)):
+        trial = study.ask(dists)
+        number = done + evaluated + 1
+        tasks = [Evaluation(number, base, trial.params, c, s, trials, score_from) for c in corners for s in seeds]
+        outcomes = submit_all(tasks)
+        score = candidate_score(outcomes)
+        study.tell(trial, score if math.isfinite(score) else 1e9)
+        write_row(results_csv, number, trial.params, outcomes)
+        evaluated += 1
+        if progress is not None:
+            progress(number, budget, score, study.best_value)
+    return dict(study.best_params), float(study.best_value), evaluated
+
+
+def current_params(base: dict[str, Any]) -> dict[str, float]:
+    """The config's values of the searched settings, clipped into the space."""
+    out = {}
+    for key, (lo, hi, _) in SPACE.items():
+        path, _, index = key.partition("[")
+        node: Any = base
+        for p in path.split("."):
+            node = node.get(p, {}) if isinstance(node, dict) else {}
+        value = node[int(index.rstrip("]"))] if index and isinstance(node, list) else (lo * hi) ** 0.5
+        out[key] = min(hi, max(lo, float(value)))
+    return out
+
+
+def params_overlay(params: dict[str, float], base: dict[str, Any]) -> dict[str, Any]:
+    """The best settings as a config overlay (pairs written whole)."""
+    full = apply_params(base, params)
+    overlay: dict[str, Any] = {}
+    for key in params:
+        path = key.partition("[")[0].split(".")
+        src: Any = full
+        dst = overlay
+        for p in path[:-1]:
+            src = src[p]
+            dst = dst.setdefault(p, {})
+        dst[path[-1]] = [round(float(v), 6) for v in src[path[-1]]] if isinstance(src[path[-1]], list) \
+            else round(float(src[path[-1]]), 6)
+    return overlay
