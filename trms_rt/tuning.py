@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from trms_rt.errors import ConfigError
+
 # the searched settings: dotted key (``[i]`` an element of a pair) → (low, high, log scale)
 SPACE: dict[str, tuple[float, float, bool]] = {
     "control.estimator.rate_filter_hz[0]": (2.0, 10.0, True),
@@ -142,6 +144,7 @@ def candidate_score(outcomes: list[Outcome]) -> float:
     return sum(o.score for o in outcomes) / len(outcomes)
 
 
+MAX_RESULTS_BYTES = 64 << 20
 CSV_FIELDS = ["candidate", "score", *SPACE, "aborted", "rejected", "wall_s", "worst_corner"]
 
 
@@ -169,7 +172,10 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
         The file is not such a CSV (the message says which row and column).
     """
     rows = []
-    with open(path, newline="") as fh:
+    if path.stat().st_size > MAX_RESULTS_BYTES:
+        raise ValueError(f"{path}: {path.stat().st_size} bytes; results of `trms-rt tune` are a few kB per "
+                         "100 candidates: not such a file")
+    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
         reader = csv.DictReader(fh)
         if reader.fieldnames is None or list(reader.fieldnames) != CSV_FIELDS:
             raise ValueError(f"{path}: its columns are not those of `trms-rt tune` results ({', '.join(CSV_FIELDS[:3])}, ...)")
@@ -200,7 +206,11 @@ def run_study(base: dict[str, Any], corners: list[str], seeds: list[int], trials
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
     done = 0
     if resume and results_csv.exists():
-        for params, score in read_rows(results_csv):
+        try:
+            previous = read_rows(results_csv)
+        except ValueError as exc:
+            raise ConfigError(f"--results: {exc}; --resume continues only a study `trms-rt tune` wrote") from None
+        for params, score in previous:
             study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=score))
             done += 1
     else:  # the config's own settings first: the search starts from what is shipped

@@ -77,7 +77,7 @@ def test_nothing_is_overwritten_and_a_foreign_csv_is_not_resumed(short_config, t
     code, _, err = tune(short_config, tmp_path)
     assert code == 2 and "add --resume" in err
     code, _, err = tune(short_config, tmp_path, "--resume")
-    assert code == 2 and "not those of `trms-rt tune` results" in err
+    assert code == 2 and "not those of `trms-rt tune` results" in err and "bug" not in err
     (tmp_path / "tuned.yaml").write_text("mine\n")
     code, _, err = run("tune", "-c", str(short_config), "-o", str(tmp_path / "tuned.yaml"), "--results",
                        str(tmp_path / "new.csv"))
@@ -97,3 +97,9 @@ def test_the_score_counts_ratios_aborts_and_rejections():
 def test_params_land_on_pair_elements():
     out = apply_params({"ilc": {"q_filter_s": [1.0, 2.0]}}, {"ilc.q_filter_s[1]": 0.3})
     assert out == {"ilc": {"q_filter_s": [1.0, 0.3]}}
+
+
+def test_output_directories_are_checked_before_the_study(short_config, tmp_path):
+    code, _, err = run("tune", "-c", str(short_config), "-o", str(tmp_path / "no" / "t.yaml"), "--results",
+                       str(tmp_path / "r.csv"))
+    assert code == 2 and "does not exist" in err and not (tmp_path / "r.csv").exists()

@@ -229,10 +229,14 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         corners = [c.strip() for c in args.plants.split(",") if c.strip()]
         unknown = [c for c in corners if c not in CORNERS]
         if unknown or not corners:
-            raise ConfigError(f"--plants {args.plants!r}: unknown corner(s) {unknown}; give 'corners' or names "
-                              f"from: {', '.join(CORNERS)}")
+            what = f"unknown corner(s) {unknown}" if unknown else "no corner named"
+            raise ConfigError(f"--plants {args.plants!r}: {what}; give 'corners' or names joined by ',' from: "
+                              f"{', '.join(CORNERS)}")
     if args.score_from > args.trials:
         raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
+    for flag, path in (("-o", args.out), ("--results", args.results)):
+        if not path.parent.is_dir():
+            raise LogError(f"{flag} {path}: directory {path.parent} does not exist; give a file in an existing directory")
     if args.out.exists():
         raise LogError(f"-o {args.out}: exists; give a new file name (nothing is overwritten)")
     if args.results.exists() and args.results.stat().st_size and not args.resume:
