@@ -169,9 +169,13 @@ def optional_recorder(cfg, path: Path | None, err: TextIO, realtime: bool = Fals
     try:
         yield rec
     finally:
-        stats = rec.close()
-        err.write(f"log {path}: {stats['written']} records written, {stats['dropped']} dropped"
-                  + (f", ERROR: {stats['error']}" if stats["error"] else "") + "\n")
+        err.write(log_summary(path, rec.close()) + "\n")
+
+
+def log_summary(path: Path, stats: dict) -> str:
+    """One line on a closed log: records written and dropped, and the writer's error if any."""
+    return (f"log {path}: {stats['written']} records written, {stats['dropped']} dropped"
+            + (f", ERROR: {stats['error']}" if stats["error"] else ""))
 
 
 def ratio(x: float) -> str:

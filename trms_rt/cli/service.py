@@ -14,6 +14,7 @@ from trms_rt.cli.common import (
     TRIALS,
     bus_overrides,
     config_arg,
+    log_summary,
     optional_recorder,
     start_recorder,
     table_header,
@@ -185,9 +186,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
         control.close()
         if backend is not None:
             backend.close()
-        stats = recorder.close()
-        err.write(f"trms-rt serve: log {log_path}: {stats['written']} records, {stats['dropped']} dropped"
-                  + (f", ERROR: {stats['error']}" if stats["error"] else "") + "\n")
+        err.write(f"trms-rt serve: {log_summary(log_path, recorder.close())}\n")
         notifier.close()
     err.write(f"trms-rt serve: stopped ({session.terminating if session else 'error'}); "
               f"feedforward saved to {state_file}\n")
