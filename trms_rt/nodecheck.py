@@ -76,7 +76,7 @@ class NodeChecker:
         msg = self._can.Message(arbitration_id=self.proto.frames[name].frame_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=max(0.001, self.cfg.bus.send_timeout_s))
-        except self._can.CanError as exc:
+        except (self._can.CanError, OSError) as exc:
             raise BusError(f"sending {name} on {self.cfg.bus.interface}:{self.cfg.bus.channel} failed: {exc}") from None
 
     def _encode(self, name: str, values: dict, counter: int) -> bytearray:
@@ -114,7 +114,11 @@ class NodeChecker:
 
     def _poll(self, timeout_s: float, rec: CycleRecord | None, sync_t: float) -> None:
         """Receive one frame (or none within ``timeout_s``) and file it."""
-        msg = self.bus.recv(max(0.0, timeout_s))
+        try:
+            msg = self.bus.recv(max(0.0, timeout_s))
+        except (self._can.CanError, OSError) as exc:
+            raise BusError(f"receiving on {self.cfg.bus.interface}:{self.cfg.bus.channel} failed: {exc}; "
+                           "is the interface still up?") from None
         if msg is None:
             return
         t = self._now()
