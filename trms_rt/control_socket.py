@@ -355,6 +355,10 @@ class ControlServer:
             self._clients.pop(fd, None)
         c.sock.close()
 
+    def handle_request(self, line: bytes) -> dict:
+        """Answer one request line as ``trms-rt ctl`` gets it (the live view's services use it too)."""
+        return self._handle(line)
+
     def _handle(self, line: bytes) -> dict:
         try:
             req = parse_request(line)

@@ -207,3 +207,47 @@ def run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: 
         out.write(f"{len(results)} trial(s) in {wall:.2f} s wall = "
                   f"{ratio(len(results) * cfg.trial.duration_s / wall)} real time{extra}\n")
     return 1 if any(r.aborted for r in results) else 0
+
+
+def add_live_args(p: argparse.ArgumentParser) -> None:
+    """``--live [HOST:]PORT``, ``--live-control``, ``--live-public``."""
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
+                   help="serve a Foxglove live view (WebSocket) of every cycle, default 127.0.0.1:8765")
+    p.add_argument("--live-control", action="store_true",
+                   help="let the live view's services start trials and re-arm (stop and estop are always offered)")
+    p.add_argument("--live-public", action="store_true",
+                   help="allow --live on a non-loopback address (prefer an SSH tunnel: ssh -L 8765:127.0.0.1:8765)")
+
+
+@contextlib.contextmanager
+def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, submit=None):
+    """The recorder wrapped in a :class:`~trms_rt.live.LiveRecorder` when ``--live`` is given.
+
+    Start it before the real-time setup: its threads must not inherit SCHED_FIFO.
+    """
+    if not getattr(args, "live", None):
+        yield recorder
+        return
+    from trms_rt.errors import ConfigError, require_extra
+    from trms_rt.live import LOOPBACK, LiveRecorder, parse_address
+
+    try:
+        host, port = parse_address(args.live)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if host not in LOOPBACK:
+        if not args.live_public:
+            raise ConfigError(f"--live {args.live}: {host} is not a loopback address; anyone who reaches it sees the "
+                              "rig (and with --live-control drives it): add --live-public, or keep 127.0.0.1 and "
+                              "use an SSH tunnel (ssh -L 8765:127.0.0.1:8765 LABPC)")
+        logging.getLogger("trms_rt.live").warning("trms-rt: WARNING: live view on the non-loopback address %s", host)
+    require_extra("foxglove", "live", "--live")
+    try:
+        lv = LiveRecorder(recorder, host, port, status=status, submit=submit, control=args.live_control)
+    except Exception as exc:  # the SDK raises its own errors for a taken port or a bad host
+        raise ConfigError(f"--live {args.live}: the live view cannot listen there: {exc}") from None
+    err.write(f"live view: ws://{host}:{lv.port} (Foxglove: Open connection → Foxglove WebSocket)\n")
+    try:
+        yield lv
+    finally:
+        lv.stop()

@@ -12,9 +12,11 @@ import numpy as np
 
 from trms_rt.cli.common import (
     TRIALS,
+    add_live_args,
     bus_overrides,
     config_arg,
     int_arg,
+    live_view,
     loop_for,
     optional_recorder,
     realtime_setup,
@@ -61,6 +63,7 @@ def add_parsers(sub) -> None:
     hil.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     hil.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     hil.add_argument("--fault", action="append", default=[], metavar="SPEC", help="passed to the emulator")
+    add_live_args(hil)
 
     nc = sub.add_parser(
         "node-check", help="conformance check of the I/O node on the bus (docs/protocol.md), one line per clause",
@@ -141,7 +144,8 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     cfg = with_overrides(bus_overrides(load_config(args.config), args), args.ilc)
     with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg, \
-            optional_recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as recorder:
+            optional_recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as logger, \
+            live_view(args, logger, err) as recorder:
         backend = CanBackend(live_cfg)
         try:
             with realtime_setup(live_cfg, backend, err):

@@ -12,8 +12,10 @@ from typing import TextIO
 
 from trms_rt.cli.common import (
     TRIALS,
+    add_live_args,
     bus_overrides,
     config_arg,
+    live_view,
     log_summary,
     optional_recorder,
     start_recorder,
@@ -50,6 +52,7 @@ def add_parsers(sub) -> None:
     run.add_argument("--trials", type=TRIALS, default=1, help="number of trials (default 1)")
     run.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     run.add_argument("--json", action="store_true", help="one JSON object per trial on stdout instead of the table")
+    add_live_args(run)
     run.add_argument("--no-progress", action="store_true", help="no live progress line on stderr")
     run.add_argument("--channel", help="override bus.channel")
     run.add_argument("--interface", help="override bus.interface")
@@ -61,6 +64,7 @@ def add_parsers(sub) -> None:
     config_arg(srv)
     srv.add_argument("--channel", help="override bus.channel")
     srv.add_argument("--interface", help="override bus.interface")
+    add_live_args(srv)
 
     ctl = sub.add_parser("ctl", help="ask the running service: status, trials N, stop, estop",
                          description="Talk to `trms-rt serve` over its control socket. stop = safe stop "
@@ -95,7 +99,8 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.resume is not None:
         ff, msg, learned = initial_feedforward_for(cfg, args.resume)
         err.write(f"trms-rt run: {msg}\n")
-    with optional_recorder(cfg, args.log, err, realtime=True) as recorder:  # writer thread before the RT setup
+    with optional_recorder(cfg, args.log, err, realtime=True) as logger, \
+            live_view(args, logger, err) as recorder:  # writer and live threads before the RT setup
         backend = CanBackend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         _print_rt(rt, err)
@@ -135,12 +140,12 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     socket_path = default_socket_path(svc.control_socket)
     lock = InstanceLock(socket_path)  # before anything a running instance owns: socket, state, bus
     try:
-        return _serve_locked(cfg, socket_path, err)
+        return _serve_locked(cfg, socket_path, err, args)
     finally:
         lock.release()
 
 
-def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
+def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace | None = None) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.control_socket import ControlServer, service_dir
     from trms_rt.notify import Notifier
@@ -165,8 +170,18 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
     control = ControlServer(socket_path, int(svc.socket_mode, 8),
                             lambda: session.status() if session else {"state": SessionState.STARTING},
                             lambda req: session.refuse(req) if session else "starting up; try again").start()
+    def submit(msg: dict) -> str | None:
+        answer = control.handle_request(json.dumps(msg).encode())  # the same path as `trms-rt ctl`
+        return None if answer.get("ok") else str(answer.get("error"))
+
+    live_cm = None
     backend = None
     try:
+        if args is not None and getattr(args, "live", None):  # before the real-time setup: threads stay SCHED_OTHER
+            cm = live_view(args, recorder, err, status=lambda: session.status() if session else
+                           {"state": SessionState.STARTING}, submit=submit)
+            recorder = cm.__enter__()
+            live_cm = cm  # entered: its __exit__ runs in the finally below
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
         backend = CanBackend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
@@ -186,6 +201,9 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO) -> int:
         control.close()
         if backend is not None:
             backend.close()
+        if live_cm is not None:
+            live_cm.__exit__(None, None, None)
+            recorder = recorder.recorder
         err.write(f"trms-rt serve: {log_summary(log_path, recorder.close())}\n")
         notifier.close()
     err.write(f"trms-rt serve: stopped ({session.terminating if session else 'error'}); "

@@ -1,0 +1,153 @@
+"""The Foxglove live view, tested as a Foxglove client would: the real WebSocket protocol
+(``foxglove.sdk.v1``: serverInfo → advertise → subscribe → binary message frames; service calls)."""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from hil.harness import SLOW
+from trms_rt.emulator.hub import free_port
+from trms_rt.emulator.launcher import child_env
+
+pytest.importorskip("foxglove", reason="foxglove-sdk is not installed (pip install 'trms-rt[live]')")
+websockets = pytest.importorskip("websockets", reason="the websockets client is not installed")
+from websockets.sync.client import connect  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # websockets: connect() outside `with`
+
+
+class Client:
+    """A minimal Foxglove WebSocket client on a thread: subscribes to topics, keeps what arrives."""
+
+    def __init__(self, port: int, topics: tuple[str, ...], timeout_s: float = 60.0):
+        self.port, self.topics = port, topics
+        self.messages: dict[str, list[dict]] = {t: [] for t in topics}
+        self.channels: dict[str, dict] = {}
+        self.services: dict[str, int] = {}
+        self.responses: dict[int, tuple[int, bytes]] = {}
+        self.errors: list[str] = []
+        self._subs: dict[int, str] = {}
+        self.ws = self._connect(timeout_s)
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _connect(self, timeout_s: float):
+        end = time.monotonic() + timeout_s
+        while True:
+            try:
+                return connect(f"ws://127.0.0.1:{self.port}", subprotocols=["foxglove.sdk.v1"], open_timeout=2)
+            except OSError:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.05)
+
+    def _run(self) -> None:
+        try:
+            for raw in self.ws:
+                if isinstance(raw, str):
+                    msg = json.loads(raw)
+                    if msg["op"] == "advertise":
+                        subs = []
+                        for ch in msg["channels"]:
+                            self.channels[ch["topic"]] = ch
+                            if ch["topic"] in self.topics:
+                                sid = len(self._subs) + 1
+                                self._subs[sid] = ch["topic"]
+                                subs.append({"id": sid, "channelId": ch["id"]})
+                        if subs:
+                            self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                    elif msg["op"] == "advertiseServices":
+                        self.services.update({s["name"]: s["id"] for s in msg["services"]})
+                    elif msg["op"] == "serviceCallFailure":
+                        self.responses[msg["callId"]] = (-1, msg["message"].encode())
+                elif raw[0] == 0x01:  # message data: op, subscription id, log time, payload
+                    sid = struct.unpack_from("<I", raw, 1)[0]
+                    self.messages[self._subs[sid]].append(json.loads(raw[13:]))
+                elif raw[0] == 0x03:  # service call response: op, service id, call id, encoding, payload
+                    _, call_id, n = struct.unpack_from("<III", raw, 1)
+                    self.responses[call_id] = (0, raw[13 + n:])
+        except websockets.ConnectionClosed:
+            pass
+        except Exception as exc:  # the test reports it
+            self.errors.append(repr(exc))
+
+    def call(self, service: str, payload: dict, call_id: int, timeout_s: float = 10.0) -> tuple[int, bytes]:
+        end = time.monotonic() + timeout_s
+        while service not in self.services and time.monotonic() < end:
+            time.sleep(0.02)
+        enc = b"json"
+        frame = struct.pack("<BIII", 0x02, self.services[service], call_id, len(enc)) + enc + json.dumps(payload).encode()
+        self.ws.send(frame)
+        while call_id not in self.responses and time.monotonic() < end:
+            time.sleep(0.005)
+        return self.responses[call_id]
+
+    def close(self) -> None:
+        self.ws.close()
+        self.thread.join(5)
+
+
+def test_a_client_sees_every_cycle_of_a_real_time_hil_run_in_order(hil_config, tmp_path):
+    port = free_port()
+    cfg = hil_config({"trial": {"duration_s": 3.0, "step_bounds": []}, "emulator": {"mode": "realtime"}})
+    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--json",
+                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=child_env())
+    client = Client(port, ("/trms/cycle", "/trms/trial_summary"))
+    out, err = proc.communicate(timeout=120 * SLOW)
+    client.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert not client.errors
+    assert set(SCHEMA for SCHEMA in ("/trms/cycle", "/trms/event", "/trms/trial_summary")) <= set(client.channels)
+    assert json.loads(client.channels["/trms/cycle"]["schema"])["title"] == "trms.Cycle"  # the log's schema
+    samples = [m["sample"] for m in client.messages["/trms/cycle"]]
+    assert len(samples) >= 0.99 * 300, (len(samples), err[-1000:])
+    assert samples == sorted(samples) and samples[-1] == 299
+    assert client.messages["/trms/trial_summary"] and client.messages["/trms/trial_summary"][0]["trial"] == 1
+    assert "live view: ws://127.0.0.1:" in err
+
+
+def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, hil_config, emulator, tmp_path):
+    interface, channel = transport[:2]
+    port = free_port()
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel},
+                      "emulator": {"mode": "realtime"},
+                      "service": {"state_dir": str(tmp_path / "state"), "log_dir": str(tmp_path / "logs"),
+                                  "control_socket": str(tmp_path / "ctl.sock")}})
+    emulator(cfg, interface, channel, mode="realtime")
+    srv = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+    try:
+        client = Client(port, ("/trms/event",))
+        end, state, call = time.monotonic() + 60 * SLOW, None, 100
+        while state != "idle" and time.monotonic() < end:  # the service waits for the node first
+            call += 1
+            code, body = client.call("/trms/status", {}, call)
+            state = json.loads(body)["status"]["state"] if code == 0 else None
+            time.sleep(0.1)
+        assert state == "idle", body
+        code, body = client.call("/trms/trials", {"n": 1}, 1)
+        assert code == -1 and b"--live-control" in body
+        code, body = client.call("/trms/estop", {}, 2)
+        assert code == 0 and json.loads(body) == {"ok": True, "queued": "estop"}, body
+        code, body = client.call("/trms/status", {}, 3)
+        assert code == 0 and json.loads(body)["status"]["state"] == "idle"
+        client.close()
+    finally:
+        srv.terminate()
+        out, err = srv.communicate(timeout=30 * SLOW)
+    assert srv.returncode == 0, err[-2000:]
+
+
+def test_a_non_loopback_live_address_needs_an_explicit_flag(hil_config):
+    cfg = hil_config()
+    proc = subprocess.run([sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--live", "0.0.0.0:8765"],
+                          capture_output=True, text=True, timeout=120, env=child_env())
+    assert proc.returncode == 2 and "--live-public" in proc.stderr and "SSH tunnel" in proc.stderr

@@ -1,0 +1,188 @@
+"""The live view: a Foxglove WebSocket server (foxglove-sdk) publishing what the log records.
+
+:class:`LiveRecorder` stands where the :class:`~trms_rt.recorder.Recorder` stands: the loop hands
+it each record (an append to a bounded queue, the same cost as the log's), it forwards the record
+to the log if there is one, and a thread of its own publishes the queue to Foxglove on the log's
+topics with the log's JSON schemas, so a live session and a log look the same. The queue drops
+the oldest records when it is full, and the SDK drops a slow client's oldest messages: no client
+can delay a cycle.
+
+Services (``serve``): ``/trms/status``, ``/trms/stop`` and ``/trms/estop`` always; ``/trms/trials``
+and ``/trms/rearm`` only with ``--live-control``. They queue the same requests as ``trms-rt ctl``.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from trms_rt.recorder import SCHEMAS, LoggedCycle, cycle_json
+
+log = logging.getLogger("trms_rt.live")
+
+DEFAULT_ADDRESS = ("127.0.0.1", 8765)
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+TOPICS = {0: "/trms/cycle", 1: "/trms/trial_summary", 2: "/trms/ilc_feedforward", 3: "/trms/event"}
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``[HOST:]PORT`` → (host, port); ValueError names the form."""
+    host, _, port = text.rpartition(":")
+    host = host.strip("[]") or DEFAULT_ADDRESS[0]
+    if not port.isdigit() or not 0 <= int(port) <= 65535 or len(text) > 300:
+        raise ValueError(f"--live {text[:60]!r}: give [HOST:]PORT, e.g. 127.0.0.1:8765")
+    return host, int(port)
+
+
+class LiveRecorder:
+    """A Recorder stand-in that also publishes live; ``recorder`` may be None (live only).
+
+    Parameters
+    ----------
+    recorder : Recorder or None
+    host, port : str, int
+        Where the Foxglove server listens (0 = any free port; see :attr:`port`).
+    status : callable() -> dict, optional
+        Answers ``/trms/status``.
+    submit : callable(dict) -> str or None, optional
+        Queues a control request (``{"cmd": "estop"}``...) as ``trms-rt ctl`` would; returns an
+        error text or None. Without it, no services but status are offered.
+    control : bool
+        Offer ``/trms/trials`` and ``/trms/rearm`` (anything that can move the rig).
+    queue_size : int
+        Records held for publishing; the oldest are dropped beyond it.
+    """
+
+    def __init__(self, recorder: Any, host: str, port: int, status: Callable[[], dict[str, Any]] | None = None,
+                 submit: Callable[[dict[str, Any]], str | None] | None = None, control: bool = False,
+                 queue_size: int = 8192):
+        import foxglove
+
+        self.recorder = recorder
+        self.q: collections.deque[tuple[int, int, Any]] = collections.deque(maxlen=queue_size)
+        self.published = 0
+        self._ctx = foxglove.Context()
+        self._channels = {topic: foxglove.Channel(topic, schema=SCHEMAS[topic], message_encoding="json",
+                                                  context=self._ctx) for topic in TOPICS.values()}
+        services = self._services(status, submit, control)
+        caps = [foxglove.Capability.Services] if services else []
+        self.server = foxglove.start_server(name="trms-rt", host=host, port=port, services=services,
+                                            capabilities=caps, context=self._ctx, supported_encodings=["json"])
+        self.port = self.server.port
+        self.host = host
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._publish, name="trms-live", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ services
+
+    def _services(self, status: Callable[[], dict[str, Any]] | None, submit: Callable[[dict[str, Any]], str | None] | None,
+                  control: bool) -> list[Any]:
+        import foxglove
+
+        def reply(obj: dict[str, Any]) -> bytes:
+            return json.dumps(obj, default=str).encode()
+
+        def request(req: Any) -> dict[str, Any]:
+            try:
+                body = json.loads(bytes(req.payload).decode("utf-8") or "{}") if req.payload else {}
+            except (UnicodeDecodeError, ValueError):
+                raise ValueError("the request is not JSON; send {} or {\"n\": 3}") from None
+            if not isinstance(body, dict):
+                raise ValueError("the request is not a JSON object")
+            return body
+
+        def command(name: str) -> Callable[[Any], bytes]:
+            def handle(req: Any) -> bytes:
+                body = request(req)
+                if name in ("trials", "rearm") and not control:
+                    raise ValueError(f"{name} moves the rig: start with --live-control to allow it; "
+                                     "stop and estop are always allowed")
+                msg: dict[str, Any] = {"cmd": name}
+                if name == "trials":
+                    msg["n"] = body.get("n")
+                assert submit is not None
+                err = submit(msg)
+                if err:
+                    raise ValueError(err)
+                return reply({"ok": True, "queued": name})
+            return handle
+
+        out = []
+        if status is not None:
+            out.append(foxglove.Service(name="/trms/status", schema=foxglove.ServiceSchema(name="trms.Status"),
+                                        handler=lambda req: reply({"ok": True, "status": status()})))
+        if submit is not None:
+            for name in ("stop", "estop", "trials", "rearm"):
+                out.append(foxglove.Service(name=f"/trms/{name}", schema=foxglove.ServiceSchema(name=f"trms.{name}"),
+                                            handler=command(name)))
+        return out
+
+    # ------------------------------------------------------------------ the Recorder interface
+
+    def cycle(self, log_time_ns: int, values: LoggedCycle) -> None:
+        if self.recorder is not None:
+            self.recorder.cycle(log_time_ns, values)
+        self.q.append((0, log_time_ns, values))
+
+    def trial_summary(self, log_time_ns: int, summary: dict[str, Any]) -> None:
+        if self.recorder is not None:
+            self.recorder.trial_summary(log_time_ns, summary)
+        self.q.append((1, log_time_ns, summary))
+
+    def feedforward(self, log_time_ns: int, trial: int, period_s: float, mu: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.feedforward(log_time_ns, trial, period_s, mu)
+        self.q.append((2, log_time_ns, {"trial": trial, "period_s": period_s,
+                                        "mu_yaw": [float(x) for x in mu[:, 0]],
+                                        "mu_pitch": [float(x) for x in mu[:, 1]]}))
+
+    def event(self, log_time_ns: int, name: str, **detail: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.event(log_time_ns, name, **detail)
+        self.q.append((3, log_time_ns, {"event": name, "detail": detail}))
+
+    @property
+    def failed(self) -> bool:
+        return bool(self.recorder is not None and self.recorder.failed)
+
+    @property
+    def error(self) -> str | None:
+        return self.recorder.error if self.recorder is not None else None
+
+    def stop(self) -> None:
+        """Publish what is queued (for up to 2 s), then stop the server; the log is left open."""
+        if not self._stop.is_set():
+            self._stop.set()
+            self._thread.join(2.0)
+            self.server.stop()
+
+    def close(self) -> dict[str, Any]:
+        """:meth:`stop`, then close the log."""
+        self.stop()
+        if self.recorder is not None:
+            return dict(self.recorder.close())
+        return {"written": 0, "dropped": 0, "error": None}
+
+    # ------------------------------------------------------------------ publishing thread
+
+    def _publish(self) -> None:
+        q = self.q
+        while not self._stop.is_set() or q:
+            if not q:
+                time.sleep(0.002)
+                continue
+            kind, t_ns, payload = q.popleft()
+            try:
+                data = cycle_json(t_ns, payload) if kind == 0 else \
+                    json.dumps({**payload, "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}},
+                               default=str).encode()
+                self._channels[TOPICS[kind]].log(data, log_time=t_ns)
+                self.published += 1
+            except Exception:  # a bad record must not end the live view
+                log.debug("live: could not publish a record", exc_info=True)
