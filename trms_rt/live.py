@@ -147,6 +147,11 @@ class LiveRecorder:
             self.recorder.event(log_time_ns, name, **detail)
         self.q.append((3, log_time_ns, {"event": name, "detail": detail}))
 
+    def message(self, topic: str, log_time_ns: int, obj: dict[str, Any]) -> None:
+        """Publish a message as a log holds it (``trms-rt replay``); not forwarded to the log."""
+        if topic in self._channels:
+            self.q.append((4, log_time_ns, (topic, obj)))
+
     @property
     def failed(self) -> bool:
         return bool(self.recorder is not None and self.recorder.failed)
@@ -179,6 +184,11 @@ class LiveRecorder:
                 continue
             kind, t_ns, payload = q.popleft()
             try:
+                if kind == 4:  # a logged message, as it was written
+                    topic, obj = payload
+                    self._channels[topic].log(json.dumps(obj, default=str).encode(), log_time=t_ns)
+                    self.published += 1
+                    continue
                 data = cycle_json(t_ns, payload) if kind == 0 else \
                     json.dumps({**payload, "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}},
                                default=str).encode()

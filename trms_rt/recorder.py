@@ -97,8 +97,11 @@ SCHEMAS: dict[str, dict] = {
                 "overrun": {"type": "boolean"}, "fault": {"type": "string"}}},
         },
     },
-    "/trms/trial_summary": {"title": "trms.TrialSummary", "type": "object",
-                            "properties": {"timestamp": _TIME, "trial": {"type": "integer"}}},
+    "/trms/trial_summary": {"title": "trms.TrialSummary", "type": "object", "properties": {
+        "timestamp": _TIME, "trial": {"type": "integer"}, "rms_rad": _PAIR, "max_abs_error_rad": _PAIR,
+        "learning_rms_rad": _PAIR, "saturation_share": _ROTORS, "steps": {"type": "array", "items": {"type": "object"}},
+        "update": {"type": "string"}, "update_reason": {"type": "string"}, "aborted": {"type": ["string", "null"]},
+        "overruns": {"type": "integer"}, "wall_s": {"type": "number"}}},
     "/trms/ilc_feedforward": {"title": "trms.Feedforward", "type": "object", "properties": {
         "timestamp": _TIME, "trial": {"type": "integer"}, "period_s": {"type": "number"},
         "mu_yaw": {"type": "array", "items": {"type": "number"}},

@@ -151,3 +151,29 @@ def test_a_non_loopback_live_address_needs_an_explicit_flag(hil_config):
     proc = subprocess.run([sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--live", "0.0.0.0:8765"],
                           capture_output=True, text=True, timeout=120, env=child_env())
     assert proc.returncode == 2 and "--live-public" in proc.stderr and "SSH tunnel" in proc.stderr
+
+
+def test_replay_plays_a_log_to_the_live_view_in_order(tmp_path):
+    log = tmp_path / "run.mcap"
+    cfg = tmp_path / "short.yaml"
+    import yaml
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[2]
+    c = yaml.safe_load((root / "config" / "trms.yaml").read_text())
+    c["trial"].update(duration_s=2.0, step_bounds=[])
+    c["bus"]["dbc_file"] = str(root / "config" / "trms.dbc")
+    cfg.write_text(yaml.safe_dump(c))
+    made = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "-n", "1", "--log", str(log)],
+                          capture_output=True, text=True, timeout=120, env=child_env())
+    assert made.returncode == 0, made.stderr
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "replay", str(log), "--live", f"127.0.0.1:{port}",
+                             "--speed", "20", "--wait", str(3 * SLOW)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=child_env())
+    client = Client(port, ("/trms/cycle", "/trms/trial_summary"))
+    out, err = proc.communicate(timeout=120 * SLOW)
+    client.close()
+    assert proc.returncode == 0, err
+    samples = [m["sample"] for m in client.messages["/trms/cycle"]]
+    assert samples == list(range(200)) and "replayed" in out
+    assert len(client.messages["/trms/trial_summary"]) == 1

@@ -13,6 +13,16 @@ from trms_rt.errors import LogError
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    rpl = sub.add_parser("replay", help="play a log to the Foxglove live view at 1x or N x speed",
+                         description="Serve the live view (as --live does) and publish the log's messages on their "
+                                     "topics, paced by their log times divided by --speed. Ctrl-C stops.")
+    rpl.add_argument("file", type=Path, metavar="LOG.mcap")
+    rpl.add_argument("--live", default="127.0.0.1:8765", metavar="[HOST:]PORT",
+                     help="where the live view listens (default 127.0.0.1:8765)")
+    rpl.add_argument("--live-public", action="store_true", help="allow a non-loopback --live address")
+    rpl.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time; 0.1..1000)")
+    rpl.add_argument("--wait", type=float, default=0.0, metavar="S",
+                     help="seconds to wait for a client before playing (default 0)")
     idf = sub.add_parser(
         "identify", help="fit the rig's inertia, thrust, rotor inertia and delay from logged runs",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -127,4 +137,38 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-COMMANDS = {"log": cmd_log, "report": cmd_report, "identify": cmd_identify}
+def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import math
+    import time
+
+    from trms_rt.cli.common import live_view
+    from trms_rt.errors import ConfigError
+    from trms_rt.recorder import check_mcap, iter_log
+
+    if not (math.isfinite(args.speed) and 0.1 <= args.speed <= 1000):
+        raise ConfigError(f"--speed {args.speed!r}: give a speed from 0.1 to 1000 (1 = real time)")
+    if not (math.isfinite(args.wait) and 0 <= args.wait <= 3600):
+        raise ConfigError(f"--wait {args.wait!r}: give 0..3600 s")
+    check_mcap(args.file)
+    args.live_control = False
+    n = 0
+    with live_view(args, None, err) as live:
+        time.sleep(args.wait)
+        t0_log = t0_wall = None
+        for rec in iter_log(args.file):
+            if rec.kind != "message" or not isinstance(rec.value, dict):
+                continue
+            if t0_log is None:
+                t0_log, t0_wall = rec.log_time_ns, time.monotonic()
+            due = t0_wall + (rec.log_time_ns - t0_log) / 1e9 / args.speed
+            while (left := due - time.monotonic()) > 0:
+                time.sleep(min(left, 0.5))
+            while len(live.q) > live.q.maxlen - 64:  # a replay loses nothing: wait for the publisher
+                time.sleep(0.001)
+            live.message(rec.name, rec.log_time_ns, rec.value)
+            n += 1
+    out.write(f"replayed {n} messages of {args.file} at {args.speed:g}x\n")
+    return 0
+
+
+COMMANDS = {"replay": cmd_replay, "log": cmd_log, "report": cmd_report, "identify": cmd_identify}
