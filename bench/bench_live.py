@@ -1,0 +1,167 @@
+"""The live view must not touch the loop: timing with no client, one client and one stuck client.
+
+Starts the hub, the emulated node (real time, with its real-time care) and `trms-rt serve --live`,
+then runs trials of --seconds, interleaved: no client / a client reading /trms/cycle / a stuck
+client (subscribed, never reading). From each trial's `loop_timing` event in the service's log:
+compute p99 and wake-latency p99, and overruns; the ratio of each client setting to no client.
+Then --estops e-stops through the live service `/trms/estop` during trials: the call's reply time,
+and the time from the call to the cycle that stopped with 0 V (from the log, CLOCK_MONOTONIC).
+
+    python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil.harness import event_queue, wait_event  # noqa: E402
+from trms_rt.control_socket import ctl_request  # noqa: E402
+from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
+from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
+from trms_rt.recorder import iter_log  # noqa: E402
+
+
+def connect(port: int, read: bool):
+    """A Foxglove client subscribed to /trms/cycle; reads on a thread unless ``read`` is False."""
+    from websockets.sync.client import connect as ws_connect
+
+    ws = ws_connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+    services: dict[str, int] = {}
+    got = {"n": 0}
+    while True:
+        msg = json.loads(ws.recv(timeout=5))
+        if msg["op"] == "advertise":
+            cid = next(c["id"] for c in msg["channels"] if c["topic"] == "/trms/cycle")
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": cid}]}))
+        if msg["op"] == "advertiseServices":
+            services = {s["name"]: s["id"] for s in msg["services"]}
+            break
+    if read:
+        def pump():
+            try:
+                for _raw in ws:
+                    got["n"] += 1
+            except Exception:
+                pass
+        threading.Thread(target=pump, daemon=True).start()
+    return ws, services, got
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--estops", type=int, default=10)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_live"))
+    port, live_port = free_port(), free_port()
+    channel = f"ws://{LOOPBACK}:{port}/"
+    data = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    data["bus"].update(channel=channel, interface="remote", dbc_file=str(ROOT / "config" / "trms.dbc"))
+    data["trial"].update(duration_s=args.seconds, step_bounds=[])
+    data["ilc"]["max_saturation_share"] = 1.0
+    data["service"] = {"state_dir": str(tmp / "state"), "log_dir": str(tmp / "logs"),
+                       "control_socket": str(tmp / "control.sock")}
+    cfg = tmp / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    hub = start_hub(port, 70)
+    emu = start_emulator(cfg, channel, "realtime")
+    srv = None
+    sock = tmp / "control.sock"
+    order: list[str] = []
+    estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
+    try:
+        wait_event(event_queue(emu), "boot")
+        srv = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live",
+                                f"127.0.0.1:{live_port}"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True, env=child_env())
+        end = time.monotonic() + 30
+        while time.monotonic() < end:
+            try:
+                if ctl_request(sock, {"cmd": "status"}, 1.0)["status"].get("state") == "idle":
+                    break
+            except Exception:
+                pass
+            time.sleep(0.2)
+
+        def one_trial() -> None:
+            ctl_request(sock, {"cmd": "trials", "n": 1}, 2.0)
+            time.sleep(0.5)
+            while ctl_request(sock, {"cmd": "status"}, 2.0)["status"]["state"] != "idle":
+                time.sleep(0.2)
+
+        for _ in range(args.rounds):
+            for setting in ("none", "reading", "stuck"):
+                ws = connect(live_port, read=setting == "reading")[0] if setting != "none" else None
+                one_trial()
+                order.append(setting)
+                if ws is not None:
+                    ws.close()
+        ws, services, _ = connect(live_port, read=False)
+        for k in range(args.estops):
+            ctl_request(sock, {"cmd": "trials", "n": 1}, 2.0)
+            time.sleep(1.5)
+            enc = b"json"
+            t = time.monotonic_ns()
+            ws.send(struct.pack("<BIII", 0x02, services["/trms/estop"], k + 1, len(enc)) + enc + b"{}")
+            while True:
+                raw = ws.recv(timeout=5)
+                if isinstance(raw, bytes) and raw[0] == 0x03:
+                    break
+            estop_calls.append((t, (time.monotonic_ns() - t) / 1e6))
+            ctl_request(sock, {"cmd": "rearm"}, 2.0)
+            time.sleep(0.5)
+        ws.close()
+    finally:
+        if srv is not None:
+            srv.terminate()
+            srv.wait(30)
+        stop(emu)
+        stop(hub)
+    timing, stops = [], []
+    for log in sorted((tmp / "logs").glob("*.mcap")):
+        for rec in iter_log(log):
+            if rec.kind != "message":
+                continue
+            v = rec.value
+            if rec.name == "/trms/event" and v.get("event") == "loop_timing":
+                timing.append(v["detail"])
+            if rec.name == "/trms/cycle" and v["flags"]["fault"] and "e-stop" in v["flags"]["fault"]:
+                stops.append(v["wake_ns"])
+    print(f"{len(timing)} timed trials of {args.seconds:g} s, order {order}")
+    base = {}
+    for setting in ("none", "reading", "stuck"):
+        rows = [t for t, s in zip(timing, order) if s == setting]
+        comp = float(np.median([r["compute_us"]["p99"] for r in rows]))
+        wake = float(np.median([r["wake_latency_us"]["p99"] for r in rows]))
+        over = sum(r["overruns"] for r in rows)
+        base.setdefault("c", comp)
+        base.setdefault("w", wake)
+        print(f"  {setting:8s}: compute p99 {comp:7.0f} µs ({comp / base['c']:.2f}x), wake p99 {wake:7.0f} µs "
+              f"({wake / base['w']:.2f}x), overruns {over}")
+    replies = np.array([r for _, r in estop_calls])
+    zero = [(s - t) / 1e6 for (t, _), s in zip(estop_calls, stops) if s > t]
+    if len(replies):
+        print(f"estop over the live service: reply p50 {np.percentile(replies, 50):.1f} ms, p99 "
+              f"{np.percentile(replies, 99):.1f} ms over {len(replies)} calls")
+    if zero:
+        print(f"  call → the 0 V stop cycle: p50 {np.percentile(zero, 50):.1f} ms, max {max(zero):.1f} ms "
+              f"({len(zero)} stops)")
+
+
+if __name__ == "__main__":
+    main()
