@@ -60,7 +60,7 @@ class LiveRecorder:
 
     def __init__(self, recorder: Any, host: str, port: int, status: Callable[[], dict[str, Any]] | None = None,
                  submit: Callable[[dict[str, Any]], str | None] | None = None, control: bool = False,
-                 queue_size: int = 8192):
+                 queue_size: int = 8192, parameters: dict[str, Any] | None = None):
         import foxglove
 
         self.recorder = recorder
@@ -71,8 +71,13 @@ class LiveRecorder:
                                                   context=self._ctx) for topic in TOPICS.values()}
         services = self._services(status, submit, control)
         caps = [foxglove.Capability.Services] if services else []
+        listener: Any = None  # a foxglove.ServerListener by its methods
+        if parameters:
+            caps.append(foxglove.Capability.Parameters)
+            listener = _ReadOnlyParameters(parameters)
         self.server = foxglove.start_server(name="trms-rt", host=host, port=port, services=services,
-                                            capabilities=caps, context=self._ctx, supported_encodings=["json"])
+                                            capabilities=caps, context=self._ctx, supported_encodings=["json"],
+                                            server_listener=listener)
         self.port = self.server.port
         self.host = host
         self._stop = threading.Event()
@@ -196,3 +201,43 @@ class LiveRecorder:
                 self.published += 1
             except Exception:  # a bad record must not end the live view
                 log.debug("live: could not publish a record", exc_info=True)
+
+
+def config_parameters(cfg: Any) -> dict[str, Any]:
+    """The config's settings as flat ``section.key`` → value (numbers, strings, booleans, lists)."""
+    import dataclasses
+
+    out: dict[str, Any] = {}
+
+    def walk(prefix: str, obj: Any) -> None:
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            key = f"{prefix}{f.name}"
+            if dataclasses.is_dataclass(v):
+                walk(key + ".", v)
+            elif isinstance(v, (bool, int, float, str)):
+                out[key] = v
+            elif isinstance(v, tuple) and all(isinstance(x, (int, float)) for x in v):
+                out[key] = [float(x) for x in v]
+
+    walk("", cfg)
+    return out
+
+
+class _ReadOnlyParameters:
+    """Foxglove parameters: the running config, readable; a set is answered with the unchanged values."""
+
+    def __init__(self, values: dict[str, Any]):
+        import foxglove
+
+        self._params = {k: foxglove.Parameter(k, value=v) for k, v in values.items()}
+
+    def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list[Any]:
+        if not param_names:
+            return list(self._params.values())
+        return [self._params[n] for n in param_names if n in self._params]
+
+    def on_set_parameters(self, client: Any, parameters: list[Any], request_id: str | None = None) -> list[Any]:
+        log.warning("live: a client tried to set %s; parameters are read-only (edit the config file)",
+                    ", ".join(p.name for p in parameters)[:200])
+        return [self._params[p.name] for p in parameters if p.name in self._params]

@@ -33,6 +33,7 @@ class Client:
         self.services: dict[str, int] = {}
         self.responses: dict[int, tuple[int, bytes]] = {}
         self.errors: list[str] = []
+        self.parameters: dict[str, object] | None = None
         self._subs: dict[int, str] = {}
         self.ws = self._connect(timeout_s)
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -65,6 +66,8 @@ class Client:
                             self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
                     elif msg["op"] == "advertiseServices":
                         self.services.update({s["name"]: s["id"] for s in msg["services"]})
+                    elif msg["op"] == "parameterValues":
+                        self.parameters = {p["name"]: p.get("value") for p in msg["parameters"]}
                     elif msg["op"] == "serviceCallFailure":
                         self.responses[msg["callId"]] = (-1, msg["message"].encode())
                 elif raw[0] == 0x01:  # message data: op, subscription id, log time, payload
@@ -139,6 +142,19 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
         assert code == 0 and json.loads(body) == {"ok": True, "queued": "estop"}, body
         code, body = client.call("/trms/status", {}, 3)
         assert code == 0 and json.loads(body)["status"]["state"] == "idle"
+        client.ws.send(json.dumps({"op": "getParameters", "parameterNames": [], "id": "p1"}))
+        end = time.monotonic() + 10 * SLOW
+        while client.parameters is None and time.monotonic() < end:
+            time.sleep(0.02)
+        assert client.parameters["control.sample_time_s"] == 0.01
+        assert client.parameters["control.actuator.voltage_limit_V"] == 2.5
+        client.parameters = None  # a set is refused: the reply carries the unchanged value
+        client.ws.send(json.dumps({"op": "setParameters", "id": "p2",
+                                   "parameters": [{"name": "control.actuator.voltage_limit_V", "value": 24.0}]}))
+        end = time.monotonic() + 10 * SLOW
+        while client.parameters is None and time.monotonic() < end:
+            time.sleep(0.02)
+        assert client.parameters == {"control.actuator.voltage_limit_V": 2.5}
         client.close()
     finally:
         srv.terminate()

@@ -220,7 +220,7 @@ def add_live_args(p: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
-def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, submit=None):
+def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, submit=None, cfg=None):
     """The recorder wrapped in a :class:`~trms_rt.live.LiveRecorder` when ``--live`` is given.
 
     Start it before the real-time setup: its threads must not inherit SCHED_FIFO.
@@ -229,7 +229,9 @@ def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, subm
         yield recorder
         return
     from trms_rt.errors import ConfigError, require_extra
-    from trms_rt.live import LOOPBACK, LiveRecorder, parse_address
+
+    require_extra("foxglove", "live", "--live")
+    from trms_rt.live import LOOPBACK, LiveRecorder, config_parameters, parse_address
 
     try:
         host, port = parse_address(args.live)
@@ -241,9 +243,9 @@ def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, subm
                               "rig (and with --live-control drives it): add --live-public, or keep 127.0.0.1 and "
                               "use an SSH tunnel (ssh -L 8765:127.0.0.1:8765 LABPC)")
         logging.getLogger("trms_rt.live").warning("trms-rt: WARNING: live view on the non-loopback address %s", host)
-    require_extra("foxglove", "live", "--live")
     try:
-        lv = LiveRecorder(recorder, host, port, status=status, submit=submit, control=args.live_control)
+        lv = LiveRecorder(recorder, host, port, status=status, submit=submit, control=args.live_control,
+                          parameters=config_parameters(cfg) if cfg is not None else None)
     except Exception as exc:  # the SDK raises its own errors for a taken port or a bad host
         raise ConfigError(f"--live {args.live}: the live view cannot listen there: {exc}") from None
     err.write(f"live view: ws://{host}:{lv.port} (Foxglove: Open connection → Foxglove WebSocket)\n")

@@ -145,7 +145,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = with_overrides(bus_overrides(load_config(args.config), args), args.ilc)
     with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg, \
             optional_recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as logger, \
-            live_view(args, logger, err) as recorder:
+            live_view(args, logger, err, cfg=live_cfg) as recorder:
         backend = CanBackend(live_cfg)
         try:
             with realtime_setup(live_cfg, backend, err):

@@ -100,7 +100,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         ff, msg, learned = initial_feedforward_for(cfg, args.resume)
         err.write(f"trms-rt run: {msg}\n")
     with optional_recorder(cfg, args.log, err, realtime=True) as logger, \
-            live_view(args, logger, err) as recorder:  # writer and live threads before the RT setup
+            live_view(args, logger, err, cfg=cfg) as recorder:  # writer and live threads before the RT setup
         backend = CanBackend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         _print_rt(rt, err)
@@ -179,7 +179,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
     try:
         if args is not None and getattr(args, "live", None):  # before the real-time setup: threads stay SCHED_OTHER
             cm = live_view(args, recorder, err, status=lambda: session.status() if session else
-                           {"state": SessionState.STARTING}, submit=submit)
+                           {"state": SessionState.STARTING}, submit=submit, cfg=cfg)
             recorder = cm.__enter__()
             live_cm = cm  # entered: its __exit__ runs in the finally below
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
