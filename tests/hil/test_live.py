@@ -81,12 +81,13 @@ class Client:
         except Exception as exc:  # the test reports it
             self.errors.append(repr(exc))
 
-    def call(self, service: str, payload: dict, call_id: int, timeout_s: float = 10.0) -> tuple[int, bytes]:
+    def call(self, service: str, payload: dict | bytes, call_id: int, timeout_s: float = 10.0) -> tuple[int, bytes]:
         end = time.monotonic() + timeout_s
         while service not in self.services and time.monotonic() < end:
             time.sleep(0.02)
         enc = b"json"
-        frame = struct.pack("<BIII", 0x02, self.services[service], call_id, len(enc)) + enc + json.dumps(payload).encode()
+        body = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+        frame = struct.pack("<BIII", 0x02, self.services[service], call_id, len(enc)) + enc + body
         self.ws.send(frame)
         while call_id not in self.responses and time.monotonic() < end:
             time.sleep(0.005)
@@ -138,6 +139,9 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
         assert state == "idle", body
         code, body = client.call("/trms/trials", {"n": 1}, 1)
         assert code == -1 and b"--live-control" in body
+        for k, junk in enumerate((b"\xff\xfe not json", b"[1, 2]", b"{" * 5000, b" " * 100_000)):
+            code, body = client.call("/trms/stop", junk, 50 + k)  # refused with a reason, or harmless
+            assert code in (-1, 0), body
         code, body = client.call("/trms/estop", {}, 2)
         assert code == 0 and json.loads(body) == {"ok": True, "queued": "estop"}, body
         code, body = client.call("/trms/status", {}, 3)
