@@ -75,3 +75,25 @@ def _short_config(tmp_path: Path) -> Path:
     p = tmp_path / "short.yaml"
     p.write_text(yaml.safe_dump(cfg))
     return p
+
+
+def test_the_identification_experiment_log_recovers_the_knobs(perturbed_log, tmp_path):
+    rig_cfg = perturbed_log.parent / "rig.yaml"  # the perturbed plant of the fixture
+    log = tmp_path / "ident.mcap"
+    code, out, err = run("experiment", "ident", "-c", str(rig_cfg), "--log", str(log), "--seconds", "90")
+    assert code == 0, err
+    assert "next: trms-rt identify" in out and (tmp_path / "ident-reference.csv").exists()
+    code, out, err = run("identify", str(log), "-o", str(tmp_path / "fit.yaml"))  # the nominal config
+    assert code == 0, err
+    fit = yaml.safe_load((tmp_path / "fit.yaml").read_text())["plant"]
+    for key, true in TRUE.items():
+        assert fit[key] == pytest.approx(true, rel=0.10), (key, fit[key], out)
+    assert fit["sensing"]["measurement_delay_s"] == pytest.approx(MEASUREMENT_DELAY_S, abs=0.002)
+
+
+@pytest.mark.parametrize("extra, needle", [(["--amplitude", "5", "0.2"], "80 % of the soft limits"),
+                                           (["--amplitude", "nan", "0.2"], "80 % of the soft limits"),
+                                           (["--seconds", "7200"], "at most 3600")])
+def test_the_experiment_refuses_what_would_leave_the_limits(extra, needle, tmp_path):
+    code, _, err = run("experiment", "ident", "--log", str(tmp_path / "x.mcap"), *extra)
+    assert code == 2 and needle in err and not (tmp_path / "x.mcap").exists()

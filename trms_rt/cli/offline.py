@@ -17,6 +17,7 @@ from trms_rt.cli.common import (
     optional_recorder,
     realtime_setup,
     run_and_print,
+    seconds_arg,
 )
 from trms_rt.config import config_errors, load_config
 from trms_rt.errors import LogError, TrmsError
@@ -25,6 +26,27 @@ from trms_rt.tuning import CORNERS
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    exp = sub.add_parser("experiment", help="identification experiment: held poses in closed loop, logged")
+    expsub = exp.add_subparsers(dest="experiment", required=True, metavar="KIND")
+    ident = expsub.add_parser(
+        "ident", help="run the identification experiment and log it for `trms-rt identify`",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="One trial of --seconds whose reference is a sequence of held poses (ramp 2.5 s, hold 5 s, "
+                    "within ±--amplitude [yaw, pitch] rad, after 6 s at the start pose), tracked by the controller with its supervision, "
+                    "limits and logging: the rotors change speed at every move and hold the beam at several "
+                    "angles. On the emulator (--backend sim, default) or the rig's node (--backend can). Then "
+                    "`trms-rt identify OUT.mcap -o rig.yaml`.",
+        epilog="example:\n  trms-rt experiment ident -c config/trms.yaml --log ident.mcap --seconds 90\n"
+               "  trms-rt identify ident.mcap -c config/trms.yaml -o rig.yaml")
+    config_arg(ident)
+    ident.add_argument("--log", type=Path, required=True, metavar="OUT.mcap", help="the log (new file)")
+    ident.add_argument("--seconds", type=seconds_arg, default=90.0, help="length of the experiment (default 90 s)")
+    ident.add_argument("--amplitude", type=float, nargs=2, default=(0.5, 0.35), metavar=("YAW", "PITCH"),
+                       help="pose range ± rad (default 0.5 0.35; within the trial's soft limits)")
+    ident.add_argument("--backend", choices=("sim", "can"), default="sim", help="sim (default) or can (a node)")
+    ident.add_argument("--channel", help="with --backend can: override bus.channel")
+    ident.add_argument("--interface", help="with --backend can: override bus.interface")
+    ident.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
     tun = sub.add_parser(
         "tune", help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -93,9 +115,15 @@ def add_parsers(sub) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.trials import iterate_trials, with_overrides
+    from trms_rt.trials import with_overrides
 
-    cfg = with_overrides(load_config(args.config), args.ilc)
+    return _run_trials(with_overrides(load_config(args.config), args.ilc), args, out, err)
+
+
+def _run_trials(cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    """``args.trials`` trials of ``cfg`` on ``args.backend``, logged to ``args.log``, printed."""
+    from trms_rt.trials import iterate_trials
+
     with optional_recorder(cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime") as recorder:
         if args.backend == "sim":
             return run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder),
@@ -286,5 +314,41 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-COMMANDS = {"tune": cmd_tune, "init": cmd_init, "simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
+def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import dataclasses
+    import math
+
+    import numpy as np
+
+    from trms_rt.errors import ConfigError
+    from trms_rt.excitation import excitation_reference
+
+    cfg = load_config(args.config)
+    t = cfg.trial
+    amp = (float(args.amplitude[0]), float(args.amplitude[1]))
+    if not all(math.isfinite(a) and a >= 0 for a in amp) or amp[0] > 0.8 * t.yaw_limit_rad or \
+            amp[1] > 0.8 * t.pitch_limit_rad:
+        raise ConfigError(f"--amplitude {amp}: give 0 .. 80 % of the soft limits (trial.yaw_limit_rad "
+                          f"{t.yaw_limit_rad:g}, trial.pitch_limit_rad {t.pitch_limit_rad:g})")
+    if args.seconds > 3600:
+        raise ConfigError(f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; at most 3600")
+    rows = excitation_reference(args.seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
+    csv_path = args.log.with_name(args.log.stem + "-reference.csv")
+    if csv_path.exists():
+        raise ConfigError(f"{csv_path} exists (the experiment writes its reference there): move it or choose another --log")
+    np.savetxt(csv_path, rows, delimiter=",", header="t_s,yaw_rad,pitch_rad", comments="", fmt="%.6f")
+    cfg = dataclasses.replace(
+        cfg, reference=dataclasses.replace(cfg.reference, kind="csv", csv_file=str(csv_path)),
+        trial=dataclasses.replace(t, duration_s=float(args.seconds), step_bounds=()),
+        ilc=dataclasses.replace(cfg.ilc, max_saturation_share=1.0))
+    args.trials, args.json, args.no_progress, args.seed, args.ilc = 1, False, True, None, None
+    err.write(f"experiment: {args.seconds:g} s of held poses within ±{amp[0]:g}/±{amp[1]:g} rad (reference "
+              f"{csv_path}); log {args.log}\n")
+    code = _run_trials(cfg, args, out, err)
+    if code == 0:
+        out.write(f"next: trms-rt identify {args.log} -c {args.config} -o rig.yaml\n")
+    return code
+
+
+COMMANDS = {"experiment": cmd_experiment, "tune": cmd_tune, "init": cmd_init, "simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
             "show-config": cmd_show_config}
