@@ -97,3 +97,9 @@ def test_the_identification_experiment_log_recovers_the_knobs(perturbed_log, tmp
 def test_the_experiment_refuses_what_would_leave_the_limits(extra, needle, tmp_path):
     code, _, err = run("experiment", "ident", "--log", str(tmp_path / "x.mcap"), *extra)
     assert code == 2 and needle in err and not (tmp_path / "x.mcap").exists()
+
+
+def test_the_experiment_checks_its_log_before_writing_anything(perturbed_log, tmp_path):
+    code, _, err = run("experiment", "ident", "--log", str(perturbed_log), "--seconds", "5")
+    assert code == 2 and "never overwritten" in err
+    assert not perturbed_log.with_name(perturbed_log.stem + "-reference.csv").exists()

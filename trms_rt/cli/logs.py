@@ -104,7 +104,7 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         raise LogError(f"-o {args.out}: {'exists' if args.out.exists() else 'its directory does not exist'}; "
                        "give a new file name in an existing directory (nothing is overwritten)")
     runs = []
-    for path in args.logs:
+    for path in dict.fromkeys(p.resolve() for p in args.logs):  # a log named twice counts once
         check_mcap(path)
         runs += logged_runs(path, cfg.control.sample_time_s)
     seconds = sum(len(r.yaw_rad) for r in runs) * cfg.control.sample_time_s

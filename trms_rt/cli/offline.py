@@ -332,6 +332,12 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
                           f"{t.yaw_limit_rad:g}, trial.pitch_limit_rad {t.pitch_limit_rad:g})")
     if args.seconds > 3600:
         raise ConfigError(f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; at most 3600")
+    if args.log.is_dir() or not args.log.parent.is_dir() or (args.log.exists() and args.log.stat().st_size):
+        from trms_rt.errors import LogError
+
+        raise LogError(f"--log {args.log}: " + ("is a directory" if args.log.is_dir() else
+                       "exists (logs are never overwritten)" if args.log.exists() else
+                       f"directory {args.log.parent} does not exist") + "; give a new file in an existing directory")
     rows = excitation_reference(args.seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
     csv_path = args.log.with_name(args.log.stem + "-reference.csv")
     if csv_path.exists():
