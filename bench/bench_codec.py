@@ -40,9 +40,11 @@ def main() -> None:
         times.append(time.perf_counter() - t)
         assert d is not None
     us = np.asarray(times) * 1e6
-    print(f"codec per 100 Hz cycle (4 frames + heartbeats/10, encode+CRC+decode, both sides): "
-          f"p50 {np.percentile(us, 50):.1f} µs  p99 {np.percentile(us, 99):.1f} µs  max {us.max():.1f} µs  "
-          f"= {np.percentile(us, 50) / 1e4 * 100:.2f} % of a 10 ms cycle")
+    print(
+        f"codec per 100 Hz cycle (4 frames + heartbeats/10, encode+CRC+decode, both sides): "
+        f"p50 {np.percentile(us, 50):.1f} µs  p99 {np.percentile(us, 99):.1f} µs  max {us.max():.1f} µs  "
+        f"= {np.percentile(us, 50) / 1e4 * 100:.2f} % of a 10 ms cycle"
+    )
 
 
 if __name__ == "__main__":

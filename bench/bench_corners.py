@@ -31,20 +31,26 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     base = yaml.safe_load(args.config.read_text())
-    base.setdefault("bus", {})["dbc_file"] = str((args.config.parent / base["bus"].get("dbc_file", "trms.dbc")).resolve())
+    base.setdefault("bus", {})["dbc_file"] = str(
+        (args.config.parent / base["bus"].get("dbc_file", "trms.dbc")).resolve()
+    )
     params = current_params(base)
     tasks = [Evaluation(0, base, params, c, 1 + s, args.trials, 6) for c in CORNERS for s in range(args.seeds)]
     with ProcessPoolExecutor(args.workers) as pool:
         outcomes = list(pool.map(evaluate, tasks))
-    print(f"{'corner':14s} {'p@0 ≤1.5x':>9s} {'p@15 ≤1.5x':>10s} {'yaw@15 median':>13s} {'aborted':>7s} {'rejected/run':>12s}")
+    print(
+        f"{'corner':14s} {'p@0 ≤1.5x':>9s} {'p@15 ≤1.5x':>10s} {'yaw@15 median':>13s} {'aborted':>7s} {'rejected/run':>12s}"
+    )
     for corner in CORNERS:
         rows = [o for o in outcomes if o.corner == corner]
         p0 = [o.median_ratios.get("pitch@0", 99) for o in rows]
         p15 = [o.median_ratios.get("pitch@15", 99) for o in rows]
         y15 = [o.median_ratios.get("yaw@15", 99) for o in rows]
-        print(f"{corner:14s} {sum(x <= 1.5 for x in p0)}/{len(p0):<7d} {sum(x <= 1.5 for x in p15)}/{len(p15):<8d} "
-              f"{statistics.median(y15):13.2f} {sum(o.aborted for o in rows):7d} "
-              f"{max(o.rejected for o in rows):12d}")
+        print(
+            f"{corner:14s} {sum(x <= 1.5 for x in p0)}/{len(p0):<7d} {sum(x <= 1.5 for x in p15)}/{len(p15):<8d} "
+            f"{statistics.median(y15):13.2f} {sum(o.aborted for o in rows):7d} "
+            f"{max(o.rejected for o in rows):12d}"
+        )
     print("(per run: the median ratio of trials 6–10; a run counts as within 1.5x when that median is)")
 
 

@@ -41,8 +41,11 @@ def main() -> None:
     channel = f"ws://{LOOPBACK}:{port}/"
     data = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
     data["bus"].update(channel=channel, interface="remote", dbc_file=str(ROOT / "config" / "trms.dbc"))
-    data["service"] = {"state_dir": str(tmp / "state"), "log_dir": str(tmp / "logs"),
-                       "control_socket": str(tmp / "control.sock")}
+    data["service"] = {
+        "state_dir": str(tmp / "state"),
+        "log_dir": str(tmp / "logs"),
+        "control_socket": str(tmp / "control.sock"),
+    }
     cfg = tmp / "cfg.yaml"
     cfg.write_text(yaml.safe_dump(data))
     hub = start_hub(port)
@@ -50,8 +53,13 @@ def main() -> None:
     srv = None
     try:
         wait_event(event_queue(emu), "boot")
-        srv = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)], stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True, env=child_env())
+        srv = subprocess.Popen(
+            [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=child_env(),
+        )
         sock = tmp / "control.sock"
         end = time.monotonic() + 30
         while time.monotonic() < end:
@@ -100,8 +108,10 @@ def main() -> None:
                 c.close()
         for name, v in (("nothing else connected", quiet), (f"{args.idle} idle + 1 dripping client", hostile)):
             a = np.array(v)
-            print(f"estop round trip, {name}: n {len(a)}, p50 {np.percentile(a, 50):.2f} ms, "
-                  f"p99 {np.percentile(a, 99):.2f} ms, max {a.max():.2f} ms")
+            print(
+                f"estop round trip, {name}: n {len(a)}, p50 {np.percentile(a, 50):.2f} ms, "
+                f"p99 {np.percentile(a, 99):.2f} ms, max {a.max():.2f} ms"
+            )
     finally:
         if srv is not None:
             srv.terminate()

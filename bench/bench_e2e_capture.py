@@ -41,8 +41,9 @@ def main() -> None:
     port = free_port()
     channel = f"ws://{LOOPBACK}:{port}/"
     data = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
-    data["bus"].update(channel=channel, interface="remote", dbc_file=str(ROOT / "config" / "trms.dbc"),
-                       heartbeat_period_s=0.01)
+    data["bus"].update(
+        channel=channel, interface="remote", dbc_file=str(ROOT / "config" / "trms.dbc"), heartbeat_period_s=0.01
+    )
     data["emulator"]["heartbeat_period_s"] = 0.01
     cfg = tmp / "cfg.yaml"
     cfg.write_text(yaml.safe_dump(data))
@@ -75,8 +76,23 @@ def main() -> None:
     try:
         wait_event(event_queue(emu), "boot")
         t.start()
-        r = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--trials", str(args.trials),
-                            "--no-progress", "--json"], capture_output=True, text=True, env=child_env())
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "trms_rt",
+                "run",
+                "-c",
+                str(cfg),
+                "--trials",
+                str(args.trials),
+                "--no-progress",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            env=child_env(),
+        )
         print(f"trms-rt run exit {r.returncode}; {r.stderr.strip().splitlines()[-1] if r.stderr else ''}")
     finally:
         done.set()
@@ -85,8 +101,10 @@ def main() -> None:
         stop(hub)
     print(f"{'frame':14s} {'frames':>8s} {'P01 ok':>8s} {'agree %':>8s} {'counter jumps':>14s}")
     for name in sorted(frames):
-        print(f"{name:14s} {frames[name]:8d} {accepted[name]:8d} {100 * accepted[name] / frames[name]:8.3f} "
-              f"{jumps[name]:14d}")
+        print(
+            f"{name:14s} {frames[name]:8d} {accepted[name]:8d} {100 * accepted[name] / frames[name]:8.3f} "
+            f"{jumps[name]:14d}"
+        )
 
 
 if __name__ == "__main__":

@@ -46,9 +46,11 @@ def main() -> None:
     lock = dataclasses.replace(base, emulator=dataclasses.replace(base.emulator, mode="lockstep"))
     results, wall, be = run(lock, args.config, args.trials)
     rt = np.asarray(be.round_trip_s) * 1e3
-    print(f"lockstep: {args.trials} trials x {base.trial.duration_s:g} s in {wall:.1f} s = "
-          f"{args.trials * base.trial.duration_s / wall:.1f}x real time; round trip p50 {np.percentile(rt, 50):.3f} "
-          f"p99 {np.percentile(rt, 99):.3f} ms; problems {dict((k, v) for k, v in be.stats.items() if not k.endswith((':ok', ':initial'))) or 'none'}")
+    print(
+        f"lockstep: {args.trials} trials x {base.trial.duration_s:g} s in {wall:.1f} s = "
+        f"{args.trials * base.trial.duration_s / wall:.1f}x real time; round trip p50 {np.percentile(rt, 50):.3f} "
+        f"p99 {np.percentile(rt, 99):.3f} ms; problems {dict((k, v) for k, v in be.stats.items() if not k.endswith((':ok', ':initial'))) or 'none'}"
+    )
     if args.skip_realtime:
         return
     real = dataclasses.replace(base, emulator=dataclasses.replace(base.emulator, mode="realtime"))
@@ -59,14 +61,20 @@ def main() -> None:
     rt = np.asarray(be.round_trip_s) * 1e3
     n = round(base.trial.duration_s / base.control.sample_time_s) + 1
     lost = {k: v for k, v in be.stats.items() if not k.endswith((":ok", ":initial"))}
-    print(f"real time: 1 trial of {base.trial.duration_s:g} s at {1 / base.control.sample_time_s:g} Hz took {wall:.2f} s; "
-          f"fresh samples {len(rt)}/{n}; SYNC→measurement round trip p50 {np.percentile(rt, 50):.3f} "
-          f"p99 {np.percentile(rt, 99):.3f} max {rt.max():.3f} ms; lost/invalid frames: {lost or 'none'}")
+    print(
+        f"real time: 1 trial of {base.trial.duration_s:g} s at {1 / base.control.sample_time_s:g} Hz took {wall:.2f} s; "
+        f"fresh samples {len(rt)}/{n}; SYNC→measurement round trip p50 {np.percentile(rt, 50):.3f} "
+        f"p99 {np.percentile(rt, 99):.3f} max {rt.max():.3f} ms; lost/invalid frames: {lost or 'none'}"
+    )
     gaps = ", ".join(f"{e['since_last_command_ms']:.0f}" for e in timeouts)
-    print(f"node: outputs zeroed by command timeout {len(timeouts)} time(s)"
-          + (f" (after {gaps} ms without command)" if timeouts else ""))
+    print(
+        f"node: outputs zeroed by command timeout {len(timeouts)} time(s)"
+        + (f" (after {gaps} ms without command)" if timeouts else "")
+    )
     r = results[0]
-    print(f"real-time trial RMS yaw {r.rms_rad[0]:.4f} pitch {r.rms_rad[1]:.4f} rad (lockstep trial 1 for comparison above)")
+    print(
+        f"real-time trial RMS yaw {r.rms_rad[0]:.4f} pitch {r.rms_rad[1]:.4f} rad (lockstep trial 1 for comparison above)"
+    )
 
 
 if __name__ == "__main__":

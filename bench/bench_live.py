@@ -51,12 +51,14 @@ def connect(port: int, read: bool):
             services = {s["name"]: s["id"] for s in msg["services"]}
             break
     if read:
+
         def pump():
             try:
                 for _raw in ws:
                     got["n"] += 1
             except Exception:
                 pass
+
         threading.Thread(target=pump, daemon=True).start()
     return ws, services, got
 
@@ -74,8 +76,11 @@ def main() -> None:
     data["bus"].update(channel=channel, interface="remote", dbc_file=str(ROOT / "config" / "trms.dbc"))
     data["trial"].update(duration_s=args.seconds, step_bounds=[])
     data["ilc"]["max_saturation_share"] = 1.0
-    data["service"] = {"state_dir": str(tmp / "state"), "log_dir": str(tmp / "logs"),
-                       "control_socket": str(tmp / "control.sock")}
+    data["service"] = {
+        "state_dir": str(tmp / "state"),
+        "log_dir": str(tmp / "logs"),
+        "control_socket": str(tmp / "control.sock"),
+    }
     cfg = tmp / "cfg.yaml"
     cfg.write_text(yaml.safe_dump(data))
     hub = start_hub(port, 70)
@@ -86,9 +91,13 @@ def main() -> None:
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     try:
         wait_event(event_queue(emu), "boot")
-        srv = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live",
-                                f"127.0.0.1:{live_port}"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               text=True, env=child_env())
+        srv = subprocess.Popen(
+            [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{live_port}"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=child_env(),
+        )
         end = time.monotonic() + 30
         while time.monotonic() < end:
             try:
@@ -151,16 +160,22 @@ def main() -> None:
         over = sum(r["overruns"] for r in rows)
         base.setdefault("c", comp)
         base.setdefault("w", wake)
-        print(f"  {setting:8s}: compute p99 {comp:7.0f} µs ({comp / base['c']:.2f}x), wake p99 {wake:7.0f} µs "
-              f"({wake / base['w']:.2f}x), overruns {over}")
+        print(
+            f"  {setting:8s}: compute p99 {comp:7.0f} µs ({comp / base['c']:.2f}x), wake p99 {wake:7.0f} µs "
+            f"({wake / base['w']:.2f}x), overruns {over}"
+        )
     replies = np.array([r for _, r in estop_calls])
     zero = [(s - t) / 1e6 for (t, _), s in zip(estop_calls, stops) if s > t]
     if len(replies):
-        print(f"estop over the live service: reply p50 {np.percentile(replies, 50):.1f} ms, p99 "
-              f"{np.percentile(replies, 99):.1f} ms over {len(replies)} calls")
+        print(
+            f"estop over the live service: reply p50 {np.percentile(replies, 50):.1f} ms, p99 "
+            f"{np.percentile(replies, 99):.1f} ms over {len(replies)} calls"
+        )
     if zero:
-        print(f"  call → the 0 V stop cycle: p50 {np.percentile(zero, 50):.1f} ms, max {max(zero):.1f} ms "
-              f"({len(zero)} stops)")
+        print(
+            f"  call → the 0 V stop cycle: p50 {np.percentile(zero, 50):.1f} ms, max {max(zero):.1f} ms "
+            f"({len(zero)} stops)"
+        )
 
 
 if __name__ == "__main__":

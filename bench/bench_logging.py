@@ -72,11 +72,15 @@ def main() -> None:
         tmp = Path(d)
         for label, period in (("paced 1 kHz", 0.001), ("tight burst", 0.0)):
             us = enqueue_times(tmp / f"enq{period}.mcap", 20_000, period)
-            print(f"enqueue {label:12s}: p50 {np.percentile(us, 50):.2f} µs  p99 {np.percentile(us, 99):.2f} µs  "
-                  f"p99.9 {np.percentile(us, 99.9):.2f} µs  max {us.max():.1f} µs  (goal p99 ≤ 10 µs)")
+            print(
+                f"enqueue {label:12s}: p50 {np.percentile(us, 50):.2f} µs  p99 {np.percentile(us, 99):.2f} µs  "
+                f"p99.9 {np.percentile(us, 99.9):.2f} µs  max {us.max():.1f} µs  (goal p99 ≤ 10 µs)"
+            )
         rate, dropped = sustained(tmp / "rate.mcap", args.records)
-        print(f"sustained writer: {rate:,.0f} records/s over {args.records} records, {dropped} dropped "
-              f"(goal ≥ 20,000/s; 100 Hz needs 100/s)")
+        print(
+            f"sustained writer: {rate:,.0f} records/s over {args.records} records, {dropped} dropped "
+            f"(goal ≥ 20,000/s; 100 Hz needs 100/s)"
+        )
         cfg = load_config(args.config)
         path = tmp / "run.mcap"
         with Recorder(path, wait_when_full=True) as rec:
@@ -85,9 +89,11 @@ def main() -> None:
         assert rec.dropped == 0 and rec.written == args.trials * (cfg.trial.duration_s / cfg.control.sample_time_s + 2)
         hours = args.trials * cfg.trial.duration_s / 3600
         mb = path.stat().st_size / 1e6
-        print(f"file size: {mb:.2f} MB for {args.trials} × {cfg.trial.duration_s:g} s at "
-              f"{1 / cfg.control.sample_time_s:g} Hz = {mb / hours:.1f} MB per hour "
-              f"({path.stat().st_size / (args.trials * cfg.trial.duration_s / cfg.control.sample_time_s):.0f} B/cycle)")
+        print(
+            f"file size: {mb:.2f} MB for {args.trials} × {cfg.trial.duration_s:g} s at "
+            f"{1 / cfg.control.sample_time_s:g} Hz = {mb / hours:.1f} MB per hour "
+            f"({path.stat().st_size / (args.trials * cfg.trial.duration_s / cfg.control.sample_time_s):.0f} B/cycle)"
+        )
 
 
 if __name__ == "__main__":

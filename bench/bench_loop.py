@@ -47,9 +47,14 @@ def cyclictest(rate_hz: float, duration_s: float, priority: int) -> dict:
     cum = np.cumsum(cnt) / cnt.sum()
     overflows = re.search(r"# Histogram Overflows: (\d+)", out)
     mx = re.search(r"# Max Latencies: (\d+)", out)
-    return {"p50": float(lat[np.searchsorted(cum, 0.5)]), "p99": float(lat[np.searchsorted(cum, 0.99)]),
-            "max": float(mx.group(1)) if mx else float(lat[cnt > 0].max()), "n": int(cnt.sum()),
-            "overflows": int(overflows.group(1)) if overflows else 0, "hist": (lat, cnt)}
+    return {
+        "p50": float(lat[np.searchsorted(cum, 0.5)]),
+        "p99": float(lat[np.searchsorted(cum, 0.99)]),
+        "max": float(mx.group(1)) if mx else float(lat[cnt > 0].max()),
+        "n": int(cnt.sum()),
+        "overflows": int(overflows.group(1)) if overflows else 0,
+        "hist": (lat, cnt),
+    }
 
 
 def merge_histograms(runs: list[dict]) -> dict:
@@ -57,12 +62,23 @@ def merge_histograms(runs: list[dict]) -> dict:
     lat = runs[0]["hist"][0]
     cnt = sum(r["hist"][1] for r in runs)
     cum = np.cumsum(cnt) / cnt.sum()
-    return {"p50": float(lat[np.searchsorted(cum, 0.5)]), "p99": float(lat[np.searchsorted(cum, 0.99)]),
-            "max": max(r["max"] for r in runs), "n": int(cnt.sum()), "overflows": sum(r["overflows"] for r in runs)}
+    return {
+        "p50": float(lat[np.searchsorted(cum, 0.5)]),
+        "p99": float(lat[np.searchsorted(cum, 0.99)]),
+        "max": max(r["max"] for r in runs),
+        "n": int(cnt.sum()),
+        "overflows": sum(r["overflows"] for r in runs),
+    }
 
 
-def trms_loop(config: str, rate_hz: float, duration_s: float, log_dir: Path | None,
-              switch_interval_s: float | None = None, spin_us: float | None = None) -> dict:
+def trms_loop(
+    config: str,
+    rate_hz: float,
+    duration_s: float,
+    log_dir: Path | None,
+    switch_interval_s: float | None = None,
+    spin_us: float | None = None,
+) -> dict:
     cfg = load_config(config)
     loop_cfg = dataclasses.replace(cfg.loop, pause_s=1.0, overrun_limit=10**5)
     if spin_us is not None:
@@ -73,8 +89,9 @@ def trms_loop(config: str, rate_hz: float, duration_s: float, log_dir: Path | No
     # one trial per block (the square wave's 30 s period repeats in a longer one)
     cfg = dataclasses.replace(cfg, trial=dataclasses.replace(cfg.trial, duration_s=duration_s, step_bounds=()))
     n_cycles = math.ceil(duration_s * rate_hz * 1.2)
-    loop = FixedRateLoop(cfg.control.sample_time_s, WallClock(cfg.loop.spin_us), OverrunPolicy(10**5, 1.0, 0.0),
-                         stats_window=n_cycles)
+    loop = FixedRateLoop(
+        cfg.control.sample_time_s, WallClock(cfg.loop.spin_us), OverrunPolicy(10**5, 1.0, 0.0), stats_window=n_cycles
+    )
     trials = 1
     rec = Recorder(log_dir / f"loop{rate_hz:g}.mcap") if log_dir else contextlib.nullcontext()
     with rec:  # the writer thread exists before the RT setup
@@ -88,24 +105,40 @@ def trms_loop(config: str, rate_hz: float, duration_s: float, log_dir: Path | No
         rt.release()
     st = loop.stats()
     k = loop.cycles
-    return {"wake_raw": loop.wake_latency_us._buf[:k].copy(), "compute_raw": loop.compute_us._buf[:k].copy(),
-            "cycle_raw": loop.cycle_us._buf[:k].copy(),
-            "overruns": st["overruns"], "cycles": st["cycles"], "wall_s": wall, "trials": len(results),
-            "dropped": rec.dropped if rec else 0, "aborted": sum(r.aborted is not None for r in results)}
+    return {
+        "wake_raw": loop.wake_latency_us._buf[:k].copy(),
+        "compute_raw": loop.compute_us._buf[:k].copy(),
+        "cycle_raw": loop.cycle_us._buf[:k].copy(),
+        "overruns": st["overruns"],
+        "cycles": st["cycles"],
+        "wall_s": wall,
+        "trials": len(results),
+        "dropped": rec.dropped if rec else 0,
+        "aborted": sum(r.aborted is not None for r in results),
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-c", "--config", default="config/trms.yaml")
     ap.add_argument("--duration", type=float, default=600.0, help="s per measurement (each of cyclictest and trms-rt)")
-    ap.add_argument("--block", type=float, default=60.0,
-                    help="s per alternating block: cyclictest and trms-rt take turns, so both see the same "
-                         "noise of a shared machine (default 60)")
+    ap.add_argument(
+        "--block",
+        type=float,
+        default=60.0,
+        help="s per alternating block: cyclictest and trms-rt take turns, so both see the same "
+        "noise of a shared machine (default 60)",
+    )
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 1000.0], help="Hz")
     ap.add_argument("--no-log", action="store_true", help="without the MCAP writer thread (to see its cost)")
     ap.add_argument("--switch-interval", type=float, help="override loop.gil_switch_interval_s")
-    ap.add_argument("--spin", type=float, nargs="+", default=[None],
-                    help="loop.spin_us values to measure (default: the config's); 0 = sleep only")
+    ap.add_argument(
+        "--spin",
+        type=float,
+        nargs="+",
+        default=[None],
+        help="loop.spin_us values to measure (default: the config's); 0 = sleep only",
+    )
     ap.add_argument("--skip-cyclictest", action="store_true")
     args = ap.parse_args()
     prio = load_config(args.config).loop.sched_priority
@@ -113,19 +146,26 @@ def main() -> None:
     block_s = args.duration / blocks
     with tempfile.TemporaryDirectory() as d:
         for rate in args.rates:
-            print(f"== {rate:g} Hz: {blocks} alternating blocks of {block_s:g} s each for cyclictest and trms-rt ==",
-                  flush=True)
+            print(
+                f"== {rate:g} Hz: {blocks} alternating blocks of {block_s:g} s each for cyclictest and trms-rt ==",
+                flush=True,
+            )
             cts: list[dict] = []
             loops: dict = {spin: [] for spin in args.spin}
             for _ in range(blocks):
                 if not args.skip_cyclictest:
                     cts.append(cyclictest(rate, block_s, prio))
                 for spin in args.spin:
-                    loops[spin].append(trms_loop(args.config, rate, block_s, None if args.no_log else Path(d),
-                                                 args.switch_interval, spin))
+                    loops[spin].append(
+                        trms_loop(
+                            args.config, rate, block_s, None if args.no_log else Path(d), args.switch_interval, spin
+                        )
+                    )
             ct = merge_histograms(cts) if cts else {"p50": 0, "p99": 0, "max": 0, "n": 0, "overflows": 0}
-            print(f"cyclictest : wake p50 {ct['p50']:.0f} µs  p99 {ct['p99']:.0f} µs  max {ct['max']:.0f} µs  "
-                  f"({ct['n']} samples, {ct['overflows']} over 20 ms)")
+            print(
+                f"cyclictest : wake p50 {ct['p50']:.0f} µs  p99 {ct['p99']:.0f} µs  max {ct['max']:.0f} µs  "
+                f"({ct['n']} samples, {ct['overflows']} over 20 ms)"
+            )
             for spin, runs in loops.items():
                 w = np.concatenate([r["wake_raw"] for r in runs])
                 c = np.concatenate([r["compute_raw"] for r in runs])
@@ -134,14 +174,23 @@ def main() -> None:
                 n = len(w)
                 label = "trms-rt" if spin is None else f"spin {spin:g}"
                 p = lambda x, q: float(np.percentile(x, q))
-                print(f"{label:11s}: wake p50 {p(w, 50):.0f} µs  p99 {p(w, 99):.0f} µs  max {w.max():.0f} µs  "
-                      f"({n} cycles, {sum(r['trials'] for r in runs)} trials)")
-                print(f"             compute p50 {p(c, 50):.0f} µs  p99 {p(c, 99):.0f} µs  max {c.max():.0f} µs "
-                      f"(goal p99 ≤ 100 µs); cycle incl. plant p99 {p(cyc, 99):.0f} µs")
-                print(f"             overruns {over} of {n}; log drops {sum(r['dropped'] for r in runs)}; "
-                      f"aborted trials {sum(r['aborted'] for r in runs)}")
-                print(f"             ratio p99 wake latency / cyclictest = {p(w, 99) / max(ct['p99'], 1.0):.2f}x "
-                      f"(goal ≤ 1.5x)", flush=True)
+                print(
+                    f"{label:11s}: wake p50 {p(w, 50):.0f} µs  p99 {p(w, 99):.0f} µs  max {w.max():.0f} µs  "
+                    f"({n} cycles, {sum(r['trials'] for r in runs)} trials)"
+                )
+                print(
+                    f"             compute p50 {p(c, 50):.0f} µs  p99 {p(c, 99):.0f} µs  max {c.max():.0f} µs "
+                    f"(goal p99 ≤ 100 µs); cycle incl. plant p99 {p(cyc, 99):.0f} µs"
+                )
+                print(
+                    f"             overruns {over} of {n}; log drops {sum(r['dropped'] for r in runs)}; "
+                    f"aborted trials {sum(r['aborted'] for r in runs)}"
+                )
+                print(
+                    f"             ratio p99 wake latency / cyclictest = {p(w, 99) / max(ct['p99'], 1.0):.2f}x "
+                    f"(goal ≤ 1.5x)",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

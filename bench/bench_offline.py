@@ -48,11 +48,15 @@ def main() -> None:
         state, _ = ilc_update(sc.ilc, state, err, sat, True)
         update.append(time.perf_counter() - t)
     dur = cfg.trial.duration_s
-    print(f"config {cfg.source}: {dur:g} s trial, plant {cfg.plant.integration_rate_hz:g} Hz, "
-          f"controller {1 / cfg.control.sample_time_s:g} Hz, ILC {sc.n_outer} samples/axis ({cfg.ilc.law})")
+    print(
+        f"config {cfg.source}: {dur:g} s trial, plant {cfg.plant.integration_rate_hz:g} Hz, "
+        f"controller {1 / cfg.control.sample_time_s:g} Hz, ILC {sc.n_outer} samples/axis ({cfg.ilc.law})"
+    )
     print(f"scenario setup (lifted matrices, gains): {setup * 1e3:.1f} ms, once")
-    print(f"trial      {pct(trial)}   -> {dur / np.median(trial):.0f}x real time (median), "
-          f"{dur / np.max(trial):.0f}x (worst)   goal: <= 300 ms")
+    print(
+        f"trial      {pct(trial)}   -> {dur / np.median(trial):.0f}x real time (median), "
+        f"{dur / np.max(trial):.0f}x (worst)   goal: <= 300 ms"
+    )
     print(f"ILC update {pct(update)}   goal: <= 20 ms")
 
 

@@ -47,13 +47,52 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
     channel = f"ws://{LOOPBACK}:{port}/"
     hub = start_hub(port, 70 if care else 0)
     timing, log = tmp / f"node{k}.npy", tmp / f"run{k}.mcap"
-    emu = subprocess.Popen([sys.executable, "-m", "trms_rt", "emulate", "-c", str(cfg_path), "--mode", "realtime",
-                            "--channel", channel, "--timing", str(timing)],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=child_env())
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "emulate",
+            "-c",
+            str(cfg_path),
+            "--mode",
+            "realtime",
+            "--channel",
+            channel,
+            "--timing",
+            str(timing),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
     try:
-        ctl = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg_path), "--backend", "can",
-                              "--mode", "realtime", "--channel", channel, "-n", str(trials), "--json",
-                              "--log", str(log)], capture_output=True, text=True, env=child_env(), timeout=60 * trials + 120)
+        ctl = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "trms_rt",
+                "simulate",
+                "-c",
+                str(cfg_path),
+                "--backend",
+                "can",
+                "--mode",
+                "realtime",
+                "--channel",
+                channel,
+                "-n",
+                str(trials),
+                "--json",
+                "--log",
+                str(log),
+            ],
+            capture_output=True,
+            text=True,
+            env=child_env(),
+            timeout=60 * trials + 120,
+        )
     finally:
         stop(emu)
         stop(hub)
@@ -80,8 +119,17 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
         if status != "ok":
             bad.append((int(trial), int(cycle), status, l1, l2))
     not_ok = [(key, st) for key, (_, st) in cycles.items() if st != "ok"]
-    return {"care": care, "code": ctl.returncode, "aborted": aborted, "leg1": leg1, "leg2": leg2, "bad": bad,
-            "not_ok": len(not_ok), "cycles": len(cycles), "stderr": ctl.stderr[-600:] if ctl.returncode else ""}
+    return {
+        "care": care,
+        "code": ctl.returncode,
+        "aborted": aborted,
+        "leg1": leg1,
+        "leg2": leg2,
+        "bad": bad,
+        "not_ok": len(not_ok),
+        "cycles": len(cycles),
+        "stderr": ctl.stderr[-600:] if ctl.returncode else "",
+    }
 
 
 def pct(x) -> str:
@@ -108,8 +156,11 @@ def main() -> None:
             r = one_run(tmp, k, care, args.trials, args.config)
             k += 1
             results[care].append(r)
-            print(f"[{time.monotonic() - t0:6.0f} s] run {i + 1} care={'on' if care else 'off'}: exit {r['code']}, "
-                  f"{r['not_ok']} unusable cycles of {r['cycles']}, aborted {r['aborted'] or 'no'}", flush=True)
+            print(
+                f"[{time.monotonic() - t0:6.0f} s] run {i + 1} care={'on' if care else 'off'}: exit {r['code']}, "
+                f"{r['not_ok']} unusable cycles of {r['cycles']}, aborted {r['aborted'] or 'no'}",
+                flush=True,
+            )
             if r["stderr"]:
                 print("   " + r["stderr"].replace("\n", "\n   "))
     for care, rs in results.items():
@@ -117,13 +168,20 @@ def main() -> None:
         leg2 = [x for r in rs for x in r["leg2"]]
         bad = [b for r in rs for b in r["bad"]]
         clean = sum(r["code"] == 0 and not r["aborted"] for r in rs)
-        print(f"\ncare {'on ' if care else 'off'}: {clean}/{len(rs)} runs of {args.trials} trial(s) without a fault; "
-              f"{sum(r['not_ok'] for r in rs)} unusable cycles of {sum(r['cycles'] for r in rs)}")
+        print(
+            f"\ncare {'on ' if care else 'off'}: {clean}/{len(rs)} runs of {args.trials} trial(s) without a fault; "
+            f"{sum(r['not_ok'] for r in rs)} unusable cycles of {sum(r['cycles'] for r in rs)}"
+        )
         print(f"  leg 1 controller wake → node has SYNC: {pct(leg1)}")
         print(f"  leg 2 node SYNC → both answers sent:   {pct(leg2)}")
         for b in bad[:12]:
-            where = "leg 1 (controller/hub → node)" if b[3] > 4 else "leg 2 (node)" if b[4] > 4 else \
-                "leg 3 (node → hub → controller)"
+            where = (
+                "leg 1 (controller/hub → node)"
+                if b[3] > 4
+                else "leg 2 (node)"
+                if b[4] > 4
+                else "leg 3 (node → hub → controller)"
+            )
             print(f"  unusable: trial {b[0]} cycle {b[1]} {b[2]}: leg1 {b[3]:.2f} leg2 {b[4]:.2f} ms → {where}")
 
 

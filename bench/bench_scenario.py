@@ -56,15 +56,18 @@ def seed_distribution(path: str, trials: int, seeds: int) -> None:
             for st in r["steps"]:
                 settle = st["settling_s"] if st["settling_s"] is not None else np.inf
                 per_step.setdefault(f"{st['axis']}@{st['t_s']:g}", []).append(
-                    (settle, st["ratio"] if st["ratio"] is not None else np.inf, st["overshoot_pct"]))
+                    (settle, st["ratio"] if st["ratio"] is not None else np.inf, st["overshoot_pct"])
+                )
     print(f"\n== best law over {seeds} seeds, trials {trials - 4}-{trials} ({5 * seeds} per step)")
     print(f"{'step':>9} {'<10 s & <=2 %':>13} {'<=1.5x & <=2 %':>14} {'median':>7} {'p90':>7} {'max overshoot':>13}")
     for name, v in per_step.items():
         settle, ratio, over = (np.array(x) for x in zip(*v))
         ok10 = np.mean((settle < 10) & (over <= 2))
         ok15 = np.mean((ratio <= 1.5) & (over <= 2))
-        print(f"{name:>9} {100 * ok10:12.0f}% {100 * ok15:13.0f}% {np.median(ratio):6.2f}x {np.percentile(ratio, 90):6.2f}x "
-              f"{over.max():12.1f}%")
+        print(
+            f"{name:>9} {100 * ok10:12.0f}% {100 * ok15:13.0f}% {np.median(ratio):6.2f}x {np.percentile(ratio, 90):6.2f}x "
+            f"{over.max():12.1f}%"
+        )
     print(f"largest trial-to-trial rise of one axis' RMS over all seeds: {100 * worst_rise:+.1f}% (goal <= +5%)")
 
 
@@ -81,8 +84,10 @@ def main() -> None:
     show(f"paper P-type (eq. 30), {args.paper}", out["paper_p_type"])
     show(f"best law, {args.best}", out["best"])
     best = out["best"]
-    worst_rise = max((b["rms_rad"]["yaw"] + b["rms_rad"]["pitch"]) / (a["rms_rad"]["yaw"] + a["rms_rad"]["pitch"]) - 1
-                     for a, b in zip(best, best[1:]))
+    worst_rise = max(
+        (b["rms_rad"]["yaw"] + b["rms_rad"]["pitch"]) / (a["rms_rad"]["yaw"] + a["rms_rad"]["pitch"]) - 1
+        for a, b in zip(best, best[1:])
+    )
     print(f"\nbest law: largest trial-to-trial rise of RMS (yaw + pitch): {100 * worst_rise:+.1f}% (goal <= +5%)")
     if args.json:
         with open(args.json, "w") as fh:

@@ -27,11 +27,34 @@ def main() -> None:
     walls = {}
     for workers in (1, 2):
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "trms_rt", "tune", "-c", str(ROOT / "config" / "trms.yaml"),
-                        "--budget", str(args.budget), "--trials", str(args.trials), "--score-from", "2",
-                        "--seeds", "1", "--plants", "nominal,inertia x1.3,thrust x0.8,delay +10 ms",
-                        "--workers", str(workers), "--results", str(tmp / f"r{workers}.csv"),
-                        "-o", str(tmp / f"t{workers}.yaml")], check=True, capture_output=True)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "trms_rt",
+                "tune",
+                "-c",
+                str(ROOT / "config" / "trms.yaml"),
+                "--budget",
+                str(args.budget),
+                "--trials",
+                str(args.trials),
+                "--score-from",
+                "2",
+                "--seeds",
+                "1",
+                "--plants",
+                "nominal,inertia x1.3,thrust x0.8,delay +10 ms",
+                "--workers",
+                str(workers),
+                "--results",
+                str(tmp / f"r{workers}.csv"),
+                "-o",
+                str(tmp / f"t{workers}.yaml"),
+            ],
+            check=True,
+            capture_output=True,
+        )
         walls[workers] = time.perf_counter() - t0
         print(f"{workers} worker(s): {walls[workers]:.1f} s for {args.budget} candidates", flush=True)
     print(f"speed-up with 2 workers: {walls[1] / walls[2]:.2f}x")

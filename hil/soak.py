@@ -29,9 +29,15 @@ from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
 from trms_rt.recorder import read_log
 
 # kind, frame, probability per cycle: about one fault every 10-20 s in each class at 100 Hz
-DEFAULT_FAULTS = [("drop", "angles", 0.001), ("corrupt_crc", "rotor", 0.001), ("duplicate", "angles", 0.001),
-                  ("stale_counter", "angles", 0.0005), ("reorder", "angles", 0.0005), ("nan_value", "angles", 0.0001),
-                  ("drop", "measurements", 0.0002)]
+DEFAULT_FAULTS = [
+    ("drop", "angles", 0.001),
+    ("corrupt_crc", "rotor", 0.001),
+    ("duplicate", "angles", 0.001),
+    ("stale_counter", "angles", 0.0005),
+    ("reorder", "angles", 0.0005),
+    ("nan_value", "angles", 0.0001),
+    ("drop", "measurements", 0.0002),
+]
 
 # injected kinds that end a run by design (a fault), and how close in time a fault must be to be theirs
 ENDS_A_RUN = ("nan_value", "drop")
@@ -40,9 +46,13 @@ MATCH_WINDOW_S = 0.2
 # what the controller counts (bus_stats keys, summed over frames) for the injected kinds that cause it:
 # a dropped, corrupted, reordered or stuck-counter frame each leaves a gap in the alive counter
 # (lost_frames; none when it was the last frame before a run ended)
-DETECTED_AS = [(("drop", "corrupt_crc", "reorder", "stale_counter"), ("lost_frames",)), (("corrupt_crc",), ("wrong_crc",)),
-               (("duplicate", "stale_counter"), ("repeated",)), (("reorder",), ("stale",)),
-               (("nan_value",), ("out_of_range",))]
+DETECTED_AS = [
+    (("drop", "corrupt_crc", "reorder", "stale_counter"), ("lost_frames",)),
+    (("corrupt_crc",), ("wrong_crc",)),
+    (("duplicate", "stale_counter"), ("repeated",)),
+    (("reorder",), ("stale",)),
+    (("nan_value",), ("out_of_range",)),
+]
 
 
 def set_priority(proc: subprocess.Popen, priority: int) -> str:
@@ -73,10 +83,14 @@ def main() -> None:
     ap.add_argument("-c", "--config", default="config/trms.yaml")
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--out", type=Path, default=Path("soak"))
-    ap.add_argument("--harness-priority", type=int, default=70,
-                    help="SCHED_FIFO priority of the hub and emulator processes (0 = normal): they stand for "
-                         "the wire and the node's firmware, so their scheduling stalls are not the controller's "
-                         "(the controller's loop runs at loop.sched_priority, 80)")
+    ap.add_argument(
+        "--harness-priority",
+        type=int,
+        default=70,
+        help="SCHED_FIFO priority of the hub and emulator processes (0 = normal): they stand for "
+        "the wire and the node's firmware, so their scheduling stalls are not the controller's "
+        "(the controller's loop runs at loop.sched_priority, 80)",
+    )
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     data = yaml.safe_load(Path(args.config).read_text())
@@ -100,9 +114,28 @@ def main() -> None:
         while time.monotonic() < end:
             runs += 1
             log = args.out / f"run{runs:03d}.mcap"
-            ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg_path), "--channel", channel,
-                                     "--trials", "10000", "--json", "--no-progress", "--log", str(log)],
-                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=child_env())
+            ctrl = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "trms_rt",
+                    "run",
+                    "-c",
+                    str(cfg_path),
+                    "--channel",
+                    channel,
+                    "--trials",
+                    "10000",
+                    "--json",
+                    "--no-progress",
+                    "--log",
+                    str(log),
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+                text=True,
+                env=child_env(),
+            )
             try:
                 ctrl.wait(max(1.0, end - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -141,8 +174,10 @@ def main() -> None:
     for kinds, keys in DETECTED_AS:
         n = sum(per_kind.get(k, 0) for k in kinds)
         got = sum(v for k, v in counts.items() if not k.startswith("cycle:") and k.split(":")[-1] in keys)
-        print(f"  {' + '.join(kinds):46s} injected {n:5d}   counted as {'/'.join(keys):13s} {got:5d}"
-              f"   difference {got - n:+d}")
+        print(
+            f"  {' + '.join(kinds):46s} injected {n:5d}   counted as {'/'.join(keys):13s} {got:5d}"
+            f"   difference {got - n:+d}"
+        )
     print("cycles without a fresh measurement:", {k: v for k, v in counts.items() if k.startswith("cycle:")})
     print("run endings (reason, cause):")
     for (why, cause), n in endings.most_common():

@@ -35,29 +35,77 @@ class RotorGains(NamedTuple):
     v_step: float  # V per sample the command may change (inf = no limit)
 
 
-def rotor_gains(r: RotorParameters, arm_m: float, speed_gain: float, rate_limit: float,
-                v_lim: float, ts_s: float, linear_speed: float = 0.0, rise_limit: float = 0.0,
-                reverse_scale: float = 1.0, voltage_rate_limit: float = 0.0) -> RotorGains:
+def rotor_gains(
+    r: RotorParameters,
+    arm_m: float,
+    speed_gain: float,
+    rate_limit: float,
+    v_lim: float,
+    ts_s: float,
+    linear_speed: float = 0.0,
+    rise_limit: float = 0.0,
+    reverse_scale: float = 1.0,
+    voltage_rate_limit: float = 0.0,
+) -> RotorGains:
     """Discrete constants of one rotor's voltage law (``voltage_rate_limit`` in V/s, 0 = off)."""
     k = r.resistance_ohm / (r.torque_constant * r.input_gain)
     w_max = steady_speed_rad_s(r, v_lim)
-    return RotorGains(arm_m, linear_speed, r.thrust_pos, r.thrust_neg, -w_max, w_max, speed_gain,
-                      rate_limit * ts_s if rate_limit > 0 else math.inf,
-                      rise_limit * ts_s if rise_limit > 0 else math.inf, reverse_scale,
-                      r.viscous * k + r.back_emf / r.input_gain, r.drag * k, v_lim,
-                      voltage_rate_limit * ts_s if voltage_rate_limit > 0 else math.inf)
+    return RotorGains(
+        arm_m,
+        linear_speed,
+        r.thrust_pos,
+        r.thrust_neg,
+        -w_max,
+        w_max,
+        speed_gain,
+        rate_limit * ts_s if rate_limit > 0 else math.inf,
+        rise_limit * ts_s if rise_limit > 0 else math.inf,
+        reverse_scale,
+        r.viscous * k + r.back_emf / r.input_gain,
+        r.drag * k,
+        v_lim,
+        voltage_rate_limit * ts_s if voltage_rate_limit > 0 else math.inf,
+    )
 
 
-def actuator_gains(p: TrmsParameters, speed_gain: tuple[float, float], rate_limit: tuple[float, float],
-                   v_lim: float, ts_s: float, linear_speed: tuple[float, float] = (0.0, 0.0),
-                   rise_limit: tuple[float, float] = (0.0, 0.0),
-                   reverse_scale: tuple[float, float] = (1.0, 1.0),
-                   voltage_rate_limit: tuple[float, float] = (0.0, 0.0)) -> tuple[RotorGains, RotorGains]:
+def actuator_gains(
+    p: TrmsParameters,
+    speed_gain: tuple[float, float],
+    rate_limit: tuple[float, float],
+    v_lim: float,
+    ts_s: float,
+    linear_speed: tuple[float, float] = (0.0, 0.0),
+    rise_limit: tuple[float, float] = (0.0, 0.0),
+    reverse_scale: tuple[float, float] = (1.0, 1.0),
+    voltage_rate_limit: tuple[float, float] = (0.0, 0.0),
+) -> tuple[RotorGains, RotorGains]:
     """[tail, main] constants from the nominal model."""
-    return (rotor_gains(p.tail, p.l_t, speed_gain[0], rate_limit[0], v_lim, ts_s, linear_speed[0], rise_limit[0],
-                        reverse_scale[0], voltage_rate_limit[0]),
-            rotor_gains(p.main, p.l_m, speed_gain[1], rate_limit[1], v_lim, ts_s, linear_speed[1], rise_limit[1],
-                        reverse_scale[1], voltage_rate_limit[1]))
+    return (
+        rotor_gains(
+            p.tail,
+            p.l_t,
+            speed_gain[0],
+            rate_limit[0],
+            v_lim,
+            ts_s,
+            linear_speed[0],
+            rise_limit[0],
+            reverse_scale[0],
+            voltage_rate_limit[0],
+        ),
+        rotor_gains(
+            p.main,
+            p.l_m,
+            speed_gain[1],
+            rate_limit[1],
+            v_lim,
+            ts_s,
+            linear_speed[1],
+            rise_limit[1],
+            reverse_scale[1],
+            voltage_rate_limit[1],
+        ),
+    )
 
 
 def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, bool]:
@@ -83,8 +131,9 @@ def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, 
     return w, False
 
 
-def voltage(g: RotorGains, target_prev: float, target: float, omega_meas: float, ts_s: float
-            ) -> tuple[float, float, bool]:
+def voltage(
+    g: RotorGains, target_prev: float, target: float, omega_meas: float, ts_s: float
+) -> tuple[float, float, bool]:
     """Voltage that drives the rotor to the rate-limited ``target``.
 
     Returns
@@ -123,8 +172,9 @@ def slew_voltage(g: RotorGains, previous_V: float, command_V: float) -> tuple[fl
     return command_V, False
 
 
-def applied_torques(gains: tuple[RotorGains, RotorGains], omega_tail: float, omega_main: float,
-                    pitch_rad: float) -> tuple[float, float]:
+def applied_torques(
+    gains: tuple[RotorGains, RotorGains], omega_tail: float, omega_main: float, pitch_rad: float
+) -> tuple[float, float]:
     """Propeller torques [yaw, pitch] in N·m implied by measured rotor speeds (eq. 7-10)."""
     t, m = gains
     fh = (t.k_pos if omega_tail >= 0 else t.k_neg) * abs(omega_tail) * omega_tail

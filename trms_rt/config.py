@@ -22,8 +22,15 @@ from trms_rt.errors import ConfigError
 Pair = tuple[float, float]
 
 
-def spec(default: Any, *, unit: str = "", lo: float | None = None, hi: float | None = None,
-         choices: tuple[str, ...] | None = None, lo_open: bool = False) -> Any:
+def spec(
+    default: Any,
+    *,
+    unit: str = "",
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: tuple[str, ...] | None = None,
+    lo_open: bool = False,
+) -> Any:
     """Declare a config field with its unit and allowed values (lo/hi inclusive unless ``lo_open``)."""
     meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "lo_open": lo_open}
     if isinstance(default, (list, dict)):
@@ -32,6 +39,7 @@ def spec(default: Any, *, unit: str = "", lo: float | None = None, hi: float | N
 
 
 # --------------------------------------------------------------------------- plant
+
 
 @dataclass(frozen=True)
 class RotorConfig:
@@ -53,9 +61,14 @@ def _main_rotor() -> RotorConfig:
 
 
 def _tail_rotor() -> RotorConfig:
-    return RotorConfig(input_gain=6.5, inertia_kgm2=3.22e-5, viscous_Nm_s_per_rad=3.25e-6,
-                       drag_Nm_s2_per_rad2=9.8e-8, thrust_pos_N_s2_per_rad2=1.84e-6,
-                       thrust_neg_N_s2_per_rad2=2.2e-7)
+    return RotorConfig(
+        input_gain=6.5,
+        inertia_kgm2=3.22e-5,
+        viscous_Nm_s_per_rad=3.25e-6,
+        drag_Nm_s2_per_rad2=9.8e-8,
+        thrust_pos_N_s2_per_rad2=1.84e-6,
+        thrust_neg_N_s2_per_rad2=2.2e-7,
+    )
 
 
 @dataclass(frozen=True)
@@ -65,9 +78,15 @@ class SensingConfig:
     encoder_counts_per_rev: int = spec(4096, unit="counts/rev (0 = no quantisation)", lo=0, hi=1 << 24)
     angle_noise_rad: float = spec(0.0, unit="rad (1σ)", lo=0.0, hi=0.1)
     tacho_noise_rad_s: float = spec(1.0, unit="rad/s (1σ)", lo=0.0, hi=100.0)
-    actuation_delay_s: float = spec(0.001, unit="s, command to motor (several cycles allowed; whole integration steps)", lo=0.0, hi=0.05)
-    measurement_delay_s: float = spec(0.0, unit="s, rig to the reported sample (whole control periods, rounded)", lo=0.0, hi=0.05)
-    tacho_bias_rad_s: Pair = spec((0.0, 0.0), unit="rad/s [tail, main] added to the tachometer readings", lo=-50.0, hi=50.0)
+    actuation_delay_s: float = spec(
+        0.001, unit="s, command to motor (several cycles allowed; whole integration steps)", lo=0.0, hi=0.05
+    )
+    measurement_delay_s: float = spec(
+        0.0, unit="s, rig to the reported sample (whole control periods, rounded)", lo=0.0, hi=0.05
+    )
+    tacho_bias_rad_s: Pair = spec(
+        (0.0, 0.0), unit="rad/s [tail, main] added to the tachometer readings", lo=-50.0, hi=50.0
+    )
 
 
 @dataclass(frozen=True)
@@ -116,23 +135,33 @@ class PlantConfig:
     friction_scale: float = spec(1.0, unit="×", lo=0.0, hi=10.0)
     rotor_inertia_scale: float = spec(1.0, unit="× on both rotors' inertia (their time constants)", lo=0.1, hi=10.0)
     reverse_thrust_scale: float = spec(1.0, unit="× on reverse thrust only (thrust asymmetry)", lo=0.1, hi=10.0)
-    motor_dead_zone_V: Pair = spec((0.0, 0.0), unit="V [tail, main]: |u| below gives no torque, above is reduced by it", lo=0.0, hi=2.0)
+    motor_dead_zone_V: Pair = spec(
+        (0.0, 0.0), unit="V [tail, main]: |u| below gives no torque, above is reduced by it", lo=0.0, hi=2.0
+    )
     integration_rate_hz: float = spec(1000.0, unit="Hz", lo=1000.0, hi=100000.0)
     seed: int = spec(1, unit="RNG seed of the sensor noise", lo=0)
 
 
 # --------------------------------------------------------------------------- control
 
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Disturbance estimate, eq. 24, and how rates are obtained from angles."""
 
     mode: str = spec("filtered", choices=("filtered", "paper_literal"))
-    rate_filter_hz: Pair = spec((4.651, 5.115), unit="Hz [yaw, pitch] (2nd-order state-variable filter)", lo=0.1, hi=50.0)
-    disturbance_filter_hz: Pair = spec((0.3783, 0.2733), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0)
+    rate_filter_hz: Pair = spec(
+        (4.651, 5.115), unit="Hz [yaw, pitch] (2nd-order state-variable filter)", lo=0.1, hi=50.0
+    )
+    disturbance_filter_hz: Pair = spec(
+        (0.3783, 0.2733), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0
+    )
     applied_torque: str = spec("measured", choices=("measured", "commanded"))
-    reaction_compensation: str = spec("none", choices=("none", "pitch", "both"),
-                                      unit="which axes' estimate may cancel the other rotor's reaction torque")
+    reaction_compensation: str = spec(
+        "none",
+        choices=("none", "pitch", "both"),
+        unit="which axes' estimate may cancel the other rotor's reaction torque",
+    )
 
 
 @dataclass(frozen=True)
@@ -142,11 +171,19 @@ class ActuatorConfig:
     voltage_limit_V: float = spec(2.5, unit="V", lo=0.0, lo_open=True, hi=24.0)
     output: str = spec("voltage", choices=("voltage", "torque"))
     speed_gain_V_s_per_rad: Pair = spec((0.04, 0.0325), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
-    thrust_linear_speed_rad_s: Pair = spec((106.2, 0.0), unit="rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω", lo=0.0, hi=1000.0)
+    thrust_linear_speed_rad_s: Pair = spec(
+        (106.2, 0.0), unit="rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω", lo=0.0, hi=1000.0
+    )
     speed_rate_limit_rad_s2: Pair = spec((232.8, 1043.0), unit="rad/s² [tail, main] while |ω| falls (0 = off)", lo=0.0)
     reverse_rate_scale: Pair = spec((1.0, 1.0), unit="× on both rate limits while ω < 0 [tail, main]", lo=0.1, hi=10.0)
-    speed_rise_rate_limit_rad_s2: Pair = spec((203.9, 982.6), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0)
-    voltage_rate_limit_V_s: Pair = spec((100.0, 100.0), unit="V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off", lo=0.0)
+    speed_rise_rate_limit_rad_s2: Pair = spec(
+        (203.9, 982.6), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0
+    )
+    voltage_rate_limit_V_s: Pair = spec(
+        (100.0, 100.0),
+        unit="V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off",
+        lo=0.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -170,14 +207,25 @@ class IlcConfig:
     learning_gain: Pair = spec((100.0, 100.0), unit="1/s² diag K of eq. 30 (p_type)", lo=0.0)
     shift: int = spec(1, unit="samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35", lo=1, hi=10)
     error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=0.0, lo_open=True)
-    learn_after_s: Pair = spec((3.265, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0)
-    change_weight: Pair = spec((0.0008, 0.0001), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True)
-    q_filter_s: Pair = spec((1.161, 0.1491), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0)
+    learn_after_s: Pair = spec(
+        (3.265, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0
+    )
+    change_weight: Pair = spec(
+        (0.0008, 0.0001), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True
+    )
+    q_filter_s: Pair = spec(
+        (1.161, 0.1491), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0
+    )
     initial_feedforward: str = spec("model_inverse", choices=("zero", "model_inverse"))
     saturation_aware: bool = spec(True)
     feedforward_limit: Pair = spec((20.0, 20.0), unit="rad/s² |μ| bound [yaw, pitch]", lo=0.0, lo_open=True)
     reject_margin: float = spec(0.05, unit="fraction over the best trial's error", lo=0.0, hi=10.0)
-    max_saturation_share: float = spec(0.6, unit="fraction of a trial's samples with a saturated rotor (either) above which the trial is not learned from (normal runs ≤ 0.28; 1 = off)", lo=0.0, hi=1.0)
+    max_saturation_share: float = spec(
+        0.6,
+        unit="fraction of a trial's samples with a saturated rotor (either) above which the trial is not learned from (normal runs ≤ 0.28; 1 = off)",
+        lo=0.0,
+        hi=1.0,
+    )
 
 
 @dataclass(frozen=True)
@@ -189,8 +237,12 @@ class ReferenceConfig:
     offset_rad: Pair = spec((0.0, 0.0), unit="rad [yaw, pitch]", lo=-1.5, hi=1.5)
     period_s: float = spec(30.0, unit="s", lo=0.1, lo_open=True)
     duty: float = spec(0.5, unit="fraction high", lo=0.0, hi=1.0, lo_open=True)
-    transition_s: Pair = spec((4.661, 2.497), unit="s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0)
-    start_transition_s: float = spec(6.0, unit="s quintic from the start pose to the reference (learn_on feasible)", lo=0.0)
+    transition_s: Pair = spec(
+        (4.661, 2.497), unit="s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0
+    )
+    start_transition_s: float = spec(
+        6.0, unit="s quintic from the start pose to the reference (learn_on feasible)", lo=0.0
+    )
     csv_file: str = spec("", unit="path, columns t_s,yaw_rad,pitch_rad (kind csv)")
     learn_on: str = spec("feasible", choices=("raw", "feasible"))
 
@@ -217,7 +269,12 @@ class TrialConfig:
     start: str = spec("rest", choices=("rest", "continue"))
     yaw_limit_rad: float = spec(2.0, unit="rad |yaw| soft limit → abort", lo=0.0, lo_open=True)
     pitch_limit_rad: float = spec(1.2, unit="rad |pitch| soft limit → abort", lo=0.0, lo_open=True)
-    max_error_rad: Pair = spec((1.0, 0.6), unit="rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.59 / 0.28, robustness corners included)", lo=0.0, lo_open=True)
+    max_error_rad: Pair = spec(
+        (1.0, 0.6),
+        unit="rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.59 / 0.28, robustness corners included)",
+        lo=0.0,
+        lo_open=True,
+    )
     settle_band: float = spec(0.02, unit="fraction of the step", lo=0.0, lo_open=True, hi=0.5)
     step_bounds: tuple[StepBound, ...] = field(default_factory=_default_bounds)
 
@@ -226,32 +283,89 @@ class TrialConfig:
 class BusConfig:
     """The CAN bus to the I/O node (python-can), and the protocol from the DBC."""
 
-    interface: str = spec("remote", unit="python-can interface: socketcan (lab PC), remote (loopback hub), virtual (one process)")
+    interface: str = spec(
+        "remote", unit="python-can interface: socketcan (lab PC), remote (loopback hub), virtual (one process)"
+    )
     channel: str = spec("ws://127.0.0.1:54701/", unit="python-can channel: can0, vcan0, or the hub's ws:// address")
     interface_options: dict = spec({}, unit="extra keyword arguments for can.Bus (e.g. bitrate: 1000000)")
     dbc_file: str = spec("trms.dbc", unit="path, relative to this config file")
-    receive_timeout_s: float = spec(0.008, unit="s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)", lo=0.0, lo_open=True, hi=1.0)
-    frame_age_limit_s: Pair = spec((0.008, 0.008), unit="s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)", lo=0.0, lo_open=True, hi=1.0)
+    receive_timeout_s: float = spec(
+        0.008,
+        unit="s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)",
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+    )
+    frame_age_limit_s: Pair = spec(
+        (0.008, 0.008),
+        unit="s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)",
+        lo=0.0,
+        lo_open=True,
+        hi=1.0,
+    )
     lockstep_timeout_s: float = spec(2.0, unit="s to wait for the node in lockstep mode", lo=0.0, lo_open=True, hi=60.0)
     send_timeout_s: float = spec(0.001, unit="s a send may block before it is counted as failed", lo=0.0, hi=0.1)
-    heartbeat_period_s: float = spec(0.0, unit="s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)", lo=0.0, hi=10.0)
-    reset_ack_timeout_s: float = spec(0.5, unit="s to wait for EMU_RESET_ACK before a trial (emulation); none then: warned once, not awaited again (a real node ignores EMU_RESET); 0 = never wait", lo=0.0, hi=60.0)
+    heartbeat_period_s: float = spec(
+        0.0,
+        unit="s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)",
+        lo=0.0,
+        hi=10.0,
+    )
+    reset_ack_timeout_s: float = spec(
+        0.5,
+        unit="s to wait for EMU_RESET_ACK before a trial (emulation); none then: warned once, not awaited again (a real node ignores EMU_RESET); 0 = never wait",
+        lo=0.0,
+        hi=60.0,
+    )
     node_wait_s: float = spec(5.0, unit="s to wait for the I/O node's heartbeat at start", lo=0.1, hi=600.0)
-    measurement_hold_cycles: int = spec(2, unit="cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V", lo=0, hi=100)
-    node_heartbeat_timeout_s: float = spec(0.35, unit="s without a valid node heartbeat → fault (node gone)", lo=0.05, hi=60.0)
+    measurement_hold_cycles: int = spec(
+        2,
+        unit="cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V",
+        lo=0,
+        hi=100,
+    )
+    node_heartbeat_timeout_s: float = spec(
+        0.35, unit="s without a valid node heartbeat → fault (node gone)", lo=0.05, hi=60.0
+    )
     max_lost_frames: int = spec(2, unit="frames a counter may skip and still be OK_SOME_LOST", lo=0, hi=14)
-    e2e_window_cycles: int = spec(20, unit="cycles in each measurement frame kind's E2E window (AUTOSAR E2E_SM style)", lo=1, hi=64)
-    e2e_max_errors: int = spec(5, unit="cycles without a usable frame of a kind within the window; more → that kind is invalid → fault (catches intermittent loss that never reaches measurement_hold_cycles in a row)", lo=0, hi=64)
-    e2e_min_ok: int = spec(1, unit="usable cycles within the window before a kind is valid (arming needs both measurement kinds valid)", lo=1, hi=64)
+    e2e_window_cycles: int = spec(
+        20, unit="cycles in each measurement frame kind's E2E window (AUTOSAR E2E_SM style)", lo=1, hi=64
+    )
+    e2e_max_errors: int = spec(
+        5,
+        unit="cycles without a usable frame of a kind within the window; more → that kind is invalid → fault (catches intermittent loss that never reaches measurement_hold_cycles in a row)",
+        lo=0,
+        hi=64,
+    )
+    e2e_min_ok: int = spec(
+        1,
+        unit="usable cycles within the window before a kind is valid (arming needs both measurement kinds valid)",
+        lo=1,
+        hi=64,
+    )
 
 
 @dataclass(frozen=True)
 class FaultConfig:
     """One fault the emulator injects (hil/)."""
 
-    kind: str = spec("drop", choices=("drop", "delay", "duplicate", "reorder", "corrupt_crc", "stale_counter",
-                                     "bad_value", "nan_value", "reboot", "silence", "deaf"),
-                 unit="deaf: the node ignores commands (its own timeout then zeroes the outputs)")
+    kind: str = spec(
+        "drop",
+        choices=(
+            "drop",
+            "delay",
+            "duplicate",
+            "reorder",
+            "corrupt_crc",
+            "stale_counter",
+            "bad_value",
+            "nan_value",
+            "reboot",
+            "silence",
+            "deaf",
+        ),
+        unit="deaf: the node ignores commands (its own timeout then zeroes the outputs)",
+    )
     frame: str = spec("angles", choices=("angles", "rotor", "heartbeat", "measurements"))
     at_cycle: int = spec(100, unit="first SYNC cycle affected", lo=0)
     count: int = spec(1, unit="consecutive cycles affected (burst)", lo=1)
@@ -264,11 +378,19 @@ class FaultConfig:
 class EmulatorConfig:
     """The plant emulator acting as the CAN I/O node (hil/)."""
 
-    mode: str = spec("lockstep", choices=("lockstep", "realtime"),
-                     unit="lockstep: one Ts per SYNC; realtime: wall clock, plant at integration_rate_hz")
+    mode: str = spec(
+        "lockstep",
+        choices=("lockstep", "realtime"),
+        unit="lockstep: one Ts per SYNC; realtime: wall clock, plant at integration_rate_hz",
+    )
     hub_port: int = spec(54701, unit="TCP port of the loopback hub on 127.0.0.1", lo=1024, hi=65535)
     heartbeat_period_s: float = spec(0.1, unit="s between node heartbeats", lo=0.01, hi=10.0)
-    sched_priority: int = spec(70, unit="SCHED_FIFO priority of the emulator and the hub in realtime mode, below the controller's loop.sched_priority (0 = leave SCHED_OTHER); memory locked and collections held between trials as for the loop", lo=0, hi=99)
+    sched_priority: int = spec(
+        70,
+        unit="SCHED_FIFO priority of the emulator and the hub in realtime mode, below the controller's loop.sched_priority (0 = leave SCHED_OTHER); memory locked and collections held between trials as for the loop",
+        lo=0,
+        hi=99,
+    )
     faults: tuple[FaultConfig, ...] = field(default_factory=tuple)
 
 
@@ -276,12 +398,13 @@ class EmulatorConfig:
 class LogConfig:
     """MCAP logging (``--log``; ``serve`` logs to its LogsDirectory)."""
 
-    on_error: str = spec("continue", choices=("continue", "stop"),
-                         unit="disk full / I/O error: continue without log, or safe stop")
-    queue_size: int = spec(8192, unit="records buffered for the writer thread (full → dropped and counted)",
-                           lo=64, hi=1_000_000)
-    flush_period_s: float = spec(1.0, unit="s between chunk flushes: the most a killed process loses",
-                                 lo=0.05, hi=10.0)
+    on_error: str = spec(
+        "continue", choices=("continue", "stop"), unit="disk full / I/O error: continue without log, or safe stop"
+    )
+    queue_size: int = spec(
+        8192, unit="records buffered for the writer thread (full → dropped and counted)", lo=64, hi=1_000_000
+    )
+    flush_period_s: float = spec(1.0, unit="s between chunk flushes: the most a killed process loses", lo=0.05, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -291,15 +414,35 @@ class LoopConfig:
     overrun_limit: int = spec(5, unit="overruns within overrun_window_s → safe stop", lo=1, hi=100000)
     overrun_window_s: float = spec(1.0, unit="s", lo=0.01, hi=3600.0)
     grace_s: float = spec(1.0, unit="s after start in which overruns are counted but never stop", lo=0.0, hi=600.0)
-    spin_us: float = spec(100.0, unit="µs before each deadline spent spinning instead of sleeping (hides the kernel's wake-up latency; 0 = sleep only)", lo=0.0, hi=5000.0)
-    pause_s: float = spec(2.0, unit="s between trials (0 V, node disarmed; the ILC update runs here)", lo=0.0, hi=3600.0)
-    warmup_s: float = spec(0.3, unit="s of disarmed 0 V cycles before the first trial of a run: the link proves itself (E2E windows valid, start-up transients of the processes over) before anything is armed", lo=0.0, hi=60.0)
+    spin_us: float = spec(
+        100.0,
+        unit="µs before each deadline spent spinning instead of sleeping (hides the kernel's wake-up latency; 0 = sleep only)",
+        lo=0.0,
+        hi=5000.0,
+    )
+    pause_s: float = spec(
+        2.0, unit="s between trials (0 V, node disarmed; the ILC update runs here)", lo=0.0, hi=3600.0
+    )
+    warmup_s: float = spec(
+        0.3,
+        unit="s of disarmed 0 V cycles before the first trial of a run: the link proves itself (E2E windows valid, start-up transients of the processes over) before anything is armed",
+        lo=0.0,
+        hi=60.0,
+    )
     safe_stop_ramp_s: float = spec(0.5, unit="s to ramp the voltages to 0 on a safe stop", lo=0.0, hi=10.0)
-    sched_priority: int = spec(80, unit="SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)", lo=0, hi=99)
+    sched_priority: int = spec(
+        80, unit="SCHED_FIFO priority of the control thread (0 = leave SCHED_OTHER)", lo=0, hi=99
+    )
     lock_memory: bool = spec(True, unit="mlockall(MCL_CURRENT | MCL_FUTURE) after start-up")
-    timer_slack_ns: int = spec(1, unit="ns prctl(PR_SET_TIMERSLACK) of the control thread (0 = leave)", lo=0, hi=1_000_000)
-    cpu_dma_latency_us: int = spec(-1, unit="µs to hold /dev/cpu_dma_latency at while running (-1 = off)", lo=-1, hi=10000)
-    gil_switch_interval_s: float = spec(0.0005, unit="s sys.setswitchinterval: longest the log thread can hold the GIL", lo=1e-5, hi=0.1)
+    timer_slack_ns: int = spec(
+        1, unit="ns prctl(PR_SET_TIMERSLACK) of the control thread (0 = leave)", lo=0, hi=1_000_000
+    )
+    cpu_dma_latency_us: int = spec(
+        -1, unit="µs to hold /dev/cpu_dma_latency at while running (-1 = off)", lo=-1, hi=10000
+    )
+    gil_switch_interval_s: float = spec(
+        0.0005, unit="s sys.setswitchinterval: longest the log thread can hold the GIL", lo=1e-5, hi=0.1
+    )
 
 
 @dataclass(frozen=True)
@@ -308,7 +451,9 @@ class ServiceConfig:
 
     state_dir: str = spec("", unit="learned feedforward; empty = $STATE_DIRECTORY (systemd) or ./state")
     log_dir: str = spec("", unit="MCAP logs; empty = $LOGS_DIRECTORY (systemd) or ./logs")
-    control_socket: str = spec("", unit="Unix socket of `trms-rt ctl`; empty = $RUNTIME_DIRECTORY/control.sock or /run/trms-rt/control.sock")
+    control_socket: str = spec(
+        "", unit="Unix socket of `trms-rt ctl`; empty = $RUNTIME_DIRECTORY/control.sock or /run/trms-rt/control.sock"
+    )
     socket_mode: str = spec("0660", choices=("0600", "0660"), unit="permission bits of the control socket")
 
 
@@ -316,7 +461,9 @@ class ServiceConfig:
 class NodeCheckConfig:
     """``trms-rt node-check``: the conformance check of an I/O node (docs/protocol.md)."""
 
-    test_voltage_V: float = spec(0.5, unit="V: the only non-zero voltage the check commands, both rotors forward (at most 1 V)", lo=0.05, hi=1.0)
+    test_voltage_V: float = spec(
+        0.5, unit="V: the only non-zero voltage the check commands, both rotors forward (at most 1 V)", lo=0.05, hi=1.0
+    )
 
 
 @dataclass(frozen=True)
@@ -338,6 +485,7 @@ class Config:
 
 
 # --------------------------------------------------------------------------- loader
+
 
 def _describe(meta: dict[str, Any], kind: str) -> str:
     if meta.get("choices"):
@@ -386,7 +534,9 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
     for key in data:
         if key not in fields:
             near = ", ".join(sorted(fields))
-            errors.append(f"{prefix}{_short(key, 40) if not isinstance(key, str) else key[:60]}: unknown key; valid keys here: {near}")
+            errors.append(
+                f"{prefix}{_short(key, 40) if not isinstance(key, str) else key[:60]}: unknown key; valid keys here: {near}"
+            )
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name not in data:
@@ -406,14 +556,17 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
         elif get_origin(kind) is tuple:
             n = len(get_args(kind))
             if not isinstance(value, (list, tuple)) or len(value) != n:
-                errors.append(f"{key}: {_short(value)} must be a list of {n} numbers; expected each {_describe(meta, 'float')}")
+                errors.append(
+                    f"{key}: {_short(value)} must be a list of {n} numbers; expected each {_describe(meta, 'float')}"
+                )
                 continue
             items = [_check_number(f"{key}[{i}]", v, meta, float, errors) for i, v in enumerate(value)]
             if all(v is not None for v in items):
                 kwargs[name] = tuple(items)
         elif kind is dict:
-            if not isinstance(value, dict) or not all(isinstance(k, str) and isinstance(v, (str, int, float, bool))
-                                                     for k, v in value.items()):
+            if not isinstance(value, dict) or not all(
+                isinstance(k, str) and isinstance(v, (str, int, float, bool)) for k, v in value.items()
+            ):
                 errors.append(f"{key}: {_short(value)} must be a mapping of names to plain values")
             else:
                 kwargs[name] = dict(value)
@@ -452,56 +605,75 @@ def trial_memory_bytes(cfg: Config) -> int:
     """
     n_inner = cfg.trial.duration_s / cfg.control.sample_time_s
     n_outer = cfg.trial.duration_s / cfg.ilc.period_s
-    return int(_BASE_BYTES + _BYTES_PER_INNER_SAMPLE * n_inner + _BYTES_PER_LIFTED_ENTRY * n_outer ** 2)
+    return int(_BASE_BYTES + _BYTES_PER_INNER_SAMPLE * n_inner + _BYTES_PER_LIFTED_ENTRY * n_outer**2)
 
 
 def _cross_checks(cfg: Config, errors: list[str]) -> None:
     ts = cfg.control.sample_time_s
     ratio = cfg.ilc.period_s / ts
     if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-        errors.append(f"ilc.period_s: {cfg.ilc.period_s!r} must be a whole multiple of "
-                      f"control.sample_time_s ({ts!r}); e.g. {ts * max(1, round(ratio)):g}")
+        errors.append(
+            f"ilc.period_s: {cfg.ilc.period_s!r} must be a whole multiple of "
+            f"control.sample_time_s ({ts!r}); e.g. {ts * max(1, round(ratio)):g}"
+        )
     need = trial_memory_bytes(cfg)
     if need > MAX_TRIAL_MEMORY_BYTES:
         n_outer = cfg.trial.duration_s / cfg.ilc.period_s
-        errors.append(f"trial.duration_s: {cfg.trial.duration_s:g} s with ilc.period_s {cfg.ilc.period_s:g} s "
-                      f"({n_outer:.0f} learning samples) and control.sample_time_s {ts:g} s needs about "
-                      f"{need / (1 << 30):.1f} GiB per trial, more than the {MAX_TRIAL_MEMORY_BYTES >> 30} GiB "
-                      f"allowed; shorten the trial or lengthen ilc.period_s")
+        errors.append(
+            f"trial.duration_s: {cfg.trial.duration_s:g} s with ilc.period_s {cfg.ilc.period_s:g} s "
+            f"({n_outer:.0f} learning samples) and control.sample_time_s {ts:g} s needs about "
+            f"{need / (1 << 30):.1f} GiB per trial, more than the {MAX_TRIAL_MEMORY_BYTES >> 30} GiB "
+            f"allowed; shorten the trial or lengthen ilc.period_s"
+        )
         return  # the checks below would only repeat the sizes
     steps = cfg.trial.duration_s / cfg.ilc.period_s
     if abs(steps - round(steps)) > 1e-6:
-        errors.append(f"trial.duration_s: {cfg.trial.duration_s!r} must be a whole multiple of "
-                      f"ilc.period_s ({cfg.ilc.period_s!r})")
+        errors.append(
+            f"trial.duration_s: {cfg.trial.duration_s!r} must be a whole multiple of "
+            f"ilc.period_s ({cfg.ilc.period_s!r})"
+        )
     sub = cfg.plant.integration_rate_hz * ts
     if abs(sub - round(sub)) > 1e-6:
-        errors.append(f"plant.integration_rate_hz: {cfg.plant.integration_rate_hz!r} times "
-                      f"control.sample_time_s must be a whole number of substeps")
+        errors.append(
+            f"plant.integration_rate_hz: {cfg.plant.integration_rate_hz!r} times "
+            f"control.sample_time_s must be a whole number of substeps"
+        )
     for key in ("actuation_delay_s", "measurement_delay_s"):
         delay = getattr(cfg.plant.sensing, key)
         if delay > 5 * ts + 1e-12:  # the rig keeps a few periods of history, not a trial's
-            errors.append(f"plant.sensing.{key}: {delay!r} s is more than 5 control periods "
-                          f"(control.sample_time_s {ts!r}); give at most {5 * ts:g} s")
+            errors.append(
+                f"plant.sensing.{key}: {delay!r} s is more than 5 control periods "
+                f"(control.sample_time_s {ts!r}); give at most {5 * ts:g} s"
+            )
     if (cfg.plant.actuator == "ideal_torque") != (cfg.control.actuator.output == "torque"):
-        errors.append(f"control.actuator.output: {cfg.control.actuator.output!r} does not fit "
-                      f"plant.actuator {cfg.plant.actuator!r}; use output torque with ideal_torque "
-                      f"and output voltage with rotor")
+        errors.append(
+            f"control.actuator.output: {cfg.control.actuator.output!r} does not fit "
+            f"plant.actuator {cfg.plant.actuator!r}; use output torque with ideal_torque "
+            f"and output voltage with rotor"
+        )
     if cfg.bus.e2e_max_errors >= cfg.bus.e2e_window_cycles:
-        errors.append(f"bus.e2e_max_errors: {cfg.bus.e2e_max_errors!r} must be less than bus.e2e_window_cycles "
-                      f"({cfg.bus.e2e_window_cycles!r}), or a kind could never become invalid")
+        errors.append(
+            f"bus.e2e_max_errors: {cfg.bus.e2e_max_errors!r} must be less than bus.e2e_window_cycles "
+            f"({cfg.bus.e2e_window_cycles!r}), or a kind could never become invalid"
+        )
     if cfg.bus.e2e_min_ok > cfg.bus.e2e_window_cycles:
-        errors.append(f"bus.e2e_min_ok: {cfg.bus.e2e_min_ok!r} must not exceed bus.e2e_window_cycles "
-                      f"({cfg.bus.e2e_window_cycles!r}), or a kind could never become valid")
+        errors.append(
+            f"bus.e2e_min_ok: {cfg.bus.e2e_min_ok!r} must not exceed bus.e2e_window_cycles "
+            f"({cfg.bus.e2e_window_cycles!r}), or a kind could never become valid"
+        )
     for i, age in enumerate(cfg.bus.frame_age_limit_s):
         if age > cfg.bus.receive_timeout_s:
-            errors.append(f"bus.frame_age_limit_s[{i}]: {age!r} is longer than bus.receive_timeout_s "
-                          f"({cfg.bus.receive_timeout_s!r}), so it never applies; lower it or raise the timeout")
+            errors.append(
+                f"bus.frame_age_limit_s[{i}]: {age!r} is longer than bus.receive_timeout_s "
+                f"({cfg.bus.receive_timeout_s!r}), so it never applies; lower it or raise the timeout"
+            )
     if cfg.reference.kind == "csv" and not cfg.reference.csv_file:
         errors.append("reference.csv_file: empty; kind csv needs a file with columns t_s,yaw_rad,pitch_rad")
     for i, b in enumerate(cfg.trial.step_bounds):
         if b.t_s >= cfg.trial.duration_s:
-            errors.append(f"trial.step_bounds[{i}].t_s: {b.t_s!r} is not inside the trial "
-                          f"(duration {cfg.trial.duration_s!r} s)")
+            errors.append(
+                f"trial.step_bounds[{i}].t_s: {b.t_s!r} is not inside the trial (duration {cfg.trial.duration_s!r} s)"
+            )
 
 
 def validate(data: Any, source: str = "<mapping>") -> tuple[Config, list[str]]:
@@ -543,14 +715,18 @@ class _StrictLoader(yaml.SafeLoader):
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
             mark = self.peek_event().start_mark
-            raise ConfigError(f"line {mark.line + 1}: YAML aliases (*{self.peek_event().anchor}) are not "
-                              "allowed in a config; write the value out")
+            raise ConfigError(
+                f"line {mark.line + 1}: YAML aliases (*{self.peek_event().anchor}) are not "
+                "allowed in a config; write the value out"
+            )
         self._depth += 1
         try:
             if self._depth > MAX_YAML_DEPTH:
                 mark = self.peek_event().start_mark
-                raise ConfigError(f"line {mark.line + 1}: nested more than {MAX_YAML_DEPTH} levels deep; "
-                                  "a config nests at most 4 (see `trms-rt show-config`)")
+                raise ConfigError(
+                    f"line {mark.line + 1}: nested more than {MAX_YAML_DEPTH} levels deep; "
+                    "a config nests at most 4 (see `trms-rt show-config`)"
+                )
             return super().compose_node(parent, index)
         finally:
             self._depth -= 1
@@ -562,11 +738,14 @@ class _StrictLoader(yaml.SafeLoader):
             try:
                 hash(key)
             except TypeError:
-                raise ConfigError(f"line {key_node.start_mark.line + 1}: a mapping key must be a plain name, "
-                                  f"not {type(key).__name__}") from None
+                raise ConfigError(
+                    f"line {key_node.start_mark.line + 1}: a mapping key must be a plain name, not {type(key).__name__}"
+                ) from None
             if key in seen:
-                raise ConfigError(f"line {key_node.start_mark.line + 1}: duplicate key {_short(key)} (first on "
-                                  f"line {seen[key] + 1}); YAML would silently keep only the last: remove one")
+                raise ConfigError(
+                    f"line {key_node.start_mark.line + 1}: duplicate key {_short(key)} (first on "
+                    f"line {seen[key] + 1}); YAML would silently keep only the last: remove one"
+                )
             seen[key] = key_node.start_mark.line
         return super().construct_mapping(node, deep)
 
@@ -581,8 +760,10 @@ def parse_config_text(text: bytes | str, source: str = "<text>") -> Config:
         invalid value; the message lists every problem with its key, value and the fix.
     """
     if len(text) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config {source!r} is {len(text)} bytes; a config is at most {MAX_CONFIG_BYTES >> 10} kB "
-                          "(the shipped one is ~25 kB): is this the right file?")
+        raise ConfigError(
+            f"config {source!r} is {len(text)} bytes; a config is at most {MAX_CONFIG_BYTES >> 10} kB "
+            "(the shipped one is ~25 kB): is this the right file?"
+        )
     if isinstance(text, bytes):
         try:
             text = text.decode("utf-8")
@@ -602,8 +783,9 @@ def parse_config_text(text: bytes | str, source: str = "<text>") -> Config:
     except ValueError as exc:  # e.g. an integer of more digits than Python converts
         raise ConfigError(f"config {source!r}: a value cannot be read: {str(exc)[:120]}") from None
     if data is None:
-        raise ConfigError(f"config {source!r} is empty; start from `trms-rt show-config > FILE` "
-                          "(every key with its default)")
+        raise ConfigError(
+            f"config {source!r} is empty; start from `trms-rt show-config > FILE` (every key with its default)"
+        )
     cfg, errors = validate(data, source=source)
     if errors:
         shown = errors[:50] + ([f"... and {len(errors) - 50} more"] if len(errors) > 50 else [])
@@ -626,8 +808,10 @@ def load_config(path: str | Path) -> Config:
         with open(p, "rb") as fh:
             raw = fh.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
-        raise ConfigError(f"config file {str(p)!r} not found; pass an existing file with -c "
-                          "(without -c the shipped one is used; `trms-rt init DIR` writes an editable copy to DIR)") from None
+        raise ConfigError(
+            f"config file {str(p)!r} not found; pass an existing file with -c "
+            "(without -c the shipped one is used; `trms-rt init DIR` writes an editable copy to DIR)"
+        ) from None
     except OSError as exc:
         raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror}") from None
     cfg = parse_config_text(raw, str(p))
@@ -635,8 +819,9 @@ def load_config(path: str | Path) -> Config:
     if not Path(cfg.bus.dbc_file).is_absolute():
         cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, dbc_file=str(base / cfg.bus.dbc_file)))
     if cfg.reference.kind == "csv" and not Path(cfg.reference.csv_file).is_absolute():
-        cfg = dataclasses.replace(cfg, reference=dataclasses.replace(
-            cfg.reference, csv_file=str(base / cfg.reference.csv_file)))
+        cfg = dataclasses.replace(
+            cfg, reference=dataclasses.replace(cfg.reference, csv_file=str(base / cfg.reference.csv_file))
+        )
     return cfg
 
 
@@ -657,6 +842,7 @@ def config_errors(path: str | Path) -> list[str]:
 
 
 # --------------------------------------------------------------------------- rendering
+
 
 def _yaml_scalar(v: Any) -> str:
     if isinstance(v, bool):

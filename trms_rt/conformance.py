@@ -91,8 +91,16 @@ CLAUSES: dict[str, str] = {
 }
 
 # cycles per phase at 100 Hz (3.76 s in all)
-PHASE_CYCLES = {Phase.DISARMED: 100, Phase.ARMED: 100, Phase.TIMEOUT: 20, Phase.HELD: 20,
-                Phase.REARM_DISARM: 10, Phase.REARM: 50, Phase.ESTOP: 20, Phase.END: 20}
+PHASE_CYCLES = {
+    Phase.DISARMED: 100,
+    Phase.ARMED: 100,
+    Phase.TIMEOUT: 20,
+    Phase.HELD: 20,
+    Phase.REARM_DISARM: 10,
+    Phase.REARM: 50,
+    Phase.ESTOP: 20,
+    Phase.END: 20,
+}
 REJECT_SPACING = 12  # cycles from one broken CMD to the next
 SETTLE_CYCLES = 2  # a state change is reported within this many SYNCs of the CMD that asks for it
 
@@ -181,6 +189,7 @@ class ClauseResult(NamedTuple):
 
 # ---------------------------------------------------------------------------- helpers
 
+
 def _ms(x: float) -> str:
     return f"{x * 1e3:.2f} ms"
 
@@ -251,10 +260,12 @@ def _first_matching(recs: list[CycleRecord], pred: Callable[[int, int], bool]) -
 
 # ---------------------------------------------------------------------------- clauses
 
+
 def _heartbeat_clauses(trace: CheckTrace) -> list[ClauseResult]:
     valid = [h for h in trace.heartbeats if h.crc_ok]
-    out = [_result("heartbeat.present", bool(valid),
-                   f"{len(valid)} valid HB_IONODE" if valid else "no valid HB_IONODE")]
+    out = [
+        _result("heartbeat.present", bool(valid), f"{len(valid)} valid HB_IONODE" if valid else "no valid HB_IONODE")
+    ]
     t = np.array([h.t_s for h in valid])
     period = trace.heartbeat_period_s
     if len(t) < 3:
@@ -263,23 +274,40 @@ def _heartbeat_clauses(trace: CheckTrace) -> list[ClauseResult]:
         gaps = np.diff(t)
         mean, worst = float(gaps.mean()), float(gaps.max())
         ok = abs(mean - period) <= 0.1 * period and worst <= 1.5 * period
-        out.append(_result("heartbeat.period", ok, f"mean {_ms(mean)}, max gap {_ms(worst)} over {len(gaps)} "
-                                                   f"intervals (DBC {_ms(period)})"))
+        out.append(
+            _result(
+                "heartbeat.period",
+                ok,
+                f"mean {_ms(mean)}, max gap {_ms(worst)} over {len(gaps)} intervals (DBC {_ms(period)})",
+            )
+        )
     if trace.waited_for_boot:
         states = [h.state for h in valid]
         ok = bool(states) and states[0] == Nmt.BOOTUP and Nmt.PREOPERATIONAL in states[1:]
-        out.append(_result("boot.announced", ok,
-                           f"first heartbeat NMT {states[0] if states else '-'}, boot count "
-                           f"{valid[0].boot_count if valid else '-'}; then {sorted(set(states[1:]))}"))
+        out.append(
+            _result(
+                "boot.announced",
+                ok,
+                f"first heartbeat NMT {states[0] if states else '-'}, boot count "
+                f"{valid[0].boot_count if valid else '-'}; then {sorted(set(states[1:]))}",
+            )
+        )
     else:
-        out.append(ClauseResult("boot.announced", Verdict.NOT_RUN,
-                                "the node was already up; start the check with --wait-boot, then power the node up"))
+        out.append(
+            ClauseResult(
+                "boot.announced",
+                Verdict.NOT_RUN,
+                "the node was already up; start the check with --wait-boot, then power the node up",
+            )
+        )
     boots = [h.boot_count for h in valid]
     restarts = [(h.t_s, a, h.boot_count) for a, h in zip(boots, valid[1:]) if h.boot_count != a]
     bootups = [h.t_s for h in valid[1:] if h.state == Nmt.BOOTUP]
     if restarts or bootups:
         t_s, a, b = restarts[0] if restarts else (bootups[0], boots[0], boots[0])
-        out.append(_result("boot.stable", False, f"the node rebooted {t_s:.2f} s into the check (boot count {a} → {b})"))
+        out.append(
+            _result("boot.stable", False, f"the node rebooted {t_s:.2f} s into the check (boot count {a} → {b})")
+        )
     else:
         out.append(_result("boot.stable", True, f"boot count {boots[0] if boots else '-'} throughout"))
     return out
@@ -319,14 +347,23 @@ def _answer_clauses(trace: CheckTrace) -> list[ClauseResult]:
     out = [_result("sync.answer", not (missing or late) and bool(times), "; ".join([fig] + problems))]
     pair_problems = []
     if extra:
-        pair_problems.append(f"{len(extra)} SYNC window(s) with more than one frame of a kind, first at cycle {extra[0]}")
+        pair_problems.append(
+            f"{len(extra)} SYNC window(s) with more than one frame of a kind, first at cycle {extra[0]}"
+        )
     if wrong_tag:
-        pair_problems.append(f"{len(wrong_tag)} MEAS_ROTOR frame(s) tagged with another SYNC's cycle, first in the "
-                             f"window of cycle {wrong_tag[0]}")
+        pair_problems.append(
+            f"{len(wrong_tag)} MEAS_ROTOR frame(s) tagged with another SYNC's cycle, first in the "
+            f"window of cycle {wrong_tag[0]}"
+        )
     if len(offsets) > 1:
         pair_problems.append(f"the two counters' difference changed ({sorted(offsets)}): frames of different SYNCs")
-    out.append(_result("sync.pairing", not pair_problems,
-                       "; ".join(pair_problems) or f"{len(times)} pairs, counter difference {sorted(offsets)}"))
+    out.append(
+        _result(
+            "sync.pairing",
+            not pair_problems,
+            "; ".join(pair_problems) or f"{len(times)} pairs, counter difference {sorted(offsets)}",
+        )
+    )
     return out
 
 
@@ -338,9 +375,14 @@ def _e2e_clauses(trace: CheckTrace) -> list[ClauseResult]:
     frames["HB_IONODE"] = [(h.counter, h.crc_ok) for h in trace.heartbeats]
     total = sum(len(v) for v in frames.values())
     bad_crc = {k: sum(not ok for _, ok in v) for k, v in frames.items()}
-    out = [_result("e2e.crc", not any(bad_crc.values()) and total > 0,
-                   f"{total - sum(bad_crc.values())}/{total} frames with a correct P01 CRC"
-                   + ("; wrong: " + ", ".join(f"{k} {n}" for k, n in bad_crc.items() if n) if any(bad_crc.values()) else ""))]
+    out = [
+        _result(
+            "e2e.crc",
+            not any(bad_crc.values()) and total > 0,
+            f"{total - sum(bad_crc.values())}/{total} frames with a correct P01 CRC"
+            + ("; wrong: " + ", ".join(f"{k} {n}" for k, n in bad_crc.items() if n) if any(bad_crc.values()) else ""),
+        )
+    ]
     problems = []
     # a measurement frame is sent once per SYNC at most, and a frame lost on the wire still used
     # its counter: between two frames the counter steps by 1 .. the SYNCs between them
@@ -348,21 +390,36 @@ def _e2e_clauses(trace: CheckTrace) -> list[ClauseResult]:
         seen = [(r.cycle, f.counter) for r in trace.cycles for f in r.frames if f.name == name and f.crc_ok]
         if any(c >= COUNTER_MODULO for _, c in seen):
             problems.append(f"{name} sent counter 15")
-        bad = [k2 for (k1, c1), (k2, c2) in zip(seen, seen[1:])
-               if c1 < COUNTER_MODULO and c2 < COUNTER_MODULO
-               and ((c2 - c1) % COUNTER_MODULO == 0
-                    or (k2 - k1 < COUNTER_MODULO and (c2 - c1) % COUNTER_MODULO > max(1, k2 - k1)))]
+        bad = [
+            k2
+            for (k1, c1), (k2, c2) in zip(seen, seen[1:])
+            if c1 < COUNTER_MODULO
+            and c2 < COUNTER_MODULO
+            and (
+                (c2 - c1) % COUNTER_MODULO == 0
+                or (k2 - k1 < COUNTER_MODULO and (c2 - c1) % COUNTER_MODULO > max(1, k2 - k1))
+            )
+        ]
         if bad:
-            problems.append(f"{name} counter repeated or out of step with the SYNCs {len(bad)}× (first in the "
-                            f"window of cycle {bad[0]})")
+            problems.append(
+                f"{name} counter repeated or out of step with the SYNCs {len(bad)}× (first in the "
+                f"window of cycle {bad[0]})"
+            )
     hb = [c for c, ok in frames["HB_IONODE"] if ok]
     steps = [(b - a) % COUNTER_MODULO for a, b in zip(hb, hb[1:]) if a < COUNTER_MODULO and b < COUNTER_MODULO]
     if any(c >= COUNTER_MODULO for c in hb):
         problems.append("HB_IONODE sent counter 15")
     if sum(s == 0 or s > 1 + trace.max_lost_frames for s in steps):
-        problems.append(f"HB_IONODE counter repeated or jumped {sum(s == 0 or s > 1 + trace.max_lost_frames for s in steps)}×")
-    out.append(_result("e2e.counter", not problems, "; ".join(problems) or "+1 per SYNC on both measurement "
-                                                                            "frames, +1 per heartbeat"))
+        problems.append(
+            f"HB_IONODE counter repeated or jumped {sum(s == 0 or s > 1 + trace.max_lost_frames for s in steps)}×"
+        )
+    out.append(
+        _result(
+            "e2e.counter",
+            not problems,
+            "; ".join(problems) or "+1 per SYNC on both measurement frames, +1 per heartbeat",
+        )
+    )
     out_of_range, undefined = 0, []
     for r in trace.cycles:
         for f in r.frames:
@@ -372,16 +429,20 @@ def _e2e_clauses(trace: CheckTrace) -> list[ClauseResult]:
                 out_of_range += 1
             if f.name == "MEAS_ANGLES" and int(f.values["NodeState"]) not in NodeState._value2member_map_:
                 undefined.append(f"NodeState {int(f.values['NodeState'])}")
-            if f.name == "MEAS_ROTOR" and int(f.values["Flags"]) & ~int(NodeFlag.TIMEOUT_ZEROED | NodeFlag.COMMAND_REJECTED):
+            if f.name == "MEAS_ROTOR" and int(f.values["Flags"]) & ~int(
+                NodeFlag.TIMEOUT_ZEROED | NodeFlag.COMMAND_REJECTED
+            ):
                 undefined.append(f"Flags {int(f.values['Flags'])}")
-    problems = ([f"{out_of_range} frame(s) with a value outside the DBC range"] if out_of_range else []) + \
-        ([f"undefined {', '.join(sorted(set(undefined))[:4])}"] if undefined else [])
+    problems = ([f"{out_of_range} frame(s) with a value outside the DBC range"] if out_of_range else []) + (
+        [f"undefined {', '.join(sorted(set(undefined))[:4])}"] if undefined else []
+    )
     out.append(_result("values.range", not problems, "; ".join(problems) or "all values within the DBC ranges"))
     return out
 
 
-def _state_clause(recs: list[CycleRecord], want_state: NodeState, want_flags: int | None,
-                  what: str) -> tuple[bool, str]:
+def _state_clause(
+    recs: list[CycleRecord], want_state: NodeState, want_flags: int | None, what: str
+) -> tuple[bool, str]:
     """Every settled, answered cycle of ``recs`` reports ``want_state`` (and ``want_flags`` if given).
 
     A cycle without a complete answer is judged by ``sync.answer``, not here, as long as at
@@ -391,14 +452,15 @@ def _state_clause(recs: list[CycleRecord], want_state: NodeState, want_flags: in
         return False, "phase not run (the check stopped early)"
     settled = _states_after_settle(recs)
     answered = [(c, rep) for c, rep in settled if rep is not None]
-    bad = [(c, rep) for c, rep in answered
-           if rep[0] != want_state or (want_flags is not None and rep[1] != want_flags)]
+    bad = [(c, rep) for c, rep in answered if rep[0] != want_state or (want_flags is not None and rep[1] != want_flags)]
     if len(answered) * 2 < len(settled):
         return False, f"only {len(answered)} of {len(settled)} cycles answered: the state cannot be judged"
     if bad:
         c, rep = bad[0]
-        return False, (f"{len(bad)} of {len(answered)} answered cycles not {what}; first at cycle {c}: "
-                       f"{_state_name(rep[0])} flags {rep[1]}")
+        return False, (
+            f"{len(bad)} of {len(answered)} answered cycles not {what}; first at cycle {c}: "
+            f"{_state_name(rep[0])} flags {rep[1]}"
+        )
     return True, f"{what} in all {len(answered)} answered settled cycles"
 
 
@@ -413,8 +475,10 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
         ok, fig = False, fig + "; too few rotor frames to see the rotors"
     else:
         follows = bool(np.all(change >= 1.0))
-        fig += f"; rotor speeds changed by {change[0]:+.1f}/{change[1]:+.1f} rad/s (tail/main) under " \
-               f"+{trace.test_voltage_V:g} V"
+        fig += (
+            f"; rotor speeds changed by {change[0]:+.1f}/{change[1]:+.1f} rad/s (tail/main) under "
+            f"+{trace.test_voltage_V:g} V"
+        )
         if not follows:
             ok, fig = False, fig + " (need ≥ +1 rad/s each: are the outputs applied?)"
     out.append(_result("state.armed", ok, fig))
@@ -425,11 +489,13 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
             out.append(_result(clause, False, "the broken CMD was not sent (the check stopped early)"))
             continue
         i = index[rec.cycle]
-        after = trace.cycles[i + 1:i + 1 + REJECT_SPACING - 1]
+        after = trace.cycles[i + 1 : i + 1 + REJECT_SPACING - 1]
         reports = [_reported(r) for r in after]
         flagged = [k for k, rep in enumerate(reports[:SETTLE_CYCLES]) if rep and rep[1] & NodeFlag.COMMAND_REJECTED]
         disarmed = [after[k].cycle for k, rep in enumerate(reports) if rep and rep[0] != NodeState.ARMED]
-        cleared = any(rep and not rep[1] & NodeFlag.COMMAND_REJECTED for rep in reports[SETTLE_CYCLES:SETTLE_CYCLES + 2])
+        cleared = any(
+            rep and not rep[1] & NodeFlag.COMMAND_REJECTED for rep in reports[SETTLE_CYCLES : SETTLE_CYCLES + 2]
+        )
         problems = []
         if disarmed:
             problems.append(f"the node left Armed at cycle {disarmed[0]}: it acted on the broken CMD (Disarmed, 0 V)")
@@ -437,8 +503,14 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
             problems.append("flag bit 1 (command rejected) not reported within 2 SYNCs")
         elif not cleared:
             problems.append("flag bit 1 not cleared by the next valid CMD")
-        out.append(_result(clause, not problems, "; ".join(problems) or
-                           f"ignored; flag bit 1 reported {flagged[0] + 1} SYNC(s) later, cleared by the next valid CMD"))
+        out.append(
+            _result(
+                clause,
+                not problems,
+                "; ".join(problems)
+                or f"ignored; flag bit 1 reported {flagged[0] + 1} SYNC(s) later, cleared by the next valid CMD",
+            )
+        )
     return out
 
 
@@ -447,8 +519,10 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
     timeout = _phase(trace, Phase.TIMEOUT)
     before = [r for r in trace.cycles if r.cmd_t_s is not None and timeout and r.cycle < timeout[0].cycle]
     if not timeout or not before:
-        return [_result(c, False, "phase not run (the check stopped early)")
-                for c in ("timeout.zero", "timeout.held", "timeout.rearm")]
+        return [
+            _result(c, False, "phase not run (the check stopped early)")
+            for c in ("timeout.zero", "timeout.held", "timeout.rearm")
+        ]
     last_cmd_s = before[-1].cmd_t_s
     assert last_cmd_s is not None  # `before` holds cycles with a CMD only
     limit_s = trace.node_timeout_cycles * trace.sample_time_s
@@ -458,25 +532,41 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
     held = _phase(trace, Phase.HELD)
     fall = _speed_change(timeout + held)
     if first is None:
-        out.append(_result("timeout.zero", False, f"TimeoutZeroed with flag bit 0 never reported in "
-                                                  f"{len(timeout)} cycles without a CMD"))
+        out.append(
+            _result(
+                "timeout.zero",
+                False,
+                f"TimeoutZeroed with flag bit 0 never reported in {len(timeout)} cycles without a CMD",
+            )
+        )
     else:
         after = first.sync_t_s - last_cmd_s
         ok = due is not None and first.cycle <= due.cycle
-        fig = (f"reported at the SYNC {_ms(after)} after the last CMD (node timeout {_ms(limit_s)}; due by the "
-               f"SYNC at {_ms(due.sync_t_s - last_cmd_s) if due else '-'})")
+        fig = (
+            f"reported at the SYNC {_ms(after)} after the last CMD (node timeout {_ms(limit_s)}; due by the "
+            f"SYNC at {_ms(due.sync_t_s - last_cmd_s) if due else '-'})"
+        )
         if fall is not None:
             fig += f"; rotor speeds {fall[0]:+.1f}/{fall[1]:+.1f} rad/s while zeroed"
             if not np.all(fall <= -0.5):
                 ok, fig = False, fig + " (they must fall: are the outputs really at 0 V?)"
         out.append(_result("timeout.zero", ok, fig))
     bad = [(c, rep) for c, rep in _states_after_settle(held) if rep is None or rep[0] == NodeState.ARMED]
-    out.append(_result("timeout.held", bool(held) and not bad,
-                       f"re-armed by an Armed CMD at cycle {bad[0][0]} without a Disarmed one" if bad else
-                       f"stayed zeroed under {len(held)} Armed CMDs"))
+    out.append(
+        _result(
+            "timeout.held",
+            bool(held) and not bad,
+            f"re-armed by an Armed CMD at cycle {bad[0][0]} without a Disarmed one"
+            if bad
+            else f"stayed zeroed under {len(held)} Armed CMDs",
+        )
+    )
     # after Disarmed the node may still say TimeoutZeroed (it stays so until armed): only "not Armed" is required
-    early = [(c, rep) for c, rep in _states_after_settle(_phase(trace, Phase.REARM_DISARM))
-             if rep is not None and rep[0] == NodeState.ARMED]
+    early = [
+        (c, rep)
+        for c, rep in _states_after_settle(_phase(trace, Phase.REARM_DISARM))
+        if rep is not None and rep[0] == NodeState.ARMED
+    ]
     ok, fig = _state_clause(_phase(trace, Phase.REARM), NodeState.ARMED, 0, "Armed, flags 0")
     if early:
         ok, fig = False, f"Armed at cycle {early[0][0]} under Disarmed CMDs; " + fig
@@ -506,14 +596,22 @@ def _safety_clause(trace: CheckTrace) -> ClauseResult:
         problems.append(f"sent {trace.max_sent_V:g} V > test voltage {trace.test_voltage_V:g} V")
     if trace.aborted:
         problems.append(f"stopped early: {trace.aborted}")
-    fig = (f"max |V| sent {trace.max_sent_V:g} V (test voltage {trace.test_voltage_V:g} V); |yaw| ≤ {worst[0]:.3f}, "
-           f"|pitch| ≤ {worst[1]:.3f} rad (limits {trace.angle_limits_rad[0]:g}, {trace.angle_limits_rad[1]:g})")
+    fig = (
+        f"max |V| sent {trace.max_sent_V:g} V (test voltage {trace.test_voltage_V:g} V); |yaw| ≤ {worst[0]:.3f}, "
+        f"|pitch| ≤ {worst[1]:.3f} rad (limits {trace.angle_limits_rad[0]:g}, {trace.angle_limits_rad[1]:g})"
+    )
     return _result("safety", not problems, "; ".join([fig] + problems))
 
 
 def judge(trace: CheckTrace) -> list[ClauseResult]:
     """One result per clause of :data:`CLAUSES`, in that order."""
-    results = (_heartbeat_clauses(trace) + _answer_clauses(trace) + _e2e_clauses(trace)
-               + _command_clauses(trace) + _timeout_clauses(trace) + [_estop_clause(trace), _safety_clause(trace)])
+    results = (
+        _heartbeat_clauses(trace)
+        + _answer_clauses(trace)
+        + _e2e_clauses(trace)
+        + _command_clauses(trace)
+        + _timeout_clauses(trace)
+        + [_estop_clause(trace), _safety_clause(trace)]
+    )
     by_id = {r.clause: r for r in results}
     return [by_id[c] for c in CLAUSES]

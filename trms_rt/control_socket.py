@@ -100,19 +100,19 @@ def parse_request(line: bytes) -> ControlRequest:
     """
     valid = ", ".join(c.value for c in Command)
     if len(line) > MAX_LINE_BYTES:
-        raise RequestError(f"request of {len(line)} bytes; at most {MAX_LINE_BYTES}, e.g. {{\"cmd\": \"status\"}}")
+        raise RequestError(f'request of {len(line)} bytes; at most {MAX_LINE_BYTES}, e.g. {{"cmd": "status"}}')
     try:
         text = line.decode("utf-8")
     except UnicodeDecodeError:
-        raise RequestError("request is not UTF-8 text; send one line of JSON, e.g. {\"cmd\": \"status\"}") from None
+        raise RequestError('request is not UTF-8 text; send one line of JSON, e.g. {"cmd": "status"}') from None
     if _depth(text) > MAX_DEPTH:
-        raise RequestError("request is nested; send a flat JSON object, e.g. {\"cmd\": \"trials\", \"n\": 3}")
+        raise RequestError('request is nested; send a flat JSON object, e.g. {"cmd": "trials", "n": 3}')
     try:
         req = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise RequestError(f"request is not JSON ({exc.msg}); e.g. {{\"cmd\": \"status\"}}") from None
+        raise RequestError(f'request is not JSON ({exc.msg}); e.g. {{"cmd": "status"}}') from None
     if not isinstance(req, dict):
-        raise RequestError(f"request is a JSON {type(req).__name__}, not an object; e.g. {{\"cmd\": \"status\"}}")
+        raise RequestError(f'request is a JSON {type(req).__name__}, not an object; e.g. {{"cmd": "status"}}')
     raw = req.get("cmd")
     try:
         cmd = Command(raw)
@@ -162,17 +162,21 @@ class InstanceLock:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o600)
         except OSError as exc:
-            raise ControlSocketError(f"service.control_socket: cannot create the lock {self.path}: "
-                                     f"{exc.strerror}; choose a writable directory") from None
+            raise ControlSocketError(
+                f"service.control_socket: cannot create the lock {self.path}: "
+                f"{exc.strerror}; choose a writable directory"
+            ) from None
         try:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             holder = os.pread(self.fd, 32, 0).decode(errors="replace").strip() or "?"
             os.close(self.fd)
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
-                raise ControlSocketError(f"another trms-rt serve (pid {holder}) holds {self.path} and its control "
-                                         f"socket {socket_path}; stop it first (`systemctl stop trms-rt`) or give "
-                                         f"this one another service.control_socket") from None
+                raise ControlSocketError(
+                    f"another trms-rt serve (pid {holder}) holds {self.path} and its control "
+                    f"socket {socket_path}; stop it first (`systemctl stop trms-rt`) or give "
+                    f"this one another service.control_socket"
+                ) from None
             raise ControlSocketError(f"cannot lock {self.path}: {exc.strerror}") from None
         os.ftruncate(self.fd, 0)
         os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
@@ -216,9 +220,15 @@ class ControlServer:
         Time a connection has to send its request line and read the answer.
     """
 
-    def __init__(self, path: Path, mode: int, status: Callable[[], dict],
-                 refuse: Callable[[ControlRequest], str | None] | None = None,
-                 max_clients: int = 256, deadline_s: float = 2.0) -> None:
+    def __init__(
+        self,
+        path: Path,
+        mode: int,
+        status: Callable[[], dict],
+        refuse: Callable[[ControlRequest], str | None] | None = None,
+        max_clients: int = 256,
+        deadline_s: float = 2.0,
+    ) -> None:
         self.path = Path(path)
         self.status = status
         self.refuse = refuse
@@ -229,8 +239,9 @@ class ControlServer:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists() or self.path.is_symlink():
             if not stat.S_ISSOCK(self.path.lstat().st_mode):
-                raise ControlSocketError(f"service.control_socket: {self.path} exists and is not a socket; "
-                                         "remove it or choose another path")
+                raise ControlSocketError(
+                    f"service.control_socket: {self.path} exists and is not a socket; remove it or choose another path"
+                )
             self.path.unlink()  # a stale socket of a previous run (the instance lock says no one serves it)
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
         old = os.umask(0o777 & ~mode)  # no window in which the socket is world-accessible
@@ -393,8 +404,10 @@ def _read_line(conn: socket.socket, limit: int) -> bytes:
 def ctl_request(path: Path, request: dict, timeout_s: float = 5.0) -> dict:
     """Send one request to a running ``serve`` and return its answer (a JSON object)."""
     if Path(path).exists() and not stat.S_ISSOCK(Path(path).stat().st_mode):
-        raise ControlSocketError(f"{path} is not a socket; pass the service's control socket with --socket "
-                                 "(default $RUNTIME_DIRECTORY/control.sock)")
+        raise ControlSocketError(
+            f"{path} is not a socket; pass the service's control socket with --socket "
+            "(default $RUNTIME_DIRECTORY/control.sock)"
+        )
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(timeout_s)
     try:
@@ -405,16 +418,19 @@ def ctl_request(path: Path, request: dict, timeout_s: float = 5.0) -> dict:
             raise ValueError(f"answer is a JSON {type(reply).__name__}, not an object")
         return reply
     except FileNotFoundError:
-        raise ControlSocketError(f"no control socket at {path}: is `trms-rt serve` running "
-                                 "(systemctl status trms-rt)? Or pass --socket PATH") from None
+        raise ControlSocketError(
+            f"no control socket at {path}: is `trms-rt serve` running (systemctl status trms-rt)? Or pass --socket PATH"
+        ) from None
     except PermissionError:
         raise ControlSocketError(f"{path}: permission denied; join the service's group (e.g. trms-rt)") from None
     except ConnectionRefusedError:
-        raise ControlSocketError(f"{path}: connection refused: the service that made it is gone "
-                                 "(systemctl status trms-rt)") from None
+        raise ControlSocketError(
+            f"{path}: connection refused: the service that made it is gone (systemctl status trms-rt)"
+        ) from None
     except TimeoutError:
-        raise ControlSocketError(f"{path}: no answer within {timeout_s:g} s; is the service hung? "
-                                 "(systemctl status trms-rt)") from None
+        raise ControlSocketError(
+            f"{path}: no answer within {timeout_s:g} s; is the service hung? (systemctl status trms-rt)"
+        ) from None
     except (OSError, ValueError) as exc:
         raise ControlSocketError(f"{path}: {exc}") from None
     finally:

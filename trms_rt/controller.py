@@ -59,8 +59,14 @@ class ControlOutput(NamedTuple):
 
 def nominal_plant(plant: PlantConfig) -> PlantConfig:
     """``plant`` without its robustness knobs: what the rig may differ by, and the controller must not know."""
-    return dataclasses.replace(plant, inertia_scale=1.0, thrust_scale=1.0, friction_scale=1.0,
-                               rotor_inertia_scale=1.0, reverse_thrust_scale=1.0)
+    return dataclasses.replace(
+        plant,
+        inertia_scale=1.0,
+        thrust_scale=1.0,
+        friction_scale=1.0,
+        rotor_inertia_scale=1.0,
+        reverse_thrust_scale=1.0,
+    )
 
 
 def controller_params(cfg: Config) -> ControllerParams:
@@ -68,28 +74,49 @@ def controller_params(cfg: Config) -> ControllerParams:
     nominal = derive_parameters(nominal_plant(cfg.plant))
     c, e, a = cfg.control, cfg.control.estimator, cfg.control.actuator
     literal = e.mode == "paper_literal"
-    est = (estimator_gains(c.gamma1[0], c.gamma2[0], e.rate_filter_hz[0], e.disturbance_filter_hz[0],
-                           c.sample_time_s, literal),
-           estimator_gains(c.gamma1[1], c.gamma2[1], e.rate_filter_hz[1], e.disturbance_filter_hz[1],
-                           c.sample_time_s, literal))
-    rotors = actuator_gains(nominal, a.speed_gain_V_s_per_rad, a.speed_rate_limit_rad_s2,
-                            a.voltage_limit_V, c.sample_time_s, a.thrust_linear_speed_rad_s,
-                            a.speed_rise_rate_limit_rad_s2, a.reverse_rate_scale, a.voltage_rate_limit_V_s)
+    est = (
+        estimator_gains(
+            c.gamma1[0], c.gamma2[0], e.rate_filter_hz[0], e.disturbance_filter_hz[0], c.sample_time_s, literal
+        ),
+        estimator_gains(
+            c.gamma1[1], c.gamma2[1], e.rate_filter_hz[1], e.disturbance_filter_hz[1], c.sample_time_s, literal
+        ),
+    )
+    rotors = actuator_gains(
+        nominal,
+        a.speed_gain_V_s_per_rad,
+        a.speed_rate_limit_rad_s2,
+        a.voltage_limit_V,
+        c.sample_time_s,
+        a.thrust_linear_speed_rad_s,
+        a.speed_rise_rate_limit_rad_s2,
+        a.reverse_rate_scale,
+        a.voltage_rate_limit_V_s,
+    )
     # an axis whose estimate may not cancel the other rotor's reaction counts it as applied torque
-    reactions = (0.0 if e.reaction_compensation == "both" else nominal.k_m,
-                 0.0 if e.reaction_compensation in ("pitch", "both") else nominal.k_t)
-    return ControllerParams(est, c.input_gain_kgm2, rotors, a.output == "torque",
-                            e.applied_torque == "measured", reactions, c.sample_time_s)
+    reactions = (
+        0.0 if e.reaction_compensation == "both" else nominal.k_m,
+        0.0 if e.reaction_compensation in ("pitch", "both") else nominal.k_t,
+    )
+    return ControllerParams(
+        est, c.input_gain_kgm2, rotors, a.output == "torque", e.applied_torque == "measured", reactions, c.sample_time_s
+    )
 
 
 def initial_controller_state(meas: Measurement) -> ControllerState:
     """Controller memory at the start of a run, from the first measurement."""
-    return ControllerState(initial_axis_state(meas.yaw), initial_axis_state(meas.pitch),
-                           (meas.omega_tail, meas.omega_main), (0.0, 0.0), (meas.omega_tail, meas.omega_main))
+    return ControllerState(
+        initial_axis_state(meas.yaw),
+        initial_axis_state(meas.pitch),
+        (meas.omega_tail, meas.omega_main),
+        (0.0, 0.0),
+        (meas.omega_tail, meas.omega_main),
+    )
 
 
-def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
-                    feedforward: tuple[float, float]) -> tuple[ControllerState, ControlOutput]:
+def controller_step(
+    p: ControllerParams, s: ControllerState, m: Measurement, feedforward: tuple[float, float]
+) -> tuple[ControllerState, ControlOutput]:
     """One inner-loop step: estimate φ̂ (eq. 24), compensate (eq. 14), map to voltages.
 
     Parameters
@@ -129,6 +156,11 @@ def controller_step(p: ControllerParams, s: ControllerState, m: Measurement,
     w_m, u_m, sat_m = voltage(main, s.speed_target[1], w_m, m.omega_main, p.ts)
     u_t, slew_t = slew_voltage(tail, s.voltage[0], u_t)
     u_m, slew_m = slew_voltage(main, s.voltage[1], u_m)
-    out = ControlOutput((u_t, u_m), (tau_y, tau_p), (phi_y, phi_p), (rate_y, rate_p),
-                        (sat_t or clamp_t or slew_t, sat_m or clamp_m or slew_m))
+    out = ControlOutput(
+        (u_t, u_m),
+        (tau_y, tau_p),
+        (phi_y, phi_p),
+        (rate_y, rate_p),
+        (sat_t or clamp_t or slew_t, sat_m or clamp_m or slew_m),
+    )
     return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m)), out

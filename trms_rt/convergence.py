@@ -37,8 +37,12 @@ def convergence_report(cfg: Config) -> dict[str, Any]:
             "law_learning_map_2norm": two_norm(lm),
         }
     return {
-        "law": cfg.ilc.law, "period_s": cfg.ilc.period_s, "samples_per_trial": n,
-        "A": model.A.tolist(), "A_hat": model.A_hat.tolist(), "B_hat": model.B_hat.tolist(),
+        "law": cfg.ilc.law,
+        "period_s": cfg.ilc.period_s,
+        "samples_per_trial": n,
+        "A": model.A.tolist(),
+        "A_hat": model.A_hat.tolist(),
+        "B_hat": model.B_hat.tolist(),
         "eig_A": [[float(e.real), float(e.imag)] for e in eig],
         "A_hurwitz": bool(np.max(eig.real) < 0),
         "axes": axes,

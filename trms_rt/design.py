@@ -40,8 +40,7 @@ def linear_model(gamma1: tuple[float, float], gamma2: tuple[float, float], perio
     C = np.hstack([I2, Z2])
     eig = np.linalg.eigvals(A)
     if np.max(eig.real) >= 0.0:
-        raise DesignError(f"control.gamma1/gamma2: A has eigenvalues {eig}, not Hurwitz; "
-                          "choose positive Γ1 and Γ2")
+        raise DesignError(f"control.gamma1/gamma2: A has eigenvalues {eig}, not Hurwitz; choose positive Γ1 and Γ2")
     aug = np.zeros((6, 6))
     aug[:4, :4], aug[:4, 4:] = A, B
     e = expm(aug * period_s)

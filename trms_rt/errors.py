@@ -38,8 +38,9 @@ def require_extra(module: str, extra: str, what: str) -> None:
     import importlib.util
 
     if importlib.util.find_spec(module) is None:
-        raise MissingExtra(f"{what} needs the Python package {module!r}, which is not installed: "
-                           f"pip install 'trms-rt[{extra}]'")
+        raise MissingExtra(
+            f"{what} needs the Python package {module!r}, which is not installed: pip install 'trms-rt[{extra}]'"
+        )
 
 
 class LogError(TrmsError, ValueError):

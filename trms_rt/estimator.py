@@ -48,8 +48,9 @@ class EstimatorGains(NamedTuple):
     literal: bool
 
 
-def estimator_gains(gamma1: float, gamma2: float, rate_filter_hz: float, disturbance_filter_hz: float,
-                    ts_s: float, literal: bool) -> EstimatorGains:
+def estimator_gains(
+    gamma1: float, gamma2: float, rate_filter_hz: float, disturbance_filter_hz: float, ts_s: float, literal: bool
+) -> EstimatorGains:
     """Discrete constants of one axis' estimator."""
     alpha = 1.0 if disturbance_filter_hz <= 0 else 1.0 - math.exp(-2 * math.pi * disturbance_filter_hz * ts_s)
     return EstimatorGains(gamma1, gamma2, 2 * math.pi * rate_filter_hz, alpha, ts_s, literal)
@@ -60,8 +61,9 @@ def initial_axis_state(angle_rad: float, torque: float = 0.0) -> AxisEstimatorSt
     return AxisEstimatorState(angle_rad, 0.0, torque, 0.0, 0.0, angle_rad, 0.0, 0.0, False)
 
 
-def estimate_axis(g: EstimatorGains, s: AxisEstimatorState, angle_rad: float, applied_torque: float,
-                  feedforward: float) -> tuple[AxisEstimatorState, float, float]:
+def estimate_axis(
+    g: EstimatorGains, s: AxisEstimatorState, angle_rad: float, applied_torque: float, feedforward: float
+) -> tuple[AxisEstimatorState, float, float]:
     """One 100 Hz update of the total-disturbance estimate φ̂ for one axis.
 
     Parameters
@@ -93,8 +95,9 @@ def estimate_axis(g: EstimatorGains, s: AxisEstimatorState, angle_rad: float, ap
     phi = g.gamma1 * angle_rad + g.gamma2 * s.rate_f + dist
     rate_f = s.rate_f + acc * ts
     torque_fd = s.torque_fd + tacc * ts
-    new = AxisEstimatorState(s.angle_f + rate_f * ts, rate_f, s.torque_f + torque_fd * ts, torque_fd,
-                             dist, angle_rad, s.rate_f, phi, True)
+    new = AxisEstimatorState(
+        s.angle_f + rate_f * ts, rate_f, s.torque_f + torque_fd * ts, torque_fd, dist, angle_rad, s.rate_f, phi, True
+    )
     return new, phi, s.rate_f
 
 

@@ -11,8 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def excitation_reference(duration_s: float, start_rad: tuple[float, float], amplitude_rad: tuple[float, float],
-                         hold_s: float = 5.0, ramp_s: float = 2.5, settle_s: float = 6.0, seed: int = 0) -> np.ndarray:
+def excitation_reference(
+    duration_s: float,
+    start_rad: tuple[float, float],
+    amplitude_rad: tuple[float, float],
+    hold_s: float = 5.0,
+    ramp_s: float = 2.5,
+    settle_s: float = 6.0,
+    seed: int = 0,
+) -> np.ndarray:
     """Rows (t_s, yaw_rad, pitch_rad) of a pose sequence: ramp ``ramp_s``, hold ``hold_s``, repeat.
 
     The start pose is held for ``settle_s`` first (the rotors spin up from rest). Poses are drawn

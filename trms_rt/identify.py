@@ -70,17 +70,24 @@ class RigFit:
 
     def overlay(self) -> dict[str, dict[str, object]]:
         """The config overlay (``plant:`` keys) that makes the simulated rig this one."""
-        return {"plant": {"inertia_scale": round(self.inertia_scale.value, 4),
-                          "thrust_scale": round(self.thrust_scale.value, 4),
-                          "rotor_inertia_scale": round(self.rotor_inertia_scale.value, 4),
-                          "sensing": {"measurement_delay_s": round(self.measurement_delay_s, 4)}}}
+        return {
+            "plant": {
+                "inertia_scale": round(self.inertia_scale.value, 4),
+                "thrust_scale": round(self.thrust_scale.value, 4),
+                "rotor_inertia_scale": round(self.rotor_inertia_scale.value, 4),
+                "sensing": {"measurement_delay_s": round(self.measurement_delay_s, 4)},
+            }
+        }
 
 
 def _derivatives(x: np.ndarray, ts_s: float, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from scipy.signal import savgol_filter
 
-    return (savgol_filter(x, window, 3), savgol_filter(x, window, 3, deriv=1, delta=ts_s),
-            savgol_filter(x, window, 3, deriv=2, delta=ts_s))
+    return (
+        savgol_filter(x, window, 3),
+        savgol_filter(x, window, 3, deriv=1, delta=ts_s),
+        savgol_filter(x, window, 3, deriv=2, delta=ts_s),
+    )
 
 
 def _ols(a: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -101,8 +108,14 @@ def _shifted(u: np.ndarray, delay_s: float, ts_s: float) -> np.ndarray:
     return (1.0 - frac) * held[1:] + frac * held[:-1]
 
 
-def fit_rig(runs: list[LoggedRun], plant: PlantConfig, window: int = 15, rotor_window: int = 7,
-            max_delay_s: float = 0.05, trim: int = 10) -> RigFit:
+def fit_rig(
+    runs: list[LoggedRun],
+    plant: PlantConfig,
+    window: int = 15,
+    rotor_window: int = 7,
+    max_delay_s: float = 0.05,
+    trim: int = 10,
+) -> RigFit:
     """Fit inertia, thrust and rotor-inertia scales and the command → measurement delay.
 
     Parameters
@@ -139,8 +152,11 @@ def fit_rig(runs: list[LoggedRun], plant: PlantConfig, window: int = 15, rotor_w
                 om, omd = w[i][0][trim:-trim], w[i][1][trim:-trim]
                 # u(k) acts from sample k on (zero-order hold): at sample times the derivative sees
                 # it half a period later than the physical delay
-                rhs = (kc[i] * _shifted(u, delay_s + run.ts_s / 2, run.ts_s)[trim:-trim] - kv[i] * om
-                       - r.drag * np.abs(om) * om)
+                rhs = (
+                    kc[i] * _shifted(u, delay_s + run.ts_s / 2, run.ts_s)[trim:-trim]
+                    - kv[i] * om
+                    - r.drag * np.abs(om) * om
+                )
                 xs.append(rhs / r.inertia_kgm2)
                 ys.append(omd)
         return np.concatenate(xs), np.concatenate(ys)
@@ -155,7 +171,7 @@ def fit_rig(runs: list[LoggedRun], plant: PlantConfig, window: int = 15, rotor_w
     x, y = rotor_rows(narrow, d_ms / 1000.0)
     theta_r, ci_r, rms_rotor = _ols(x[:, None], y)
     inv_s, inv_ci = float(theta_r[0]), float(ci_r[0])
-    rotor_scale = Estimate(1.0 / inv_s, inv_ci / inv_s ** 2)
+    rotor_scale = Estimate(1.0 / inv_s, inv_ci / inv_s**2)
     rms_rotor_nominal = math.sqrt(float(np.mean((y - x) ** 2)))
 
     # beam: s_J (M q̈ + C q̇) − s_F τ_F = τ_reaction − friction − cable − G, yaw and pitch rows
@@ -201,13 +217,23 @@ def fit_rig(runs: list[LoggedRun], plant: PlantConfig, window: int = 15, rotor_w
     ci_f = math.hypot(float(ci[1]) * s_j, f_over_j * float(ci[0]) * s_j * s_j)
     rms_beam_nominal = math.sqrt(float(np.mean((yb - a @ np.array([1.0, 1.0])) ** 2)))
     total = d_ms / 1000.0
-    return RigFit(Estimate(s_j, ci_j), Estimate(s_f, ci_f), rotor_scale,
-                  total, max(0.0, total - plant.sensing.actuation_delay_s), len(yb), rms_rotor_nominal, rms_rotor,
-                  rms_beam_nominal, rms_beam)
+    return RigFit(
+        Estimate(s_j, ci_j),
+        Estimate(s_f, ci_f),
+        rotor_scale,
+        total,
+        max(0.0, total - plant.sensing.actuation_delay_s),
+        len(yb),
+        rms_rotor_nominal,
+        rms_rotor,
+        rms_beam_nominal,
+        rms_beam,
+    )
 
 
-def replay_rms(runs: list[LoggedRun], plant: PlantConfig, total_delay_s: float, window_s: float = 1.0,
-               rate_hz: float = 1000.0) -> tuple[float, float]:
+def replay_rms(
+    runs: list[LoggedRun], plant: PlantConfig, total_delay_s: float, window_s: float = 1.0, rate_hz: float = 1000.0
+) -> tuple[float, float]:
     """RMS of (angles rad, rotor speeds rad/s) when ``plant`` replays the logged voltages.
 
     Each run is cut into windows of ``window_s``; each window starts from the logged (smoothed)
@@ -227,8 +253,17 @@ def replay_rms(runs: list[LoggedRun], plant: PlantConfig, total_delay_s: float, 
         n = max(1, round(window_s / run.ts_s))
         u = list(zip(run.u_tail_V.tolist(), run.u_main_V.tolist()))
         for k0 in range(whole + 1, len(u) - n, n):
-            s = PlantState(float(q[0][0][k0]), float(q[1][0][k0]), float(q[0][1][k0]), float(q[1][1][k0]),
-                           float(run.omega_tail_rad_s[k0]), float(run.omega_main_rad_s[k0]), 0.0, 0.0, 0.0)
+            s = PlantState(
+                float(q[0][0][k0]),
+                float(q[1][0][k0]),
+                float(q[0][1][k0]),
+                float(q[1][1][k0]),
+                float(run.omega_tail_rad_s[k0]),
+                float(run.omega_main_rad_s[k0]),
+                0.0,
+                0.0,
+                0.0,
+            )
             for k in range(k0, k0 + n):
                 s = advance(p, s, u[k - whole - 1], u[k - whole], dt, substeps, part, False)
             end = k0 + n

@@ -71,11 +71,14 @@ def design_ilc(cfg: IlcConfig, model: LinearModel, n: int) -> IlcDesign:
     if cfg.law == "p_type":
         mats = (cfg.learning_gain[0] * np.diag(weights[0]), cfg.learning_gain[1] * np.diag(weights[1]))
     else:
-        mats = (norm_optimal_gain(lifted[0], cfg.error_weight * weights[0], cfg.change_weight[0]),
-                norm_optimal_gain(lifted[1], cfg.error_weight * weights[1], cfg.change_weight[1]))
+        mats = (
+            norm_optimal_gain(lifted[0], cfg.error_weight * weights[0], cfg.change_weight[0]),
+            norm_optimal_gain(lifted[1], cfg.error_weight * weights[1], cfg.change_weight[1]),
+        )
     q = (q_filter_matrix(n, cfg.q_filter_s[0] / model.period_s), q_filter_matrix(n, cfg.q_filter_s[1] / model.period_s))
-    return IlcDesign(cfg.law, n, cfg.shift, mats, weights, q, lifted, cfg.feedforward_limit,
-                     cfg.saturation_aware, cfg.reject_margin)
+    return IlcDesign(
+        cfg.law, n, cfg.shift, mats, weights, q, lifted, cfg.feedforward_limit, cfg.saturation_aware, cfg.reject_margin
+    )
 
 
 def learning_map(d: IlcDesign, axis: int) -> np.ndarray:
@@ -97,8 +100,13 @@ def initial_state(feedforward: np.ndarray) -> IlcState:
     return IlcState(ff, ff.copy())
 
 
-def model_inverse_feedforward(reference_rad: np.ndarray, sample_time_s: float, per_outer: int,
-                              gamma1: tuple[float, float], gamma2: tuple[float, float]) -> np.ndarray:
+def model_inverse_feedforward(
+    reference_rad: np.ndarray,
+    sample_time_s: float,
+    per_outer: int,
+    gamma1: tuple[float, float],
+    gamma2: tuple[float, float],
+) -> np.ndarray:
     """μ that makes the designed model (eq. 15) follow a smooth reference: μ = r̈ + Γ2 ṙ + Γ1 r.
 
     Parameters
@@ -124,13 +132,14 @@ def model_inverse_feedforward(reference_rad: np.ndarray, sample_time_s: float, p
 def shifted_error(d: IlcDesign, error_outer_rad: np.ndarray) -> np.ndarray:
     """Pair μ(i) with e(i + shift): error at outer times 0..n → (n, 2), zero past the trial end."""
     e = np.zeros((d.n, 2))
-    tail = error_outer_rad[d.shift: d.shift + d.n]
+    tail = error_outer_rad[d.shift : d.shift + d.n]
     e[: len(tail)] = tail
     return e
 
 
-def ilc_update(d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, saturated: np.ndarray,
-               usable: bool, why_not: str = "") -> tuple[IlcState, UpdateResult]:
+def ilc_update(
+    d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, saturated: np.ndarray, usable: bool, why_not: str = ""
+) -> tuple[IlcState, UpdateResult]:
     """Apply one learning update after a trial.
 
     Parameters
@@ -148,13 +157,12 @@ def ilc_update(d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, satur
     """
     err = shifted_error(d, error_outer_rad)
     w = np.column_stack(d.error_weights)
-    rms = float(np.sqrt(np.sum(w * err ** 2) / max(np.sum(w), 1.0))) if np.all(np.isfinite(err)) else float("inf")
+    rms = float(np.sqrt(np.sum(w * err**2) / max(np.sum(w), 1.0))) if np.all(np.isfinite(err)) else float("inf")
     if not usable or not np.isfinite(rms):
         reason = why_not or "non-finite error"
         return _fallback(state, reason), UpdateResult(False, reason, rms)
     if rms > state.best_error_rms_rad * (1.0 + d.reject_margin):
-        reason = (f"error {rms:.4g} rad > best {state.best_error_rms_rad:.4g} rad "
-                  f"× (1 + {d.reject_margin:g})")
+        reason = f"error {rms:.4g} rad > best {state.best_error_rms_rad:.4g} rad × (1 + {d.reject_margin:g})"
         return _fallback(state, reason), UpdateResult(False, reason, rms)
     best_ff, best_rms = state.best_feedforward, state.best_error_rms_rad
     if rms < best_rms:
@@ -166,15 +174,21 @@ def ilc_update(d: IlcDesign, state: IlcState, error_outer_rad: np.ndarray, satur
             delta = np.where(saturated[:, a], 0.0, delta)
         mu = d.q_filters[a] @ (state.feedforward[:, a] + delta)
         nxt[:, a] = np.clip(mu, -d.feedforward_limit[a], d.feedforward_limit[a])
-    new = IlcState(nxt, best_ff, best_rms, state.trials_learned + 1, state.step_scale,
-                   _remember(state.history, "accepted"))
+    new = IlcState(
+        nxt, best_ff, best_rms, state.trials_learned + 1, state.step_scale, _remember(state.history, "accepted")
+    )
     return new, UpdateResult(True, "", rms)
 
 
 def _fallback(state: IlcState, reason: str) -> IlcState:
-    return IlcState(state.best_feedforward.copy(), state.best_feedforward, state.best_error_rms_rad,
-                    state.trials_learned, state.step_scale * 0.5,
-                    _remember(state.history, "rejected: " + reason))
+    return IlcState(
+        state.best_feedforward.copy(),
+        state.best_feedforward,
+        state.best_error_rms_rad,
+        state.trials_learned,
+        state.step_scale * 0.5,
+        _remember(state.history, "rejected: " + reason),
+    )
 
 
 def _remember(history: tuple[str, ...], outcome: str) -> tuple[str, ...]:

@@ -58,26 +58,43 @@ class LiveRecorder:
         Records held for publishing; the oldest are dropped beyond it.
     """
 
-    def __init__(self, recorder: Any, host: str, port: int, status: Callable[[], dict[str, Any]] | None = None,
-                 submit: Callable[[dict[str, Any]], str | None] | None = None, control: bool = False,
-                 queue_size: int = 8192, parameters: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        recorder: Any,
+        host: str,
+        port: int,
+        status: Callable[[], dict[str, Any]] | None = None,
+        submit: Callable[[dict[str, Any]], str | None] | None = None,
+        control: bool = False,
+        queue_size: int = 8192,
+        parameters: dict[str, Any] | None = None,
+    ):
         import foxglove
 
         self.recorder = recorder
         self.q: collections.deque[tuple[int, int, Any]] = collections.deque(maxlen=queue_size)
         self.published = 0
         self._ctx = foxglove.Context()
-        self._channels = {topic: foxglove.Channel(topic, schema=SCHEMAS[topic], message_encoding="json",
-                                                  context=self._ctx) for topic in TOPICS.values()}
+        self._channels = {
+            topic: foxglove.Channel(topic, schema=SCHEMAS[topic], message_encoding="json", context=self._ctx)
+            for topic in TOPICS.values()
+        }
         services = self._services(status, submit, control)
         caps = [foxglove.Capability.Services] if services else []
         listener: Any = None  # a foxglove.ServerListener by its methods
         if parameters:
             caps.append(foxglove.Capability.Parameters)
             listener = _ReadOnlyParameters(parameters)
-        self.server = foxglove.start_server(name="trms-rt", host=host, port=port, services=services,
-                                            capabilities=caps, context=self._ctx, supported_encodings=["json"],
-                                            server_listener=listener)
+        self.server = foxglove.start_server(
+            name="trms-rt",
+            host=host,
+            port=port,
+            services=services,
+            capabilities=caps,
+            context=self._ctx,
+            supported_encodings=["json"],
+            server_listener=listener,
+        )
         self.port = self.server.port
         self.host = host
         self._stop = threading.Event()
@@ -86,8 +103,12 @@ class LiveRecorder:
 
     # ------------------------------------------------------------------ services
 
-    def _services(self, status: Callable[[], dict[str, Any]] | None, submit: Callable[[dict[str, Any]], str | None] | None,
-                  control: bool) -> list[Any]:
+    def _services(
+        self,
+        status: Callable[[], dict[str, Any]] | None,
+        submit: Callable[[dict[str, Any]], str | None] | None,
+        control: bool,
+    ) -> list[Any]:
         import foxglove
 
         def reply(obj: dict[str, Any]) -> bytes:
@@ -97,7 +118,7 @@ class LiveRecorder:
             try:
                 body = json.loads(bytes(req.payload).decode("utf-8") or "{}") if req.payload else {}
             except (UnicodeDecodeError, ValueError):
-                raise ValueError("the request is not JSON; send {} or {\"n\": 3}") from None
+                raise ValueError('the request is not JSON; send {} or {"n": 3}') from None
             if not isinstance(body, dict):
                 raise ValueError("the request is not a JSON object")
             return body
@@ -106,8 +127,10 @@ class LiveRecorder:
             def handle(req: Any) -> bytes:
                 body = request(req)
                 if name in ("trials", "rearm") and not control:
-                    raise ValueError(f"{name} moves the rig: start with --live-control to allow it; "
-                                     "stop and estop are always allowed")
+                    raise ValueError(
+                        f"{name} moves the rig: start with --live-control to allow it; "
+                        "stop and estop are always allowed"
+                    )
                 msg: dict[str, Any] = {"cmd": name}
                 if name == "trials":
                     msg["n"] = body.get("n")
@@ -116,16 +139,25 @@ class LiveRecorder:
                 if err:
                     raise ValueError(err)
                 return reply({"ok": True, "queued": name})
+
             return handle
 
         out = []
         if status is not None:
-            out.append(foxglove.Service(name="/trms/status", schema=foxglove.ServiceSchema(name="trms.Status"),
-                                        handler=lambda req: reply({"ok": True, "status": status()})))
+            out.append(
+                foxglove.Service(
+                    name="/trms/status",
+                    schema=foxglove.ServiceSchema(name="trms.Status"),
+                    handler=lambda req: reply({"ok": True, "status": status()}),
+                )
+            )
         if submit is not None:
             for name in ("stop", "estop", "trials", "rearm"):
-                out.append(foxglove.Service(name=f"/trms/{name}", schema=foxglove.ServiceSchema(name=f"trms.{name}"),
-                                            handler=command(name)))
+                out.append(
+                    foxglove.Service(
+                        name=f"/trms/{name}", schema=foxglove.ServiceSchema(name=f"trms.{name}"), handler=command(name)
+                    )
+                )
         return out
 
     # ------------------------------------------------------------------ the Recorder interface
@@ -143,9 +175,18 @@ class LiveRecorder:
     def feedforward(self, log_time_ns: int, trial: int, period_s: float, mu: Any) -> None:
         if self.recorder is not None:
             self.recorder.feedforward(log_time_ns, trial, period_s, mu)
-        self.q.append((2, log_time_ns, {"trial": trial, "period_s": period_s,
-                                        "mu_yaw": [float(x) for x in mu[:, 0]],
-                                        "mu_pitch": [float(x) for x in mu[:, 1]]}))
+        self.q.append(
+            (
+                2,
+                log_time_ns,
+                {
+                    "trial": trial,
+                    "period_s": period_s,
+                    "mu_yaw": [float(x) for x in mu[:, 0]],
+                    "mu_pitch": [float(x) for x in mu[:, 1]],
+                },
+            )
+        )
 
     def event(self, log_time_ns: int, name: str, **detail: Any) -> None:
         if self.recorder is not None:
@@ -194,9 +235,14 @@ class LiveRecorder:
                     self._channels[topic].log(json.dumps(obj, default=str).encode(), log_time=t_ns)
                     self.published += 1
                     continue
-                data = cycle_json(t_ns, payload) if kind == 0 else \
-                    json.dumps({**payload, "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}},
-                               default=str).encode()
+                data = (
+                    cycle_json(t_ns, payload)
+                    if kind == 0
+                    else json.dumps(
+                        {**payload, "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}},
+                        default=str,
+                    ).encode()
+                )
                 self._channels[TOPICS[kind]].log(data, log_time=t_ns)
                 self.published += 1
             except Exception:  # a bad record must not end the live view
@@ -238,6 +284,8 @@ class _ReadOnlyParameters:
         return [self._params[n] for n in param_names if n in self._params]
 
     def on_set_parameters(self, client: Any, parameters: list[Any], request_id: str | None = None) -> list[Any]:
-        log.warning("live: a client tried to set %s; parameters are read-only (edit the config file)",
-                    ", ".join(p.name for p in parameters)[:200])
+        log.warning(
+            "live: a client tried to set %s; parameters are read-only (edit the config file)",
+            ", ".join(p.name for p in parameters)[:200],
+        )
         return [self._params[p.name] for p in parameters if p.name in self._params]

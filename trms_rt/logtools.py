@@ -43,8 +43,9 @@ class CycleCheck:
             self.problems.append("(more ordering problems not listed)")
 
     def all_problems(self) -> list[str]:
-        extra = [f"{self.malformed} /trms/cycle message(s) without whole-number trial and sample"] \
-            if self.malformed else []
+        extra = (
+            [f"{self.malformed} /trms/cycle message(s) without whole-number trial and sample"] if self.malformed else []
+        )
         return self.problems + extra
 
 
@@ -111,8 +112,9 @@ def log_info_text(path: str | Path) -> tuple[str, bool]:
     lines += [f"  {t[:60]:24s} {n:8d} messages" for t, n in sorted(counts.items())]
     trials = ", ".join(f"{k}: {n} cycles" for k, n in sorted(chk.per_trial.items())[:50])
     lines.append(f"trials: {len(chk.per_trial)} ({trials}{', ...' if len(chk.per_trial) > 50 else ''})")
-    lines.append(f"duration: {dur:.2f} s of log time; attachments: "
-                 f"{', '.join(sorted(a[:60] for a in attachments)) or 'none'}")
+    lines.append(
+        f"duration: {dur:.2f} s of log time; attachments: {', '.join(sorted(a[:60] for a in attachments)) or 'none'}"
+    )
     lines.append("problems: " + ("none" if not problems else ""))
     lines += [f"  - {p}" for p in problems]
     return "\n".join(lines) + "\n", not problems
@@ -133,9 +135,14 @@ def logged_runs(path: str | Path, ts_s: float, min_samples: int = 200) -> list[L
             continue
         m = rec.value
         try:
-            row = (float(m["angles_rad"]["yaw"]), float(m["angles_rad"]["pitch"]),
-                   float(m["rotor_speed_rad_s"]["tail"]), float(m["rotor_speed_rad_s"]["main"]),
-                   float(m["command"]["tail"]), float(m["command"]["main"]))
+            row = (
+                float(m["angles_rad"]["yaw"]),
+                float(m["angles_rad"]["pitch"]),
+                float(m["rotor_speed_rad_s"]["tail"]),
+                float(m["rotor_speed_rad_s"]["main"]),
+                float(m["command"]["tail"]),
+                float(m["command"]["main"]),
+            )
         except (KeyError, TypeError, ValueError):
             continue
         if all(math.isfinite(v) for v in row) and isinstance(m.get("trial"), int):

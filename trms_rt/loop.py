@@ -94,8 +94,7 @@ class RunningStats:
         if not len(vals):
             return {"p50": 0.0, "p99": 0.0, "max": 0.0, "max_all": 0.0, "n": 0}
         p50, p99 = np.percentile(vals, (50, 99))
-        return {"p50": float(p50), "p99": float(p99), "max": float(vals.max()), "max_all": self.max_all,
-                "n": n}
+        return {"p50": float(p50), "p99": float(p99), "max": float(vals.max()), "max_all": self.max_all, "n": n}
 
 
 @dataclass(frozen=True)
@@ -136,8 +135,9 @@ class FixedRateLoop:
         Cycles kept for the p50/p99 statistics (default: 60 s worth).
     """
 
-    def __init__(self, period_s: float, clock: Clock, policy: OverrunPolicy = OverrunPolicy(),
-                 stats_window: int | None = None) -> None:
+    def __init__(
+        self, period_s: float, clock: Clock, policy: OverrunPolicy = OverrunPolicy(), stats_window: int | None = None
+    ) -> None:
         self.period_ns = round(period_s * 1e9)
         self.clock = clock
         self.policy = policy
@@ -217,8 +217,10 @@ class FixedRateLoop:
         grace_end = self._start_ns + round(self.policy.grace_s * 1e9)
         late = [t for t in self._recent if t >= grace_end]
         if len(late) >= self.policy.limit:
-            return (f"{len(late)} deadline overruns within {self.policy.window_s:g} s "
-                    f"(loop.overrun_limit {self.policy.limit}): CPU cannot hold {1e9 / self.period_ns:g} Hz")
+            return (
+                f"{len(late)} deadline overruns within {self.policy.window_s:g} s "
+                f"(loop.overrun_limit {self.policy.limit}): CPU cannot hold {1e9 / self.period_ns:g} Hz"
+            )
         return None
 
     def overruns_in_window(self) -> int:
@@ -234,7 +236,13 @@ class FixedRateLoop:
 
     def stats(self) -> dict:
         """Timing statistics for the log and ``status`` (µs)."""
-        return {"rate_hz": 1e9 / self.period_ns, "cycles": self.cycles, "overruns": self.overruns,
-                "skipped_cycles": self.skipped_cycles, "wake_latency_us": self.wake_latency_us.summary(),
-                "compute_us": self.compute_us.summary(), "cycle_us": self.cycle_us.summary(),
-                "measurement_age_us": self.measurement_age_us.summary()}
+        return {
+            "rate_hz": 1e9 / self.period_ns,
+            "cycles": self.cycles,
+            "overruns": self.overruns,
+            "skipped_cycles": self.skipped_cycles,
+            "wake_latency_us": self.wake_latency_us.summary(),
+            "compute_us": self.compute_us.summary(),
+            "cycle_us": self.cycle_us.summary(),
+            "measurement_age_us": self.measurement_age_us.summary(),
+        }

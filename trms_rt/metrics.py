@@ -35,8 +35,9 @@ class StepMetric:
         return asdict(self)
 
 
-def find_steps(t_s: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float]
-               ) -> list[tuple[int, int, float, float]]:
+def find_steps(
+    t_s: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float]
+) -> list[tuple[int, int, float, float]]:
     """Steps of the raw reference as (axis, index, from, to); the start pose counts as a step at t=0.
 
     A jump at the last sample is not a step of this trial: that sample (t = duration) is the
@@ -51,8 +52,9 @@ def find_steps(t_s: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, flo
     return sorted(steps, key=lambda s: (s[1], s[0]))
 
 
-def step_metric(t_s: np.ndarray, y_rad: np.ndarray, start: int, end: int, frm: float, to: float,
-                band: float) -> tuple[float | None, float]:
+def step_metric(
+    t_s: np.ndarray, y_rad: np.ndarray, start: int, end: int, frm: float, to: float, band: float
+) -> tuple[float | None, float]:
     """Settling time (s, None if never) and overshoot (%) of ``y_rad[start:end]`` for a step frm → to."""
     size = to - frm
     seg = y_rad[start:end]
@@ -67,13 +69,20 @@ def step_metric(t_s: np.ndarray, y_rad: np.ndarray, start: int, end: int, frm: f
     return settling, over
 
 
-def step_metrics(t_s: np.ndarray, y_rad: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float],
-                 band: float, bounds: tuple[StepBound, ...], dt_s: float) -> list[StepMetric]:
+def step_metrics(
+    t_s: np.ndarray,
+    y_rad: np.ndarray,
+    raw_rad: np.ndarray,
+    start_rad: tuple[float, float],
+    band: float,
+    bounds: tuple[StepBound, ...],
+    dt_s: float,
+) -> list[StepMetric]:
     """Settling and overshoot of every step, each matched to its minimum-time bound."""
     steps = find_steps(t_s, raw_rad, start_rad)
     out = []
     for k, (a, j, frm, to) in enumerate(steps):
-        later = [s[1] for s in steps[k + 1:] if s[0] == a]
+        later = [s[1] for s in steps[k + 1 :] if s[0] == a]
         end = later[0] if later else len(t_s)
         settling, over = step_metric(t_s, y_rad[:, a], j, end, frm, to, band)
         t0 = round(float(t_s[j]) / dt_s) * dt_s  # first sample at the new level

@@ -70,43 +70,72 @@ class TrmsParameters:
     coriolis: str
 
 
-def _rotor(r: RotorConfig, thrust_scale: float, inertia_scale: float = 1.0,
-           reverse_scale: float = 1.0) -> RotorParameters:
-    return RotorParameters(r.resistance_ohm, r.torque_constant_Nm_per_A, r.back_emf_V_s_per_rad,
-                           r.input_gain, r.inertia_kgm2 * inertia_scale, r.viscous_Nm_s_per_rad,
-                           r.drag_Nm_s2_per_rad2, r.thrust_pos_N_s2_per_rad2 * thrust_scale,
-                           r.thrust_neg_N_s2_per_rad2 * thrust_scale * reverse_scale)
+def _rotor(
+    r: RotorConfig, thrust_scale: float, inertia_scale: float = 1.0, reverse_scale: float = 1.0
+) -> RotorParameters:
+    return RotorParameters(
+        r.resistance_ohm,
+        r.torque_constant_Nm_per_A,
+        r.back_emf_V_s_per_rad,
+        r.input_gain,
+        r.inertia_kgm2 * inertia_scale,
+        r.viscous_Nm_s_per_rad,
+        r.drag_Nm_s2_per_rad2,
+        r.thrust_pos_N_s2_per_rad2 * thrust_scale,
+        r.thrust_neg_N_s2_per_rad2 * thrust_scale * reverse_scale,
+    )
 
 
 def derive_parameters(c: PlantConfig) -> TrmsParameters:
     """Compute J1, J2, J3 (eq. 1) and m_T1, m_T2, l_T1, l_T2 (eq. 43) from the appendix table."""
-    J1 = ((c.m_t_kg / 3 + c.m_tr_kg + c.m_ts_kg) * c.l_t_m ** 2
-          + (c.m_m_kg / 3 + c.m_mr_kg + c.m_ms_kg) * c.l_m_m ** 2
-          + c.m_ms_kg / 2 * c.r_ms_m ** 2 + c.m_ts_kg * c.r_ts_m ** 2)
-    J2 = c.m_b_kg / 3 * c.l_b_m ** 2 + c.m_cb_kg * c.l_cb_m ** 2
-    J3 = c.m_h_kg / 3 * c.h_m ** 2
+    J1 = (
+        (c.m_t_kg / 3 + c.m_tr_kg + c.m_ts_kg) * c.l_t_m**2
+        + (c.m_m_kg / 3 + c.m_mr_kg + c.m_ms_kg) * c.l_m_m**2
+        + c.m_ms_kg / 2 * c.r_ms_m**2
+        + c.m_ts_kg * c.r_ts_m**2
+    )
+    J2 = c.m_b_kg / 3 * c.l_b_m**2 + c.m_cb_kg * c.l_cb_m**2
+    J3 = c.m_h_kg / 3 * c.h_m**2
     m_T1 = c.m_t_kg + c.m_tr_kg + c.m_ts_kg + c.m_m_kg + c.m_mr_kg + c.m_ms_kg
     m_T2 = c.m_b_kg + c.m_cb_kg
-    l_T1 = ((0.5 * c.m_m_kg + c.m_mr_kg + c.m_ms_kg) * c.l_m_m
-            - (0.5 * c.m_t_kg + c.m_tr_kg + c.m_ts_kg) * c.l_t_m) / m_T1
+    l_T1 = (
+        (0.5 * c.m_m_kg + c.m_mr_kg + c.m_ms_kg) * c.l_m_m - (0.5 * c.m_t_kg + c.m_tr_kg + c.m_ts_kg) * c.l_t_m
+    ) / m_T1
     l_T2 = (0.5 * c.m_b_kg * c.l_b_m + c.m_cb_kg * c.l_cb_m) / m_T2
     f = c.friction_scale
     return TrmsParameters(
-        J1=J1, J2=J2, J3=J3, m_T1=m_T1, m_T2=m_T2, l_T1=l_T1, l_T2=l_T2, h=c.h_m, g=c.g_m_s2,
-        l_t=c.l_t_m, l_m=c.l_m_m, k_g=c.k_g, k_m=c.k_m, k_t=c.k_t,
-        fric_yaw_visc=c.friction_yaw_viscous_Nm_s * f, fric_yaw_coul=c.friction_yaw_coulomb_Nm * f,
+        J1=J1,
+        J2=J2,
+        J3=J3,
+        m_T1=m_T1,
+        m_T2=m_T2,
+        l_T1=l_T1,
+        l_T2=l_T2,
+        h=c.h_m,
+        g=c.g_m_s2,
+        l_t=c.l_t_m,
+        l_m=c.l_m_m,
+        k_g=c.k_g,
+        k_m=c.k_m,
+        k_t=c.k_t,
+        fric_yaw_visc=c.friction_yaw_viscous_Nm_s * f,
+        fric_yaw_coul=c.friction_yaw_coulomb_Nm * f,
         fric_pitch_visc=c.friction_pitch_viscous_Nm_s * f,
         fric_pitch_coul=c.friction_pitch_coulomb_Nm * f,
-        cable_k=c.cable_stiffness_Nm_per_rad, cable_offset=c.cable_offset_rad,
+        cable_k=c.cable_stiffness_Nm_per_rad,
+        cable_offset=c.cable_offset_rad,
         tail=_rotor(c.tail_rotor, c.thrust_scale, c.rotor_inertia_scale, c.reverse_thrust_scale),
         main=_rotor(c.main_rotor, c.thrust_scale, c.rotor_inertia_scale, c.reverse_thrust_scale),
-        inertia_scale=c.inertia_scale, gyroscopic=c.gyroscopic, coriolis=c.coriolis)
+        inertia_scale=c.inertia_scale,
+        gyroscopic=c.gyroscopic,
+        coriolis=c.coriolis,
+    )
 
 
 def inertia_matrix(p: TrmsParameters, pitch_rad: float) -> np.ndarray:
     """Generalised inertia M(φ, θ) of eq. 4, shape (2, 2), kg·m² (times ``inertia_scale``)."""
     c, s = math.cos(pitch_rad), math.sin(pitch_rad)
-    m11 = p.J1 * c * c + p.J2 * s * s + p.h ** 2 * (p.m_T1 + p.m_T2) + p.J3
+    m11 = p.J1 * c * c + p.J2 * s * s + p.h**2 * (p.m_T1 + p.m_T2) + p.J3
     m12 = p.h * (p.m_T1 * p.l_T1 * s - p.m_T2 * p.l_T2 * c)
     return p.inertia_scale * np.array([[m11, m12], [m12, p.J1 + p.J2]])
 
@@ -133,18 +162,22 @@ def thrust_inverse_rad_s(force_N: float, k_pos: float, k_neg: float) -> float:
     return -math.sqrt(-force_N / k_neg)
 
 
-def propeller_torques_Nm(p: TrmsParameters, omega_tail: float, omega_main: float,
-                         pitch_rad: float) -> tuple[float, float]:
+def propeller_torques_Nm(
+    p: TrmsParameters, omega_tail: float, omega_main: float, pitch_rad: float
+) -> tuple[float, float]:
     """Torques of the two propellers on (yaw, pitch): τ_proph = l_t F_h cos φ_v, τ_propv = l_m F_v."""
-    return (p.l_t * thrust_N(omega_tail, p.tail.thrust_pos, p.tail.thrust_neg) * math.cos(pitch_rad),
-            p.l_m * thrust_N(omega_main, p.main.thrust_pos, p.main.thrust_neg))
+    return (
+        p.l_t * thrust_N(omega_tail, p.tail.thrust_pos, p.tail.thrust_neg) * math.cos(pitch_rad),
+        p.l_m * thrust_N(omega_main, p.main.thrust_pos, p.main.thrust_neg),
+    )
 
 
 def rotor_acceleration(r: RotorParameters, voltage_V: float, omega_rad_s: float) -> float:
     """ω̇ of a rotor for input voltage ``voltage_V`` at speed ``omega_rad_s``, rad/s²."""
     current = (r.input_gain * voltage_V - r.back_emf * omega_rad_s) / r.resistance_ohm
-    return (r.torque_constant * current - r.viscous * omega_rad_s
-            - r.drag * abs(omega_rad_s) * omega_rad_s) / r.inertia_kgm2
+    return (
+        r.torque_constant * current - r.viscous * omega_rad_s - r.drag * abs(omega_rad_s) * omega_rad_s
+    ) / r.inertia_kgm2
 
 
 def steady_voltage_V(r: RotorParameters, omega_rad_s: float) -> float:

@@ -45,8 +45,16 @@ class NodeChecker:
         meaningful against an emulated node in lockstep mode, whose timeout counts SYNCs).
     """
 
-    def __init__(self, cfg: Config, bus, protocol: Protocol, test_voltage_V: float, time_scale: float = 1.0,
-                 wait_boot: bool = False, progress: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        cfg: Config,
+        bus,
+        protocol: Protocol,
+        test_voltage_V: float,
+        time_scale: float = 1.0,
+        wait_boot: bool = False,
+        progress: Callable[[str], None] | None = None,
+    ):
         import can
 
         if not 0 < test_voltage_V <= min(MAX_TEST_VOLTAGE_V, cfg.control.actuator.voltage_limit_V):
@@ -87,7 +95,9 @@ class NodeChecker:
         period = self.cfg.bus.heartbeat_period_s or self.proto.frames["HB_CONTROLLER"].cycle_s
         if force or now >= self._hb_last + period:
             self._hb_last = heartbeat_slot(self._hb_last, now, period)
-            self._send("HB_CONTROLLER", bytes(self._encode("HB_CONTROLLER", {"State": state}, self.tx["HB_CONTROLLER"])))
+            self._send(
+                "HB_CONTROLLER", bytes(self._encode("HB_CONTROLLER", {"State": state}, self.tx["HB_CONTROLLER"]))
+            )
             self.tx["HB_CONTROLLER"] = next_counter(self.tx["HB_CONTROLLER"])
 
     def _command(self, cycle: int, p: PlannedCycle) -> int | None:
@@ -102,8 +112,11 @@ class NodeChecker:
         else:
             counter = self.tx["CMD"]
             self.tx["CMD"] = next_counter(counter)
-        data = self._encode("CMD", {"Arm": p.arm, "Cycle": cycle & 0xFFFF, "VoltageTail": p.voltage_tail_V,
-                                    "VoltageMain": p.voltage_main_V}, counter)
+        data = self._encode(
+            "CMD",
+            {"Arm": p.arm, "Cycle": cycle & 0xFFFF, "VoltageTail": p.voltage_tail_V, "VoltageMain": p.voltage_main_V},
+            counter,
+        )
         if p.kind is CmdKind.BAD_CRC:
             data[0] ^= 0xFF
         elif p.kind is CmdKind.WRONG_DATA_ID:
@@ -117,8 +130,10 @@ class NodeChecker:
         try:
             msg = self.bus.recv(max(0.0, timeout_s))
         except (self._can.CanError, OSError) as exc:
-            raise BusError(f"receiving on {self.cfg.bus.interface}:{self.cfg.bus.channel} failed: {exc}; "
-                           "is the interface still up?") from None
+            raise BusError(
+                f"receiving on {self.cfg.bus.interface}:{self.cfg.bus.channel} failed: {exc}; "
+                "is the interface still up?"
+            ) from None
         if msg is None:
             return
         t = self._now()
@@ -131,11 +146,14 @@ class NodeChecker:
             self.other["unknown_or_wrong_length"] = self.other.get("unknown_or_wrong_length", 0) + 1
             return
         if d.name in CONTROLLER_FRAMES:
-            raise BusError(f"another sender of {d.name} (0x{msg.arbitration_id:X}) on the bus: node-check needs the "
-                           "node to itself; stop the controller (trms-rt serve/run) first")
+            raise BusError(
+                f"another sender of {d.name} (0x{msg.arbitration_id:X}) on the bus: node-check needs the "
+                "node to itself; stop the controller (trms-rt serve/run) first"
+            )
         if d.name == "HB_IONODE":
-            self.heartbeats.append(Heartbeat(t, d.counter, d.crc_ok, int(d.values["State"]),
-                                             int(d.values["BootCount"])))
+            self.heartbeats.append(
+                Heartbeat(t, d.counter, d.crc_ok, int(d.values["State"]), int(d.values["BootCount"]))
+            )
         elif rec is not None:
             rec.frames.append(RxFrame(d.name, t - sync_t, d.counter, d.crc_ok, d.in_range, d.values))
 
@@ -152,8 +170,9 @@ class NodeChecker:
         wait = self.cfg.bus.node_wait_s
         end = time.monotonic() + wait
         what = "a boot-up heartbeat (NMT 0)" if self.wait_boot else "a valid heartbeat"
-        self.progress(f"waiting up to {wait:g} s for {what} of the I/O node on "
-                      f"{self.cfg.bus.interface}:{self.cfg.bus.channel}")
+        self.progress(
+            f"waiting up to {wait:g} s for {what} of the I/O node on {self.cfg.bus.interface}:{self.cfg.bus.channel}"
+        )
         while time.monotonic() < end:
             self._heartbeat(Nmt.PREOPERATIONAL)
             self._poll(0.02, None, 0.0)
@@ -163,16 +182,20 @@ class NodeChecker:
                     first = next(i for i, h in enumerate(self.heartbeats) if h.crc_ok and h.state == Nmt.BOOTUP)
                     self.heartbeats = self.heartbeats[first:]
                 return
-        raise NoNode(f"no {'boot-up' if self.wait_boot else 'valid'} HB_IONODE (0x"
-                     f"{self.proto.frames['HB_IONODE'].frame_id:X}) on {self.cfg.bus.interface}:{self.cfg.bus.channel} "
-                     f"within {wait:g} s (bus.node_wait_s); is the node powered and on this bus, at the DBC's bit rate?")
+        raise NoNode(
+            f"no {'boot-up' if self.wait_boot else 'valid'} HB_IONODE (0x"
+            f"{self.proto.frames['HB_IONODE'].frame_id:X}) on {self.cfg.bus.interface}:{self.cfg.bus.channel} "
+            f"within {wait:g} s (bus.node_wait_s); is the node powered and on this bus, at the DBC's bit rate?"
+        )
 
     def run(self) -> CheckTrace:
         """Wait for the node, play the plan, and return the trace (the node is left disarmed)."""
         self.wait_for_node()
         plan = check_plan(self.test_voltage_V)
-        self.progress(f"node heard; running {len(plan)} cycles ({len(plan) * self.period_s:.1f} s) at "
-                      f"+{self.test_voltage_V:g} V at most")
+        self.progress(
+            f"node heard; running {len(plan)} cycles ({len(plan) * self.period_s:.1f} s) at "
+            f"+{self.test_voltage_V:g} V at most"
+        )
         cycles: list[CycleRecord] = []
         aborted = None
         limits = (self.cfg.trial.yaw_limit_rad, self.cfg.trial.pitch_limit_rad)
@@ -202,9 +225,21 @@ class NodeChecker:
         finally:
             self._leave_disarmed(len(cycles))
         b = self.cfg.bus
-        return CheckTrace(cycles, self.heartbeats, self.period_s, self.proto.frames["HB_IONODE"].cycle_s,
-                          self.proto.node_timeout_cycles, self.budget_s, b.max_lost_frames, self.test_voltage_V,
-                          self.max_sent_V, limits, self.wait_boot, aborted, dict(self.other))
+        return CheckTrace(
+            cycles,
+            self.heartbeats,
+            self.period_s,
+            self.proto.frames["HB_IONODE"].cycle_s,
+            self.proto.node_timeout_cycles,
+            self.budget_s,
+            b.max_lost_frames,
+            self.test_voltage_V,
+            self.max_sent_V,
+            limits,
+            self.wait_boot,
+            aborted,
+            dict(self.other),
+        )
 
     def _leave_disarmed(self, cycle: int) -> None:
         try:
@@ -216,8 +251,9 @@ class NodeChecker:
 
 def _complete(rec: CycleRecord) -> bool:
     names = {f.name for f in rec.frames if f.crc_ok}
-    return "MEAS_ANGLES" in names and any(f.name == "MEAS_ROTOR" and f.crc_ok
-                                          and int(f.values.get("Cycle", -1)) == rec.cycle & 0xFFFF for f in rec.frames)
+    return "MEAS_ANGLES" in names and any(
+        f.name == "MEAS_ROTOR" and f.crc_ok and int(f.values.get("Cycle", -1)) == rec.cycle & 0xFFFF for f in rec.frames
+    )
 
 
 def _outside(rec: CycleRecord, limits: tuple[float, float]) -> str | None:
@@ -225,6 +261,8 @@ def _outside(rec: CycleRecord, limits: tuple[float, float]) -> str | None:
         if f.name == "MEAS_ANGLES" and f.crc_ok and f.in_range:
             yaw, pitch = abs(f.values["Yaw"]), abs(f.values["Pitch"])
             if yaw > limits[0] or pitch > limits[1]:
-                return (f"|yaw| {yaw:.2f} / |pitch| {pitch:.2f} rad beyond trial.yaw_limit_rad / pitch_limit_rad "
-                        f"at cycle {rec.cycle}: e-stop")
+                return (
+                    f"|yaw| {yaw:.2f} / |pitch| {pitch:.2f} rad beyond trial.yaw_limit_rad / pitch_limit_rad "
+                    f"at cycle {rec.cycle}: e-stop"
+                )
     return None

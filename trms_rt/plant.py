@@ -44,9 +44,16 @@ def rest_state(yaw_rad: float, pitch_rad: float) -> PlantState:
     return PlantState(yaw_rad, pitch_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-def advance(p: TrmsParameters, s: PlantState, command_prev: tuple[float, float],
-            command: tuple[float, float], dt_s: float, substeps: int, delay_substeps: int,
-            ideal_torque: bool = False) -> PlantState:
+def advance(
+    p: TrmsParameters,
+    s: PlantState,
+    command_prev: tuple[float, float],
+    command: tuple[float, float],
+    dt_s: float,
+    substeps: int,
+    delay_substeps: int,
+    ideal_torque: bool = False,
+) -> PlantState:
     """Integrate one control period.
 
     Parameters
@@ -78,12 +85,18 @@ def advance(p: TrmsParameters, s: PlantState, command_prev: tuple[float, float],
     m22 = sc * (J1 + J2)
     g = p.g
     tr, mr = p.tail, p.main
-    t_kc, t_kv, t_b, t_J = (tr.torque_constant * tr.input_gain / tr.resistance_ohm,
-                            tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
-                            tr.drag, tr.inertia_kgm2)
-    m_kc, m_kv, m_b, m_J = (mr.torque_constant * mr.input_gain / mr.resistance_ohm,
-                            mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
-                            mr.drag, mr.inertia_kgm2)
+    t_kc, t_kv, t_b, t_J = (
+        tr.torque_constant * tr.input_gain / tr.resistance_ohm,
+        tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
+        tr.drag,
+        tr.inertia_kgm2,
+    )
+    m_kc, m_kv, m_b, m_J = (
+        mr.torque_constant * mr.input_gain / mr.resistance_ohm,
+        mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
+        mr.drag,
+        mr.inertia_kgm2,
+    )
     gyro_rate = p.gyroscopic == "yaw_rate"
     gyro_paper = p.gyroscopic == "paper_literal"
     christoffel = p.coriolis == "christoffel"

@@ -79,35 +79,72 @@ _TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"
 
 SCHEMAS: dict[str, dict] = {
     "/trms/cycle": {
-        "title": "trms.Cycle", "type": "object",
+        "title": "trms.Cycle",
+        "type": "object",
         "properties": {
-            "timestamp": _TIME, "trial": {"type": "integer"}, "sample": {"type": "integer"},
+            "timestamp": _TIME,
+            "trial": {"type": "integer"},
+            "sample": {"type": "integer"},
             "t_s": {"type": "number", "description": "time in the trial, s"},
             "wake_ns": {"type": "integer", "description": "monotonic time the cycle started, ns"},
             "compute_us": {"type": "number", "description": "controller step time, µs"},
-            "angles_rad": _PAIR, "rates_rad_s": _PAIR,
+            "angles_rad": _PAIR,
+            "rates_rad_s": _PAIR,
             "disturbance_estimate": {**_PAIR, "description": "φ̂ of eq. 24, rad/s²"},
             "feedforward": {**_PAIR, "description": "ILC μ, rad/s²"},
-            "torque_cmd_Nm": _PAIR, "command": {**_ROTORS, "description": "motor voltages, V"},
-            "rotor_speed_rad_s": _ROTORS, "reference_rad": _PAIR, "learning_reference_rad": _PAIR,
+            "torque_cmd_Nm": _PAIR,
+            "command": {**_ROTORS, "description": "motor voltages, V"},
+            "rotor_speed_rad_s": _ROTORS,
+            "reference_rad": _PAIR,
+            "learning_reference_rad": _PAIR,
             "error_rad": {**_PAIR, "description": "raw reference − angle"},
-            "flags": {"type": "object", "properties": {
-                "saturated_tail": {"type": "boolean"}, "saturated_main": {"type": "boolean"},
-                "fresh": {"type": "boolean"}, "frame_status": {"type": "string"},
-                "overrun": {"type": "boolean"}, "fault": {"type": "string"}}},
+            "flags": {
+                "type": "object",
+                "properties": {
+                    "saturated_tail": {"type": "boolean"},
+                    "saturated_main": {"type": "boolean"},
+                    "fresh": {"type": "boolean"},
+                    "frame_status": {"type": "string"},
+                    "overrun": {"type": "boolean"},
+                    "fault": {"type": "string"},
+                },
+            },
         },
     },
-    "/trms/trial_summary": {"title": "trms.TrialSummary", "type": "object", "properties": {
-        "timestamp": _TIME, "trial": {"type": "integer"}, "rms_rad": _PAIR, "max_abs_error_rad": _PAIR,
-        "learning_rms_rad": _PAIR, "saturation_share": _ROTORS, "steps": {"type": "array", "items": {"type": "object"}},
-        "update": {"type": "string"}, "update_reason": {"type": "string"}, "aborted": {"type": ["string", "null"]},
-        "overruns": {"type": "integer"}, "wall_s": {"type": "number"}}},
-    "/trms/ilc_feedforward": {"title": "trms.Feedforward", "type": "object", "properties": {
-        "timestamp": _TIME, "trial": {"type": "integer"}, "period_s": {"type": "number"},
-        "mu_yaw": {"type": "array", "items": {"type": "number"}},
-        "mu_pitch": {"type": "array", "items": {"type": "number"}}}},
-    "/trms/event": {"title": "trms.Event", "type": "object", "properties": {
-        "timestamp": _TIME, "event": {"type": "string"}, "detail": {"type": "object"}}},
+    "/trms/trial_summary": {
+        "title": "trms.TrialSummary",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "trial": {"type": "integer"},
+            "rms_rad": _PAIR,
+            "max_abs_error_rad": _PAIR,
+            "learning_rms_rad": _PAIR,
+            "saturation_share": _ROTORS,
+            "steps": {"type": "array", "items": {"type": "object"}},
+            "update": {"type": "string"},
+            "update_reason": {"type": "string"},
+            "aborted": {"type": ["string", "null"]},
+            "overruns": {"type": "integer"},
+            "wall_s": {"type": "number"},
+        },
+    },
+    "/trms/ilc_feedforward": {
+        "title": "trms.Feedforward",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "trial": {"type": "integer"},
+            "period_s": {"type": "number"},
+            "mu_yaw": {"type": "array", "items": {"type": "number"}},
+            "mu_pitch": {"type": "array", "items": {"type": "number"}},
+        },
+    },
+    "/trms/event": {
+        "title": "trms.Event",
+        "type": "object",
+        "properties": {"timestamp": _TIME, "event": {"type": "string"}, "detail": {"type": "object"}},
+    },
 }
 
 
@@ -120,7 +157,10 @@ def cycle_message(values: LoggedCycle) -> dict[str, Any]:
     writes the same object faster."""
     v: dict[str, Any] = values._asdict()
     return {
-        "trial": v["trial"], "sample": v["sample"], "t_s": v["t_s"], "wake_ns": v["wake_ns"],
+        "trial": v["trial"],
+        "sample": v["sample"],
+        "t_s": v["t_s"],
+        "wake_ns": v["wake_ns"],
         "compute_us": v["compute_ns"] / 1000.0,
         "angles_rad": {"yaw": v["yaw_rad"], "pitch": v["pitch_rad"]},
         "rates_rad_s": {"yaw": v["yaw_rate_rad_s"], "pitch": v["pitch_rate_rad_s"]},
@@ -132,9 +172,14 @@ def cycle_message(values: LoggedCycle) -> dict[str, Any]:
         "reference_rad": {"yaw": v["ref_yaw_rad"], "pitch": v["ref_pitch_rad"]},
         "learning_reference_rad": {"yaw": v["learn_ref_yaw_rad"], "pitch": v["learn_ref_pitch_rad"]},
         "error_rad": {"yaw": v["ref_yaw_rad"] - v["yaw_rad"], "pitch": v["ref_pitch_rad"] - v["pitch_rad"]},
-        "flags": {"saturated_tail": bool(v["saturated_tail"]), "saturated_main": bool(v["saturated_main"]),
-                  "fresh": bool(v["fresh"]), "frame_status": v["frame_status"], "overrun": bool(v["overrun"]),
-                  "fault": v["fault"]},
+        "flags": {
+            "saturated_tail": bool(v["saturated_tail"]),
+            "saturated_main": bool(v["saturated_main"]),
+            "fresh": bool(v["fresh"]),
+            "frame_status": v["frame_status"],
+            "overrun": bool(v["overrun"]),
+            "fault": v["fault"],
+        },
     }
 
 
@@ -148,7 +193,8 @@ _CYCLE_TEMPLATE = (
     '"rotor_speed_rad_s":{"tail":%.9g,"main":%.9g},"reference_rad":{"yaw":%.9g,"pitch":%.9g},'
     '"learning_reference_rad":{"yaw":%.9g,"pitch":%.9g},"error_rad":{"yaw":%.9g,"pitch":%.9g},'
     '"flags":{"saturated_tail":%s,"saturated_main":%s,"fresh":%s,"frame_status":%s,"overrun":%s,"fault":%s},'
-    '"timestamp":{"sec":%d,"nsec":%d}}')
+    '"timestamp":{"sec":%d,"nsec":%d}}'
+)
 _BOOL = ("false", "true")
 
 
@@ -158,12 +204,40 @@ def cycle_json(log_time_ns: int, v: LoggedCycle) -> bytes:
     Non-finite numbers (a fault being logged) are written as ``null``: JSON has no NaN.
     """
     text = _CYCLE_TEMPLATE % (
-        v.trial, v.sample, v.t_s, v.wake_ns, v.compute_ns / 1000.0, v.yaw_rad, v.pitch_rad, v.yaw_rate_rad_s,
-        v.pitch_rate_rad_s, v.phi_hat_yaw, v.phi_hat_pitch, v.mu_yaw, v.mu_pitch, v.torque_yaw_Nm, v.torque_pitch_Nm,
-        v.command_tail, v.command_main, v.omega_tail_rad_s, v.omega_main_rad_s, v.ref_yaw_rad, v.ref_pitch_rad,
-        v.learn_ref_yaw_rad, v.learn_ref_pitch_rad, v.ref_yaw_rad - v.yaw_rad, v.ref_pitch_rad - v.pitch_rad,
-        _BOOL[bool(v.saturated_tail)], _BOOL[bool(v.saturated_main)], _BOOL[bool(v.fresh)], json.dumps(v.frame_status),
-        _BOOL[bool(v.overrun)], json.dumps(v.fault), log_time_ns // 1_000_000_000, log_time_ns % 1_000_000_000)
+        v.trial,
+        v.sample,
+        v.t_s,
+        v.wake_ns,
+        v.compute_ns / 1000.0,
+        v.yaw_rad,
+        v.pitch_rad,
+        v.yaw_rate_rad_s,
+        v.pitch_rate_rad_s,
+        v.phi_hat_yaw,
+        v.phi_hat_pitch,
+        v.mu_yaw,
+        v.mu_pitch,
+        v.torque_yaw_Nm,
+        v.torque_pitch_Nm,
+        v.command_tail,
+        v.command_main,
+        v.omega_tail_rad_s,
+        v.omega_main_rad_s,
+        v.ref_yaw_rad,
+        v.ref_pitch_rad,
+        v.learn_ref_yaw_rad,
+        v.learn_ref_pitch_rad,
+        v.ref_yaw_rad - v.yaw_rad,
+        v.ref_pitch_rad - v.pitch_rad,
+        _BOOL[bool(v.saturated_tail)],
+        _BOOL[bool(v.saturated_main)],
+        _BOOL[bool(v.fresh)],
+        json.dumps(v.frame_status),
+        _BOOL[bool(v.overrun)],
+        json.dumps(v.fault),
+        log_time_ns // 1_000_000_000,
+        log_time_ns % 1_000_000_000,
+    )
     if "nan" in text or "inf" in text:  # no key has these; a fault string may (then only slower)
         return _cycle_json_slow(log_time_ns, v)
     return text.encode()
@@ -202,9 +276,16 @@ class Recorder:
         Wait for room instead of dropping (only where there is no deadline: offline, lockstep).
     """
 
-    def __init__(self, output: str | Path | IO[bytes], metadata: dict[str, str] | None = None,
-                 attachments: dict[str, tuple[str, bytes]] | None = None, policy: str = "continue",
-                 queue_size: int = 8192, flush_period_s: float = 1.0, wait_when_full: bool = False):
+    def __init__(
+        self,
+        output: str | Path | IO[bytes],
+        metadata: dict[str, str] | None = None,
+        attachments: dict[str, tuple[str, bytes]] | None = None,
+        policy: str = "continue",
+        queue_size: int = 8192,
+        flush_period_s: float = 1.0,
+        wait_when_full: bool = False,
+    ):
         self._output = output
         self.metadata = {"version": __version__, **(metadata or {})}
         self.attachments = attachments or {}
@@ -250,8 +331,18 @@ class Recorder:
         self._put((1, log_time_ns, summary))
 
     def feedforward(self, log_time_ns: int, trial: int, period_s: float, mu) -> None:
-        self._put((2, log_time_ns, {"trial": trial, "period_s": period_s,
-                                    "mu_yaw": [float(x) for x in mu[:, 0]], "mu_pitch": [float(x) for x in mu[:, 1]]}))
+        self._put(
+            (
+                2,
+                log_time_ns,
+                {
+                    "trial": trial,
+                    "period_s": period_s,
+                    "mu_yaw": [float(x) for x in mu[:, 0]],
+                    "mu_pitch": [float(x) for x in mu[:, 1]],
+                },
+            )
+        )
 
     def event(self, log_time_ns: int, name: str, **detail: Any) -> None:
         self._put((3, log_time_ns, {"event": name, "detail": detail}))
@@ -294,9 +385,12 @@ class Recorder:
             writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
             writer.start(profile="", library=f"trms-rt {__version__}")
             channels = {}
-            for kind, topic in enumerate(("/trms/cycle", "/trms/trial_summary", "/trms/ilc_feedforward", "/trms/event")):
-                sid = writer.register_schema(name=SCHEMAS[topic]["title"], encoding="jsonschema",
-                                             data=json.dumps(SCHEMAS[topic]).encode())
+            for kind, topic in enumerate(
+                ("/trms/cycle", "/trms/trial_summary", "/trms/ilc_feedforward", "/trms/event")
+            ):
+                sid = writer.register_schema(
+                    name=SCHEMAS[topic]["title"], encoding="jsonschema", data=json.dumps(SCHEMAS[topic]).encode()
+                )
                 channels[kind] = writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             writer.add_metadata("trms-rt", self.metadata)
             now = time.time_ns()
@@ -323,8 +417,7 @@ class Recorder:
                 else:
                     data = json.dumps({**payload, "timestamp": _stamp(t_ns)}).encode()
                 try:
-                    writer.add_message(channels[kind], log_time=t_ns, data=data, publish_time=t_ns,
-                                       sequence=seq[kind])
+                    writer.add_message(channels[kind], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq[kind])
                     seq[kind] += 1
                     self.written += 1
                 except OSError as exc:
@@ -341,10 +434,19 @@ class Recorder:
         if writer is not None and self.error is None:
             try:
                 if self.dropped:
-                    writer.add_message(channels[3], log_time=time.time_ns(), publish_time=time.time_ns(),
-                                       data=json.dumps({"event": "log_dropped", "detail": {"records": self.dropped},
-                                                        "timestamp": _stamp(time.time_ns())}).encode(),
-                                       sequence=seq[3])
+                    writer.add_message(
+                        channels[3],
+                        log_time=time.time_ns(),
+                        publish_time=time.time_ns(),
+                        data=json.dumps(
+                            {
+                                "event": "log_dropped",
+                                "detail": {"records": self.dropped},
+                                "timestamp": _stamp(time.time_ns()),
+                            }
+                        ).encode(),
+                        sequence=seq[3],
+                    )
                 writer.finish()
             except OSError as exc:
                 self._fail(exc)
@@ -405,8 +507,10 @@ def check_mcap(path: str | Path) -> None:
     except OSError as exc:
         raise LogError(f"{p}: cannot be read ({exc.strerror})") from None
     if head != MCAP_MAGIC:
-        raise LogError(f"{p}: not an MCAP file (it does not start with the MCAP magic); give a log "
-                       "written by `--log FILE.mcap` or `trms-rt serve`")
+        raise LogError(
+            f"{p}: not an MCAP file (it does not start with the MCAP magic); give a log "
+            "written by `--log FILE.mcap` or `trms-rt serve`"
+        )
 
 
 def _decode(topic: str, data: bytes, bad: Counter) -> dict | None:
@@ -482,8 +586,11 @@ def iter_log(path: str | Path) -> Iterator[LogRecord]:
         if _has_index(fh):
             items = _iter_indexed(fh)
         else:
-            yield LogRecord("problem", "file was not finished (no index): killed while logging? "
-                                       "`trms-rt log recover` rewrites it", False)
+            yield LogRecord(
+                "problem",
+                "file was not finished (no index): killed while logging? `trms-rt log recover` rewrites it",
+                False,
+            )
             items = _iter_stream(fh)
         try:
             for rec in items:
@@ -494,8 +601,11 @@ def iter_log(path: str | Path) -> Iterator[LogRecord]:
                 else:
                     yield rec
         except Exception as exc:  # a damaged chunk behind a valid index
-            yield LogRecord("problem", f"damaged data after the index was read ({exc.__class__.__name__}); "
-                                       "`trms-rt log recover` may save what is before it")
+            yield LogRecord(
+                "problem",
+                f"damaged data after the index was read ({exc.__class__.__name__}); "
+                "`trms-rt log recover` may save what is before it",
+            )
     for topic, n in sorted(bad.items()):
         yield LogRecord("problem", f"{n} message(s) on {topic} are not JSON objects (not a trms-rt channel?): skipped")
 
@@ -543,8 +653,10 @@ def recover(src: str | Path, dst: str | Path) -> dict:
     check_mcap(src)
     if dst.exists() or dst.is_symlink():
         if dst.exists() and os.path.samefile(src, dst):
-            raise LogError(f"{dst} is the input {src} (or a link to it); recovering onto the input would "
-                           "destroy it: give a new file name")
+            raise LogError(
+                f"{dst} is the input {src} (or a link to it); recovering onto the input would "
+                "destroy it: give a new file name"
+            )
         raise LogError(f"{dst} already exists; give a new file name (nothing is overwritten)")
     if not dst.parent.is_dir():
         raise LogError(f"{dst}: directory {dst.parent} does not exist; create it or give another path")
@@ -558,8 +670,7 @@ def recover(src: str | Path, dst: str | Path) -> dict:
             w = Writer(fh, compression=CompressionType.ZSTD)
             w.start(profile="", library=f"trms-rt {__version__} (recovered)")
             for topic, schema in SCHEMAS.items():
-                sid = w.register_schema(name=schema["title"], encoding="jsonschema",
-                                        data=json.dumps(schema).encode())
+                sid = w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
                 topics[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             with open(src, "rb") as sfh:
                 for rec in _iter_stream(sfh):
@@ -567,16 +678,26 @@ def recover(src: str | Path, dst: str | Path) -> dict:
                         if rec.name not in topics:
                             continue
                         msg = rec.raw
-                        w.add_message(topics[rec.name], log_time=msg.log_time, data=msg.data,
-                                      publish_time=msg.publish_time, sequence=msg.sequence)
+                        w.add_message(
+                            topics[rec.name],
+                            log_time=msg.log_time,
+                            data=msg.data,
+                            publish_time=msg.publish_time,
+                            sequence=msg.sequence,
+                        )
                         counts[rec.name] = counts.get(rec.name, 0) + 1
                         last_ns = max(last_ns, msg.log_time)
                     elif rec.kind == "metadata":
                         w.add_metadata(rec.name, rec.value)
                     elif rec.kind == "attachment":
                         a = rec.raw
-                        w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name,
-                                         media_type=a.media_type, data=a.data)
+                        w.add_attachment(
+                            create_time=a.create_time,
+                            log_time=a.log_time,
+                            name=a.name,
+                            media_type=a.media_type,
+                            data=a.data,
+                        )
                     else:
                         truncated = True
             w.finish()

@@ -22,7 +22,7 @@ JUMP_RAD_PER_SAMPLE = 0.05  # a change larger than this in one sample is a step,
 def quintic(s: np.ndarray) -> np.ndarray:
     """Minimum-jerk blend 10s³ − 15s⁴ + 6s⁵ on s ∈ [0, 1] (clipped outside)."""
     s = np.clip(s, 0.0, 1.0)
-    return np.asarray(s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s), dtype=float)
+    return np.asarray(s**3 * (10.0 - 15.0 * s + 6.0 * s * s), dtype=float)
 
 
 MAX_CSV_BYTES = 64 << 20
@@ -41,8 +41,10 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
             raise ConfigError(f"reference.csv_file: {path!r} is not a regular file; give a CSV file")
         size = Path(path).stat().st_size
         if size > MAX_CSV_BYTES:
-            raise ConfigError(f"reference.csv_file: {path!r} is {size >> 20} MiB; a reference is at most "
-                              f"{MAX_CSV_BYTES >> 20} MiB (a 1 h trial at 1 kHz is ~40 MiB)")
+            raise ConfigError(
+                f"reference.csv_file: {path!r} is {size >> 20} MiB; a reference is at most "
+                f"{MAX_CSV_BYTES >> 20} MiB (a 1 h trial at 1 kHz is ~40 MiB)"
+            )
         with Path(path).open(newline="", encoding="utf-8") as fh:
             for n, row in enumerate(csv.reader(fh)):
                 if not row or row[0].strip().startswith("#"):
@@ -52,14 +54,19 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
                 except (ValueError, IndexError):
                     if n == 0:
                         continue  # header
-                    raise ConfigError(f"reference.csv_file: {path!r} line {n + 1} is {repr(row)[:60]}; "
-                                      "expected three numbers t_s,yaw_rad,pitch_rad") from None
+                    raise ConfigError(
+                        f"reference.csv_file: {path!r} line {n + 1} is {repr(row)[:60]}; "
+                        "expected three numbers t_s,yaw_rad,pitch_rad"
+                    ) from None
     except (UnicodeDecodeError, csv.Error) as exc:
-        raise ConfigError(f"reference.csv_file: {path!r} is not a CSV of numbers ({str(exc)[:80]}); "
-                          "expected lines t_s,yaw_rad,pitch_rad") from None
+        raise ConfigError(
+            f"reference.csv_file: {path!r} is not a CSV of numbers ({str(exc)[:80]}); "
+            "expected lines t_s,yaw_rad,pitch_rad"
+        ) from None
     except OSError as exc:
-        raise ConfigError(f"reference.csv_file: {path!r} cannot be read ({exc.strerror}); "
-                          "give an existing CSV file") from None
+        raise ConfigError(
+            f"reference.csv_file: {path!r} cannot be read ({exc.strerror}); give an existing CSV file"
+        ) from None
     if len(rows) < 2:
         raise ConfigError(f"reference.csv_file: {path!r} has {len(rows)} sample(s); needs at least 2")
     data = np.array(rows)
@@ -103,8 +110,9 @@ def raw_reference(c: ReferenceConfig, t_s: np.ndarray) -> np.ndarray:
     return np.column_stack([np.interp(t_s, tc, vc[:, a]) for a in range(2)])
 
 
-def learning_reference(c: ReferenceConfig, t_s: np.ndarray, raw_rad: np.ndarray,
-                       start_rad: tuple[float, float]) -> np.ndarray:
+def learning_reference(
+    c: ReferenceConfig, t_s: np.ndarray, raw_rad: np.ndarray, start_rad: tuple[float, float]
+) -> np.ndarray:
     """What the ILC learns to track: the raw reference, or its feasible version (``learn_on``)."""
     if c.learn_on == "raw":
         return raw_rad

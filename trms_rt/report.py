@@ -19,8 +19,9 @@ def _pairs(cycles: list[dict], key: str, names=("yaw", "pitch")) -> np.ndarray:
     try:
         return np.array([[c[key][n] for n in names] for c in cycles], dtype=float)
     except (KeyError, TypeError, ValueError):
-        raise LogError(f"cycle records lack numeric {key}.{'/'.join(names)}: not a trms-rt log "
-                       "(or one of another version)") from None
+        raise LogError(
+            f"cycle records lack numeric {key}.{'/'.join(names)}: not a trms-rt log (or one of another version)"
+        ) from None
 
 
 def _attached_gains(text: bytes | None) -> tuple:
@@ -48,8 +49,13 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
     LogError
         Not an MCAP log, no cycles, no such trial, or records that are not trms-rt's.
     """
-    trials = sorted({r.value["trial"] for r in iter_log(path) if r.kind == "message" and r.name == "/trms/cycle"
-                     and isinstance(r.value.get("trial"), int)})
+    trials = sorted(
+        {
+            r.value["trial"]
+            for r in iter_log(path)
+            if r.kind == "message" and r.name == "/trms/cycle" and isinstance(r.value.get("trial"), int)
+        }
+    )
     if not trials:
         raise LogError(f"{path}: no /trms/cycle records; log a run with `trms-rt simulate --log FILE.mcap`")
     k = trials[-1] if trial is None else trial
@@ -69,14 +75,29 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
     gamma1, gamma2, mbar = _attached_gains(log.attachments.get("config.yaml"))
     tau_d = (phi - angles * np.asarray(gamma1) - rates * np.asarray(gamma2)) * np.asarray(mbar)
     summaries = [s for s in log.messages.get("/trms/trial_summary", []) if _summary_ok(s)]
-    conv = [(s["trial"], s["rms_rad"]["yaw"], s["rms_rad"]["pitch"], s["max_abs_error_rad"]["yaw"],
-             s["max_abs_error_rad"]["pitch"]) for s in summaries]
+    conv = [
+        (
+            s["trial"],
+            s["rms_rad"]["yaw"],
+            s["rms_rad"]["pitch"],
+            s["max_abs_error_rad"]["yaw"],
+            s["max_abs_error_rad"]["pitch"],
+        )
+        for s in summaries
+    ]
     return {
-        "trial": k, "t_s": t, "angles": angles, "reference": _pairs(cyc, "reference_rad"),
-        "learning_reference": _pairs(cyc, "learning_reference_rad"), "error": _pairs(cyc, "error_rad"),
-        "torque": _pairs(cyc, "torque_cmd_Nm"), "feedforward": _pairs(cyc, "feedforward"),
-        "disturbance_estimate": phi, "input_disturbance": tau_d,
-        "voltage": _pairs(cyc, "command", ("tail", "main")), "rotor_speed": speeds,
+        "trial": k,
+        "t_s": t,
+        "angles": angles,
+        "reference": _pairs(cyc, "reference_rad"),
+        "learning_reference": _pairs(cyc, "learning_reference_rad"),
+        "error": _pairs(cyc, "error_rad"),
+        "torque": _pairs(cyc, "torque_cmd_Nm"),
+        "feedforward": _pairs(cyc, "feedforward"),
+        "disturbance_estimate": phi,
+        "input_disturbance": tau_d,
+        "voltage": _pairs(cyc, "command", ("tail", "main")),
+        "rotor_speed": speeds,
         "rotor_acceleration": np.gradient(speeds, ts, axis=0) if len(speeds) > 1 else np.zeros_like(speeds),
         "convergence": np.array(conv, dtype=float).reshape(-1, 5),
         "summaries": summaries,
@@ -86,21 +107,45 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
 def _summary_ok(s: dict) -> bool:
     """A trial summary with the fields the report reads (others are left out, not fatal)."""
     try:
-        float(s["trial"]) + s["rms_rad"]["yaw"] + s["rms_rad"]["pitch"] + s["max_abs_error_rad"]["yaw"] \
+        (
+            float(s["trial"])
+            + s["rms_rad"]["yaw"]
+            + s["rms_rad"]["pitch"]
+            + s["max_abs_error_rad"]["yaw"]
             + s["max_abs_error_rad"]["pitch"]
-        return isinstance(s["steps"], list) and all(isinstance(st, dict) for st in s["steps"]) and "update" in s \
+        )
+        return (
+            isinstance(s["steps"], list)
+            and all(isinstance(st, dict) for st in s["steps"])
+            and "update" in s
             and all(_step_cell(st) for st in s["steps"])
+        )
     except (KeyError, TypeError, ValueError):
         return False
 
 
 FIGURES = [
-    ("fig04_angles.png", "Fig. 4: yaw and pitch angles vs reference (trial {k})", [("angles", "angle"), ("reference", "raw reference"), ("learning_reference", "learning reference")], "rad"),
+    (
+        "fig04_angles.png",
+        "Fig. 4: yaw and pitch angles vs reference (trial {k})",
+        [("angles", "angle"), ("reference", "raw reference"), ("learning_reference", "learning reference")],
+        "rad",
+    ),
     ("fig05_errors.png", "Fig. 5: tracking errors, reference − angle (trial {k})", [("error", "error")], "rad"),
     ("fig06_torques.png", "Fig. 6: total commanded torques τ = M̄(μ − φ̂) (trial {k})", [("torque", "torque")], "N·m"),
     ("fig07_control.png", "Fig. 7: ILC control signal μ (trial {k})", [("feedforward", "μ")], "rad/s²"),
-    ("fig08_disturbance_estimate.png", "Fig. 8: disturbance estimate φ̂, eq. 24 (trial {k})", [("disturbance_estimate", "φ̂")], "rad/s²"),
-    ("fig09_input_disturbance.png", "Fig. 9: input disturbance M̄(φ̂ − Γ1 q − Γ2 q̇) (trial {k})", [("input_disturbance", "τ_d estimate")], "N·m"),
+    (
+        "fig08_disturbance_estimate.png",
+        "Fig. 8: disturbance estimate φ̂, eq. 24 (trial {k})",
+        [("disturbance_estimate", "φ̂")],
+        "rad/s²",
+    ),
+    (
+        "fig09_input_disturbance.png",
+        "Fig. 9: input disturbance M̄(φ̂ − Γ1 q − Γ2 q̇) (trial {k})",
+        [("input_disturbance", "τ_d estimate")],
+        "N·m",
+    ),
 ]
 
 
@@ -142,7 +187,10 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
         fig.savefig(out / name, dpi=80)
         plt.close(fig)
         files.append(out / name)
-    for name, rotor, col in (("fig10_main_rotor.png", "main (vertical)", 1), ("fig11_tail_rotor.png", "tail (horizontal)", 0)):
+    for name, rotor, col in (
+        ("fig10_main_rotor.png", "main (vertical)", 1),
+        ("fig11_tail_rotor.png", "tail (horizontal)", 0),
+    ):
         fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
         axes[0].plot(t, d["rotor_speed"][:, col])
         axes[0].set_ylabel("ω [rad/s]")
@@ -170,12 +218,18 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
     fig.savefig(out / "convergence.png", dpi=80)
     plt.close(fig)
     files.append(out / "convergence.png")
-    md = ["| trial | RMS yaw | RMS pitch | max yaw | max pitch | steps (settling s / ratio, overshoot) | update |",
-          "|---:|---:|---:|---:|---:|---|---|"]
+    md = [
+        "| trial | RMS yaw | RMS pitch | max yaw | max pitch | steps (settling s / ratio, overshoot) | update |",
+        "|---:|---:|---:|---:|---:|---|---|",
+    ]
     for s in d["summaries"]:
         steps = "; ".join(_step_cell(st) for st in s["steps"])
-        md.append(f"| {s['trial']} | {s['rms_rad']['yaw']:.4f} | {s['rms_rad']['pitch']:.4f} | "
-                  f"{s['max_abs_error_rad']['yaw']:.4f} | {s['max_abs_error_rad']['pitch']:.4f} | {steps} | {s['update']} |")
-    (out / "summary.md").write_text(f"# trms-rt report: {Path(path).name}\n\nFigures for trial {k}.\n\n" + "\n".join(md) + "\n")
+        md.append(
+            f"| {s['trial']} | {s['rms_rad']['yaw']:.4f} | {s['rms_rad']['pitch']:.4f} | "
+            f"{s['max_abs_error_rad']['yaw']:.4f} | {s['max_abs_error_rad']['pitch']:.4f} | {steps} | {s['update']} |"
+        )
+    (out / "summary.md").write_text(
+        f"# trms-rt report: {Path(path).name}\n\nFigures for trial {k}.\n\n" + "\n".join(md) + "\n"
+    )
     files.append(out / "summary.md")
     return files, d

@@ -75,8 +75,9 @@ class SimulatedRig:
             a = self._applied
             a.append(self.cmd)
             d = self.delay_periods
-            self.state = advance(self.params, self.state, a[-2 - d], a[-1 - d], self.dt_s, self.substeps,
-                                 self.delay_substeps, self.ideal)
+            self.state = advance(
+                self.params, self.state, a[-2 - d], a[-1 - d], self.dt_s, self.substeps, self.delay_substeps, self.ideal
+            )
         return self.sample()
 
     def run_until(self, wall_s: float) -> None:

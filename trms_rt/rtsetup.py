@@ -71,8 +71,12 @@ def prepare_realtime(cfg: LoopConfig) -> RealtimeReport:
             rep.add("mlockall", True, "current and future pages locked")
         else:
             err = ctypes.get_errno()
-            rep.add("mlockall", False, f"{os.strerror(err)}: raise LimitMEMLOCK (systemd) or ulimit -l; "
-                                       "MALLOC_ARENA_MAX=1 keeps the locked size small")
+            rep.add(
+                "mlockall",
+                False,
+                f"{os.strerror(err)}: raise LimitMEMLOCK (systemd) or ulimit -l; "
+                "MALLOC_ARENA_MAX=1 keeps the locked size small",
+            )
     if cfg.cpu_dma_latency_us >= 0:
         try:
             fd = open("/dev/cpu_dma_latency", "wb", buffering=0)
@@ -86,8 +90,12 @@ def prepare_realtime(cfg: LoopConfig) -> RealtimeReport:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_priority))
             rep.add("sched_fifo", True, f"priority {cfg.sched_priority} for the control thread")
         except (OSError, AttributeError) as exc:
-            rep.add("sched_fifo", False, f"{getattr(exc, 'strerror', exc)}: needs LimitRTPRIO={cfg.sched_priority} "
-                                         "(systemd) or CAP_SYS_NICE; running SCHED_OTHER")
+            rep.add(
+                "sched_fifo",
+                False,
+                f"{getattr(exc, 'strerror', exc)}: needs LimitRTPRIO={cfg.sched_priority} "
+                "(systemd) or CAP_SYS_NICE; running SCHED_OTHER",
+            )
     gc.collect()
     gc.freeze()  # start-up objects move to a permanent generation: later collections are short
     rep.add("gc_freeze", True, f"{gc.get_freeze_count()} objects frozen")

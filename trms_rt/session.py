@@ -28,11 +28,15 @@ from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenar
 
 log = logging.getLogger("trms_rt.session")
 
+
 def make_loop(cfg: Config) -> FixedRateLoop:
     """The wall-clock loop at control.sample_time_s with the configured overrun policy."""
     lc = cfg.loop
-    return FixedRateLoop(cfg.control.sample_time_s, WallClock(cfg.loop.spin_us),
-                         OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s))
+    return FixedRateLoop(
+        cfg.control.sample_time_s,
+        WallClock(cfg.loop.spin_us),
+        OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s),
+    )
 
 
 class Session:
@@ -59,9 +63,19 @@ class Session:
         Trials the resumed feedforward was learned from.
     """
 
-    def __init__(self, cfg: Config, backend: IoBackend, err: TextIO, recorder=None, notifier: Notifier | None = None,
-                 control: ControlServer | None = None, feedforward: np.ndarray | None = None,
-                 state_file: Path | None = None, progress: bool = False, trials_learned: int = 0) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        backend: IoBackend,
+        err: TextIO,
+        recorder=None,
+        notifier: Notifier | None = None,
+        control: ControlServer | None = None,
+        feedforward: np.ndarray | None = None,
+        state_file: Path | None = None,
+        progress: bool = False,
+        trials_learned: int = 0,
+    ) -> None:
         self.cfg = cfg
         self.backend = backend
         self.err = err
@@ -172,21 +186,32 @@ class Session:
 
     def status_line(self) -> str:
         if self.state is SessionState.TRIAL:
-            return (f"trial {self.trial} ({self.trial - self._batch_start + 1}/{self.batch_end - self._batch_start + 1}) "
-                    f"t {self.t_s:5.1f} s  error yaw {self.last_error[0]:+.3f} pitch {self.last_error[1]:+.3f} rad  "
-                    f"overruns {self.loop.overruns}")
+            return (
+                f"trial {self.trial} ({self.trial - self._batch_start + 1}/{self.batch_end - self._batch_start + 1}) "
+                f"t {self.t_s:5.1f} s  error yaw {self.last_error[0]:+.3f} pitch {self.last_error[1]:+.3f} rad  "
+                f"overruns {self.loop.overruns}"
+            )
         return f"{self.state}; {self.trials_done} trial(s) done, overruns {self.loop.overruns}"
 
     def status(self) -> dict:
         """What ``trms-rt ctl status`` shows (called from the control-socket thread)."""
         last = self.results[-1].as_dict() if self.results else None
-        return {"state": self.state, "fault": self.fault, "line": self.status_line(), "trial": self.trial, "t_s": self.t_s,
-                "error_rad": {"yaw": self.last_error[0], "pitch": self.last_error[1]},
-                "pending_trials": self.pending_trials, "trials_done": self.trials_done,
-                "saved_feedforward_trial": self.saved_trial, "loop": self.loop.stats(),
-                "bus": _copy(self.backend.stats), "last_trial": last,
-                "e2e": self.backend.e2e_states,
-                "messages": self.messages[-5:]}
+        return {
+            "state": self.state,
+            "fault": self.fault,
+            "line": self.status_line(),
+            "trial": self.trial,
+            "t_s": self.t_s,
+            "error_rad": {"yaw": self.last_error[0], "pitch": self.last_error[1]},
+            "pending_trials": self.pending_trials,
+            "trials_done": self.trials_done,
+            "saved_feedforward_trial": self.saved_trial,
+            "loop": self.loop.stats(),
+            "bus": _copy(self.backend.stats),
+            "last_trial": last,
+            "e2e": self.backend.e2e_states,
+            "messages": self.messages[-5:],
+        }
 
     # ------------------------------------------------------------------ batches
 
@@ -200,9 +225,17 @@ class Session:
         self.state = SessionState.TRIAL
         self._event("arm", trials=n, first=self._batch_start)
         results = []
-        for r in iterate_trials(self.cfg, n, backend=self.backend, recorder=self.recorder, loop=self.loop,
-                                supervise=self._supervise_trial, feedforward=self.feedforward,
-                                on_learned=self._learned, first_trial=self._batch_start):
+        for r in iterate_trials(
+            self.cfg,
+            n,
+            backend=self.backend,
+            recorder=self.recorder,
+            loop=self.loop,
+            supervise=self._supervise_trial,
+            feedforward=self.feedforward,
+            on_learned=self._learned,
+            first_trial=self._batch_start,
+        ):
             results.append(r)
             self.results.append(r)
             self.trials_done = r.trial
@@ -261,10 +294,17 @@ class Session:
     def serve_forever(self) -> None:
         """Idle (disarmed, 0 V, bus alive) until ``ctl trials N``; run; repeat; until SIGTERM."""
         self.state = SessionState.IDLE
-        self.notifier.notify(READY=1, STATUS=f"idle; ready for `trms-rt ctl trials N`; {self.messages[-1] if self.messages else ''}")
+        self.notifier.notify(
+            READY=1, STATUS=f"idle; ready for `trms-rt ctl trials N`; {self.messages[-1] if self.messages else ''}"
+        )
         while not self.terminating:
-            idle_cycles(self.backend, self.loop, float("inf"), self.supervise,
-                        until=lambda: self.pending_trials > 0 or bool(self.terminating))
+            idle_cycles(
+                self.backend,
+                self.loop,
+                float("inf"),
+                self.supervise,
+                until=lambda: self.pending_trials > 0 or bool(self.terminating),
+            )
             if self.terminating:
                 break
             n, self.pending_trials = self.pending_trials, 0
@@ -301,8 +341,7 @@ def initial_feedforward_for(cfg: Config, state_file: Path, move_aside: bool = Fa
     from trms_rt.store import load_feedforward
 
     sc = make_scenario(cfg)
-    return load_feedforward(state_file, config_fingerprint(cfg), (sc.n_outer, 2), cfg.ilc.feedforward_limit,
-                            move_aside)
+    return load_feedforward(state_file, config_fingerprint(cfg), (sc.n_outer, 2), cfg.ilc.feedforward_limit, move_aside)
 
 
 def stderr_is_tty(err: TextIO) -> bool:
@@ -310,4 +349,3 @@ def stderr_is_tty(err: TextIO) -> bool:
         return err.isatty()
     except (AttributeError, ValueError):
         return False
-

@@ -36,8 +36,13 @@ def save_feedforward(path: str | Path, mu: np.ndarray, fingerprint: str, trials_
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     mu = np.asarray(mu, dtype=float)
-    body = {"format": 1, "config_fingerprint": fingerprint, "trials_learned": int(trials_learned), "shape": list(mu.shape),
-            "mu": [[float(a), float(b)] for a, b in mu]}
+    body = {
+        "format": 1,
+        "config_fingerprint": fingerprint,
+        "trials_learned": int(trials_learned),
+        "shape": list(mu.shape),
+        "mu": [[float(a), float(b)] for a, b in mu],
+    }
     body["sha256"] = _digest(body)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "w") as fh:
@@ -66,7 +71,7 @@ class Resumed(NamedTuple):
 def _refuse(path: Path, why: str, move_aside: bool) -> Resumed:
     note = "learning starts afresh"
     if move_aside:
-        stamp = time.strftime('%Y%m%dT%H%M%S')
+        stamp = time.strftime("%Y%m%dT%H%M%S")
         aside = path.with_name(f"{path.name}.rejected-{stamp}")
         k = 1
         while aside.exists():  # never over an earlier rejected file
@@ -82,6 +87,7 @@ def _refuse(path: Path, why: str, move_aside: bool) -> Resumed:
 
 def _parse_body(raw: bytes, shape: tuple[int, int]) -> tuple[dict | None, str]:
     """The file's body if it has the form of a saved feedforward, else why not."""
+
     def no_constants(name: str) -> None:
         raise ValueError(f"{name} is not a number JSON allows")
 
@@ -98,20 +104,37 @@ def _parse_body(raw: bytes, shape: tuple[int, int]) -> tuple[dict | None, str]:
         got = sorted(body)[:8] if isinstance(body, dict) else f"a JSON {type(body).__name__}"
         return None, f"is not a feedforward file (expected the keys {sorted(keys)}, found {got})"
     n = body["trials_learned"]
-    if body["format"] != 1 or not isinstance(body["sha256"], str) or not isinstance(n, int) \
-            or isinstance(n, bool) or n < 0:
+    if (
+        body["format"] != 1
+        or not isinstance(body["sha256"], str)
+        or not isinstance(n, int)
+        or isinstance(n, bool)
+        or n < 0
+    ):
         return None, "has a bad format, checksum or trials_learned field"
     mu = body["mu"]
-    if not (isinstance(mu, list) and all(isinstance(r, list) and len(r) == 2 and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in r) for r in mu)):
+    if not (
+        isinstance(mu, list)
+        and all(
+            isinstance(r, list)
+            and len(r) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)
+            for r in mu
+        )
+    ):
         return None, "has a mu that is not a list of [yaw, pitch] number pairs"
     if len(mu) != shape[0]:
         return None, f"has shape ({len(mu)}, 2), expected {tuple(shape)}"
     return body, ""
 
 
-def load_feedforward(path: str | Path, fingerprint: str, shape: tuple[int, int],
-                     limit: tuple[float, float] | None = None, move_aside: bool = False) -> Resumed:
+def load_feedforward(
+    path: str | Path,
+    fingerprint: str,
+    shape: tuple[int, int],
+    limit: tuple[float, float] | None = None,
+    move_aside: bool = False,
+) -> Resumed:
     """The saved μ if it is intact and made for this config, and a sentence saying what happened.
 
     Parameters
@@ -151,14 +174,17 @@ def load_feedforward(path: str | Path, fingerprint: str, shape: tuple[int, int],
     if digest != _digest(body):
         return _refuse(path, "fails its checksum", move_aside)
     if body["config_fingerprint"] != fingerprint:
-        return _refuse(path, "was learned with a different config (control/ilc/reference/trial changed)",
-                       move_aside)
+        return _refuse(path, "was learned with a different config (control/ilc/reference/trial changed)", move_aside)
     mu = np.asarray(body["mu"], dtype=float).reshape(-1, 2)
     if not np.all(np.isfinite(mu)):
         return _refuse(path, "holds non-finite values", move_aside)
     if limit is not None and np.any(np.abs(mu) > np.asarray(limit) * (1 + 1e-9)):
         peak = np.max(np.abs(mu), axis=0)
-        return _refuse(path, f"exceeds ilc.feedforward_limit {list(limit)} (|μ| up to "
-                             f"{peak[0]:.3g}, {peak[1]:.3g} rad/s²), which learning never does", move_aside)
+        return _refuse(
+            path,
+            f"exceeds ilc.feedforward_limit {list(limit)} (|μ| up to "
+            f"{peak[0]:.3g}, {peak[1]:.3g} rad/s²), which learning never does",
+            move_aside,
+        )
     n = int(body["trials_learned"])
     return Resumed(mu, f"resumed the feedforward learned from {n} trial(s) from {path}", n)

@@ -118,17 +118,34 @@ def make_scenario(cfg: Config) -> Scenario:
     n_inner = n_outer * per_outer
     t = np.arange(n_inner + 1) * ts
     model = linear_model(cfg.control.gamma1, cfg.control.gamma2, cfg.ilc.period_s)
-    return Scenario(cfg, controller_params(cfg), model, design_ilc(cfg.ilc, model, n_outer), t,
-                    raw_reference(cfg.reference, t), per_outer, n_inner, n_outer)
+    return Scenario(
+        cfg,
+        controller_params(cfg),
+        model,
+        design_ilc(cfg.ilc, model, n_outer),
+        t,
+        raw_reference(cfg.reference, t),
+        per_outer,
+        n_inner,
+        n_outer,
+    )
 
 
 # called once per cycle with (cycle, error [yaw, pitch] rad); -1 = idle cycle; a reason stops the trial safely
 Supervisor = Callable[[int, tuple[float, float]], "StopRequest | None"]
 
 
-def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None, feedforward: np.ndarray,
-              recorder=None, trial: int = 0, t0_ns: int = 0, loop: FixedRateLoop | None = None,
-              supervise: Supervisor | None = None) -> TrialRecord:
+def run_trial(
+    sc: Scenario,
+    backend: IoBackend,
+    start_pose: tuple[float, float] | None,
+    feedforward: np.ndarray,
+    recorder=None,
+    trial: int = 0,
+    t0_ns: int = 0,
+    loop: FixedRateLoop | None = None,
+    supervise: Supervisor | None = None,
+) -> TrialRecord:
     """Run one trial: n_inner cycles of read → update → write, and a last read for the final state.
 
     Parameters
@@ -158,9 +175,17 @@ def run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] 
             gc.enable()
 
 
-def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float] | None,
-               feedforward: np.ndarray, recorder, trial: int, t0_ns: int, loop: FixedRateLoop | None,
-               supervise: Supervisor | None) -> TrialRecord:
+def _run_trial(
+    sc: Scenario,
+    backend: IoBackend,
+    start_pose: tuple[float, float] | None,
+    feedforward: np.ndarray,
+    recorder,
+    trial: int,
+    t0_ns: int,
+    loop: FixedRateLoop | None,
+    supervise: Supervisor | None,
+) -> TrialRecord:
     limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
     max_error = sc.cfg.trial.max_error_rad
     if loop is not None:
@@ -185,15 +210,29 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         sample = backend.read(waited)
     m = sample.measurement
     if not armable():
-        why: str | None = backend.fault or (f"no valid measurement in {waited + 1} cycle(s) before arming (last: {sample.status}; "
-                                f"bus.measurement_hold_cycles {hold})")
+        why: str | None = backend.fault or (
+            f"no valid measurement in {waited + 1} cycle(s) before arming (last: {sample.status}; "
+            f"bus.measurement_hold_cycles {hold})"
+        )
         backend.idle(waited)
         learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))
         rec = _record(sc, learn, [m], [], feedforward, f"fault at t=0.00 s: {why}; never armed")
         rec.stop = StopKind.FAULT
         if recorder is not None:
-            _log_stop_cycle(recorder, sc, trial, t0_ns, 0, m, [], [tuple(r) for r in feedforward], learn.tolist(),
-                            sample, (0.0, 0.0), rec.aborted or "")
+            _log_stop_cycle(
+                recorder,
+                sc,
+                trial,
+                t0_ns,
+                0,
+                m,
+                [],
+                [tuple(r) for r in feedforward],
+                learn.tolist(),
+                sample,
+                (0.0, 0.0),
+                rec.aborted or "",
+            )
         return rec
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
@@ -216,19 +255,53 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
-            stop, aborted = StopKind.FAULT, (f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
-                       "never sent")
+            stop, aborted = (
+                StopKind.FAULT,
+                (
+                    f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
+                    "never sent"
+                ),
+            )
             break
         backend.write(i, out.command)
         if loop is not None:
             overrun = loop.done(sample.received_ns, sample.sampled_ns)
             overruns += overrun
         if recorder is not None:
-            recorder.cycle(t0_ns + i * ts_ns, LoggedCycle(
-                trial, i, i * ts, wake, time.perf_counter_ns() - c0, m.yaw, m.pitch, out.rate[0], out.rate[1],
-                out.disturbance_estimate[0], out.disturbance_estimate[1], mu[0], mu[1], out.torque_cmd[0],
-                out.torque_cmd[1], out.command[0], out.command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
-                learn_rows[i][0], learn_rows[i][1], out.saturated[0], out.saturated[1], sample.fresh, sample.status, overrun, ""))
+            recorder.cycle(
+                t0_ns + i * ts_ns,
+                LoggedCycle(
+                    trial,
+                    i,
+                    i * ts,
+                    wake,
+                    time.perf_counter_ns() - c0,
+                    m.yaw,
+                    m.pitch,
+                    out.rate[0],
+                    out.rate[1],
+                    out.disturbance_estimate[0],
+                    out.disturbance_estimate[1],
+                    mu[0],
+                    mu[1],
+                    out.torque_cmd[0],
+                    out.torque_cmd[1],
+                    out.command[0],
+                    out.command[1],
+                    m.omega_tail,
+                    m.omega_main,
+                    raw[i, 0],
+                    raw[i, 1],
+                    learn_rows[i][0],
+                    learn_rows[i][1],
+                    out.saturated[0],
+                    out.saturated[1],
+                    sample.fresh,
+                    sample.status,
+                    overrun,
+                    "",
+                ),
+            )
         outs.append(out)
         req = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch)) if supervise is not None else None
         if req is None and loop is not None and loop.stop_requested:
@@ -249,27 +322,44 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         else:  # the backend holds the last valid value; this decides how long that is acceptable
             missing += 1
             if sample.status == "out_of_range":
-                stop, aborted = StopKind.FAULT, (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); "
-                           "never used")
+                stop, aborted = (
+                    StopKind.FAULT,
+                    (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); never used"),
+                )
                 break
             if missing > hold:
-                stop, aborted = StopKind.FAULT, (f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
-                           f"(last: {sample.status}; bus.measurement_hold_cycles {hold})")
+                stop, aborted = (
+                    StopKind.FAULT,
+                    (
+                        f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
+                        f"(last: {sample.status}; bus.measurement_hold_cycles {hold})"
+                    ),
+                )
                 break
         fault = backend.fault
         if fault:
             stop, aborted = StopKind.FAULT, f"fault at t={(i + 1) * ts:.2f} s: {fault}"
             break
         if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
-            stop, aborted = StopKind.LIMIT, (f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
-                       f"(limits ±{limits[0]:g}, ±{limits[1]:g})")
+            stop, aborted = (
+                StopKind.LIMIT,
+                (
+                    f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
+                    f"(limits ±{limits[0]:g}, ±{limits[1]:g})"
+                ),
+            )
             break
         r_yaw, r_pitch = learn_rows[i + 1]
         e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch
         if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
-            stop, aborted = StopKind.LIMIT, (f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
-                                      f"{e_pitch:+.3g} rad (trial.max_error_rad {list(max_error)}): the trial is "
-                                      "diverging")
+            stop, aborted = (
+                StopKind.LIMIT,
+                (
+                    f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
+                    f"{e_pitch:+.3g} rad (trial.max_error_rad {list(max_error)}): the trial is "
+                    "diverging"
+                ),
+            )
             break
         if recorder is not None and recorder.failed:
             stop, aborted = StopKind.SAFE_STOP, f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
@@ -279,8 +369,20 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
         # faults (bus, node, NaN) and e-stop: 0 V at once; everything else ramps down
         ramp = 0.0 if stop is not None and stop.immediate else sc.cfg.loop.safe_stop_ramp_s
         if recorder is not None:  # the stop cycle itself, with its reason and the first stop output
-            _log_stop_cycle(recorder, sc, trial, t0_ns, len(outs), m, outs, ff, learn_rows, sample,
-                            last if ramp else (0.0, 0.0), aborted)
+            _log_stop_cycle(
+                recorder,
+                sc,
+                trial,
+                t0_ns,
+                len(outs),
+                m,
+                outs,
+                ff,
+                learn_rows,
+                sample,
+                last if ramp else (0.0, 0.0),
+                aborted,
+            )
         safe_stop(backend, loop, last, ramp, len(outs))
     if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
         meas.append(m)
@@ -289,22 +391,65 @@ def _run_trial(sc: Scenario, backend: IoBackend, start_pose: tuple[float, float]
     return rec
 
 
-def _log_stop_cycle(recorder, sc: Scenario, trial: int, t0_ns: int, i: int, m, outs: list, ff: list,
-                    learn_rows: list, sample, command: tuple[float, float], reason: str) -> None:
+def _log_stop_cycle(
+    recorder,
+    sc: Scenario,
+    trial: int,
+    t0_ns: int,
+    i: int,
+    m,
+    outs: list,
+    ff: list,
+    learn_rows: list,
+    sample,
+    command: tuple[float, float],
+    reason: str,
+) -> None:
     """Log the cycle in which a trial stopped: its measurement, flags, the stop output and why."""
     ts = sc.cfg.control.sample_time_s
     o = outs[-1] if outs else None
     rate, phi, torque = (o.rate, o.disturbance_estimate, o.torque_cmd) if o else ((0.0, 0.0),) * 3
     mu = ff[min(i, sc.n_inner - 1) // sc.per_outer]
     raw = sc.raw_reference
-    recorder.cycle(t0_ns + i * round(ts * 1e9), LoggedCycle(
-        trial, i, i * ts, time.perf_counter_ns(), 0, m.yaw, m.pitch, rate[0], rate[1], phi[0], phi[1], mu[0], mu[1],
-        torque[0], torque[1], command[0], command[1], m.omega_tail, m.omega_main, raw[i, 0], raw[i, 1],
-        learn_rows[i][0], learn_rows[i][1], False, False, sample.fresh, sample.status, False, reason))
+    recorder.cycle(
+        t0_ns + i * round(ts * 1e9),
+        LoggedCycle(
+            trial,
+            i,
+            i * ts,
+            time.perf_counter_ns(),
+            0,
+            m.yaw,
+            m.pitch,
+            rate[0],
+            rate[1],
+            phi[0],
+            phi[1],
+            mu[0],
+            mu[1],
+            torque[0],
+            torque[1],
+            command[0],
+            command[1],
+            m.omega_tail,
+            m.omega_main,
+            raw[i, 0],
+            raw[i, 1],
+            learn_rows[i][0],
+            learn_rows[i][1],
+            False,
+            False,
+            sample.fresh,
+            sample.status,
+            False,
+            reason,
+        ),
+    )
 
 
-def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tuple[float, float], ramp_s: float,
-              cycle: int) -> None:
+def safe_stop(
+    backend: IoBackend, loop: FixedRateLoop | None, last_command: tuple[float, float], ramp_s: float, cycle: int
+) -> None:
     """Ramp the voltages linearly from ``last_command`` to 0 within ``ramp_s`` (real time), then disarm.
 
     Without a loop (offline, lockstep) there is no time to ramp in: the output goes to 0 at once.
@@ -322,8 +467,13 @@ def safe_stop(backend: IoBackend, loop: FixedRateLoop | None, last_command: tupl
     backend.idle(cycle)
 
 
-def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supervise: Supervisor | None = None,
-                until: Callable[[], bool] | None = None) -> StopRequest | None:
+def idle_cycles(
+    backend: IoBackend,
+    loop: FixedRateLoop,
+    duration_s: float,
+    supervise: Supervisor | None = None,
+    until: Callable[[], bool] | None = None,
+) -> StopRequest | None:
     """Keep the bus alive with disarmed 0 V cycles for ``duration_s`` (or until ``until()``).
 
     Returns the supervisor's stop request if it gave one.
@@ -346,8 +496,9 @@ def idle_cycles(backend: IoBackend, loop: FixedRateLoop, duration_s: float, supe
     return None
 
 
-def _record(sc: Scenario, learn: np.ndarray, meas: list, outs: list, feedforward: np.ndarray,
-            aborted: str | None) -> TrialRecord:
+def _record(
+    sc: Scenario, learn: np.ndarray, meas: list, outs: list, feedforward: np.ndarray, aborted: str | None
+) -> TrialRecord:
     n = len(outs)
     mm = np.array(meas)
     angles = mm[:, :2]
@@ -356,11 +507,19 @@ def _record(sc: Scenario, learn: np.ndarray, meas: list, outs: list, feedforward
     o = np.array(outs, dtype=float).reshape(n, len(ControlOutput._fields), 2)  # one conversion for all fields
     f = ControlOutput._fields
     return TrialRecord(
-        t_s=t, angles_rad=angles, reference_rad=sc.raw_reference[: n + 1],
-        learning_reference_rad=learn[: n + 1], feedforward=np.asarray(feedforward)[idx],
-        disturbance_estimate=o[:, f.index("disturbance_estimate")], rates_rad_s=o[:, f.index("rate")],
-        torque_cmd_Nm=o[:, f.index("torque_cmd")], command=o[:, f.index("command")],
-        rotor_speed_rad_s=mm[:-1, 2:4], saturated=o[:, f.index("saturated")] > 0.5, aborted=aborted)
+        t_s=t,
+        angles_rad=angles,
+        reference_rad=sc.raw_reference[: n + 1],
+        learning_reference_rad=learn[: n + 1],
+        feedforward=np.asarray(feedforward)[idx],
+        disturbance_estimate=o[:, f.index("disturbance_estimate")],
+        rates_rad_s=o[:, f.index("rate")],
+        torque_cmd_Nm=o[:, f.index("torque_cmd")],
+        command=o[:, f.index("command")],
+        rotor_speed_rad_s=mm[:-1, 2:4],
+        saturated=o[:, f.index("saturated")] > 0.5,
+        aborted=aborted,
+    )
 
 
 def _axes(x: np.ndarray) -> tuple[float, float]:
@@ -388,8 +547,9 @@ def initial_feedforward(sc: Scenario, start_pose: tuple[float, float]) -> np.nda
     if sc.cfg.ilc.initial_feedforward == "zero":
         return np.zeros((sc.n_outer, 2))
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
-    mu = model_inverse_feedforward(learn, sc.cfg.control.sample_time_s, sc.per_outer,
-                                   sc.cfg.control.gamma1, sc.cfg.control.gamma2)
+    mu = model_inverse_feedforward(
+        learn, sc.cfg.control.sample_time_s, sc.per_outer, sc.cfg.control.gamma1, sc.cfg.control.gamma2
+    )
     return np.clip(mu, -np.asarray(sc.cfg.ilc.feedforward_limit), np.asarray(sc.cfg.ilc.feedforward_limit))
 
 
@@ -397,13 +557,29 @@ def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_
     """Figures of a recorded trial against the raw reference."""
     err = rec.reference_rad - rec.angles_rad
     lerr = rec.learning_reference_rad - rec.angles_rad
-    steps = step_metrics(rec.t_s, rec.angles_rad, rec.reference_rad,
-                         (float(rec.angles_rad[0, 0]), float(rec.angles_rad[0, 1])),
-                         sc.cfg.trial.settle_band, sc.cfg.trial.step_bounds, sc.cfg.control.sample_time_s)
+    steps = step_metrics(
+        rec.t_s,
+        rec.angles_rad,
+        rec.reference_rad,
+        (float(rec.angles_rad[0, 0]), float(rec.angles_rad[0, 1])),
+        sc.cfg.trial.settle_band,
+        sc.cfg.trial.step_bounds,
+        sc.cfg.control.sample_time_s,
+    )
     sat = rec.saturated.mean(axis=0) if len(rec.saturated) else np.zeros(2)
-    return TrialResult(k, _axes(rms(err)), _axes(np.max(np.abs(err), axis=0)), _axes(rms(lerr)), tuple(steps),
-                       _axes(sat), update,
-                       rec.aborted, wall_s, rec.overruns, rec.stop)
+    return TrialResult(
+        k,
+        _axes(rms(err)),
+        _axes(np.max(np.abs(err), axis=0)),
+        _axes(rms(lerr)),
+        tuple(steps),
+        _axes(sat),
+        update,
+        rec.aborted,
+        wall_s,
+        rec.overruns,
+        rec.stop,
+    )
 
 
 def with_overrides(cfg: Config, law: str | None = None) -> Config:
@@ -413,12 +589,19 @@ def with_overrides(cfg: Config, law: str | None = None) -> Config:
     return dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, law=law))
 
 
-def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
-                   on_record: Callable[[int, TrialRecord], None] | None = None,
-                   backend: IoBackend | None = None, recorder=None, loop: FixedRateLoop | None = None,
-                   supervise: Supervisor | None = None, feedforward: np.ndarray | None = None,
-                   on_learned: Callable[[int, IlcState], None] | None = None,
-                   first_trial: int = 1) -> Iterator[TrialResult]:
+def iterate_trials(
+    cfg: Config,
+    trials: int,
+    seed: int | None = None,
+    on_record: Callable[[int, TrialRecord], None] | None = None,
+    backend: IoBackend | None = None,
+    recorder=None,
+    loop: FixedRateLoop | None = None,
+    supervise: Supervisor | None = None,
+    feedforward: np.ndarray | None = None,
+    on_learned: Callable[[int, IlcState], None] | None = None,
+    first_trial: int = 1,
+) -> Iterator[TrialResult]:
     """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
 
     Parameters
@@ -474,12 +657,15 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
         elif rec.overruns:
             why_not = f"{rec.overruns} deadline overrun(s) in the trial"
         elif sat_share > cfg.ilc.max_saturation_share:
-            why_not = (f"saturated in {100 * sat_share:.0f} % of the trial "
-                       f"(ilc.max_saturation_share {cfg.ilc.max_saturation_share:g})")
+            why_not = (
+                f"saturated in {100 * sat_share:.0f} % of the trial "
+                f"(ilc.max_saturation_share {cfg.ilc.max_saturation_share:g})"
+            )
         elif recorder is not None and recorder.failed:
             why_not = "logging failed"
-        state, upd = ilc_update(sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated),
-                                not why_not, why_not=why_not)
+        state, upd = ilc_update(
+            sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated), not why_not, why_not=why_not
+        )
         if on_learned is not None:
             on_learned(k, state)
         if on_record is not None:
@@ -497,8 +683,7 @@ def iterate_trials(cfg: Config, trials: int, seed: int | None = None,
                 recorder.event(end_ns, "loop_timing", trial=k, **loop.stats())
             bus_stats = backend.stats
             if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
-                recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats),
-                               e2e=backend.e2e_states)
+                recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats), e2e=backend.e2e_states)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
         if (rec.stop is not None and rec.stop.ends_run) or (recorder is not None and recorder.failed):

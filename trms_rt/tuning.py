@@ -113,10 +113,14 @@ def score_results(results: list[dict[str, Any]], score_from: int) -> tuple[float
             label = f"{s['axis']}@{s['t_s']:g}"
             ratios.setdefault(label, []).append(s["ratio"] if s["ratio"] is not None else 10.0)
     medians = {k: statistics.median(v) for k, v in ratios.items()}
-    excess = [max(0.0, m / TARGETS[k.split("@")[0]][0 if k.endswith("@0") else 1] - 1.0)
-              for k, m in medians.items() if k.split("@")[0] in TARGETS]
-    score = (sum(excess) / len(excess) if excess else 0.0) + ABORT_PENALTY * aborted \
-        + REJECT_PENALTY * max(0, rejected - 1)
+    excess = [
+        max(0.0, m / TARGETS[k.split("@")[0]][0 if k.endswith("@0") else 1] - 1.0)
+        for k, m in medians.items()
+        if k.split("@")[0] in TARGETS
+    ]
+    score = (
+        (sum(excess) / len(excess) if excess else 0.0) + ABORT_PENALTY * aborted + REJECT_PENALTY * max(0, rejected - 1)
+    )
     return score, aborted, rejected, medians
 
 
@@ -135,8 +139,7 @@ def evaluate(task: Evaluation) -> Outcome:
     t0 = time.perf_counter()
     results = [r.as_dict() for r in iterate_trials(cfg, task.trials)]
     score, aborted, rejected, medians = score_results(results, task.score_from)
-    return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians,
-                   time.perf_counter() - t0)
+    return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians, time.perf_counter() - t0)
 
 
 def candidate_score(outcomes: list[Outcome]) -> float:
@@ -156,10 +159,17 @@ def write_row(path: Path, candidate: int, params: dict[str, float], outcomes: li
         w = csv.DictWriter(fh, CSV_FIELDS)
         if new:
             w.writeheader()
-        w.writerow({"candidate": candidate, "score": f"{candidate_score(outcomes):.6g}",
-                    **{k: f"{params[k]:.6g}" for k in SPACE}, "aborted": sum(o.aborted for o in outcomes),
-                    "rejected": sum(o.rejected for o in outcomes), "wall_s": f"{sum(o.wall_s for o in outcomes):.3f}",
-                    "worst_corner": worst.corner})
+        w.writerow(
+            {
+                "candidate": candidate,
+                "score": f"{candidate_score(outcomes):.6g}",
+                **{k: f"{params[k]:.6g}" for k in SPACE},
+                "aborted": sum(o.aborted for o in outcomes),
+                "rejected": sum(o.rejected for o in outcomes),
+                "wall_s": f"{sum(o.wall_s for o in outcomes):.3f}",
+                "worst_corner": worst.corner,
+            }
+        )
         fh.flush()
 
 
@@ -173,12 +183,16 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
     """
     rows = []
     if path.stat().st_size > MAX_RESULTS_BYTES:
-        raise ValueError(f"{path}: {path.stat().st_size} bytes; results of `trms-rt tune` are a few kB per "
-                         "100 candidates: not such a file")
+        raise ValueError(
+            f"{path}: {path.stat().st_size} bytes; results of `trms-rt tune` are a few kB per "
+            "100 candidates: not such a file"
+        )
     with open(path, newline="", encoding="utf-8", errors="replace") as fh:
         reader = csv.DictReader(fh)
         if reader.fieldnames is None or list(reader.fieldnames) != CSV_FIELDS:
-            raise ValueError(f"{path}: its columns are not those of `trms-rt tune` results ({', '.join(CSV_FIELDS[:3])}, ...)")
+            raise ValueError(
+                f"{path}: its columns are not those of `trms-rt tune` results ({', '.join(CSV_FIELDS[:3])}, ...)"
+            )
         for n, row in enumerate(reader, start=2):
             try:
                 params = {k: float(row[k]) for k in SPACE}
@@ -191,9 +205,19 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
     return rows
 
 
-def run_study(base: dict[str, Any], corners: list[str], seeds: list[int], trials: int, score_from: int,
-              budget: int, results_csv: Path, submit_all: Any, resume: bool = False, sampler_seed: int = 1,
-              progress: Any = None) -> tuple[dict[str, float], float, int]:
+def run_study(
+    base: dict[str, Any],
+    corners: list[str],
+    seeds: list[int],
+    trials: int,
+    score_from: int,
+    budget: int,
+    results_csv: Path,
+    submit_all: Any,
+    resume: bool = False,
+    sampler_seed: int = 1,
+    progress: Any = None,
+) -> tuple[dict[str, float], float, int]:
     """Optimise with Optuna; ``submit_all(list[Evaluation]) -> list[Outcome]`` runs a candidate's evaluations.
 
     Returns the best (params, score) and how many candidates were evaluated in this call.
@@ -202,7 +226,8 @@ def run_study(base: dict[str, Any], corners: list[str], seeds: list[int], trials
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     dists: dict[str, optuna.distributions.BaseDistribution] = {
-        k: optuna.distributions.FloatDistribution(lo, hi, log=log) for k, (lo, hi, log) in SPACE.items()}
+        k: optuna.distributions.FloatDistribution(lo, hi, log=log) for k, (lo, hi, log) in SPACE.items()
+    }
     study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
     done = 0
     if resume and results_csv.exists():
@@ -254,6 +279,9 @@ def params_overlay(params: dict[str, float], base: dict[str, Any]) -> dict[str, 
         for p in path[:-1]:
             src = src[p]
             dst = dst.setdefault(p, {})
-        dst[path[-1]] = [round(float(v), 6) for v in src[path[-1]]] if isinstance(src[path[-1]], list) \
+        dst[path[-1]] = (
+            [round(float(v), 6) for v in src[path[-1]]]
+            if isinstance(src[path[-1]], list)
             else round(float(src[path[-1]]), 6)
+        )
     return overlay

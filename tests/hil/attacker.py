@@ -54,13 +54,22 @@ def main(argv: list[str] | None = None) -> int:
             if msg.arbitration_id == ids["MEAS_ANGLES"]:
                 node_counter = msg.data[1] & 0x0F
             elif args.mode == "shadow" and msg.arbitration_id == ids["SYNC"]:
-                data = proto.encode("MEAS_ANGLES", {"NodeState": 2, "Yaw": 3.0, "Pitch": 0.0}, next_counter(node_counter))
+                data = proto.encode(
+                    "MEAS_ANGLES", {"NodeState": 2, "Yaw": 3.0, "Pitch": 0.0}, next_counter(node_counter)
+                )
                 aid = ids["MEAS_ANGLES"]
-                for kw in ({"is_extended_id": True}, {"is_remote_frame": True, "dlc": 8},
-                           {"is_error_frame": True}, {"is_fd": True}):
-                    frame = can.Message(arbitration_id=aid, data=None if kw.get("is_remote_frame") else data,
-                                        is_extended_id=kw.get("is_extended_id", False),
-                                        **{k: v for k, v in kw.items() if k != "is_extended_id"})
+                for kw in (
+                    {"is_extended_id": True},
+                    {"is_remote_frame": True, "dlc": 8},
+                    {"is_error_frame": True},
+                    {"is_fd": True},
+                ):
+                    frame = can.Message(
+                        arbitration_id=aid,
+                        data=None if kw.get("is_remote_frame") else data,
+                        is_extended_id=kw.get("is_extended_id", False),
+                        **{k: v for k, v in kw.items() if k != "is_extended_id"},
+                    )
                     try:
                         bus.send(frame)
                         sent += 1
@@ -71,8 +80,16 @@ def main(argv: list[str] | None = None) -> int:
                 if d is not None and d.crc_ok and int(d.values["Arm"]) == Arm.DISARMED:
                     disarmed += 1
                     if disarmed == args.after:
-                        data = proto.encode("CMD", {"Arm": int(Arm.ARMED), "Cycle": int(d.values["Cycle"]),
-                                                    "VoltageTail": 0.0, "VoltageMain": 2.0}, next_counter(d.counter))
+                        data = proto.encode(
+                            "CMD",
+                            {
+                                "Arm": int(Arm.ARMED),
+                                "Cycle": int(d.values["Cycle"]),
+                                "VoltageTail": 0.0,
+                                "VoltageMain": 2.0,
+                            },
+                            next_counter(d.counter),
+                        )
                         bus.send(can.Message(arbitration_id=ids["CMD"], data=data, is_extended_id=False))
                         say("forged_cmd", after_cycle=int(d.values["Cycle"]))
                         sent += 1

@@ -59,13 +59,31 @@ def run_with_fault(transport, hil_config, emulator, tmp_path):
         for k, v in (overrides or {}).items():
             over[k] = {**over.get(k, {}), **v}
         cfg = hil_config(over, name=f"cfg{len(list(tmp_path.glob('cfg*.yaml')))}.yaml")
-        events = event_queue(emulator(cfg, interface, channel, mode="lockstep",
-                                      faults=[fault] if fault else []))
+        events = event_queue(emulator(cfg, interface, channel, mode="lockstep", faults=[fault] if fault else []))
         wait_event(events, "boot")
         log = tmp_path / f"run{time.monotonic_ns()}.mcap"
-        proc = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
-                               "--trials", str(trials), "--json", "--no-progress", "--log", str(log)],
-                              capture_output=True, text=True, timeout=120, env=child_env())
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "trms_rt",
+                "simulate",
+                "-c",
+                str(cfg),
+                "--backend",
+                "can",
+                "--trials",
+                str(trials),
+                "--json",
+                "--no-progress",
+                "--log",
+                str(log),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=child_env(),
+        )
         time.sleep(0.3)
         return Run(proc, log, drain(events))
 
@@ -127,21 +145,46 @@ def test_intermittent_corruption_never_three_in_a_row_makes_the_kind_invalid(run
     assert any(e["event"] == "outputs_zeroed" for e in r.node)
 
 
-def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(transport, hil_config, emulator,
-                                                                               tmp_path):
+def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(transport, hil_config, emulator, tmp_path):
     # real time: from cycle 100 on the node sends every angles frame 3 ms late; the angles age
     # limit is 2 ms while the rotor frames may take the whole 8 ms receive window, so each late
     # angles frame arrives inside the window, CRC and counter valid, and is still refused for its age
     interface, channel = transport[:2]
     late = {"kind": "delay", "frame": "angles", "at_cycle": FAULT_AT, "count": 10_000, "delay_s": 0.003}
-    cfg = hil_config({"trial": TRIAL, "emulator": {"faults": [late]},
-                      "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.008]}})
+    cfg = hil_config(
+        {
+            "trial": TRIAL,
+            "emulator": {"faults": [late]},
+            "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.008]},
+        }
+    )
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
     log = tmp_path / "late.mcap"
-    proc = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
-                           "--mode", "realtime", "--trials", "1", "--json", "--no-progress", "--log", str(log)],
-                          capture_output=True, text=True, timeout=60, env=child_env())
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "simulate",
+            "-c",
+            str(cfg),
+            "--backend",
+            "can",
+            "--mode",
+            "realtime",
+            "--trials",
+            "1",
+            "--json",
+            "--no-progress",
+            "--log",
+            str(log),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=child_env(),
+    )
     time.sleep(0.3)
     r = Run(proc, log, drain(events))
     assert r.code == 1 and "without a valid measurement" in r.rows[0]["aborted"], r.stderr
@@ -153,9 +196,14 @@ def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(tra
     assert zero_command_cycle(r) - FAULT_AT == 2  # held twice, 0 V on the third
 
 
-@pytest.mark.parametrize("kind, status_key", [("duplicate", "MEAS_ANGLES:repeated"),
-                                              ("stale_counter", "MEAS_ANGLES:repeated"),
-                                              ("reorder", "MEAS_ANGLES:stale")])
+@pytest.mark.parametrize(
+    "kind, status_key",
+    [
+        ("duplicate", "MEAS_ANGLES:repeated"),
+        ("stale_counter", "MEAS_ANGLES:repeated"),
+        ("reorder", "MEAS_ANGLES:stale"),
+    ],
+)
 def test_repeated_reordered_and_stale_frames_are_classified_and_not_used(run_with_fault, kind, status_key):
     r = run_with_fault(f"{kind}:angles:{FAULT_AT}:1")
     assert r.code == 0 and r.rows[0]["aborted"] is None, r.stderr + str(r.rows)
@@ -189,7 +237,7 @@ def test_node_reboot_is_detected_and_never_silently_re_enabled(run_with_fault):
     assert why.startswith("fault") and "rebooted" in why
     names = [e["event"] for e in r.node]
     assert "reboot" in names
-    assert "armed" not in names[names.index("reboot"):]  # the controller never armed the rebooted node
+    assert "armed" not in names[names.index("reboot") :]  # the controller never armed the rebooted node
     assert zero_command_cycle(r) - FAULT_AT <= 1
 
 
@@ -199,8 +247,10 @@ def test_ilc_divergence_is_caught_and_the_best_feedforward_kept(run_with_fault):
     assert bad, r.rows  # an inflated gain is noticed: trial aborted or update rejected
     ffs = r.log.messages["/trms/ilc_feedforward"]
     # an aborted trial's RMS covers only its start, so it cannot be the best one
-    best = min((row for row in r.rows if row["aborted"] is None),
-               key=lambda row: row["rms_rad"]["yaw"] + row["rms_rad"]["pitch"])
+    best = min(
+        (row for row in r.rows if row["aborted"] is None),
+        key=lambda row: row["rms_rad"]["yaw"] + row["rms_rad"]["pitch"],
+    )
     # after a rejection the next trial runs the best trial's feedforward again
     for i, row in enumerate(r.rows[:-1]):
         if row["update"] == "rejected" and best["trial"] <= row["trial"]:
@@ -214,17 +264,28 @@ def test_bad_config_bad_dbc_and_missing_file_refuse_to_start(transport, hil_conf
     wait_event(events, "boot")
 
     def controller(cfg: Path) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
-                              capture_output=True, text=True, timeout=60, env=child_env())
+        return subprocess.run(
+            [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=child_env(),
+        )
 
-    bad = hil_config({"trial": TRIAL, "bus": {"interface": interface, "channel": channel},
-                      "control": {"sample_time_s": -0.01}}, name="bad.yaml")
+    bad = hil_config(
+        {"trial": TRIAL, "bus": {"interface": interface, "channel": channel}, "control": {"sample_time_s": -0.01}},
+        name="bad.yaml",
+    )
     r = controller(bad)
     assert r.returncode == 2 and "control.sample_time_s" in r.stderr and "-0.01" in r.stderr
     dbc = tmp_path / "broken.dbc"
     dbc.write_text((tmp_path / "trms.dbc").read_text().replace("BO_ 385 MEAS_ANGLES", "BO_ 385 MEAS_ANGLEZ"))
-    r = controller(hil_config({"trial": TRIAL, "bus": {"interface": interface, "channel": channel,
-                                                       "dbc_file": "broken.dbc"}}, name="baddbc.yaml"))
+    r = controller(
+        hil_config(
+            {"trial": TRIAL, "bus": {"interface": interface, "channel": channel, "dbc_file": "broken.dbc"}},
+            name="baddbc.yaml",
+        )
+    )
     assert r.returncode == 2 and "MEAS_ANGLES" in r.stderr and "broken.dbc" in r.stderr, r.stderr
     r = controller(tmp_path / "missing.yaml")
     assert r.returncode == 2 and "missing.yaml" in r.stderr
@@ -234,12 +295,17 @@ def test_bad_config_bad_dbc_and_missing_file_refuse_to_start(transport, hil_conf
 
 def test_sigstop_of_the_controller_zeroes_the_node_within_30ms(transport, hil_config, emulator):
     interface, channel = transport[:2]
-    cfg = hil_config({"trial": {"duration_s": 20.0, "step_bounds": []},
-                      "bus": {"interface": interface, "channel": channel}})
+    cfg = hil_config(
+        {"trial": {"duration_s": 20.0, "step_bounds": []}, "bus": {"interface": interface, "channel": channel}}
+    )
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
-    ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env())
+    ctrl = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=child_env(),
+    )
     try:
         wait_event(events, "armed", timeout_s=20)
         time.sleep(1.0)
@@ -258,16 +324,39 @@ def test_sigstop_of_the_controller_zeroes_the_node_within_30ms(transport, hil_co
 def test_sustained_overruns_stop_the_trial_and_it_is_not_learned_from(transport, hil_config, emulator, tmp_path):
     interface, channel = transport[:2]
     # 2 kHz: a cycle (SYNC → measurement over the bus → control law → command) takes longer than 0.5 ms
-    cfg = hil_config({"trial": {"duration_s": 5.0, "step_bounds": []}, "control": {"sample_time_s": 0.0005},
-                      "plant": {"integration_rate_hz": 2000.0, "sensing": {"actuation_delay_s": 0.0}},
-                      "loop": {"overrun_limit": 20, "overrun_window_s": 0.5, "grace_s": 0.2, "spin_us": 0},
-                      # late answers at 2 kHz must not end the trial as a measurement fault first
-                      "bus": {"interface": interface, "channel": channel, "measurement_hold_cycles": 100}})
+    cfg = hil_config(
+        {
+            "trial": {"duration_s": 5.0, "step_bounds": []},
+            "control": {"sample_time_s": 0.0005},
+            "plant": {"integration_rate_hz": 2000.0, "sensing": {"actuation_delay_s": 0.0}},
+            "loop": {"overrun_limit": 20, "overrun_window_s": 0.5, "grace_s": 0.2, "spin_us": 0},
+            # late answers at 2 kHz must not end the trial as a measurement fault first
+            "bus": {"interface": interface, "channel": channel, "measurement_hold_cycles": 100},
+        }
+    )
     events = event_queue(emulator(cfg, interface, channel, mode="lockstep"))
     wait_event(events, "boot")
     log = tmp_path / "overrun.mcap"
-    proc = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", "--json",
-                           "--trials", "2", "--log", str(log)], capture_output=True, text=True, timeout=60, env=child_env())
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "run",
+            "-c",
+            str(cfg),
+            "--no-progress",
+            "--json",
+            "--trials",
+            "2",
+            "--log",
+            str(log),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=child_env(),
+    )
     rows = [json.loads(line) for line in proc.stdout.splitlines()]
     assert proc.returncode == 1 and len(rows) == 1, proc.stderr
     why = rows[0]["aborted"]
@@ -280,12 +369,22 @@ def test_sustained_overruns_stop_the_trial_and_it_is_not_learned_from(transport,
 
 def test_disk_full_while_logging_in_real_time(transport, hil_config, emulator):
     interface, channel = transport[:2]
-    cfg = hil_config({"trial": {"duration_s": 2.0, "step_bounds": []}, "log": {"on_error": "continue"},
-                      "bus": {"interface": interface, "channel": channel}})
+    cfg = hil_config(
+        {
+            "trial": {"duration_s": 2.0, "step_bounds": []},
+            "log": {"on_error": "continue"},
+            "bus": {"interface": interface, "channel": channel},
+        }
+    )
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
-    proc = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", "--json",
-                           "--log", "/dev/full"], capture_output=True, text=True, timeout=60, env=child_env())
+    proc = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", "--json", "--log", "/dev/full"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=child_env(),
+    )
     assert proc.returncode == 0, proc.stderr  # the loop survived
     assert json.loads(proc.stdout)["aborted"] is None
     assert "No space left on device" in proc.stderr and "policy continue" in proc.stderr

@@ -26,14 +26,37 @@ TRIAL = {"duration_s": 3.0, "step_bounds": []}
 
 
 def attacker(channel: str, dbc: Path, mode: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, str(ATTACKER), mode, "--channel", channel, "--dbc", str(dbc), *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+    return subprocess.Popen(
+        [sys.executable, str(ATTACKER), mode, "--channel", channel, "--dbc", str(dbc), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
 
 
 def controller(cfg: Path, log: Path, *extra: str, timeout_s: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
-                           "--json", "--no-progress", "--log", str(log), *extra],
-                          capture_output=True, text=True, timeout=timeout_s, env=child_env())
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "simulate",
+            "-c",
+            str(cfg),
+            "--backend",
+            "can",
+            "--json",
+            "--no-progress",
+            "--log",
+            str(log),
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=child_env(),
+    )
 
 
 def bus_counts(log) -> dict:
@@ -70,15 +93,21 @@ def test_frames_of_other_kinds_with_the_measurement_id_are_never_used(transport,
 def test_a_forged_arm_command_while_disarmed_is_a_fault(hil_config, emulator, tmp_path):
     channel, hub = _hub(tmp_path)
     try:
-        cfg = hil_config({"trial": TRIAL, "loop": {"warmup_s": 3.0},
-                          "bus": {"interface": "remote", "channel": channel}})
+        cfg = hil_config(
+            {"trial": TRIAL, "loop": {"warmup_s": 3.0}, "bus": {"interface": "remote", "channel": channel}}
+        )
         events = event_queue(emulator(cfg, "remote", channel, mode="realtime"))
         wait_event(events, "boot")
         atk = attacker(channel, tmp_path / "trms.dbc", "forged-cmd", "--after", "50")
         assert json.loads(atk.stdout.readline())["event"] == "ready"
         log = tmp_path / "run.mcap"
-        proc = subprocess.run([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--json", "--no-progress",
-                               "--log", str(log)], capture_output=True, text=True, timeout=60, env=child_env())
+        proc = subprocess.run(
+            [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--json", "--no-progress", "--log", str(log)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=child_env(),
+        )
         out, _ = atk.communicate(timeout=40)
         forged = [json.loads(x) for x in out.splitlines() if '"forged_cmd"' in x]
         assert forged, out
@@ -102,13 +131,33 @@ def test_a_forged_arm_command_while_disarmed_is_a_fault(hil_config, emulator, tm
 def test_two_controllers_on_one_bus_are_an_alarm(hil_config, emulator, tmp_path):
     channel, hub = _hub(tmp_path)
     try:
-        cfg = hil_config({"trial": {"duration_s": 30.0, "step_bounds": []},
-                          "bus": {"interface": "remote", "channel": channel}})
+        cfg = hil_config(
+            {"trial": {"duration_s": 30.0, "step_bounds": []}, "bus": {"interface": "remote", "channel": channel}}
+        )
         events = event_queue(emulator(cfg, "remote", channel, mode="lockstep"))
         wait_event(events, "boot")
-        first = subprocess.Popen([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can",
-                                  "--json", "--no-progress", "--log", str(tmp_path / "first.mcap"), "-n", "3"],
-                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+        first = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "trms_rt",
+                "simulate",
+                "-c",
+                str(cfg),
+                "--backend",
+                "can",
+                "--json",
+                "--no-progress",
+                "--log",
+                str(tmp_path / "first.mcap"),
+                "-n",
+                "3",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=child_env(),
+        )
         wait_event(events, "armed", timeout_s=30)
         second = controller(cfg, tmp_path / "second.mcap", "-n", "1")
         out1, err1 = first.communicate(timeout=120)
@@ -118,8 +167,10 @@ def test_two_controllers_on_one_bus_are_an_alarm(hil_config, emulator, tmp_path)
         assert row["aborted"].startswith("fault") and "another sender of" in row["aborted"], row["aborted"]
         stop = [c for c in read_log(tmp_path / "first.mcap").messages["/trms/cycle"] if c["flags"]["fault"]]
         assert len(stop) == 1 and stop[0]["command"] == {"tail": 0.0, "main": 0.0}
-        print(f"second controller refused: {second.stderr.strip().splitlines()[-1]}; "
-              f"first faulted at cycle {stop[0]['sample']}: {row['aborted']}")
+        print(
+            f"second controller refused: {second.stderr.strip().splitlines()[-1]}; "
+            f"first faulted at cycle {stop[0]['sample']}: {row['aborted']}"
+        )
     finally:
         _stop(hub)
 
@@ -174,8 +225,10 @@ def _raw_http(port: int, request: bytes) -> bytes:
 def test_the_hub_serves_no_files_and_refuses_other_origins(tmp_path):
     channel, hub = _hub(tmp_path)
     port = int(channel.rsplit(":", 1)[1].strip("/"))
-    upgrade = (b"Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
-               b"Sec-WebSocket-Version: 13\r\n")
+    upgrade = (
+        b"Upgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
+        b"Sec-WebSocket-Version: 13\r\n"
+    )
     try:
         for path in (b"/../../../etc/shadow", b"/", b"/index.html", b"/%2e%2e/%2e%2e/etc/passwd"):
             r = _raw_http(port, b"GET " + path + b" HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
@@ -184,7 +237,9 @@ def test_the_hub_serves_no_files_and_refuses_other_origins(tmp_path):
         assert r.startswith(b"HTTP/1.1 403"), r[:80]
         r = _raw_http(port, b"GET / HTTP/1.1\r\nHost: evil.example:80\r\n" + upgrade + b"\r\n")  # DNS rebinding
         assert r.startswith(b"HTTP/1.1 403"), r[:80]
-        r = _raw_http(port, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nOrigin: http://localhost:8000\r\n" + upgrade + b"\r\n")
+        r = _raw_http(
+            port, b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nOrigin: http://localhost:8000\r\n" + upgrade + b"\r\n"
+        )
         assert r.startswith(b"HTTP/1.1 101"), r[:80]
         # python-can's own client (no Origin) still works
         a = can.Bus(interface="remote", channel=channel, ignore_config=True)

@@ -75,7 +75,7 @@ class Client:
                     self.messages[self._subs[sid]].append(json.loads(raw[13:]))
                 elif raw[0] == 0x03:  # service call response: op, service id, call id, encoding, payload
                     _, call_id, n = struct.unpack_from("<III", raw, 1)
-                    self.responses[call_id] = (0, raw[13 + n:])
+                    self.responses[call_id] = (0, raw[13 + n :])
         except websockets.ConnectionClosed:
             pass
         except Exception as exc:  # the test reports it
@@ -101,9 +101,13 @@ class Client:
 def test_a_client_sees_every_cycle_of_a_real_time_hil_run_in_order(hil_config, tmp_path):
     port = free_port()
     cfg = hil_config({"trial": {"duration_s": 3.0, "step_bounds": []}, "emulator": {"mode": "realtime"}})
-    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--json",
-                             "--live", f"127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=child_env())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--json", "--live", f"127.0.0.1:{port}"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
     client = Client(port, ("/trms/cycle", "/trms/trial_summary"))
     out, err = proc.communicate(timeout=120 * SLOW)
     client.close()
@@ -121,13 +125,25 @@ def test_a_client_sees_every_cycle_of_a_real_time_hil_run_in_order(hil_config, t
 def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, hil_config, emulator, tmp_path):
     interface, channel = transport[:2]
     port = free_port()
-    cfg = hil_config({"bus": {"interface": interface, "channel": channel},
-                      "emulator": {"mode": "realtime"},
-                      "service": {"state_dir": str(tmp_path / "state"), "log_dir": str(tmp_path / "logs"),
-                                  "control_socket": str(tmp_path / "ctl.sock")}})
+    cfg = hil_config(
+        {
+            "bus": {"interface": interface, "channel": channel},
+            "emulator": {"mode": "realtime"},
+            "service": {
+                "state_dir": str(tmp_path / "state"),
+                "log_dir": str(tmp_path / "logs"),
+                "control_socket": str(tmp_path / "ctl.sock"),
+            },
+        }
+    )
     emulator(cfg, interface, channel, mode="realtime")
-    srv = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+    srv = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
     try:
         client = Client(port, ("/trms/event",))
         end, state, call = time.monotonic() + 60 * SLOW, None, 100
@@ -153,8 +169,15 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
         assert client.parameters["control.sample_time_s"] == 0.01
         assert client.parameters["control.actuator.voltage_limit_V"] == 2.5
         client.parameters = None  # a set is refused: the reply carries the unchanged value
-        client.ws.send(json.dumps({"op": "setParameters", "id": "p2",
-                                   "parameters": [{"name": "control.actuator.voltage_limit_V", "value": 24.0}]}))
+        client.ws.send(
+            json.dumps(
+                {
+                    "op": "setParameters",
+                    "id": "p2",
+                    "parameters": [{"name": "control.actuator.voltage_limit_V", "value": 24.0}],
+                }
+            )
+        )
         end = time.monotonic() + 10 * SLOW
         while client.parameters is None and time.monotonic() < end:
             time.sleep(0.02)
@@ -168,8 +191,13 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
 
 def test_a_non_loopback_live_address_needs_an_explicit_flag(hil_config):
     cfg = hil_config()
-    proc = subprocess.run([sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--live", "0.0.0.0:8765"],
-                          capture_output=True, text=True, timeout=120, env=child_env())
+    proc = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "hil", "-c", str(cfg), "-n", "1", "--live", "0.0.0.0:8765"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=child_env(),
+    )
     assert proc.returncode == 2 and "--live-public" in proc.stderr and "SSH tunnel" in proc.stderr
 
 
@@ -183,13 +211,34 @@ def test_replay_plays_a_log_to_the_live_view_in_order(tmp_path):
     c["trial"].update(duration_s=2.0, step_bounds=[])
     c["bus"]["dbc_file"] = str(root / "config" / "trms.dbc")
     cfg.write_text(yaml.safe_dump(c))
-    made = subprocess.run([sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "-n", "1", "--log", str(log)],
-                          capture_output=True, text=True, timeout=120, env=child_env())
+    made = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "-n", "1", "--log", str(log)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=child_env(),
+    )
     assert made.returncode == 0, made.stderr
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "replay", str(log), "--live", f"127.0.0.1:{port}",
-                             "--speed", "20", "--wait", str(3 * SLOW)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=child_env())
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "replay",
+            str(log),
+            "--live",
+            f"127.0.0.1:{port}",
+            "--speed",
+            "20",
+            "--wait",
+            str(3 * SLOW),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
     client = Client(port, ("/trms/cycle", "/trms/trial_summary"))
     out, err = proc.communicate(timeout=120 * SLOW)
     client.close()

@@ -50,8 +50,11 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
     path = hil_config({"trial": {"duration_s": 2.0, "step_bounds": []}})
     emulator(path, interface, channel, mode="lockstep")
     log = tmp_path / "capture.log"
-    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", interface, "-c", channel, "-f", str(log)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    logger = subprocess.Popen(
+        [sys.executable, "-m", "can.logger", "-i", interface, "-c", channel, "-f", str(log)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         time.sleep(1.5)  # logger connected
         cfg = with_bus(load_config(path), interface, channel)
@@ -67,8 +70,13 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
     text = log.read_text()
     lines = [ln for ln in text.splitlines() if ln.strip()]
     assert len(lines) > 3 * 200
-    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "config" / "trms.dbc")],
-                             input=text, capture_output=True, text=True, timeout=60)
+    decoded = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", str(ROOT / "config" / "trms.dbc")],
+        input=text,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert decoded.returncode == 0, decoded.stderr
     for name in ("SYNC(", "CMD(", "MEAS_ANGLES(", "MEAS_ROTOR(", "HB_IONODE(", "HB_CONTROLLER("):
         assert name in decoded.stdout, name

@@ -32,9 +32,13 @@ TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch t
 
 
 def node_check(cfg, *extra: str, timeout_s: float = 120) -> tuple[int, list[dict], str]:
-    proc = subprocess.run([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json",
-                           "--time-scale", TIME_SCALE, *extra],
-                          capture_output=True, text=True, timeout=timeout_s * SLOW, env=child_env())
+    proc = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json", "--time-scale", TIME_SCALE, *extra],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s * SLOW,
+        env=child_env(),
+    )
     rows = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
     return proc.returncode, rows, proc.stderr
 
@@ -81,9 +85,24 @@ def test_no_node_is_exit_2_naming_the_bus(transport, hil_config):
 def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
     interface, channel = transport[:2]
     cfg = hil_config({"bus": {"interface": interface, "channel": channel, "node_wait_s": 30.0 * SLOW}})
-    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), "--json",
-                             "--wait-boot", "--time-scale", TIME_SCALE],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "node-check",
+            "-c",
+            str(cfg),
+            "--json",
+            "--wait-boot",
+            "--time-scale",
+            TIME_SCALE,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
     time.sleep(1.0 * SLOW)  # the check is listening before the node powers up
     emulator(cfg, interface, channel, mode="lockstep")
     out, err = proc.communicate(timeout=120 * SLOW)
@@ -93,14 +112,22 @@ def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
     assert proc.returncode == 0, (failed(rows), err[-1500:])
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--test-voltage", "5"], "--test-voltage 5.0 V is outside 0.05..1 V"),
-    (["--test-voltage", "nan"], "outside 0.05..1 V"),
-    (["--time-scale", "0"], "--time-scale 0.0 is outside 1..100"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--test-voltage", "5"], "--test-voltage 5.0 V is outside 0.05..1 V"),
+        (["--test-voltage", "nan"], "outside 0.05..1 V"),
+        (["--time-scale", "0"], "--time-scale 0.0 is outside 1..100"),
+    ],
+)
 def test_bad_flags_are_refused_before_the_bus_is_touched(args, needle, hil_config):
     cfg = hil_config({"bus": {"interface": "remote", "channel": "ws://127.0.0.1:9/"}})
-    proc = subprocess.run([sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), *args],
-                          capture_output=True, text=True, timeout=60, env=child_env())
+    proc = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "node-check", "-c", str(cfg), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=child_env(),
+    )
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

@@ -19,9 +19,30 @@ def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emula
     emu = emulator(path, interface, channel, mode="realtime")
     events = _events(emu)
     _wait(events, "boot")
-    ctrl = subprocess.Popen([sys.executable, "-m", "trms_rt", "simulate", "-c", str(path), "--backend", "can",
-                             "--mode", "realtime", "--interface", interface, "--channel", channel, "--trials", "1",
-                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env())
+    ctrl = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt",
+            "simulate",
+            "-c",
+            str(path),
+            "--backend",
+            "can",
+            "--mode",
+            "realtime",
+            "--interface",
+            interface,
+            "--channel",
+            channel,
+            "--trials",
+            "1",
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=child_env(),
+    )
     try:
         _wait(events, "armed")
         time.sleep(1.0)  # controlling at 100 Hz
@@ -34,6 +55,8 @@ def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emula
             ctrl.kill()
         ctrl.wait()
     after_kill_ms = (zeroed["wall"] - t_kill) * 1e3
-    print(f"zeroed {after_kill_ms:.1f} ms after SIGKILL, {zeroed['since_last_command_ms']:.1f} ms after the last command")
+    print(
+        f"zeroed {after_kill_ms:.1f} ms after SIGKILL, {zeroed['since_last_command_ms']:.1f} ms after the last command"
+    )
     assert after_kill_ms <= 30.0
     assert 30.0 <= zeroed["since_last_command_ms"] <= 40.0  # the node's rule: 3 missed cycles

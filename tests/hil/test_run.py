@@ -14,14 +14,24 @@ from trms_rt.recorder import read_log
 
 
 def start_run(cfg, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=child_env())
+    return subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
 
 
 def test_run_two_trials_in_real_time_with_log(transport, hil_config, emulator, tmp_path):
     interface, channel = transport[:2]
-    cfg = hil_config({"trial": {"duration_s": 2.0, "step_bounds": []}, "loop": {"pause_s": 0.5},
-                      "bus": {"interface": interface, "channel": channel}})
+    cfg = hil_config(
+        {
+            "trial": {"duration_s": 2.0, "step_bounds": []},
+            "loop": {"pause_s": 0.5},
+            "bus": {"interface": interface, "channel": channel},
+        }
+    )
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
     log = tmp_path / "run.mcap"
@@ -47,8 +57,13 @@ def test_run_two_trials_in_real_time_with_log(transport, hil_config, emulator, t
 
 def test_ctrl_c_is_a_safe_stop(transport, hil_config, emulator):
     interface, channel = transport[:2]
-    cfg = hil_config({"trial": {"duration_s": 10.0, "step_bounds": []}, "loop": {"safe_stop_ramp_s": 0.3},
-                      "bus": {"interface": interface, "channel": channel}})
+    cfg = hil_config(
+        {
+            "trial": {"duration_s": 10.0, "step_bounds": []},
+            "loop": {"safe_stop_ramp_s": 0.3},
+            "bus": {"interface": interface, "channel": channel},
+        }
+    )
     events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
     wait_event(events, "boot")
     proc = start_run(cfg, "--trials", "3")

@@ -61,8 +61,13 @@ class NotifySocket:
 
 
 def ctl(cfg: Path, *args: str) -> dict:
-    out = subprocess.run([sys.executable, "-m", "trms_rt", "ctl", "-c", str(cfg), "--json", *args],
-                         capture_output=True, text=True, timeout=20, env=child_env())
+    out = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "ctl", "-c", str(cfg), "--json", *args],
+        capture_output=True,
+        text=True,
+        timeout=20,
+        env=child_env(),
+    )
     assert out.returncode == 0, out.stderr + out.stdout
     return json.loads(out.stdout)
 
@@ -81,16 +86,21 @@ def wait_status(cfg: Path, pred, timeout_s: float = 30.0) -> dict:
 @pytest.fixture
 def serve_setup(tmp_path, hil_config, transport, emulator):
     interface, channel = transport[:2]
-    cfg = hil_config({
-        "trial": {"duration_s": 3.0, "step_bounds": []},
-        # this test is about saving after each update: 3 s trials in real time vary more than 5 %
-        # from one to the next, so the rejection of worse updates (tested elsewhere) is widened here
-        "ilc": {"reject_margin": 10.0},
-        "loop": {"pause_s": 0.5, "safe_stop_ramp_s": 0.3},
-        "bus": {"interface": interface, "channel": channel},
-        "service": {"state_dir": str(tmp_path / "state"), "log_dir": str(tmp_path / "logs"),
-                    "control_socket": str(tmp_path / "control.sock")},
-    })
+    cfg = hil_config(
+        {
+            "trial": {"duration_s": 3.0, "step_bounds": []},
+            # this test is about saving after each update: 3 s trials in real time vary more than 5 %
+            # from one to the next, so the rejection of worse updates (tested elsewhere) is widened here
+            "ilc": {"reject_margin": 10.0},
+            "loop": {"pause_s": 0.5, "safe_stop_ramp_s": 0.3},
+            "bus": {"interface": interface, "channel": channel},
+            "service": {
+                "state_dir": str(tmp_path / "state"),
+                "log_dir": str(tmp_path / "logs"),
+                "control_socket": str(tmp_path / "control.sock"),
+            },
+        }
+    )
     emu = emulator(cfg, interface, channel, mode="realtime")
     events = _events(emu)
     _wait(events, "boot")
@@ -99,8 +109,13 @@ def serve_setup(tmp_path, hil_config, transport, emulator):
 
     def start_serve() -> subprocess.Popen:
         env = {**child_env(), "NOTIFY_SOCKET": str(notify.path), "WATCHDOG_USEC": "1000000"}
-        p = subprocess.Popen([sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True, env=env)
+        p = subprocess.Popen(
+            [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         procs.append(p)
         return p
 
@@ -164,7 +179,9 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     from trms_rt.trials import make_scenario
 
     c = load_config(cfg)
-    mu, msg, learned = load_feedforward(tmp / "state" / "feedforward.json", config_fingerprint(c), (make_scenario(c).n_outer, 2))
+    mu, msg, learned = load_feedforward(
+        tmp / "state" / "feedforward.json", config_fingerprint(c), (make_scenario(c).n_outer, 2)
+    )
     assert mu is not None and learned == n_learned, msg  # the aborted third trial was not learned from
 
     # restart: it resumes that feedforward and says so
@@ -194,8 +211,7 @@ def test_serve_survives_hostile_requests_own_state_files_and_a_second_instance(s
     srv = start_serve()
     notify.wait_for("READY", "1", timeout_s=30)
     sock = tmp / "control.sock"
-    for line in (b'{"cmd":"trials","n":1,"name":"x"}\n', b"[" * 900 + b"\n", b'{"cmd":"trials","n":true}\n',
-                 b"\xff\n"):
+    for line in (b'{"cmd":"trials","n":1,"name":"x"}\n', b"[" * 900 + b"\n", b'{"cmd":"trials","n":true}\n', b"\xff\n"):
         reply = _raw_ctl(sock, line)
         assert reply["ok"] is False, reply
     # idle clients do not take the e-stop away

@@ -24,8 +24,19 @@ def test_simulate_json_lines(shipped_config_path):
     rows = [json.loads(line) for line in out.splitlines()]
     assert [r["trial"] for r in rows] == [1, 2]
     for r in rows:
-        assert set(r) == {"trial", "rms_rad", "max_abs_error_rad", "learning_rms_rad", "steps",
-                          "saturation_share", "update", "update_reason", "aborted", "overruns", "wall_s"}
+        assert set(r) == {
+            "trial",
+            "rms_rad",
+            "max_abs_error_rad",
+            "learning_rms_rad",
+            "steps",
+            "saturation_share",
+            "update",
+            "update_reason",
+            "aborted",
+            "overruns",
+            "wall_s",
+        }
         assert set(r["rms_rad"]) == {"yaw", "pitch"}
         assert {s["axis"] for s in r["steps"]} == {"yaw", "pitch"}
         assert r["update"] in ("accepted", "rejected")

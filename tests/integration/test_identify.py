@@ -91,9 +91,14 @@ def test_the_identification_experiment_log_recovers_the_knobs(perturbed_log, tmp
     assert fit["sensing"]["measurement_delay_s"] == pytest.approx(MEASUREMENT_DELAY_S, abs=0.002)
 
 
-@pytest.mark.parametrize("extra, needle", [(["--amplitude", "5", "0.2"], "80 % of the soft limits"),
-                                           (["--amplitude", "nan", "0.2"], "80 % of the soft limits"),
-                                           (["--seconds", "7200"], "at most 3600")])
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--amplitude", "5", "0.2"], "80 % of the soft limits"),
+        (["--amplitude", "nan", "0.2"], "80 % of the soft limits"),
+        (["--seconds", "7200"], "at most 3600"),
+    ],
+)
 def test_the_experiment_refuses_what_would_leave_the_limits(extra, needle, tmp_path):
     code, _, err = run("experiment", "ident", "--log", str(tmp_path / "x.mcap"), *extra)
     assert code == 2 and needle in err and not (tmp_path / "x.mcap").exists()

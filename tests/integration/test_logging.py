@@ -34,8 +34,9 @@ def run(*argv: str) -> tuple[int, str, str]:
 @pytest.fixture(scope="module")
 def ten_trial_log(tmp_path_factory, shipped_config_path) -> tuple[Path, list[dict]]:
     path = tmp_path_factory.mktemp("log") / "run.mcap"
-    code, out, err = run("simulate", "-c", str(shipped_config_path), "--trials", str(TRIALS), "--json",
-                         "--log", str(path))
+    code, out, err = run(
+        "simulate", "-c", str(shipped_config_path), "--trials", str(TRIALS), "--json", "--log", str(path)
+    )
     assert code == 0, err
     assert "0 dropped" in err
     return path, [json.loads(line) for line in out.splitlines()]
@@ -77,8 +78,12 @@ def test_report_figures_show_the_logged_data(ten_trial_log, tmp_path):
     code, out, err = run("report", str(path), "-o", str(tmp_path), "--trial", "3")
     assert code == 0, err
     files = [Path(line) for line in out.splitlines()]
-    expected = {name for name, *_ in FIGURES} | {"fig10_main_rotor.png", "fig11_tail_rotor.png", "convergence.png",
-                                                  "summary.md"}
+    expected = {name for name, *_ in FIGURES} | {
+        "fig10_main_rotor.png",
+        "fig11_tail_rotor.png",
+        "convergence.png",
+        "summary.md",
+    }
     assert {f.name for f in files} == expected
     for f in files:
         if f.suffix == ".png":
@@ -96,7 +101,8 @@ def test_report_figures_show_the_logged_data(ten_trial_log, tmp_path):
     # the error RMS behind Fig. 5 is the trial's summary RMS (which also has the final sample at 30 s,
     # measured after the last cycle: hence not exact)
     assert np.sqrt(np.mean(d["error"] ** 2, axis=0)) == pytest.approx(
-        [rows[2]["rms_rad"]["yaw"], rows[2]["rms_rad"]["pitch"]], rel=5e-3)
+        [rows[2]["rms_rad"]["yaw"], rows[2]["rms_rad"]["pitch"]], rel=5e-3
+    )
     # the convergence curve is the per-trial RMS/max of the run
     assert np.allclose(d["convergence"][:, 1], [r["rms_rad"]["yaw"] for r in rows])
     assert np.allclose(d["convergence"][:, 4], [r["max_abs_error_rad"]["pitch"] for r in rows])
@@ -109,9 +115,23 @@ def test_report_figures_show_the_logged_data(ten_trial_log, tmp_path):
 
 def test_sigkill_mid_run_loses_at_most_the_last_second(tmp_path, shipped_config_path):
     path = tmp_path / "killed.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "trms_rt.cli", "simulate", "-c", str(shipped_config_path),
-                             "--trials", "200", "--no-progress", "--log", str(path)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "trms_rt.cli",
+            "simulate",
+            "-c",
+            str(shipped_config_path),
+            "--trials",
+            "200",
+            "--no-progress",
+            "--log",
+            str(path),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 60
         while (not path.exists() or path.stat().st_size < 500_000) and time.monotonic() < deadline:

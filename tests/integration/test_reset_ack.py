@@ -22,16 +22,25 @@ DBC = str(Path(__file__).resolve().parents[2] / "config" / "trms.dbc")
 @pytest.fixture
 def node_on_virtual_bus(make_config):
     """(config, start(acknowledge)) for an emulated node on a private virtual bus, on a thread."""
-    cfg = make_config({"bus": {"interface": "virtual", "channel": f"ack-{uuid.uuid4().hex}",
-                               "reset_ack_timeout_s": 0.3, "dbc_file": DBC}})
+    cfg = make_config(
+        {
+            "bus": {
+                "interface": "virtual",
+                "channel": f"ack-{uuid.uuid4().hex}",
+                "reset_ack_timeout_s": 0.3,
+                "dbc_file": DBC,
+            }
+        }
+    )
     nodes = []
 
     def start(acknowledge: bool):
         proto = Protocol.for_config(cfg)
         node_proto = proto
         if not acknowledge:  # a node configured from a DBC without the frame
-            node_proto = Protocol({k: v for k, v in proto.frames.items() if k != "EMU_RESET_ACK"},
-                                  proto.node_timeout_cycles, proto.source)
+            node_proto = Protocol(
+                {k: v for k, v in proto.frames.items() if k != "EMU_RESET_ACK"}, proto.node_timeout_cycles, proto.source
+            )
         bus = can.Bus(interface="virtual", channel=cfg.bus.channel)
         node = IoNode(cfg, bus, node_proto, events=open("/dev/null", "w"))
         t = threading.Thread(target=node.run, daemon=True)
@@ -80,7 +89,7 @@ def test_a_node_that_never_acknowledges_is_waited_for_once(node_on_virtual_bus, 
 def test_a_dbc_without_the_frame_is_accepted_and_nothing_is_awaited(make_config, tmp_path):
     text = Path(DBC).read_text()
     start = text.index("BO_ 2024 EMU_RESET_ACK")
-    stripped = text[:start] + text[text.index("\n\n", start) + 2:]
+    stripped = text[:start] + text[text.index("\n\n", start) + 2 :]
     stripped = "\n".join(line for line in stripped.splitlines() if " 2024 " not in line)
     dbc = tmp_path / "old.dbc"
     dbc.write_text(stripped)

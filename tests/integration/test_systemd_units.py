@@ -11,7 +11,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 ANALYZE = shutil.which("systemd-analyze")
-pytestmark = pytest.mark.skipif(ANALYZE is None, reason="systemd-analyze not installed (Debian: apt-get install systemd)")
+pytestmark = pytest.mark.skipif(
+    ANALYZE is None, reason="systemd-analyze not installed (Debian: apt-get install systemd)"
+)
 
 
 def installed_copy(tmp_path: Path, name: str) -> Path:
@@ -33,8 +35,7 @@ def test_verify_prints_nothing(tmp_path, name):
 
 def test_service_exposure_is_at_most_1_5(tmp_path):
     unit = installed_copy(tmp_path, "trms-rt.service")
-    res = subprocess.run([ANALYZE, "security", "--offline=true", str(unit)], capture_output=True, text=True,
-                         timeout=60)
+    res = subprocess.run([ANALYZE, "security", "--offline=true", str(unit)], capture_output=True, text=True, timeout=60)
     m = re.search(r"Overall exposure level for trms-rt\.service: (\d+\.\d+)", res.stdout)
     assert m, res.stdout[-2000:] + res.stderr
     print(f"exposure {m.group(1)}")

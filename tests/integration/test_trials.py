@@ -6,9 +6,11 @@ import pytest
 from trms_rt.backends.sim import SimBackend
 from trms_rt.trials import iterate_trials, make_scenario, run_trial
 
-PAPER_INNER = {"plant": {"actuator": "ideal_torque"},
-               "control": {"actuator": {"output": "torque"}, "estimator": {"mode": "paper_literal"}},
-               "ilc": {"initial_feedforward": "zero", "law": "p_type"}}
+PAPER_INNER = {
+    "plant": {"actuator": "ideal_torque"},
+    "control": {"actuator": {"output": "torque"}, "estimator": {"mode": "paper_literal"}},
+    "ilc": {"initial_feedforward": "zero", "law": "p_type"},
+}
 
 
 def test_literal_compensator_diverges_on_appendix_parameters(make_config):
@@ -109,7 +111,7 @@ def test_arming_waits_for_a_valid_measurement(shipped_config, silent):
     backend.begin_trial(shipped_config.trial.initial_angles_rad, 1)
     rec = run_trial(sc, backend, shipped_config.trial.initial_angles_rad, np.zeros((sc.n_outer, 2)))
     assert rec.aborted is None
-    assert [k for k, _ in backend.sent[:silent + 1]] == ["idle"] * silent + ["armed"]
+    assert [k for k, _ in backend.sent[: silent + 1]] == ["idle"] * silent + ["armed"]
 
 
 def test_no_valid_measurement_before_arming_is_a_fault_and_nothing_is_sent(shipped_config):

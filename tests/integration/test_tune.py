@@ -32,8 +32,26 @@ def short_config(tmp_path) -> Path:
 
 
 def tune(cfg: Path, tmp: Path, *extra: str, budget: int = 3, out: str = "tuned.yaml") -> tuple[int, str, str]:
-    return run("tune", "-c", str(cfg), "--budget", str(budget), "--trials", "2", "--score-from", "2", "--seeds", "1",
-               "--plants", "nominal,thrust x0.8", "--results", str(tmp / "r.csv"), "-o", str(tmp / out), *extra)
+    return run(
+        "tune",
+        "-c",
+        str(cfg),
+        "--budget",
+        str(budget),
+        "--trials",
+        "2",
+        "--score-from",
+        "2",
+        "--seeds",
+        "1",
+        "--plants",
+        "nominal,thrust x0.8",
+        "--results",
+        str(tmp / "r.csv"),
+        "-o",
+        str(tmp / out),
+        *extra,
+    )
 
 
 def test_a_study_writes_every_candidate_and_the_best_overlay_and_resumes(short_config, tmp_path):
@@ -53,22 +71,38 @@ def test_a_study_writes_every_candidate_and_the_best_overlay_and_resumes(short_c
 
 
 def test_a_dask_cluster_runs_the_evaluations(short_config, tmp_path):
-    distributed = pytest.importorskip("distributed", reason="dask.distributed is not installed (pip install 'trms-rt[tune]')")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  host="127.0.0.1") as cluster:
+    distributed = pytest.importorskip(
+        "distributed", reason="dask.distributed is not installed (pip install 'trms-rt[tune]')"
+    )
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"
+    ) as cluster:
         code, out, err = tune(short_config, tmp_path, "--scheduler", cluster.scheduler_address, budget=2)
     assert code == 0, err
     assert "dask scheduler tcp://127.0.0.1:" in err and "(2 workers)" in err
     assert len(read_rows(tmp_path / "r.csv")) == 2
 
 
-@pytest.mark.parametrize("extra, needle", [
-    (["--plants", "moon"], "unknown corner(s) ['moon']"),
-    (["--score-from", "3"], "--score-from 3 is after the last trial"),
-])
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--plants", "moon"], "unknown corner(s) ['moon']"),
+        (["--score-from", "3"], "--score-from 3 is after the last trial"),
+    ],
+)
 def test_bad_arguments_are_refused(short_config, tmp_path, extra, needle):
-    code, _, err = run("tune", "-c", str(short_config), "--trials", "2", "-o", str(tmp_path / "t.yaml"),
-                       "--results", str(tmp_path / "r.csv"), *extra)
+    code, _, err = run(
+        "tune",
+        "-c",
+        str(short_config),
+        "--trials",
+        "2",
+        "-o",
+        str(tmp_path / "t.yaml"),
+        "--results",
+        str(tmp_path / "r.csv"),
+        *extra,
+    )
     assert code == 2 and needle in err and not (tmp_path / "t.yaml").exists()
 
 
@@ -79,14 +113,20 @@ def test_nothing_is_overwritten_and_a_foreign_csv_is_not_resumed(short_config, t
     code, _, err = tune(short_config, tmp_path, "--resume")
     assert code == 2 and "not those of `trms-rt tune` results" in err and "bug" not in err
     (tmp_path / "tuned.yaml").write_text("mine\n")
-    code, _, err = run("tune", "-c", str(short_config), "-o", str(tmp_path / "tuned.yaml"), "--results",
-                       str(tmp_path / "new.csv"))
+    code, _, err = run(
+        "tune", "-c", str(short_config), "-o", str(tmp_path / "tuned.yaml"), "--results", str(tmp_path / "new.csv")
+    )
     assert code == 2 and "exists" in err and (tmp_path / "tuned.yaml").read_text() == "mine\n"
 
 
 def test_the_score_counts_ratios_aborts_and_rejections():
     def trial(k, ratio, aborted=None, update="accepted"):
-        return {"trial": k, "steps": [{"axis": "pitch", "t_s": 0, "ratio": ratio}], "aborted": aborted, "update": update}
+        return {
+            "trial": k,
+            "steps": [{"axis": "pitch", "t_s": 0, "ratio": ratio}],
+            "aborted": aborted,
+            "update": update,
+        }
 
     assert score_results([trial(1, 3.0), trial(2, 1.0)], 2)[0] == 0.0  # at its goal (1.25) from trial 2 on
     assert score_results([trial(1, 1.0), trial(2, 2.5)], 2)[0] == pytest.approx(1.0)  # 2.5 / 1.25 − 1
@@ -100,6 +140,7 @@ def test_params_land_on_pair_elements():
 
 
 def test_output_directories_are_checked_before_the_study(short_config, tmp_path):
-    code, _, err = run("tune", "-c", str(short_config), "-o", str(tmp_path / "no" / "t.yaml"), "--results",
-                       str(tmp_path / "r.csv"))
+    code, _, err = run(
+        "tune", "-c", str(short_config), "-o", str(tmp_path / "no" / "t.yaml"), "--results", str(tmp_path / "r.csv")
+    )
     assert code == 2 and "does not exist" in err and not (tmp_path / "r.csv").exists()

@@ -19,16 +19,25 @@ def test_a_wheel_in_a_fresh_venv_runs_simulate_and_hil_from_the_root_directory(t
     except ImportError:
         pytest.skip("the `wheel` package is not installed: pip install wheel to build one offline")
     dist = tmp_path / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(dist),
-                    str(ROOT)], check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", str(dist), str(ROOT)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     whl = next(dist.glob("trms_rt-*.whl"))
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(system_site_packages=True, with_pip=False).create(env_dir)  # the dependencies of this machine
     py = env_dir / "bin" / "python"
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", str(whl)],
-                   check=True, capture_output=True, timeout=300)
-    where = subprocess.run([str(py), "-c", "import trms_rt; print(trms_rt.__file__)"], cwd="/", capture_output=True,
-                           text=True, timeout=60)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", str(whl)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    where = subprocess.run(
+        [str(py), "-c", "import trms_rt; print(trms_rt.__file__)"], cwd="/", capture_output=True, text=True, timeout=60
+    )
     assert str(env_dir) in where.stdout, where.stdout + where.stderr  # the wheel, not this source tree
     exe = env_dir / "bin" / "trms-rt"
     sim = subprocess.run([str(exe), "simulate", "-n", "1"], cwd="/", capture_output=True, text=True, timeout=120)

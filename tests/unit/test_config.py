@@ -89,8 +89,11 @@ def test_unknown_key_lists_valid_keys():
 
 def test_all_problems_reported_at_once(tmp_path):
     p = tmp_path / "bad.yaml"
-    p.write_text(yaml.safe_dump({"control": {"sample_time_s": -1, "gamma1": [1, math.nan]},
-                                 "ilc": {"law": "magic"}, "trial": {"nope": 1}}))
+    p.write_text(
+        yaml.safe_dump(
+            {"control": {"sample_time_s": -1, "gamma1": [1, math.nan]}, "ilc": {"law": "magic"}, "trial": {"nope": 1}}
+        )
+    )
     problems = config_errors(p)
     keys = {e.split(":")[0] for e in problems}
     assert keys == {"control.sample_time_s", "control.gamma1[1]", "ilc.law", "trial.nope"}
@@ -112,8 +115,10 @@ def test_cross_check_actuator_output_matches_plant():
 
 def test_cross_check_frame_age_limit_inside_the_receive_window():
     _, errors = validate({"bus": {"receive_timeout_s": 0.004, "frame_age_limit_s": [0.003, 0.005]}})
-    assert errors == ["bus.frame_age_limit_s[1]: 0.005 is longer than bus.receive_timeout_s (0.004), "
-                      "so it never applies; lower it or raise the timeout"]
+    assert errors == [
+        "bus.frame_age_limit_s[1]: 0.005 is longer than bus.receive_timeout_s (0.004), "
+        "so it never applies; lower it or raise the timeout"
+    ]
 
 
 def test_missing_file_names_the_fix(tmp_path):

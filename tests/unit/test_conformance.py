@@ -60,11 +60,26 @@ def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: in
         omega = [w + (volts * 200 - w) * 0.05 for w in omega]
         c = 15 if q.counter_15 and k == 200 else counter
         rec = CycleRecord(k, p, k * TS)
-        rec.frames.append(RxFrame("MEAS_ANGLES", q.answer_s, c, True, True,
-                                  {"NodeState": int(state), "Yaw": 0.4, "Pitch": -0.5, "CRC": 0, "Counter": c}))
-        rec.frames.append(RxFrame("MEAS_ROTOR", q.answer_s, c, True, True,
-                                  {"Flags": int(flags), "Cycle": k, "OmegaTail": omega[0], "OmegaMain": omega[1],
-                                   "CRC": 0, "Counter": c}))
+        rec.frames.append(
+            RxFrame(
+                "MEAS_ANGLES",
+                q.answer_s,
+                c,
+                True,
+                True,
+                {"NodeState": int(state), "Yaw": 0.4, "Pitch": -0.5, "CRC": 0, "Counter": c},
+            )
+        )
+        rec.frames.append(
+            RxFrame(
+                "MEAS_ROTOR",
+                q.answer_s,
+                c,
+                True,
+                True,
+                {"Flags": int(flags), "Cycle": k, "OmegaTail": omega[0], "OmegaMain": omega[1], "CRC": 0, "Counter": c},
+            )
+        )
         counter = (counter + 1) % 15
         cycles.append(rec)
         if p.kind is CmdKind.NONE:
@@ -88,9 +103,16 @@ def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: in
             if not blocked or q.rearms_without_disarm:
                 state, flags, need_disarm, seen_disarm = NodeState.ARMED, flags & ~NodeFlag.TIMEOUT_ZEROED, False, False
     n_hb = int(len(plan) * TS / q.hb_period_s)
-    hbs = [Heartbeat(i * q.hb_period_s, i % 15, True, int(Nmt.PREOPERATIONAL),
-                     boot if q.reboot_at is not None and i * q.hb_period_s > q.reboot_at * TS else 0)
-           for i in range(n_hb)]
+    hbs = [
+        Heartbeat(
+            i * q.hb_period_s,
+            i % 15,
+            True,
+            int(Nmt.PREOPERATIONAL),
+            boot if q.reboot_at is not None and i * q.hb_period_s > q.reboot_at * TS else 0,
+        )
+        for i in range(n_hb)
+    ]
     return CheckTrace(cycles, hbs, TS, 0.1, timeout_cycles, 0.008, 2, test_voltage, test_voltage, (2.0, 1.2))
 
 
@@ -105,17 +127,20 @@ def test_a_conforming_node_passes_every_clause():
     assert all(r.figure for r in results)
 
 
-@pytest.mark.parametrize("quirk, clauses", [
-    (Quirks(accepts_broken=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id"}),
-    (Quirks(no_timeout=True), {"timeout.zero"}),
-    (Quirks(rearms_without_disarm=True), {"timeout.held"}),
-    (Quirks(ignores_estop=True), {"estop"}),
-    (Quirks(outputs_dead=True), {"state.armed", "timeout.zero", "estop"}),
-    (Quirks(answer_s=0.009), {"sync.answer"}),
-    (Quirks(counter_15=True), {"e2e.counter"}),
-    (Quirks(stuck_flag=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id", "timeout.rearm"}),
-    (Quirks(hb_period_s=0.2), {"heartbeat.period"}),
-])
+@pytest.mark.parametrize(
+    "quirk, clauses",
+    [
+        (Quirks(accepts_broken=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id"}),
+        (Quirks(no_timeout=True), {"timeout.zero"}),
+        (Quirks(rearms_without_disarm=True), {"timeout.held"}),
+        (Quirks(ignores_estop=True), {"estop"}),
+        (Quirks(outputs_dead=True), {"state.armed", "timeout.zero", "estop"}),
+        (Quirks(answer_s=0.009), {"sync.answer"}),
+        (Quirks(counter_15=True), {"e2e.counter"}),
+        (Quirks(stuck_flag=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id", "timeout.rearm"}),
+        (Quirks(hb_period_s=0.2), {"heartbeat.period"}),
+    ],
+)
 def test_each_misbehaviour_fails_its_clause(quirk, clauses):
     got = failed(simulate(quirk))
     assert clauses <= got, got

@@ -48,8 +48,14 @@ def test_status_is_answered_and_commands_are_queued(server):
     assert list(server.commands) == [ControlRequest(Command.TRIALS, 3), ControlRequest(Command.ESTOP)]
 
 
-@pytest.mark.parametrize("req, text", [({"cmd": "fly"}, "unknown command"), ({"cmd": "trials", "n": 0}, "from 1 to"),
-                                       ({"cmd": "trials", "n": "3"}, "whole number")])
+@pytest.mark.parametrize(
+    "req, text",
+    [
+        ({"cmd": "fly"}, "unknown command"),
+        ({"cmd": "trials", "n": 0}, "from 1 to"),
+        ({"cmd": "trials", "n": "3"}, "whole number"),
+    ],
+)
 def test_bad_requests_are_refused_with_the_fix(server, req, text):
     reply = ctl_request(server.path, req)
     assert reply["ok"] is False and text in reply["error"]
@@ -77,6 +83,7 @@ def test_default_path_follows_systemd_runtime_directory(monkeypatch):
 
 # ---------------------------------------------------------------------------- hostile clients
 
+
 def raw_exchange(path, data: bytes, timeout_s: float = 3.0) -> dict:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(timeout_s)
@@ -94,23 +101,27 @@ def raw_exchange(path, data: bytes, timeout_s: float = 3.0) -> dict:
         s.close()
 
 
-@pytest.mark.parametrize("payload, text", [
-    (b"[" * 4096 + b"\n", "at most"),
-    (b"[" * 500 + b"\n", "nested"),
-    (b'{"cmd": "status", "x": [[[[1]]]]}\n', "nested"),
-    (b'{"cmd": "trials", "n": 1, "name": "x"}\n', "unknown key"),
-    (b'{"cmd": "estop", "n": 1}\n', "unknown key"),
-    (b'{"cmd": "trials", "n": true}\n', "whole number"),
-    (b'{"cmd": "trials", "n": 1e300}\n', "whole number"),
-    (b'{"cmd": "trials", "n": 10000000000}\n', "from 1 to"),
-    (b'{"cmd": ["status"]}\n', "nested"),
-    (b'{"cmd": null}\n', "unknown command"),
-    (b"\xff\xfe\n", "not UTF-8"),
-    (b"[]\n", "not an object"),
-    (b"NaN\n", "not an object"),
-    (b"x" * (MAX_LINE_BYTES + 10), "bytes"),
-    (b"{\"cmd\": \"status\"", "not JSON"),  # no newline, then half-close: answered, not hung
-], ids=lambda v: repr(v)[:30] if isinstance(v, bytes) else None)
+@pytest.mark.parametrize(
+    "payload, text",
+    [
+        (b"[" * 4096 + b"\n", "at most"),
+        (b"[" * 500 + b"\n", "nested"),
+        (b'{"cmd": "status", "x": [[[[1]]]]}\n', "nested"),
+        (b'{"cmd": "trials", "n": 1, "name": "x"}\n', "unknown key"),
+        (b'{"cmd": "estop", "n": 1}\n', "unknown key"),
+        (b'{"cmd": "trials", "n": true}\n', "whole number"),
+        (b'{"cmd": "trials", "n": 1e300}\n', "whole number"),
+        (b'{"cmd": "trials", "n": 10000000000}\n', "from 1 to"),
+        (b'{"cmd": ["status"]}\n', "nested"),
+        (b'{"cmd": null}\n', "unknown command"),
+        (b"\xff\xfe\n", "not UTF-8"),
+        (b"[]\n", "not an object"),
+        (b"NaN\n", "not an object"),
+        (b"x" * (MAX_LINE_BYTES + 10), "bytes"),
+        (b'{"cmd": "status"', "not JSON"),  # no newline, then half-close: answered, not hung
+    ],
+    ids=lambda v: repr(v)[:30] if isinstance(v, bytes) else None,
+)
 def test_hostile_lines_get_an_error_reply_and_queue_nothing(server, payload, text):
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(3.0)
@@ -135,21 +146,32 @@ def test_parser_never_raises_anything_but_a_request_error(data):
     assert isinstance(req, ControlRequest) and isinstance(req.cmd, Command)
 
 
-json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                           lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner,
-                                                                                      max_size=3), max_leaves=20)
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    max_leaves=20,
+)
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.dictionaries(st.sampled_from(["cmd", "n", "name", "x"]),
-                       st.sampled_from(["status", "trials", "stop", "estop", "rearm"]) | json_values, max_size=4))
+@given(
+    st.dictionaries(
+        st.sampled_from(["cmd", "n", "name", "x"]),
+        st.sampled_from(["status", "trials", "stop", "estop", "rearm"]) | json_values,
+        max_size=4,
+    )
+)
 def test_parser_accepts_exactly_the_schema(req):
     line = json.dumps(req).encode()
     try:
         got = parse_request(line)
     except RequestError:
-        ok_trials = (req.get("cmd") == "trials" and set(req) == {"cmd", "n"} and type(req["n"]) is int
-                     and 1 <= req["n"] <= 100_000)
+        ok_trials = (
+            req.get("cmd") == "trials"
+            and set(req) == {"cmd", "n"}
+            and type(req["n"]) is int
+            and 1 <= req["n"] <= 100_000
+        )
         ok_other = req.get("cmd") in ("status", "stop", "estop", "rearm") and set(req) == {"cmd"}
         assert not (ok_trials or ok_other), req
         return
@@ -234,8 +256,7 @@ def test_a_second_instance_is_refused_and_names_the_holder(tmp_path):
     sock = tmp_path / "run" / "control.sock"
     lock = InstanceLock(sock)
     try:
-        code = ("import sys; from trms_rt.control_socket import InstanceLock\n"
-                f"InstanceLock({str(sock)!r})")
+        code = f"import sys; from trms_rt.control_socket import InstanceLock\nInstanceLock({str(sock)!r})"
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
         assert r.returncode != 0 and f"pid {os.getpid()}" in r.stderr
         with pytest.raises(ControlSocketError, match=f"pid {os.getpid()}"):

@@ -21,9 +21,17 @@ def run_steps(cfg, feedforward, n=20):
 
 @pytest.mark.parametrize("limit_V_s", [20.0, 100.0])
 def test_voltage_slew_limit_binds_on_a_demand_for_full_voltage(make_config, limit_V_s):
-    cfg = make_config({"control": {"actuator": {"voltage_rate_limit_V_s": [limit_V_s, limit_V_s],
-                                                "speed_rate_limit_rad_s2": [0.0, 0.0],
-                                                "speed_rise_rate_limit_rad_s2": [0.0, 0.0]}}})
+    cfg = make_config(
+        {
+            "control": {
+                "actuator": {
+                    "voltage_rate_limit_V_s": [limit_V_s, limit_V_s],
+                    "speed_rate_limit_rad_s2": [0.0, 0.0],
+                    "speed_rise_rate_limit_rad_s2": [0.0, 0.0],
+                }
+            }
+        }
+    )
     # a huge feedforward asks both rotors for full speed at once: without the speed-rate
     # limits the voltage law would jump to ±2.5 V in the first sample
     _, outs = run_steps(cfg, (50.0, 50.0))
@@ -36,9 +44,17 @@ def test_voltage_slew_limit_binds_on_a_demand_for_full_voltage(make_config, limi
 
 
 def test_voltage_slew_limit_off_lets_the_command_jump(make_config):
-    cfg = make_config({"control": {"actuator": {"voltage_rate_limit_V_s": [0.0, 0.0],
-                                                "speed_rate_limit_rad_s2": [0.0, 0.0],
-                                                "speed_rise_rate_limit_rad_s2": [0.0, 0.0]}}})
+    cfg = make_config(
+        {
+            "control": {
+                "actuator": {
+                    "voltage_rate_limit_V_s": [0.0, 0.0],
+                    "speed_rate_limit_rad_s2": [0.0, 0.0],
+                    "speed_rise_rate_limit_rad_s2": [0.0, 0.0],
+                }
+            }
+        }
+    )
     _, outs = run_steps(cfg, (50.0, 50.0), n=1)
     assert max(abs(v) for v in outs[0].command) == pytest.approx(2.5)
 

@@ -27,32 +27,41 @@ def test_the_shipped_dbc_passes(tmp_path):
     assert load(tmp_path, DBC).node_timeout_cycles == 3
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ("ANG_Pitch : 40|24@1- (0.00153398078788564,0)", "ANG_Pitch : 40|24@1- (0.0031,0)", "ANG_Pitch scale"),
-    ("ROT_OmegaMain : 48|16@1- (0.05,0)", "ROT_OmegaMain : 48|16@1- (0.1,0)", "ROT_OmegaMain scale"),
-    ("CMD_VoltageTail : 32|16@1- (0.0001,0)", "CMD_VoltageTail : 32|16@1- (0.001,0)", "CMD_VoltageTail scale"),
-    ("CMD_VoltageMain : 48|16@1- (0.0001,0) [-2.5|2.5]", "CMD_VoltageMain : 48|16@1- (0.0001,0.5) [-2.5|2.5]",
-     "offset"),
-    ("CMD_VoltageMain : 48|16@1- (0.0001,0) [-2.5|2.5]", "CMD_VoltageMain : 48|16@1- (0.0001,0) [-2|2]",
-     "does not cover ±2.5"),
-    ("HBN_BootCount : 24|8@1+", "HBN_BootCount : 31|8@0+", "big_endian"),
-    ("ANG_Yaw : 16|24@1-", "ANG_Yaw : 16|24@0-", "overlapping"),  # cantools' own check
-    ("ROT_OmegaTail : 32|16@1-", "ROT_OmegaTail : 32|16@1+", "unsigned"),
-    ("ANG_Yaw : 16|24@1-", "ANG_Yaw : 16|16@1-", "16 bits"),
-    ("BO_ 386 MEAS_ROTOR", "BO_ 385 MEAS_ROTOR", "share ID 0x181"),
-    ('BA_ "E2EDataID" BO_ 386 4482;', 'BA_ "E2EDataID" BO_ 386 4481;', "share E2EDataID 4481"),
-    ('BA_ "NodeTimeoutCycles" BU_ IONODE 3;', 'BA_ "NodeTimeoutCycles" BU_ IONODE -1;', "NodeTimeoutCycles -1"),
-    ('BA_ "NodeTimeoutCycles" BU_ IONODE 3;', 'BA_ "NodeTimeoutCycles" BU_ IONODE 100000;', "NodeTimeoutCycles"),
-    (" 386", " 2147484034", "standard IDs only"),  # every line naming MEAS_ROTOR's ID
-    ("HBC_Counter : 8|4@1+", "HBC_Counter : 12|4@1+", "HBC_Counter is at bit 12"),
-    ("BO_ 256 CMD: 8 CONTROLLER", "BO_ 256 CMD: 65536 CONTROLLER", "at most 64"),  # cantools would take minutes
-    ("SYNC_Cycle : 0|16@1+", "SYNC_Cycle : 4294967296|16@1+", "start bit 4294967296"),
-    ("ROT_Counter : 8|4@1+", "ROT_Counter : 8|3@1+", "ROT_Counter is at bit 8, 3 bits"),
-    ("BO_ 1794 HB_IONODE: 4 IONODE", "BO_ 1794 HB_IONODE: 5 IONODE", "needs 4"),
-    ('BA_ "E2EDataID" BO_ 256 4352;', "", "no E2EDataID"),
-    ('BA_ "GenMsgCycleTime" BO_ 1794 100;', 'BA_ "GenMsgCycleTime" BO_ 1794 1000;', "node_heartbeat_timeout_s"),
-    (' SG_ ANG_Pitch :', ' SG_ ANG_Extra : 64|0@1+ (1,0) [0|0] "" CONTROLLER\n SG_ ANG_Pitch :', ""),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("ANG_Pitch : 40|24@1- (0.00153398078788564,0)", "ANG_Pitch : 40|24@1- (0.0031,0)", "ANG_Pitch scale"),
+        ("ROT_OmegaMain : 48|16@1- (0.05,0)", "ROT_OmegaMain : 48|16@1- (0.1,0)", "ROT_OmegaMain scale"),
+        ("CMD_VoltageTail : 32|16@1- (0.0001,0)", "CMD_VoltageTail : 32|16@1- (0.001,0)", "CMD_VoltageTail scale"),
+        (
+            "CMD_VoltageMain : 48|16@1- (0.0001,0) [-2.5|2.5]",
+            "CMD_VoltageMain : 48|16@1- (0.0001,0.5) [-2.5|2.5]",
+            "offset",
+        ),
+        (
+            "CMD_VoltageMain : 48|16@1- (0.0001,0) [-2.5|2.5]",
+            "CMD_VoltageMain : 48|16@1- (0.0001,0) [-2|2]",
+            "does not cover ±2.5",
+        ),
+        ("HBN_BootCount : 24|8@1+", "HBN_BootCount : 31|8@0+", "big_endian"),
+        ("ANG_Yaw : 16|24@1-", "ANG_Yaw : 16|24@0-", "overlapping"),  # cantools' own check
+        ("ROT_OmegaTail : 32|16@1-", "ROT_OmegaTail : 32|16@1+", "unsigned"),
+        ("ANG_Yaw : 16|24@1-", "ANG_Yaw : 16|16@1-", "16 bits"),
+        ("BO_ 386 MEAS_ROTOR", "BO_ 385 MEAS_ROTOR", "share ID 0x181"),
+        ('BA_ "E2EDataID" BO_ 386 4482;', 'BA_ "E2EDataID" BO_ 386 4481;', "share E2EDataID 4481"),
+        ('BA_ "NodeTimeoutCycles" BU_ IONODE 3;', 'BA_ "NodeTimeoutCycles" BU_ IONODE -1;', "NodeTimeoutCycles -1"),
+        ('BA_ "NodeTimeoutCycles" BU_ IONODE 3;', 'BA_ "NodeTimeoutCycles" BU_ IONODE 100000;', "NodeTimeoutCycles"),
+        (" 386", " 2147484034", "standard IDs only"),  # every line naming MEAS_ROTOR's ID
+        ("HBC_Counter : 8|4@1+", "HBC_Counter : 12|4@1+", "HBC_Counter is at bit 12"),
+        ("BO_ 256 CMD: 8 CONTROLLER", "BO_ 256 CMD: 65536 CONTROLLER", "at most 64"),  # cantools would take minutes
+        ("SYNC_Cycle : 0|16@1+", "SYNC_Cycle : 4294967296|16@1+", "start bit 4294967296"),
+        ("ROT_Counter : 8|4@1+", "ROT_Counter : 8|3@1+", "ROT_Counter is at bit 8, 3 bits"),
+        ("BO_ 1794 HB_IONODE: 4 IONODE", "BO_ 1794 HB_IONODE: 5 IONODE", "needs 4"),
+        ('BA_ "E2EDataID" BO_ 256 4352;', "", "no E2EDataID"),
+        ('BA_ "GenMsgCycleTime" BO_ 1794 100;', 'BA_ "GenMsgCycleTime" BO_ 1794 1000;', "node_heartbeat_timeout_s"),
+        (" SG_ ANG_Pitch :", ' SG_ ANG_Extra : 64|0@1+ (1,0) [0|0] "" CONTROLLER\n SG_ ANG_Pitch :', ""),
+    ],
+)
 def test_each_wrong_layout_is_refused_with_the_signal_named(tmp_path, old, new, words):
     assert old in DBC
     with pytest.raises(ConfigError) as exc:
@@ -62,7 +71,8 @@ def test_each_wrong_layout_is_refused_with_the_signal_named(tmp_path, old, new, 
 
 def test_every_problem_is_listed(tmp_path):
     text = DBC.replace("ROT_OmegaMain : 48|16@1- (0.05,0)", "ROT_OmegaMain : 48|16@1- (0.1,0)").replace(
-        'BA_ "E2EDataID" BO_ 386 4482;', 'BA_ "E2EDataID" BO_ 386 4481;')
+        'BA_ "E2EDataID" BO_ 386 4482;', 'BA_ "E2EDataID" BO_ 386 4481;'
+    )
     with pytest.raises(DbcError) as exc:
         load(tmp_path, text)
     assert len(exc.value.problems) == 2

@@ -1,6 +1,5 @@
 """E2E protection: AUTOSAR E2E Profile 1 (checked against the profile's definition) and classification."""
 
-
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -65,11 +64,19 @@ def test_counter_runs_0_to_14():
     assert st_ is E2EStatus.WRONG_SEQUENCE and s.last_counter == 14  # 15 is never sent: not a valid frame
 
 
-@pytest.mark.parametrize("last,counter,status,lost", [
-    (5, 6, E2EStatus.OK, 0), (14, 0, E2EStatus.OK, 0), (13, 1, E2EStatus.OK_SOME_LOST, 2),
-    (5, 5, E2EStatus.REPEATED, 0),
-    (5, 7, E2EStatus.OK_SOME_LOST, 1), (5, 8, E2EStatus.OK_SOME_LOST, 2), (5, 9, E2EStatus.WRONG_SEQUENCE, 0),
-    (5, 4, E2EStatus.WRONG_SEQUENCE, 0)])
+@pytest.mark.parametrize(
+    "last,counter,status,lost",
+    [
+        (5, 6, E2EStatus.OK, 0),
+        (14, 0, E2EStatus.OK, 0),
+        (13, 1, E2EStatus.OK_SOME_LOST, 2),
+        (5, 5, E2EStatus.REPEATED, 0),
+        (5, 7, E2EStatus.OK_SOME_LOST, 1),
+        (5, 8, E2EStatus.OK_SOME_LOST, 2),
+        (5, 9, E2EStatus.WRONG_SEQUENCE, 0),
+        (5, 4, E2EStatus.WRONG_SEQUENCE, 0),
+    ],
+)
 def test_counter_classification(last, counter, status, lost):
     state, got, n = e2e_check(E2EState(last), counter, True, max_lost=2)
     assert (got, n) == (status, lost)

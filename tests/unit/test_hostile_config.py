@@ -33,21 +33,27 @@ control: *h
 """
 
 
-@pytest.mark.parametrize("text, words", [
-    (BILLION_LAUGHS, "aliases"),
-    (b"control:\n  actuator:\n    voltage_limit_V: 2.5\n    voltage_limit_V: 24\n", "duplicate key 'voltage_limit_V'"),
-    (b"control: {gamma1: [1, 2], gamma1: [3, 4]}\n", "duplicate key 'gamma1'"),
-    (b"x: " + b"[" * 50_000 + b"]" * 50_000 + b"\n", "nested more than"),
-    (b"\xff\xfe\x00c\x00o", "not UTF-8"),
-    (b"", "is empty"),
-    (b"# nothing but comments\n\n", "is empty"),
-    (b"control: [\n", "not valid YAML at line 2"),
-    (b"control: {sample_time_s: " + b"9" * 6000 + b"}\n", "cannot be read"),
-    (b"x: !!python/object/apply:os.system [true]\n", "not valid YAML"),
-    (b"? [1, 2]\n: 3\n", "plain name"),
-    (b"- 1\n- 2\n", "top level: expected a mapping"),
-    (b"control: " + b"x" * (MAX_CONFIG_BYTES + 1), "at most"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        (BILLION_LAUGHS, "aliases"),
+        (
+            b"control:\n  actuator:\n    voltage_limit_V: 2.5\n    voltage_limit_V: 24\n",
+            "duplicate key 'voltage_limit_V'",
+        ),
+        (b"control: {gamma1: [1, 2], gamma1: [3, 4]}\n", "duplicate key 'gamma1'"),
+        (b"x: " + b"[" * 50_000 + b"]" * 50_000 + b"\n", "nested more than"),
+        (b"\xff\xfe\x00c\x00o", "not UTF-8"),
+        (b"", "is empty"),
+        (b"# nothing but comments\n\n", "is empty"),
+        (b"control: [\n", "not valid YAML at line 2"),
+        (b"control: {sample_time_s: " + b"9" * 6000 + b"}\n", "cannot be read"),
+        (b"x: !!python/object/apply:os.system [true]\n", "not valid YAML"),
+        (b"? [1, 2]\n: 3\n", "plain name"),
+        (b"- 1\n- 2\n", "top level: expected a mapping"),
+        (b"control: " + b"x" * (MAX_CONFIG_BYTES + 1), "at most"),
+    ],
+)
 def test_hostile_config_text_is_refused_with_a_reason(text, words):
     with pytest.raises(ConfigError) as exc:
         parse_config_text(text, "hostile.yaml")
@@ -75,12 +81,31 @@ def test_the_estimate_grows_with_the_lifted_size():
     assert trial_memory_bytes(bigger) > 50 * (trial_memory_bytes(base) - (100 << 20))
 
 
-KEYS = ["control", "ilc", "trial", "bus", "plant", "log", "loop", "service", "reference", "emulator",
-        "sample_time_s", "gamma1", "voltage_limit_V", "duration_s", "faults", "actuator", "dbc_file", "x"]
+KEYS = [
+    "control",
+    "ilc",
+    "trial",
+    "bus",
+    "plant",
+    "log",
+    "loop",
+    "service",
+    "reference",
+    "emulator",
+    "sample_time_s",
+    "gamma1",
+    "voltage_limit_V",
+    "duration_s",
+    "faults",
+    "actuator",
+    "dbc_file",
+    "x",
+]
 yaml_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.floats(allow_nan=True) | st.text(max_size=12),
+    st.none() | st.booleans() | st.integers(-(10**30), 10**30) | st.floats(allow_nan=True) | st.text(max_size=12),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(KEYS), inner, max_size=4),
-    max_leaves=30)
+    max_leaves=30,
+)
 
 
 @settings(max_examples=400, deadline=None)

@@ -25,11 +25,23 @@ def receiver() -> CanBackend:
 
 
 messages = st.builds(
-    lambda aid, data, ext, rtr, err, fd: can.Message(arbitration_id=aid, data=None if rtr else data,
-                                                    is_extended_id=ext, is_remote_frame=rtr, is_error_frame=err,
-                                                    is_fd=fd, dlc=len(data) if rtr else None, check=False),
-    st.sampled_from(IDS) | st.integers(0, 0x1FFFFFFF), st.binary(max_size=64), st.booleans(),
-    st.booleans(), st.booleans(), st.booleans())
+    lambda aid, data, ext, rtr, err, fd: can.Message(
+        arbitration_id=aid,
+        data=None if rtr else data,
+        is_extended_id=ext,
+        is_remote_frame=rtr,
+        is_error_frame=err,
+        is_fd=fd,
+        dlc=len(data) if rtr else None,
+        check=False,
+    ),
+    st.sampled_from(IDS) | st.integers(0, 0x1FFFFFFF),
+    st.binary(max_size=64),
+    st.booleans(),
+    st.booleans(),
+    st.booleans(),
+    st.booleans(),
+)
 
 
 @settings(max_examples=2000, deadline=None)
@@ -41,8 +53,11 @@ def test_only_classic_standard_frames_of_the_node_are_decoded(msg):
         assert frame_rejection(msg) is None and not msg.is_extended_id and not msg.is_remote_frame
         assert d.name in ("MEAS_ANGLES", "MEAS_ROTOR", "HB_IONODE", "EMU_RESET_ACK")
         assert len(msg.data) == PROTO.frames[d.name].length
-    elif frame_rejection(msg) is None and msg.arbitration_id in PROTO.by_id and \
-            len(msg.data) == PROTO.by_id[msg.arbitration_id].length:
+    elif (
+        frame_rejection(msg) is None
+        and msg.arbitration_id in PROTO.by_id
+        and len(msg.data) == PROTO.by_id[msg.arbitration_id].length
+    ):
         assert b._fault and "another sender" in b._fault  # a controller's frame from someone else
 
 

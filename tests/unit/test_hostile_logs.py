@@ -31,7 +31,10 @@ def good_log(tmp_path_factory) -> Path:
     p = tmp_path_factory.mktemp("log") / "good.mcap"
     with Recorder(p, metadata={"config": "x"}) as rec:
         for i in range(400):
-            rec.cycle(i * 10_000_000, LoggedCycle(*((1, i, i * 0.01, i, 1000) + (0.1,) * 18 + (False, False, True, "ok", False, ""))))
+            rec.cycle(
+                i * 10_000_000,
+                LoggedCycle(*((1, i, i * 0.01, i, 1000) + (0.1,) * 18 + (False, False, True, "ok", False, ""))),
+            )
         rec.trial_summary(4_000_000_000, {"trial": 1})
     return p
 
@@ -85,8 +88,15 @@ def test_recover_never_writes_over_its_input(tmp_path, good_log):
     assert src.stat().st_size == size and read_log(src).messages["/trms/cycle"]
 
 
-@pytest.mark.parametrize("dst, words", [("missing/x.mcap", "does not exist"), (".", "already exists"),
-                                        ("/dev/full", "already exists"), ("/dev/null", "already exists")])
+@pytest.mark.parametrize(
+    "dst, words",
+    [
+        ("missing/x.mcap", "does not exist"),
+        (".", "already exists"),
+        ("/dev/full", "already exists"),
+        ("/dev/null", "already exists"),
+    ],
+)
 def test_recover_refuses_outputs_it_cannot_or_must_not_write(tmp_path, good_log, dst, words):
     target = dst if dst.startswith("/") or dst == "." else str(tmp_path / dst)
     code, _, err = run("log", "recover", str(good_log), target)
@@ -109,9 +119,13 @@ def test_any_truncation_or_damage_reads_or_is_a_log_error(tmp_path_factory, good
     cut %= len(data)
     d = tmp_path_factory.mktemp("fz")
     p = d / "d.mcap"
-    p.write_bytes(data[:cut] + junk + data[cut + len(junk):] if cut % 2 else data[:cut])
-    for fn in (lambda: log_info_text(p), lambda: read_log(p), lambda: recover(p, d / "out.mcap"),
-               lambda: report_data(p)):
+    p.write_bytes(data[:cut] + junk + data[cut + len(junk) :] if cut % 2 else data[:cut])
+    for fn in (
+        lambda: log_info_text(p),
+        lambda: read_log(p),
+        lambda: recover(p, d / "out.mcap"),
+        lambda: report_data(p),
+    ):
         try:
             fn()
         except LogError:
@@ -132,12 +146,26 @@ def test_any_bytes_after_the_magic_read_or_are_a_log_error(tmp_path_factory, bod
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(msgs=st.lists(st.recursive(st.none() | st.integers() | st.text(max_size=5) | st.floats(),
-                                  lambda i: st.lists(i, max_size=3) | st.dictionaries(
-                                      st.sampled_from(["trial", "sample", "timestamp", "event", "detail", "t_s",
-                                                       "angles_rad", "steps", "rms_rad"]), i, max_size=4)),
-                     min_size=1, max_size=6),
-       topic=st.sampled_from(["/trms/cycle", "/trms/event", "/trms/trial_summary"]))
+@given(
+    msgs=st.lists(
+        st.recursive(
+            st.none() | st.integers() | st.text(max_size=5) | st.floats(),
+            lambda i: (
+                st.lists(i, max_size=3)
+                | st.dictionaries(
+                    st.sampled_from(
+                        ["trial", "sample", "timestamp", "event", "detail", "t_s", "angles_rad", "steps", "rms_rad"]
+                    ),
+                    i,
+                    max_size=4,
+                )
+            ),
+        ),
+        min_size=1,
+        max_size=6,
+    ),
+    topic=st.sampled_from(["/trms/cycle", "/trms/event", "/trms/trial_summary"]),
+)
 def test_json_of_the_wrong_shape_on_our_topics_is_a_problem_or_a_log_error(tmp_path_factory, msgs, topic):
     d = tmp_path_factory.mktemp("fz")
     p = d / "j.mcap"

@@ -50,8 +50,18 @@ def test_norm_optimal_decreases_error_monotonically(model):
 
 
 def test_p_type_converges_eventually(model):
-    d = design_ilc(IlcConfig(law="p_type", learning_gain=(100.0, 100.0), q_filter_s=(0.0, 0.0),
-                             reject_margin=1e9, feedforward_limit=(1e6, 1e6), **PLAIN), model, 20)
+    d = design_ilc(
+        IlcConfig(
+            law="p_type",
+            learning_gain=(100.0, 100.0),
+            q_filter_s=(0.0, 0.0),
+            reject_margin=1e9,
+            feedforward_limit=(1e6, 1e6),
+            **PLAIN,
+        ),
+        model,
+        20,
+    )
     errs, _ = _run_on_model(d, model, initial_state(np.zeros((20, 2))), 200)
     assert errs[-1] < 1e-3 * errs[0]
 

@@ -49,8 +49,13 @@ def external_imports() -> dict[str, set[str]]:
     out: dict[str, set[str]] = {}
     for path in PKG.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom) and not node.level
+                else []
+            )
             for n in names:
                 out.setdefault(n.split(".")[0], set()).add(module_name(path))
     return out
@@ -65,7 +70,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(m)
         for n in sorted(graph[m]):
             if state.get(n) == 1:
-                return stack[stack.index(n):] + [n]
+                return stack[stack.index(n) :] + [n]
             if n not in state and (c := visit(n)):
                 return c
         stack.pop()
@@ -102,4 +107,6 @@ def test_the_controller_side_never_imports_the_emulator():
 
 def test_nothing_installed_imports_the_repository_tooling():
     ext = external_imports()
-    assert "hil" not in ext and "tests" not in ext and "bench" not in ext, {k: ext[k] for k in ("hil", "tests", "bench") if k in ext}
+    assert "hil" not in ext and "tests" not in ext and "bench" not in ext, {
+        k: ext[k] for k in ("hil", "tests", "bench") if k in ext
+    }

@@ -8,9 +8,16 @@ from trms_rt.config import Config
 from trms_rt.live import config_parameters, parse_address
 
 
-@pytest.mark.parametrize("text, want", [("8765", ("127.0.0.1", 8765)), ("127.0.0.1:0", ("127.0.0.1", 0)),
-                                        ("localhost:9000", ("localhost", 9000)), ("[::1]:8765", ("::1", 8765)),
-                                        (":8765", ("127.0.0.1", 8765))])
+@pytest.mark.parametrize(
+    "text, want",
+    [
+        ("8765", ("127.0.0.1", 8765)),
+        ("127.0.0.1:0", ("127.0.0.1", 0)),
+        ("localhost:9000", ("localhost", 9000)),
+        ("[::1]:8765", ("::1", 8765)),
+        (":8765", ("127.0.0.1", 8765)),
+    ],
+)
 def test_addresses(text, want):
     assert parse_address(text) == want
 

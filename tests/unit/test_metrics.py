@@ -33,10 +33,12 @@ def test_never_settles():
 def test_steps_found_and_matched_to_bounds():
     raw = np.where(T < 5.0, 0.4, -0.4)[:, None].repeat(2, axis=1)
     y = raw.copy()
-    steps = step_metrics(T, y, raw, (0.4, -0.5), 0.02,
-                         (StepBound(0.0, "pitch", 4.4), StepBound(5.0, "yaw", 2.0)), 0.01)
+    steps = step_metrics(T, y, raw, (0.4, -0.5), 0.02, (StepBound(0.0, "pitch", 4.4), StepBound(5.0, "yaw", 2.0)), 0.01)
     assert [(s.axis, s.t_s, s.from_rad, s.to_rad) for s in steps] == [
-        ("pitch", 0.0, -0.5, 0.4), ("yaw", 5.0, 0.4, -0.4), ("pitch", 5.0, 0.4, -0.4)]
+        ("pitch", 0.0, -0.5, 0.4),
+        ("yaw", 5.0, 0.4, -0.4),
+        ("pitch", 5.0, 0.4, -0.4),
+    ]
     assert steps[0].bound_s == 4.4 and steps[1].bound_s == 2.0 and steps[2].bound_s is None
     assert steps[1].settling_s == 0.0 and steps[1].ratio == 0.0
 

@@ -18,9 +18,13 @@ from trms_rt.model import (
 
 def test_J1_J2_from_the_appendix_table(params):
     # eq. 1 by hand: (m_t/3 + m_tr + m_ts) l_t² + (m_m/3 + m_mr + m_ms) l_m² + m_ms/2 r_ms² + m_ts r_ts²
-    J1 = (0.015 / 3 + 0.221 + 0.119) * 0.282 ** 2 + (0.014 / 3 + 0.236 + 0.219) * 0.246 ** 2 \
-        + 0.219 / 2 * 0.155 ** 2 + 0.119 * 0.1 ** 2
-    J2 = 0.022 / 3 * 0.29 ** 2 + 0.068 * 0.276 ** 2
+    J1 = (
+        (0.015 / 3 + 0.221 + 0.119) * 0.282**2
+        + (0.014 / 3 + 0.236 + 0.219) * 0.246**2
+        + 0.219 / 2 * 0.155**2
+        + 0.119 * 0.1**2
+    )
+    J2 = 0.022 / 3 * 0.29**2 + 0.068 * 0.276**2
     assert params.J1 == pytest.approx(J1, rel=1e-12)
     assert params.J2 == pytest.approx(J2, rel=1e-12)
     assert params.J1 == pytest.approx(0.0591, abs=1e-4)

@@ -17,8 +17,9 @@ def listener(path):
 
 def test_ready_status_and_watchdog_datagrams(tmp_path):
     sock = listener(tmp_path / "notify")
-    n = Notifier({"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "4000000",
-                  "WATCHDOG_PID": str(os.getpid())})
+    n = Notifier(
+        {"NOTIFY_SOCKET": str(tmp_path / "notify"), "WATCHDOG_USEC": "4000000", "WATCHDOG_PID": str(os.getpid())}
+    )
     assert n.enabled and n.watchdog_period_ns == 2_000_000_000  # ping at half the timeout
     assert n.notify(READY=1, STATUS="idle")
     assert sock.recv(4096) == b"READY=1\nSTATUS=idle"

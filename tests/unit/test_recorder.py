@@ -16,10 +16,23 @@ from trms_rt.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder, read_
 
 def cycle_values(trial: int, sample: int) -> LoggedCycle:
     v = {name: 0.0 for name in CYCLE_FIELDS}
-    v.update(trial=trial, sample=sample, t_s=sample * 0.01, wake_ns=sample, compute_ns=12_000,
-             yaw_rad=0.1 * sample, pitch_rad=-0.2, ref_yaw_rad=0.4, ref_pitch_rad=0.0,
-             saturated_tail=sample % 2 == 0, saturated_main=False, fresh=True, frame_status="OK",
-             overrun=False, fault="")
+    v.update(
+        trial=trial,
+        sample=sample,
+        t_s=sample * 0.01,
+        wake_ns=sample,
+        compute_ns=12_000,
+        yaw_rad=0.1 * sample,
+        pitch_rad=-0.2,
+        ref_yaw_rad=0.4,
+        ref_pitch_rad=0.0,
+        saturated_tail=sample % 2 == 0,
+        saturated_main=False,
+        fresh=True,
+        frame_status="OK",
+        overrun=False,
+        fault="",
+    )
     return LoggedCycle(**v)
 
 
@@ -69,7 +82,9 @@ class FullDisk(io.RawIOBase):
 
 def test_channels_schemas_and_messages_read_back_with_the_mcap_reader(tmp_path):
     path = tmp_path / "log.mcap"
-    with Recorder(path, metadata={"config": "x.yaml"}, attachments={"config.yaml": ("application/yaml", b"a: 1\n")}) as rec:
+    with Recorder(
+        path, metadata={"config": "x.yaml"}, attachments={"config.yaml": ("application/yaml", b"a: 1\n")}
+    ) as rec:
         write_cycles(rec, 50)
         rec.trial_summary(2_000_000_000, {"trial": 1, "rms_rad": {"yaw": 0.1, "pitch": 0.2}})
         rec.event(2_000_000_000, "arm", by="test")

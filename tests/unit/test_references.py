@@ -53,8 +53,9 @@ def test_csv_reference(tmp_path):
     assert r[T == 5.0][0].tolist() == pytest.approx([0.25, -0.1])
 
 
-@pytest.mark.parametrize("text,msg", [("0,1,2\nx,y\n", "line 2"), ("0,1,2\n", "at least 2"),
-                                      ("0,1,2\n0,1,2\n", "strictly increasing")])
+@pytest.mark.parametrize(
+    "text,msg", [("0,1,2\nx,y\n", "line 2"), ("0,1,2\n", "at least 2"), ("0,1,2\n0,1,2\n", "strictly increasing")]
+)
 def test_bad_csv(tmp_path, text, msg):
     p = tmp_path / "bad.csv"
     p.write_text(text)

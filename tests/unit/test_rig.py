@@ -35,7 +35,7 @@ def test_an_actuation_delay_of_whole_cycles_shifts_the_response(delay_s, shift):
     ref = main_speeds(rig_with())
     late = main_speeds(rig_with(sensing={"actuation_delay_s": delay_s}))
     assert late[: 6 + shift] == [0.0] * (6 + shift)
-    assert late[6 + shift:] == pytest.approx(ref[6:len(ref) - shift], abs=1e-9)
+    assert late[6 + shift :] == pytest.approx(ref[6 : len(ref) - shift], abs=1e-9)
 
 
 def test_a_sub_cycle_actuation_delay_delays_within_the_period():
@@ -57,8 +57,9 @@ def test_tachometer_bias_is_added_to_the_readings():
 
 def test_a_dead_zone_takes_its_width_off_the_voltage():
     assert max(main_speeds(rig_with(motor_dead_zone_V=(0.0, 0.5)), volts=0.4)) == 0.0
-    assert main_speeds(rig_with(motor_dead_zone_V=(0.0, 0.5)), volts=1.0) == \
-        pytest.approx(main_speeds(rig_with(), volts=0.5), abs=1e-9)
+    assert main_speeds(rig_with(motor_dead_zone_V=(0.0, 0.5)), volts=1.0) == pytest.approx(
+        main_speeds(rig_with(), volts=0.5), abs=1e-9
+    )
 
 
 def test_rotor_inertia_slows_the_spin_up():
@@ -72,9 +73,15 @@ def test_reverse_thrust_scale_changes_only_reverse_thrust():
 
 
 def test_the_controller_is_built_from_the_nominal_plant_whatever_the_knobs():
-    knobs = dict(inertia_scale=1.3, thrust_scale=0.8, friction_scale=2.0, rotor_inertia_scale=1.2,
-                 reverse_thrust_scale=0.7, motor_dead_zone_V=(0.1, 0.1),
-                 sensing=SensingConfig(actuation_delay_s=0.02, measurement_delay_s=0.01, tacho_bias_rad_s=(1.0, 1.0)))
+    knobs = dict(
+        inertia_scale=1.3,
+        thrust_scale=0.8,
+        friction_scale=2.0,
+        rotor_inertia_scale=1.2,
+        reverse_thrust_scale=0.7,
+        motor_dead_zone_V=(0.1, 0.1),
+        sensing=SensingConfig(actuation_delay_s=0.02, measurement_delay_s=0.01, tacho_bias_rad_s=(1.0, 1.0)),
+    )
     assert controller_params(Config(plant=dataclasses.replace(PlantConfig(), **knobs))) == controller_params(Config())
 
 

@@ -54,14 +54,25 @@ class RecordingBackend(SimBackend):
 def short_config(make_config):
     # 2 s from rest is mostly the spin-up, with the tail saturated: learn from it anyway
     # the batch test below checks the warm-up; the others count cycles from the first trial
-    return make_config({"trial": {"duration_s": 2.0, "step_bounds": []}, "ilc": {"max_saturation_share": 1.0},
-                        "loop": {"pause_s": 0.2, "safe_stop_ramp_s": 0.1, "warmup_s": 0.0}})
+    return make_config(
+        {
+            "trial": {"duration_s": 2.0, "step_bounds": []},
+            "ilc": {"max_saturation_share": 1.0},
+            "loop": {"pause_s": 0.2, "safe_stop_ramp_s": 0.1, "warmup_s": 0.0},
+        }
+    )
 
 
 def make_session(cfg, tmp_path=None, notifier=None, control=None):
     be = RecordingBackend(cfg)
-    s = Session(cfg, be, io.StringIO(), notifier=notifier, control=control,
-                state_file=None if tmp_path is None else tmp_path / "ff.json")
+    s = Session(
+        cfg,
+        be,
+        io.StringIO(),
+        notifier=notifier,
+        control=control,
+        state_file=None if tmp_path is None else tmp_path / "ff.json",
+    )
     s.loop = FixedRateLoop(cfg.control.sample_time_s, SimClock(), OverrunPolicy(5, 1.0, 1.0))
     return s, be
 

@@ -91,23 +91,31 @@ LIMIT = (20.0, 20.0)
 def _valid_body(mu, fp, n=1):
     from trms_rt.store import _digest
 
-    body = {"format": 1, "config_fingerprint": fp, "trials_learned": n, "shape": list(np.shape(mu)),
-            "mu": [[float(a), float(b)] for a, b in mu]}
+    body = {
+        "format": 1,
+        "config_fingerprint": fp,
+        "trials_learned": n,
+        "shape": list(np.shape(mu)),
+        "mu": [[float(a), float(b)] for a, b in mu],
+    }
     body["sha256"] = _digest(body)
     return body
 
 
-@pytest.mark.parametrize("text, words", [
-    ("[]", "not a feedforward file"),
-    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
-    ('{"a": ' * 50_000 + "1" + "}" * 50_000, "nested too deeply"),
-    ("null", "not a feedforward file"),
-    ('"mu"', "not a feedforward file"),
-    ("{}", "not a feedforward file"),
-    ("\xff\xfe", "not UTF-8"),
-    ('{"format": NaN}', "unreadable"),
-    ("", "unreadable"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[]", "not a feedforward file"),
+        ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+        ('{"a": ' * 50_000 + "1" + "}" * 50_000, "nested too deeply"),
+        ("null", "not a feedforward file"),
+        ('"mu"', "not a feedforward file"),
+        ("{}", "not a feedforward file"),
+        ("\xff\xfe", "not UTF-8"),
+        ('{"format": NaN}', "unreadable"),
+        ("", "unreadable"),
+    ],
+)
 def test_hostile_state_files_are_refused_and_moved_aside(tmp_path, text, words):
     p = tmp_path / "feedforward.json"
     p.write_bytes(text.encode("latin-1") if text.startswith("\xff") else text.encode())
@@ -116,15 +124,18 @@ def test_hostile_state_files_are_refused_and_moved_aside(tmp_path, text, words):
     assert not p.exists() and len(list(tmp_path.glob("feedforward.json.rejected-*"))) == 1
 
 
-@pytest.mark.parametrize("change, words", [
-    (lambda b: b.update(trials_learned=-3), "trials_learned"),
-    (lambda b: b.update(trials_learned=True), "trials_learned"),
-    (lambda b: b.update(mu=[["1", 2]] * 300), "number pairs"),
-    (lambda b: b.update(mu=[[1, 2, 3]] * 300), "number pairs"),
-    (lambda b: b.update(mu={"a": 1}), "number pairs"),
-    (lambda b: b.update(extra=1), "not a feedforward file"),
-    (lambda b: b.update(format=2), "bad format"),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda b: b.update(trials_learned=-3), "trials_learned"),
+        (lambda b: b.update(trials_learned=True), "trials_learned"),
+        (lambda b: b.update(mu=[["1", 2]] * 300), "number pairs"),
+        (lambda b: b.update(mu=[[1, 2, 3]] * 300), "number pairs"),
+        (lambda b: b.update(mu={"a": 1}), "number pairs"),
+        (lambda b: b.update(extra=1), "not a feedforward file"),
+        (lambda b: b.update(format=2), "bad format"),
+    ],
+)
 def test_ill_formed_fields_are_refused_even_with_a_valid_checksum(tmp_path, mu, change, words):
     from trms_rt.store import _digest
 

@@ -9,10 +9,7 @@ import importlib
 
 from trms_rt.errors import ConfigError
 
-BACKENDS = {
-    "sim": ("trms_rt.backends.sim", "SimBackend"),
-    "can": ("trms_rt.backends.can_bus", "CanBackend"),
-}
+BACKENDS = {"sim": ("trms_rt.backends.sim", "SimBackend"), "can": ("trms_rt.backends.can_bus", "CanBackend")}
 
 
 def backend_class(name: str) -> type:

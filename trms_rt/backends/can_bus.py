@@ -54,14 +54,18 @@ def open_bus(cfg: Config):
     import can
 
     try:
-        return can.Bus(interface=cfg.bus.interface, channel=cfg.bus.channel, ignore_config=True,
-                       **cfg.bus.interface_options)
+        return can.Bus(
+            interface=cfg.bus.interface, channel=cfg.bus.channel, ignore_config=True, **cfg.bus.interface_options
+        )
     except Exception as exc:  # python-can raises CanError, OSError, ImportError... depending on interface
-        hint = ("for the loopback hub start `trms-rt hub` first (it and this interface need "
-                "pip install 'trms-rt[hub]')" if cfg.bus.interface == "remote" else
-                "for vcan0 run hil/setup-vcan.sh; for the rig check the cable and `ip link show`")
-        raise BusError(f"bus.interface {cfg.bus.interface!r} channel {cfg.bus.channel!r} cannot be opened: "
-                       f"{exc}; {hint}") from None
+        hint = (
+            "for the loopback hub start `trms-rt hub` first (it and this interface need pip install 'trms-rt[hub]')"
+            if cfg.bus.interface == "remote"
+            else "for vcan0 run hil/setup-vcan.sh; for the rig check the cable and `ip link show`"
+        )
+        raise BusError(
+            f"bus.interface {cfg.bus.interface!r} channel {cfg.bus.channel!r} cannot be opened: {exc}; {hint}"
+        ) from None
 
 
 class CanBackend(IoBackend):
@@ -133,14 +137,17 @@ class CanBackend(IoBackend):
             self._send("HB_CONTROLLER", {"State": state})
 
     def _handle_heartbeat(self, d) -> None:
-        self.e2e["HB_IONODE"], status, _ = e2e_check(self.e2e["HB_IONODE"], d.counter, d.crc_ok,
-                                                     self.cfg.bus.max_lost_frames)
+        self.e2e["HB_IONODE"], status, _ = e2e_check(
+            self.e2e["HB_IONODE"], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames
+        )
         # a rebooted node restarts its alive counter, so the sequence check fails on exactly the
         # frame that announces the reboot: any heartbeat with a valid CRC counts for the boot count
         if d.crc_ok and self.node_boot_count is not None and d.values["BootCount"] != self.node_boot_count:
             self._stats["node_reboot"] += 1
-            self._fault = self._fault or (f"I/O node rebooted (boot count {self.node_boot_count} → "
-                                          f"{int(d.values['BootCount'])}): not re-enabled until re-armed")
+            self._fault = self._fault or (
+                f"I/O node rebooted (boot count {self.node_boot_count} → "
+                f"{int(d.values['BootCount'])}): not re-enabled until re-armed"
+            )
             self.node_boot_count = int(d.values["BootCount"])
         if status.usable or status is E2EStatus.REPEATED:
             self._last_node_hb = time.monotonic()
@@ -168,8 +175,10 @@ class CanBackend(IoBackend):
         if d.name in CONTROLLER_FRAMES:
             self._stats[f"foreign:{d.name}"] += 1
             if self._fault is None:
-                self._fault = (f"another sender of {d.name} (0x{msg.arbitration_id:X}) on the bus: a second "
-                               "controller or a forged frame; this controller stops and stays disarmed")
+                self._fault = (
+                    f"another sender of {d.name} (0x{msg.arbitration_id:X}) on the bus: a second "
+                    "controller or a forged frame; this controller stops and stays disarmed"
+                )
             return None
         return d
 
@@ -195,15 +204,19 @@ class CanBackend(IoBackend):
                 continue
             d = self._receive(msg)
             if self._fault is not None:
-                raise BusError(f"{self._fault} (heard while waiting for the I/O node on "
-                               f"{self.cfg.bus.interface}:{self.cfg.bus.channel}); is another trms-rt running?")
+                raise BusError(
+                    f"{self._fault} (heard while waiting for the I/O node on "
+                    f"{self.cfg.bus.interface}:{self.cfg.bus.channel}); is another trms-rt running?"
+                )
             if d is not None and d.name == "HB_IONODE":
                 self._handle_heartbeat(d)
                 if d.crc_ok:
                     return
-        raise BusError(f"no I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
-                       f"{self.cfg.bus.interface}:{self.cfg.bus.channel} within {timeout_s:g} s; "
-                       "is the node (or `trms-rt emulate`) running on that bus?")
+        raise BusError(
+            f"no I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
+            f"{self.cfg.bus.interface}:{self.cfg.bus.channel} within {timeout_s:g} s; "
+            "is the node (or `trms-rt emulate`) running on that bus?"
+        )
 
     # ------------------------------------------------------------------ IoBackend
 
@@ -246,8 +259,11 @@ class CanBackend(IoBackend):
         if self._fault is None:
             self._stats["reset_not_acknowledged"] += 1
             if self._reset_acked is None:
-                log.warning("the node did not acknowledge EMU_RESET within %g s (bus.reset_ack_timeout_s): a real "
-                            "node ignores it; trials go on without waiting for it", timeout)
+                log.warning(
+                    "the node did not acknowledge EMU_RESET within %g s (bus.reset_ack_timeout_s): a real "
+                    "node ignores it; trials go on without waiting for it",
+                    timeout,
+                )
                 self._reset_acked = False
 
     @property
@@ -260,8 +276,10 @@ class CanBackend(IoBackend):
         if self._fault is None:
             silent = time.monotonic() - self._last_node_hb
             if silent > self.cfg.bus.node_heartbeat_timeout_s:
-                self._fault = (f"no valid I/O node heartbeat for {silent * 1e3:.0f} ms "
-                               f"(bus.node_heartbeat_timeout_s {self.cfg.bus.node_heartbeat_timeout_s:g})")
+                self._fault = (
+                    f"no valid I/O node heartbeat for {silent * 1e3:.0f} ms "
+                    f"(bus.node_heartbeat_timeout_s {self.cfg.bus.node_heartbeat_timeout_s:g})"
+                )
         return self._fault
 
     def clear_fault(self) -> None:
@@ -276,8 +294,11 @@ class CanBackend(IoBackend):
         commanded = self._commanded()
         t_sync = time.perf_counter()
         sync_ns = time.monotonic_ns()
-        self.bus.send(self._can.Message(arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}),
-                                        is_extended_id=False))
+        self.bus.send(
+            self._can.Message(
+                arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}), is_extended_id=False
+            )
+        )
         candidates: list = []  # valid MEAS_ANGLES frames of this cycle's window
         rotor = angles = None
         status = "ok"
@@ -339,8 +360,9 @@ class CanBackend(IoBackend):
                 self._stats["node:nonconforming"] += 1
                 if self._fault is None:
                     self._fault = problem
-            m = Measurement(angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"],
-                            rotor.values["OmegaMain"])
+            m = Measurement(
+                angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"], rotor.values["OmegaMain"]
+            )
             self.last_valid = m
             return Sample(m, True, "ok", time.monotonic_ns(), sync_ns)
         held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
@@ -348,13 +370,16 @@ class CanBackend(IoBackend):
 
     def _window(self, name: str, usable: bool) -> None:
         b = self.cfg.bus
-        w = self.window[name] = e2e_window(self.window[name], usable, b.e2e_window_cycles, b.e2e_max_errors,
-                                           b.e2e_min_ok)
+        w = self.window[name] = e2e_window(
+            self.window[name], usable, b.e2e_window_cycles, b.e2e_max_errors, b.e2e_min_ok
+        )
         if w.state is WindowState.INVALID and self._fault is None:
             self._stats[f"{name}:window_invalid"] += 1
-            self._fault = (f"{name} invalid: {w.history.bit_count()} of the last {w.cycles} cycles without a "
-                           f"usable frame (bus.e2e_max_errors {b.e2e_max_errors} in bus.e2e_window_cycles "
-                           f"{b.e2e_window_cycles}): the link is degraded")
+            self._fault = (
+                f"{name} invalid: {w.history.bit_count()} of the last {w.cycles} cycles without a "
+                f"usable frame (bus.e2e_max_errors {b.e2e_max_errors} in bus.e2e_window_cycles "
+                f"{b.e2e_window_cycles}): the link is degraded"
+            )
 
     @property
     def stats(self) -> Tally[str]:
@@ -393,8 +418,15 @@ class CanBackend(IoBackend):
             self._stats["non_finite_command"] += 1
             u_t = u_m = 0.0
         lim = self.v_lim
-        self._send("CMD", {"Arm": ARM_ARMED, "Cycle": cycle & 0xFFFF,
-                           "VoltageTail": min(lim, max(-lim, u_t)), "VoltageMain": min(lim, max(-lim, u_m))})
+        self._send(
+            "CMD",
+            {
+                "Arm": ARM_ARMED,
+                "Cycle": cycle & 0xFFFF,
+                "VoltageTail": min(lim, max(-lim, u_t)),
+                "VoltageMain": min(lim, max(-lim, u_m)),
+            },
+        )
 
     def idle(self, cycle: int) -> None:
         self._heartbeat(NMT_OPERATIONAL)

@@ -31,15 +31,19 @@ examples:
 
 GROUPS = (offline, fieldbus, logs, service)  # each: add_parsers(sub) and COMMANDS
 COMMANDS: dict[str, Callable[[argparse.Namespace, TextIO, TextIO], int]] = {
-    name: cmd for group in GROUPS for name, cmd in group.COMMANDS.items()}
+    name: cmd for group in GROUPS for name, cmd in group.COMMANDS.items()
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (also used to render ``--help``)."""
     parser = argparse.ArgumentParser(
-        prog="trms-rt", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        prog="trms-rt",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EPILOG,
         description="Model-free feedback linearisation (eq. 14, 24) and iterative learning control "
-                    "(eq. 30) for the Twin Rotor MIMO System.")
+        "(eq. 30) for the Twin Rotor MIMO System.",
+    )
     parser.add_argument("--version", action="version", version=f"trms-rt {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for group in GROUPS:
@@ -71,8 +75,10 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
         return 130
     except Exception as exc:  # a bug met by some input: one line for the user, the traceback for a report
         logging.getLogger("trms_rt").debug("unexpected error", exc_info=True)
-        err.write(f"trms-rt {args.command}: unexpected error {type(exc).__name__}: {str(exc)[:200]}; "
-                  "this is a bug: rerun with TRMS_RT_DEBUG=1 for the traceback and report it\n")
+        err.write(
+            f"trms-rt {args.command}: unexpected error {type(exc).__name__}: {str(exc)[:200]}; "
+            "this is a bug: rerun with TRMS_RT_DEBUG=1 for the traceback and report it\n"
+        )
         if os.environ.get("TRMS_RT_DEBUG"):
             import traceback
 

@@ -19,6 +19,7 @@ DEFAULT_CONFIG = DATA / "trms.yaml"
 
 def int_arg(lo: int, hi: int):
     """An argparse type: a whole number in lo..hi, else a message naming the range."""
+
     def parse(text: str) -> int:
         try:
             value = int(text) if len(text) < 20 else None
@@ -48,8 +49,13 @@ TRIALS = int_arg(1, 100_000)
 
 def config_arg(p: argparse.ArgumentParser) -> None:
     """``-c/--config`` with the shipped config as default."""
-    p.add_argument("-c", "--config", type=Path, default=DEFAULT_CONFIG,
-                   help="YAML config (default: the shipped one; `trms-rt init DIR` writes an editable copy)")
+    p.add_argument(
+        "-c",
+        "--config",
+        type=Path,
+        default=DEFAULT_CONFIG,
+        help="YAML config (default: the shipped one; `trms-rt init DIR` writes an editable copy)",
+    )
 
 
 def bus_overrides(cfg, args):
@@ -78,8 +84,10 @@ def step_label(s) -> str:
 
 def table_header(first) -> str:
     steps = "  ".join(f"{step_label(s):>16}" for s in first.steps)
-    return (f"{'trial':>5} {'RMS yaw':>8} {'RMS pit':>8} {'max yaw':>8} {'max pit':>8} "
-            f"{'learn y':>8} {'learn p':>8}  {steps}  {'sat t/m %':>9}  update")
+    return (
+        f"{'trial':>5} {'RMS yaw':>8} {'RMS pit':>8} {'max yaw':>8} {'max pit':>8} "
+        f"{'learn y':>8} {'learn p':>8}  {steps}  {'sat t/m %':>9}  update"
+    )
 
 
 def table_row(r) -> str:
@@ -91,16 +99,21 @@ def table_row(r) -> str:
     upd = "accepted" if r.update.accepted else f"rejected ({r.update.reason})"
     if r.aborted:
         upd = f"ABORTED: {r.aborted}"
-    return (f"{r.trial:5d} {r.rms_rad[0]:8.4f} {r.rms_rad[1]:8.4f} {r.max_abs_error_rad[0]:8.4f} "
-            f"{r.max_abs_error_rad[1]:8.4f} {r.learning_rms_rad[0]:8.4f} {r.learning_rms_rad[1]:8.4f}  "
-            + "  ".join(f"{c:>16}" for c in cells) + f"  {sat:>9}  {upd}")
+    return (
+        f"{r.trial:5d} {r.rms_rad[0]:8.4f} {r.rms_rad[1]:8.4f} {r.max_abs_error_rad[0]:8.4f} "
+        f"{r.max_abs_error_rad[1]:8.4f} {r.learning_rms_rad[0]:8.4f} {r.learning_rms_rad[1]:8.4f}  "
+        + "  ".join(f"{c:>16}" for c in cells)
+        + f"  {sat:>9}  {upd}"
+    )
 
 
 def progress(out: TextIO, k: int, n: int, r) -> None:
     width = 24
     done = int(width * k / n)
-    out.write(f"\r[{'#' * done}{'.' * (width - done)}] trial {k}/{n}  RMS yaw {r.rms_rad[0]:.4f} "
-              f"pitch {r.rms_rad[1]:.4f} rad  ({r.wall_s:.2f} s)")
+    out.write(
+        f"\r[{'#' * done}{'.' * (width - done)}] trial {k}/{n}  RMS yaw {r.rms_rad[0]:.4f} "
+        f"pitch {r.rms_rad[1]:.4f} rad  ({r.wall_s:.2f} s)"
+    )
     out.flush()
 
 
@@ -145,8 +158,10 @@ def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
 
     p = Path(path)
     if p.is_dir() or not p.parent.is_dir():
-        raise LogError(f"--log {p}: {'is a directory' if p.is_dir() else f'directory {p.parent} does not exist'}; "
-                       "give a file path in an existing directory")
+        raise LogError(
+            f"--log {p}: {'is a directory' if p.is_dir() else f'directory {p.parent} does not exist'}; "
+            "give a file path in an existing directory"
+        )
     if p.is_file() and p.stat().st_size > 0:  # never over an earlier log (a device such as /dev/full is fine)
         raise LogError(f"--log {p}: exists; give a new file name (logs are never overwritten)")
     attachments = {}
@@ -154,9 +169,15 @@ def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
         attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())
     if Path(cfg.bus.dbc_file).is_file():
         attachments["trms.dbc"] = ("text/plain", Path(cfg.bus.dbc_file).read_bytes())
-    return Recorder(path, metadata={"config": str(cfg.source), **metadata}, attachments=attachments,
-                    policy=cfg.log.on_error, queue_size=cfg.log.queue_size, flush_period_s=cfg.log.flush_period_s,
-                    wait_when_full=not realtime).start()
+    return Recorder(
+        path,
+        metadata={"config": str(cfg.source), **metadata},
+        attachments=attachments,
+        policy=cfg.log.on_error,
+        queue_size=cfg.log.queue_size,
+        flush_period_s=cfg.log.flush_period_s,
+        wait_when_full=not realtime,
+    ).start()
 
 
 @contextlib.contextmanager
@@ -174,8 +195,9 @@ def optional_recorder(cfg, path: Path | None, err: TextIO, realtime: bool = Fals
 
 def log_summary(path: Path, stats: dict) -> str:
     """One line on a closed log: records written and dropped, and the writer's error if any."""
-    return (f"log {path}: {stats['written']} records written, {stats['dropped']} dropped"
-            + (f", ERROR: {stats['error']}" if stats["error"] else ""))
+    return f"log {path}: {stats['written']} records written, {stats['dropped']} dropped" + (
+        f", ERROR: {stats['error']}" if stats["error"] else ""
+    )
 
 
 def ratio(x: float) -> str:
@@ -196,27 +218,44 @@ def run_and_print(cfg, trials_iter, args: argparse.Namespace, out: TextIO, err: 
     if show:
         err.write("\n")
     if not args.json:
-        out.write(f"trms-rt {__version__}  config {cfg.source}  law {cfg.ilc.law}  "
-                  f"{args.trials} trial(s) of {cfg.trial.duration_s:g} s\n")
-        out.write("errors in rad against the raw reference; steps: settling s / ratio to the "
-                  "minimum-time bound, overshoot %\n")
+        out.write(
+            f"trms-rt {__version__}  config {cfg.source}  law {cfg.ilc.law}  "
+            f"{args.trials} trial(s) of {cfg.trial.duration_s:g} s\n"
+        )
+        out.write(
+            "errors in rad against the raw reference; steps: settling s / ratio to the "
+            "minimum-time bound, overshoot %\n"
+        )
         out.write(table_header(results[0]) + "\n")
         for r in results:
             out.write(table_row(r) + "\n")
         wall = sum(r.wall_s for r in results)
-        out.write(f"{len(results)} trial(s) in {wall:.2f} s wall = "
-                  f"{ratio(len(results) * cfg.trial.duration_s / wall)} real time{extra}\n")
+        out.write(
+            f"{len(results)} trial(s) in {wall:.2f} s wall = "
+            f"{ratio(len(results) * cfg.trial.duration_s / wall)} real time{extra}\n"
+        )
     return 1 if any(r.aborted for r in results) else 0
 
 
 def add_live_args(p: argparse.ArgumentParser) -> None:
     """``--live [HOST:]PORT``, ``--live-control``, ``--live-public``."""
-    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
-                   help="serve a Foxglove live view (WebSocket) of every cycle, default 127.0.0.1:8765")
-    p.add_argument("--live-control", action="store_true",
-                   help="let the live view's services start trials and re-arm (stop and estop are always offered)")
-    p.add_argument("--live-public", action="store_true",
-                   help="allow --live on a non-loopback address (prefer an SSH tunnel: ssh -L 8765:127.0.0.1:8765)")
+    p.add_argument(
+        "--live",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="[HOST:]PORT",
+        help="serve a Foxglove live view (WebSocket) of every cycle, default 127.0.0.1:8765",
+    )
+    p.add_argument(
+        "--live-control",
+        action="store_true",
+        help="let the live view's services start trials and re-arm (stop and estop are always offered)",
+    )
+    p.add_argument(
+        "--live-public",
+        action="store_true",
+        help="allow --live on a non-loopback address (prefer an SSH tunnel: ssh -L 8765:127.0.0.1:8765)",
+    )
 
 
 @contextlib.contextmanager
@@ -239,13 +278,22 @@ def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, subm
         raise ConfigError(str(exc)) from None
     if host not in LOOPBACK:
         if not args.live_public:
-            raise ConfigError(f"--live {args.live}: {host} is not a loopback address; anyone who reaches it sees the "
-                              "rig (and with --live-control drives it): add --live-public, or keep 127.0.0.1 and "
-                              "use an SSH tunnel (ssh -L 8765:127.0.0.1:8765 LABPC)")
+            raise ConfigError(
+                f"--live {args.live}: {host} is not a loopback address; anyone who reaches it sees the "
+                "rig (and with --live-control drives it): add --live-public, or keep 127.0.0.1 and "
+                "use an SSH tunnel (ssh -L 8765:127.0.0.1:8765 LABPC)"
+            )
         logging.getLogger("trms_rt.live").warning("trms-rt: WARNING: live view on the non-loopback address %s", host)
     try:
-        lv = LiveRecorder(recorder, host, port, status=status, submit=submit, control=args.live_control,
-                          parameters=config_parameters(cfg) if cfg is not None else None)
+        lv = LiveRecorder(
+            recorder,
+            host,
+            port,
+            status=status,
+            submit=submit,
+            control=args.live_control,
+            parameters=config_parameters(cfg) if cfg is not None else None,
+        )
     except Exception as exc:  # the SDK raises its own errors for a taken port or a bad host
         raise ConfigError(f"--live {args.live}: the live view cannot listen there: {exc}") from None
     err.write(f"live view: ws://{host}:{lv.port} (Foxglove: Open connection → Foxglove WebSocket)\n")

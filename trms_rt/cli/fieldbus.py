@@ -29,32 +29,57 @@ from trms_rt.errors import LogError
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
-    emu = sub.add_parser("emulate", help="run the emulated TRMS I/O node on the configured bus",
-                         description="Run the plant model as the CAN I/O node: answers SYNC with measurement "
-                                     "frames, applies CMD, zeroes outputs on command timeout, injects faults. "
-                                     "Events are printed as JSON lines.")
+    emu = sub.add_parser(
+        "emulate",
+        help="run the emulated TRMS I/O node on the configured bus",
+        description="Run the plant model as the CAN I/O node: answers SYNC with measurement "
+        "frames, applies CMD, zeroes outputs on command timeout, injects faults. "
+        "Events are printed as JSON lines.",
+    )
     config_arg(emu)
     emu.add_argument("--mode", choices=("lockstep", "realtime"), help="override emulator.mode")
     emu.add_argument("--channel", help="override bus.channel (e.g. ws://127.0.0.1:PORT/ or vcan0)")
     emu.add_argument("--interface", help="override bus.interface (remote, socketcan, virtual)")
-    emu.add_argument("--fault", action="append", default=[], metavar="KIND:FRAME:AT[:COUNT[:EVERY]]",
-                     help="inject a fault, e.g. drop:angles:200:3 (repeatable); kinds: drop delay duplicate "
-                          "reorder corrupt_crc stale_counter bad_value nan_value reboot silence deaf")
+    emu.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND:FRAME:AT[:COUNT[:EVERY]]",
+        help="inject a fault, e.g. drop:angles:200:3 (repeatable); kinds: drop delay duplicate "
+        "reorder corrupt_crc stale_counter bad_value nan_value reboot silence deaf",
+    )
     emu.add_argument("--seconds", type=seconds_arg, help="stop after this many seconds (default: run until killed)")
-    emu.add_argument("--timing", type=Path, metavar="FILE.npy",
-                     help="at exit, write one row per SYNC: trial, cycle, received and answered (monotonic ns)")
+    emu.add_argument(
+        "--timing",
+        type=Path,
+        metavar="FILE.npy",
+        help="at exit, write one row per SYNC: trial, cycle, received and answered (monotonic ns)",
+    )
 
-    hub = sub.add_parser("hub", help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
-                         description="A python-can bus shared by processes over 127.0.0.1 (for CI and "
-                                     "machines without vcan). Binds loopback only.")
+    hub = sub.add_parser(
+        "hub",
+        help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
+        description="A python-can bus shared by processes over 127.0.0.1 (for CI and "
+        "machines without vcan). Binds loopback only.",
+    )
     config_arg(hub)
-    hub.add_argument("--port", type=int_arg(1, 65535), help="TCP port (default: emulator.hub_port of the config, 54701)")
-    hub.add_argument("--sched-priority", type=int_arg(0, 99), default=0, metavar="0..99",
-                     help="SCHED_FIFO priority of the hub's threads (0 = leave SCHED_OTHER; real-time HIL)")
+    hub.add_argument(
+        "--port", type=int_arg(1, 65535), help="TCP port (default: emulator.hub_port of the config, 54701)"
+    )
+    hub.add_argument(
+        "--sched-priority",
+        type=int_arg(0, 99),
+        default=0,
+        metavar="0..99",
+        help="SCHED_FIFO priority of the hub's threads (0 = leave SCHED_OTHER; real-time HIL)",
+    )
 
-    hil = sub.add_parser("hil", help="emulator + controller as separate processes over the loopback bus",
-                         description="Start the loopback hub and the emulated I/O node as separate processes, "
-                                     "then run N trials over the bus (CAN backend) and print the per-trial table.")
+    hil = sub.add_parser(
+        "hil",
+        help="emulator + controller as separate processes over the loopback bus",
+        description="Start the loopback hub and the emulated I/O node as separate processes, "
+        "then run N trials over the bus (CAN backend) and print the per-trial table.",
+    )
     config_arg(hil)
     hil.add_argument("-n", "--trials", type=TRIALS, default=10, help="number of trials (default 10)")
     hil.add_argument("--mode", choices=("lockstep", "realtime"), help="override emulator.mode")
@@ -66,27 +91,36 @@ def add_parsers(sub) -> None:
     add_live_args(hil)
 
     nc = sub.add_parser(
-        "node-check", help="conformance check of the I/O node on the bus (docs/protocol.md), one line per clause",
+        "node-check",
+        help="conformance check of the I/O node on the bus (docs/protocol.md), one line per clause",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Drive the I/O node on the configured bus through a 3.8 s script — disarmed, armed at the test "
-                    "voltage, broken commands (bad CRC, repeated counter, wrong data ID), commands stopped, "
-                    "re-arm, e-stop — and judge every clause of docs/protocol.md with the measured figure. "
-                    "Never commands more than node_check.test_voltage_V (≤ 1 V), forward only; leaves the node "
-                    "disarmed. Nothing else may drive the node meanwhile.\n\n"
-                    "exit status: 0 every clause passed, 1 some clause failed, 2 no node answered (or bad input)",
+        "voltage, broken commands (bad CRC, repeated counter, wrong data ID), commands stopped, "
+        "re-arm, e-stop — and judge every clause of docs/protocol.md with the measured figure. "
+        "Never commands more than node_check.test_voltage_V (≤ 1 V), forward only; leaves the node "
+        "disarmed. Nothing else may drive the node meanwhile.\n\n"
+        "exit status: 0 every clause passed, 1 some clause failed, 2 no node answered (or bad input)",
         epilog="examples:\n"
-               "  trms-rt node-check -c config/trms.yaml --interface socketcan --channel can0\n"
-               "  trms-rt node-check --wait-boot        then power the node up: judges its boot-up too")
+        "  trms-rt node-check -c config/trms.yaml --interface socketcan --channel can0\n"
+        "  trms-rt node-check --wait-boot        then power the node up: judges its boot-up too",
+    )
     config_arg(nc)
     nc.add_argument("--channel", help="override bus.channel (e.g. can0, vcan0, ws://127.0.0.1:PORT/)")
     nc.add_argument("--interface", help="override bus.interface (socketcan, remote, virtual)")
-    nc.add_argument("--test-voltage", type=float, metavar="V",
-                    help="override node_check.test_voltage_V (0.05..1 V)")
-    nc.add_argument("--wait-boot", action="store_true",
-                    help="wait for the node's boot-up heartbeat (power it up after starting) and judge it")
-    nc.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                    help="stretch the cycle and the answer budget X times (1..100; only for an emulated node in "
-                         "lockstep mode on a slow, emulated machine)")
+    nc.add_argument("--test-voltage", type=float, metavar="V", help="override node_check.test_voltage_V (0.05..1 V)")
+    nc.add_argument(
+        "--wait-boot",
+        action="store_true",
+        help="wait for the node's boot-up heartbeat (power it up after starting) and judge it",
+    )
+    nc.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="stretch the cycle and the answer budget X times (1..100; only for an emulated node in "
+        "lockstep mode on a slow, emulated machine)",
+    )
     nc.add_argument("--json", action="store_true", help="one JSON object per clause instead of the table")
 
 
@@ -100,8 +134,10 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = bus_overrides(load_config(args.config), args)
     proto = Protocol.for_config(cfg)
     if args.timing is not None and (args.timing.exists() or not args.timing.parent.is_dir()):
-        raise LogError(f"--timing {args.timing}: {'exists' if args.timing.exists() else 'no such directory'}; "
-                       "give a new file in an existing directory")
+        raise LogError(
+            f"--timing {args.timing}: {'exists' if args.timing.exists() else 'no such directory'}; "
+            "give a new file in an existing directory"
+        )
     bus = open_bus(cfg)
     node = IoNode(cfg, bus, proto, events=out)
     if cfg.emulator.mode == "realtime" and cfg.emulator.sched_priority:
@@ -143,23 +179,32 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.trials import iterate_trials, with_overrides
 
     cfg = with_overrides(bus_overrides(load_config(args.config), args), args.ilc)
-    with hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg, \
-            optional_recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as logger, \
-            live_view(args, logger, err, cfg=live_cfg) as recorder:
+    with (
+        hil_session(cfg, args.config, faults=args.fault, log=err) as live_cfg,
+        optional_recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as logger,
+        live_view(args, logger, err, cfg=live_cfg) as recorder,
+    ):
         backend = CanBackend(live_cfg)
         try:
             with realtime_setup(live_cfg, backend, err):
-                code = run_and_print(live_cfg, iterate_trials(live_cfg, args.trials, backend=backend, recorder=recorder,
-                                                     loop=loop_for(live_cfg, backend)),
-                                      args, out, err,
-                                      extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} "
-                                            f"({live_cfg.emulator.mode})")
+                code = run_and_print(
+                    live_cfg,
+                    iterate_trials(
+                        live_cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(live_cfg, backend)
+                    ),
+                    args,
+                    out,
+                    err,
+                    extra=f" over {live_cfg.bus.interface}:{live_cfg.bus.channel} ({live_cfg.emulator.mode})",
+                )
                 rt = np.asarray(backend.round_trip_s) * 1e3
                 if len(rt) and not args.json:
                     bad = backend.problems()
-                    out.write(f"SYNC→measurement round trip: p50 {np.percentile(rt, 50):.3f} ms, "
-                              f"p99 {np.percentile(rt, 99):.3f} ms over {len(rt)} cycles; "
-                              f"frame problems: {bad or 'none'}\n")
+                    out.write(
+                        f"SYNC→measurement round trip: p50 {np.percentile(rt, 50):.3f} ms, "
+                        f"p99 {np.percentile(rt, 99):.3f} ms over {len(rt)} cycles; "
+                        f"frame problems: {bad or 'none'}\n"
+                    )
         finally:
             backend.close()
     return code
@@ -174,8 +219,10 @@ def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = bus_overrides(load_config(args.config), args)
     volts = cfg.node_check.test_voltage_V if args.test_voltage is None else args.test_voltage
     if not 0.05 <= volts <= min(1.0, cfg.control.actuator.voltage_limit_V):
-        err.write(f"trms-rt node-check: --test-voltage {volts!r} V is outside 0.05..1 V (and the config's "
-                  f"voltage_limit_V {cfg.control.actuator.voltage_limit_V:g} V); the check drives the rotors at it\n")
+        err.write(
+            f"trms-rt node-check: --test-voltage {volts!r} V is outside 0.05..1 V (and the config's "
+            f"voltage_limit_V {cfg.control.actuator.voltage_limit_V:g} V); the check drives the rotors at it\n"
+        )
         return 2
     if not 1.0 <= args.time_scale <= 100.0:
         err.write(f"trms-rt node-check: --time-scale {args.time_scale!r} is outside 1..100\n")
@@ -183,8 +230,15 @@ def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     proto = Protocol.for_config(cfg)
     bus = open_bus(cfg)
     try:
-        checker = NodeChecker(cfg, bus, proto, volts, args.time_scale, args.wait_boot,
-                              progress=lambda m: print(f"node-check: {m}", file=err))
+        checker = NodeChecker(
+            cfg,
+            bus,
+            proto,
+            volts,
+            args.time_scale,
+            args.wait_boot,
+            progress=lambda m: print(f"node-check: {m}", file=err),
+        )
         try:
             trace = checker.run()
         except NoNode as exc:
@@ -195,17 +249,26 @@ def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     results = judge(trace)
     if args.json:
         for r in results:
-            out.write(json.dumps({"clause": r.clause, "verdict": r.verdict.value, "figure": r.figure,
-                                  "rule": CLAUSES[r.clause]}) + "\n")
+            out.write(
+                json.dumps(
+                    {"clause": r.clause, "verdict": r.verdict.value, "figure": r.figure, "rule": CLAUSES[r.clause]}
+                )
+                + "\n"
+            )
     else:
-        out.write(f"node-check of {cfg.bus.interface}:{cfg.bus.channel} against docs/protocol.md "
-                  f"(DBC {proto.source}), {len(trace.cycles)} cycles, test voltage {volts:g} V\n")
+        out.write(
+            f"node-check of {cfg.bus.interface}:{cfg.bus.channel} against docs/protocol.md "
+            f"(DBC {proto.source}), {len(trace.cycles)} cycles, test voltage {volts:g} V\n"
+        )
         width = max(len(c) for c in CLAUSES)
         for r in results:
             out.write(f"{r.verdict.value:4}  {r.clause:{width}}  {r.figure}\n")
         failed = [r.clause for r in results if not r.passed]
-        out.write(f"{len(results) - len(failed)}/{len(results)} clauses pass"
-                  + (f"; failed: {', '.join(failed)}" if failed else "") + "\n")
+        out.write(
+            f"{len(results) - len(failed)}/{len(results)} clauses pass"
+            + (f"; failed: {', '.join(failed)}" if failed else "")
+            + "\n"
+        )
         if trace.other_traffic:
             out.write(f"other traffic heard (ignored): {trace.other_traffic}\n")
     return 0 if all(r.passed for r in results) else 1

@@ -13,48 +13,67 @@ from trms_rt.errors import LogError
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
-    rpl = sub.add_parser("replay", help="play a log to the Foxglove live view at 1x or N x speed",
-                         description="Serve the live view (as --live does) and publish the log's messages on their "
-                                     "topics, paced by their log times divided by --speed. Ctrl-C stops.")
+    rpl = sub.add_parser(
+        "replay",
+        help="play a log to the Foxglove live view at 1x or N x speed",
+        description="Serve the live view (as --live does) and publish the log's messages on their "
+        "topics, paced by their log times divided by --speed. Ctrl-C stops.",
+    )
     rpl.add_argument("file", type=Path, metavar="LOG.mcap")
-    rpl.add_argument("--live", default="127.0.0.1:8765", metavar="[HOST:]PORT",
-                     help="where the live view listens (default 127.0.0.1:8765)")
+    rpl.add_argument(
+        "--live",
+        default="127.0.0.1:8765",
+        metavar="[HOST:]PORT",
+        help="where the live view listens (default 127.0.0.1:8765)",
+    )
     rpl.add_argument("--live-public", action="store_true", help="allow a non-loopback --live address")
     rpl.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time; 0.1..1000)")
-    rpl.add_argument("--wait", type=float, default=0.0, metavar="S",
-                     help="seconds to wait for a client before playing (default 0)")
+    rpl.add_argument(
+        "--wait", type=float, default=0.0, metavar="S", help="seconds to wait for a client before playing (default 0)"
+    )
     idf = sub.add_parser(
-        "identify", help="fit the rig's inertia, thrust, rotor inertia and delay from logged runs",
+        "identify",
+        help="fit the rig's inertia, thrust, rotor inertia and delay from logged runs",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Fit, from the cycles of one or more MCAP logs (simulate/hil/run/serve --log; trials from "
-                    "rest are enough), the beam inertia and thrust scales, the rotors' inertia scale and the "
-                    "command → measurement delay, with 95 % intervals, by equation error against the nominal "
-                    "plant of the config. Writes the config overlay to OUT (never over an existing file) and "
-                    "prints the fit and the replay RMS of angles and rotor speeds (1 s windows) before and "
-                    "after.\n\nexit status: 0 fitted, 1 too little data, 2 unreadable input",
+        "rest are enough), the beam inertia and thrust scales, the rotors' inertia scale and the "
+        "command → measurement delay, with 95 % intervals, by equation error against the nominal "
+        "plant of the config. Writes the config overlay to OUT (never over an existing file) and "
+        "prints the fit and the replay RMS of angles and rotor speeds (1 s windows) before and "
+        "after.\n\nexit status: 0 fitted, 1 too little data, 2 unreadable input",
         epilog="example:\n  trms-rt identify run1.mcap run2.mcap -c config/trms.yaml -o rig.yaml\n"
-               "  then merge rig.yaml's plant: keys into a copy of the config and `trms-rt simulate -c` it")
+        "  then merge rig.yaml's plant: keys into a copy of the config and `trms-rt simulate -c` it",
+    )
     config_arg(idf)
     idf.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap")
     idf.add_argument("-o", "--out", type=Path, required=True, metavar="rig.yaml", help="the fitted overlay (new file)")
     log = sub.add_parser("log", help="inspect or recover an MCAP log")
     logsub = log.add_subparsers(dest="log_command", required=True, metavar="ACTION")
-    info = logsub.add_parser("info", help="channels, counts, trials, duration, problems",
-                             description="What a log holds and what is wrong with it. Exit 0: complete and "
-                                         "consistent; 1: problems found (listed); 2: not a readable MCAP file.")
+    info = logsub.add_parser(
+        "info",
+        help="channels, counts, trials, duration, problems",
+        description="What a log holds and what is wrong with it. Exit 0: complete and "
+        "consistent; 1: problems found (listed); 2: not a readable MCAP file.",
+    )
     info.add_argument("file", type=Path)
-    rec = logsub.add_parser("recover", help="rewrite a killed (unindexed) log into an indexed one",
-                            description="Read a log front to back (as a killed writer left it) and write every "
-                                        "whole record into a new, indexed file. The input is only read; OUT must "
-                                        "not exist (it is written beside itself, then renamed into place). Exit 0: "
-                                        "recovered; 1: nothing to recover; 2: unusable input or output.")
+    rec = logsub.add_parser(
+        "recover",
+        help="rewrite a killed (unindexed) log into an indexed one",
+        description="Read a log front to back (as a killed writer left it) and write every "
+        "whole record into a new, indexed file. The input is only read; OUT must "
+        "not exist (it is written beside itself, then renamed into place). Exit 0: "
+        "recovered; 1: nothing to recover; 2: unusable input or output.",
+    )
     rec.add_argument("src", type=Path, metavar="IN")
     rec.add_argument("dst", type=Path, metavar="OUT")
 
-    rep = sub.add_parser("report", help="PNG figures (paper Figs. 4-11) and a Markdown summary from a log",
-                         description="Figures of one trial (angles vs reference, errors, torques, control "
-                                     "signals, disturbance estimates, input disturbances, rotor speeds and "
-                                     "their derivatives), the convergence curve over trials, and summary.md.")
+    rep = sub.add_parser(
+        "report",
+        help="PNG figures (paper Figs. 4-11) and a Markdown summary from a log",
+        description="Figures of one trial (angles vs reference, errors, torques, control "
+        "signals, disturbance estimates, input disturbances, rotor speeds and "
+        "their derivatives), the convergence curve over trials, and summary.md.",
+    )
     rep.add_argument("file", type=Path, help="MCAP log from simulate/hil --log")
     rep.add_argument("-o", "--out", type=Path, default=Path("report"), help="output directory (default ./report)")
     rep.add_argument("--trial", type=int_arg(1, 10**9), help="trial to plot (default: the last one)")
@@ -73,9 +92,11 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if not n:
         err.write(f"trms-rt log recover: no whole message in {args.src}; {args.dst} not written\n")
         return 1
-    out.write(f"recovered {n} messages into {args.dst} (indexed): "
-              + (", ".join(f"{t} {k}" for t, k in sorted(rep["messages"].items())) or "none")
-              + f"; truncated tail dropped: {'yes' if rep['truncated_tail'] else 'no'}\n")
+    out.write(
+        f"recovered {n} messages into {args.dst} (indexed): "
+        + (", ".join(f"{t} {k}" for t, k in sorted(rep["messages"].items())) or "none")
+        + f"; truncated tail dropped: {'yes' if rep['truncated_tail'] else 'no'}\n"
+    )
     return 0 if n else 1
 
 
@@ -101,39 +122,51 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     cfg = load_config(args.config)
     if args.out.exists() or not args.out.parent.is_dir():
-        raise LogError(f"-o {args.out}: {'exists' if args.out.exists() else 'its directory does not exist'}; "
-                       "give a new file name in an existing directory (nothing is overwritten)")
+        raise LogError(
+            f"-o {args.out}: {'exists' if args.out.exists() else 'its directory does not exist'}; "
+            "give a new file name in an existing directory (nothing is overwritten)"
+        )
     runs = []
     for path in dict.fromkeys(p.resolve() for p in args.logs):  # a log named twice counts once
         check_mcap(path)
         runs += logged_runs(path, cfg.control.sample_time_s)
     seconds = sum(len(r.yaw_rad) for r in runs) * cfg.control.sample_time_s
     if seconds < 5.0:
-        err.write(f"trms-rt identify: {seconds:.1f} s of usable cycles in {len(args.logs)} log(s); give at least "
-                  "5 s (one trial from rest of the shipped scenario is 30 s)\n")
+        err.write(
+            f"trms-rt identify: {seconds:.1f} s of usable cycles in {len(args.logs)} log(s); give at least "
+            "5 s (one trial from rest of the shipped scenario is 30 s)\n"
+        )
         return 1
     fit = fit_rig(runs, cfg.plant)
     before = replay_rms(runs, cfg.plant, cfg.plant.sensing.actuation_delay_s + cfg.plant.sensing.measurement_delay_s)
-    fitted = dataclasses.replace(cfg.plant, inertia_scale=fit.inertia_scale.value, thrust_scale=fit.thrust_scale.value,
-                                 rotor_inertia_scale=fit.rotor_inertia_scale.value)
+    fitted = dataclasses.replace(
+        cfg.plant,
+        inertia_scale=fit.inertia_scale.value,
+        thrust_scale=fit.thrust_scale.value,
+        rotor_inertia_scale=fit.rotor_inertia_scale.value,
+    )
     after = replay_rms(runs, fitted, fit.total_delay_s)
-    header = (f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
-              f"# against the nominal plant of {cfg.source}; merge these keys into a copy of that config\n")
+    header = (
+        f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
+        f"# against the nominal plant of {cfg.source}; merge these keys into a copy of that config\n"
+    )
     tmp = args.out.with_name(f".{args.out.name}.tmp")
     tmp.write_text(header + yaml.safe_dump(fit.overlay(), sort_keys=False))
     tmp.replace(args.out)
-    out.write(f"{len(runs)} run(s), {seconds:.0f} s, {fit.samples} equation rows\n"
-              f"  plant.inertia_scale          {fit.inertia_scale}\n"
-              f"  plant.thrust_scale           {fit.thrust_scale}\n"
-              f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}\n"
-              f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
-              f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
-              f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)\n"
-              f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
-              f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)\n"
-              f"  intervals are statistical; the method's own bias, measured on plants with known knobs, "
-              f"is up to 7 % (docs/design.md)\n"
-              f"wrote {args.out}\n")
+    out.write(
+        f"{len(runs)} run(s), {seconds:.0f} s, {fit.samples} equation rows\n"
+        f"  plant.inertia_scale          {fit.inertia_scale}\n"
+        f"  plant.thrust_scale           {fit.thrust_scale}\n"
+        f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}\n"
+        f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
+        f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
+        f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)\n"
+        f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
+        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)\n"
+        f"  intervals are statistical; the method's own bias, measured on plants with known knobs, "
+        f"is up to 7 % (docs/design.md)\n"
+        f"wrote {args.out}\n"
+    )
     return 0
 
 

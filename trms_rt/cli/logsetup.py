@@ -31,8 +31,9 @@ def configure_logging(err: TextIO) -> logging.Handler:
             root.removeHandler(h)
     handler = logging.StreamHandler(err)
     handler._trms_rt = True  # type: ignore[attr-defined]
-    handler.setFormatter(JournalFormatter("%(message)s") if os.environ.get("JOURNAL_STREAM")
-                         else logging.Formatter("%(message)s"))
+    handler.setFormatter(
+        JournalFormatter("%(message)s") if os.environ.get("JOURNAL_STREAM") else logging.Formatter("%(message)s")
+    )
     root.addHandler(handler)
     root.setLevel(logging.DEBUG if os.environ.get("TRMS_RT_DEBUG") else logging.INFO)
     return handler

@@ -29,38 +29,48 @@ def add_parsers(sub) -> None:
     exp = sub.add_parser("experiment", help="identification experiment: held poses in closed loop, logged")
     expsub = exp.add_subparsers(dest="experiment", required=True, metavar="KIND")
     ident = expsub.add_parser(
-        "ident", help="run the identification experiment and log it for `trms-rt identify`",
+        "ident",
+        help="run the identification experiment and log it for `trms-rt identify`",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="One trial of --seconds whose reference is a sequence of held poses (ramp 2.5 s, hold 5 s, "
-                    "within ±--amplitude [yaw, pitch] rad, after 6 s at the start pose), tracked by the controller with its supervision, "
-                    "limits and logging: the rotors change speed at every move and hold the beam at several "
-                    "angles. On the emulator (--backend sim, default) or the rig's node (--backend can). Then "
-                    "`trms-rt identify OUT.mcap -o rig.yaml`.",
+        "within ±--amplitude [yaw, pitch] rad, after 6 s at the start pose), tracked by the controller with its supervision, "
+        "limits and logging: the rotors change speed at every move and hold the beam at several "
+        "angles. On the emulator (--backend sim, default) or the rig's node (--backend can). Then "
+        "`trms-rt identify OUT.mcap -o rig.yaml`.",
         epilog="example:\n  trms-rt experiment ident -c config/trms.yaml --log ident.mcap --seconds 90\n"
-               "  trms-rt identify ident.mcap -c config/trms.yaml -o rig.yaml")
+        "  trms-rt identify ident.mcap -c config/trms.yaml -o rig.yaml",
+    )
     config_arg(ident)
     ident.add_argument("--log", type=Path, required=True, metavar="OUT.mcap", help="the log (new file)")
     ident.add_argument("--seconds", type=seconds_arg, default=90.0, help="length of the experiment (default 90 s)")
-    ident.add_argument("--amplitude", type=float, nargs=2, default=(0.5, 0.35), metavar=("YAW", "PITCH"),
-                       help="pose range ± rad (default 0.5 0.35; within the trial's soft limits)")
+    ident.add_argument(
+        "--amplitude",
+        type=float,
+        nargs=2,
+        default=(0.5, 0.35),
+        metavar=("YAW", "PITCH"),
+        help="pose range ± rad (default 0.5 0.35; within the trial's soft limits)",
+    )
     ident.add_argument("--backend", choices=("sim", "can"), default="sim", help="sim (default) or can (a node)")
     ident.add_argument("--channel", help="with --backend can: override bus.channel")
     ident.add_argument("--interface", help="with --backend can: override bus.interface")
     ident.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
     tun = sub.add_parser(
-        "tune", help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
+        "tune",
+        help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Search the settings of trms_rt.tuning.SPACE (rate and disturbance filters, speed gains, "
-                    "ILC change weights and Q-filters) with Optuna (TPE), each candidate scored on trials "
-                    "--score-from.. of --trials offline trials over the plant corners x --seeds noise seeds: "
-                    "the mean excess of each step's median settling ratio over its goal (pitch@0 1.25, later "
-                    "pitch 1.05, yaw 1.5), +10 per abort, +0.5 per rejected update beyond the first. "
-                    "Evaluations run on a local process pool (--workers) or a Dask cluster (--scheduler). "
-                    "Every candidate is appended to --results (CSV); --resume continues from it. The best "
-                    "settings are written as a config overlay to -o.\n\n"
-                    "corners: " + ", ".join(CORNERS),
+        "ILC change weights and Q-filters) with Optuna (TPE), each candidate scored on trials "
+        "--score-from.. of --trials offline trials over the plant corners x --seeds noise seeds: "
+        "the mean excess of each step's median settling ratio over its goal (pitch@0 1.25, later "
+        "pitch 1.05, yaw 1.5), +10 per abort, +0.5 per rejected update beyond the first. "
+        "Evaluations run on a local process pool (--workers) or a Dask cluster (--scheduler). "
+        "Every candidate is appended to --results (CSV); --resume continues from it. The best "
+        "settings are written as a config overlay to -o.\n\n"
+        "corners: " + ", ".join(CORNERS),
         epilog="examples:\n  trms-rt tune -c config/trms.yaml --budget 40 --workers 2 -o tuned.yaml\n"
-               "  trms-rt tune --scheduler tcp://127.0.0.1:8786 --results runs.csv --resume -o tuned.yaml")
+        "  trms-rt tune --scheduler tcp://127.0.0.1:8786 --results runs.csv --resume -o tuned.yaml",
+    )
     config_arg(tun)
     tun.add_argument("-o", "--out", type=Path, required=True, metavar="tuned.yaml", help="best settings (new file)")
     tun.add_argument("--results", type=Path, default=Path("tune-results.csv"), help="CSV of every candidate")
@@ -70,47 +80,73 @@ def add_parsers(sub) -> None:
     tun.add_argument("--score-from", type=int_arg(1, 1000), default=6, help="first scored trial (default 6)")
     tun.add_argument("--seeds", type=int_arg(1, 1000), default=2, help="noise seeds per plant (default 2)")
     tun.add_argument("--plants", default="corners", help="'corners' (all), 'nominal', or names joined by ','")
-    tun.add_argument("--workers", type=int_arg(1, 256), default=os.cpu_count() or 1,
-                     help="local worker processes (default: the CPU count)")
+    tun.add_argument(
+        "--workers",
+        type=int_arg(1, 256),
+        default=os.cpu_count() or 1,
+        help="local worker processes (default: the CPU count)",
+    )
     tun.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler (tcp://host:port) instead")
-    ini = sub.add_parser("init", help="write the shipped config and DBC into a directory, to edit for a rig",
-                         description="Write trms.yaml and trms.dbc (the shipped config and its DBC) into DIR, "
-                                     "created if missing. Existing files are never overwritten. Then edit "
-                                     "DIR/trms.yaml and pass it with -c; `trms-rt check-config DIR/trms.yaml` "
-                                     "lists every problem.")
+    ini = sub.add_parser(
+        "init",
+        help="write the shipped config and DBC into a directory, to edit for a rig",
+        description="Write trms.yaml and trms.dbc (the shipped config and its DBC) into DIR, "
+        "created if missing. Existing files are never overwritten. Then edit "
+        "DIR/trms.yaml and pass it with -c; `trms-rt check-config DIR/trms.yaml` "
+        "lists every problem.",
+    )
     ini.add_argument("dir", type=Path, metavar="DIR")
-    sim = sub.add_parser("simulate", help="run N trials offline on the plant model, faster than real time",
-                         description="Run N trials of the configured scenario in-process (plant model with "
-                                     "quantised encoders, rotor dynamics and voltage limits), learning "
-                                     "between trials, and print a per-trial table.")
+    sim = sub.add_parser(
+        "simulate",
+        help="run N trials offline on the plant model, faster than real time",
+        description="Run N trials of the configured scenario in-process (plant model with "
+        "quantised encoders, rotor dynamics and voltage limits), learning "
+        "between trials, and print a per-trial table.",
+    )
     config_arg(sim)
     sim.add_argument("-n", "--trials", type=TRIALS, default=10, help="number of trials (default 10)")
     sim.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law from the config")
     sim.add_argument("--seed", type=int_arg(0, 2**32 - 1), help="override plant.seed (sensor noise), 0..2^32-1")
-    sim.add_argument("--json", action="store_true",
-                     help="print one JSON object per trial on stdout (keys in README) instead of the table")
+    sim.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object per trial on stdout (keys in README) instead of the table",
+    )
     sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     sim.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
-    sim.add_argument("--backend", choices=("sim", "can"), default="sim",
-                     help="sim: plant in-process (default); can: the I/O node on bus.channel (e.g. an emulator)")
+    sim.add_argument(
+        "--backend",
+        choices=("sim", "can"),
+        default="sim",
+        help="sim: plant in-process (default); can: the I/O node on bus.channel (e.g. an emulator)",
+    )
     sim.add_argument("--channel", help="with --backend can: override bus.channel")
     sim.add_argument("--interface", help="with --backend can: override bus.interface")
     sim.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
 
-    des = sub.add_parser("design", help="print the designed model and the ILC convergence checks",
-                         description="Print A, Â, B̂, eig(A), ρ(Φ) of eq. 35 (Theorem 2) and the lifted 2-norm "
-                                     "(monotonic convergence) for the configured law, and whether each holds.")
+    des = sub.add_parser(
+        "design",
+        help="print the designed model and the ILC convergence checks",
+        description="Print A, Â, B̂, eig(A), ρ(Φ) of eq. 35 (Theorem 2) and the lifted 2-norm "
+        "(monotonic convergence) for the configured law, and whether each holds.",
+    )
     config_arg(des)
     des.add_argument("--json", action="store_true", help="machine-readable output")
 
-    show = sub.add_parser("show-config", help="print the effective config as commented YAML",
-                          description="Print the config (all defaults filled in) as YAML with every key's "
-                                      "unit, allowed values and default; a template for a new config file.")
+    show = sub.add_parser(
+        "show-config",
+        help="print the effective config as commented YAML",
+        description="Print the config (all defaults filled in) as YAML with every key's "
+        "unit, allowed values and default; a template for a new config file.",
+    )
     show.add_argument("-c", "--config", type=Path, help="config to show (default: built-in defaults)")
 
-    chk = sub.add_parser("check-config", help="validate a config file and list every problem",
-                         description="Validate a config file; print every problem with its key, the value "
-                                     "and what is allowed. Exit 0 when valid, 2 otherwise.")
+    chk = sub.add_parser(
+        "check-config",
+        help="validate a config file and list every problem",
+        description="Validate a config file; print every problem with its key, the value "
+        "and what is allowed. Exit 0 when valid, 2 otherwise.",
+    )
     chk.add_argument("file", type=Path, help="YAML config to check")
 
 
@@ -124,20 +160,27 @@ def _run_trials(cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     """``args.trials`` trials of ``cfg`` on ``args.backend``, logged to ``args.log``, printed."""
     from trms_rt.trials import iterate_trials
 
-    with optional_recorder(cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime") as recorder:
+    with optional_recorder(
+        cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime"
+    ) as recorder:
         if args.backend == "sim":
-            return run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder),
-                                  args, out, err)
+            return run_and_print(
+                cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder), args, out, err
+            )
         from trms_rt.backends import backend_class
 
         cfg = bus_overrides(cfg, args)
         backend = backend_class(args.backend)(cfg)
         try:
             with realtime_setup(cfg, backend, err):
-                return run_and_print(cfg, iterate_trials(cfg, args.trials, backend=backend, recorder=recorder,
-                                                     loop=loop_for(cfg, backend)),
-                                      args, out, err,
-                                      extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})")
+                return run_and_print(
+                    cfg,
+                    iterate_trials(cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(cfg, backend)),
+                    args,
+                    out,
+                    err,
+                    extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})",
+                )
         finally:
             backend.close()
 
@@ -157,19 +200,28 @@ def cmd_design(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         out.write(json.dumps(rep, indent=2) + "\n")
         return 0
     ok = {True: "holds", False: "DOES NOT HOLD"}
-    out.write(f"designed model (eq. 16), Γ1 = diag{cfg.control.gamma1}, Γ2 = diag{cfg.control.gamma2}; "
-              f"outer loop T = {rep['period_s']:g} s, N = {rep['samples_per_trial']}\n")
+    out.write(
+        f"designed model (eq. 16), Γ1 = diag{cfg.control.gamma1}, Γ2 = diag{cfg.control.gamma2}; "
+        f"outer loop T = {rep['period_s']:g} s, N = {rep['samples_per_trial']}\n"
+    )
     _matrix(out, "A", rep["A"])
     _matrix(out, "Â = e^{A T}", rep["A_hat"])
     _matrix(out, "B̂ = ∫ e^{A s} B ds", rep["B_hat"])
-    out.write("eig(A) = " + ", ".join(f"{r:.3g}{i:+.3g}j" for r, i in rep["eig_A"])
-              + f"   A Hurwitz: {ok[rep['A_hurwitz']]}\n\n")
+    out.write(
+        "eig(A) = "
+        + ", ".join(f"{r:.3g}{i:+.3g}j" for r, i in rep["eig_A"])
+        + f"   A Hurwitz: {ok[rep['A_hurwitz']]}\n\n"
+    )
     for name, v in rep["axes"].items():
-        out.write(f"{name:5s}: C B̂ = {v['CB_hat']:.4g}; P-type K = {v['p_type_gain']:g}: "
-                  f"ρ(Φ) = |1 − C B̂ K| = {v['p_type_rho_phi']:.4f}, ‖Φ‖₂ = {v['p_type_phi_2norm']:.4g}\n")
-        out.write(f"       {rep['law']}: learning map ρ = {v['law_learning_map_rho']:.4f}, "
-                  f"‖·‖₂ = {v['law_learning_map_2norm']:.4f}; error map ρ = {v['law_error_map_rho']:.4f}, "
-                  f"‖·‖₂ = {v['law_error_map_2norm']:.4f}\n")
+        out.write(
+            f"{name:5s}: C B̂ = {v['CB_hat']:.4g}; P-type K = {v['p_type_gain']:g}: "
+            f"ρ(Φ) = |1 − C B̂ K| = {v['p_type_rho_phi']:.4f}, ‖Φ‖₂ = {v['p_type_phi_2norm']:.4g}\n"
+        )
+        out.write(
+            f"       {rep['law']}: learning map ρ = {v['law_learning_map_rho']:.4f}, "
+            f"‖·‖₂ = {v['law_learning_map_2norm']:.4f}; error map ρ = {v['law_error_map_rho']:.4f}, "
+            f"‖·‖₂ = {v['law_error_map_2norm']:.4f}\n"
+        )
     out.write(f"\nTheorem 2 (P-type Φ Schur): {ok[rep['theorem2_p_type_schur']]}\n")
     out.write(f"P-type monotonic (‖Φ‖₂ < 1): {ok[rep['p_type_monotonic']]}\n")
     out.write(f"{rep['law']} converges on the designed model (ρ < 1): {ok[rep['law_converges']]}\n")
@@ -226,16 +278,20 @@ def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         return 2
     taken = [n for n in names if (args.dir / n).exists() or (args.dir / n).is_symlink()]
     if taken:
-        err.write(f"trms-rt init: {', '.join(str(args.dir / n) for n in taken)} already exist(s); nothing written "
-                  "(files are never overwritten: choose another directory or move them away)\n")
+        err.write(
+            f"trms-rt init: {', '.join(str(args.dir / n) for n in taken)} already exist(s); nothing written "
+            "(files are never overwritten: choose another directory or move them away)\n"
+        )
         return 2
     args.dir.mkdir(parents=True, exist_ok=True)
     for n in names:
         tmp = args.dir / f".{n}.tmp"
         tmp.write_bytes((DATA / n).read_bytes())
         tmp.replace(args.dir / n)
-    out.write(f"wrote {args.dir / names[0]} and {args.dir / names[1]}; edit them for your rig, then "
-              f"`trms-rt check-config {args.dir / names[0]}` and `trms-rt simulate -c {args.dir / names[0]}`\n")
+    out.write(
+        f"wrote {args.dir / names[0]} and {args.dir / names[1]}; edit them for your rig, then "
+        f"`trms-rt check-config {args.dir / names[0]}` and `trms-rt simulate -c {args.dir / names[0]}`\n"
+    )
     return 0
 
 
@@ -258,13 +314,16 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         unknown = [c for c in corners if c not in CORNERS]
         if unknown or not corners:
             what = f"unknown corner(s) {unknown}" if unknown else "no corner named"
-            raise ConfigError(f"--plants {args.plants!r}: {what}; give 'corners' or names joined by ',' from: "
-                              f"{', '.join(CORNERS)}")
+            raise ConfigError(
+                f"--plants {args.plants!r}: {what}; give 'corners' or names joined by ',' from: {', '.join(CORNERS)}"
+            )
     if args.score_from > args.trials:
         raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
     for flag, path in (("-o", args.out), ("--results", args.results)):
         if not path.parent.is_dir():
-            raise LogError(f"{flag} {path}: directory {path.parent} does not exist; give a file in an existing directory")
+            raise LogError(
+                f"{flag} {path}: directory {path.parent} does not exist; give a file in an existing directory"
+            )
     if args.out.exists():
         raise LogError(f"-o {args.out}: exists; give a new file name (nothing is overwritten)")
     if args.results.exists() and args.results.stat().st_size and not args.resume:
@@ -296,21 +355,37 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         elif n == total or n % 10 == 0:
             err.write(line + "\n")
 
-    err.write(f"trms-rt tune: {args.budget} candidate(s) x {len(corners)} plant(s) x {len(seeds)} seed(s) x "
-              f"{args.trials} trial(s) on {where}; results in {args.results}\n")
+    err.write(
+        f"trms-rt tune: {args.budget} candidate(s) x {len(corners)} plant(s) x {len(seeds)} seed(s) x "
+        f"{args.trials} trial(s) on {where}; results in {args.results}\n"
+    )
     try:
-        best, score, evaluated = run_study(base, corners, seeds, args.trials, args.score_from, args.budget,
-                                           args.results, submit_all, resume=args.resume, progress=progress)
+        best, score, evaluated = run_study(
+            base,
+            corners,
+            seeds,
+            args.trials,
+            args.score_from,
+            args.budget,
+            args.results,
+            submit_all,
+            resume=args.resume,
+            progress=progress,
+        )
     finally:
         close()
     if show:
         err.write("\n")
     wall = time.perf_counter() - t0
     overlay = params_overlay(best, base)
-    args.out.write_text(f"# trms-rt tune: best of {args.results} (score {score:.4g}); merge into {args.config}\n"
-                        + yaml.safe_dump(overlay, sort_keys=False))
-    out.write(f"{evaluated} candidate(s) evaluated in {wall:.1f} s ({wall / max(1, evaluated):.2f} s each); "
-              f"best score {score:.4g}; wrote {args.out}\n")
+    args.out.write_text(
+        f"# trms-rt tune: best of {args.results} (score {score:.4g}); merge into {args.config}\n"
+        + yaml.safe_dump(overlay, sort_keys=False)
+    )
+    out.write(
+        f"{evaluated} candidate(s) evaluated in {wall:.1f} s ({wall / max(1, evaluated):.2f} s each); "
+        f"best score {score:.4g}; wrote {args.out}\n"
+    )
     return 0
 
 
@@ -326,35 +401,61 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = load_config(args.config)
     t = cfg.trial
     amp = (float(args.amplitude[0]), float(args.amplitude[1]))
-    if not all(math.isfinite(a) and a >= 0 for a in amp) or amp[0] > 0.8 * t.yaw_limit_rad or \
-            amp[1] > 0.8 * t.pitch_limit_rad:
-        raise ConfigError(f"--amplitude {amp}: give 0 .. 80 % of the soft limits (trial.yaw_limit_rad "
-                          f"{t.yaw_limit_rad:g}, trial.pitch_limit_rad {t.pitch_limit_rad:g})")
+    if (
+        not all(math.isfinite(a) and a >= 0 for a in amp)
+        or amp[0] > 0.8 * t.yaw_limit_rad
+        or amp[1] > 0.8 * t.pitch_limit_rad
+    ):
+        raise ConfigError(
+            f"--amplitude {amp}: give 0 .. 80 % of the soft limits (trial.yaw_limit_rad "
+            f"{t.yaw_limit_rad:g}, trial.pitch_limit_rad {t.pitch_limit_rad:g})"
+        )
     if args.seconds > 3600:
         raise ConfigError(f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; at most 3600")
     if args.log.is_dir() or not args.log.parent.is_dir() or (args.log.exists() and args.log.stat().st_size):
         from trms_rt.errors import LogError
 
-        raise LogError(f"--log {args.log}: " + ("is a directory" if args.log.is_dir() else
-                       "exists (logs are never overwritten)" if args.log.exists() else
-                       f"directory {args.log.parent} does not exist") + "; give a new file in an existing directory")
+        raise LogError(
+            f"--log {args.log}: "
+            + (
+                "is a directory"
+                if args.log.is_dir()
+                else "exists (logs are never overwritten)"
+                if args.log.exists()
+                else f"directory {args.log.parent} does not exist"
+            )
+            + "; give a new file in an existing directory"
+        )
     rows = excitation_reference(args.seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
     csv_path = args.log.with_name(args.log.stem + "-reference.csv")
     if csv_path.exists():
-        raise ConfigError(f"{csv_path} exists (the experiment writes its reference there): move it or choose another --log")
+        raise ConfigError(
+            f"{csv_path} exists (the experiment writes its reference there): move it or choose another --log"
+        )
     np.savetxt(csv_path, rows, delimiter=",", header="t_s,yaw_rad,pitch_rad", comments="", fmt="%.6f")
     cfg = dataclasses.replace(
-        cfg, reference=dataclasses.replace(cfg.reference, kind="csv", csv_file=str(csv_path)),
+        cfg,
+        reference=dataclasses.replace(cfg.reference, kind="csv", csv_file=str(csv_path)),
         trial=dataclasses.replace(t, duration_s=float(args.seconds), step_bounds=()),
-        ilc=dataclasses.replace(cfg.ilc, max_saturation_share=1.0))
+        ilc=dataclasses.replace(cfg.ilc, max_saturation_share=1.0),
+    )
     args.trials, args.json, args.no_progress, args.seed, args.ilc = 1, False, True, None, None
-    err.write(f"experiment: {args.seconds:g} s of held poses within ±{amp[0]:g}/±{amp[1]:g} rad (reference "
-              f"{csv_path}); log {args.log}\n")
+    err.write(
+        f"experiment: {args.seconds:g} s of held poses within ±{amp[0]:g}/±{amp[1]:g} rad (reference "
+        f"{csv_path}); log {args.log}\n"
+    )
     code = _run_trials(cfg, args, out, err)
     if code == 0:
         out.write(f"next: trms-rt identify {args.log} -c {args.config} -o rig.yaml\n")
     return code
 
 
-COMMANDS = {"experiment": cmd_experiment, "tune": cmd_tune, "init": cmd_init, "simulate": cmd_simulate, "design": cmd_design, "check-config": cmd_check_config,
-            "show-config": cmd_show_config}
+COMMANDS = {
+    "experiment": cmd_experiment,
+    "tune": cmd_tune,
+    "init": cmd_init,
+    "simulate": cmd_simulate,
+    "design": cmd_design,
+    "check-config": cmd_check_config,
+    "show-config": cmd_show_config,
+}

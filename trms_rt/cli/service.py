@@ -46,8 +46,12 @@ stop, 0 V, the feedforward saved atomically, the log finished, exit 0."""
 
 def add_parsers(sub) -> None:
     """Add run/serve/ctl to the ``trms-rt`` sub-command parser."""
-    run = sub.add_parser("run", help="N trials in real time against the configured bus (foreground)",
-                         description=RUN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    run = sub.add_parser(
+        "run",
+        help="N trials in real time against the configured bus (foreground)",
+        description=RUN_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     config_arg(run)
     run.add_argument("--trials", type=TRIALS, default=1, help="number of trials (default 1)")
     run.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
@@ -56,25 +60,40 @@ def add_parsers(sub) -> None:
     run.add_argument("--no-progress", action="store_true", help="no live progress line on stderr")
     run.add_argument("--channel", help="override bus.channel")
     run.add_argument("--interface", help="override bus.interface")
-    run.add_argument("--resume", type=Path, metavar="FEEDFORWARD.json",
-                     help="start from a feedforward saved by `serve` (checked against this config)")
+    run.add_argument(
+        "--resume",
+        type=Path,
+        metavar="FEEDFORWARD.json",
+        help="start from a feedforward saved by `serve` (checked against this config)",
+    )
 
-    srv = sub.add_parser("serve", help="the daemon: real-time loop, control socket, systemd notify",
-                         description=SERVE_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    srv = sub.add_parser(
+        "serve",
+        help="the daemon: real-time loop, control socket, systemd notify",
+        description=SERVE_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     config_arg(srv)
     srv.add_argument("--channel", help="override bus.channel")
     srv.add_argument("--interface", help="override bus.interface")
     add_live_args(srv)
 
-    ctl = sub.add_parser("ctl", help="ask the running service: status, trials N, stop, estop",
-                         description="Talk to `trms-rt serve` over its control socket. stop = safe stop "
-                                     "(ramp to 0 V) and drop queued trials; estop = 0 V at once; rearm = "
-                                     "clear a fault (the service refuses trials until then).")
+    ctl = sub.add_parser(
+        "ctl",
+        help="ask the running service: status, trials N, stop, estop",
+        description="Talk to `trms-rt serve` over its control socket. stop = safe stop "
+        "(ramp to 0 V) and drop queued trials; estop = 0 V at once; rearm = "
+        "clear a fault (the service refuses trials until then).",
+    )
     ctl.add_argument("action", choices=[c.value for c in Command])
     ctl.add_argument("n", nargs="?", type=TRIALS, help="with `trials`: how many (1..100000)")
     ctl.add_argument("-c", "--config", type=Path, help="config whose service.control_socket to use")
-    ctl.add_argument("--socket", type=Path, help="control socket path (default: from the config, "
-                                                 "$RUNTIME_DIRECTORY/control.sock, or /run/trms-rt/control.sock)")
+    ctl.add_argument(
+        "--socket",
+        type=Path,
+        help="control socket path (default: from the config, "
+        "$RUNTIME_DIRECTORY/control.sock, or /run/trms-rt/control.sock)",
+    )
     ctl.add_argument("--json", action="store_true", help="print the raw JSON answer")
 
 
@@ -99,13 +118,22 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.resume is not None:
         ff, msg, learned = initial_feedforward_for(cfg, args.resume)
         err.write(f"trms-rt run: {msg}\n")
-    with optional_recorder(cfg, args.log, err, realtime=True) as logger, \
-            live_view(args, logger, err, cfg=cfg) as recorder:  # writer and live threads before the RT setup
+    with (
+        optional_recorder(cfg, args.log, err, realtime=True) as logger,
+        live_view(args, logger, err, cfg=cfg) as recorder,
+    ):  # writer and live threads before the RT setup
         backend = CanBackend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         _print_rt(rt, err)
-        session = Session(cfg, backend, err, recorder=recorder, feedforward=ff, trials_learned=learned,
-                          progress=not args.no_progress and stderr_is_tty(err))
+        session = Session(
+            cfg,
+            backend,
+            err,
+            recorder=recorder,
+            feedforward=ff,
+            trials_learned=learned,
+            progress=not args.no_progress and stderr_is_tty(err),
+        )
         session.install_signal_handlers(signal.SIGINT, signal.SIGTERM)
         try:
             results = session.run_batch(args.trials, out, args.json)
@@ -120,9 +148,11 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         out.write(table_header(results[0]) + "  overruns\n")
         for r in results:
             out.write(table_row(r) + f"  {r.overruns:8d}\n")
-    err.write(f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
-              f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
-              f"{st['compute_us']['p99']:.0f} µs\n")
+    err.write(
+        f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
+        f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
+        f"{st['compute_us']['p99']:.0f} µs\n"
+    )
     problems = backend.problems()
     err.write("bus: " + (", ".join(f"{k} {v}" for k, v in sorted(problems.items())) or "no frame problems") + "\n")
     if session.terminating:
@@ -167,9 +197,13 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
         log_path, k = log_dir / f"{stamp}-{k}.mcap", k + 1
     recorder = start_recorder(cfg, log_path, realtime=True, command="serve")
     session: Session | None = None
-    control = ControlServer(socket_path, int(svc.socket_mode, 8),
-                            lambda: session.status() if session else {"state": SessionState.STARTING},
-                            lambda req: session.refuse(req) if session else "starting up; try again").start()
+    control = ControlServer(
+        socket_path,
+        int(svc.socket_mode, 8),
+        lambda: session.status() if session else {"state": SessionState.STARTING},
+        lambda req: session.refuse(req) if session else "starting up; try again",
+    ).start()
+
     def submit(msg: dict) -> str | None:
         answer = control.handle_request(json.dumps(msg).encode())  # the same path as `trms-rt ctl`
         return None if answer.get("ok") else str(answer.get("error"))
@@ -178,16 +212,31 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
     backend = None
     try:
         if args is not None and getattr(args, "live", None):  # before the real-time setup: threads stay SCHED_OTHER
-            cm = live_view(args, recorder, err, status=lambda: session.status() if session else
-                           {"state": SessionState.STARTING}, submit=submit, cfg=cfg)
+            cm = live_view(
+                args,
+                recorder,
+                err,
+                status=lambda: session.status() if session else {"state": SessionState.STARTING},
+                submit=submit,
+                cfg=cfg,
+            )
             recorder = cm.__enter__()
             live_cm = cm  # entered: its __exit__ runs in the finally below
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
         backend = CanBackend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         _print_rt(rt, err)
-        session = Session(cfg, backend, err, recorder=recorder, notifier=notifier, control=control,
-                          feedforward=ff, state_file=state_file, trials_learned=learned)
+        session = Session(
+            cfg,
+            backend,
+            err,
+            recorder=recorder,
+            notifier=notifier,
+            control=control,
+            feedforward=ff,
+            state_file=state_file,
+            trials_learned=learned,
+        )
         session.messages.append(msg)
         session.install_signal_handlers(signal.SIGTERM, signal.SIGINT)
         recorder.event(time.time_ns(), "service_start", resume=msg, realtime=rt.as_dict(), log=str(log_path))
@@ -206,8 +255,9 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
             recorder = recorder.recorder
         err.write(f"trms-rt serve: {log_summary(log_path, recorder.close())}\n")
         notifier.close()
-    err.write(f"trms-rt serve: stopped ({session.terminating if session else 'error'}); "
-              f"feedforward saved to {state_file}\n")
+    err.write(
+        f"trms-rt serve: stopped ({session.terminating if session else 'error'}); feedforward saved to {state_file}\n"
+    )
     return 0
 
 
@@ -229,8 +279,10 @@ def cmd_ctl(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         lp = st.get("loop", {})
         out.write(f"{st.get('line', st.get('state'))}\n")
         if lp:
-            out.write(f"loop {lp['rate_hz']:g} Hz: {lp['cycles']} cycles, {lp['overruns']} overruns, wake latency "
-                      f"p99 {lp['wake_latency_us']['p99']:.0f} µs, compute p99 {lp['compute_us']['p99']:.0f} µs\n")
+            out.write(
+                f"loop {lp['rate_hz']:g} Hz: {lp['cycles']} cycles, {lp['overruns']} overruns, wake latency "
+                f"p99 {lp['wake_latency_us']['p99']:.0f} µs, compute p99 {lp['compute_us']['p99']:.0f} µs\n"
+            )
         for m in st.get("messages", []):
             out.write(f"  {m}\n")
     else:

@@ -6,8 +6,12 @@ import numpy as np
 
 from trms_rt.config import FaultConfig
 
-FRAME_KINDS = {"angles": ("MEAS_ANGLES",), "rotor": ("MEAS_ROTOR",), "heartbeat": ("HB_IONODE",),
-               "measurements": ("MEAS_ANGLES", "MEAS_ROTOR")}
+FRAME_KINDS = {
+    "angles": ("MEAS_ANGLES",),
+    "rotor": ("MEAS_ROTOR",),
+    "heartbeat": ("HB_IONODE",),
+    "measurements": ("MEAS_ANGLES", "MEAS_ROTOR"),
+}
 
 
 def parse_fault(text: str) -> FaultConfig:

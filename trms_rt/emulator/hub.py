@@ -56,8 +56,9 @@ def _handler_class():
                 self.send_error(404, "this hub serves only its websocket endpoint at /")
                 return
             origin = self.headers.get("Origin")
-            if not loopback_authority(self.headers.get("Host", "")) or (origin is not None
-                                                                       and not loopback_authority(origin)):
+            if not loopback_authority(self.headers.get("Host", "")) or (
+                origin is not None and not loopback_authority(origin)
+            ):
                 self.send_error(403, "only loopback clients may use this hub")
                 return
             if not self.headers.get("Sec-WebSocket-Key"):
@@ -73,8 +74,9 @@ def make_hub(port: int, channel: str = "trms-hub"):
     from can_remote.server import RemoteServer
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)
-    server = RemoteServer(host=LOOPBACK, port=port, interface="virtual", channel=channel, ignore_config=True,
-                          receive_own_messages=False)
+    server = RemoteServer(
+        host=LOOPBACK, port=port, interface="virtual", channel=channel, ignore_config=True, receive_own_messages=False
+    )
     server.RequestHandlerClass = _handler_class()
     server.handle_error = _quiet_error
     return server
@@ -113,11 +115,18 @@ def free_port() -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m trms_rt.emulator.hub", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m trms_rt.emulator.hub", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--port", type=int, default=54701, help="TCP port on 127.0.0.1 (default 54701)")
-    ap.add_argument("--sched-priority", type=int, default=0, choices=range(0, 100), metavar="0..99",
-                    help="SCHED_FIFO priority for the hub's threads (0 = leave SCHED_OTHER; real-time HIL)")
+    ap.add_argument(
+        "--sched-priority",
+        type=int,
+        default=0,
+        choices=range(0, 100),
+        metavar="0..99",
+        help="SCHED_FIFO priority for the hub's threads (0 = leave SCHED_OTHER; real-time HIL)",
+    )
     args = ap.parse_args(argv)
     from trms_rt.errors import MissingExtra, require_extra
 
@@ -131,8 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         server = make_hub(args.port)
     except OSError as exc:
-        print(f"trms_rt.emulator.hub: cannot listen on {LOOPBACK}:{args.port}: {exc.strerror}; "
-              f"is another hub running? choose another --port", file=sys.stderr)
+        print(
+            f"trms_rt.emulator.hub: cannot listen on {LOOPBACK}:{args.port}: {exc.strerror}; "
+            f"is another hub running? choose another --port",
+            file=sys.stderr,
+        )
         return 2
     print(f"hub: ws://{LOOPBACK}:{server.server_port}/", flush=True)
     try:

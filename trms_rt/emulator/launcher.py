@@ -30,9 +30,12 @@ def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
 
 def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
     """``trms-rt hub --port PORT`` as a child process, once it listens (SCHED_FIFO if a priority is given)."""
-    proc = subprocess.Popen([sys.executable, "-m", "trms_rt", "hub", "--port", str(port),
-                             "--sched-priority", str(sched_priority)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, env=child_env())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "hub", "--port", str(port), "--sched-priority", str(sched_priority)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=child_env(),
+    )
     try:
         wait_for_port(port)
     except TimeoutError:
@@ -41,10 +44,27 @@ def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
     return proc
 
 
-def start_emulator(config_path: str | Path, channel: str, mode: str | None = None, faults: Sequence[str] = (),
-                   interface: str = "remote", events_file=subprocess.PIPE) -> subprocess.Popen:
+def start_emulator(
+    config_path: str | Path,
+    channel: str,
+    mode: str | None = None,
+    faults: Sequence[str] = (),
+    interface: str = "remote",
+    events_file=subprocess.PIPE,
+) -> subprocess.Popen:
     """``trms-rt emulate`` as a child process on ``channel``."""
-    cmd = [sys.executable, "-m", "trms_rt", "emulate", "-c", str(config_path), "--channel", channel, "--interface", interface]
+    cmd = [
+        sys.executable,
+        "-m",
+        "trms_rt",
+        "emulate",
+        "-c",
+        str(config_path),
+        "--channel",
+        channel,
+        "--interface",
+        interface,
+    ]
     if mode:
         cmd += ["--mode", mode]
     for f in faults:
@@ -73,8 +93,13 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 
 
 @contextlib.contextmanager
-def hil_session(cfg: Config, config_path: str | Path, faults: Sequence[str] = (), log: TextIO | None = None,
-                events_path: str | Path | None = None) -> Iterator[Config]:
+def hil_session(
+    cfg: Config,
+    config_path: str | Path,
+    faults: Sequence[str] = (),
+    log: TextIO | None = None,
+    events_path: str | Path | None = None,
+) -> Iterator[Config]:
     """Hub + emulator processes on a free loopback port; yields ``cfg`` pointed at that bus.
 
     The emulator's JSON-line events go to ``events_path`` if given.

@@ -55,8 +55,7 @@ class IoNode:
     controller's SYNC times); a ring of :data:`TIMING_ROWS` rows.
     """
 
-    def __init__(self, cfg: Config, bus, protocol: Protocol, mode: str | None = None,
-                 events: TextIO | None = None):
+    def __init__(self, cfg: Config, bus, protocol: Protocol, mode: str | None = None, events: TextIO | None = None):
         import can
 
         self._can = can
@@ -204,9 +203,16 @@ class IoNode:
             m = self.rig.sample()
         self._flush_held(now, cycle)
         self._emit("MEAS_ANGLES", {"NodeState": self.node_state, "Yaw": m.yaw, "Pitch": m.pitch}, cycle)
-        self._emit("MEAS_ROTOR", {"Flags": self.flags, "Cycle": cycle & 0xFFFF,
-                                  "OmegaTail": max(-600.0, min(600.0, m.omega_tail)),
-                                  "OmegaMain": max(-400.0, min(400.0, m.omega_main))}, cycle)
+        self._emit(
+            "MEAS_ROTOR",
+            {
+                "Flags": self.flags,
+                "Cycle": cycle & 0xFFFF,
+                "OmegaTail": max(-600.0, min(600.0, m.omega_tail)),
+                "OmegaMain": max(-400.0, min(400.0, m.omega_main)),
+            },
+            cycle,
+        )
         row = self.timing[self.timing_rows % TIMING_ROWS]
         row[0], row[1], row[2], row[3] = self.trial, cycle, self._rx_ns, time.monotonic_ns()
         self.timing_rows += 1
@@ -221,8 +227,9 @@ class IoNode:
         ok = status.usable and d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))
         if not ok:
             self.flags |= FLAG_COMMAND_REJECTED
-            self.stats[f"cmd_{status.value if not status.usable else 'out_of_range'}"] = \
+            self.stats[f"cmd_{status.value if not status.usable else 'out_of_range'}"] = (
                 self.stats.get(f"cmd_{status.value if not status.usable else 'out_of_range'}", 0) + 1
+            )
             return
         self.flags &= ~FLAG_COMMAND_REJECTED
         if self.mode == "realtime":
@@ -244,14 +251,17 @@ class IoNode:
             self.node_state, self.nmt = NODE_ARMED, NMT_OPERATIONAL
             self.flags &= ~FLAG_TIMEOUT_ZEROED
             self.event("armed")
-        self.rig.apply((float(v["VoltageTail"]), float(v["VoltageMain"])),
-                       time.perf_counter() if self.mode == "realtime" else None)
+        self.rig.apply(
+            (float(v["VoltageTail"]), float(v["VoltageMain"])), time.perf_counter() if self.mode == "realtime" else None
+        )
         self.last_cmd_wall, self.syncs_since_cmd = time.perf_counter(), 0
 
     def on_reset(self, d) -> None:
         keep = bool(d.values["KeepState"])
-        self.rig.reset(None if keep else (d.values["Yaw"], d.values["Pitch"]),
-                       time.perf_counter() if self.mode == "realtime" else None)
+        self.rig.reset(
+            None if keep else (d.values["Yaw"], d.values["Pitch"]),
+            time.perf_counter() if self.mode == "realtime" else None,
+        )
         self.armed = self.zeroed_by_timeout = False
         self.node_state = NODE_READY
         self.flags = 0
@@ -263,8 +273,10 @@ class IoNode:
         if "EMU_RESET_ACK" in self.proto.frames:  # the reset is applied: the next SYNC measures this pose
             st = self.rig.state
             pose = {"Yaw": max(-3.2, min(3.2, st.yaw)), "Pitch": max(-1.6, min(1.6, st.pitch))}
-            self._send_raw("EMU_RESET_ACK", self.proto.encode("EMU_RESET_ACK", {
-                **pose, "Trial": int(d.values["Trial"]), "KeepState": int(keep)}))
+            self._send_raw(
+                "EMU_RESET_ACK",
+                self.proto.encode("EMU_RESET_ACK", {**pose, "Trial": int(d.values["Trial"]), "KeepState": int(keep)}),
+            )
 
     def reboot(self) -> None:
         self.boot_count += 1
@@ -292,15 +304,23 @@ class IoNode:
                         self.on_command(d)
                     else:
                         self.on_reset(d)
-        if self.hold_collections and msg is None and time.monotonic() - self._last_sync_wall > 0.5 \
-                and gc.get_count()[0] > 1000:
+        if (
+            self.hold_collections
+            and msg is None
+            and time.monotonic() - self._last_sync_wall > 0.5
+            and gc.get_count()[0] > 1000
+        ):
             gc.collect()  # no SYNC for 0.5 s: the controller is not running a trial
         if self.mode == "realtime":
             now = time.perf_counter()
             # like firmware serving its CAN interrupt first: frames already queued are handled before
             # the timeout is judged, so a stall of this process is not mistaken for a silent controller
-            if (msg is None and self.armed and self.last_cmd_wall is not None
-                    and now - self.last_cmd_wall >= self.timeout_cycles * self.ts):
+            if (
+                msg is None
+                and self.armed
+                and self.last_cmd_wall is not None
+                and now - self.last_cmd_wall >= self.timeout_cycles * self.ts
+            ):
                 self._zero("timeout", now - self.last_cmd_wall)
             self._flush_held(now, -1)
         self.heartbeat(cycle=self.rig.k)
@@ -329,6 +349,9 @@ class IoNode:
         answer = (rows[:, 3] - rows[:, 2]) / 1e6
         gaps = np.diff(rows[:, 2]) / 1e6
         gaps = gaps[np.diff(rows[:, 1]) == 1]  # within a trial
-        pct = lambda x: {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
-                         "max": float(x.max())} if len(x) else {}
+        pct = lambda x: (
+            {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(x.max())}
+            if len(x)
+            else {}
+        )
         return {"syncs": len(rows), "answer_ms": pct(answer), "sync_interval_ms": pct(gaps)}

@@ -101,11 +101,15 @@ def node_conformance(node_state: int, flags: int, commanded: Arm | None) -> str 
         return "the I/O node reports state Fault"
     if commanded is Arm.ARMED:
         if node_state != NodeState.ARMED or flags & (NodeFlag.TIMEOUT_ZEROED | NodeFlag.COMMAND_REJECTED):
-            return (f"the I/O node is {_state_name(node_state)} with flags {_flag_names(flags)} although "
-                    "commanded Armed: its outputs are not what this controller sends")
+            return (
+                f"the I/O node is {_state_name(node_state)} with flags {_flag_names(flags)} although "
+                "commanded Armed: its outputs are not what this controller sends"
+            )
     elif commanded is not None and node_state == NodeState.ARMED:
-        return ("the I/O node reports Armed although this controller commands "
-                f"{commanded.name.title()}: another sender of CMD on the bus?")
+        return (
+            "the I/O node reports Armed although this controller commands "
+            f"{commanded.name.title()}: another sender of CMD on the bus?"
+        )
     return None
 
 
@@ -138,26 +142,68 @@ def _e2e_header() -> dict[str, SignalLayout]:
 # frame name → (signal prefix, payload bytes, signals without prefix)
 LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
     "SYNC": ("SYNC", 2, {"Cycle": SignalLayout(0, 16, False, 1.0, 65535)}),
-    "CMD": ("CMD", 8, {**_e2e_header(), "Arm": SignalLayout(12, 2, False, 1.0, 2),
-                       "Cycle": SignalLayout(16, 16, False, 1.0, 65535),
-                       "VoltageTail": SignalLayout(32, 16, True, 1e-4, 0.0),
-                       "VoltageMain": SignalLayout(48, 16, True, 1e-4, 0.0)}),
-    "MEAS_ANGLES": ("ANG", 8, {**_e2e_header(), "NodeState": SignalLayout(12, 4, False, 1.0, 4),
-                               "Yaw": SignalLayout(16, 24, True, None, 0.0),
-                               "Pitch": SignalLayout(40, 24, True, None, 0.0)}),
-    "MEAS_ROTOR": ("ROT", 8, {**_e2e_header(), "Flags": SignalLayout(12, 4, False, 1.0, 3),
-                              "Cycle": SignalLayout(16, 16, False, 1.0, 65535),
-                              "OmegaTail": SignalLayout(32, 16, True, 0.05, 0.0),
-                              "OmegaMain": SignalLayout(48, 16, True, 0.05, 0.0)}),
+    "CMD": (
+        "CMD",
+        8,
+        {
+            **_e2e_header(),
+            "Arm": SignalLayout(12, 2, False, 1.0, 2),
+            "Cycle": SignalLayout(16, 16, False, 1.0, 65535),
+            "VoltageTail": SignalLayout(32, 16, True, 1e-4, 0.0),
+            "VoltageMain": SignalLayout(48, 16, True, 1e-4, 0.0),
+        },
+    ),
+    "MEAS_ANGLES": (
+        "ANG",
+        8,
+        {
+            **_e2e_header(),
+            "NodeState": SignalLayout(12, 4, False, 1.0, 4),
+            "Yaw": SignalLayout(16, 24, True, None, 0.0),
+            "Pitch": SignalLayout(40, 24, True, None, 0.0),
+        },
+    ),
+    "MEAS_ROTOR": (
+        "ROT",
+        8,
+        {
+            **_e2e_header(),
+            "Flags": SignalLayout(12, 4, False, 1.0, 3),
+            "Cycle": SignalLayout(16, 16, False, 1.0, 65535),
+            "OmegaTail": SignalLayout(32, 16, True, 0.05, 0.0),
+            "OmegaMain": SignalLayout(48, 16, True, 0.05, 0.0),
+        },
+    ),
     "HB_CONTROLLER": ("HBC", 3, {**_e2e_header(), "State": SignalLayout(16, 8, False, 1.0, 127)}),
-    "HB_IONODE": ("HBN", 4, {**_e2e_header(), "State": SignalLayout(16, 8, False, 1.0, 127),
-                             "BootCount": SignalLayout(24, 8, False, 1.0, 255)}),
-    "EMU_RESET": ("EMU", 6, {"Yaw": SignalLayout(0, 16, True, 1e-4, 0.0), "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
-                             "Trial": SignalLayout(32, 15, False, 1.0, 32767),
-                             "KeepState": SignalLayout(47, 1, False, 1.0, 1)}),
-    "EMU_RESET_ACK": ("EMA", 6, {"Yaw": SignalLayout(0, 16, True, 1e-4, 0.0), "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
-                                 "Trial": SignalLayout(32, 15, False, 1.0, 32767),
-                                 "KeepState": SignalLayout(47, 1, False, 1.0, 1)}),
+    "HB_IONODE": (
+        "HBN",
+        4,
+        {
+            **_e2e_header(),
+            "State": SignalLayout(16, 8, False, 1.0, 127),
+            "BootCount": SignalLayout(24, 8, False, 1.0, 255),
+        },
+    ),
+    "EMU_RESET": (
+        "EMU",
+        6,
+        {
+            "Yaw": SignalLayout(0, 16, True, 1e-4, 0.0),
+            "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
+            "Trial": SignalLayout(32, 15, False, 1.0, 32767),
+            "KeepState": SignalLayout(47, 1, False, 1.0, 1),
+        },
+    ),
+    "EMU_RESET_ACK": (
+        "EMA",
+        6,
+        {
+            "Yaw": SignalLayout(0, 16, True, 1e-4, 0.0),
+            "Pitch": SignalLayout(16, 16, True, 1e-4, 0.0),
+            "Trial": SignalLayout(32, 15, False, 1.0, 32767),
+            "KeepState": SignalLayout(47, 1, False, 1.0, 1),
+        },
+    ),
 }
 OPTIONAL_FRAMES = frozenset({"EMU_RESET_ACK"})  # a DBC without it: EMU_RESET is not acknowledged
 REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
@@ -195,9 +241,13 @@ class DbcExpectations(NamedTuple):
     @classmethod
     def of(cls, cfg) -> DbcExpectations:
         t = cfg.trial
-        return cls(cfg.plant.sensing.encoder_counts_per_rev, cfg.control.actuator.voltage_limit_V,
-                   (t.yaw_limit_rad, t.pitch_limit_rad), tuple(abs(a) for a in t.initial_angles_rad),
-                   cfg.bus.node_heartbeat_timeout_s)
+        return cls(
+            cfg.plant.sensing.encoder_counts_per_rev,
+            cfg.control.actuator.voltage_limit_V,
+            (t.yaw_limit_rad, t.pitch_limit_rad),
+            tuple(abs(a) for a in t.initial_angles_rad),
+            cfg.bus.node_heartbeat_timeout_s,
+        )
 
 
 def _needed(name: str, sig: str, lay: SignalLayout, exp: DbcExpectations) -> float:
@@ -223,19 +273,26 @@ def check_signals(name: str, msg: Any, exp: DbcExpectations) -> list[str]:
         if s is None:
             continue  # reported as missing by the caller
         full = f"{prefix}_{sig}"
-        scale = lay.scale if lay.scale is not None else (
-            2 * math.pi / exp.counts_per_rev if exp.counts_per_rev else s.scale)
+        scale = (
+            lay.scale
+            if lay.scale is not None
+            else (2 * math.pi / exp.counts_per_rev if exp.counts_per_rev else s.scale)
+        )
         got = (s.start, s.length, s.byte_order, bool(s.is_signed))
         want = (lay.start, lay.length, "little_endian", lay.signed)
         if got != want:
-            problems.append(f"{full} is at bit {s.start}, {s.length} bits, {s.byte_order}, "
-                            f"{'signed' if s.is_signed else 'unsigned'}; the protocol needs bit {lay.start}, "
-                            f"{lay.length} bits, little_endian, {'signed' if lay.signed else 'unsigned'}")
+            problems.append(
+                f"{full} is at bit {s.start}, {s.length} bits, {s.byte_order}, "
+                f"{'signed' if s.is_signed else 'unsigned'}; the protocol needs bit {lay.start}, "
+                f"{lay.length} bits, little_endian, {'signed' if lay.signed else 'unsigned'}"
+            )
             continue
         if not (math.isclose(s.scale, scale, rel_tol=1e-9) and s.offset == 0):
-            what = (f"2π/{exp.counts_per_rev} (plant.sensing.encoder_counts_per_rev {exp.counts_per_rev})"
-                    if lay.scale is None
-                    else f"{scale:g}")
+            what = (
+                f"2π/{exp.counts_per_rev} (plant.sensing.encoder_counts_per_rev {exp.counts_per_rev})"
+                if lay.scale is None
+                else f"{scale:g}"
+            )
             problems.append(f"{full} scale {s.scale!r} offset {s.offset!r}; the protocol needs scale {what}, offset 0")
             continue
         raw_lo = -(1 << (lay.length - 1)) if lay.signed else 0
@@ -245,12 +302,16 @@ def check_signals(name: str, msg: Any, exp: DbcExpectations) -> list[str]:
         if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
             problems.append(f"{full} has no valid [min|max] range; give one, e.g. as in the shipped config/trms.dbc")
         elif lo < raw_lo * scale - 1e-9 or hi > raw_hi * scale + 1e-9:
-            problems.append(f"{full} range [{lo:g}|{hi:g}] exceeds what {lay.length} bits at scale {scale:g} "
-                            f"hold [{raw_lo * scale:g}|{raw_hi * scale:g}]")
+            problems.append(
+                f"{full} range [{lo:g}|{hi:g}] exceeds what {lay.length} bits at scale {scale:g} "
+                f"hold [{raw_lo * scale:g}|{raw_hi * scale:g}]"
+            )
         elif hi < need - 1e-9 or (lay.signed and lo > -need + 1e-9):
             span = f"±{need:g}" if lay.signed else f"0..{need:g}"
-            problems.append(f"{full} range [{lo:g}|{hi:g}] does not cover {span}, which "
-                            f"{'the config' if need != lay.needed else 'the protocol'} needs")
+            problems.append(
+                f"{full} range [{lo:g}|{hi:g}] does not cover {span}, which "
+                f"{'the config' if need != lay.needed else 'the protocol'} needs"
+            )
     return problems
 
 
@@ -294,8 +355,9 @@ class Protocol:
         return cls.load(cfg.bus.dbc_file, expect=DbcExpectations.of(cfg))
 
     @classmethod
-    def load(cls, path: str | Path, counts_per_rev: int | None = None,
-             expect: DbcExpectations | None = None) -> Protocol:
+    def load(
+        cls, path: str | Path, counts_per_rev: int | None = None, expect: DbcExpectations | None = None
+    ) -> Protocol:
         """Read and validate a DBC file.
 
         Raises
@@ -312,8 +374,9 @@ class Protocol:
         exp = expect or DbcExpectations(counts_per_rev)
         p = Path(path)
         if not p.is_file():
-            raise ConfigError(f"bus.dbc_file: {str(p)!r} not found; point it at the DBC "
-                              "(the shipped one is config/trms.dbc)")
+            raise ConfigError(
+                f"bus.dbc_file: {str(p)!r} not found; point it at the DBC (the shipped one is config/trms.dbc)"
+            )
         try:
             if p.stat().st_size > MAX_DBC_BYTES:
                 raise ValueError(f"{p.stat().st_size} bytes; a DBC for this node is a few kB")
@@ -343,11 +406,15 @@ class Protocol:
                 problems.append(f"frame {name} lacks signal(s) {', '.join(missing)}")
                 continue
             if msg.is_extended_frame or not 0 <= msg.frame_id <= 0x7FF:
-                problems.append(f"frame {name} has ID 0x{msg.frame_id:X}{' (extended)' if msg.is_extended_frame else ''}; "
-                                "the protocol uses 11-bit standard IDs only")
+                problems.append(
+                    f"frame {name} has ID 0x{msg.frame_id:X}{' (extended)' if msg.is_extended_frame else ''}; "
+                    "the protocol uses 11-bit standard IDs only"
+                )
             if getattr(msg, "is_fd", False) or msg.length != length:
-                problems.append(f"frame {name} is {msg.length} bytes{' (CAN FD)' if getattr(msg, 'is_fd', False) else ''}; "
-                                f"the protocol needs {length} (classic CAN)")
+                problems.append(
+                    f"frame {name} is {msg.length} bytes{' (CAN FD)' if getattr(msg, 'is_fd', False) else ''}; "
+                    f"the protocol needs {length} (classic CAN)"
+                )
             if msg.frame_id in frame_ids:
                 problems.append(f"frames {frame_ids[msg.frame_id]} and {name} share ID 0x{msg.frame_id:X}")
             frame_ids[msg.frame_id] = name
@@ -359,37 +426,58 @@ class Protocol:
                 profile = attrs["E2EProfile"].value if "E2EProfile" in attrs else None
                 mode = attrs["E2EDataIDMode"].value if "E2EDataIDMode" in attrs else None
                 if (profile, mode) != ("P01", "BOTH"):
-                    problems.append(f"frame {name} declares E2EProfile {profile!r} E2EDataIDMode {mode!r}; this "
-                                    "controller speaks AUTOSAR E2E Profile 1 with data-ID mode BOTH: declare "
-                                    '"P01" and "BOTH" (see docs/protocol.md)')
+                    problems.append(
+                        f"frame {name} declares E2EProfile {profile!r} E2EDataIDMode {mode!r}; this "
+                        "controller speaks AUTOSAR E2E Profile 1 with data-ID mode BOTH: declare "
+                        '"P01" and "BOTH" (see docs/protocol.md)'
+                    )
                 if not isinstance(data_id, int) or not 1 <= data_id <= 0xFFFF:
                     problems.append(f"frame {name} has a CRC but no E2EDataID in 1..65535 (got {data_id!r})")
                 elif data_id in data_ids:
-                    problems.append(f"frames {data_ids[data_id]} and {name} share E2EDataID {data_id}: "
-                                    "a frame of one could pass as the other")
+                    problems.append(
+                        f"frames {data_ids[data_id]} and {name} share E2EDataID {data_id}: "
+                        "a frame of one could pass as the other"
+                    )
                 else:
                     data_ids[data_id] = name
             if not msg.cycle_time:
                 problems.append(f"frame {name} has no GenMsgCycleTime")
-            elif name == "HB_IONODE" and exp.node_heartbeat_timeout_s and \
-                    msg.cycle_time / 1000 * 2 > exp.node_heartbeat_timeout_s:
-                problems.append(f"frame HB_IONODE every {msg.cycle_time} ms: bus.node_heartbeat_timeout_s "
-                                f"{exp.node_heartbeat_timeout_s:g} s must allow at least two periods")
-            ranges = {s.name[len(prefix) + 1:]: (s.minimum, s.maximum) for s in msg.signals}
-            frames[name] = FrameSpec(name, prefix, msg.frame_id, msg.length, (msg.cycle_time or 0) / 1000.0,
-                                     data_id if protected and isinstance(data_id, int) else None, msg, ranges)
+            elif (
+                name == "HB_IONODE"
+                and exp.node_heartbeat_timeout_s
+                and msg.cycle_time / 1000 * 2 > exp.node_heartbeat_timeout_s
+            ):
+                problems.append(
+                    f"frame HB_IONODE every {msg.cycle_time} ms: bus.node_heartbeat_timeout_s "
+                    f"{exp.node_heartbeat_timeout_s:g} s must allow at least two periods"
+                )
+            ranges = {s.name[len(prefix) + 1 :]: (s.minimum, s.maximum) for s in msg.signals}
+            frames[name] = FrameSpec(
+                name,
+                prefix,
+                msg.frame_id,
+                msg.length,
+                (msg.cycle_time or 0) / 1000.0,
+                data_id if protected and isinstance(data_id, int) else None,
+                msg,
+                ranges,
+            )
         timeout: Any = 3
         for node in db.nodes:  # type: ignore[union-attr]
             if node.name == "IONODE" and node.dbc and "NodeTimeoutCycles" in node.dbc.attributes:
                 timeout = node.dbc.attributes["NodeTimeoutCycles"].value
         lo, hi = NODE_TIMEOUT_CYCLES_RANGE
         if not isinstance(timeout, int) or not lo <= timeout <= hi:
-            problems.append(f"NodeTimeoutCycles {timeout!r} of IONODE is outside {lo}..{hi} cycles: the node must "
-                            "zero its outputs within 100 ms of the last command, and not on every cycle")
+            problems.append(
+                f"NodeTimeoutCycles {timeout!r} of IONODE is outside {lo}..{hi} cycles: the node must "
+                "zero its outputs within 100 ms of the last command, and not on every cycle"
+            )
         if problems:
             shown = problems[:20] + ([f"... {len(problems) - 20} more"] if len(problems) > 20 else [])
-            raise DbcError(f"bus.dbc_file: {str(p)!r}: " + "; ".join(shown)
-                           + "; compare with the shipped config/trms.dbc", [f"bus.dbc_file {p.name}: {x}" for x in shown])
+            raise DbcError(
+                f"bus.dbc_file: {str(p)!r}: " + "; ".join(shown) + "; compare with the shipped config/trms.dbc",
+                [f"bus.dbc_file {p.name}: {x}" for x in shown],
+            )
         return cls(frames, timeout, str(p))
 
     # ------------------------------------------------------------------ encode / decode
@@ -406,8 +494,11 @@ class Protocol:
         full = {}
         for k, v in values.items():
             lo, hi = f.ranges[k]
-            if not (isinstance(v, (int, float)) and math.isfinite(v)) or (lo is not None and v < lo) \
-                    or (hi is not None and v > hi):
+            if (
+                not (isinstance(v, (int, float)) and math.isfinite(v))
+                or (lo is not None and v < lo)
+                or (hi is not None and v > hi)
+            ):
                 raise ValueError(f"{name}.{k} = {v!r} outside the DBC range [{lo}, {hi}]; not sent")
             full[f"{f.prefix}_{k}"] = v
         if f.data_id is not None:
