@@ -148,15 +148,10 @@ def loop_for(cfg, backend):
     return make_loop(cfg)
 
 
-def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
-    """A started Recorder on ``path`` with the config and the DBC attached and the log.* settings.
-
-    ``realtime``: drop (and count) records when the queue is full instead of waiting for room.
-    """
+def check_log_path(p: Path) -> None:
+    """Refuse a ``--log`` path before anything is written: a directory, a missing directory, an earlier log."""
     from trms_rt.errors import LogError
-    from trms_rt.recorder import Recorder
 
-    p = Path(path)
     if p.is_dir() or not p.parent.is_dir():
         raise LogError(
             f"--log {p}: {'is a directory' if p.is_dir() else f'directory {p.parent} does not exist'}; "
@@ -164,6 +159,17 @@ def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
         )
     if p.is_file() and p.stat().st_size > 0:  # never over an earlier log (a device such as /dev/full is fine)
         raise LogError(f"--log {p}: exists; give a new file name (logs are never overwritten)")
+
+
+def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
+    """A started Recorder on ``path`` with the config and the DBC attached and the log.* settings.
+
+    ``realtime``: drop (and count) records when the queue is full instead of waiting for room.
+    """
+    from trms_rt.recorder import Recorder
+
+    p = Path(path)
+    check_log_path(p)
     attachments = {}
     if Path(cfg.source).is_file():
         attachments["config.yaml"] = ("application/yaml", Path(cfg.source).read_bytes())

@@ -412,20 +412,9 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         )
     if args.seconds > 3600:
         raise ConfigError(f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; at most 3600")
-    if args.log.is_dir() or not args.log.parent.is_dir() or (args.log.exists() and args.log.stat().st_size):
-        from trms_rt.errors import LogError
+    from trms_rt.cli.common import check_log_path
 
-        raise LogError(
-            f"--log {args.log}: "
-            + (
-                "is a directory"
-                if args.log.is_dir()
-                else "exists (logs are never overwritten)"
-                if args.log.exists()
-                else f"directory {args.log.parent} does not exist"
-            )
-            + "; give a new file in an existing directory"
-        )
+    check_log_path(args.log)  # before the reference is written beside it
     rows = excitation_reference(args.seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
     csv_path = args.log.with_name(args.log.stem + "-reference.csv")
     if csv_path.exists():
