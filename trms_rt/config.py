@@ -841,6 +841,44 @@ def config_errors(path: str | Path) -> list[str]:
     return []
 
 
+def as_mapping(cfg: Config) -> dict[str, Any]:
+    """``cfg`` as the nested mapping its YAML file parses to: ``validate(as_mapping(cfg))`` gives it back."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(x) for x in v]
+        return v
+
+    data = plain(dataclasses.asdict(cfg))
+    data.pop("source", None)
+    return data
+
+
+def with_settings(cfg: Config, changes: dict[str, Any]) -> Config:
+    """``cfg`` with flat ``section.key`` settings changed, validated as a config file would be.
+
+    Raises
+    ------
+    ConfigError
+        A key that is not a setting, or a value the schema refuses (every problem named).
+    """
+    data = as_mapping(cfg)
+    for key, value in changes.items():
+        node: Any = data
+        parts = str(key).split(".")
+        for part in parts[:-1]:
+            node = node.get(part) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or parts[-1] not in node or isinstance(node[parts[-1]], dict):
+            raise ConfigError(f"{_short(key)}: no such setting (see trms-rt show-config)")
+        node[parts[-1]] = value
+    new, errors = validate(data, cfg.source)
+    if errors:
+        raise ConfigError("; ".join(errors))
+    return new
+
+
 # --------------------------------------------------------------------------- rendering
 
 

@@ -9,6 +9,8 @@ can delay a cycle.
 
 Services (``serve``): ``/trms/status``, ``/trms/stop`` and ``/trms/estop`` always; ``/trms/trials``
 and ``/trms/rearm`` only with ``--live-control``. They queue the same requests as ``trms-rt ctl``.
+Parameters: the running config, read-only; with ``serve --live-control`` the learning settings
+are writable, validated as a config file is and applied from the next batch.
 """
 
 from __future__ import annotations
@@ -56,6 +58,13 @@ class LiveRecorder:
         Offer ``/trms/trials`` and ``/trms/rearm`` (anything that can move the rig).
     queue_size : int
         Records held for publishing; the oldest are dropped beyond it.
+    parameters : dict, optional
+        Flat ``section.key`` → value, offered as Foxglove parameters.
+    settable, set_parameters : optional
+        The names a client may set, and the callable that validates and queues a change (an
+        error text or None); without it every parameter is read-only.
+    readonly_hint : str
+        Said to a client that tries to set a read-only parameter.
     """
 
     def __init__(
@@ -68,6 +77,9 @@ class LiveRecorder:
         control: bool = False,
         queue_size: int = 8192,
         parameters: dict[str, Any] | None = None,
+        settable: frozenset[str] = frozenset(),
+        set_parameters: Callable[[dict[str, Any]], str | None] | None = None,
+        readonly_hint: str = "",
     ):
         import foxglove
 
@@ -84,7 +96,7 @@ class LiveRecorder:
         listener: Any = None  # a foxglove.ServerListener by its methods
         if parameters:
             caps.append(foxglove.Capability.Parameters)
-            listener = _ReadOnlyParameters(parameters)
+            listener = _Parameters(parameters, settable, set_parameters, readonly_hint)
         self.server = foxglove.start_server(
             name="trms-rt",
             host=host,
@@ -95,6 +107,8 @@ class LiveRecorder:
             supported_encodings=["json"],
             server_listener=listener,
         )
+        if listener is not None:
+            listener.server = self.server
         self.port = self.server.port
         self.host = host
         self._stop = threading.Event()
@@ -270,22 +284,63 @@ def config_parameters(cfg: Any) -> dict[str, Any]:
     return out
 
 
-class _ReadOnlyParameters:
-    """Foxglove parameters: the running config, readable; a set is answered with the unchanged values."""
+class _Parameters:
+    """Foxglove parameters: the running config, readable; ``settable`` ones are written through ``apply``.
 
-    def __init__(self, values: dict[str, Any]):
+    A refused set (read-only, or a value the config schema refuses) is answered with the unchanged
+    value, and the reason goes to the clients as a status message and to the log.
+    """
+
+    def __init__(
+        self,
+        values: dict[str, Any],
+        settable: frozenset[str] = frozenset(),
+        apply: Callable[[dict[str, Any]], str | None] | None = None,
+        readonly_hint: str = "",
+    ):
         import foxglove
 
+        self._hint = readonly_hint
         self._params = {k: foxglove.Parameter(k, value=v) for k, v in values.items()}
+        self._settable = settable if apply is not None else frozenset()
+        self._apply = apply
+        self._lock = threading.Lock()
+        self.server: Any = None  # set once the server runs: refusals and changes are published to it
 
     def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list[Any]:
-        if not param_names:
-            return list(self._params.values())
-        return [self._params[n] for n in param_names if n in self._params]
+        with self._lock:
+            if not param_names:
+                return list(self._params.values())
+            return [self._params[n] for n in param_names if n in self._params]
 
     def on_set_parameters(self, client: Any, parameters: list[Any], request_id: str | None = None) -> list[Any]:
-        log.warning(
-            "live: a client tried to set %s; parameters are read-only (edit the config file)",
-            ", ".join(p.name for p in parameters)[:200],
-        )
-        return [self._params[p.name] for p in parameters if p.name in self._params]
+        import foxglove
+
+        out, changed, refused = [], [], []
+        with self._lock:
+            for p in parameters:
+                name = p.name
+                if name not in self._params:
+                    refused.append(f"{str(name)[:80]}: no such parameter")
+                    continue
+                if name not in self._settable:
+                    refused.append(f"{name} is read-only" + (f" ({self._hint})" if self._hint else ""))
+                    out.append(self._params[name])
+                    continue
+                value = p.get_value()
+                assert self._apply is not None
+                why = self._apply({name: value})
+                if why:
+                    refused.append(f"{name}: {why}")
+                    out.append(self._params[name])
+                    continue
+                self._params[name] = foxglove.Parameter(name, value=value)
+                out.append(self._params[name])
+                changed.append(self._params[name])
+        for text in refused:
+            log.warning("live: parameter not set: %s", text[:300])
+            if self.server is not None:
+                self.server.publish_status(f"not set: {text[:300]}", foxglove.websocket.StatusLevel.Warning)
+        if changed and self.server is not None:
+            self.server.publish_parameter_values(changed)  # the other clients see the change too
+        return out

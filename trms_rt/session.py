@@ -8,8 +8,10 @@ flag or queues a command; the loop acts on it in :meth:`Session.supervise`, betw
 
 from __future__ import annotations
 
+import collections
 import logging
 import signal
+import threading
 import time
 from pathlib import Path
 from typing import TextIO
@@ -17,8 +19,9 @@ from typing import TextIO
 import numpy as np
 
 from trms_rt.backends.base import IoBackend
-from trms_rt.config import Config
+from trms_rt.config import Config, with_settings
 from trms_rt.control_socket import Command, ControlRequest, ControlServer
+from trms_rt.errors import ConfigError
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
@@ -27,6 +30,21 @@ from trms_rt.store import config_fingerprint, save_feedforward
 from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
 
 log = logging.getLogger("trms_rt.session")
+
+# What a live client with --live-control may change: how the next batch learns and pauses, never
+# what a cycle commands or what μ means, so the saved feedforward keeps the file's fingerprint.
+LIVE_SETTINGS = frozenset(
+    {
+        "ilc.learning_gain",
+        "ilc.error_weight",
+        "ilc.change_weight",
+        "ilc.q_filter_s",
+        "ilc.learn_after_s",
+        "ilc.reject_margin",
+        "ilc.max_saturation_share",
+        "loop.pause_s",
+    }
+)
 
 
 def make_loop(cfg: Config) -> FixedRateLoop:
@@ -106,6 +124,10 @@ class Session:
         self._next_watchdog = 0
         self._cycle = 0
         self._batch_start = 1
+        self.settings_changed: dict[str, object] = {}  # live changes since start, applied from the next batch
+        self._settings_queue: collections.deque[tuple[dict[str, object], Config]] = collections.deque()
+        self._settings_lock = threading.Lock()
+        self._requested_cfg = cfg  # the config with every accepted request, queued or applied
 
     # ------------------------------------------------------------------ signals
 
@@ -134,6 +156,10 @@ class Session:
         if self.control is not None:
             while self.control.commands:
                 self._command(self.control.commands.popleft())
+        while self._settings_queue:
+            changes, self.cfg = self._settings_queue.popleft()
+            self.settings_changed.update(changes)
+            self._event("settings", changes=changes, applies="from the next batch")
         if self._cycle % 50 == 0:
             self._report_progress()
         if cycle < 0 and self.fault is None and self.backend.fault:  # between trials or idle: still supervised
@@ -170,6 +196,26 @@ class Session:
             return f"faulted: {self.fault}; find the cause, then `trms-rt ctl rearm`"
         if req.cmd is Command.REARM and not self.fault:
             return "not faulted: nothing to re-arm"
+        return None
+
+    def request_settings(self, changes: dict[str, object]) -> str | None:
+        """Validate a live client's changes (any thread) and queue them for the loop; an error text or None.
+
+        They apply from the next batch: a running batch keeps the settings it started with.
+        """
+        bad = sorted(str(k) for k in changes if k not in LIVE_SETTINGS)
+        if bad:
+            return (
+                f"{', '.join(bad)[:200]}: not settable live (settable: {', '.join(sorted(LIVE_SETTINGS))}); "
+                "edit the config file and restart for the others"
+            )
+        with self._settings_lock:
+            try:
+                new = with_settings(self._requested_cfg, changes)
+            except ConfigError as exc:
+                return str(exc)
+            self._requested_cfg = new
+            self._settings_queue.append((dict(changes), new))
         return None
 
     def _event(self, name: str, **detail) -> None:
@@ -211,6 +257,7 @@ class Session:
             "last_trial": last,
             "e2e": self.backend.e2e_states,
             "messages": self.messages[-5:],
+            "settings_changed": _copy(self.settings_changed),
         }
 
     # ------------------------------------------------------------------ batches

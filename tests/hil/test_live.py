@@ -34,6 +34,7 @@ class Client:
         self.responses: dict[int, tuple[int, bytes]] = {}
         self.errors: list[str] = []
         self.parameters: dict[str, object] | None = None
+        self.statuses: list[str] = []
         self._subs: dict[int, str] = {}
         self.ws = self._connect(timeout_s)
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -68,6 +69,8 @@ class Client:
                         self.services.update({s["name"]: s["id"] for s in msg["services"]})
                     elif msg["op"] == "parameterValues":
                         self.parameters = {p["name"]: p.get("value") for p in msg["parameters"]}
+                    elif msg["op"] == "status":
+                        self.statuses.append(msg["message"])
                     elif msg["op"] == "serviceCallFailure":
                         self.responses[msg["callId"]] = (-1, msg["message"].encode())
                 elif raw[0] == 0x01:  # message data: op, subscription id, log time, payload
@@ -187,6 +190,83 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
         srv.terminate()
         out, err = srv.communicate(timeout=30 * SLOW)
     assert srv.returncode == 0, err[-2000:]
+
+
+def _set(client: Client, rid: str, **values) -> dict:
+    client.parameters = None
+    params = [{"name": k.replace("__", "."), "value": v} for k, v in values.items()]
+    client.ws.send(json.dumps({"op": "setParameters", "id": rid, "parameters": params}))
+    end = time.monotonic() + 10 * SLOW
+    while client.parameters is None and time.monotonic() < end:
+        time.sleep(0.02)
+    assert client.parameters is not None, client.errors
+    return client.parameters
+
+
+def test_live_control_sets_a_learning_setting_for_the_next_batch_and_refuses_the_rest(
+    transport, hil_config, emulator, tmp_path
+):
+    from trms_rt.recorder import iter_log
+
+    interface, channel = transport[:2]
+    port = free_port()
+    cfg = hil_config(
+        {
+            "bus": {"interface": interface, "channel": channel},
+            "emulator": {"mode": "realtime"},
+            "trial": {"duration_s": 1.0, "step_bounds": []},
+            "ilc": {"max_saturation_share": 1.0},
+            "service": {
+                "state_dir": str(tmp_path / "state"),
+                "log_dir": str(tmp_path / "logs"),
+                "control_socket": str(tmp_path / "ctl.sock"),
+            },
+        }
+    )
+    emulator(cfg, interface, channel, mode="realtime")
+    srv = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}", "--live-control"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=child_env(),
+    )
+    try:
+        client = Client(port, ("/trms/event",))
+        end, state, call = time.monotonic() + 60 * SLOW, None, 100
+        while state != "idle" and time.monotonic() < end:
+            call += 1
+            code, body = client.call("/trms/status", {}, call)
+            state = json.loads(body)["status"]["state"] if code == 0 else None
+            time.sleep(0.1)
+        assert state == "idle", body
+        assert _set(client, "p1", ilc__change_weight=[0.002, 0.0004]) == {"ilc.change_weight": [0.002, 0.0004]}
+        # a safety limit, a bad value and an unknown name: unchanged, and the client is told why
+        got = _set(client, "p2", control__actuator__voltage_limit_V=24.0, ilc__q_filter_s=[-1.0, 0.1], nope=1)
+        assert got == {"control.actuator.voltage_limit_V": 2.5, "ilc.q_filter_s": [1.161, 0.1491]}, got
+        end = time.monotonic() + 10 * SLOW
+        while len(client.statuses) < 3 and time.monotonic() < end:
+            time.sleep(0.02)
+        text = " | ".join(client.statuses)
+        assert "voltage_limit_V is read-only" in text and "ilc.q_filter_s" in text and "out of range" in text, text
+        code, body = client.call("/trms/status", {}, 1)
+        assert json.loads(body)["status"]["settings_changed"] == {"ilc.change_weight": [0.002, 0.0004]}
+        code, body = client.call("/trms/trials", {"n": 1}, 2)
+        assert code == 0, body
+        end = time.monotonic() + 60 * SLOW
+        while not any(m.get("event") == "disarm" for m in client.messages["/trms/event"]) and time.monotonic() < end:
+            time.sleep(0.05)
+        client.close()
+    finally:
+        srv.terminate()
+        out, err = srv.communicate(timeout=30 * SLOW)
+    assert srv.returncode == 0, err[-2000:]
+    (log,) = (tmp_path / "logs").glob("*.mcap")
+    events = [r.value for r in iter_log(log) if r.kind == "message" and r.name == "/trms/event"]
+    names = [e["event"] for e in events]
+    assert "settings" in names and "arm" in names and names.index("settings") < names.index("arm"), names
+    (changed,) = [e["detail"] for e in events if e["event"] == "settings"]
+    assert changed["changes"] == {"ilc.change_weight": [0.002, 0.0004]}
 
 
 def test_a_non_loopback_live_address_needs_an_explicit_flag(hil_config):

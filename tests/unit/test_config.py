@@ -2,11 +2,12 @@
 
 import dataclasses
 import math
+import re
 
 import pytest
 import yaml
 
-from trms_rt.config import Config, config_errors, load_config, render_yaml, validate
+from trms_rt.config import Config, as_mapping, config_errors, load_config, render_yaml, validate, with_settings
 from trms_rt.errors import ConfigError, TrmsError
 
 
@@ -144,3 +145,26 @@ def test_render_round_trips():
     again, errors = validate(yaml.safe_load(render_yaml(cfg)))
     assert errors == []
     assert dataclasses.replace(again, source="") == dataclasses.replace(cfg, source="")
+
+
+def test_as_mapping_round_trips_through_validate(shipped_config_path):
+    cfg = load_config(shipped_config_path)
+    back, errors = validate(as_mapping(cfg), cfg.source)
+    assert errors == [] and back == cfg
+
+
+def test_with_settings_changes_only_the_named_keys_and_validates_them(shipped_config_path):
+    cfg = load_config(shipped_config_path)
+    new = with_settings(cfg, {"ilc.change_weight": [0.002, 0.0003], "loop.pause_s": 2})
+    assert new.ilc.change_weight == (0.002, 0.0003) and new.loop.pause_s == 2.0
+    assert dataclasses.replace(new, ilc=cfg.ilc, loop=cfg.loop) == cfg
+    for changes, words in (
+        ({"ilc.change_weight": [-1, 2]}, "ilc.change_weight[0]: -1 is out of range"),
+        ({"ilc.change_weight": "x" * 10_000}, "must be a list of 2 numbers"),
+        ({"ilc.nope": 1}, "'ilc.nope': no such setting"),
+        ({"ilc": {}}, "'ilc': no such setting"),
+        ({"a.b.c.d": 1}, "no such setting"),
+    ):
+        with pytest.raises(ConfigError, match=re.escape(words)) as info:
+            with_settings(cfg, changes)
+        assert len(str(info.value)) < 400

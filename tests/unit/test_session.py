@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import io
 import signal
@@ -159,3 +160,20 @@ def test_idle_stop_drops_pending_trials(short_config):
     ctl.commands.append(ControlRequest(Command.TRIALS, 2))
     s.supervise(-1, (0.0, 0.0))
     assert s.pending_trials == 2 and s.status()["pending_trials"] == 2
+
+
+def test_live_settings_are_validated_queued_and_used_from_the_next_batch(short_config):
+    s, _ = make_session(short_config)
+    assert "voltage_limit_V" in s.request_settings({"control.actuator.voltage_limit_V": 24})
+    assert "out of range" in s.request_settings({"ilc.change_weight": [-1.0, 1.0]})
+    assert s._settings_queue == collections.deque() and s.cfg is short_config  # nothing queued
+    assert s.request_settings({"ilc.change_weight": [0.5, 0.5]}) is None
+    assert s.request_settings({"loop.pause_s": 0.3}) is None  # builds on the first request
+    assert s.cfg is short_config  # queued: the loop applies it between cycles
+    s.supervise(-1, (0.0, 0.0))
+    assert s.cfg.ilc.change_weight == (0.5, 0.5) and s.cfg.loop.pause_s == 0.3
+    assert s.status()["settings_changed"] == {"ilc.change_weight": [0.5, 0.5], "loop.pause_s": 0.3}
+    assert s.fingerprint == Session(short_config, s.backend, io.StringIO()).fingerprint  # μ keeps its meaning
+    r = s.run_batch(2)
+    assert s.loop.cycles == 200 + 30 + 200  # the new pause (0.3 s) between the two trials, not 0.2 s
+    assert [x.trial for x in r] == [1, 2]

@@ -265,8 +265,20 @@ def add_live_args(p: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
-def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, submit=None, cfg=None):
+def live_view(
+    args: argparse.Namespace,
+    recorder,
+    err: TextIO,
+    status=None,
+    submit=None,
+    cfg=None,
+    settable=frozenset(),
+    apply=None,
+):
     """The recorder wrapped in a :class:`~trms_rt.live.LiveRecorder` when ``--live`` is given.
+
+    ``settable``/``apply``: the parameters a client may set and the callable that queues a change
+    (``serve``); writable only with ``--live-control``.
 
     Start it before the real-time setup: its threads must not inherit SCHED_FIFO.
     """
@@ -299,6 +311,13 @@ def live_view(args: argparse.Namespace, recorder, err: TextIO, status=None, subm
             submit=submit,
             control=args.live_control,
             parameters=config_parameters(cfg) if cfg is not None else None,
+            settable=settable if args.live_control else frozenset(),
+            set_parameters=apply if args.live_control else None,
+            readonly_hint=(
+                f"settable with serve --live-control: {', '.join(sorted(settable))}"
+                if settable and not args.live_control
+                else "edit the config file and restart"
+            ),
         )
     except Exception as exc:  # the SDK raises its own errors for a taken port or a bad host
         raise ConfigError(f"--live {args.live}: the live view cannot listen there: {exc}") from None

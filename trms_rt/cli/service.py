@@ -180,7 +180,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
     from trms_rt.control_socket import ControlServer, service_dir
     from trms_rt.notify import Notifier
     from trms_rt.rtsetup import prepare_realtime
-    from trms_rt.session import Session, initial_feedforward_for
+    from trms_rt.session import LIVE_SETTINGS, Session, initial_feedforward_for
 
     svc = cfg.service
     state_file = service_dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
@@ -219,6 +219,8 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
                 status=lambda: session.status() if session else {"state": SessionState.STARTING},
                 submit=submit,
                 cfg=cfg,
+                settable=LIVE_SETTINGS,
+                apply=lambda changes: session.request_settings(changes) if session else "starting up; try again",
             )
             recorder = cm.__enter__()
             live_cm = cm  # entered: its __exit__ runs in the finally below
