@@ -1,14 +1,18 @@
 """`trms-rt tune` speed-up with local workers: the same study with 1 and with 2 worker processes.
 
-Each candidate runs plants × seeds evaluations (here 4 plants × 1 seed × 3 trials of the shipped
-30 s scenario); the pool runs them in parallel. Prints the wall time of each and the ratio.
+Each candidate runs plants × seeds evaluations (here 4 plants × --seeds seeds × --trials trials of
+the shipped 30 s scenario); with N workers the study asks for N candidates at a time and the pool
+runs all their evaluations together. Prints, for 1 and 2 workers, the study's own wall time (what
+`tune` reports: asking, evaluating, telling) and the whole command's (with the start-up of Python,
+Optuna and the pool), and the ratios.
 
-    python bench/bench_tune.py [--budget 4] [--trials 3]
+    python bench/bench_tune.py [--budget 8] [--trials 5] [--seeds 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import subprocess
 import sys
 import tempfile
@@ -20,14 +24,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--budget", type=int, default=4)
-    ap.add_argument("--trials", type=int, default=3)
+    ap.add_argument("--budget", type=int, default=8)
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--seeds", type=int, default=2)
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_tune"))
-    walls = {}
+    walls: dict[int, float] = {}
+    study: dict[int, float] = {}
     for workers in (1, 2):
         t0 = time.perf_counter()
-        subprocess.run(
+        proc = subprocess.run(
             [
                 sys.executable,
                 "-m",
@@ -42,7 +48,7 @@ def main() -> None:
                 "--score-from",
                 "2",
                 "--seeds",
-                "1",
+                str(args.seeds),
                 "--plants",
                 "nominal,inertia x1.3,thrust x0.8,delay +10 ms",
                 "--workers",
@@ -54,10 +60,16 @@ def main() -> None:
             ],
             check=True,
             capture_output=True,
+            text=True,
         )
         walls[workers] = time.perf_counter() - t0
-        print(f"{workers} worker(s): {walls[workers]:.1f} s for {args.budget} candidates", flush=True)
-    print(f"speed-up with 2 workers: {walls[1] / walls[2]:.2f}x")
+        study[workers] = float(re.search(r"evaluated in ([0-9.]+) s", proc.stdout).group(1))
+        print(
+            f"{workers} worker(s): study {study[workers]:.1f} s, command {walls[workers]:.1f} s "
+            f"for {args.budget} candidates",
+            flush=True,
+        )
+    print(f"speed-up with 2 workers: study {study[1] / study[2]:.2f}x, command {walls[1] / walls[2]:.2f}x")
 
 
 if __name__ == "__main__":

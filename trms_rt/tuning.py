@@ -14,6 +14,7 @@ import copy
 import csv
 import math
 import statistics
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -217,8 +218,12 @@ def run_study(
     resume: bool = False,
     sampler_seed: int = 1,
     progress: Any = None,
+    parallel: int = 1,
 ) -> tuple[dict[str, float], float, int]:
-    """Optimise with Optuna; ``submit_all(list[Evaluation]) -> list[Outcome]`` runs a candidate's evaluations.
+    """Optimise with Optuna; ``submit_all(list[Evaluation]) -> list[Outcome]`` runs a batch of evaluations.
+
+    ``parallel`` candidates are asked for at once (TPE with the constant liar, so they differ) and
+    their evaluations submitted together, so that no worker waits for a candidate's slowest one.
 
     Returns the best (params, score) and how many candidates were evaluated in this call.
     """
@@ -228,7 +233,10 @@ def run_study(
     dists: dict[str, optuna.distributions.BaseDistribution] = {
         k: optuna.distributions.FloatDistribution(lo, hi, log=log) for k, (lo, hi, log) in SPACE.items()
     }
-    study = optuna.create_study(direction="minimize", sampler=optuna.samplers.TPESampler(seed=sampler_seed))
+    with warnings.catch_warnings():  # constant_liar is marked experimental; it is what parallel asks need
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        sampler = optuna.samplers.TPESampler(seed=sampler_seed, constant_liar=parallel > 1)
+    study = optuna.create_study(direction="minimize", sampler=sampler)
     done = 0
     if resume and results_csv.exists():
         try:
@@ -241,17 +249,26 @@ def run_study(
     else:  # the config's own settings first: the search starts from what is shipped
         study.enqueue_trial(current_params(base))
     evaluated = 0
-    for _ in range(max(0, budget - done)):
-        trial = study.ask(dists)
-        number = done + evaluated + 1
-        tasks = [Evaluation(number, base, trial.params, c, s, trials, score_from) for c in corners for s in seeds]
+    remaining = max(0, budget - done)
+    while evaluated < remaining:
+        # several candidates at once: their evaluations fill every worker, with no barrier per candidate
+        batch = [study.ask(dists) for _ in range(min(max(1, parallel), remaining - evaluated))]
+        numbers = [done + evaluated + 1 + k for k in range(len(batch))]
+        tasks = [
+            Evaluation(n, base, t.params, c, s, trials, score_from)
+            for n, t in zip(numbers, batch)
+            for c in corners
+            for s in seeds
+        ]
         outcomes = submit_all(tasks)
-        score = candidate_score(outcomes)
-        study.tell(trial, score if math.isfinite(score) else 1e9)
-        write_row(results_csv, number, trial.params, outcomes)
-        evaluated += 1
-        if progress is not None:
-            progress(number, budget, score, study.best_value)
+        for n, t in zip(numbers, batch):
+            mine = [o for o in outcomes if o.candidate == n]
+            score = candidate_score(mine)
+            study.tell(t, score if math.isfinite(score) else 1e9)
+            write_row(results_csv, n, t.params, mine)
+            evaluated += 1
+            if progress is not None:
+                progress(n, budget, score, study.best_value)
     return dict(study.best_params), float(study.best_value), evaluated
 
 

@@ -79,7 +79,7 @@ def test_a_dask_cluster_runs_the_evaluations(short_config, tmp_path):
     ) as cluster:
         code, out, err = tune(short_config, tmp_path, "--scheduler", cluster.scheduler_address, budget=2)
     assert code == 0, err
-    assert "dask scheduler tcp://127.0.0.1:" in err and "(2 workers)" in err
+    assert "dask scheduler tcp://127.0.0.1:" in err and "(2 workers, 2 threads)" in err
     assert len(read_rows(tmp_path / "r.csv")) == 2
 
 
@@ -144,3 +144,24 @@ def test_output_directories_are_checked_before_the_study(short_config, tmp_path)
         "tune", "-c", str(short_config), "-o", str(tmp_path / "no" / "t.yaml"), "--results", str(tmp_path / "r.csv")
     )
     assert code == 2 and "does not exist" in err and not (tmp_path / "r.csv").exists()
+
+
+def test_parallel_asks_submit_several_candidates_at_once_and_keep_their_rows_in_order(short_config, tmp_path):
+    from trms_rt.tuning import Outcome, run_study
+
+    base = yaml.safe_load(short_config.read_text())
+    batches: list[list[int]] = []
+
+    def submit_all(tasks):
+        batches.append(sorted({t.candidate for t in tasks}))
+        # a made-up score that depends on the candidate's settings: the study must tell each its own
+        return [Outcome(t.candidate, t.corner, t.seed, sum(t.params.values()), 0, 0, {}, 0.0) for t in reversed(tasks)]
+
+    best, score, evaluated = run_study(
+        base, ["nominal", "thrust x0.8"], [1], 2, 2, 5, tmp_path / "r.csv", submit_all, parallel=2
+    )
+    assert batches == [[1, 2], [3, 4], [5]] and evaluated == 5
+    rows = read_rows(tmp_path / "r.csv")
+    assert len(rows) == 5 and all(s == pytest.approx(sum(p.values()), rel=1e-4) for p, s in rows)  # CSV: 6 digits
+    assert score == pytest.approx(min(s for _, s in rows), rel=1e-4) and sum(best.values()) == pytest.approx(score)
+    assert len({tuple(sorted(p.items())) for p, _ in rows}) == 5  # the constant liar keeps a batch's asks apart

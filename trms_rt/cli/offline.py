@@ -335,13 +335,16 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
         client = Client(args.scheduler, timeout=10)
         submit_all = lambda tasks: client.gather(client.map(evaluate, tasks, pure=False))
-        where = f"dask scheduler {args.scheduler} ({len(client.scheduler_info()['workers'])} workers)"
+        workers = client.scheduler_info()["workers"]
+        parallel = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+        where = f"dask scheduler {args.scheduler} ({len(workers)} workers, {parallel} threads)"
         close = client.close
     else:
         from concurrent.futures import ProcessPoolExecutor
 
         pool = ProcessPoolExecutor(args.workers)
         submit_all = lambda tasks: list(pool.map(evaluate, tasks))
+        parallel = args.workers
         where = f"{args.workers} local worker process(es)"
         close = pool.shutdown
     show = err.isatty()
@@ -371,6 +374,7 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             submit_all,
             resume=args.resume,
             progress=progress,
+            parallel=parallel,
         )
     finally:
         close()
