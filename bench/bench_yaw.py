@@ -54,7 +54,7 @@ def one_seed(job: tuple[str, int, int]) -> dict:
 
 
 def pct(x: np.ndarray, q: float) -> float:
-    return float(np.percentile(x, q)) if len(x) else float("nan")
+    return float(np.percentile(x, q, method="nearest")) if len(x) else float("nan")  # inf-safe
 
 
 def summarise(path: str, runs: list[dict], trials: int) -> dict:
@@ -81,6 +81,7 @@ def summarise(path: str, runs: list[dict], trials: int) -> dict:
         ratio, over = (np.array(x) for x in zip(*v))
         steps[name] = {
             "within_1p5_pct": 100 * float(np.mean((ratio <= 1.5) & (over <= 2))),
+            "settled_pct": 100 * float(np.mean(np.isfinite(ratio))),
             "median": float(np.median(ratio)),
             "p90": pct(ratio, 90),
             "max": float(ratio.max()),
@@ -109,11 +110,11 @@ def summarise(path: str, runs: list[dict], trials: int) -> dict:
 
 def show(s: dict) -> None:
     print(f"\n== {s['config']}: {s['seeds']} seeds, trials 6-10")
-    print(f"{'step':>9} {'<=1.5x&<=2%':>11} {'median':>7} {'p90':>7} {'max':>7} {'max over':>8}")
+    print(f"{'step':>9} {'<=1.5x&<=2%':>11} {'settled':>7} {'median':>7} {'p90':>7} {'max':>7} {'max over':>8}")
     for name, v in s["steps"].items():
         print(
-            f"{name:>9} {v['within_1p5_pct']:10.0f}% {v['median']:6.2f}x {v['p90']:6.2f}x {v['max']:6.2f}x "
-            f"{v['max_overshoot_pct']:7.1f}%"
+            f"{name:>9} {v['within_1p5_pct']:10.0f}% {v['settled_pct']:6.0f}% {v['median']:6.2f}x {v['p90']:6.2f}x "
+            f"{v['max']:6.2f}x {v['max_overshoot_pct']:7.1f}%"
         )
     e1, e5 = s["start_excursion_trial1_rad"], s["start_excursion_trial5_rad"]
     print(

@@ -7,8 +7,11 @@ on the measured signals, are linear in the unknown scales:
 * rotors: ω̇ = (k_c u(t − D) − k_v ω − b|ω|ω) / (s_r J_r), for both rotors with one
   ``rotor_inertia_scale`` s_r, and the total delay D (command → measured speed) chosen by the
   best fit on a grid of whole substeps;
-* beam (eq. 3–10): s_J (M q̈ + C q̇) = s_F τ_F(ω) + τ_reaction(ω̇) − friction − cable − G for
-  ``inertia_scale`` s_J and ``thrust_scale`` s_F, yaw and pitch rows stacked.
+* beam (eq. 3–10): s_J (M q̈ + C q̇) = s_F (τ_F+ + s_R τ_F−) + τ_reaction(ω̇) − s_f friction − k_c
+  (yaw + offset) − G for ``inertia_scale`` s_J, ``thrust_scale`` s_F, ``reverse_thrust_scale``
+  s_R (τ_F− is the thrust of a rotor turning backwards), ``friction_scale`` s_f and the cable
+  stiffness k_c, yaw and pitch rows stacked; s_R and k_c only when the data excites them (the
+  tail in reverse for 2 s, yaw over 0.3 rad), else they stay nominal. M̄ follows from s_J.
 
 Both are ordinary least squares; the 95 % intervals come from the residual variance. The split
 of D into actuation and measurement delay is not observable from commands and measurements
@@ -27,6 +30,9 @@ from trms_rt.controller import nominal_plant
 from trms_rt.model import derive_parameters
 
 Z95 = 1.96
+REVERSE_MIN_SPEED_RAD_S = 100.0  # tail speeds below −this count as running in reverse
+MIN_EXCITED_SAMPLES = 200  # samples (2 s at 100 Hz) of reverse tail before its thrust is fitted
+MIN_CABLE_YAW_SPAN_RAD = 0.3  # yaw range before the cable stiffness is fitted
 
 
 @dataclass(frozen=True)
@@ -67,17 +73,26 @@ class RigFit:
     rms_rotor_fitted: float
     rms_beam_nominal: float  # kg·m²·rad/s² (M q̈ + C q̇), beam equation residual
     rms_beam_fitted: float
+    friction_scale: Estimate = Estimate(1.0, 0.0)
+    reverse_thrust_scale: Estimate = Estimate(1.0, 0.0)  # held at 1 unless ``reverse_excited``
+    cable_stiffness_Nm_per_rad: Estimate | None = None  # None: yaw did not span enough to fit it
+    input_gain_kgm2: tuple[float, float] = (0.0, 0.0)  # M̄ [yaw, pitch] of this rig: s_J × nominal M at pitch 0
+    reverse_excited: bool = False
 
     def overlay(self) -> dict[str, dict[str, object]]:
         """The config overlay (``plant:`` keys) that makes the simulated rig this one."""
-        return {
-            "plant": {
-                "inertia_scale": round(self.inertia_scale.value, 4),
-                "thrust_scale": round(self.thrust_scale.value, 4),
-                "rotor_inertia_scale": round(self.rotor_inertia_scale.value, 4),
-                "sensing": {"measurement_delay_s": round(self.measurement_delay_s, 4)},
-            }
+        plant: dict[str, object] = {
+            "inertia_scale": round(self.inertia_scale.value, 4),
+            "thrust_scale": round(self.thrust_scale.value, 4),
+            "rotor_inertia_scale": round(self.rotor_inertia_scale.value, 4),
+            "friction_scale": round(max(0.0, self.friction_scale.value), 4),
         }
+        if self.reverse_excited:
+            plant["reverse_thrust_scale"] = round(self.reverse_thrust_scale.value, 4)
+        if self.cable_stiffness_Nm_per_rad is not None:
+            plant["cable_stiffness_Nm_per_rad"] = float(f"{max(0.0, self.cable_stiffness_Nm_per_rad.value):.4g}")
+        plant["sensing"] = {"measurement_delay_s": round(self.measurement_delay_s, 4)}
+        return {"plant": plant}
 
 
 def _derivatives(x: np.ndarray, ts_s: float, window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -174,8 +189,11 @@ def fit_rig(
     rotor_scale = Estimate(1.0 / inv_s, inv_ci / inv_s**2)
     rms_rotor_nominal = math.sqrt(float(np.mean((y - x) ** 2)))
 
-    # beam: s_J (M q̈ + C q̇) − s_F τ_F = τ_reaction − friction − cable − G, yaw and pitch rows
+    # beam, yaw and pitch rows: M q̈ + C q̇ = (τ_reaction − G + s_F τ_F+ + s_F s_R τ_F− − s_f friction
+    # − k_c (yaw + offset)) / s_J, linear in θ = (1, s_F, s_F s_R, s_f, k_c) / s_J
     rows_a, rows_y = [], []
+    reverse_samples = 0
+    yaw_seen: list[np.ndarray] = []
     for _, w, q in signals:
         yaw, wy, ay = (v[trim:-trim] for v in q[0])
         pitch, wp, ap = (v[trim:-trim] for v in q[1])
@@ -193,33 +211,61 @@ def fit_rig(
         else:
             cq1 = 2.0 * cs * wp * wy + p.h * a1 * c * wp
         cq2 = -cs * wy * wy
-        fh = np.where(wt >= 0, p.tail.thrust_pos, p.tail.thrust_neg) * np.abs(wt) * wt
-        fv = np.where(wm >= 0, p.main.thrust_pos, p.main.thrust_neg) * np.abs(wm) * wm
-        thrust_yaw = p.l_t * fh * c
-        thrust_pitch = p.l_m * fv + (p.k_g * fv * wy * c if p.gyroscopic == "yaw_rate" else 0.0)
+        fh_pos = np.where(wt >= 0, p.tail.thrust_pos * wt * wt, 0.0)
+        fh_neg = np.where(wt < 0, -p.tail.thrust_neg * wt * wt, 0.0)
+        fv_pos = np.where(wm >= 0, p.main.thrust_pos * wm * wm, 0.0)
+        fv_neg = np.where(wm < 0, -p.main.thrust_neg * wm * wm, 0.0)
+        gyro = p.k_g * wy * c if p.gyroscopic == "yaw_rate" else 0.0
         fric_y = p.fric_yaw_visc * wy + p.fric_yaw_coul * np.sign(wy)
         fric_p = p.fric_pitch_visc * wp + p.fric_pitch_coul * np.sign(wp)
-        known_yaw = p.k_m * wdm * c - fric_y - p.cable_k * (yaw + p.cable_offset)
-        known_pitch = p.k_t * wdt - fric_p - p.g * (a1 * c + a2 * sn)
+        zero = np.zeros_like(c)
+        reverse_samples += int(np.count_nonzero(wt < -REVERSE_MIN_SPEED_RAD_S))
+        yaw_seen.append(yaw)
         # the inertia side (from q̈, the noisiest signal) is the dependent variable, so its noise
-        # does not bias the slopes: M q̈ + C q̇ = (1/s_J) known + (s_F/s_J) τ_F
+        # does not bias the slopes
         rows_y.append(m11 * ay + m12 * ap + cq1)
-        rows_a.append(np.column_stack([known_yaw, thrust_yaw]))
+        rows_a.append(
+            np.column_stack([p.k_m * wdm * c, p.l_t * fh_pos * c, p.l_t * fh_neg * c, -fric_y, -(yaw + p.cable_offset)])
+        )
         rows_y.append(m12 * ay + m22 * ap + cq2)
-        rows_a.append(np.column_stack([known_pitch, thrust_pitch]))
+        rows_a.append(
+            np.column_stack(
+                [
+                    p.k_t * wdt - p.g * (a1 * c + a2 * sn),
+                    p.l_m * fv_pos + gyro * fv_pos,
+                    p.l_m * fv_neg + gyro * fv_neg,
+                    -fric_p,
+                    zero,
+                ]
+            )
+        )
     a, yb = np.concatenate(rows_a), np.concatenate(rows_y)
-    theta, ci, rms_beam = _ols(a, yb)
-    inv_j, f_over_j = float(theta[0]), float(theta[1])
+    yaw_all = np.concatenate(yaw_seen)
+    # a regressor the data does not excite is held at its nominal value: the tail must run in
+    # reverse for a while, and yaw must span a range, for the reverse thrust and the cable to show
+    free = [True, True, reverse_samples >= MIN_EXCITED_SAMPLES, True, float(np.ptp(yaw_all)) >= MIN_CABLE_YAW_SPAN_RAD]
+    nominal_theta = np.array([1.0, 1.0, 1.0, 1.0, p.cable_k])
+    fixed = ~np.array(free)
+    yf = yb - a[:, fixed] @ nominal_theta[fixed]  # held terms at their nominal coefficient (s_J = 1 there)
+    theta_f, ci_f, rms_beam = _ols(a[:, free], yf)
+    theta, ci = nominal_theta.copy(), np.zeros(5)
+    theta[free], ci[free] = theta_f, ci_f
+    inv_j = float(theta[0])
     s_j = 1.0 / inv_j
-    s_f = f_over_j * s_j
-    # first-order propagation of the intervals through s_J = 1/θ0, s_F = θ1/θ0
-    ci_j = float(ci[0]) * s_j * s_j
-    ci_f = math.hypot(float(ci[1]) * s_j, f_over_j * float(ci[0]) * s_j * s_j)
-    rms_beam_nominal = math.sqrt(float(np.mean((yb - a @ np.array([1.0, 1.0])) ** 2)))
+
+    def ratio(k: int) -> Estimate:
+        """θ_k / θ_0 with its first-order interval."""
+        v = float(theta[k]) * s_j
+        return Estimate(v, math.hypot(float(ci[k]) * s_j, v * float(ci[0]) * s_j))
+
+    s_f = ratio(1)
+    rev = ratio(2)
+    s_r = Estimate(rev.value / s_f.value, rev.ci95 / abs(s_f.value)) if free[2] else Estimate(1.0, 0.0)
+    rms_beam_nominal = math.sqrt(float(np.mean((yb - a @ nominal_theta) ** 2)))
     total = d_ms / 1000.0
     return RigFit(
-        Estimate(s_j, ci_j),
-        Estimate(s_f, ci_f),
+        Estimate(s_j, float(ci[0]) * s_j * s_j),
+        s_f,
         rotor_scale,
         total,
         max(0.0, total - plant.sensing.actuation_delay_s),
@@ -228,6 +274,11 @@ def fit_rig(
         rms_rotor,
         rms_beam_nominal,
         rms_beam,
+        friction_scale=ratio(3),
+        reverse_thrust_scale=s_r,
+        cable_stiffness_Nm_per_rad=ratio(4) if free[4] else None,
+        input_gain_kgm2=(s_j * (p.J1 + p.h * p.h * (p.m_T1 + p.m_T2) + p.J3), s_j * (p.J1 + p.J2)),
+        reverse_excited=free[2],
     )
 
 

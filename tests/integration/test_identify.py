@@ -12,7 +12,14 @@ import yaml
 from trms_rt.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
-TRUE = {"thrust_scale": 0.8, "inertia_scale": 1.3, "rotor_inertia_scale": 1.2}
+TRUE = {
+    "thrust_scale": 0.8,
+    "inertia_scale": 1.3,
+    "rotor_inertia_scale": 1.2,
+    "friction_scale": 1.4,
+    "reverse_thrust_scale": 0.7,
+}
+CABLE_NM_PER_RAD = 0.003  # ~2x nominal; weakly excited (yaw spans 0.8 rad), so judged within 30 %
 MEASUREMENT_DELAY_S = 0.010
 
 
@@ -27,7 +34,7 @@ def perturbed_log(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("ident")
     cfg = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
     cfg = copy.deepcopy(cfg)
-    cfg["plant"].update(TRUE)
+    cfg["plant"].update(TRUE, cable_stiffness_Nm_per_rad=CABLE_NM_PER_RAD)
     cfg["plant"]["sensing"]["measurement_delay_s"] = MEASUREMENT_DELAY_S
     cfg["bus"]["dbc_file"] = str(ROOT / "config" / "trms.dbc")
     (d / "rig.yaml").write_text(yaml.safe_dump(cfg))
@@ -42,7 +49,10 @@ def test_identify_recovers_each_knob_within_10_percent_and_the_delay_within_2_ms
     fit = yaml.safe_load((tmp_path / "fit.yaml").read_text())["plant"]
     for key, true in TRUE.items():
         assert fit[key] == pytest.approx(true, rel=0.10), (key, fit[key], out)
+    assert fit["cable_stiffness_Nm_per_rad"] == pytest.approx(CABLE_NM_PER_RAD, rel=0.30), out
     assert fit["sensing"]["measurement_delay_s"] == pytest.approx(MEASUREMENT_DELAY_S, abs=0.002)
+    gain = [float(x) for x in out.split("M̄ (control.input_gain_kgm2)  [")[1].split("]")[0].split(",")]
+    assert gain == pytest.approx([1.3 * 0.0624, 1.3 * 0.0649], rel=0.10)  # M̄ follows the inertia
     before, after = out.split("replay RMS (1 s windows): angles ")[1].split(" rad")[0].split(" → ")
     assert float(after) < 0.25 * float(before)  # the fitted plant replays the log far better
 

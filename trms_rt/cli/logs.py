@@ -144,29 +144,47 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         inertia_scale=fit.inertia_scale.value,
         thrust_scale=fit.thrust_scale.value,
         rotor_inertia_scale=fit.rotor_inertia_scale.value,
+        friction_scale=max(0.0, fit.friction_scale.value),
+        reverse_thrust_scale=fit.reverse_thrust_scale.value,
+        cable_stiffness_Nm_per_rad=(
+            cfg.plant.cable_stiffness_Nm_per_rad
+            if fit.cable_stiffness_Nm_per_rad is None
+            else max(0.0, fit.cable_stiffness_Nm_per_rad.value)
+        ),
     )
     after = replay_rms(runs, fitted, fit.total_delay_s)
+    gain = f"[{fit.input_gain_kgm2[0]:.4g}, {fit.input_gain_kgm2[1]:.4g}]"
     header = (
         f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
         f"# against the nominal plant of {cfg.source}; merge these keys into a copy of that config\n"
+        f"# for the controller on this rig, M̄ = control.input_gain_kgm2: {gain} (not merged here: the\n"
+        f"# plant keys make the simulated rig this one; M̄ changes the controller)\n"
     )
     tmp = args.out.with_name(f".{args.out.name}.tmp")
     tmp.write_text(header + yaml.safe_dump(fit.overlay(), sort_keys=False))
     tmp.replace(args.out)
-    out.write(
-        f"{len(runs)} run(s), {seconds:.0f} s, {fit.samples} equation rows\n"
-        f"  plant.inertia_scale          {fit.inertia_scale}\n"
-        f"  plant.thrust_scale           {fit.thrust_scale}\n"
-        f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}\n"
+    reverse = str(fit.reverse_thrust_scale) if fit.reverse_excited else "not fitted (the tail hardly ran in reverse)"
+    cable = fit.cable_stiffness_Nm_per_rad
+    lines = [
+        f"{len(runs)} run(s), {seconds:.0f} s, {fit.samples} equation rows",
+        f"  plant.inertia_scale          {fit.inertia_scale}",
+        f"  plant.thrust_scale           {fit.thrust_scale}",
+        f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}",
+        f"  plant.friction_scale         {fit.friction_scale}",
+        f"  plant.reverse_thrust_scale   {reverse}",
+        "  plant.cable_stiffness        "
+        + (f"{cable} N·m/rad" if cable is not None else "not fitted (yaw spanned less than 0.3 rad)"),
+        f"  M̄ (control.input_gain_kgm2)  {gain} kg·m² (for the controller; not in the overlay)",
         f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
         f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
-        f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)\n"
+        f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)",
         f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
-        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)\n"
-        f"  intervals are statistical; the method's own bias, measured on plants with known knobs, "
-        f"is up to 7 % (docs/design.md)\n"
-        f"wrote {args.out}\n"
-    )
+        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)",
+        "  intervals are statistical; the method's own bias, measured on plants with known knobs, "
+        "is up to 7 % (docs/design.md)",
+        f"wrote {args.out}",
+    ]
+    out.write("\n".join(lines) + "\n")
     return 0
 
 
