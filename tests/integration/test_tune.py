@@ -165,3 +165,21 @@ def test_parallel_asks_submit_several_candidates_at_once_and_keep_their_rows_in_
     assert len(rows) == 5 and all(s == pytest.approx(sum(p.values()), rel=1e-4) for p, s in rows)  # CSV: 6 digits
     assert score == pytest.approx(min(s for _, s in rows), rel=1e-4) and sum(best.values()) == pytest.approx(score)
     assert len({tuple(sorted(p.items())) for p, _ in rows}) == 5  # the constant liar keeps a batch's asks apart
+
+
+def test_the_study_plot_is_drawn_from_the_results_and_never_over_a_file(short_config, tmp_path):
+    from trms_rt.tune_plot import study_data
+
+    png = tmp_path / "study.png"
+    code, out, err = tune(short_config, tmp_path, "--workers", "1", "--plot", str(png))
+    assert code == 0, err
+    assert f"wrote {png}" in out and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    d = study_data(tmp_path / "r.csv")
+    scores = [s for _, s in read_rows(tmp_path / "r.csv")]
+    assert d["scores"] == scores and d["best_so_far"][-1] == min(scores)
+    assert all(a >= b for a, b in zip(d["best_so_far"], d["best_so_far"][1:]))
+    assert set(d["position"]) == set(SPACE) and all(-1e-6 <= v <= 1 + 1e-6 for v in d["position"].values())
+    size = png.stat().st_size
+    code, _, err = tune(short_config, tmp_path, "--plot", str(png), out="other.yaml")
+    assert code == 2 and "--plot" in err and "exists" in err and png.stat().st_size == size
+    assert not (tmp_path / "other.yaml").exists()

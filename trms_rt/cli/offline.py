@@ -75,6 +75,12 @@ def add_parsers(sub) -> None:
     tun.add_argument("-o", "--out", type=Path, required=True, metavar="tuned.yaml", help="best settings (new file)")
     tun.add_argument("--results", type=Path, default=Path("tune-results.csv"), help="CSV of every candidate")
     tun.add_argument("--resume", action="store_true", help="continue the study in --results")
+    tun.add_argument(
+        "--plot",
+        type=Path,
+        metavar="PNG",
+        help="also draw the study (score per candidate, best settings within the space) into this new file",
+    )
     tun.add_argument("--budget", type=int_arg(1, 100_000), default=30, help="candidates in all (default 30)")
     tun.add_argument("--trials", type=int_arg(1, 1000), default=10, help="trials per evaluation (default 10)")
     tun.add_argument("--score-from", type=int_arg(1, 1000), default=6, help="first scored trial (default 6)")
@@ -324,6 +330,13 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             raise LogError(
                 f"{flag} {path}: directory {path.parent} does not exist; give a file in an existing directory"
             )
+    if args.plot is not None:
+        require_extra("matplotlib", "report", "trms-rt tune --plot")
+        if not args.plot.parent.is_dir() or args.plot.exists():
+            raise LogError(
+                f"--plot {args.plot}: {'exists' if args.plot.exists() else 'its directory does not exist'}; "
+                "give a new file name in an existing directory (nothing is overwritten)"
+            )
     if args.out.exists():
         raise LogError(f"-o {args.out}: exists; give a new file name (nothing is overwritten)")
     if args.results.exists() and args.results.stat().st_size and not args.resume:
@@ -390,6 +403,11 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"{evaluated} candidate(s) evaluated in {wall:.1f} s ({wall / max(1, evaluated):.2f} s each); "
         f"best score {score:.4g}; wrote {args.out}\n"
     )
+    if args.plot is not None:
+        from trms_rt.tune_plot import write_study_plot
+
+        write_study_plot(args.results, args.plot)
+        out.write(f"wrote {args.plot}\n")
     return 0
 
 
