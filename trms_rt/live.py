@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +31,9 @@ log = logging.getLogger("trms_rt.live")
 DEFAULT_ADDRESS = ("127.0.0.1", 8765)
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 TOPICS = {0: "/trms/cycle", 1: "/trms/trial_summary", 2: "/trms/ilc_feedforward", 3: "/trms/event"}
+# a cycle's record arrives ≈ 1 ms after its wake; 4 ms of publishing leaves ≥ 5 ms before the next
+PUBLISH_WINDOW_S = 0.004
+LOOP_GONE_S = 0.1  # no cycle for this long (between runs, a replay): publish without windows
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -65,6 +69,9 @@ class LiveRecorder:
         error text or None); without it every parameter is read-only.
     readonly_hint : str
         Said to a client that tries to set a read-only parameter.
+    window_s : float
+        The publisher works only this long after each cycle's record arrives, then waits for
+        the next: its Python work (and the GIL it holds) stays clear of the loop's next wake.
     """
 
     def __init__(
@@ -80,12 +87,15 @@ class LiveRecorder:
         settable: frozenset[str] = frozenset(),
         set_parameters: Callable[[dict[str, Any]], str | None] | None = None,
         readonly_hint: str = "",
+        window_s: float = PUBLISH_WINDOW_S,
     ):
         import foxglove
 
         self.recorder = recorder
         self.q: collections.deque[tuple[int, int, Any]] = collections.deque(maxlen=queue_size)
         self.published = 0
+        self._arrival = -math.inf  # when the last cycle's record came (time.monotonic)
+        self.window_s = window_s
         self._ctx = foxglove.Context()
         self._channels = {
             topic: foxglove.Channel(topic, schema=SCHEMAS[topic], message_encoding="json", context=self._ctx)
@@ -180,6 +190,7 @@ class LiveRecorder:
         if self.recorder is not None:
             self.recorder.cycle(log_time_ns, values)
         self.q.append((0, log_time_ns, values))
+        self._arrival = time.monotonic()  # opens the publisher's next window
 
     def trial_summary(self, log_time_ns: int, summary: dict[str, Any]) -> None:
         if self.recorder is not None:
@@ -240,27 +251,32 @@ class LiveRecorder:
         q = self.q
         while not self._stop.is_set() or q:
             if not q:
-                time.sleep(0.002)
+                time.sleep(0.0005)
                 continue
-            kind, t_ns, payload = q.popleft()
-            try:
-                if kind == 4:  # a logged message, as it was written
-                    topic, obj = payload
-                    self._channels[topic].log(json.dumps(obj, default=str).encode(), log_time=t_ns)
-                    self.published += 1
-                    continue
-                data = (
-                    cycle_json(t_ns, payload)
-                    if kind == 0
-                    else json.dumps(
-                        {**payload, "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}},
-                        default=str,
-                    ).encode()
-                )
-                self._channels[TOPICS[kind]].log(data, log_time=t_ns)
+            since = time.monotonic() - self._arrival
+            if self.window_s < since < LOOP_GONE_S and not self._stop.is_set():
+                time.sleep(0.0005)  # this cycle's window is spent: wait for the next cycle's record
+                continue
+            self._publish_one(*q.popleft())
+
+    def _publish_one(self, kind: int, t_ns: int, payload: Any) -> None:
+        try:
+            if kind == 4:  # a logged message, as it was written
+                topic, obj = payload
+                self._channels[topic].log(json.dumps(obj, default=str).encode(), log_time=t_ns)
                 self.published += 1
-            except Exception:  # a bad record must not end the live view
-                log.debug("live: could not publish a record", exc_info=True)
+                return
+            data = (
+                cycle_json(t_ns, payload)
+                if kind == 0
+                else json.dumps(
+                    {**payload, "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}}, default=str
+                ).encode()
+            )
+            self._channels[TOPICS[kind]].log(data, log_time=t_ns)
+            self.published += 1
+        except Exception:  # a bad record must not end the live view
+            log.debug("live: could not publish a record", exc_info=True)
 
 
 def config_parameters(cfg: Any) -> dict[str, Any]:
