@@ -255,7 +255,10 @@ def add_live_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--live-control",
         action="store_true",
-        help="let the live view's services start trials and re-arm (stop and estop are always offered)",
+        help=(
+            "serve: let the live view start trials, re-arm and set the learning settings (ilc.*, loop.pause_s; "
+            "from the next batch); stop and estop are always offered"
+        ),
     )
     p.add_argument(
         "--live-public",
