@@ -45,3 +45,7 @@ def require_extra(module: str, extra: str, what: str) -> None:
 
 class LogError(TrmsError, ValueError):
     """An MCAP log cannot be read, or an output cannot be written (the message names the file and the fix)."""
+
+
+class IdentifyError(TrmsError, ValueError):
+    """Logs that cannot give a fit (too little excitation); the message says what moved too little."""

@@ -27,12 +27,22 @@ import numpy as np
 
 from trms_rt.config import PlantConfig
 from trms_rt.controller import nominal_plant
+from trms_rt.errors import IdentifyError
 from trms_rt.model import derive_parameters
 
 Z95 = 1.96
 REVERSE_MIN_SPEED_RAD_S = 100.0  # tail speeds below −this count as running in reverse
 MIN_EXCITED_SAMPLES = 200  # samples (2 s at 100 Hz) of reverse tail before its thrust is fitted
 MIN_CABLE_YAW_SPAN_RAD = 0.3  # yaw range before the cable stiffness is fitted
+MIN_ROTOR_ACCEL_SPAN_RAD_S2 = 50.0  # rotor accelerations must span this for a fit (a trial spans > 1000)
+# a fitted knob outside these ranges is not a rig but a fit gone wrong (the config's own ranges)
+PLAUSIBLE = {
+    "inertia_scale": (0.1, 10.0),
+    "thrust_scale": (0.1, 10.0),
+    "rotor_inertia_scale": (0.1, 10.0),
+    "friction_scale": (0.0, 10.0),
+    "reverse_thrust_scale": (0.1, 10.0),
+}
 
 
 @dataclass(frozen=True)
@@ -130,6 +140,8 @@ def fit_rig(
     rotor_window: int = 7,
     max_delay_s: float = 0.05,
     trim: int = 10,
+    min_reverse_samples: int = MIN_EXCITED_SAMPLES,
+    min_cable_span_rad: float = MIN_CABLE_YAW_SPAN_RAD,
 ) -> RigFit:
     """Fit inertia, thrust and rotor-inertia scales and the command → measurement delay.
 
@@ -146,7 +158,23 @@ def fit_rig(
         Largest total delay tried, s (grid of 1 ms).
     trim : int
         Samples dropped at each end of a run (the filter's edges).
+    min_reverse_samples, min_cable_span_rad : optional
+        Excitation below which the reverse thrust (samples of the tail faster than 100 rad/s
+        backwards) and the cable (yaw range, rad) are held at nominal.
+
+    Raises
+    ------
+    IdentifyError
+        Runs that are not finite or too short, or that excite the rig too little for a fit.
     """
+    for k, run in enumerate(runs):
+        arrays = (run.yaw_rad, run.pitch_rad, run.omega_tail_rad_s, run.omega_main_rad_s, run.u_tail_V, run.u_main_V)
+        if not all(np.all(np.isfinite(a)) for a in arrays) or len({len(a) for a in arrays}) != 1:
+            raise IdentifyError(f"run {k + 1}: its arrays must be finite and of one length")
+        if len(run.yaw_rad) <= 2 * trim + window:
+            raise IdentifyError(f"run {k + 1}: {len(run.yaw_rad)} samples; give at least {2 * trim + window + 1}")
+    if not runs:
+        raise IdentifyError("no runs to fit")
     p = derive_parameters(nominal_plant(plant))
     rotors = (p.tail, p.main)
     kc = [r.torque_constant * r.input_gain / r.resistance_ohm for r in rotors]
@@ -184,6 +212,11 @@ def fit_rig(
         fits.append((_ols(x[:, None], y)[2], d_ms))
     d_ms = min(fits)[1]
     x, y = rotor_rows(narrow, d_ms / 1000.0)
+    if not np.all(np.isfinite(x)) or float(np.ptp(y)) < MIN_ROTOR_ACCEL_SPAN_RAD_S2:
+        raise IdentifyError(
+            "the rotors hardly changed speed in these logs (nothing to fit); log trials from rest "
+            "or `trms-rt experiment ident`, with the rotors driven"
+        )
     theta_r, ci_r, rms_rotor = _ols(x[:, None], y)
     inv_s, inv_ci = float(theta_r[0]), float(ci_r[0])
     rotor_scale = Estimate(1.0 / inv_s, inv_ci / inv_s**2)
@@ -243,7 +276,7 @@ def fit_rig(
     yaw_all = np.concatenate(yaw_seen)
     # a regressor the data does not excite is held at its nominal value: the tail must run in
     # reverse for a while, and yaw must span a range, for the reverse thrust and the cable to show
-    free = [True, True, reverse_samples >= MIN_EXCITED_SAMPLES, True, float(np.ptp(yaw_all)) >= MIN_CABLE_YAW_SPAN_RAD]
+    free = [True, True, reverse_samples >= min_reverse_samples, True, float(np.ptp(yaw_all)) >= min_cable_span_rad]
     nominal_theta = np.array([1.0, 1.0, 1.0, 1.0, p.cable_k])
     fixed = ~np.array(free)
     yf = yb - a[:, fixed] @ nominal_theta[fixed]  # held terms at their nominal coefficient (s_J = 1 there)
@@ -251,6 +284,11 @@ def fit_rig(
     theta, ci = nominal_theta.copy(), np.zeros(5)
     theta[free], ci[free] = theta_f, ci_f
     inv_j = float(theta[0])
+    if not math.isfinite(inv_j) or inv_j <= 0.0:
+        raise IdentifyError(
+            "the beam's equation gives no positive inertia (the angles hardly moved, or the logs are not "
+            "of this rig); log trials from rest or `trms-rt experiment ident`"
+        )
     s_j = 1.0 / inv_j
 
     def ratio(k: int) -> Estimate:
@@ -263,6 +301,19 @@ def fit_rig(
     s_r = Estimate(rev.value / s_f.value, rev.ci95 / abs(s_f.value)) if free[2] else Estimate(1.0, 0.0)
     rms_beam_nominal = math.sqrt(float(np.mean((yb - a @ nominal_theta) ** 2)))
     total = d_ms / 1000.0
+    found = {
+        "inertia_scale": s_j,
+        "thrust_scale": s_f.value,
+        "rotor_inertia_scale": rotor_scale.value,
+        "friction_scale": ratio(3).value,
+        "reverse_thrust_scale": s_r.value,
+    }
+    wrong = [f"{k} {v:.3g}" for k, v in found.items() if not PLAUSIBLE[k][0] <= v <= PLAUSIBLE[k][1]]
+    if wrong:
+        raise IdentifyError(
+            f"the fit is not a plausible rig ({', '.join(wrong)}; each must be within the config's range): "
+            "the logs excite the rig too little; log trials from rest or `trms-rt experiment ident`"
+        )
     return RigFit(
         Estimate(s_j, float(ci[0]) * s_j * s_j),
         s_f,

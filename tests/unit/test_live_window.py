@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("foxglove", reason="foxglove-sdk is not installed (pip install 'trms-rt[live]')")
 
-from trms_rt.live import LiveRecorder  # noqa: E402
+from trms_rt.live import LiveRecorder
 
 
 def wait_for(cond, timeout_s: float = 2.0) -> bool:
