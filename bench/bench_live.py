@@ -89,6 +89,7 @@ def main() -> None:
     sock = tmp / "control.sock"
     order: list[str] = []
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
+    delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen(
@@ -115,9 +116,12 @@ def main() -> None:
 
         for _ in range(args.rounds):
             for setting in ("none", "reading", "stuck"):
-                ws = connect(live_port, read=setting == "reading")[0] if setting != "none" else None
+                ws, got = connect(live_port, read=setting == "reading")[::2] if setting != "none" else (None, None)
+                n0 = got["n"] if got else 0
                 one_trial()
                 order.append(setting)
+                if got is not None and setting == "reading":
+                    delivered.append(got["n"] - n0)
                 if ws is not None:
                     ws.close()
         ws, services, _ = connect(live_port, read=False)
@@ -162,7 +166,15 @@ def main() -> None:
         base.setdefault("w", wake)
         print(
             f"  {setting:8s}: compute p99 {comp:7.0f} µs ({comp / base['c']:.2f}x), wake p99 {wake:7.0f} µs "
-            f"({wake / base['w']:.2f}x), overruns {over}"
+            f"({wake / base['w']:.2f}x), overruns {over}; per trial wake p99 "
+            + " ".join(f"{r['wake_latency_us']['p99']:.0f}" for r in rows)
+        )
+    if delivered:
+        cycles = args.seconds * 100
+        print(
+            f"reading client: {np.median(delivered) / args.seconds:.1f} cycle messages/s delivered (median of "
+            f"{len(delivered)} trials; {100 * min(delivered) / cycles:.1f}-{100 * max(delivered) / cycles:.1f} % of "
+            "the trial's cycles, the pause's idle cycles included)"
         )
     replies = np.array([r for _, r in estop_calls])
     zero = [(s - t) / 1e6 for (t, _), s in zip(estop_calls, stops) if s > t]
