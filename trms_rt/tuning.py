@@ -33,6 +33,13 @@ SPACE: dict[str, tuple[float, float, bool]] = {
     "ilc.change_weight[1]": (1e-5, 1e-2, True),
     "ilc.q_filter_s[0]": (0.2, 2.0, True),
     "ilc.q_filter_s[1]": (0.05, 0.5, True),
+    # yaw: its inner-loop poles, the tail's rate limits, its learning reference and masked start
+    "control.gamma1[0]": (0.3, 5.0, True),
+    "control.gamma2[0]": (0.5, 6.0, True),
+    "control.actuator.speed_rate_limit_rad_s2[0]": (150.0, 1500.0, True),
+    "control.actuator.speed_rise_rate_limit_rad_s2[0]": (150.0, 1500.0, True),
+    "reference.transition_s[0]": (2.4, 4.8, False),
+    "ilc.learn_after_s[0]": (0.0, 3.3, False),
 }
 
 # plant corners: what a lab's rig may differ by (issue figures: inertia ±30 %, thrust ±20 %, delay)

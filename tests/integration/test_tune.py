@@ -63,7 +63,7 @@ def test_a_study_writes_every_candidate_and_the_best_overlay_and_resumes(short_c
     base = yaml.safe_load(short_config.read_text())
     assert first == pytest.approx(current_params(base), rel=1e-5)
     overlay = yaml.safe_load((tmp_path / "tuned.yaml").read_text())
-    assert set(overlay) == {"control", "ilc"} and len(overlay["ilc"]["q_filter_s"]) == 2
+    assert set(overlay) == {"control", "ilc", "reference"} and len(overlay["ilc"]["q_filter_s"]) == 2
     code, out, err = tune(short_config, tmp_path, "--workers", "1", "--resume", budget=5, out="tuned2.yaml")
     assert code == 0, err
     assert "2 candidate(s) evaluated" in out
