@@ -95,6 +95,7 @@ class LiveRecorder:
         self.q: collections.deque[tuple[int, int, Any]] = collections.deque(maxlen=queue_size)
         self.published = 0
         self._arrival = -math.inf  # when the last cycle's record came (time.monotonic)
+        self._period_s = 0.01  # between the last two cycle records
         self.window_s = window_s
         self._ctx = foxglove.Context()
         self._channels = {
@@ -190,7 +191,10 @@ class LiveRecorder:
         if self.recorder is not None:
             self.recorder.cycle(log_time_ns, values)
         self.q.append((0, log_time_ns, values))
-        self._arrival = time.monotonic()  # opens the publisher's next window
+        now = time.monotonic()
+        if now - self._arrival < LOOP_GONE_S:
+            self._period_s = now - self._arrival  # when the publisher may expect the next record
+        self._arrival = now  # opens the publisher's next window
 
     def trial_summary(self, log_time_ns: int, summary: dict[str, Any]) -> None:
         if self.recorder is not None:
@@ -250,12 +254,14 @@ class LiveRecorder:
     def _publish(self) -> None:
         q = self.q
         while not self._stop.is_set() or q:
-            if not q:
-                time.sleep(0.0005)
-                continue
             since = time.monotonic() - self._arrival
-            if self.window_s < since < LOOP_GONE_S and not self._stop.is_set():
-                time.sleep(0.0005)  # this cycle's window is spent: wait for the next cycle's record
+            if since < LOOP_GONE_S and not self._stop.is_set() and (not q or since > self.window_s):
+                # a loop is running and this cycle's window is spent (or there is nothing to do): sleep
+                # past the next record in one go, never polling, and taking the GIL, near the loop's wake
+                time.sleep(max(0.0005, self._period_s - since + 0.0005))
+                continue
+            if not q:
+                time.sleep(0.002)  # no loop running: a replay, or between runs
                 continue
             self._publish_one(*q.popleft())
 
