@@ -288,6 +288,10 @@ class IoNode:
 
     def step(self, timeout_s: float) -> None:
         """Handle at most one frame, then the periodic duties (heartbeat, command timeout)."""
+        if self.mode == "realtime" and self.armed and self.last_cmd_wall is not None:
+            # wake at the command deadline itself, not up to one poll period after it
+            due_s = self.last_cmd_wall + self.timeout_cycles * self.ts - time.perf_counter()
+            timeout_s = max(0.0, min(timeout_s, due_s))
         msg = self.bus.recv(timeout_s)
         self._rx_ns = time.monotonic_ns()
         if msg is not None and frame_rejection(msg) is not None:  # not a frame of the protocol
