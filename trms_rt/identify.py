@@ -167,14 +167,14 @@ def fit_rig(
     IdentifyError
         Runs that are not finite or too short, or that excite the rig too little for a fit.
     """
+    if not runs:
+        raise IdentifyError("no runs to fit")
     for k, run in enumerate(runs):
         arrays = (run.yaw_rad, run.pitch_rad, run.omega_tail_rad_s, run.omega_main_rad_s, run.u_tail_V, run.u_main_V)
         if not all(np.all(np.isfinite(a)) for a in arrays) or len({len(a) for a in arrays}) != 1:
             raise IdentifyError(f"run {k + 1}: its arrays must be finite and of one length")
         if len(run.yaw_rad) <= 2 * trim + window:
             raise IdentifyError(f"run {k + 1}: {len(run.yaw_rad)} samples; give at least {2 * trim + window + 1}")
-    if not runs:
-        raise IdentifyError("no runs to fit")
     p = derive_parameters(nominal_plant(plant))
     rotors = (p.tail, p.main)
     kc = [r.torque_constant * r.input_gain / r.resistance_ohm for r in rotors]

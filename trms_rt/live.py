@@ -72,6 +72,8 @@ class LiveRecorder:
     window_s : float
         The publisher works only this long after each cycle's record arrives, then waits for
         the next: its Python work (and the GIL it holds) stays clear of the loop's next wake.
+    period_s : float
+        The loop's period (``control.sample_time_s``), s: when the next record is due.
     """
 
     def __init__(
@@ -88,6 +90,7 @@ class LiveRecorder:
         set_parameters: Callable[[dict[str, Any]], str | None] | None = None,
         readonly_hint: str = "",
         window_s: float = PUBLISH_WINDOW_S,
+        period_s: float = 0.01,
     ):
         import foxglove
 
@@ -95,7 +98,7 @@ class LiveRecorder:
         self.q: collections.deque[tuple[int, int, Any]] = collections.deque(maxlen=queue_size)
         self.published = 0
         self._arrival = -math.inf  # when the last cycle's record came (time.monotonic)
-        self._period_s = 0.01  # between the last two cycle records
+        self._period_s = period_s
         self.window_s = window_s
         self._ctx = foxglove.Context()
         self._channels = {
@@ -191,10 +194,7 @@ class LiveRecorder:
         if self.recorder is not None:
             self.recorder.cycle(log_time_ns, values)
         self.q.append((0, log_time_ns, values))
-        now = time.monotonic()
-        if now - self._arrival < LOOP_GONE_S:
-            self._period_s = now - self._arrival  # when the publisher may expect the next record
-        self._arrival = now  # opens the publisher's next window
+        self._arrival = time.monotonic()  # opens the publisher's next window
 
     def trial_summary(self, log_time_ns: int, summary: dict[str, Any]) -> None:
         if self.recorder is not None:

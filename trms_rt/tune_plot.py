@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,7 @@ def study_data(results_csv: Path) -> dict[str, Any]:
     if not rows:
         raise ValueError(f"{results_csv}: no candidates yet")
     scores = [s for _, s in rows]
-    best_so_far, best = [], math.inf
-    for s in scores:
-        best = min(best, s)
-        best_so_far.append(best)
+    best_so_far = list(itertools.accumulate(scores, min))
     params = rows[scores.index(min(scores))][0]
     position = {}
     for key, (lo, hi, log) in SPACE.items():

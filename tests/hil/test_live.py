@@ -125,7 +125,8 @@ def test_a_client_sees_every_cycle_of_a_real_time_hil_run_in_order(hil_config, t
     assert "live view: ws://127.0.0.1:" in err
 
 
-def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, hil_config, emulator, tmp_path):
+def _serve_live(transport, hil_config, emulator, tmp_path, *flags: str, **overrides) -> tuple[subprocess.Popen, int]:
+    """The emulated node (real time) and `trms-rt serve --live` on a free port, with its dirs under tmp_path."""
     interface, channel = transport[:2]
     port = free_port()
     cfg = hil_config(
@@ -137,25 +138,36 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
                 "log_dir": str(tmp_path / "logs"),
                 "control_socket": str(tmp_path / "ctl.sock"),
             },
+            **overrides,
         }
     )
     emulator(cfg, interface, channel, mode="realtime")
     srv = subprocess.Popen(
-        [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}"],
+        [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}", *flags],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=child_env(),
     )
+    return srv, port
+
+
+def _wait_idle(client: Client) -> None:
+    """Until the service reports idle (it waits for the node first)."""
+    end, state, call, body = time.monotonic() + 60 * SLOW, None, 100, b""
+    while state != "idle" and time.monotonic() < end:
+        call += 1
+        code, body = client.call("/trms/status", {}, call)
+        state = json.loads(body)["status"]["state"] if code == 0 else None
+        time.sleep(0.1)
+    assert state == "idle", body
+
+
+def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, hil_config, emulator, tmp_path):
+    srv, port = _serve_live(transport, hil_config, emulator, tmp_path)
     try:
         client = Client(port, ("/trms/event",))
-        end, state, call = time.monotonic() + 60 * SLOW, None, 100
-        while state != "idle" and time.monotonic() < end:  # the service waits for the node first
-            call += 1
-            code, body = client.call("/trms/status", {}, call)
-            state = json.loads(body)["status"]["state"] if code == 0 else None
-            time.sleep(0.1)
-        assert state == "idle", body
+        _wait_idle(client)
         code, body = client.call("/trms/trials", {"n": 1}, 1)
         assert code == -1 and b"--live-control" in body
         for k, junk in enumerate((b"\xff\xfe not json", b"[1, 2]", b"{" * 5000, b" " * 100_000)):
@@ -208,38 +220,18 @@ def test_live_control_sets_a_learning_setting_for_the_next_batch_and_refuses_the
 ):
     from trms_rt.recorder import iter_log
 
-    interface, channel = transport[:2]
-    port = free_port()
-    cfg = hil_config(
-        {
-            "bus": {"interface": interface, "channel": channel},
-            "emulator": {"mode": "realtime"},
-            "trial": {"duration_s": 1.0, "step_bounds": []},
-            "ilc": {"max_saturation_share": 1.0},
-            "service": {
-                "state_dir": str(tmp_path / "state"),
-                "log_dir": str(tmp_path / "logs"),
-                "control_socket": str(tmp_path / "ctl.sock"),
-            },
-        }
-    )
-    emulator(cfg, interface, channel, mode="realtime")
-    srv = subprocess.Popen(
-        [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{port}", "--live-control"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=child_env(),
+    srv, port = _serve_live(
+        transport,
+        hil_config,
+        emulator,
+        tmp_path,
+        "--live-control",
+        trial={"duration_s": 1.0, "step_bounds": []},
+        ilc={"max_saturation_share": 1.0},
     )
     try:
         client = Client(port, ("/trms/event",))
-        end, state, call = time.monotonic() + 60 * SLOW, None, 100
-        while state != "idle" and time.monotonic() < end:
-            call += 1
-            code, body = client.call("/trms/status", {}, call)
-            state = json.loads(body)["status"]["state"] if code == 0 else None
-            time.sleep(0.1)
-        assert state == "idle", body
+        _wait_idle(client)
         assert _set(client, "p1", ilc__change_weight=[0.002, 0.0004]) == {"ilc.change_weight": [0.002, 0.0004]}
         # a safety limit, a bad value and an unknown name: unchanged, and the client is told why
         got = _set(client, "p2", control__actuator__voltage_limit_V=24.0, ilc__q_filter_s=[-1.0, 0.1], nope=1)

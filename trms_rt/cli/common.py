@@ -161,6 +161,17 @@ def check_log_path(p: Path) -> None:
         raise LogError(f"--log {p}: exists; give a new file name (logs are never overwritten)")
 
 
+def check_new_file(flag: str, p: Path) -> None:
+    """Refuse an output path that exists or whose directory does not, before any work is done."""
+    from trms_rt.errors import LogError
+
+    if p.exists() or not p.parent.is_dir():
+        raise LogError(
+            f"{flag} {p}: {'exists' if p.exists() else f'directory {p.parent} does not exist'}; "
+            "give a new file name in an existing directory (nothing is overwritten)"
+        )
+
+
 def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
     """A started Recorder on ``path`` with the config and the DBC attached and the log.* settings.
 
@@ -314,8 +325,9 @@ def live_view(
             submit=submit,
             control=args.live_control,
             parameters=config_parameters(cfg) if cfg is not None else None,
-            settable=settable if args.live_control else frozenset(),
-            set_parameters=apply if args.live_control else None,
+            period_s=cfg.control.sample_time_s if cfg is not None else 0.01,
+            settable=settable,
+            set_parameters=apply if args.live_control else None,  # without it every parameter is read-only
             readonly_hint=(
                 f"settable with serve --live-control: {', '.join(sorted(settable))}"
                 if settable and not args.live_control

@@ -14,6 +14,7 @@ from trms_rt.cli.common import (
     TRIALS,
     add_live_args,
     bus_overrides,
+    check_new_file,
     config_arg,
     int_arg,
     live_view,
@@ -24,7 +25,6 @@ from trms_rt.cli.common import (
     seconds_arg,
 )
 from trms_rt.config import load_config
-from trms_rt.errors import LogError
 
 
 def add_parsers(sub) -> None:
@@ -133,11 +133,8 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     cfg = bus_overrides(load_config(args.config), args)
     proto = Protocol.for_config(cfg)
-    if args.timing is not None and (args.timing.exists() or not args.timing.parent.is_dir()):
-        raise LogError(
-            f"--timing {args.timing}: {'exists' if args.timing.exists() else 'no such directory'}; "
-            "give a new file in an existing directory"
-        )
+    if args.timing is not None:
+        check_new_file("--timing", args.timing)
     bus = open_bus(cfg)
     node = IoNode(cfg, bus, proto, events=out)
     if cfg.emulator.mode == "realtime" and cfg.emulator.sched_priority:

@@ -6,9 +6,8 @@ import argparse
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt.cli.common import config_arg, int_arg
+from trms_rt.cli.common import check_new_file, config_arg, int_arg
 from trms_rt.config import load_config
-from trms_rt.errors import LogError
 
 
 def add_parsers(sub) -> None:
@@ -121,11 +120,7 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.recorder import check_mcap
 
     cfg = load_config(args.config)
-    if args.out.exists() or not args.out.parent.is_dir():
-        raise LogError(
-            f"-o {args.out}: {'exists' if args.out.exists() else 'its directory does not exist'}; "
-            "give a new file name in an existing directory (nothing is overwritten)"
-        )
+    check_new_file("-o", args.out)
     runs = []
     for path in dict.fromkeys(p.resolve() for p in args.logs):  # a log named twice counts once
         check_mcap(path)

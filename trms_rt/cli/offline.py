@@ -11,6 +11,7 @@ from typing import TextIO
 from trms_rt.cli.common import (
     TRIALS,
     bus_overrides,
+    check_new_file,
     config_arg,
     int_arg,
     loop_for,
@@ -325,20 +326,15 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             )
     if args.score_from > args.trials:
         raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
-    for flag, path in (("-o", args.out), ("--results", args.results)):
-        if not path.parent.is_dir():
-            raise LogError(
-                f"{flag} {path}: directory {path.parent} does not exist; give a file in an existing directory"
-            )
+    check_new_file("-o", args.out)
+    if not args.results.parent.is_dir():
+        raise LogError(
+            f"--results {args.results}: directory {args.results.parent} does not exist; "
+            "give a file in an existing directory"
+        )
     if args.plot is not None:
         require_extra("matplotlib", "report", "trms-rt tune --plot")
-        if not args.plot.parent.is_dir() or args.plot.exists():
-            raise LogError(
-                f"--plot {args.plot}: {'exists' if args.plot.exists() else 'its directory does not exist'}; "
-                "give a new file name in an existing directory (nothing is overwritten)"
-            )
-    if args.out.exists():
-        raise LogError(f"-o {args.out}: exists; give a new file name (nothing is overwritten)")
+        check_new_file("--plot", args.plot)
     if args.results.exists() and args.results.stat().st_size and not args.resume:
         raise LogError(f"--results {args.results}: exists; add --resume to continue that study, or give a new file")
     seeds = [cfg.plant.seed + i for i in range(args.seeds)]
