@@ -11,7 +11,15 @@ measured in the same conditions.
 For every cycle, on CLOCK_MONOTONIC (shared by the processes): leg 1 = controller wakes and
 sends SYNC → node receives it (controller send + hub), leg 2 = node receives → node has sent both
 answers, and for cycles whose measurement was not usable, which leg was long (leg 3, node →
-hub → controller, is what is left of the 8 ms budget).
+hub → controller, is what is left of the 8 ms budget). The hub writes one row per frame it
+forwards (``hub --timing``), which splits leg 1 into controller → hub (the controller's send
+and the hub's websocket read), hub (between its two threads) and hub → node, and times leg 3's
+hub part too.
+
+Beside the whole soak runs ``bench/stall_witness.c`` (compiled with gcc if present): a
+SCHED_FIFO thread per CPU waking every 2 ms, as cyclictest does, that notes every wake over
+1 ms late and every increase of the host's steal time, with their CLOCK_MONOTONIC times. An
+unusable cycle with a witness stall beside it was a stall of the machine, not of a process.
 
     python bench/bench_rt_hil.py [--runs 4] [--trials 2] [--care both|on|off]
 """
@@ -20,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -32,9 +41,13 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from trms_rt.config import load_config  # noqa: E402
 from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
 from trms_rt.emulator.launcher import child_env, start_hub, stop  # noqa: E402
+from trms_rt.protocol.codec import Protocol  # noqa: E402
 from trms_rt.recorder import iter_log  # noqa: E402
+
+WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US = 2000, 1000
 
 
 def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
@@ -45,7 +58,8 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
     cfg_path.write_text(yaml.safe_dump(cfg))
     port = free_port()
     channel = f"ws://{LOOPBACK}:{port}/"
-    hub = start_hub(port, 70 if care else 0)
+    hub_timing = tmp / f"hub{k}.npy"
+    hub = start_hub(port, 70 if care else 0, timing=hub_timing)
     timing, log = tmp / f"node{k}.npy", tmp / f"run{k}.mcap"
     emu = subprocess.Popen(
         [
@@ -104,6 +118,7 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
             m = rec.value
             cycles[(m["trial"], m["sample"])] = (m["wake_ns"], m["flags"]["frame_status"])
     node = np.load(timing) if timing.exists() else np.zeros((0, 4), np.int64)
+    hub_rows = np.load(hub_timing) if hub_timing.exists() else np.zeros((0, 5), np.int64)
     leg1, leg2, bad = [], [], []
     seen = set()
     for trial, cycle, rx, tx in node:
@@ -117,7 +132,7 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
         leg1.append(l1)
         leg2.append(l2)
         if status != "ok":
-            bad.append((int(trial), int(cycle), status, l1, l2))
+            bad.append((int(trial), int(cycle), status, l1, l2, int(wake), int(rx), int(tx)))
     not_ok = [(key, st) for key, (_, st) in cycles.items() if st != "ok"]
     return {
         "care": care,
@@ -126,10 +141,73 @@ def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
         "leg1": leg1,
         "leg2": leg2,
         "bad": bad,
+        "hub": hub_rows,
         "not_ok": len(not_ok),
         "cycles": len(cycles),
         "stderr": ctl.stderr[-600:] if ctl.returncode else "",
     }
+
+
+def hub_split(hub: np.ndarray, ids: dict[str, int], b: tuple) -> str:
+    """One unusable cycle through the hub: its SYNC (controller → hub → node) and its rotor answer back."""
+    _, cycle, _, _, _, wake, node_rx, node_tx = b
+    sync = hub[(hub[:, 0] == ids["SYNC"]) & (hub[:, 1] & 0xFFFF == cycle & 0xFFFF) & (hub[:, 2] >= wake - 1_000_000)]
+    rot = hub[(hub[:, 0] == ids["MEAS_ROTOR"]) & ((hub[:, 1] >> 16) & 0xFFFF == cycle & 0xFFFF) & (hub[:, 2] >= wake)]
+    parts = []
+    if len(sync):
+        r = sync[np.argmin(sync[:, 2])]
+        parts.append(
+            f"SYNC ctl→hub {(r[2] - wake) / 1e6:.2f}, in hub {(r[3] - r[2]) / 1e6:.2f}, "
+            f"hub write {(r[4] - r[3]) / 1e6:.2f}, →node {(node_rx - r[4]) / 1e6:.2f} ms"
+        )
+    else:
+        parts.append("SYNC not in the hub's rows")
+    if len(rot):
+        r = rot[np.argmin(rot[:, 2])]
+        parts.append(
+            f"answer node→hub {(r[2] - node_tx) / 1e6:.2f}, in hub {(r[3] - r[2]) / 1e6:.2f} ms, "
+            f"written {(r[4] - wake) / 1e6:.2f} ms after wake"
+        )
+    return "; ".join(parts)
+
+
+def witness_near(witness: dict, t_ns: int, span_ns: int = 60_000_000) -> str:
+    """Witness stalls and steal within ``span_ns`` of ``t_ns``."""
+    late = [(cpu, (t - t_ns) / 1e6, lat / 1e3) for cpu, t, lat in witness["late"] if abs(t - t_ns) <= span_ns]
+    steal = [((t - t_ns) / 1e6, d) for t, d in witness["steal"] if abs(t - t_ns) <= 2 * span_ns]
+    if not late and not steal:
+        return "witness: nothing within ±60 ms"
+    txt = ", ".join(f"cpu{c} {lat:.1f} ms late at {dt:+.0f} ms" for c, dt, lat in late[:4])
+    if steal:
+        txt += (", " if txt else "") + ", ".join(f"steal +{d} tick(s) at {dt:+.0f} ms" for dt, d in steal[:3])
+    return "witness: " + txt
+
+
+def start_witness(tmp: Path, seconds: float):
+    """The stall witness for ``seconds``, writing to ``tmp/witness.txt``; None without gcc."""
+    if shutil.which("gcc") is None:
+        print("stall witness: gcc not found (apt-get install gcc); running without it")
+        return None, None
+    exe = tmp / "stall_witness"
+    subprocess.run(["gcc", "-O2", "-pthread", "-o", str(exe), str(ROOT / "bench" / "stall_witness.c")], check=True)
+    out = (tmp / "witness.txt").open("w")
+    proc = subprocess.Popen([str(exe), str(seconds), str(WITNESS_INTERVAL_US), str(WITNESS_THRESHOLD_US)], stdout=out)
+    return proc, tmp / "witness.txt"
+
+
+def read_witness(path: Path | None) -> dict:
+    w: dict = {"late": [], "steal": [], "summary": []}
+    if path is None or not path.exists():
+        return w
+    for line in path.read_text().splitlines():
+        f = line.split()
+        if f[0] == "late":
+            w["late"].append((int(f[1]), int(f[2]), int(f[3])))
+        elif f[0] == "steal":
+            w["steal"].append((int(f[1]), int(f[2])))
+        elif f[0] == "summary":
+            w["summary"].append(tuple(int(x) for x in f[1:]))
+    return w
 
 
 def pct(x) -> str:
@@ -150,6 +228,9 @@ def main() -> None:
     settings = {"both": [True, False], "on": [True], "off": [False]}[args.care]
     results = {c: [] for c in settings}
     t0 = time.monotonic()
+    per_run_s = 30 * args.trials + 40
+    witness_proc, witness_file = start_witness(tmp, per_run_s * args.runs * len(settings))
+    ids = {n: f.frame_id for n, f in Protocol.for_config(load_config(args.config)).frames.items()}
     k = 0
     for i in range(args.runs):
         for care in settings:  # interleaved: both settings see the same machine
@@ -163,10 +244,24 @@ def main() -> None:
             )
             if r["stderr"]:
                 print("   " + r["stderr"].replace("\n", "\n   "))
+    if witness_proc is not None:
+        witness_proc.terminate()
+        witness_proc.wait()
+    witness = read_witness(witness_file)
+    print(f"\nfiles: {tmp}")
+    if witness_file is not None:
+        summ = "; ".join(
+            f"cpu{c}: {n} wakes, p99 {p:.0f} µs, max {m / 1000:.1f} ms" for c, n, m, p in witness["summary"]
+        )
+        print(
+            f"stall witness (every {WITNESS_INTERVAL_US} µs, SCHED_FIFO 95): {len(witness['late'])} wakes "
+            f"≥ {WITNESS_THRESHOLD_US / 1000:g} ms late, {sum(d for _, d in witness['steal'])} steal ticks "
+            f"in {len(witness['steal'])} bursts; {summ or 'no summary (stopped early)'}"
+        )
     for care, rs in results.items():
         leg1 = [x for r in rs for x in r["leg1"]]
         leg2 = [x for r in rs for x in r["leg2"]]
-        bad = [b for r in rs for b in r["bad"]]
+        bad = [(b, r["hub"]) for r in rs for b in r["bad"]]
         clean = sum(r["code"] == 0 and not r["aborted"] for r in rs)
         print(
             f"\ncare {'on ' if care else 'off'}: {clean}/{len(rs)} runs of {args.trials} trial(s) without a fault; "
@@ -174,7 +269,7 @@ def main() -> None:
         )
         print(f"  leg 1 controller wake → node has SYNC: {pct(leg1)}")
         print(f"  leg 2 node SYNC → both answers sent:   {pct(leg2)}")
-        for b in bad[:12]:
+        for b, hub in bad[:40]:
             where = (
                 "leg 1 (controller/hub → node)"
                 if b[3] > 4
@@ -183,6 +278,8 @@ def main() -> None:
                 else "leg 3 (node → hub → controller)"
             )
             print(f"  unusable: trial {b[0]} cycle {b[1]} {b[2]}: leg1 {b[3]:.2f} leg2 {b[4]:.2f} ms → {where}")
+            print(f"     {hub_split(hub, ids, b)}")
+            print(f"     {witness_near(witness, b[5])}")
 
 
 if __name__ == "__main__":

@@ -73,6 +73,13 @@ def add_parsers(sub) -> None:
         metavar="0..99",
         help="SCHED_FIFO priority of the hub's threads (0 = leave SCHED_OTHER; real-time HIL)",
     )
+    hub.add_argument(
+        "--timing",
+        type=Path,
+        metavar="FILE.npy",
+        help="at exit, write one row per forwarded frame: frame id, payload, received, "
+        "write start, write end (monotonic ns)",
+    )
 
     hil = sub.add_parser(
         "hil",
@@ -164,10 +171,18 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 
 def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.emulator.hub import main as hub_main
+    from trms_rt.emulator.hub import serve
+    from trms_rt.errors import MissingExtra, require_extra
 
     port = args.port if args.port is not None else load_config(args.config).emulator.hub_port
-    return hub_main(["--port", str(port), "--sched-priority", str(args.sched_priority)])
+    if args.timing is not None:
+        check_new_file("--timing", args.timing)
+    try:
+        require_extra("can_remote", "hub", "the loopback CAN hub")
+    except MissingExtra as exc:
+        err.write(f"trms-rt hub: {exc}\n")
+        return 2
+    return serve(port, args.sched_priority, args.timing)
 
 
 def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:

@@ -11,9 +11,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import socket
 import sys
+import time
+from pathlib import Path
 from urllib.parse import urlsplit
+
+from trms_rt.emulator.hub_timing import HubTiming
 
 LOOPBACK = "127.0.0.1"
 
@@ -39,8 +44,18 @@ def _quiet_error(request, client_address) -> None:
     log.warning("hub: dropped client %s: %s: %s", client_address, type(exc).__name__, str(exc)[:120])
 
 
-def _handler_class():
-    from can_remote.server import ClientRequestHandler
+def _handler_class(timing: HubTiming | None = None):
+    from can_remote.server import ClientRequestHandler, RemoteServerProtocol, get_accept_key
+    from can_remote.websocket import WebSocket
+
+    class TimedProtocol(RemoteServerProtocol):
+        """python-can-remote's server side of one connection, timing each frame it forwards."""
+
+        def send_msg(self, msg) -> None:
+            start = time.monotonic_ns()
+            super().send_msg(msg)
+            if timing is not None:
+                timing.record(msg.arbitration_id, msg.data, msg.timestamp, start, time.monotonic_ns())
 
     class HubRequestHandler(ClientRequestHandler):
         """The hub's websocket endpoint only: no files, and no browser page from another origin.
@@ -66,18 +81,38 @@ def _handler_class():
                 return
             self.start_websocket()
 
+        def start_websocket(self) -> None:
+            # python-can-remote's own, with the timed protocol in place of its RemoteServerProtocol
+            self.send_response(101)
+            self.send_header("Upgrade", "WebSocket")
+            self.send_header("Connection", "Upgrade")
+            self.send_header("Sec-WebSocket-Accept", get_accept_key(self.headers["Sec-WebSocket-Key"]))
+            offered = [p.strip() for p in self.headers.get("Sec-WebSocket-Protocol", "can.json.v1").split(",")]
+            subprotocol = "can.binary+json.v1" if "can.binary+json.v1" in offered else "can.json.v1"
+            self.send_header("Sec-WebSocket-Protocol", subprotocol)
+            self.end_headers()
+            protocol = TimedProtocol(self.server.config, WebSocket(None, subprotocol, sock=self.request))
+            self.server.clients.append(protocol)
+            try:
+                protocol.run()
+            finally:
+                self.server.clients.remove(protocol)
+
     return HubRequestHandler
 
 
-def make_hub(port: int, channel: str = "trms-hub"):
-    """A not-yet-serving hub bound to 127.0.0.1:``port`` (0 = any free port), websocket endpoint only."""
+def make_hub(port: int, channel: str = "trms-hub", timing: HubTiming | None = None):
+    """A not-yet-serving hub bound to 127.0.0.1:``port`` (0 = any free port), websocket endpoint only.
+
+    ``timing``: where each forwarded frame's time in the hub is recorded (None: not recorded).
+    """
     from can_remote.server import RemoteServer
 
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     server = RemoteServer(
         host=LOOPBACK, port=port, interface="virtual", channel=channel, ignore_config=True, receive_own_messages=False
     )
-    server.RequestHandlerClass = _handler_class()
+    server.RequestHandlerClass = _handler_class(timing)
     server.handle_error = _quiet_error
     return server
 
@@ -135,22 +170,42 @@ def main(argv: list[str] | None = None) -> int:
     except MissingExtra as exc:
         print(f"trms-rt hub: {exc}", file=sys.stderr)
         return 2
-    if args.sched_priority:
-        realtime_care(args.sched_priority)
+    return serve(args.port, args.sched_priority)
+
+
+def serve(port: int, sched_priority: int = 0, timing_file: Path | None = None) -> int:
+    """Serve the hub until SIGTERM or Ctrl-C; exit status 2 when the port is taken.
+
+    ``timing_file``: a new ``.npy`` file written at exit with the hub's :class:`HubTiming` rows.
+    """
+    timing = HubTiming() if timing_file is not None else None
+    if sched_priority:
+        realtime_care(sched_priority)
     try:
-        server = make_hub(args.port)
+        server = make_hub(port, timing=timing)
     except OSError as exc:
         print(
-            f"trms_rt.emulator.hub: cannot listen on {LOOPBACK}:{args.port}: {exc.strerror}; "
+            f"trms_rt.emulator.hub: cannot listen on {LOOPBACK}:{port}: {exc.strerror}; "
             f"is another hub running? choose another --port",
             file=sys.stderr,
         )
         return 2
     print(f"hub: ws://{LOOPBACK}:{server.server_port}/", flush=True)
+
+    def _stop(*_) -> None:
+        raise KeyboardInterrupt  # SIGTERM ends the hub like Ctrl-C: the timing file is still written
+
+    signal.signal(signal.SIGTERM, _stop)
     try:
         server.serve_forever()
     except KeyboardInterrupt:
         pass
+    finally:
+        server.server_close()
+        if timing is not None and timing_file is not None:
+            import numpy as np
+
+            np.save(timing_file, timing.in_order())
     return 0
 
 

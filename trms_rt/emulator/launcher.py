@@ -28,10 +28,14 @@ def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
     raise TimeoutError(f"hub on {LOOPBACK}:{port} did not start within {timeout_s:g} s")
 
 
-def start_hub(port: int, sched_priority: int = 0) -> subprocess.Popen:
-    """``trms-rt hub --port PORT`` as a child process, once it listens (SCHED_FIFO if a priority is given)."""
+def start_hub(port: int, sched_priority: int = 0, timing: Path | None = None) -> subprocess.Popen:
+    """``trms-rt hub --port PORT`` as a child process, once it listens (SCHED_FIFO if a priority is given).
+
+    ``timing``: a new ``.npy`` file the hub writes at exit, one row per forwarded frame.
+    """
+    cmd = [sys.executable, "-m", "trms_rt", "hub", "--port", str(port), "--sched-priority", str(sched_priority)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "trms_rt", "hub", "--port", str(port), "--sched-priority", str(sched_priority)],
+        cmd + (["--timing", str(timing)] if timing is not None else []),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         env=child_env(),
