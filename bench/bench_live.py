@@ -4,10 +4,13 @@ Starts the hub, the emulated node (real time, with its real-time care) and `trms
 then runs trials of --seconds, interleaved: no client / a client reading /trms/cycle / a stuck
 client (subscribed, never reading). From each trial's `loop_timing` event in the service's log:
 compute p99 and wake-latency p99, and overruns; the ratio of each client setting to no client.
+Per-trial p99s of a few µs scatter several-fold on a shared machine, so the wake latency is
+also pooled: every cycle's latency from the log (its wake time against the trial's grid of
+deadlines), the p99 of all cycles of a setting, and a bootstrap over trials of that ratio.
 Then --estops e-stops through the live service `/trms/estop` during trials: the call's reply time,
 and the time from the call to the cycle that stopped with 0 V (from the log, CLOCK_MONOTONIC).
 
-    python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10]
+    python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10] [--loop-cpu N]
 """
 
 from __future__ import annotations
@@ -63,11 +66,23 @@ def connect(port: int, read: bool):
     return ws, services, got
 
 
+def wake_latency_us(cycles: list[tuple[int, int]], period_ns: int = 10_000_000) -> np.ndarray:
+    """Each cycle's wake latency in one trial, µs: its wake against the trial's grid of deadlines.
+
+    The grid's origin is not logged; the earliest wake relative to it stands for latency 0 (the
+    loop spins into each deadline, so its best wakes are within a few µs of it).
+    """
+    a = np.array(cycles, dtype=np.int64)
+    d = a[:, 1] - a[:, 0] * period_ns
+    return (d - d.min()) / 1000.0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--estops", type=int, default=10)
+    ap.add_argument("--loop-cpu", type=int, default=None, help="loop.cpu for the service (default: the config's)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_live"))
     port, live_port = free_port(), free_port()
@@ -76,6 +91,8 @@ def main() -> None:
     data["bus"].update(channel=channel, interface="remote", dbc_file=str(ROOT / "config" / "trms.dbc"))
     data["trial"].update(duration_s=args.seconds, step_bounds=[])
     data["ilc"]["max_saturation_share"] = 1.0
+    if args.loop_cpu is not None:
+        data["loop"]["cpu"] = args.loop_cpu
     data["service"] = {
         "state_dir": str(tmp / "state"),
         "log_dir": str(tmp / "logs"),
@@ -111,7 +128,9 @@ def main() -> None:
         def one_trial() -> None:
             ctl_request(sock, {"cmd": "trials", "n": 1}, 2.0)
             time.sleep(0.5)
-            while ctl_request(sock, {"cmd": "status"}, 2.0)["status"]["state"] != "idle":
+            while (st := ctl_request(sock, {"cmd": "status"}, 2.0)["status"])["state"] != "idle":
+                if st["state"] == "fault":  # the run is over; a bench on a faulted service measures nothing
+                    raise SystemExit(f"bench_live: the service faulted ({st.get('fault')}); rerun on a quieter machine")
                 time.sleep(0.2)
 
         for _ in range(args.rounds):
@@ -146,11 +165,14 @@ def main() -> None:
         stop(emu)
         stop(hub)
     timing, stops = [], []
+    groups: dict[tuple[str, int], list[tuple[int, int]]] = {}  # (log, trial) → (sample, wake_ns), in order
     for log in sorted((tmp / "logs").glob("*.mcap")):
         for rec in iter_log(log):
             if rec.kind != "message":
                 continue
             v = rec.value
+            if rec.name == "/trms/cycle":
+                groups.setdefault((log.name, v["trial"]), []).append((v["sample"], v["wake_ns"]))
             if rec.name == "/trms/event" and v.get("event") == "loop_timing":
                 timing.append(v["detail"])
             if rec.name == "/trms/cycle" and v["flags"]["fault"] and "e-stop" in v["flags"]["fault"]:
@@ -169,6 +191,23 @@ def main() -> None:
             f"({wake / base['w']:.2f}x), overruns {over}; per trial wake p99 "
             + " ".join(f"{r['wake_latency_us']['p99']:.0f}" for r in rows)
         )
+    pooled = [wake_latency_us(g) for g in groups.values() if len(g) >= 0.9 * args.seconds * 100]
+    by_setting = {st: [w for w, s in zip(pooled, order) if s == st] for st in ("none", "reading", "stuck")}
+    if all(by_setting.values()):
+        rng = np.random.default_rng(1)
+        p_none = np.percentile(np.concatenate(by_setting["none"]), 99)
+        for st in ("reading", "stuck"):
+            p = np.percentile(np.concatenate(by_setting[st]), 99)
+            boot = []
+            for _ in range(400):  # trials resampled within each setting
+                a = [by_setting["none"][i] for i in rng.integers(0, len(by_setting["none"]), len(by_setting["none"]))]
+                b = [by_setting[st][i] for i in rng.integers(0, len(by_setting[st]), len(by_setting[st]))]
+                boot.append(np.percentile(np.concatenate(b), 99) / np.percentile(np.concatenate(a), 99))
+            lo, hi = np.percentile(boot, [5, 95])
+            print(
+                f"pooled wake p99: none {p_none:.1f} µs, {st} {p:.1f} µs → {p / p_none:.2f}x "
+                f"(90 % bootstrap over trials {lo:.2f}-{hi:.2f}x; {sum(map(len, by_setting[st]))} cycles)"
+            )
     if delivered:
         cycles = args.seconds * 100
         print(

@@ -440,6 +440,12 @@ class LoopConfig:
     cpu_dma_latency_us: int = spec(
         -1, unit="µs to hold /dev/cpu_dma_latency at while running (-1 = off)", lo=-1, hi=10000
     )
+    cpu: int = spec(
+        -1,
+        unit="CPU the control thread is pinned to; the process's other threads go to the other CPUs (-1 = leave)",
+        lo=-1,
+        hi=1023,
+    )
     gil_switch_interval_s: float = spec(
         0.0005, unit="s sys.setswitchinterval: longest the log thread can hold the GIL", lo=1e-5, hi=0.1
     )

@@ -49,6 +49,42 @@ def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
+def _pin(cpu: int, rep: RealtimeReport) -> None:
+    """The calling thread onto ``cpu`` alone, every other thread of the process off it.
+
+    Threads started later inherit their creator's CPUs: the helpers started before (log
+    writer, control socket, live view and the threads of its server) keep the other CPUs, so
+    their work, and the interrupts and context switches it brings, stay off the loop's CPU.
+    """
+    import threading
+
+    allowed = os.sched_getaffinity(0)
+    if cpu not in allowed:
+        rep.add(
+            "cpu_affinity",
+            False,
+            f"loop.cpu {cpu} is not one of this process's CPUs {sorted(allowed)}; set loop.cpu to one of them (or -1)",
+        )
+        return
+    others = allowed - {cpu} or allowed  # one CPU only: everything shares it
+    me = threading.get_native_id()
+    moved = 0
+    try:
+        tasks = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tasks = []
+    for tid in tasks:
+        if tid == me:
+            continue
+        try:
+            os.sched_setaffinity(tid, others)
+            moved += 1
+        except OSError:
+            pass  # a thread that ended meanwhile
+    os.sched_setaffinity(0, {cpu})  # 0 = the calling thread (Linux)
+    rep.add("cpu_affinity", True, f"control thread on CPU {cpu}; {moved} other thread(s) on CPUs {sorted(others)}")
+
+
 def prepare_realtime(cfg: LoopConfig) -> RealtimeReport:
     """Apply the configured real-time steps to the calling thread and process.
 
@@ -85,6 +121,8 @@ def prepare_realtime(cfg: LoopConfig) -> RealtimeReport:
             rep.add("cpu_dma_latency", True, f"held at {cfg.cpu_dma_latency_us} µs while running")
         except OSError as exc:
             rep.add("cpu_dma_latency", False, f"{exc.strerror}: needs write access to /dev/cpu_dma_latency")
+    if cfg.cpu >= 0:
+        _pin(cfg.cpu, rep)
     if cfg.sched_priority:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_priority))

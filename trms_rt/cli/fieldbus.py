@@ -149,7 +149,9 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
         from trms_rt.rtsetup import prepare_realtime
 
-        rep = prepare_realtime(dataclasses.replace(cfg.loop, sched_priority=cfg.emulator.sched_priority))
+        rep = prepare_realtime(  # the controller's CPU (loop.cpu) is not the node's
+            dataclasses.replace(cfg.loop, sched_priority=cfg.emulator.sched_priority, cpu=-1)
+        )
         for line in rep.lines():
             if line.startswith("WARN"):
                 err.write(f"emulate: {line}\n")

@@ -163,6 +163,7 @@ loop:  # The real-time loop of ``run`` and ``serve`` (the rate is control.sample
   lock_memory: true  # bool [mlockall(MCL_CURRENT | MCL_FUTURE) after start-up]; default true
   timer_slack_ns: 1  # int >= 0 <= 1e+06 [ns prctl(PR_SET_TIMERSLACK) of the control thread (0 = leave)]; default 1
   cpu_dma_latency_us: -1  # int >= -1 <= 10000 [µs to hold /dev/cpu_dma_latency at while running (-1 = off)]; default -1
+  cpu: -1  # int >= -1 <= 1023 [CPU the control thread is pinned to; the process's other threads go to the other CPUs (-1 = leave)]; default -1
   gil_switch_interval_s: 0.0005  # float >= 1e-05 <= 0.1 [s sys.setswitchinterval: longest the log thread can hold the GIL]; default 0.0005
 service:  # ``trms-rt serve``: where state, logs and the control socket live.
   state_dir: ""  # str [learned feedforward; empty = $STATE_DIRECTORY (systemd) or ./state]; default ""
