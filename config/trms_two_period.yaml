@@ -66,6 +66,11 @@ trial:  # One trial of the repeated experiment.
     - {t_s: 30, axis: "pitch", bound_s: 2.26}
     - {t_s: 45, axis: "yaw", bound_s: 2.2}
     - {t_s: 45, axis: "pitch", bound_s: 2.2}
+home:  # Homing: before each trial the loop brings the rig to trial.initial_angles_rad and holds it there.
+  max_s: 0  # float >= 0 <= 600 [s homing may take; then the trial starts from where the rig is, and the log says so (0 = off: no homing)]; default 0
+  move_s: 3  # float >= 0 <= 60 [s of the quintic from where the rig is to the start pose]; default 3
+  band_rad: [0.01, 0.01]  # float > 0 [rad [yaw, pitch]: |start pose − angle| that counts as there]; default [0.01, 0.01]
+  settle_s: 1  # float >= 0 <= 60 [s the rig must stay within band_rad before the trial starts]; default 1
 plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
   m_b_kg: 0.022  # float >= 0 [kg]; default 0.022
   m_cb_kg: 0.068  # float >= 0 [kg]; default 0.068

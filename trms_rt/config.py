@@ -280,6 +280,23 @@ class TrialConfig:
 
 
 @dataclass(frozen=True)
+class HomeConfig:
+    """Homing: before each trial the loop brings the rig to trial.initial_angles_rad and holds it there."""
+
+    max_s: float = spec(
+        0.0,
+        unit="s homing may take; then the trial starts from where the rig is, and the log says so (0 = off: no homing)",
+        lo=0.0,
+        hi=600.0,
+    )
+    move_s: float = spec(3.0, unit="s of the quintic from where the rig is to the start pose", lo=0.0, hi=60.0)
+    band_rad: Pair = spec(
+        (0.01, 0.01), unit="rad [yaw, pitch]: |start pose − angle| that counts as there", lo=0.0, lo_open=True
+    )
+    settle_s: float = spec(1.0, unit="s the rig must stay within band_rad before the trial starts", lo=0.0, hi=60.0)
+
+
+@dataclass(frozen=True)
 class BusConfig:
     """The CAN bus to the I/O node (python-can), and the protocol from the DBC."""
 
@@ -480,6 +497,7 @@ class Config:
     ilc: IlcConfig = field(default_factory=IlcConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
+    home: HomeConfig = field(default_factory=HomeConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     bus: BusConfig = field(default_factory=BusConfig)
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)

@@ -31,8 +31,8 @@ class CycleCheck:
             return
         if k in self.last and i != self.last[k] + 1:
             self._problem(f"trial {k}: sample {i} follows {self.last[k]} (gap or disorder)")
-        elif k not in self.last and i != 0:
-            self._problem(f"trial {k}: first sample is {i}, not 0")
+        elif k not in self.last and i > 0:  # homing cycles come first, at samples −n … −1
+            self._problem(f"trial {k}: first sample is {i}, not 0 (or a homing cycle's negative sample)")
         self.last[k] = i
         self.per_trial[k] = self.per_trial.get(k, 0) + 1
 

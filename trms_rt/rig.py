@@ -101,7 +101,7 @@ class SimulatedRig:
     def sample(self) -> Measurement:
         """The sensors now (the trial's next noise sample), reporting the rig as it was
         ``plant.sensing.measurement_delay_s`` ago."""
-        noise = self.noise[min(self.k, len(self.noise) - 1)] if self.noise else (0.0, 0.0, 0.0, 0.0)
+        noise = self.noise[self.k % len(self.noise)] if self.noise else (0.0, 0.0, 0.0, 0.0)  # homing: more samples
         self.k += 1
         self._sampled.append(self.state)
         m = measure(self._sampled[0], self.resolution_rad, noise)

@@ -26,6 +26,7 @@ from trms_rt.controller import (
     initial_controller_state,
 )
 from trms_rt.design import LinearModel, linear_model
+from trms_rt.homing import home
 from trms_rt.ilc import (
     IlcDesign,
     IlcState,
@@ -234,11 +235,52 @@ def _run_trial(
                 rec.aborted or "",
             )
         return rec
+    homing = start_pose is not None and sc.cfg.home.max_s > 0
     if start_pose is None:
         start_pose = (m.yaw, m.pitch)
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
     learn_rows = learn.tolist()  # the cycle reads it twice: list indexing, not numpy scalars
     ctrl = initial_controller_state(m)
+    if homing:
+        homed = home(
+            sc.cfg,
+            sc.controller,
+            backend,
+            start_pose,
+            ctrl,
+            sample,
+            wake,
+            waited + 1,
+            recorder,
+            trial,
+            t0_ns,
+            loop,
+            supervise,
+        )
+        if homed.stop is not None:
+            ramp = 0.0 if homed.stop.immediate else sc.cfg.loop.safe_stop_ramp_s
+            safe_stop(backend, loop, homed.last_command, ramp, waited + 1 + homed.cycles)
+            rec = _record(sc, learn, [homed.sample.measurement], [], feedforward, homed.reason)
+            rec.stop = homed.stop
+            if recorder is not None:
+                recorder.event(
+                    t0_ns + homed.cycles * round(sc.cfg.control.sample_time_s * 1e9),
+                    "homing_failed",
+                    trial=trial,
+                    reason=homed.reason,
+                )
+            return rec
+        ctrl, sample, wake = homed.ctrl, homed.sample, homed.wake_ns
+        m = sample.measurement
+        t0_ns += homed.cycles * round(sc.cfg.control.sample_time_s * 1e9)  # the trial's times follow homing's
+        if recorder is not None:
+            recorder.event(
+                t0_ns,
+                "homed" if homed.settled else "homing_unsettled",
+                trial=trial,
+                cycles=homed.cycles,
+                max_error_rad=list(homed.max_error_rad),
+            )
     ff = [tuple(row) for row in feedforward]
     meas, outs = [m], []
     aborted: str | None = None
@@ -639,7 +681,7 @@ def iterate_trials(
         if idle_cycles(backend, loop, cfg.loop.warmup_s, supervise) is not None:
             return
     run_ns = time.time_ns()
-    trial_ns = round(cfg.trial.duration_s * 1e9)
+    trial_ns = round((cfg.trial.duration_s + cfg.home.max_s) * 1e9)  # offline log times: room for homing
     for k in range(first_trial, first_trial + trials):
         t0 = time.perf_counter()
         t0_ns = run_ns + (k - first_trial) * trial_ns if loop is None else time.time_ns()
