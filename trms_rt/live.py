@@ -34,6 +34,7 @@ TOPICS = {0: "/trms/cycle", 1: "/trms/trial_summary", 2: "/trms/ilc_feedforward"
 # a cycle's record arrives ≈ 1 ms after its wake; 4 ms of publishing leaves ≥ 5 ms before the next
 PUBLISH_WINDOW_S = 0.004
 LOOP_GONE_S = 0.1  # no cycle for this long (between runs, a replay): publish without windows
+LINGER_S = 0.5  # at stop, the SDK's send threads get this long to deliver the last records
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -236,10 +237,16 @@ class LiveRecorder:
         return self.recorder.error if self.recorder is not None else None
 
     def stop(self) -> None:
-        """Publish what is queued (for up to 2 s), then stop the server; the log is left open."""
+        """Publish what is queued (for up to 2 s), let the clients receive it, then stop the server.
+
+        The SDK sends from its own threads, and stopping the server drops what they still hold:
+        the last records of a run (its trial summary) reached a client only if they were out
+        before. ``LINGER_S`` gives them that time; the log is left open.
+        """
         if not self._stop.is_set():
             self._stop.set()
             self._thread.join(2.0)
+            time.sleep(LINGER_S)
             self.server.stop()
 
     def close(self) -> dict[str, Any]:
