@@ -70,11 +70,13 @@ def wake_latency_us(cycles: list[tuple[int, int]], period_ns: int = 10_000_000) 
     """Each cycle's wake latency in one trial, µs: its wake against the trial's grid of deadlines.
 
     The grid's origin is not logged; the earliest wake relative to it stands for latency 0 (the
-    loop spins into each deadline, so its best wakes are within a few µs of it).
+    loop spins into each deadline, so its best wakes are within a few µs of it). After an
+    overrun the loop re-phases to a later deadline, which shifts the grid by whole periods: the
+    latency is taken modulo the period (a wake a period late is an overrun, counted apart).
     """
     a = np.array(cycles, dtype=np.int64)
     d = a[:, 1] - a[:, 0] * period_ns
-    return (d - d.min()) / 1000.0
+    return ((d - d.min()) % period_ns) / 1000.0
 
 
 def main() -> None:

@@ -269,6 +269,15 @@ def main() -> None:
         )
         print(f"  leg 1 controller wake → node has SYNC: {pct(leg1)}")
         print(f"  leg 2 node SYNC → both answers sent:   {pct(leg2)}")
+        if witness["late"]:
+            late_ns = np.array([t for _, t, _ in witness["late"]], dtype=np.int64)
+            near = sum(bool(np.any(np.abs(late_ns - b[5]) <= 15_000_000)) for b, _ in bad)
+            probe = np.random.default_rng(0).integers(late_ns.min(), late_ns.max(), 5000)
+            base = np.mean([np.any(np.abs(late_ns - t) <= 15_000_000) for t in probe])
+            print(
+                f"  {near} of {len(bad)} unusable cycles have a witness wake >= 1 ms late within ±15 ms "
+                f"(a random instant: {100 * base:.1f} % of the time)"
+            )
         for b, hub in bad[:40]:
             where = (
                 "leg 1 (controller/hub → node)"
