@@ -29,6 +29,9 @@ FAULT_ROWS = [  # fault (in the armed phase: cycles 100-199) → the clause it m
     ("drop:heartbeat:20:10", "heartbeat.period"),
 ]
 TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch the cycle (lockstep node)
+# the boot-up row judges the boot clauses; the answer-time clauses are the all-pass row's, and a
+# 10 ms cycle of a lockstep node failed them there in full runs while the host stole 5-20 ms
+BOOT_TIME_SCALE = str(max(2.5, float(TIME_SCALE)))
 
 
 def node_check(cfg, *extra: str, timeout_s: float = 120) -> tuple[int, list[dict], str]:
@@ -96,7 +99,7 @@ def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
             "--json",
             "--wait-boot",
             "--time-scale",
-            TIME_SCALE,
+            BOOT_TIME_SCALE,
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
