@@ -26,8 +26,8 @@ from trms_rt.backends.base import IoBackend, Sample
 from trms_rt.config import Config
 from trms_rt.controller import ControllerParams, ControllerState, controller_step
 from trms_rt.loop import FixedRateLoop
-from trms_rt.recorder import LoggedCycle
-from trms_rt.stops import StopKind, StopRequest
+from trms_rt.recorder import LoggedCycle, cycle_record
+from trms_rt.stops import StopKind, StopRequest, measurement_stop
 
 
 @dataclass
@@ -135,36 +135,20 @@ def home(
         overrun = loop.done(sample.received_ns, sample.sampled_ns) if loop is not None else False
         if recorder is not None:
             logged.append(
-                LoggedCycle(
+                cycle_record(
                     trial,
                     j,
                     j * ts,
                     wake_ns,
                     time.perf_counter_ns() - c0,
-                    m.yaw,
-                    m.pitch,
-                    out.rate[0],
-                    out.rate[1],
-                    out.disturbance_estimate[0],
-                    out.disturbance_estimate[1],
-                    mu[0],
-                    mu[1],
-                    out.torque_cmd[0],
-                    out.torque_cmd[1],
-                    out.command[0],
-                    out.command[1],
-                    m.omega_tail,
-                    m.omega_main,
-                    pose_rad[0],
-                    pose_rad[1],
-                    pose_rad[0],
-                    pose_rad[1],
-                    out.saturated[0],
-                    out.saturated[1],
+                    m,
+                    out,
+                    mu,
+                    pose_rad,
+                    pose_rad,
                     sample.fresh,
                     sample.status,
                     overrun,
-                    "",
                 )
             )
         j += 1
@@ -178,26 +162,11 @@ def home(
         wake_ns = loop.wait().wake_ns if loop is not None else time.perf_counter_ns()
         sample = backend.read(first_tag + j)
         m = sample.measurement
-        if sample.fresh:
-            missing = 0
-        else:
-            missing += 1
-            if sample.status == "out_of_range" or missing > hold:
-                stop, reason = (
-                    StopKind.FAULT,
-                    f"fault while homing: {missing} cycle(s) without a valid measurement (last: {sample.status}; "
-                    f"bus.measurement_hold_cycles {hold})",
-                )
-                break
-        if backend.fault:
-            stop, reason = StopKind.FAULT, f"fault while homing: {backend.fault}"
-            break
-        if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
-            stop, reason = (
-                StopKind.LIMIT,
-                f"soft limit while homing: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
-                f"(limits ±{limits[0]:g}, ±{limits[1]:g})",
-            )
+        missing, kind, why = measurement_stop(
+            sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
+        )
+        if kind is not None:
+            stop, reason = kind, f"{'soft limit' if kind is StopKind.LIMIT else 'fault'} while homing: {why}"
             break
         err = (abs(pose_rad[0] - m.yaw), abs(pose_rad[1] - m.pitch))
         window.append(err)

@@ -71,6 +71,56 @@ class LoggedCycle(NamedTuple):
     fault: str  # why the trial stopped in this cycle, or ""
 
 
+def cycle_record(
+    trial: int,
+    sample: int,
+    t_s: float,
+    wake_ns: int,
+    compute_ns: int,
+    m: Any,
+    out: Any,
+    mu: tuple[float, float],
+    reference: tuple[float, float],
+    learning_reference: tuple[float, float],
+    fresh: bool,
+    status: str,
+    overrun: bool,
+    fault: str = "",
+) -> LoggedCycle:
+    """One cycle's record from the controller's step: ``m`` a Measurement, ``out`` its ControlOutput."""
+    return LoggedCycle(
+        trial,
+        sample,
+        t_s,
+        wake_ns,
+        compute_ns,
+        m.yaw,
+        m.pitch,
+        out.rate[0],
+        out.rate[1],
+        out.disturbance_estimate[0],
+        out.disturbance_estimate[1],
+        mu[0],
+        mu[1],
+        out.torque_cmd[0],
+        out.torque_cmd[1],
+        out.command[0],
+        out.command[1],
+        m.omega_tail,
+        m.omega_main,
+        reference[0],
+        reference[1],
+        learning_reference[0],
+        learning_reference[1],
+        out.saturated[0],
+        out.saturated[1],
+        fresh,
+        status,
+        overrun,
+        fault,
+    )
+
+
 CYCLE_FIELDS = LoggedCycle._fields
 
 _PAIR = {"type": "object", "properties": {"yaw": {"type": "number"}, "pitch": {"type": "number"}}}

@@ -41,3 +41,54 @@ class SessionState(enum.StrEnum):
     PAUSE = "pause"  # between the trials of a batch (0 V, the learning update)
     FAULT = "fault"  # disarmed, trials refused until `ctl rearm`
     STOPPING = "stopping"
+
+
+def measurement_stop(
+    fresh: bool,
+    status: str,
+    missing: int,
+    hold: int,
+    node_fault: str | None,
+    yaw_rad: float,
+    pitch_rad: float,
+    limits_rad: tuple[float, float],
+) -> tuple[int, StopKind | None, str]:
+    """What a cycle's measurement says about going on, for a trial's cycles and homing's alike.
+
+    Parameters
+    ----------
+    fresh, status : bool, str
+        The sample was valid this cycle; else why not (``out_of_range``, ``stale``...).
+    missing : int
+        Cycles in a row without a valid measurement before this one.
+    hold : int
+        ``bus.measurement_hold_cycles``: how many such cycles are held before a fault.
+    node_fault : str or None
+        The backend's fault, if any.
+    limits_rad : (float, float)
+        Soft limits on |yaw| and |pitch|, rad.
+
+    Returns
+    -------
+    (missing, kind, why)
+        The new count of missing cycles, and ``None, ""`` to go on, or the stop's kind and what
+        happened (the caller says when).
+    """
+    missing = 0 if fresh else missing + 1
+    if not fresh and status == "out_of_range":
+        return missing, StopKind.FAULT, "measurement rejected (out of range or NaN); never used"
+    if missing > hold:
+        return (
+            missing,
+            StopKind.FAULT,
+            f"{missing} cycles in a row without a valid measurement (last: {status}; bus.measurement_hold_cycles {hold})",
+        )
+    if node_fault:
+        return missing, StopKind.FAULT, node_fault
+    if not (abs(yaw_rad) <= limits_rad[0] and abs(pitch_rad) <= limits_rad[1]):  # NaN-safe
+        return (
+            missing,
+            StopKind.LIMIT,
+            f"yaw {yaw_rad:.3g} rad, pitch {pitch_rad:.3g} rad (limits ±{limits_rad[0]:g}, ±{limits_rad[1]:g})",
+        )
+    return missing, None, ""

@@ -38,9 +38,9 @@ from trms_rt.ilc import (
 )
 from trms_rt.loop import FixedRateLoop
 from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
-from trms_rt.recorder import LoggedCycle
+from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
-from trms_rt.stops import StopKind, StopRequest
+from trms_rt.stops import StopKind, StopRequest, measurement_stop
 
 
 @dataclass(frozen=True)
@@ -257,22 +257,17 @@ def _run_trial(
             loop,
             supervise,
         )
+        t0_ns += homed.cycles * round(sc.cfg.control.sample_time_s * 1e9)  # the trial's times follow homing's
         if homed.stop is not None:
             ramp = 0.0 if homed.stop.immediate else sc.cfg.loop.safe_stop_ramp_s
             safe_stop(backend, loop, homed.last_command, ramp, waited + 1 + homed.cycles)
             rec = _record(sc, learn, [homed.sample.measurement], [], feedforward, homed.reason)
             rec.stop = homed.stop
             if recorder is not None:
-                recorder.event(
-                    t0_ns + homed.cycles * round(sc.cfg.control.sample_time_s * 1e9),
-                    "homing_failed",
-                    trial=trial,
-                    reason=homed.reason,
-                )
+                recorder.event(t0_ns, "homing_failed", trial=trial, reason=homed.reason)
             return rec
         ctrl, sample, wake = homed.ctrl, homed.sample, homed.wake_ns
         m = sample.measurement
-        t0_ns += homed.cycles * round(sc.cfg.control.sample_time_s * 1e9)  # the trial's times follow homing's
         if recorder is not None:
             recorder.event(
                 t0_ns,
@@ -312,36 +307,20 @@ def _run_trial(
         if recorder is not None:
             recorder.cycle(
                 t0_ns + i * ts_ns,
-                LoggedCycle(
+                cycle_record(
                     trial,
                     i,
                     i * ts,
                     wake,
                     time.perf_counter_ns() - c0,
-                    m.yaw,
-                    m.pitch,
-                    out.rate[0],
-                    out.rate[1],
-                    out.disturbance_estimate[0],
-                    out.disturbance_estimate[1],
-                    mu[0],
-                    mu[1],
-                    out.torque_cmd[0],
-                    out.torque_cmd[1],
-                    out.command[0],
-                    out.command[1],
-                    m.omega_tail,
-                    m.omega_main,
-                    raw[i, 0],
-                    raw[i, 1],
-                    learn_rows[i][0],
-                    learn_rows[i][1],
-                    out.saturated[0],
-                    out.saturated[1],
+                    m,
+                    out,
+                    mu,
+                    (raw[i, 0], raw[i, 1]),
+                    learn_rows[i],
                     sample.fresh,
                     sample.status,
                     overrun,
-                    "",
                 ),
             )
         outs.append(out)
@@ -359,36 +338,14 @@ def _run_trial(
         sample = backend.read(i + 1)
         m = sample.measurement
         meas.append(m)
-        if sample.fresh:
-            missing = 0
-        else:  # the backend holds the last valid value; this decides how long that is acceptable
-            missing += 1
-            if sample.status == "out_of_range":
-                stop, aborted = (
-                    StopKind.FAULT,
-                    (f"fault at t={(i + 1) * ts:.2f} s: measurement rejected (out of range or NaN); never used"),
-                )
-                break
-            if missing > hold:
-                stop, aborted = (
-                    StopKind.FAULT,
-                    (
-                        f"fault at t={(i + 1) * ts:.2f} s: {missing} cycles in a row without a valid measurement "
-                        f"(last: {sample.status}; bus.measurement_hold_cycles {hold})"
-                    ),
-                )
-                break
-        fault = backend.fault
-        if fault:
-            stop, aborted = StopKind.FAULT, f"fault at t={(i + 1) * ts:.2f} s: {fault}"
-            break
-        if not (abs(m.yaw) <= limits[0] and abs(m.pitch) <= limits[1]):
+        # the backend holds the last valid value; this decides how long that is acceptable
+        missing, kind, why = measurement_stop(
+            sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
+        )
+        if kind is not None:
             stop, aborted = (
-                StopKind.LIMIT,
-                (
-                    f"soft limit at t={(i + 1) * ts:.2f} s: yaw {m.yaw:.3g} rad, pitch {m.pitch:.3g} rad "
-                    f"(limits ±{limits[0]:g}, ±{limits[1]:g})"
-                ),
+                kind,
+                f"{'soft limit' if kind is StopKind.LIMIT else 'fault'} at t={(i + 1) * ts:.2f} s: {why}",
             )
             break
         r_yaw, r_pitch = learn_rows[i + 1]

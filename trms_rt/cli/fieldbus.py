@@ -174,16 +174,10 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.emulator.hub import serve
-    from trms_rt.errors import MissingExtra, require_extra
 
     port = args.port if args.port is not None else load_config(args.config).emulator.hub_port
     if args.timing is not None:
         check_new_file("--timing", args.timing)
-    try:
-        require_extra("can_remote", "hub", "the loopback CAN hub")
-    except MissingExtra as exc:
-        err.write(f"trms-rt hub: {exc}\n")
-        return 2
     return serve(port, args.sched_priority, args.timing)
 
 

@@ -163,13 +163,6 @@ def main(argv: list[str] | None = None) -> int:
         help="SCHED_FIFO priority for the hub's threads (0 = leave SCHED_OTHER; real-time HIL)",
     )
     args = ap.parse_args(argv)
-    from trms_rt.errors import MissingExtra, require_extra
-
-    try:
-        require_extra("can_remote", "hub", "the loopback CAN hub")
-    except MissingExtra as exc:
-        print(f"trms-rt hub: {exc}", file=sys.stderr)
-        return 2
     return serve(args.port, args.sched_priority)
 
 
@@ -177,7 +170,15 @@ def serve(port: int, sched_priority: int = 0, timing_file: Path | None = None) -
     """Serve the hub until SIGTERM or Ctrl-C; exit status 2 when the port is taken.
 
     ``timing_file``: a new ``.npy`` file written at exit with the hub's :class:`HubTiming` rows.
+    Exit status 2 also when python-can-remote is not installed (the message names the extra).
     """
+    from trms_rt.errors import MissingExtra, require_extra
+
+    try:
+        require_extra("can_remote", "hub", "the loopback CAN hub")
+    except MissingExtra as exc:
+        print(f"trms-rt hub: {exc}", file=sys.stderr)
+        return 2
     timing = HubTiming() if timing_file is not None else None
     if sched_priority:
         realtime_care(sched_priority)
