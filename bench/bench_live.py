@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,10 @@ from trms_rt.control_socket import ctl_request  # noqa: E402
 from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
 from trms_rt.recorder import iter_log  # noqa: E402
+
+
+# websockets warns on a connection used outside `with`; these live for a whole setting
+warnings.filterwarnings("ignore", message=r"connect\(\) must be used as a context manager", category=DeprecationWarning)
 
 
 def connect(port: int, read: bool):
