@@ -30,8 +30,13 @@ if ! command -v vng >/dev/null; then
 fi
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
 # lockstep rows (correctness); the real-time rows stay on the loopback transport: at ~30x slower
-# the guest cannot hold 100 Hz, so a real-time controller there faults before it arms
-select=${1:-"socketcan and (no_node or capture or one_lost or three_lost or crc_corruption or nan_or or reboot or intermittent or classified_and_never or other_kinds or every_clause_passes or (fails_its_clause and (corrupt_crc or deaf)))"}
+# the guest cannot hold 100 Hz, so a real-time controller there faults before it arms.
+# One row per path through the kernel: opening a bus nobody answers, a capture by python-can's
+# logger, frame kinds only a kernel delivers (RTR, error, FD), every fault class in one run, a
+# CRC fault and a reboot through the CLI, the node check. The other fault-matrix rows run the same
+# classification over the same bus calls; they run on the loopback transport in the main tests
+# (each row costs ~50 s here, and CI has 30 minutes).
+select=${1:-"socketcan and (no_node or capture or crc_corruption or node_reboot or classified_and_never or other_kinds or every_clause_passes or (fails_its_clause and deaf))"}
 out="$repo/.vm-socketcan"  # inside the shared tree: the guest's /tmp is its own tmpfs
 rm -rf "$out" && mkdir -p "$out"
 say "booting $(basename "$kernel") under qemu (no KVM), tests: $select"
@@ -40,7 +45,7 @@ start=$(date +%s)
 vng --run "$kernel" --disable-kvm --memory 4G --cpus 2 --rwdir "$repo" --exec \
   "cd '$repo' && modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 && \
    export TRMS_RT_SLOW=4 PYTHONDONTWRITEBYTECODE=1; \
-   '$py' -m pytest -q -o cache_dir='$out/cache' -o addopts='' -rfEs tests/hil -k '$select'; rc=\$?; \
+   '$py' -m pytest -q -o cache_dir='$out/cache' -o addopts='' -rfEs --durations=0 tests/hil -k '$select'; rc=\$?; \
    if [ \$rc = 1 ]; then echo 'vm-socketcan: rerunning the failed tests once (timing under emulation)'; \
      '$py' -m pytest -q -o cache_dir='$out/cache' -o addopts='' -rfEs tests/hil -k '$select' --lf; rc=\$?; fi; \
    echo \$rc > '$out/rc'" 2>&1 | grep -v "^\[ *[0-9.]*\]"

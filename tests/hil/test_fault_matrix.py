@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.harness import drain, event_queue, wait_event
+from hil.harness import SLOW, drain, event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
 from trms_rt.recorder import read_log
 
@@ -81,7 +81,7 @@ def run_with_fault(transport, hil_config, emulator, tmp_path):
             ],
             capture_output=True,
             text=True,
-            timeout=120,
+            timeout=120 * SLOW,
             env=child_env(),
         )
         time.sleep(0.3)

@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+from hil.harness import SLOW
 from tests.hil.conftest import ROOT, with_bus
 from trms_rt.backends.can_bus import BusError, CanBackend
 from trms_rt.config import load_config
@@ -56,7 +57,7 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
         stderr=subprocess.PIPE,
     )
     try:
-        time.sleep(1.5)  # logger connected
+        time.sleep(1.5 * SLOW)  # logger connected
         cfg = with_bus(load_config(path), interface, channel)
         backend = CanBackend(cfg, lockstep=True)
         try:
@@ -66,7 +67,7 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
         time.sleep(0.5)
     finally:
         logger.send_signal(signal.SIGINT)  # the logger flushes and closes its file on SIGINT
-        logger.wait(10)
+        logger.wait(10 * SLOW)
     text = log.read_text()
     lines = [ln for ln in text.splitlines() if ln.strip()]
     assert len(lines) > 3 * 200
@@ -75,7 +76,7 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
         input=text,
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=60 * SLOW,
     )
     assert decoded.returncode == 0, decoded.stderr
     for name in ("SYNC(", "CMD(", "MEAS_ANGLES(", "MEAS_ROTOR(", "HB_IONODE(", "HB_CONTROLLER("):
