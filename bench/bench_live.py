@@ -38,7 +38,6 @@ from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
 from trms_rt.recorder import iter_log  # noqa: E402
 
-
 # websockets warns on a connection used outside `with`; these live for a whole setting
 warnings.filterwarnings("ignore", message=r"connect\(\) must be used as a context manager", category=DeprecationWarning)
 
