@@ -20,13 +20,16 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from trms_rt.tuning import CORNERS, Evaluation, current_params, evaluate  # noqa: E402
+from trms_rt.tuning import CORNERS, Evaluation, Outcome, current_params, evaluate  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("-c", "--config", type=Path, default=ROOT / "config" / "trms.yaml")
     ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument(
+        "--first-seed", type=int, default=1, help="first noise seed (tune uses plant.seed on: check on others)"
+    )
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
@@ -35,23 +38,34 @@ def main() -> None:
         (args.config.parent / base["bus"].get("dbc_file", "trms.dbc")).resolve()
     )
     params = current_params(base)
-    tasks = [Evaluation(0, base, params, c, 1 + s, args.trials, 6) for c in CORNERS for s in range(args.seeds)]
+    tasks = [
+        Evaluation(0, base, params, c, args.first_seed + s, args.trials, 6) for c in CORNERS for s in range(args.seeds)
+    ]
     with ProcessPoolExecutor(args.workers) as pool:
         outcomes = list(pool.map(evaluate, tasks))
+
+    def pct(rows: list[Outcome], label: str) -> str:
+        return f"{100 * statistics.mean(o.share_within.get(label, 0.0) for o in rows):.0f}%"
+
     print(
         f"{'corner':14s} {'p@0 ≤1.5x':>9s} {'p@15 ≤1.5x':>10s} {'yaw@15 median':>13s} {'aborted':>7s} {'rejected/run':>12s}"
     )
     for corner in CORNERS:
         rows = [o for o in outcomes if o.corner == corner]
-        p0 = [o.median_ratios.get("pitch@0", 99) for o in rows]
-        p15 = [o.median_ratios.get("pitch@15", 99) for o in rows]
         y15 = [o.median_ratios.get("yaw@15", 99) for o in rows]
         print(
-            f"{corner:14s} {sum(x <= 1.5 for x in p0)}/{len(p0):<7d} {sum(x <= 1.5 for x in p15)}/{len(p15):<8d} "
-            f"{statistics.median(y15):13.2f} {sum(o.aborted for o in rows):7d} "
-            f"{max(o.rejected for o in rows):12d}"
+            f"{corner:14s} {pct(rows, 'pitch@0'):>9s} {pct(rows, 'pitch@15'):>10s} "
+            f"{statistics.median(y15):13.2f} {sum(o.aborted for o in rows):7d} {max(o.rejected for o in rows):12d}"
         )
-    print("(per run: the median ratio of trials 6–10; a run counts as within 1.5x when that median is)")
+    print("(pitch: share of trials 6–10 within 1.5x of the bound; yaw: median over runs of each run's trials 6–10)")
+    upto_one_cycle = [o for o in outcomes if o.corner != "delay +20 ms"]
+    pooled = [o.median_ratios.get("yaw@15", 99) for o in upto_one_cycle]
+    print(
+        f"corners with at most one cycle of delay, seeds {args.first_seed}..{args.first_seed + args.seeds - 1}: "
+        f"yaw@15 median {statistics.median(pooled):.2f}, pitch@0 within 1.5x in {pct(upto_one_cycle, 'pitch@0')} "
+        f"and pitch@15 in {pct(upto_one_cycle, 'pitch@15')} of trials, aborts {sum(o.aborted for o in upto_one_cycle)}, "
+        f"most rejected updates in a run {max(o.rejected for o in upto_one_cycle)}"
+    )
 
 
 if __name__ == "__main__":

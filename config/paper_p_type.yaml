@@ -8,23 +8,23 @@
 # same as config/trms.yaml, because the literal compensator (M̄ = I) diverges on this plant.
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
-  gamma1: [1.137, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [1.137, 2.128]
-  gamma2: [1.854, 4.922]  # float > 0 [1/s diag Γ2 [yaw, pitch]]; default [1.854, 4.922]
+  gamma1: [0.937, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
+  gamma2: [1.671, 4.922]  # float > 0 [1/s diag Γ2 [yaw, pitch]]; default [1.671, 4.922]
   input_gain_kgm2: [0.062, 0.065]  # float > 0 [kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper]; default [0.062, 0.065]
   estimator:  # Disturbance estimate, eq. 24, and how rates are obtained from angles.
     mode: "filtered"  # one of filtered, paper_literal; default "filtered"
-    rate_filter_hz: [4.651, 5.115]  # float >= 0.1 <= 50 [Hz [yaw, pitch] (2nd-order state-variable filter)]; default [4.651, 5.115]
-    disturbance_filter_hz: [0.3783, 0.2733]  # float >= 0 <= 50 [Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)]; default [0.3783, 0.2733]
+    rate_filter_hz: [9.494, 6.569]  # float >= 0.1 <= 50 [Hz [yaw, pitch] (2nd-order state-variable filter)]; default [9.494, 6.569]
+    disturbance_filter_hz: [0.1003, 0.1739]  # float >= 0 <= 50 [Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)]; default [0.1003, 0.1739]
     applied_torque: "measured"  # one of measured, commanded; default "measured"
     reaction_compensation: "none"  # one of none, pitch, both; default "none"
   actuator:  # Torque → rotor-speed target (inverse of eq. 9-10) → motor voltage.
     voltage_limit_V: 2.5  # float > 0 <= 24 [V]; default 2.5
     output: "voltage"  # one of voltage, torque; default "voltage"
-    speed_gain_V_s_per_rad: [0.04, 0.0325]  # float >= 0 <= 10 [V·s/rad [tail, main]]; default [0.04, 0.0325]
+    speed_gain_V_s_per_rad: [0.03433, 0.03542]  # float >= 0 <= 10 [V·s/rad [tail, main]]; default [0.03433, 0.03542]
     thrust_linear_speed_rad_s: [106.2, 0]  # float >= 0 <= 1000 [rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω]; default [106.2, 0]
-    speed_rate_limit_rad_s2: [232.8, 1043]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [232.8, 1043]
+    speed_rate_limit_rad_s2: [214.7, 1043]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [214.7, 1043]
     reverse_rate_scale: [1, 1]  # float >= 0.1 <= 10 [× on both rate limits while ω < 0 [tail, main]]; default [1, 1]
-    speed_rise_rate_limit_rad_s2: [203.9, 982.6]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [203.9, 982.6]
+    speed_rise_rate_limit_rad_s2: [249.1, 982.6]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [249.1, 982.6]
     voltage_rate_limit_V_s: [100, 100]  # float >= 0 [V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off]; default [100, 100]
 ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   law: "p_type"  # one of p_type, norm_optimal; default "norm_optimal"
@@ -32,9 +32,9 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   learning_gain: [100, 100]  # float >= 0 [1/s² diag K of eq. 30 (p_type)]; default [100, 100]
   shift: 1  # int >= 1 <= 10 [samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35]; default 1
   error_weight: 1  # float > 0 [Q of norm-optimal ILC]; default 1
-  learn_after_s: [0, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.265, 0]
-  change_weight: [0.0001, 0.0001]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.0008, 0.0001]
-  q_filter_s: [0, 0]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.161, 0.1491]
+  learn_after_s: [0, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.13, 0]
+  change_weight: [0.0001, 0.0001]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
+  q_filter_s: [0, 0]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.131, 0.2029]
   initial_feedforward: "zero"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: false  # bool; default true
   feedforward_limit: [20, 20]  # float > 0 [rad/s² |μ| bound [yaw, pitch]]; default [20, 20]
@@ -46,7 +46,7 @@ reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
   offset_rad: [0, 0]  # float >= -1.5 <= 1.5 [rad [yaw, pitch]]; default [0, 0]
   period_s: 30  # float > 0.1 [s]; default 30
   duty: 0.5  # float > 0 <= 1 [fraction high]; default 0.5
-  transition_s: [3.4, 2.4]  # float >= 0 [s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.661, 2.497]
+  transition_s: [3.4, 2.4]  # float >= 0 [s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.651, 2.497]
   start_transition_s: 6  # float >= 0 [s quintic from the start pose to the reference (learn_on feasible)]; default 6
   csv_file: ""  # str [path, columns t_s,yaw_rad,pitch_rad (kind csv)]; default ""
   learn_on: "raw"  # one of raw, feasible; default "feasible"
@@ -118,13 +118,18 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
     encoder_counts_per_rev: 4096  # int >= 0 <= 1.67772e+07 [counts/rev (0 = no quantisation)]; default 4096
     angle_noise_rad: 0  # float >= 0 <= 0.1 [rad (1σ)]; default 0
     tacho_noise_rad_s: 1  # float >= 0 <= 100 [rad/s (1σ)]; default 1
-    actuation_delay_s: 0.001  # float >= 0 <= 0.009 [s, command to motor]; default 0.001
+    actuation_delay_s: 0.001  # float >= 0 <= 0.05 [s, command to motor (several cycles allowed; whole integration steps)]; default 0.001
+    measurement_delay_s: 0  # float >= 0 <= 0.05 [s, rig to the reported sample (whole control periods, rounded)]; default 0
+    tacho_bias_rad_s: [0, 0]  # float >= -50 <= 50 [rad/s [tail, main] added to the tachometer readings]; default [0, 0]
   gyroscopic: "yaw_rate"  # one of yaw_rate, paper_literal, off; default "yaw_rate"
   coriolis: "christoffel"  # one of christoffel, paper_literal; default "christoffel"
   actuator: "rotor"  # one of rotor, ideal_torque; default "rotor"
   inertia_scale: 1  # float >= 0.1 <= 10 [×]; default 1
   thrust_scale: 1  # float >= 0.1 <= 10 [×]; default 1
   friction_scale: 1  # float >= 0 <= 10 [×]; default 1
+  rotor_inertia_scale: 1  # float >= 0.1 <= 10 [× on both rotors' inertia (their time constants)]; default 1
+  reverse_thrust_scale: 1  # float >= 0.1 <= 10 [× on reverse thrust only (thrust asymmetry)]; default 1
+  motor_dead_zone_V: [0, 0]  # float >= 0 <= 2 [V [tail, main]: |u| below gives no torque, above is reduced by it]; default [0, 0]
   integration_rate_hz: 1000  # float >= 1000 <= 100000 [Hz]; default 1000
   seed: 1  # int >= 0 [RNG seed of the sensor noise]; default 1
 bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
@@ -133,10 +138,11 @@ bus:  # The CAN bus to the I/O node (python-can), and the protocol from the DBC.
   interface_options: {}  # extra keyword arguments for can.Bus (e.g. bitrate: 1000000)
   dbc_file: "trms.dbc"  # str [path, relative to this config file]; default "trms.dbc"
   receive_timeout_s: 0.008  # float > 0 <= 1 [s to wait for the measurement frames of a cycle (real time; leaves 2 ms of the 10 ms cycle)]; default 0.008
-  frame_age_limit_s: [0.006, 0.006]  # float > 0 <= 1 [s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)]; default [0.008, 0.008]
+  frame_age_limit_s: [0.008, 0.008]  # float > 0 <= 1 [s [MEAS_ANGLES, MEAS_ROTOR], real time: SYNC sent → frame received; an older frame is stale, never used (≤ receive_timeout_s; heartbeats: node_heartbeat_timeout_s)]; default [0.008, 0.008]
   lockstep_timeout_s: 2  # float > 0 <= 60 [s to wait for the node in lockstep mode]; default 2
   send_timeout_s: 0.001  # float >= 0 <= 0.1 [s a send may block before it is counted as failed]; default 0.001
   heartbeat_period_s: 0  # float >= 0 <= 10 [s between controller heartbeats; 0 = HB_CONTROLLER's GenMsgCycleTime in the DBC (a node supervises it against that)]; default 0
+  reset_ack_timeout_s: 0.5  # float >= 0 <= 60 [s to wait for EMU_RESET_ACK before a trial (emulation); none then: warned once, not awaited again (a real node ignores EMU_RESET); 0 = never wait]; default 0.5
   node_wait_s: 5  # float >= 0.1 <= 600 [s to wait for the I/O node's heartbeat at start]; default 5
   measurement_hold_cycles: 2  # int >= 0 <= 100 [cycles a missing/invalid measurement is held (flagged); one more in a row is a fault → 0 V]; default 2
   node_heartbeat_timeout_s: 0.35  # float >= 0.05 <= 60 [s without a valid node heartbeat → fault (node gone)]; default 0.35
@@ -148,6 +154,7 @@ emulator:  # The plant emulator acting as the CAN I/O node (hil/).
   mode: "lockstep"  # one of lockstep, realtime; default "lockstep"
   hub_port: 54701  # int >= 1024 <= 65535 [TCP port of the loopback hub on 127.0.0.1]; default 54701
   heartbeat_period_s: 0.1  # float >= 0.01 <= 10 [s between node heartbeats]; default 0.1
+  sched_priority: 70  # int >= 0 <= 99 [SCHED_FIFO priority of the emulator and the hub in realtime mode, below the controller's loop.sched_priority (0 = leave SCHED_OTHER); memory locked and collections held between trials as for the loop]; default 70
   faults: []  # One fault the emulator injects (hil/). Each entry has: kind, frame, at_cycle, count, every, probability, delay_s
 log:  # MCAP logging (``--log``; ``serve`` logs to its LogsDirectory).
   on_error: "continue"  # one of continue, stop; default "continue"
@@ -172,3 +179,5 @@ service:  # ``trms-rt serve``: where state, logs and the control socket live.
   log_dir: ""  # str [MCAP logs; empty = $LOGS_DIRECTORY (systemd) or ./logs]; default ""
   control_socket: ""  # str [Unix socket of `trms-rt ctl`; empty = $RUNTIME_DIRECTORY/control.sock or /run/trms-rt/control.sock]; default ""
   socket_mode: "0660"  # one of 0600, 0660; default "0660"
+node_check:  # ``trms-rt node-check``: the conformance check of an I/O node (docs/protocol.md).
+  test_voltage_V: 0.5  # float >= 0.05 <= 1 [V: the only non-zero voltage the check commands, both rotors forward (at most 1 V)]; default 0.5

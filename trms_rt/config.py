@@ -151,10 +151,10 @@ class EstimatorConfig:
 
     mode: str = spec("filtered", choices=("filtered", "paper_literal"))
     rate_filter_hz: Pair = spec(
-        (4.651, 5.115), unit="Hz [yaw, pitch] (2nd-order state-variable filter)", lo=0.1, hi=50.0
+        (9.494, 6.569), unit="Hz [yaw, pitch] (2nd-order state-variable filter)", lo=0.1, hi=50.0
     )
     disturbance_filter_hz: Pair = spec(
-        (0.3783, 0.2733), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0
+        (0.1003, 0.1739), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0
     )
     applied_torque: str = spec("measured", choices=("measured", "commanded"))
     reaction_compensation: str = spec(
@@ -170,14 +170,14 @@ class ActuatorConfig:
 
     voltage_limit_V: float = spec(2.5, unit="V", lo=0.0, lo_open=True, hi=24.0)
     output: str = spec("voltage", choices=("voltage", "torque"))
-    speed_gain_V_s_per_rad: Pair = spec((0.04, 0.0325), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
+    speed_gain_V_s_per_rad: Pair = spec((0.03433, 0.03542), unit="V·s/rad [tail, main]", lo=0.0, hi=10.0)
     thrust_linear_speed_rad_s: Pair = spec(
         (106.2, 0.0), unit="rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω", lo=0.0, hi=1000.0
     )
-    speed_rate_limit_rad_s2: Pair = spec((232.8, 1043.0), unit="rad/s² [tail, main] while |ω| falls (0 = off)", lo=0.0)
+    speed_rate_limit_rad_s2: Pair = spec((214.7, 1043.0), unit="rad/s² [tail, main] while |ω| falls (0 = off)", lo=0.0)
     reverse_rate_scale: Pair = spec((1.0, 1.0), unit="× on both rate limits while ω < 0 [tail, main]", lo=0.1, hi=10.0)
     speed_rise_rate_limit_rad_s2: Pair = spec(
-        (203.9, 982.6), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0
+        (249.1, 982.6), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0
     )
     voltage_rate_limit_V_s: Pair = spec(
         (100.0, 100.0),
@@ -191,8 +191,8 @@ class ControlConfig:
     """Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain)."""
 
     sample_time_s: float = spec(0.01, unit="s", lo=1e-4, hi=0.1)
-    gamma1: Pair = spec((1.137, 2.128), unit="1/s² diag Γ1 [yaw, pitch]", lo=0.0, lo_open=True)
-    gamma2: Pair = spec((1.854, 4.922), unit="1/s diag Γ2 [yaw, pitch]", lo=0.0, lo_open=True)
+    gamma1: Pair = spec((0.937, 2.128), unit="1/s² diag Γ1 [yaw, pitch]", lo=0.0, lo_open=True)
+    gamma2: Pair = spec((1.671, 4.922), unit="1/s diag Γ2 [yaw, pitch]", lo=0.0, lo_open=True)
     input_gain_kgm2: Pair = spec((0.062, 0.065), unit="kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper", lo=0.0, lo_open=True)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
@@ -208,13 +208,13 @@ class IlcConfig:
     shift: int = spec(1, unit="samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35", lo=1, hi=10)
     error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=0.0, lo_open=True)
     learn_after_s: Pair = spec(
-        (3.265, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0
+        (3.13, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0
     )
     change_weight: Pair = spec(
-        (0.0008, 0.0001), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True
+        (0.000995, 0.000219), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True
     )
     q_filter_s: Pair = spec(
-        (1.161, 0.1491), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0
+        (1.131, 0.2029), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0
     )
     initial_feedforward: str = spec("model_inverse", choices=("zero", "model_inverse"))
     saturation_aware: bool = spec(True)
@@ -238,7 +238,7 @@ class ReferenceConfig:
     period_s: float = spec(30.0, unit="s", lo=0.1, lo_open=True)
     duty: float = spec(0.5, unit="fraction high", lo=0.0, hi=1.0, lo_open=True)
     transition_s: Pair = spec(
-        (4.661, 2.497), unit="s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0
+        (4.651, 2.497), unit="s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0
     )
     start_transition_s: float = spec(
         6.0, unit="s quintic from the start pose to the reference (learn_on feasible)", lo=0.0

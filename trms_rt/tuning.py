@@ -15,7 +15,7 @@ import csv
 import math
 import statistics
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +82,7 @@ class Outcome:
     rejected: int
     median_ratios: dict[str, float]  # step label → median ratio over the scored trials
     wall_s: float
+    share_within: dict[str, float] = field(default_factory=dict)  # step label → share of scored trials ≤ WITHIN
 
 
 def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -132,6 +133,19 @@ def score_results(results: list[dict[str, Any]], score_from: int) -> tuple[float
     return score, aborted, rejected, medians
 
 
+WITHIN = 1.5  # the robustness figure: a step within 1.5× its bound
+
+
+def share_within(results: list[dict[str, Any]], score_from: int, limit: float = WITHIN) -> dict[str, float]:
+    """Step label → share of the scored trials whose settling ratio is at most ``limit`` (unsettled: not)."""
+    scored = [r for r in results if r["trial"] >= score_from] or results[-1:]
+    hits: dict[str, list[bool]] = {}
+    for r in scored:
+        for s in r["steps"]:
+            hits.setdefault(f"{s['axis']}@{s['t_s']:g}", []).append(s["ratio"] is not None and s["ratio"] <= limit)
+    return {k: sum(v) / len(v) for k, v in hits.items()}
+
+
 def evaluate(task: Evaluation) -> Outcome:
     """Run one evaluation offline (in whatever process or Dask worker calls it)."""
     import time
@@ -147,7 +161,9 @@ def evaluate(task: Evaluation) -> Outcome:
     t0 = time.perf_counter()
     results = [r.as_dict() for r in iterate_trials(cfg, task.trials)]
     score, aborted, rejected, medians = score_results(results, task.score_from)
-    return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians, time.perf_counter() - t0)
+    wall_s = time.perf_counter() - t0
+    shares = share_within(results, task.score_from)
+    return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians, wall_s, shares)
 
 
 def candidate_score(outcomes: list[Outcome]) -> float:

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from trms_rt.cli import main
-from trms_rt.tuning import CSV_FIELDS, SPACE, apply_params, current_params, read_rows, score_results
+from trms_rt.tuning import CSV_FIELDS, SPACE, apply_params, current_params, read_rows, score_results, share_within
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -183,3 +183,12 @@ def test_the_study_plot_is_drawn_from_the_results_and_never_over_a_file(short_co
     code, _, err = tune(short_config, tmp_path, "--plot", str(png), out="other.yaml")
     assert code == 2 and "--plot" in err and "exists" in err and png.stat().st_size == size
     assert not (tmp_path / "other.yaml").exists()
+
+
+def test_share_within_counts_scored_trials_and_unsettled_steps_as_misses():
+    def trial(k, ratio):
+        return {"trial": k, "steps": [{"axis": "pitch", "t_s": 15, "ratio": ratio}]}
+
+    results = [trial(1, 9.0), trial(2, 1.2), trial(3, 1.6), trial(4, None), trial(5, 1.5)]
+    assert share_within(results, 2) == {"pitch@15": pytest.approx(0.5)}  # 1.2 and 1.5 of 1.2, 1.6, none, 1.5
+    assert share_within(results, 1, limit=10.0) == {"pitch@15": pytest.approx(0.8)}

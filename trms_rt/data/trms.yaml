@@ -4,23 +4,23 @@
 # Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
-  gamma1: [1.137, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [1.137, 2.128]
-  gamma2: [1.854, 4.922]  # float > 0 [1/s diag Γ2 [yaw, pitch]]; default [1.854, 4.922]
+  gamma1: [0.937, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
+  gamma2: [1.671, 4.922]  # float > 0 [1/s diag Γ2 [yaw, pitch]]; default [1.671, 4.922]
   input_gain_kgm2: [0.062, 0.065]  # float > 0 [kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper]; default [0.062, 0.065]
   estimator:  # Disturbance estimate, eq. 24, and how rates are obtained from angles.
     mode: "filtered"  # one of filtered, paper_literal; default "filtered"
-    rate_filter_hz: [4.651, 5.115]  # float >= 0.1 <= 50 [Hz [yaw, pitch] (2nd-order state-variable filter)]; default [4.651, 5.115]
-    disturbance_filter_hz: [0.3783, 0.2733]  # float >= 0 <= 50 [Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)]; default [0.3783, 0.2733]
+    rate_filter_hz: [9.494, 6.569]  # float >= 0.1 <= 50 [Hz [yaw, pitch] (2nd-order state-variable filter)]; default [9.494, 6.569]
+    disturbance_filter_hz: [0.1003, 0.1739]  # float >= 0 <= 50 [Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)]; default [0.1003, 0.1739]
     applied_torque: "measured"  # one of measured, commanded; default "measured"
     reaction_compensation: "none"  # one of none, pitch, both; default "none"
   actuator:  # Torque → rotor-speed target (inverse of eq. 9-10) → motor voltage.
     voltage_limit_V: 2.5  # float > 0 <= 24 [V]; default 2.5
     output: "voltage"  # one of voltage, torque; default "voltage"
-    speed_gain_V_s_per_rad: [0.04, 0.0325]  # float >= 0 <= 10 [V·s/rad [tail, main]]; default [0.04, 0.0325]
+    speed_gain_V_s_per_rad: [0.03433, 0.03542]  # float >= 0 <= 10 [V·s/rad [tail, main]]; default [0.03433, 0.03542]
     thrust_linear_speed_rad_s: [106.2, 0]  # float >= 0 <= 1000 [rad/s [tail, main]: ω0 of the inverse of F = k(|ω|+ω0)ω]; default [106.2, 0]
-    speed_rate_limit_rad_s2: [232.8, 1043]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [232.8, 1043]
+    speed_rate_limit_rad_s2: [214.7, 1043]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [214.7, 1043]
     reverse_rate_scale: [1, 1]  # float >= 0.1 <= 10 [× on both rate limits while ω < 0 [tail, main]]; default [1, 1]
-    speed_rise_rate_limit_rad_s2: [203.9, 982.6]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [203.9, 982.6]
+    speed_rise_rate_limit_rad_s2: [249.1, 982.6]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [249.1, 982.6]
     voltage_rate_limit_V_s: [100, 100]  # float >= 0 [V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off]; default [100, 100]
 ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   law: "norm_optimal"  # one of p_type, norm_optimal; default "norm_optimal"
@@ -28,9 +28,9 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   learning_gain: [100, 100]  # float >= 0 [1/s² diag K of eq. 30 (p_type)]; default [100, 100]
   shift: 1  # int >= 1 <= 10 [samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35]; default 1
   error_weight: 1  # float > 0 [Q of norm-optimal ILC]; default 1
-  learn_after_s: [3.265, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.265, 0]
-  change_weight: [0.0008, 0.0001]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.0008, 0.0001]
-  q_filter_s: [1.161, 0.1491]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.161, 0.1491]
+  learn_after_s: [3.13, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.13, 0]
+  change_weight: [0.000995, 0.000219]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
+  q_filter_s: [1.131, 0.2029]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.131, 0.2029]
   initial_feedforward: "model_inverse"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: true  # bool; default true
   feedforward_limit: [20, 20]  # float > 0 [rad/s² |μ| bound [yaw, pitch]]; default [20, 20]
@@ -42,7 +42,7 @@ reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
   offset_rad: [0, 0]  # float >= -1.5 <= 1.5 [rad [yaw, pitch]]; default [0, 0]
   period_s: 30  # float > 0.1 [s]; default 30
   duty: 0.5  # float > 0 <= 1 [fraction high]; default 0.5
-  transition_s: [4.661, 2.497]  # float >= 0 [s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.661, 2.497]
+  transition_s: [4.651, 2.497]  # float >= 0 [s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.651, 2.497]
   start_transition_s: 6  # float >= 0 [s quintic from the start pose to the reference (learn_on feasible)]; default 6
   csv_file: ""  # str [path, columns t_s,yaw_rad,pitch_rad (kind csv)]; default ""
   learn_on: "feasible"  # one of raw, feasible; default "feasible"
