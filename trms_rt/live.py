@@ -108,10 +108,12 @@ class LiveRecorder:
         }
         services = self._services(status, submit, control)
         caps = [foxglove.Capability.Services] if services else []
-        listener: Any = None  # a foxglove.ServerListener by its methods
+        listener: Any = None
         if parameters:
             caps.append(foxglove.Capability.Parameters)
-            listener = _Parameters(parameters, settable, set_parameters, readonly_hint)
+            # the SDK calls every ServerListener method (on_subscribe, ...): inherit its no-op defaults
+            listener_class = type("ParametersListener", (_Parameters, foxglove.ServerListener), {})
+            listener = listener_class(parameters, settable, set_parameters, readonly_hint)
         self.server = foxglove.start_server(
             name="trms-rt",
             host=host,

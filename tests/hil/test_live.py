@@ -13,6 +13,7 @@ import time
 import pytest
 
 from hil.harness import SLOW
+from trms_rt.config import Config
 from trms_rt.emulator.hub import free_port
 from trms_rt.emulator.launcher import child_env
 
@@ -235,7 +236,7 @@ def test_live_control_sets_a_learning_setting_for_the_next_batch_and_refuses_the
         assert _set(client, "p1", ilc__change_weight=[0.002, 0.0004]) == {"ilc.change_weight": [0.002, 0.0004]}
         # a safety limit, a bad value and an unknown name: unchanged, and the client is told why
         got = _set(client, "p2", control__actuator__voltage_limit_V=24.0, ilc__q_filter_s=[-1.0, 0.1], nope=1)
-        assert got == {"control.actuator.voltage_limit_V": 2.5, "ilc.q_filter_s": [1.161, 0.1491]}, got
+        assert got == {"control.actuator.voltage_limit_V": 2.5, "ilc.q_filter_s": list(Config().ilc.q_filter_s)}, got
         end = time.monotonic() + 10 * SLOW
         while len(client.statuses) < 3 and time.monotonic() < end:
             time.sleep(0.02)
@@ -253,6 +254,7 @@ def test_live_control_sets_a_learning_setting_for_the_next_batch_and_refuses_the
         srv.terminate()
         out, err = srv.communicate(timeout=30 * SLOW)
     assert srv.returncode == 0, err[-2000:]
+    assert "Callback failed" not in err, err[-2000:]  # the SDK calls every listener method on a subscribe
     (log,) = (tmp_path / "logs").glob("*.mcap")
     events = [r.value for r in iter_log(log) if r.kind == "message" and r.name == "/trms/event"]
     names = [e["event"] for e in events]

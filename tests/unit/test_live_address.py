@@ -31,5 +31,5 @@ def test_bad_addresses_name_the_form(text):
 def test_config_parameters_are_flat_plain_values():
     p = config_parameters(Config())
     assert p["control.sample_time_s"] == 0.01 and p["ilc.law"] == "norm_optimal"
-    assert p["control.gamma1"] == [1.137, 2.128] and p["loop.lock_memory"] is True
+    assert p["control.gamma1"] == list(Config().control.gamma1) and p["loop.lock_memory"] is True
     assert all(isinstance(v, (bool, int, float, str, list)) for v in p.values())
