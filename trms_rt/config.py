@@ -271,7 +271,7 @@ class TrialConfig:
     pitch_limit_rad: float = spec(1.2, unit="rad |pitch| soft limit → abort", lo=0.0, lo_open=True)
     max_error_rad: Pair = spec(
         (1.0, 0.6),
-        unit="rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.59 / 0.28, robustness corners included)",
+        unit="rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.51 / 0.33, robustness corners included)",
         lo=0.0,
         lo_open=True,
     )

@@ -52,7 +52,7 @@ trial:  # One trial of the repeated experiment.
   start: "rest"  # one of rest, continue; default "rest"
   yaw_limit_rad: 2  # float > 0 [rad |yaw| soft limit → abort]; default 2
   pitch_limit_rad: 1.2  # float > 0 [rad |pitch| soft limit → abort]; default 1.2
-  max_error_rad: [1, 0.6]  # float > 0 [rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.59 / 0.28, robustness corners included)]; default [1, 0.6]
+  max_error_rad: [1, 0.6]  # float > 0 [rad [yaw, pitch]: |learning reference − angle| above this aborts the trial with a safe stop (normal runs stay under 0.51 / 0.33, robustness corners included)]; default [1, 0.6]
   settle_band: 0.02  # float > 0 <= 0.5 [fraction of the step]; default 0.02
   step_bounds:  # Minimum-time settling bound of one reference step (docs/design.md, minimum-time bounds). Each entry has: t_s, axis, bound_s
     - {t_s: 0, axis: "pitch", bound_s: 4.4}
