@@ -17,7 +17,7 @@ import statistics
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from trms_rt.errors import ConfigError
 
@@ -229,6 +229,18 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
     return rows
 
 
+class EvaluationPool(Protocol):
+    """Where evaluations run: a local process pool or a Dask cluster (``trms-rt tune``)."""
+
+    def submit(self, task: Evaluation) -> Any:
+        """Start one evaluation; returns a future with ``done()`` and ``result() -> Outcome``."""
+        ...
+
+    def wait_first(self, futures: list[Any]) -> None:
+        """Block until at least one of ``futures`` is done."""
+        ...
+
+
 def run_study(
     base: dict[str, Any],
     corners: list[str],
@@ -237,16 +249,17 @@ def run_study(
     score_from: int,
     budget: int,
     results_csv: Path,
-    submit_all: Any,
+    pool: EvaluationPool,
     resume: bool = False,
     sampler_seed: int = 1,
     progress: Any = None,
     parallel: int = 1,
 ) -> tuple[dict[str, float], float, int]:
-    """Optimise with Optuna; ``submit_all(list[Evaluation]) -> list[Outcome]`` runs a batch of evaluations.
+    """Optimise with Optuna, evaluations on ``pool``.
 
-    ``parallel`` candidates are asked for at once (TPE with the constant liar, so they differ) and
-    their evaluations submitted together, so that no worker waits for a candidate's slowest one.
+    ``parallel`` candidates are in flight at once (TPE with the constant liar, so they differ): as
+    soon as one candidate's evaluations are all done it is told and a new one is asked, so the
+    workers never wait for a whole batch's slowest evaluation.
 
     Returns the best (params, score) and how many candidates were evaluated in this call.
     """
@@ -271,27 +284,29 @@ def run_study(
             done += 1
     else:  # the config's own settings first: the search starts from what is shipped
         study.enqueue_trial(current_params(base))
-    evaluated = 0
     remaining = max(0, budget - done)
+    asked = evaluated = 0
+    in_flight: dict[int, tuple[Any, list[Any]]] = {}  # candidate number → (Optuna trial, its futures)
     while evaluated < remaining:
-        # several candidates at once: their evaluations fill every worker, with no barrier per candidate
-        batch = [study.ask(dists) for _ in range(min(max(1, parallel), remaining - evaluated))]
-        numbers = [done + evaluated + 1 + k for k in range(len(batch))]
-        tasks = [
-            Evaluation(n, base, t.params, c, s, trials, score_from)
-            for n, t in zip(numbers, batch)
-            for c in corners
-            for s in seeds
-        ]
-        outcomes = submit_all(tasks)
-        for n, t in zip(numbers, batch):
-            mine = [o for o in outcomes if o.candidate == n]
+        while len(in_flight) < max(1, parallel) and asked < remaining:
+            trial = study.ask(dists)
+            asked += 1
+            n = done + asked
+            tasks = [Evaluation(n, base, trial.params, c, s, trials, score_from) for c in corners for s in seeds]
+            in_flight[n] = (trial, [pool.submit(t) for t in tasks])
+        pool.wait_first([f for _, fs in in_flight.values() for f in fs])
+        for n in sorted(in_flight):
+            trial, futures = in_flight[n]
+            if not all(f.done() for f in futures):
+                continue
+            del in_flight[n]
+            mine = [f.result() for f in futures]
             score = candidate_score(mine)
-            study.tell(t, score if math.isfinite(score) else 1e9)
-            write_row(results_csv, n, t.params, mine)
+            study.tell(trial, score if math.isfinite(score) else 1e9)
+            write_row(results_csv, n, trial.params, mine)
             evaluated += 1
             if progress is not None:
-                progress(n, budget, score, study.best_value)
+                progress(done + evaluated, budget, score, study.best_value)
     return dict(study.best_params), float(study.best_value), evaluated
 
 

@@ -146,25 +146,50 @@ def test_output_directories_are_checked_before_the_study(short_config, tmp_path)
     assert code == 2 and "does not exist" in err and not (tmp_path / "r.csv").exists()
 
 
-def test_parallel_asks_submit_several_candidates_at_once_and_keep_their_rows_in_order(short_config, tmp_path):
+def test_parallel_candidates_are_in_flight_together_and_a_finished_one_is_replaced_at_once(short_config, tmp_path):
     from trms_rt.tuning import Outcome, run_study
 
     base = yaml.safe_load(short_config.read_text())
-    batches: list[list[int]] = []
 
-    def submit_all(tasks):
-        batches.append(sorted({t.candidate for t in tasks}))
-        # a made-up score that depends on the candidate's settings: the study must tell each its own
-        return [Outcome(t.candidate, t.corner, t.seed, sum(t.params.values()), 0, 0, {}, 0.0) for t in reversed(tasks)]
+    class Future:
+        def __init__(self, task):
+            self.task, self._done = task, False
 
+        def done(self):
+            return self._done
+
+        def result(self):
+            t = self.task  # a made-up score that depends on the candidate's settings: each is told its own
+            return Outcome(t.candidate, t.corner, t.seed, sum(t.params.values()), 0, 0, {}, 0.0)
+
+    class Pool:
+        """Finishes the oldest candidate in flight at each wait, the others still running."""
+
+        def __init__(self):
+            self.futures: list[Future] = []
+            self.in_flight_at_wait: list[list[int]] = []
+
+        def submit(self, task):
+            self.futures.append(Future(task))
+            return self.futures[-1]
+
+        def wait_first(self, futures):
+            running = sorted({f.task.candidate for f in futures if not f.done()})
+            self.in_flight_at_wait.append(running)
+            for f in futures:
+                f._done = f._done or f.task.candidate == running[0]
+
+    pool = Pool()
     best, score, evaluated = run_study(
-        base, ["nominal", "thrust x0.8"], [1], 2, 2, 5, tmp_path / "r.csv", submit_all, parallel=2
+        base, ["nominal", "thrust x0.8"], [1], 2, 2, 5, tmp_path / "r.csv", pool, parallel=2
     )
-    assert batches == [[1, 2], [3, 4], [5]] and evaluated == 5
+    # no barrier: candidate 3 is asked while 2 still runs, and so on
+    assert pool.in_flight_at_wait == [[1, 2], [2, 3], [3, 4], [4, 5], [5]] and evaluated == 5
+    assert len(pool.futures) == 5 * 2  # every candidate on both plants, once
     rows = read_rows(tmp_path / "r.csv")
     assert len(rows) == 5 and all(s == pytest.approx(sum(p.values()), rel=1e-4) for p, s in rows)  # CSV: 6 digits
     assert score == pytest.approx(min(s for _, s in rows), rel=1e-4) and sum(best.values()) == pytest.approx(score)
-    assert len({tuple(sorted(p.items())) for p, _ in rows}) == 5  # the constant liar keeps a batch's asks apart
+    assert len({tuple(sorted(p.items())) for p, _ in rows}) == 5  # the constant liar keeps parallel asks apart
 
 
 def test_the_study_plot_is_drawn_from_the_results_and_never_over_a_file(short_config, tmp_path):

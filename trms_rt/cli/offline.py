@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from trms_rt.cli.common import (
     TRIALS,
@@ -302,6 +303,36 @@ def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
+class _LocalPool:
+    """tune's evaluations on a local process pool (``concurrent.futures``)."""
+
+    def __init__(self, executor: Any, fn: Callable[..., Any]):
+        self._executor, self._fn = executor, fn
+
+    def submit(self, task: Any) -> Any:
+        return self._executor.submit(self._fn, task)
+
+    def wait_first(self, futures: list[Any]) -> None:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        wait(futures, return_when=FIRST_COMPLETED)
+
+
+class _DaskPool:
+    """tune's evaluations on a Dask cluster (``dask.distributed``)."""
+
+    def __init__(self, client: Any, fn: Callable[..., Any]):
+        self._client, self._fn = client, fn
+
+    def submit(self, task: Any) -> Any:
+        return self._client.submit(self._fn, task, pure=False)
+
+    def wait_first(self, futures: list[Any]) -> None:
+        from distributed import wait
+
+        wait(futures, return_when="FIRST_COMPLETED")
+
+
 def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import time
 
@@ -343,7 +374,7 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         from distributed import Client
 
         client = Client(args.scheduler, timeout=10)
-        submit_all = lambda tasks: client.gather(client.map(evaluate, tasks, pure=False))
+        pool: Any = _DaskPool(client, evaluate)
         workers = client.scheduler_info()["workers"]
         parallel = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
         where = f"dask scheduler {args.scheduler} ({len(workers)} workers, {parallel} threads)"
@@ -351,11 +382,11 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     else:
         from concurrent.futures import ProcessPoolExecutor
 
-        pool = ProcessPoolExecutor(args.workers)
-        submit_all = lambda tasks: list(pool.map(evaluate, tasks))
+        executor = ProcessPoolExecutor(args.workers)
+        pool = _LocalPool(executor, evaluate)
         parallel = args.workers
         where = f"{args.workers} local worker process(es)"
-        close = pool.shutdown
+        close = executor.shutdown
     show = err.isatty()
     t0 = time.perf_counter()
 
@@ -380,7 +411,7 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             args.score_from,
             args.budget,
             args.results,
-            submit_all,
+            pool,
             resume=args.resume,
             progress=progress,
             parallel=parallel,
