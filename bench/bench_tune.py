@@ -1,8 +1,8 @@
 """`trms-rt tune` speed-up with local workers: the same study with 1 and with 2 worker processes.
 
 Each candidate runs plants × seeds evaluations (here 4 plants × --seeds seeds × --trials trials of
-the shipped 30 s scenario); with N workers the study asks for N candidates at a time and the pool
-runs all their evaluations together. Prints, for 1 and 2 workers, the study's own wall time (what
+the shipped 30 s scenario); with N workers the study keeps N candidates in flight and asks the next
+as soon as one is done. Prints, for 1 and 2 workers, the study's own wall time (what
 `tune` reports: asking, evaluating, telling) and the whole command's (with the start-up of Python,
 Optuna and the pool), and the ratios.
 
