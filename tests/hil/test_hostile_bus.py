@@ -16,7 +16,7 @@ from pathlib import Path
 
 import can
 
-from hil.harness import drain, event_queue, wait_event
+from hil.harness import SLOW, drain, event_queue, wait_event
 from trms_rt.emulator.hub import LOOPBACK
 from trms_rt.emulator.launcher import child_env
 from trms_rt.recorder import read_log
@@ -54,7 +54,7 @@ def controller(cfg: Path, log: Path, *extra: str, timeout_s: float = 120) -> sub
         ],
         capture_output=True,
         text=True,
-        timeout=timeout_s,
+        timeout=timeout_s * SLOW,
         env=child_env(),
     )
 
@@ -71,10 +71,12 @@ def test_frames_of_other_kinds_with_the_measurement_id_are_never_used(transport,
     wait_event(events, "boot")
     # lives until terminated below (under emulation the controller alone needs ~20 s to start)
     atk = attacker(channel, tmp_path / "trms.dbc", "shadow", "--interface", interface, "--seconds", "600")
-    assert json.loads(atk.stdout.readline())["event"] == "ready"
-    proc = controller(cfg, tmp_path / "run.mcap")
-    atk.terminate()
-    atk.wait(10)
+    try:
+        assert json.loads(atk.stdout.readline())["event"] == "ready"
+        proc = controller(cfg, tmp_path / "run.mcap")
+    finally:  # a forger left running would write on the next test's bus
+        atk.terminate()
+        atk.wait(10 * SLOW)
     assert proc.returncode == 0, proc.stderr
     row = json.loads(proc.stdout.splitlines()[0])
     assert row["aborted"] is None

@@ -87,7 +87,9 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
     checked = 0
     for ln in lines:
         frame = ln.split()[2]  # "(timestamp) channel ID#DATA [R]" (candump log format)
-        can_id, data = frame.split("#")
+        can_id, _, data = frame.partition("#")
+        # a remote ("ID#R") or FD ("ID##…") frame is nobody's here: another process writes on this bus
+        assert all(c in "0123456789ABCDEFabcdef" for c in data), f"a frame no part of this run sends: {ln}"
         d = proto.decode(int(can_id, 16), bytes.fromhex(data))
         if d is None or d.name in ("SYNC", "EMU_RESET"):
             continue
