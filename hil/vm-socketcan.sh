@@ -31,12 +31,12 @@ fi
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
 # lockstep rows (correctness); the real-time rows stay on the loopback transport: at ~30x slower
 # the guest cannot hold 100 Hz, so a real-time controller there faults before it arms.
-# One row per path through the kernel: opening a bus nobody answers, a capture by python-can's
-# logger, frame kinds only a kernel delivers (RTR, error, FD), every fault class in one run, a
-# CRC fault and a reboot through the CLI, the node check. The other fault-matrix rows run the same
-# classification over the same bus calls; they run on the loopback transport in the main tests
-# (each row costs ~50 s here, and CI has 30 minutes).
-select=${1:-"socketcan and (no_node or capture or crc_corruption or node_reboot or classified_and_never or other_kinds or every_clause_passes or (fails_its_clause and deaf))"}
+# One row per path through the kernel: opening a bus nobody answers (lockstep and node-check), a
+# capture by python-can's logger, frame kinds only a kernel filters (RTR, error, FD), every fault
+# class in one lockstep run, and the node check's every clause. The other fault-matrix and
+# node-check rows run the same code over the same bus calls; they run on the loopback transport
+# in the main tests (a row costs 60-200 s here, and CI has 30 minutes).
+select=${1:-"socketcan and (no_node or capture or classified_and_never or other_kinds or every_clause_passes)"}
 out="$repo/.vm-socketcan"  # inside the shared tree: the guest's /tmp is its own tmpfs
 rm -rf "$out" && mkdir -p "$out"
 say "booting $(basename "$kernel") under qemu (no KVM), tests: $select"
