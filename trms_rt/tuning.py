@@ -294,7 +294,8 @@ def run_study(
             n = done + asked
             tasks = [Evaluation(n, base, trial.params, c, s, trials, score_from) for c in corners for s in seeds]
             in_flight[n] = (trial, [pool.submit(t) for t in tasks])
-        pool.wait_first([f for _, fs in in_flight.values() for f in fs])
+        # only the running ones: a wait on a list with a finished future returns at once (a busy loop)
+        pool.wait_first([f for _, fs in in_flight.values() for f in fs if not f.done()])
         for n in sorted(in_flight):
             trial, futures = in_flight[n]
             if not all(f.done() for f in futures):
