@@ -27,7 +27,7 @@ from trms_rt.config import Config
 from trms_rt.controller import ControllerParams, ControllerState, controller_step
 from trms_rt.loop import FixedRateLoop
 from trms_rt.recorder import LoggedCycle, cycle_record
-from trms_rt.stops import StopKind, StopRequest, measurement_stop
+from trms_rt.stops import StopKind, StopRequest, measurement_stop, stop_message
 
 
 @dataclass
@@ -64,7 +64,7 @@ def home_feedforward(
             r, rd, rdd = pose_rad[a], 0.0, 0.0
         else:
             s = max(t_s, 0.0) / move_s
-            r = start_rad[a] + d * s**3 * (10 - 15 * s + 6 * s * s)
+            r = start_rad[a] + d * s**3 * (10 - 15 * s + 6 * s * s)  # references.quintic, in floats: per cycle
             rd = d * 30 * s * s * (1 - s) ** 2 / move_s
             rdd = d * 60 * s * (1 - s) * (1 - 2 * s) / move_s**2
         out.append(rdd + gamma2[a] * rd + gamma1[a] * r)
@@ -166,7 +166,7 @@ def home(
             sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
         )
         if kind is not None:
-            stop, reason = kind, f"{'soft limit' if kind is StopKind.LIMIT else 'fault'} while homing: {why}"
+            stop, reason = kind, stop_message(kind, "while homing", why)
             break
         err = (abs(pose_rad[0] - m.yaw), abs(pose_rad[1] - m.pitch))
         window.append(err)

@@ -92,3 +92,8 @@ def measurement_stop(
             f"yaw {yaw_rad:.3g} rad, pitch {pitch_rad:.3g} rad (limits ±{limits_rad[0]:g}, ±{limits_rad[1]:g})",
         )
     return missing, None, ""
+
+
+def stop_message(kind: StopKind, when: str, why: str) -> str:
+    """``"fault at t=1.20 s: …"`` / ``"soft limit while homing: …"``: a measurement stop, said once."""
+    return f"{'soft limit' if kind is StopKind.LIMIT else 'fault'} {when}: {why}"

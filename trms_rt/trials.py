@@ -40,7 +40,7 @@ from trms_rt.loop import FixedRateLoop
 from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
 from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
-from trms_rt.stops import StopKind, StopRequest, measurement_stop
+from trms_rt.stops import StopKind, StopRequest, measurement_stop, stop_message
 
 
 @dataclass(frozen=True)
@@ -343,10 +343,7 @@ def _run_trial(
             sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
         )
         if kind is not None:
-            stop, aborted = (
-                kind,
-                f"{'soft limit' if kind is StopKind.LIMIT else 'fault'} at t={(i + 1) * ts:.2f} s: {why}",
-            )
+            stop, aborted = kind, stop_message(kind, f"at t={(i + 1) * ts:.2f} s", why)
             break
         r_yaw, r_pitch = learn_rows[i + 1]
         e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch

@@ -111,17 +111,26 @@ def apply_params(data: dict[str, Any], params: dict[str, float]) -> dict[str, An
     return out
 
 
-def score_results(results: list[dict[str, Any]], score_from: int) -> tuple[float, int, int, dict[str, float]]:
-    """(score, aborts, rejections, median ratios) of one run's ``TrialResult.as_dict()`` list; lower is better."""
+def scored_ratios(results: list[dict[str, Any]], score_from: int) -> dict[str, list[float | None]]:
+    """Step label (``pitch@0``) → settling ratio of each scored trial (None: never settled).
+
+    The scored trials are ``score_from`` on, or the last one when the run ended before.
+    """
     scored = [r for r in results if r["trial"] >= score_from] or results[-1:]
-    aborted = sum(1 for r in results if r.get("aborted"))
-    rejected = sum(1 for r in results if r.get("update") == "rejected")
-    ratios: dict[str, list[float]] = {}
+    ratios: dict[str, list[float | None]] = {}
     for r in scored:
         for s in r["steps"]:
-            label = f"{s['axis']}@{s['t_s']:g}"
-            ratios.setdefault(label, []).append(s["ratio"] if s["ratio"] is not None else 10.0)
-    medians = {k: statistics.median(v) for k, v in ratios.items()}
+            ratios.setdefault(f"{s['axis']}@{s['t_s']:g}", []).append(s["ratio"])
+    return ratios
+
+
+def score_results(results: list[dict[str, Any]], score_from: int) -> tuple[float, int, int, dict[str, float]]:
+    """(score, aborts, rejections, median ratios) of one run's ``TrialResult.as_dict()`` list; lower is better."""
+    aborted = sum(1 for r in results if r.get("aborted"))
+    rejected = sum(1 for r in results if r.get("update") == "rejected")
+    medians = {
+        k: statistics.median(10.0 if x is None else x for x in v) for k, v in scored_ratios(results, score_from).items()
+    }
     excess = [
         max(0.0, m / TARGETS[k.split("@")[0]][0 if k.endswith("@0") else 1] - 1.0)
         for k, m in medians.items()
@@ -138,12 +147,9 @@ WITHIN = 1.5  # the robustness figure: a step within 1.5× its bound
 
 def share_within(results: list[dict[str, Any]], score_from: int, limit: float = WITHIN) -> dict[str, float]:
     """Step label → share of the scored trials whose settling ratio is at most ``limit`` (unsettled: not)."""
-    scored = [r for r in results if r["trial"] >= score_from] or results[-1:]
-    hits: dict[str, list[bool]] = {}
-    for r in scored:
-        for s in r["steps"]:
-            hits.setdefault(f"{s['axis']}@{s['t_s']:g}", []).append(s["ratio"] is not None and s["ratio"] <= limit)
-    return {k: sum(v) / len(v) for k, v in hits.items()}
+    return {
+        k: sum(x is not None and x <= limit for x in v) / len(v) for k, v in scored_ratios(results, score_from).items()
+    }
 
 
 def evaluate(task: Evaluation) -> Outcome:
