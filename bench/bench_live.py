@@ -10,6 +10,11 @@ deadlines), the p99 of all cycles of a setting, and a bootstrap over trials of t
 Then --estops e-stops through the live service `/trms/estop` during trials: the call's reply time,
 and the time from the call to the cycle that stopped with 0 V (from the log, CLOCK_MONOTONIC).
 
+On a shared host the hypervisor takes the CPU away in bursts (steal time), which puts hundreds
+of µs into any p99 and hits the settings at random. A sampler reads the steal counter of
+/proc/stat (of --loop-cpu's CPU, else of all) every 20 ms; the pooled p99 is then also given over
+the cycles of 20 ms windows with no steal, for every setting alike (with the share excluded).
+
     python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10] [--loop-cpu N]
 """
 
@@ -70,6 +75,52 @@ def connect(port: int, read: bool):
     return ws, services, got
 
 
+class StealSampler:
+    """Samples the steal counter of /proc/stat every ``period_s`` on a thread: (monotonic ns, ticks)."""
+
+    def __init__(self, cpu: int | None, period_s: float = 0.02) -> None:
+        self.key = "cpu" if cpu is None else f"cpu{cpu}"
+        self.period_s = period_s
+        self.samples: list[tuple[int, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _read(self) -> int:
+        with open("/proc/stat") as f:
+            for line in f:
+                fields = line.split()
+                if fields[0] == self.key:
+                    return int(fields[8])
+        return 0
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.samples.append((time.monotonic_ns(), self._read()))
+            time.sleep(self.period_s)
+
+    def __enter__(self) -> StealSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+    def stolen(self, wake_ns: np.ndarray) -> np.ndarray:
+        """True for each wake time in, or next to, a sample interval over which steal rose."""
+        if len(self.samples) < 2:
+            return np.zeros(len(wake_ns), dtype=bool)
+        t = np.array([a for a, _ in self.samples], dtype=np.int64)
+        rose = np.diff(np.array([b for _, b in self.samples], dtype=np.int64)) > 0
+        # steal is counted in whole ticks when a tick ends: the neighbours of a rising interval count too
+        near = rose | np.r_[rose[1:], False] | np.r_[False, rose[:-1]]
+        j = np.searchsorted(t, wake_ns) - 1  # interval (t[j], t[j+1]]
+        ok = (j >= 0) & (j < len(near))
+        out = np.ones(len(wake_ns), dtype=bool)  # outside the sampled span: not known calm
+        out[ok] = near[j[ok]]
+        return out
+
+
 def wake_latency_us(cycles: list[tuple[int, int]], period_ns: int = 10_000_000) -> np.ndarray:
     """Each cycle's wake latency in one trial, µs: its wake against the trial's grid of deadlines.
 
@@ -81,6 +132,26 @@ def wake_latency_us(cycles: list[tuple[int, int]], period_ns: int = 10_000_000) 
     a = np.array(cycles, dtype=np.int64)
     d = a[:, 1] - a[:, 0] * period_ns
     return ((d - d.min()) % period_ns) / 1000.0
+
+
+def pooled_ratio(trials_of: dict[str, list[np.ndarray]], label: str) -> None:
+    """Pooled p99 of each client setting against no client, with a bootstrap over trials."""
+    rng = np.random.default_rng(1)
+    none = trials_of["none"]
+    p_none = np.percentile(np.concatenate(none), 99)
+    for st in ("reading", "stuck"):
+        mine = trials_of[st]
+        p = np.percentile(np.concatenate(mine), 99)
+        boot = []
+        for _ in range(400):  # trials resampled within each setting
+            a = [none[i] for i in rng.integers(0, len(none), len(none))]
+            b = [mine[i] for i in rng.integers(0, len(mine), len(mine))]
+            boot.append(np.percentile(np.concatenate(b), 99) / np.percentile(np.concatenate(a), 99))
+        lo, hi = np.percentile(boot, [5, 95])
+        print(
+            f"pooled wake p99{label}: none {p_none:.1f} µs, {st} {p:.1f} µs → {p / p_none:.2f}x "
+            f"(90 % bootstrap over trials {lo:.2f}-{hi:.2f}x; {sum(map(len, mine))} cycles)"
+        )
 
 
 def main() -> None:
@@ -113,6 +184,7 @@ def main() -> None:
     order: list[str] = []
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
+    sampler = StealSampler(args.loop_cpu).__enter__()
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen(
@@ -165,6 +237,7 @@ def main() -> None:
             time.sleep(0.5)
         ws.close()
     finally:
+        sampler.__exit__()
         if srv is not None:
             srv.terminate()
             srv.wait(30)
@@ -197,23 +270,23 @@ def main() -> None:
             f"({wake / base['w']:.2f}x), overruns {over}; per trial wake p99 "
             + " ".join(f"{r['wake_latency_us']['p99']:.0f}" for r in rows)
         )
-    pooled = [wake_latency_us(g) for g in groups.values() if len(g) >= 0.9 * args.seconds * 100]
-    by_setting = {st: [w for w, s in zip(pooled, order) if s == st] for st in ("none", "reading", "stuck")}
-    if all(by_setting.values()):
-        rng = np.random.default_rng(1)
-        p_none = np.percentile(np.concatenate(by_setting["none"]), 99)
-        for st in ("reading", "stuck"):
-            p = np.percentile(np.concatenate(by_setting[st]), 99)
-            boot = []
-            for _ in range(400):  # trials resampled within each setting
-                a = [by_setting["none"][i] for i in rng.integers(0, len(by_setting["none"]), len(by_setting["none"]))]
-                b = [by_setting[st][i] for i in rng.integers(0, len(by_setting[st]), len(by_setting[st]))]
-                boot.append(np.percentile(np.concatenate(b), 99) / np.percentile(np.concatenate(a), 99))
-            lo, hi = np.percentile(boot, [5, 95])
-            print(
-                f"pooled wake p99: none {p_none:.1f} µs, {st} {p:.1f} µs → {p / p_none:.2f}x "
-                f"(90 % bootstrap over trials {lo:.2f}-{hi:.2f}x; {sum(map(len, by_setting[st]))} cycles)"
-            )
+    kept = [g for g in groups.values() if len(g) >= 0.9 * args.seconds * 100]
+    pooled = [wake_latency_us(g) for g in kept]
+    calm = [~sampler.stolen(np.array([w for _, w in g], dtype=np.int64)) for g in kept]
+    for label, masks in (("", None), (" (steal-free windows)", calm)):
+        trials_of: dict[str, list[np.ndarray]] = {"none": [], "reading": [], "stuck": []}
+        for i, (w, st) in enumerate(zip(pooled, order)):
+            trials_of[st].append(w if masks is None else w[masks[i]])
+        if not all(len(np.concatenate(v)) > 100 for v in trials_of.values() if v) or not all(trials_of.values()):
+            print(f"pooled wake p99{label}: too few cycles")
+            continue
+        if masks is not None:
+            share = {
+                st: 1 - sum(map(len, v)) / sum(len(w) for w, s2 in zip(pooled, order) if s2 == st)
+                for st, v in trials_of.items()
+            }
+            print("steal-free windows: excluded " + ", ".join(f"{st} {100 * x:.0f} %" for st, x in share.items()))
+        pooled_ratio(trials_of, label)
     if delivered:
         cycles = args.seconds * 100
         print(
