@@ -25,6 +25,7 @@ control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with 
     speed_rate_limit_rad_s2: [214.7, 1043]  # float >= 0 [rad/s² [tail, main] while |ω| falls (0 = off)]; default [214.7, 1043]
     reverse_rate_scale: [1, 1]  # float >= 0.1 <= 10 [× on both rate limits while ω < 0 [tail, main]]; default [1, 1]
     speed_rise_rate_limit_rad_s2: [249.1, 982.6]  # float >= 0 [rad/s² [tail, main] while |ω| rises (0 = off)]; default [249.1, 982.6]
+    feedforward_rate_limit_rad_s2: [0, 0]  # float >= 0 <= 20000 [rad/s² [tail, main]: two-degree-of-freedom speed target, 0 = off; the speed that the torque on the learning reference needs changes at up to this, and the speed-rate limits act only on the feedback's deviation from it (docs/design.md §6)]; default [0, 0]
     voltage_rate_limit_V_s: [100, 100]  # float >= 0 [V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off]; default [100, 100]
 ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   law: "p_type"  # one of p_type, norm_optimal; default "norm_optimal"

@@ -33,6 +33,7 @@ class RotorGains(NamedTuple):
     drag: float
     v_lim: float
     v_step: float  # V per sample the command may change (inf = no limit)
+    ff_step: float = 0.0  # rad/s per sample of the reference's speed target (0 = no two-degree-of-freedom target)
 
 
 def rotor_gains(
@@ -46,8 +47,13 @@ def rotor_gains(
     rise_limit: float = 0.0,
     reverse_scale: float = 1.0,
     voltage_rate_limit: float = 0.0,
+    feedforward_rate_limit: float = 0.0,
 ) -> RotorGains:
-    """Discrete constants of one rotor's voltage law (``voltage_rate_limit`` in V/s, 0 = off)."""
+    """Discrete constants of one rotor's voltage law (``voltage_rate_limit`` in V/s, 0 = off).
+
+    ``feedforward_rate_limit`` (rad/s², 0 = off) turns on the two-degree-of-freedom target
+    (:func:`reference_speed`).
+    """
     k = r.resistance_ohm / (r.torque_constant * r.input_gain)
     w_max = steady_speed_rad_s(r, v_lim)
     return RotorGains(
@@ -65,6 +71,7 @@ def rotor_gains(
         r.drag * k,
         v_lim,
         voltage_rate_limit * ts_s if voltage_rate_limit > 0 else math.inf,
+        feedforward_rate_limit * ts_s,
     )
 
 
@@ -78,6 +85,7 @@ def actuator_gains(
     rise_limit: tuple[float, float] = (0.0, 0.0),
     reverse_scale: tuple[float, float] = (1.0, 1.0),
     voltage_rate_limit: tuple[float, float] = (0.0, 0.0),
+    feedforward_rate_limit: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[RotorGains, RotorGains]:
     """[tail, main] constants from the nominal model."""
     return (
@@ -92,6 +100,7 @@ def actuator_gains(
             rise_limit[0],
             reverse_scale[0],
             voltage_rate_limit[0],
+            feedforward_rate_limit[0],
         ),
         rotor_gains(
             p.main,
@@ -104,6 +113,7 @@ def actuator_gains(
             rise_limit[1],
             reverse_scale[1],
             voltage_rate_limit[1],
+            feedforward_rate_limit[1],
         ),
     )
 
@@ -129,6 +139,19 @@ def speed_target(g: RotorGains, torque_Nm: float, lever: float) -> tuple[float, 
     if w < g.omega_min:
         return g.omega_min, True
     return w, False
+
+
+def reference_speed(g: RotorGains, torque_Nm: float, lever: float, previous: float) -> float:
+    """The speed target of the torque on the learning reference, moved at most ``g.ff_step`` from ``previous``.
+
+    The two-degree-of-freedom target: the feedforward part of the torque command (what the
+    loop would command if the rig were on its learning reference) gets its own speed target,
+    which a smooth, learned μ moves as fast as the rotor allows; the speed-rate limits of
+    :func:`voltage` then act only on the feedback's deviation from it, which carries the
+    estimate's noise that limit-cycles without them.
+    """
+    w, _ = speed_target(g, torque_Nm, lever)
+    return min(max(w, previous - g.ff_step), previous + g.ff_step)
 
 
 def voltage(

@@ -179,6 +179,14 @@ class ActuatorConfig:
     speed_rise_rate_limit_rad_s2: Pair = spec(
         (249.1, 982.6), unit="rad/s² [tail, main] while |ω| rises (0 = off)", lo=0.0
     )
+    feedforward_rate_limit_rad_s2: Pair = spec(
+        (0.0, 0.0),
+        unit="rad/s² [tail, main]: two-degree-of-freedom speed target, 0 = off; the speed that the torque "
+        "on the learning reference needs changes at up to this, and the speed-rate limits act only on the "
+        "feedback's deviation from it (docs/design.md §6)",
+        lo=0.0,
+        hi=20000.0,
+    )
     voltage_rate_limit_V_s: Pair = spec(
         (100.0, 100.0),
         unit="V/s [tail, main] slew limit on the motor command, a safety guard that the speed-rate limits keep inactive in normal runs (≤ 70 V/s seen); 0 = off",

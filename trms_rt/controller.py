@@ -10,7 +10,15 @@ import dataclasses
 import math
 from typing import NamedTuple
 
-from trms_rt.actuator import RotorGains, actuator_gains, applied_torques, slew_voltage, speed_target, voltage
+from trms_rt.actuator import (
+    RotorGains,
+    actuator_gains,
+    applied_torques,
+    reference_speed,
+    slew_voltage,
+    speed_target,
+    voltage,
+)
 from trms_rt.config import Config, PlantConfig
 from trms_rt.estimator import (
     AxisEstimatorState,
@@ -45,6 +53,14 @@ class ControllerState(NamedTuple):
     torque_cmd: tuple[float, float]  # last [yaw, pitch] torque command, N·m
     rotor_speed: tuple[float, float]  # last measured [tail, main] rad/s
     voltage: tuple[float, float] = (0.0, 0.0)  # last [tail, main] command, V
+    reference_speed: tuple[float, float] | None = None  # last two-degree-of-freedom target [tail, main], rad/s
+
+
+class ReferenceSample(NamedTuple):
+    """The learning reference at one sample: what the two-degree-of-freedom target is computed on."""
+
+    angle_rad: tuple[float, float]  # [yaw, pitch]
+    rate_rad_s: tuple[float, float]  # [yaw, pitch]
 
 
 class ControlOutput(NamedTuple):
@@ -92,6 +108,7 @@ def controller_params(cfg: Config) -> ControllerParams:
         a.speed_rise_rate_limit_rad_s2,
         a.reverse_rate_scale,
         a.voltage_rate_limit_V_s,
+        a.feedforward_rate_limit_rad_s2,
     )
     # an axis whose estimate may not cancel the other rotor's reaction counts it as applied torque
     reactions = (
@@ -115,7 +132,11 @@ def initial_controller_state(meas: Measurement) -> ControllerState:
 
 
 def controller_step(
-    p: ControllerParams, s: ControllerState, m: Measurement, feedforward: tuple[float, float]
+    p: ControllerParams,
+    s: ControllerState,
+    m: Measurement,
+    feedforward: tuple[float, float],
+    reference: ReferenceSample | None = None,
 ) -> tuple[ControllerState, ControlOutput]:
     """One inner-loop step: estimate φ̂ (eq. 24), compensate (eq. 14), map to voltages.
 
@@ -125,6 +146,10 @@ def controller_step(
         Encoder angles (rad) and tachometer speeds (rad/s) of this sample.
     feedforward : (float, float)
         ILC feedforward μ_k(i) [yaw, pitch], rad/s².
+    reference : ReferenceSample, optional
+        The learning reference at this sample; a rotor with a two-degree-of-freedom target
+        (``control.actuator.feedforward_rate_limit_rad_s2``) uses it, without it every target is
+        rate-limited whole.
     """
     mg_y, mg_p = p.input_gain
     if p.torque_output:
@@ -150,10 +175,30 @@ def controller_step(
         return ControllerState(ey, ep, s.speed_target, (tau_y, tau_p), s.rotor_speed), out
     tail, main = p.rotors
     cos_p = max(math.cos(m.pitch), 0.2)  # the tail lever vanishes near ±90°, never reached on the rig
-    w_t, clamp_t = speed_target(tail, tau_y, tail.arm_m * cos_p)
-    w_m, clamp_m = speed_target(main, tau_p, main.arm_m)
-    w_t, u_t, sat_t = voltage(tail, s.speed_target[0], w_t, m.omega_tail, p.ts)
-    w_m, u_m, sat_m = voltage(main, s.speed_target[1], w_m, m.omega_main, p.ts)
+    lever_t, lever_m = tail.arm_m * cos_p, main.arm_m
+    w_t, clamp_t = speed_target(tail, tau_y, lever_t)
+    w_m, clamp_m = speed_target(main, tau_p, lever_m)
+    prev_t, prev_m = s.speed_target
+    ref_t, ref_m = s.reference_speed if s.reference_speed is not None else s.speed_target
+    if reference is not None and (tail.ff_step or main.ff_step):
+        # the torque the loop would command on the reference: τ + M̄ (Γ1 (q − r) + Γ2 (q̇ − ṙ))
+        (r_y, r_p), (rd_y, rd_p) = reference
+        g_y, g_p = p.estimator
+        if tail.ff_step:
+            tau_ff = tau_y + mg_y * (g_y.gamma1 * (m.yaw - r_y) + g_y.gamma2 * (rate_y - rd_y))
+            new_t = reference_speed(tail, tau_ff, lever_t, ref_t)
+            prev_t, ref_t = prev_t + new_t - ref_t, new_t  # the rate limit then acts on w − ω_ff alone
+        if main.ff_step:
+            tau_ff = tau_p + mg_p * (g_p.gamma1 * (m.pitch - r_p) + g_p.gamma2 * (rate_p - rd_p))
+            new_m = reference_speed(main, tau_ff, lever_m, ref_m)
+            prev_m, ref_m = prev_m + new_m - ref_m, new_m
+    w_t, u_t, sat_t = voltage(tail, prev_t, w_t, m.omega_tail, p.ts)
+    w_m, u_m, sat_m = voltage(main, prev_m, w_m, m.omega_main, p.ts)
+    # a rotor without a reference target this sample carries its whole target: a later one starts from it
+    if reference is None or not tail.ff_step:
+        ref_t = w_t
+    if reference is None or not main.ff_step:
+        ref_m = w_m
     u_t, slew_t = slew_voltage(tail, s.voltage[0], u_t)
     u_m, slew_m = slew_voltage(main, s.voltage[1], u_m)
     out = ControlOutput(
@@ -163,4 +208,6 @@ def controller_step(
         (rate_y, rate_p),
         (sat_t or clamp_t or slew_t, sat_m or clamp_m or slew_m),
     )
-    return ControllerState(ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m)), out
+    return ControllerState(
+        ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m), (ref_t, ref_m)
+    ), out

@@ -21,6 +21,7 @@ from trms_rt.config import Config
 from trms_rt.controller import (
     ControllerParams,
     ControlOutput,
+    ReferenceSample,
     controller_params,
     controller_step,
     initial_controller_state,
@@ -240,6 +241,7 @@ def _run_trial(
         start_pose = (m.yaw, m.pitch)
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
     learn_rows = learn.tolist()  # the cycle reads it twice: list indexing, not numpy scalars
+    refs = reference_samples(sc, learn)
     ctrl = initial_controller_state(m)
     if homing:
         homed = home(
@@ -290,7 +292,7 @@ def _run_trial(
     for i in range(sc.n_inner):
         c0 = time.perf_counter_ns()
         mu = ff[i // per_outer]
-        ctrl, out = controller_step(cp, ctrl, m, mu)
+        ctrl, out = controller_step(cp, ctrl, m, mu, refs[i] if refs else None)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
             stop, aborted = (
                 StopKind.FAULT,
@@ -385,6 +387,14 @@ def _run_trial(
     rec = _record(sc, learn, meas, outs, feedforward, aborted)
     rec.overruns, rec.stop = overruns, stop
     return rec
+
+
+def reference_samples(sc: Scenario, learn: np.ndarray) -> list[ReferenceSample]:
+    """The learning reference and its rate per inner sample, for two-degree-of-freedom targets; [] if none."""
+    if not any(r.ff_step for r in sc.controller.rotors):
+        return []
+    rate = np.gradient(learn, sc.cfg.control.sample_time_s, axis=0)
+    return [ReferenceSample((a[0], a[1]), (b[0], b[1])) for a, b in zip(learn.tolist(), rate.tolist())]
 
 
 def _log_stop_cycle(

@@ -1,0 +1,96 @@
+"""The two-degree-of-freedom speed target (``control.actuator.feedforward_rate_limit_rad_s2``).
+
+The torque the loop would command on the learning reference gets its own speed target, limited
+only by the feedforward rate limit; the speed-rate limits act on the feedback's deviation from it.
+"""
+
+import numpy as np
+import pytest
+
+from trms_rt.actuator import reference_speed, speed_target
+from trms_rt.controller import ReferenceSample, controller_params, controller_step, initial_controller_state
+from trms_rt.plant import Measurement
+
+TS = 0.01
+FAST = 2000.0  # rad/s², the feedforward's limit in these tests
+
+
+def params(make_config, fast=(FAST, 0.0)):
+    return controller_params(
+        make_config(
+            {
+                "control": {
+                    "actuator": {
+                        "feedforward_rate_limit_rad_s2": list(fast),
+                        "speed_rate_limit_rad_s2": [200.0, 1000.0],
+                        "speed_rise_rate_limit_rad_s2": [200.0, 1000.0],
+                        "voltage_rate_limit_V_s": [0.0, 0.0],
+                    }
+                }
+            }
+        )
+    )
+
+
+def tail_targets(p, mu_yaw, reference, n=30, noise=None):
+    """Tail speed targets over ``n`` samples at rest, with an optional yaw-encoder noise sequence."""
+    rest = Measurement(0.0, -0.5, 0.0, 0.0)
+    s = initial_controller_state(rest)
+    out = []
+    for i in range(n):
+        m = rest if noise is None else rest._replace(yaw=float(noise[i]))
+        s, _ = controller_step(p, s, m, (mu_yaw, 0.0), reference)
+        out.append(s.speed_target[0])
+    return np.array(out)
+
+
+def test_reference_speed_is_the_inverse_thrust_map_moved_at_most_ff_step(make_config):
+    tail = params(make_config).rotors[0]
+    assert tail.ff_step == pytest.approx(FAST * TS)
+    want, _ = speed_target(tail, 0.004, tail.arm_m)
+    assert reference_speed(tail, 0.004, tail.arm_m, want) == pytest.approx(want)
+    assert reference_speed(tail, 0.004, tail.arm_m, want - 100.0) == pytest.approx(want - 100.0 + FAST * TS)
+    assert reference_speed(tail, -0.004, tail.arm_m, 0.0) == pytest.approx(-FAST * TS)
+
+
+def test_a_reference_changes_nothing_while_the_key_is_off(make_config):
+    p = params(make_config, fast=(0.0, 0.0))
+    ref = ReferenceSample((0.0, -0.5), (0.0, 0.0))
+    noise = np.random.default_rng(3).normal(0.0, 0.002, 30)
+    np.testing.assert_array_equal(tail_targets(p, 3.0, ref, noise=noise), tail_targets(p, 3.0, None, noise=noise))
+
+
+def test_a_feedforward_demand_moves_the_target_faster_than_the_speed_rate_limit(make_config):
+    p = params(make_config)
+    on_ref = ReferenceSample((0.0, -0.5), (0.0, 0.0))  # the rig is on its reference: the demand is feedforward
+    fast = np.diff(np.r_[0.0, tail_targets(p, 3.0, on_ref)])
+    slow = np.diff(np.r_[0.0, tail_targets(p, 3.0, None)])
+    limit = 200.0 * TS
+    assert np.abs(slow).max() <= limit + 1e-9  # without a reference the whole target is rate-limited
+    assert np.abs(fast).max() > 3 * limit  # with it the feedforward part is not
+    assert np.abs(fast).max() <= FAST * TS + limit + 1e-9  # but it is limited by its own rate
+
+
+def test_the_feedback_deviation_from_the_reference_target_stays_rate_limited(make_config):
+    p = params(make_config)
+    # the reference is still; what moves the target is encoder noise through the feedback (Γ, φ̂)
+    ref = ReferenceSample((0.0, -0.5), (0.0, 0.0))
+    noise = np.random.default_rng(5).normal(0.0, 0.01, 200)
+    rest = Measurement(0.0, -0.5, 0.0, 0.0)
+    s = initial_controller_state(rest)
+    dev = []
+    for x in noise:
+        s, _ = controller_step(p, s, rest._replace(yaw=float(x)), (0.0, 0.0), ref)
+        assert s.reference_speed is not None
+        dev.append(s.speed_target[0] - s.reference_speed[0])
+    assert np.abs(np.diff(dev)).max() <= 200.0 * TS + 1e-9
+
+
+def test_without_a_reference_the_reference_target_follows_the_whole_target(make_config):
+    """Homing steps without a reference; the trial's first reference target then starts from the last target."""
+    p = params(make_config)
+    rest = Measurement(0.0, -0.5, 0.0, 0.0)
+    s = initial_controller_state(rest)
+    for _ in range(5):
+        s, _ = controller_step(p, s, rest, (3.0, 0.0), None)
+        assert s.reference_speed == s.speed_target
