@@ -54,6 +54,7 @@ class ControllerState(NamedTuple):
     rotor_speed: tuple[float, float]  # last measured [tail, main] rad/s
     voltage: tuple[float, float] = (0.0, 0.0)  # last [tail, main] command, V
     reference_speed: tuple[float, float] | None = None  # last two-degree-of-freedom target [tail, main], rad/s
+    reference_disturbance: tuple[float, float] | None = None  # d̂ low-passed once more [yaw, pitch], rad/s²
 
 
 class ReferenceSample(NamedTuple):
@@ -180,16 +181,21 @@ def controller_step(
     w_m, clamp_m = speed_target(main, tau_p, lever_m)
     prev_t, prev_m = s.speed_target
     ref_t, ref_m = s.reference_speed if s.reference_speed is not None else s.speed_target
+    g_y, g_p = p.estimator
+    # d̂ = φ̂ − Γ1 q − Γ2 q̇, low-passed once more for the reference target: a loop closed through the
+    # estimate (the two rotors' reactions on a rig heavier or lighter than M̄) must stay on the rate-limited path
+    dist = (phi_y - g_y.gamma1 * m.yaw - g_y.gamma2 * rate_y, phi_p - g_p.gamma1 * m.pitch - g_p.gamma2 * rate_p)
+    slow = s.reference_disturbance if s.reference_disturbance is not None else dist
+    slow = (slow[0] + g_y.dist_alpha * (dist[0] - slow[0]), slow[1] + g_p.dist_alpha * (dist[1] - slow[1]))
     if reference is not None and (tail.ff_step or main.ff_step):
-        # the torque the loop would command on the reference: τ + M̄ (Γ1 (q − r) + Γ2 (q̇ − ṙ))
+        # the torque the loop would command on the reference: M̄ (μ − Γ1 r − Γ2 ṙ − d̂)
         (r_y, r_p), (rd_y, rd_p) = reference
-        g_y, g_p = p.estimator
         if tail.ff_step:
-            tau_ff = tau_y + mg_y * (g_y.gamma1 * (m.yaw - r_y) + g_y.gamma2 * (rate_y - rd_y))
+            tau_ff = mg_y * (feedforward[0] - g_y.gamma1 * r_y - g_y.gamma2 * rd_y - slow[0])
             new_t = reference_speed(tail, tau_ff, lever_t, ref_t)
             prev_t, ref_t = prev_t + new_t - ref_t, new_t  # the rate limit then acts on w − ω_ff alone
         if main.ff_step:
-            tau_ff = tau_p + mg_p * (g_p.gamma1 * (m.pitch - r_p) + g_p.gamma2 * (rate_p - rd_p))
+            tau_ff = mg_p * (feedforward[1] - g_p.gamma1 * r_p - g_p.gamma2 * rd_p - slow[1])
             new_m = reference_speed(main, tau_ff, lever_m, ref_m)
             prev_m, ref_m = prev_m + new_m - ref_m, new_m
     w_t, u_t, sat_t = voltage(tail, prev_t, w_t, m.omega_tail, p.ts)
@@ -209,5 +215,5 @@ def controller_step(
         (sat_t or clamp_t or slew_t, sat_m or clamp_m or slew_m),
     )
     return ControllerState(
-        ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m), (ref_t, ref_m)
+        ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m), (ref_t, ref_m), slow
     ), out

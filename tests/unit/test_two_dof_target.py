@@ -94,3 +94,32 @@ def test_without_a_reference_the_reference_target_follows_the_whole_target(make_
     for _ in range(5):
         s, _ = controller_step(p, s, rest, (3.0, 0.0), None)
         assert s.reference_speed == s.speed_target
+
+
+def test_the_reference_target_does_not_follow_a_fast_disturbance_estimate(make_config):
+    """A 1 Hz swing of the estimate (a loop through the two rotors' reactions) stays on the rate-limited path.
+
+    The reference target sees d̂ low-passed once more: its torque swings by far less than the
+    estimate's own d̂ (which the whole, rate-limited target follows).
+    """
+    p = params(make_config)
+    tail, est = p.rotors[0], p.estimator[0]
+    ref = ReferenceSample((0.0, -0.5), (0.0, 0.0))
+    rest = Measurement(0.0, -0.5, 0.0, 0.0)
+    s = initial_controller_state(rest)
+    dist_torque, ref_torque = [], []
+    for i in range(3000):
+        yaw = 0.02 * np.sin(2 * np.pi * 1.0 * i * TS)  # q̈ amplitude 0.79 rad/s², all of it "disturbance"
+        s, out = controller_step(p, s, rest._replace(yaw=float(yaw)), (0.0, 0.0), ref)
+        d_hat = out.disturbance_estimate[0] - est.gamma1 * yaw - est.gamma2 * out.rate[0]
+        dist_torque.append(p.input_gain[0] * d_hat)
+        assert s.reference_speed is not None
+        w = s.reference_speed[0]
+        k = tail.k_pos if w >= 0 else tail.k_neg
+        ref_torque.append(tail.arm_m * k * (abs(w) + tail.linear_speed) * w * np.cos(-0.5))
+
+    def swing(x):  # after the filters' start transient
+        return np.ptp(np.asarray(x)[2000:])
+
+    assert swing(dist_torque) > 1e-3  # the estimate swings
+    assert swing(ref_torque) < 0.2 * swing(dist_torque)  # the fast path does not follow it
