@@ -1,5 +1,7 @@
 """Offline trials end to end: plant + controller + learning."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -137,3 +139,25 @@ def test_trial_saturated_beyond_the_share_is_not_learned_from(make_config):
     r = next(iterate_trials(cfg, 1))
     assert r.aborted is None and not r.update.accepted
     assert "ilc.max_saturation_share 0.05" in r.update.reason and max(r.saturation_share) > 0.05
+
+
+def test_two_dof_tail_target_makes_the_yaw_step_faster():
+    """config/trms_two_dof.yaml against the same settings with the reference target off (docs/design.md §6)."""
+    import dataclasses
+
+    from trms_rt.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "trms_two_dof.yaml")
+    act = dataclasses.replace(cfg.control.actuator, feedforward_rate_limit_rad_s2=(0.0, 0.0))
+    off = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, actuator=act))
+
+    def late_yaw(c):
+        late = list(iterate_trials(c, 10))[5:]
+        assert all(r.aborted is None and r.update.accepted for r in late)
+        for r in late:
+            by = {(s.axis, s.t_s): s for s in r.steps}
+            assert by["pitch", 0.0].ratio <= 1.5 and by["pitch", 15.0].ratio <= 1.5
+        return [{(s.axis, s.t_s): s for s in r.steps}["yaw", 15.0].ratio or float("inf") for r in late]
+
+    on_ratio, off_ratio = np.median(late_yaw(cfg)), np.median(late_yaw(off))
+    assert on_ratio < 0.8 * off_ratio, (on_ratio, off_ratio)
