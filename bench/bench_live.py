@@ -14,6 +14,8 @@ On a shared host the hypervisor takes the CPU away in bursts (steal time), which
 of µs into any p99 and hits the settings at random. A sampler reads the steal counter of
 /proc/stat (of --loop-cpu's CPU, else of all) every 20 ms; the pooled p99 is then also given over
 the cycles of 20 ms windows with no steal, for every setting alike (with the share excluded).
+`cyclictest` (rt-tests) runs on the same CPU for 10 s before and after: the floor of any
+user-space loop on this machine in this hour.
 
     python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10] [--loop-cpu N]
 """
@@ -73,6 +75,32 @@ def connect(port: int, read: bool):
 
         threading.Thread(target=pump, daemon=True).start()
     return ws, services, got
+
+
+def cyclictest_floor(cpu: int | None, seconds: float = 10.0) -> str:
+    """cyclictest's wake latency at 100 Hz, SCHED_FIFO 80, on ``cpu``: 'p50 / p99 / max µs', or why not."""
+    import re
+    import shutil
+
+    if shutil.which("cyclictest") is None:
+        return "not measured: cyclictest is not installed (Debian: apt-get install rt-tests)"
+    cmd = ["cyclictest", "-m", "-t1", "-p", "80", "-i", "10000", "-l", str(round(seconds * 100)), "-q", "-h", "5000"]
+    if cpu is not None:
+        cmd += ["-a", str(cpu)]
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 30).stdout
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"not measured: {exc}"
+    hist = [tuple(map(int, m.groups())) for m in re.finditer(r"^(\d+)\s+(\d+)$", out, re.M)]
+    over = re.search(r"Histogram Overflows: (\d+)", out)
+    top = re.search(r"Max Latencies: (\d+)", out)
+    if not hist:
+        return "not measured: no histogram in cyclictest's output"
+    lat = np.repeat([b for b, _ in hist] + [5000], [c for _, c in hist] + [int(over.group(1)) if over else 0])
+    return (
+        f"p50 {np.percentile(lat, 50):.0f} / p99 {np.percentile(lat, 99):.0f} / max "
+        f"{int(top.group(1)) if top else lat.max():.0f} µs ({len(lat)} wakes)"
+    )
 
 
 class StealSampler:
@@ -177,6 +205,7 @@ def main() -> None:
     }
     cfg = tmp / "cfg.yaml"
     cfg.write_text(yaml.safe_dump(data))
+    floor_before = cyclictest_floor(args.loop_cpu)
     hub = start_hub(port, 70)
     emu = start_emulator(cfg, channel, "realtime")
     srv = None
@@ -243,6 +272,8 @@ def main() -> None:
             srv.wait(30)
         stop(emu)
         stop(hub)
+    floor_after = cyclictest_floor(args.loop_cpu)
+    print(f"cyclictest floor (same CPU, 100 Hz, FIFO 80): before {floor_before}; after {floor_after}")
     timing, stops = [], []
     groups: dict[tuple[str, int], list[tuple[int, int]]] = {}  # (log, trial) → (sample, wake_ns), in order
     for log in sorted((tmp / "logs").glob("*.mcap")):
