@@ -126,11 +126,11 @@ class StealSampler:
             self.samples.append((time.monotonic_ns(), self._read()))
             time.sleep(self.period_s)
 
-    def __enter__(self) -> StealSampler:
+    def start(self) -> StealSampler:
         self._thread.start()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def stop(self) -> None:
         self._stop.set()
         self._thread.join(1.0)
 
@@ -213,7 +213,7 @@ def main() -> None:
     order: list[str] = []
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
-    sampler = StealSampler(args.loop_cpu).__enter__()
+    sampler = StealSampler(args.loop_cpu).start()
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen(
@@ -266,7 +266,7 @@ def main() -> None:
             time.sleep(0.5)
         ws.close()
     finally:
-        sampler.__exit__()
+        sampler.stop()
         if srv is not None:
             srv.terminate()
             srv.wait(30)

@@ -181,23 +181,24 @@ def controller_step(
     w_m, clamp_m = speed_target(main, tau_p, lever_m)
     prev_t, prev_m = s.speed_target
     ref_t, ref_m = s.reference_speed if s.reference_speed is not None else s.speed_target
-    g_y, g_p = p.estimator
-    # d̂ = φ̂ − Γ1 q − Γ2 q̇, low-passed once more for the reference target: a loop closed through the
-    # estimate (the two rotors' reactions on a rig heavier or lighter than M̄) must stay on the rate-limited path
-    dist = (phi_y - g_y.gamma1 * m.yaw - g_y.gamma2 * rate_y, phi_p - g_p.gamma1 * m.pitch - g_p.gamma2 * rate_p)
-    slow = s.reference_disturbance if s.reference_disturbance is not None else dist
-    slow = (slow[0] + g_y.dist_alpha * (dist[0] - slow[0]), slow[1] + g_p.dist_alpha * (dist[1] - slow[1]))
-    if reference is not None and (tail.ff_step or main.ff_step):
-        # the torque the loop would command on the reference: M̄ (μ − Γ1 r − Γ2 ṙ − d̂)
-        (r_y, r_p), (rd_y, rd_p) = reference
-        if tail.ff_step:
-            tau_ff = mg_y * (feedforward[0] - g_y.gamma1 * r_y - g_y.gamma2 * rd_y - slow[0])
-            new_t = reference_speed(tail, tau_ff, lever_t, ref_t)
-            prev_t, ref_t = prev_t + new_t - ref_t, new_t  # the rate limit then acts on w − ω_ff alone
-        if main.ff_step:
-            tau_ff = mg_p * (feedforward[1] - g_p.gamma1 * r_p - g_p.gamma2 * rd_p - slow[1])
-            new_m = reference_speed(main, tau_ff, lever_m, ref_m)
-            prev_m, ref_m = prev_m + new_m - ref_m, new_m
+    slow = None
+    if tail.ff_step or main.ff_step:
+        g_y, g_p = p.estimator
+        # d̂ = φ̂ − Γ1 q − Γ2 q̇, low-passed once more for the reference target: a loop closed through the
+        # estimate (the two rotors' reactions on a rig heavier or lighter than M̄) must stay on the rate-limited path
+        dist = (phi_y - g_y.gamma1 * m.yaw - g_y.gamma2 * rate_y, phi_p - g_p.gamma1 * m.pitch - g_p.gamma2 * rate_p)
+        slow = s.reference_disturbance if s.reference_disturbance is not None else dist
+        slow = (slow[0] + g_y.dist_alpha * (dist[0] - slow[0]), slow[1] + g_p.dist_alpha * (dist[1] - slow[1]))
+        if reference is not None:
+            (r_y, r_p), (rd_y, rd_p) = reference
+            if tail.ff_step:
+                prev_t, ref_t = _reference_target(
+                    tail, g_y, mg_y, feedforward[0], r_y, rd_y, slow[0], lever_t, prev_t, ref_t
+                )
+            if main.ff_step:
+                prev_m, ref_m = _reference_target(
+                    main, g_p, mg_p, feedforward[1], r_p, rd_p, slow[1], lever_m, prev_m, ref_m
+                )
     w_t, u_t, sat_t = voltage(tail, prev_t, w_t, m.omega_tail, p.ts)
     w_m, u_m, sat_m = voltage(main, prev_m, w_m, m.omega_main, p.ts)
     # a rotor without a reference target this sample carries its whole target: a later one starts from it
@@ -217,3 +218,25 @@ def controller_step(
     return ControllerState(
         ey, ep, (w_t, w_m), (tau_y, tau_p), (m.omega_tail, m.omega_main), (u_t, u_m), (ref_t, ref_m), slow
     ), out
+
+
+def _reference_target(
+    g: RotorGains,
+    est: EstimatorGains,
+    input_gain: float,
+    mu: float,
+    r: float,
+    r_rate: float,
+    slow_disturbance: float,
+    lever: float,
+    target_prev: float,
+    reference_prev: float,
+) -> tuple[float, float]:
+    """One rotor's two-degree-of-freedom step: (previous target shifted by ω_ff's move, new ω_ff), rad/s.
+
+    ω_ff comes from the torque the loop would command on the reference, M̄ (μ − Γ1 r − Γ2 ṙ − d̂');
+    shifting the previous target by its move makes :func:`voltage`'s rate limit act on w − ω_ff alone.
+    """
+    tau_ff = input_gain * (mu - est.gamma1 * r - est.gamma2 * r_rate - slow_disturbance)
+    new = reference_speed(g, tau_ff, lever, reference_prev)
+    return target_prev + new - reference_prev, new
