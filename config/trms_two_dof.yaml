@@ -2,9 +2,10 @@
 # each comment also gives the allowed range and the built-in default.
 # Axis order is always [yaw, pitch]; rotor order [tail, main] (tail drives yaw).
 # Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config
-# Opt-in variant: the two-degree-of-freedom tail target (docs/design.md §6, "The two-degree-of-
-# freedom tail target"). Differs from trms.yaml in control.actuator.feedforward_rate_limit_rad_s2,
-# reference.transition_s[0], ilc.change_weight[0], ilc.learn_after_s[0] and ilc.q_filter_s[0].
+# Opt-in variant: the two-degree-of-freedom tail target and homing (docs/design.md §6, "The two-
+# degree-of-freedom tail target"). Differs from trms.yaml in home.max_s, ilc.reject_margin,
+# control.actuator.feedforward_rate_limit_rad_s2, reference.transition_s[0], ilc.change_weight[0],
+# ilc.learn_after_s[0] and ilc.q_filter_s[0].
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
   gamma1: [0.937, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
@@ -38,7 +39,7 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   initial_feedforward: "model_inverse"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: true  # bool; default true
   feedforward_limit: [20, 20]  # float > 0 [rad/s² |μ| bound [yaw, pitch]]; default [20, 20]
-  reject_margin: 0.05  # float >= 0 <= 10 [fraction over the best trial's error]; default 0.05
+  reject_margin: 0.1  # float >= 0 <= 10 [fraction over the best trial's error]; default 0.05
   max_saturation_share: 0.6  # float >= 0 <= 1 [fraction of a trial's samples with a saturated rotor (either) above which the trial is not learned from (normal runs ≤ 0.28; 1 = off)]; default 0.6
 reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
   kind: "square"  # one of square, sine, smoothed_square, csv; default "square"
@@ -63,7 +64,7 @@ trial:  # One trial of the repeated experiment.
     - {t_s: 15, axis: "yaw", bound_s: 2.2}
     - {t_s: 15, axis: "pitch", bound_s: 2.2}
 home:  # Homing: before each trial the loop brings the rig to trial.initial_angles_rad and holds it there.
-  max_s: 0  # float >= 0 <= 600 [s homing may take; then the trial starts from where the rig is, and the log says so (0 = off: no homing)]; default 0
+  max_s: 15  # float >= 0 <= 600 [s homing may take; then the trial starts from where the rig is, and the log says so (0 = off: no homing)]; default 0
   move_s: 3  # float >= 0 <= 60 [s of the quintic from where the rig is to the start pose]; default 3
   band_rad: [0.01, 0.01]  # float > 0 [rad [yaw, pitch]: |start pose − angle| that counts as there]; default [0.01, 0.01]
   settle_s: 1  # float >= 0 <= 60 [s the rig must stay within band_rad before the trial starts]; default 1

@@ -161,3 +161,31 @@ def test_two_dof_tail_target_makes_the_yaw_step_faster():
 
     on_ratio, off_ratio = np.median(late_yaw(cfg)), np.median(late_yaw(off))
     assert on_ratio < 0.8 * off_ratio, (on_ratio, off_ratio)
+
+
+def test_two_dof_config_homes_so_the_start_barely_kicks_yaw():
+    """config/trms_two_dof.yaml homes before each trial: the rotors start spun up and the tail target
+    can answer the main rotor's spin-up, so the start excursion of trial 5 is within 0.05 rad
+    (docs/design.md §6); from rest, with the same settings, it is several times that."""
+    import dataclasses
+
+    from trms_rt.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "trms_two_dof.yaml")
+    assert cfg.home.max_s > 0
+    cold = dataclasses.replace(cfg, home=dataclasses.replace(cfg.home, max_s=0.0))
+
+    def excursion_trial5(c) -> float:
+        worst: dict[int, float] = {}
+
+        def on_record(k, rec) -> None:
+            first = rec.t_s[: len(rec.angles_rad)] < 5.0
+            worst[k] = float(np.max(np.abs(rec.angles_rad[first, 0] - rec.reference_rad[first, 0])))
+
+        results = list(iterate_trials(c, 5, on_record=on_record))
+        assert all(r.aborted is None for r in results)
+        return worst[max(worst)]
+
+    homed, from_rest = excursion_trial5(cfg), excursion_trial5(cold)
+    assert homed <= 0.05, homed
+    assert from_rest > 3 * homed, (homed, from_rest)
