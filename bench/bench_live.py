@@ -17,13 +17,18 @@ the cycles of 20 ms windows with no steal, for every setting alike (with the sha
 `cyclictest` (rt-tests) runs on the same CPU for 10 s before and after: the floor of any
 user-space loop on this machine in this hour.
 
-    python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10] [--loop-cpu N]
+With --client-cpus the clients (this process' threads, once the service runs) are kept on those
+CPUs, as a lab keeps its viewer off a loop CPU it reserved; without it they run where the kernel
+puts them, the loop's CPU included.
+
+    python bench/bench_live.py [--rounds 2] [--seconds 10] [--estops 10] [--loop-cpu N] [--client-cpus 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import struct
 import subprocess
 import sys
@@ -188,7 +193,18 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--estops", type=int, default=10)
     ap.add_argument("--loop-cpu", type=int, default=None, help="loop.cpu for the service (default: the config's)")
+    ap.add_argument(
+        "--client-cpus", default=None, help="CPUs for the clients, e.g. 0 or 0,2 (default: anywhere, the loop's too)"
+    )
     args = ap.parse_args()
+    client_cpus = None
+    if args.client_cpus is not None:
+        try:
+            client_cpus = {int(c) for c in args.client_cpus.split(",")}
+        except ValueError:
+            ap.error(f"--client-cpus {args.client_cpus!r}: give CPU numbers joined by ',', e.g. 0 or 0,2")
+        if not client_cpus <= os.sched_getaffinity(0):
+            ap.error(f"--client-cpus {sorted(client_cpus)}: this machine's CPUs are {sorted(os.sched_getaffinity(0))}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_live"))
     port, live_port = free_port(), free_port()
     channel = f"ws://{LOOPBACK}:{port}/"
@@ -231,6 +247,8 @@ def main() -> None:
             except Exception:
                 pass
             time.sleep(0.2)
+        if client_cpus is not None:
+            os.sched_setaffinity(0, client_cpus)  # this thread; the clients' threads start from it
 
         def one_trial() -> None:
             ctl_request(sock, {"cmd": "trials", "n": 1}, 2.0)
@@ -274,6 +292,8 @@ def main() -> None:
         stop(hub)
     floor_after = cyclictest_floor(args.loop_cpu)
     print(f"cyclictest floor (same CPU, 100 Hz, FIFO 80): before {floor_before}; after {floor_after}")
+    where = f"CPUs {sorted(client_cpus)}" if client_cpus is not None else "any CPU"
+    print(f"loop CPU {args.loop_cpu if args.loop_cpu is not None else 'as configured'}; clients on {where}")
     timing, stops = [], []
     groups: dict[tuple[str, int], list[tuple[int, int]]] = {}  # (log, trial) → (sample, wake_ns), in order
     for log in sorted((tmp / "logs").glob("*.mcap")):
