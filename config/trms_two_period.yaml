@@ -15,7 +15,7 @@ control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with 
     mode: "filtered"  # one of filtered, paper_literal; default "filtered"
     rate_filter_hz: [9.494, 6.569]  # float >= 0.1 <= 50 [Hz [yaw, pitch] (2nd-order state-variable filter)]; default [9.494, 6.569]
     disturbance_filter_hz: [0.1003, 0.1739]  # float >= 0 <= 50 [Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)]; default [0.1003, 0.1739]
-    applied_torque: "measured"  # one of measured, commanded; default "measured"
+    applied_torque: "measured"  # one of measured, measured_regularised, commanded; default "measured"
     reaction_compensation: "none"  # one of none, pitch, both; default "none"
   actuator:  # Torque → rotor-speed target (inverse of eq. 9-10) → motor voltage.
     voltage_limit_V: 2.5  # float > 0 <= 24 [V]; default 2.5

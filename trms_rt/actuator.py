@@ -196,10 +196,19 @@ def slew_voltage(g: RotorGains, previous_V: float, command_V: float) -> tuple[fl
 
 
 def applied_torques(
-    gains: tuple[RotorGains, RotorGains], omega_tail: float, omega_main: float, pitch_rad: float
+    gains: tuple[RotorGains, RotorGains],
+    omega_tail: float,
+    omega_main: float,
+    pitch_rad: float,
+    regularised: bool = False,
 ) -> tuple[float, float]:
-    """Propeller torques [yaw, pitch] in N·m implied by measured rotor speeds (eq. 7-10)."""
+    """Propeller torques [yaw, pitch] in N·m implied by measured rotor speeds (eq. 7-10).
+
+    With ``regularised`` the thrust is the map that :func:`speed_target` inverts,
+    F = k (|ω| + ω0) ω, instead of eq. 9-10's k |ω| ω: the torque the target was set for.
+    """
     t, m = gains
-    fh = (t.k_pos if omega_tail >= 0 else t.k_neg) * abs(omega_tail) * omega_tail
-    fv = (m.k_pos if omega_main >= 0 else m.k_neg) * abs(omega_main) * omega_main
+    w0_t, w0_m = (t.linear_speed, m.linear_speed) if regularised else (0.0, 0.0)
+    fh = (t.k_pos if omega_tail >= 0 else t.k_neg) * (abs(omega_tail) + w0_t) * omega_tail
+    fv = (m.k_pos if omega_main >= 0 else m.k_neg) * (abs(omega_main) + w0_m) * omega_main
     return t.arm_m * fh * math.cos(pitch_rad), m.arm_m * fv

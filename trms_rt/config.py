@@ -156,7 +156,12 @@ class EstimatorConfig:
     disturbance_filter_hz: Pair = spec(
         (0.1003, 0.1739), unit="Hz [yaw, pitch] (1st-order low-pass of φ̂; 0 = off)", lo=0.0, hi=50.0
     )
-    applied_torque: str = spec("measured", choices=("measured", "commanded"))
+    applied_torque: str = spec(
+        "measured",
+        unit="torque φ̂ counts as applied: measured speeds through eq. 9-10, through the map the speed "
+        "target inverts (no steady error at a hold; docs/design.md §7), or the command",
+        choices=("measured", "measured_regularised", "commanded"),
+    )
     reaction_compensation: str = spec(
         "none",
         choices=("none", "pitch", "both"),

@@ -40,6 +40,7 @@ class ControllerParams(NamedTuple):
     rotors: tuple[RotorGains, RotorGains]
     torque_output: bool
     measured_torque: bool
+    regularised_torque: bool  # the measured speeds through the map the speed target inverts
     reaction_gains: tuple[float, float]  # (k_m on yaw, k_t on pitch) counted as applied torque, else 0
     ts: float
 
@@ -117,7 +118,14 @@ def controller_params(cfg: Config) -> ControllerParams:
         0.0 if e.reaction_compensation in ("pitch", "both") else nominal.k_t,
     )
     return ControllerParams(
-        est, c.input_gain_kgm2, rotors, a.output == "torque", e.applied_torque == "measured", reactions, c.sample_time_s
+        est,
+        c.input_gain_kgm2,
+        rotors,
+        a.output == "torque",
+        e.applied_torque in ("measured", "measured_regularised"),
+        e.applied_torque == "measured_regularised",
+        reactions,
+        c.sample_time_s,
     )
 
 
@@ -156,7 +164,7 @@ def controller_step(
     if p.torque_output:
         applied = s.torque_cmd
     elif p.measured_torque:
-        applied = applied_torques(p.rotors, m.omega_tail, m.omega_main, m.pitch)
+        applied = applied_torques(p.rotors, m.omega_tail, m.omega_main, m.pitch, p.regularised_torque)
     else:
         applied = s.torque_cmd
     k_m, k_t = p.reaction_gains

@@ -189,3 +189,39 @@ def test_two_dof_config_homes_so_the_start_barely_kicks_yaw():
     homed, from_rest = excursion_trial5(cfg), excursion_trial5(cold)
     assert homed <= 0.05, homed
     assert from_rest > 3 * homed, (homed, from_rest)
+
+
+def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error():
+    """Near zero tail thrust the speed target inverts F = k(|ω|+ω0)ω; if φ̂ counts eq. 9-10's
+    k|ω|ω as applied, the loop's fixed point has μ − Γ1 q ≠ 0 and yaw rests short of the pose
+    (≈ 0.035 rad at +0.4 rad); counting the regularised map, homing settles within 0.01 rad."""
+    import dataclasses
+
+    from trms_rt.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "trms_two_dof.yaml")
+
+    def homing(applied: str) -> list[tuple[str, dict]]:
+        est = dataclasses.replace(cfg.control.estimator, applied_torque=applied)
+        c = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, estimator=est))
+        events: list[tuple[str, dict]] = []
+
+        class Events:
+            failed, error = False, None
+
+            def cycle(self, *a) -> None: ...
+            def trial_summary(self, *a) -> None: ...
+            def feedforward(self, *a) -> None: ...
+
+            def event(self, t_ns, name, **detail) -> None:
+                if name.startswith("homing") or name == "homed":
+                    events.append((name, detail))
+
+        list(iterate_trials(c, 2, recorder=Events()))
+        return events
+
+    square, regularised = homing("measured"), homing("measured_regularised")
+    assert [n for n, _ in square] == ["homing_unsettled"] * 2
+    assert all(d["max_error_rad"][0] > 0.02 for _, d in square), square
+    assert [n for n, _ in regularised] == ["homed"] * 2, regularised
+    assert all(d["max_error_rad"][0] <= cfg.home.band_rad[0] for _, d in regularised)

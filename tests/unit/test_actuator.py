@@ -35,6 +35,19 @@ def test_regularised_inverse_is_linear_near_zero(params):
     assert w_big == pytest.approx(math.sqrt(0.05 / g.arm_m / g.k_pos) - 50.0, rel=0.05)
 
 
+@pytest.mark.parametrize("torque", [-0.008, -0.0005, 0.0008, 0.003, 0.05])
+def test_regularised_applied_torque_is_what_the_target_was_set_for(params, torque):
+    """With ω0 > 0 only the regularised map gives back the torque the speed target was set for;
+    eq. 9-10 gives less, which the estimator cannot see as a disturbance (a steady error at a hold)."""
+    gains = actuator_gains(params, (0.03, 0.03), (0.0, 0.0), 2.5, 0.01, linear_speed=(106.2, 0.0))
+    w, clamped = speed_target(gains[0], torque, gains[0].arm_m)
+    assert not clamped
+    assert applied_torques(gains, w, 0.0, 0.0, regularised=True)[0] == pytest.approx(torque, abs=1e-12)
+    square = applied_torques(gains, w, 0.0, 0.0)[0]
+    assert abs(square) < abs(torque) and square * torque > 0
+    assert applied_torques(gains, 0.0, 150.0, 0.0, regularised=True)[1] == applied_torques(gains, 0.0, 150.0, 0.0)[1]
+
+
 def test_voltage_holds_steady_speed(gains, params):
     main = gains[1]
     target = 200.0
