@@ -17,6 +17,9 @@ the cycles of 20 ms windows with no steal, for every setting alike (with the sha
 `cyclictest` (rt-tests) runs on the same CPU for 10 s before and after: the floor of any
 user-space loop on this machine in this hour.
 
+A trial that faults (a host too noisy for the node's deadlines) is rearmed and redone, up to
+three times, and only trials that ran to the end are timed; the faults are counted.
+
 With --client-cpus the clients (this process' threads, once the service runs) are kept on those
 CPUs, as a lab keeps its viewer off a loop CPU it reserved; without it they run where the kernel
 puts them, the loop's CPU included.
@@ -49,6 +52,8 @@ from trms_rt.control_socket import ctl_request  # noqa: E402
 from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
 from trms_rt.recorder import iter_log  # noqa: E402
+
+MAX_ATTEMPTS = 3  # a setting's trial is redone after a fault (a noisy host missing the node's deadlines)
 
 # websockets warns on a connection used outside `with`; these live for a whole setting
 warnings.filterwarnings("ignore", message=r"connect\(\) must be used as a context manager", category=DeprecationWarning)
@@ -227,6 +232,8 @@ def main() -> None:
     srv = None
     sock = tmp / "control.sock"
     order: list[str] = []
+    setting_of: dict[int, str] = {}  # trial number → client setting, for the trials that ran to the end
+    faults: list[str] = []  # faults of trials that were redone
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
     sampler = StealSampler(args.loop_cpu).start()
@@ -250,24 +257,38 @@ def main() -> None:
         if client_cpus is not None:
             os.sched_setaffinity(0, client_cpus)  # this thread; the clients' threads start from it
 
-        def one_trial() -> None:
+        def one_trial() -> int | None:
+            """One trial; its number, or None if the service faulted (then rearmed)."""
+            first = ctl_request(sock, {"cmd": "status"}, 2.0)["status"]["trials_done"] + 1
             ctl_request(sock, {"cmd": "trials", "n": 1}, 2.0)
             time.sleep(0.5)
             while (st := ctl_request(sock, {"cmd": "status"}, 2.0)["status"])["state"] != "idle":
-                if st["state"] == "fault":  # the run is over; a bench on a faulted service measures nothing
-                    raise SystemExit(f"bench_live: the service faulted ({st.get('fault')}); rerun on a quieter machine")
+                if st["state"] == "fault":  # a host too noisy for the node's deadlines: note it, rearm, redo
+                    faults.append(str(st.get("fault"))[:160])
+                    ctl_request(sock, {"cmd": "rearm"}, 2.0)
+                    time.sleep(0.5)
+                    return None
                 time.sleep(0.2)
+            return first
 
         for _ in range(args.rounds):
             for setting in ("none", "reading", "stuck"):
-                ws, got = connect(live_port, read=setting == "reading")[::2] if setting != "none" else (None, None)
-                n0 = got["n"] if got else 0
-                one_trial()
-                order.append(setting)
-                if got is not None and setting == "reading":
-                    delivered.append(got["n"] - n0)
-                if ws is not None:
-                    ws.close()
+                for _attempt in range(MAX_ATTEMPTS):
+                    ws, got = connect(live_port, read=setting == "reading")[::2] if setting != "none" else (None, None)
+                    n0 = got["n"] if got else 0
+                    trial = one_trial()
+                    if got is not None and setting == "reading" and trial is not None:
+                        delivered.append(got["n"] - n0)
+                    if ws is not None:
+                        ws.close()
+                    if trial is not None:
+                        setting_of[trial] = setting
+                        order.append(setting)
+                        break
+                else:
+                    raise SystemExit(
+                        f"bench_live: {MAX_ATTEMPTS} trials in a row faulted ({faults[-1]}); rerun on a quieter machine"
+                    )
         ws, services, _ = connect(live_port, read=False)
         for k in range(args.estops):
             ctl_request(sock, {"cmd": "trials", "n": 1}, 2.0)
@@ -294,23 +315,26 @@ def main() -> None:
     print(f"cyclictest floor (same CPU, 100 Hz, FIFO 80): before {floor_before}; after {floor_after}")
     where = f"CPUs {sorted(client_cpus)}" if client_cpus is not None else "any CPU"
     print(f"loop CPU {args.loop_cpu if args.loop_cpu is not None else 'as configured'}; clients on {where}")
-    timing, stops = [], []
-    groups: dict[tuple[str, int], list[tuple[int, int]]] = {}  # (log, trial) → (sample, wake_ns), in order
+    timing: dict[int, dict] = {}  # trial → its loop_timing event
+    stops = []
+    groups: dict[int, list[tuple[int, int]]] = {}  # trial → (sample, wake_ns), in order
     for log in sorted((tmp / "logs").glob("*.mcap")):
         for rec in iter_log(log):
             if rec.kind != "message":
                 continue
             v = rec.value
             if rec.name == "/trms/cycle":
-                groups.setdefault((log.name, v["trial"]), []).append((v["sample"], v["wake_ns"]))
+                groups.setdefault(v["trial"], []).append((v["sample"], v["wake_ns"]))
             if rec.name == "/trms/event" and v.get("event") == "loop_timing":
-                timing.append(v["detail"])
+                timing[v["detail"]["trial"]] = v["detail"]
             if rec.name == "/trms/cycle" and v["flags"]["fault"] and "e-stop" in v["flags"]["fault"]:
                 stops.append(v["wake_ns"])
-    print(f"{len(timing)} timed trials of {args.seconds:g} s, order {order}")
+    print(f"{len(setting_of)} timed trials of {args.seconds:g} s, order {order}")
+    if faults:
+        print(f"{len(faults)} trial(s) faulted and were redone, e.g.: {faults[0]}")
     base = {}
     for setting in ("none", "reading", "stuck"):
-        rows = [t for t, s in zip(timing, order) if s == setting]
+        rows = [timing[k] for k, st in setting_of.items() if st == setting and k in timing]
         comp = float(np.median([r["compute_us"]["p99"] for r in rows]))
         wake = float(np.median([r["wake_latency_us"]["p99"] for r in rows]))
         over = sum(r["overruns"] for r in rows)
@@ -321,19 +345,20 @@ def main() -> None:
             f"({wake / base['w']:.2f}x), overruns {over}; per trial wake p99 "
             + " ".join(f"{r['wake_latency_us']['p99']:.0f}" for r in rows)
         )
-    kept = [g for g in groups.values() if len(g) >= 0.9 * args.seconds * 100]
-    pooled = [wake_latency_us(g) for g in kept]
-    calm = [~sampler.stolen(np.array([w for _, w in g], dtype=np.int64)) for g in kept]
+    kept = [(k, groups[k]) for k in setting_of if len(groups.get(k, ())) >= 0.9 * args.seconds * 100]
+    kept_order = [setting_of[k] for k, _ in kept]
+    pooled = [wake_latency_us(g) for _, g in kept]
+    calm = [~sampler.stolen(np.array([w for _, w in g], dtype=np.int64)) for _, g in kept]
     for label, masks in (("", None), (" (steal-free windows)", calm)):
         trials_of: dict[str, list[np.ndarray]] = {"none": [], "reading": [], "stuck": []}
-        for i, (w, st) in enumerate(zip(pooled, order)):
+        for i, (w, st) in enumerate(zip(pooled, kept_order)):
             trials_of[st].append(w if masks is None else w[masks[i]])
         if not all(len(np.concatenate(v)) > 100 for v in trials_of.values() if v) or not all(trials_of.values()):
             print(f"pooled wake p99{label}: too few cycles")
             continue
         if masks is not None:
             share = {
-                st: 1 - sum(map(len, v)) / sum(len(w) for w, s2 in zip(pooled, order) if s2 == st)
+                st: 1 - sum(map(len, v)) / sum(len(w) for w, s2 in zip(pooled, kept_order) if s2 == st)
                 for st, v in trials_of.items()
             }
             print("steal-free windows: excluded " + ", ".join(f"{st} {100 * x:.0f} %" for st, x in share.items()))
