@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import logging
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -42,6 +43,8 @@ from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
 from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
 from trms_rt.stops import StopKind, StopRequest, measurement_stop, stop_message
+
+log = logging.getLogger("trms_rt.trials")
 
 
 @dataclass(frozen=True)
@@ -270,6 +273,23 @@ def _run_trial(
             return rec
         ctrl, sample, wake = homed.ctrl, homed.sample, homed.wake_ns
         m = sample.measurement
+        if not homed.settled:
+            h = sc.cfg.home
+            log.warning(
+                "trial %d: homing did not settle: |start pose − angle| reached yaw %.3f, pitch %.3f rad over the "
+                "last home.settle_s %g s, outside home.band_rad %s; the trial started after home.max_s %g s from "
+                "there (widen home.band_rad or raise home.max_s%s)",
+                trial,
+                homed.max_error_rad[0],
+                homed.max_error_rad[1],
+                h.settle_s,
+                list(h.band_rad),
+                h.max_s,
+                "; yaw resting short of the pose is the steady error that control.estimator.applied_torque "
+                "measured_regularised removes, docs/design.md §7"
+                if sc.cfg.control.estimator.applied_torque == "measured" and homed.max_error_rad[0] > h.band_rad[0]
+                else "",
+            )
         if recorder is not None:
             recorder.event(
                 t0_ns,

@@ -191,7 +191,7 @@ def test_two_dof_config_homes_so_the_start_barely_kicks_yaw():
     assert from_rest > 3 * homed, (homed, from_rest)
 
 
-def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error():
+def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error(caplog):
     """Near zero tail thrust the speed target inverts F = k(|ω|+ω0)ω; if φ̂ counts eq. 9-10's
     k|ω|ω as applied, the loop's fixed point has μ − Γ1 q ≠ 0 and yaw rests short of the pose
     (≈ 0.035 rad at +0.4 rad); counting the regularised map, homing settles within 0.01 rad."""
@@ -220,7 +220,14 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
         list(iterate_trials(c, 2, recorder=Events()))
         return events
 
-    square, regularised = homing("measured"), homing("measured_regularised")
+    with caplog.at_level("WARNING", logger="trms_rt.trials"):
+        square = homing("measured")
+    said = [r.getMessage() for r in caplog.records if "homing did not settle" in r.getMessage()]
+    assert len(said) == 2 and "home.band_rad [0.01, 0.01]" in said[0] and "measured_regularised" in said[0]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="trms_rt.trials"):
+        regularised = homing("measured_regularised")
+    assert not [r for r in caplog.records if "homing did not settle" in r.getMessage()]
     assert [n for n, _ in square] == ["homing_unsettled"] * 2
     assert all(d["max_error_rad"][0] > 0.02 for _, d in square), square
     assert [n for n, _ in regularised] == ["homed"] * 2, regularised
