@@ -80,6 +80,7 @@ class TrialRecord:
     aborted: str | None
     overruns: int = 0  # cycles that missed their deadline (real time)
     stop: StopKind | None = None  # how the trial ended early
+    homing_unsettled_rad: tuple[float, float] | None = None  # worst |pose − angle| of a homing that did not settle
 
 
 @dataclass(frozen=True)
@@ -246,6 +247,7 @@ def _run_trial(
     learn_rows = learn.tolist()  # the cycle reads it twice: list indexing, not numpy scalars
     refs = reference_samples(sc, learn)
     ctrl = initial_controller_state(m)
+    unsettled: tuple[float, float] | None = None
     if homing:
         homed = home(
             sc.cfg,
@@ -273,23 +275,7 @@ def _run_trial(
             return rec
         ctrl, sample, wake = homed.ctrl, homed.sample, homed.wake_ns
         m = sample.measurement
-        if not homed.settled:
-            h = sc.cfg.home
-            log.warning(
-                "trial %d: homing did not settle: |start pose − angle| reached yaw %.3f, pitch %.3f rad over the "
-                "last home.settle_s %g s, outside home.band_rad %s; the trial started after home.max_s %g s from "
-                "there (widen home.band_rad or raise home.max_s%s)",
-                trial,
-                homed.max_error_rad[0],
-                homed.max_error_rad[1],
-                h.settle_s,
-                list(h.band_rad),
-                h.max_s,
-                "; yaw resting short of the pose is the steady error that control.estimator.applied_torque "
-                "measured_regularised removes, docs/design.md §7"
-                if sc.cfg.control.estimator.applied_torque == "measured" and homed.max_error_rad[0] > h.band_rad[0]
-                else "",
-            )
+        unsettled = None if homed.settled else homed.max_error_rad
         if recorder is not None:
             recorder.event(
                 t0_ns,
@@ -406,6 +392,7 @@ def _run_trial(
         meas.append(m)
     rec = _record(sc, learn, meas, outs, feedforward, aborted)
     rec.overruns, rec.stop = overruns, stop
+    rec.homing_unsettled_rad = unsettled
     return rec
 
 
@@ -608,6 +595,28 @@ def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_
     )
 
 
+def _say_unsettled(cfg: Config, trial: int, worst_rad: tuple[float, float], first: bool) -> None:
+    """A homing that did not settle: a warning with the fix for the run's first, the rest at debug level."""
+    h = cfg.home
+    short = cfg.control.estimator.applied_torque == "measured" and worst_rad[0] > h.band_rad[0]
+    (log.warning if first else log.debug)(
+        "trial %d: homing did not settle: |start pose − angle| reached yaw %.3f, pitch %.3f rad over the last "
+        "home.settle_s %g s, outside home.band_rad %s; the trial started after home.max_s %g s from there "
+        "(widen home.band_rad or raise home.max_s%s)%s",
+        trial,
+        worst_rad[0],
+        worst_rad[1],
+        h.settle_s,
+        list(h.band_rad),
+        h.max_s,
+        "; yaw resting short of the pose is the steady error that control.estimator.applied_torque "
+        "measured_regularised removes, docs/design.md §7"
+        if short
+        else "",
+        "; said once per run, the log's homing_unsettled events have every trial" if first else "",
+    )
+
+
 def with_overrides(cfg: Config, law: str | None = None) -> Config:
     """``cfg`` with a different ILC law (CLI ``--ilc``)."""
     if law is None:
@@ -659,6 +668,7 @@ def iterate_trials(
     x0 = cfg.trial.initial_angles_rad
     pose: tuple[float, float] | None = x0
     state: IlcState = initial_state(initial_feedforward(sc, x0) if feedforward is None else feedforward)
+    unsettled_said = False  # a homing that did not settle is warned about once per run
     if loop is not None and cfg.loop.warmup_s > 0:
         # a run's first cycles can meet start-up transients (new process, new bus connection): in the
         # soak one in ~20 runs lost 3 cycles 0.03 s into its first trial. Disarmed, that costs nothing.
@@ -674,6 +684,9 @@ def iterate_trials(
         if recorder is not None and loop is not None:
             recorder.event(t0_ns, "trial_start", trial=k)
         rec = run_trial(sc, backend, pose, ff_used, recorder, k, t0_ns, loop, supervise)
+        if rec.homing_unsettled_rad is not None:
+            _say_unsettled(cfg, k, rec.homing_unsettled_rad, first=not unsettled_said)
+            unsettled_said = True
         if loop is not None:
             backend.idle(sc.n_inner + 1)  # disarm at once: the node must not time out while we learn
         why_not = ""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import logging
 import math
 import statistics
 import warnings
@@ -164,6 +165,9 @@ def evaluate(task: Evaluation) -> Outcome:
     cfg, errors = validate(data)
     if errors:
         return Outcome(task.candidate, task.corner, task.seed, math.inf, 0, 0, {"invalid": 1.0}, 0.0)
+    # thousands of offline trials per study: a per-run warning (homing unsettled) would bury the
+    # study's progress; what matters to the search is in the score
+    logging.getLogger("trms_rt.trials").setLevel(logging.ERROR)
     t0 = time.perf_counter()
     results = [r.as_dict() for r in iterate_trials(cfg, task.trials)]
     score, aborted, rejected, medians = score_results(results, task.score_from)

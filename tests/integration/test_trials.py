@@ -223,7 +223,9 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
     with caplog.at_level("WARNING", logger="trms_rt.trials"):
         square = homing("measured")
     said = [r.getMessage() for r in caplog.records if "homing did not settle" in r.getMessage()]
-    assert len(said) == 2 and "home.band_rad [0.01, 0.01]" in said[0] and "measured_regularised" in said[0]
+    # once per run, with the band and the fix; the second trial's is only in the log's events
+    assert len(said) == 1 and "home.band_rad [0.01, 0.01]" in said[0] and "measured_regularised" in said[0]
+    assert said[0].startswith("trial 1:") and "once per run" in said[0]
     caplog.clear()
     with caplog.at_level("WARNING", logger="trms_rt.trials"):
         regularised = homing("measured_regularised")
