@@ -231,7 +231,6 @@ def main() -> None:
     emu = start_emulator(cfg, channel, "realtime")
     srv = None
     sock = tmp / "control.sock"
-    order: list[str] = []
     setting_of: dict[int, str] = {}  # trial number → client setting, for the trials that ran to the end
     faults: list[str] = []  # faults of trials that were redone
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
@@ -283,7 +282,6 @@ def main() -> None:
                         ws.close()
                     if trial is not None:
                         setting_of[trial] = setting
-                        order.append(setting)
                         break
                 else:
                     raise SystemExit(
@@ -329,7 +327,7 @@ def main() -> None:
                 timing[v["detail"]["trial"]] = v["detail"]
             if rec.name == "/trms/cycle" and v["flags"]["fault"] and "e-stop" in v["flags"]["fault"]:
                 stops.append(v["wake_ns"])
-    print(f"{len(setting_of)} timed trials of {args.seconds:g} s, order {order}")
+    print(f"{len(setting_of)} timed trials of {args.seconds:g} s, order {list(setting_of.values())}")
     if faults:
         print(f"{len(faults)} trial(s) faulted and were redone, e.g.: {faults[0]}")
     base = {}

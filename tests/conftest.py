@@ -58,3 +58,30 @@ def pytest_collection_modifyitems(config, items):
         if "/tests/hil/" in str(item.path):
             item.add_marker(pytest.mark.hil)
             item.add_marker(pytest.mark.slow)
+
+
+class MemoryRecorder:
+    """A Recorder stand-in for offline trials: cycles as (t_ns, LoggedCycle), events as (name, detail)."""
+
+    def __init__(self) -> None:
+        self.cycles: list = []
+        self.events: list[tuple[str, dict]] = []
+        self.failed, self.error = False, None
+
+    def cycle(self, t_ns, c) -> None:
+        self.cycles.append((t_ns, c))
+
+    def event(self, t_ns, name, **detail) -> None:
+        self.events.append((name, detail))
+
+    def trial_summary(self, *a) -> None:
+        pass
+
+    def feedforward(self, *a) -> None:
+        pass
+
+
+@pytest.fixture
+def memory_recorder() -> type[MemoryRecorder]:
+    """The class of :class:`MemoryRecorder`; call it for a fresh one per run."""
+    return MemoryRecorder

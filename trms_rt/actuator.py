@@ -200,15 +200,15 @@ def applied_torques(
     omega_tail: float,
     omega_main: float,
     pitch_rad: float,
-    regularised: bool = False,
+    linear_speed: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[float, float]:
     """Propeller torques [yaw, pitch] in N·m implied by measured rotor speeds (eq. 7-10).
 
-    With ``regularised`` the thrust is the map that :func:`speed_target` inverts,
-    F = k (|ω| + ω0) ω, instead of eq. 9-10's k |ω| ω: the torque the target was set for.
+    The thrust is F = k (|ω| + ω0) ω with ``linear_speed`` ω0 [tail, main], rad/s: 0 gives
+    eq. 9-10, the rotors' own ``linear_speed`` the map that :func:`speed_target` inverts.
     """
     t, m = gains
-    w0_t, w0_m = (t.linear_speed, m.linear_speed) if regularised else (0.0, 0.0)
+    w0_t, w0_m = linear_speed
     fh = (t.k_pos if omega_tail >= 0 else t.k_neg) * (abs(omega_tail) + w0_t) * omega_tail
     fv = (m.k_pos if omega_main >= 0 else m.k_neg) * (abs(omega_main) + w0_m) * omega_main
     return t.arm_m * fh * math.cos(pitch_rad), m.arm_m * fv

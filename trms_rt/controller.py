@@ -40,7 +40,7 @@ class ControllerParams(NamedTuple):
     rotors: tuple[RotorGains, RotorGains]
     torque_output: bool
     measured_torque: bool
-    regularised_torque: bool  # the measured speeds through the map the speed target inverts
+    applied_linear_speed: tuple[float, float]  # ω0 [tail, main] of the thrust map φ̂ counts; 0 = eq. 9-10
     reaction_gains: tuple[float, float]  # (k_m on yaw, k_t on pitch) counted as applied torque, else 0
     ts: float
 
@@ -123,7 +123,7 @@ def controller_params(cfg: Config) -> ControllerParams:
         rotors,
         a.output == "torque",
         e.applied_torque in ("measured", "measured_regularised"),
-        e.applied_torque == "measured_regularised",
+        a.thrust_linear_speed_rad_s if e.applied_torque == "measured_regularised" else (0.0, 0.0),
         reactions,
         c.sample_time_s,
     )
@@ -164,7 +164,7 @@ def controller_step(
     if p.torque_output:
         applied = s.torque_cmd
     elif p.measured_torque:
-        applied = applied_torques(p.rotors, m.omega_tail, m.omega_main, m.pitch, p.regularised_torque)
+        applied = applied_torques(p.rotors, m.omega_tail, m.omega_main, m.pitch, p.applied_linear_speed)
     else:
         applied = s.torque_cmd
     k_m, k_t = p.reaction_gains

@@ -191,7 +191,7 @@ def test_two_dof_config_homes_so_the_start_barely_kicks_yaw():
     assert from_rest > 3 * homed, (homed, from_rest)
 
 
-def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error(caplog):
+def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error(caplog, memory_recorder):
     """Near zero tail thrust the speed target inverts F = k(|ω|+ω0)ω; if φ̂ counts eq. 9-10's
     k|ω|ω as applied, the loop's fixed point has μ − Γ1 q ≠ 0 and yaw rests short of the pose
     (≈ 0.035 rad at +0.4 rad); counting the regularised map, homing settles within 0.01 rad."""
@@ -204,21 +204,9 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
     def homing(applied: str) -> list[tuple[str, dict]]:
         est = dataclasses.replace(cfg.control.estimator, applied_torque=applied)
         c = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, estimator=est))
-        events: list[tuple[str, dict]] = []
-
-        class Events:
-            failed, error = False, None
-
-            def cycle(self, *a) -> None: ...
-            def trial_summary(self, *a) -> None: ...
-            def feedforward(self, *a) -> None: ...
-
-            def event(self, t_ns, name, **detail) -> None:
-                if name.startswith("homing") or name == "homed":
-                    events.append((name, detail))
-
-        list(iterate_trials(c, 2, recorder=Events()))
-        return events
+        log = memory_recorder()
+        list(iterate_trials(c, 2, recorder=log))
+        return [(n, d) for n, d in log.events if n.startswith("homing") or n == "homed"]
 
     with caplog.at_level("WARNING", logger="trms_rt.trials"):
         square = homing("measured")

@@ -42,10 +42,11 @@ def test_regularised_applied_torque_is_what_the_target_was_set_for(params, torqu
     gains = actuator_gains(params, (0.03, 0.03), (0.0, 0.0), 2.5, 0.01, linear_speed=(106.2, 0.0))
     w, clamped = speed_target(gains[0], torque, gains[0].arm_m)
     assert not clamped
-    assert applied_torques(gains, w, 0.0, 0.0, regularised=True)[0] == pytest.approx(torque, abs=1e-12)
+    regularised = (gains[0].linear_speed, gains[1].linear_speed)
+    assert applied_torques(gains, w, 0.0, 0.0, regularised)[0] == pytest.approx(torque, abs=1e-12)
     square = applied_torques(gains, w, 0.0, 0.0)[0]
     assert abs(square) < abs(torque) and square * torque > 0
-    assert applied_torques(gains, 0.0, 150.0, 0.0, regularised=True)[1] == applied_torques(gains, 0.0, 150.0, 0.0)[1]
+    assert applied_torques(gains, 0.0, 150.0, 0.0, regularised)[1] == applied_torques(gains, 0.0, 150.0, 0.0)[1]
 
 
 def test_voltage_holds_steady_speed(gains, params):

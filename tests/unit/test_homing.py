@@ -27,32 +27,14 @@ def test_feedforward_without_a_move_holds_the_pose():
     assert home_feedforward((0.0, 0.0), (0.4, -0.5), 0.0, 0.0, G1, G2) == (G1[0] * 0.4, G1[1] * -0.5)
 
 
-class _Log:
-    def __init__(self):
-        self.cycles, self.events = [], []
-        self.failed, self.error = False, None
-
-    def cycle(self, t_ns, c):
-        self.cycles.append((t_ns, c))
-
-    def event(self, t_ns, name, **detail):
-        self.events.append((name, detail))
-
-    def trial_summary(self, *a):
-        pass
-
-    def feedforward(self, *a):
-        pass
-
-
-def test_a_homed_trial_starts_held_at_its_pose_with_the_main_rotor_spinning(make_config):
+def test_a_homed_trial_starts_held_at_its_pose_with_the_main_rotor_spinning(make_config, memory_recorder):
     cfg = make_config(
         {
             "home": {"max_s": 30.0, "band_rad": [0.02, 0.02], "settle_s": 0.5},
             "trial": {"duration_s": 2, "step_bounds": []},
         }
     )
-    log = _Log()
+    log = memory_recorder()
     (r,) = list(iterate_trials(cfg, 1, recorder=log))
     assert r.aborted is None
     homed = [d for n, d in log.events if n == "homed"]
@@ -74,14 +56,14 @@ def test_a_homed_trial_starts_held_at_its_pose_with_the_main_rotor_spinning(make
     assert chk.all_problems() == []
 
 
-def test_homing_that_does_not_settle_starts_the_trial_anyway_and_says_so(make_config):
+def test_homing_that_does_not_settle_starts_the_trial_anyway_and_says_so(make_config, memory_recorder):
     cfg = make_config(
         {
             "home": {"max_s": 1.0, "band_rad": [1e-6, 1e-6], "settle_s": 0.5},
             "trial": {"duration_s": 2, "step_bounds": []},
         }
     )
-    log = _Log()
+    log = memory_recorder()
     results = list(iterate_trials(cfg, 2, recorder=log))
     assert [r.aborted for r in results] == [None, None]
     unsettled = [d for n, d in log.events if n == "homing_unsettled"]
