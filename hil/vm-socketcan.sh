@@ -22,11 +22,17 @@ if ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null
     exit 0
   fi
 fi
+# this interpreter's scripts directory first on PATH: a fresh pip install of virtme-ng lands
+# there (vng, and the virtme-run it calls), and a version manager's shims (pyenv) for them only
+# appear after a rehash nobody ran
+PATH="$("$py" -c 'import sysconfig; print(sysconfig.get_path("scripts"))'):$PATH"
+export PATH
 if ! command -v vng >/dev/null; then
   say "installing virtme-ng (pip)"
   "$py" -m pip install --quiet --disable-pip-version-check virtme-ng >/tmp/vm-socketcan-pip.log 2>&1 || {
     say "SKIPPED: virtme-ng cannot be installed (/tmp/vm-socketcan-pip.log)"; exit 0; }
   hash -r
+  command -v vng >/dev/null || { say "FAILED: virtme-ng installed, but vng is not on PATH ($PATH)"; exit 3; }
 fi
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
 # lockstep rows (correctness); the real-time rows stay on the loopback transport: at ~30x slower
@@ -49,6 +55,9 @@ vng --run "$kernel" --disable-kvm --memory 4G --cpus 2 --rwdir "$repo" --exec \
    if [ \$rc = 1 ]; then echo 'vm-socketcan: rerunning the failed tests once (timing under emulation)'; \
      '$py' -m pytest -q -o cache_dir='$out/cache' -o addopts='' -rfEs tests/hil -k '$select' --lf; rc=\$?; fi; \
    echo \$rc > '$out/rc'" 2>&1 | grep -v "^\[ *[0-9.]*\]"
-rc=$(cat "$out/rc" 2>/dev/null || echo 3)
+if ! rc=$(cat "$out/rc" 2>/dev/null); then
+  rc=3
+  say "FAILED: the guest never reported pytest's exit code: it did not boot or did not reach the tests (see the output above)"
+fi
 say "guest pytest exit $rc after $(( $(date +%s) - start )) s"
 exit "$rc"
