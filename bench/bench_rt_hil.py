@@ -44,8 +44,8 @@ sys.path.insert(0, str(ROOT))
 from trms_rt.config import load_config  # noqa: E402
 from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
 from trms_rt.emulator.launcher import child_env, start_hub, stop  # noqa: E402
+from trms_rt.logread import iter_log  # noqa: E402
 from trms_rt.protocol.codec import Protocol  # noqa: E402
-from trms_rt.recorder import iter_log  # noqa: E402
 
 WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US = 2000, 1000
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 from trms_rt.identify import LoggedRun
-from trms_rt.recorder import LogContents, iter_log
+from trms_rt.logread import LogContents, iter_log
 
 MAX_LISTED_PROBLEMS = 20  # per kind; the rest are counted
 
@@ -120,10 +121,13 @@ def log_info_text(path: str | Path) -> tuple[str, bool]:
     return "\n".join(lines) + "\n", not problems
 
 
-def logged_runs(path: str | Path, ts_s: float, min_samples: int = 200) -> list[LoggedRun]:
+def logged_runs(
+    path: str | Path, ts_s: float, min_samples: int = 200, on_problem: Callable[[str], None] | None = None
+) -> list[LoggedRun]:
     """The trials of a log as :class:`~trms_rt.identify.LoggedRun` (cycles with every field finite).
 
     Trials shorter than ``min_samples`` cycles are left out (too short to differentiate).
+    ``on_problem(text)`` hears of each problem of the file (a damaged chunk, a missing index).
     """
     import math
 
@@ -131,6 +135,8 @@ def logged_runs(path: str | Path, ts_s: float, min_samples: int = 200) -> list[L
 
     rows: dict[int, list[tuple[float, ...]]] = {}
     for rec in iter_log(path):
+        if rec.kind in ("problem", "damaged") and on_problem is not None:
+            on_problem(f"{path}: {rec.name}")
         if rec.kind != "message" or rec.name != "/trms/cycle" or not isinstance(rec.value, dict):
             continue
         m = rec.value

@@ -1,4 +1,4 @@
-"""MCAP logging: every control cycle, trial summaries, events, feedforwards; the only module using mcap.
+"""MCAP logging: every control cycle, trial summaries, events, feedforwards (reading: :mod:`trms_rt.logread`).
 
 Writing happens on a mostly idle thread behind a bounded queue: :meth:`Recorder.cycle`
 never blocks (a full queue drops the record and counts it), the chunk is flushed at least
@@ -24,14 +24,10 @@ import math
 import os
 import threading
 import time
-from collections import Counter
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 from trms_rt import __version__
-from trms_rt.errors import LogError
 
 log = logging.getLogger("trms_rt.recorder")
 
@@ -126,6 +122,9 @@ CYCLE_FIELDS = LoggedCycle._fields
 _PAIR = {"type": "object", "properties": {"yaw": {"type": "number"}, "pitch": {"type": "number"}}}
 _ROTORS = {"type": "object", "properties": {"tail": {"type": "number"}, "main": {"type": "number"}}}
 _TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+
+# the channels in the order the recorder registers them: MCAP channel ids 1, 2, 3, 4
+TOPICS = ("/trms/cycle", "/trms/trial_summary", "/trms/ilc_feedforward", "/trms/event")
 
 SCHEMAS: dict[str, dict] = {
     "/trms/cycle": {
@@ -435,9 +434,7 @@ class Recorder:
             writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
             writer.start(profile="", library=f"trms-rt {__version__}")
             channels = {}
-            for kind, topic in enumerate(
-                ("/trms/cycle", "/trms/trial_summary", "/trms/ilc_feedforward", "/trms/event")
-            ):
+            for kind, topic in enumerate(TOPICS):
                 sid = writer.register_schema(
                     name=SCHEMAS[topic]["title"], encoding="jsonschema", data=json.dumps(SCHEMAS[topic]).encode()
                 )
@@ -512,252 +509,3 @@ class Recorder:
 
             log.error("trms-rt: %s", self.error)
         self._started.set()
-
-
-# ---------------------------------------------------------------------------- reading
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-@dataclass
-class LogContents:
-    """A decoded log: messages per topic (JSON objects, in log order) and the file's facts."""
-
-    messages: dict[str, list[dict]] = field(default_factory=dict)
-    metadata: dict[str, dict] = field(default_factory=dict)
-    attachments: dict[str, bytes] = field(default_factory=dict)
-    indexed: bool = True
-    problems: list[str] = field(default_factory=list)
-
-
-class LogRecord(NamedTuple):
-    """One item of a log, as :func:`iter_log` yields it.
-
-    ``kind`` is "message" (``name`` = topic, ``value`` = the JSON object, ``log_time_ns``),
-    "metadata" (``value`` a dict), "attachment" (``value`` bytes) or "problem" (``name`` = text).
-    """
-
-    kind: str
-    name: str
-    value: Any = None
-    log_time_ns: int = 0
-    raw: Any = None  # the mcap record (messages: for rewriting)
-
-
-def check_mcap(path: str | Path) -> None:
-    """Raise :class:`LogError` unless ``path`` is a readable regular file that starts like an MCAP file."""
-    p = Path(path)
-    if not p.exists():
-        raise LogError(f"{p}: not found")
-    if not p.is_file():
-        raise LogError(f"{p}: not a regular file; give an .mcap log")
-    try:
-        with open(p, "rb") as fh:
-            head = fh.read(len(MCAP_MAGIC))
-    except OSError as exc:
-        raise LogError(f"{p}: cannot be read ({exc.strerror})") from None
-    if head != MCAP_MAGIC:
-        raise LogError(
-            f"{p}: not an MCAP file (it does not start with the MCAP magic); give a log "
-            "written by `--log FILE.mcap` or `trms-rt serve`"
-        )
-
-
-def _decode(topic: str, data: bytes, bad: Counter) -> dict | None:
-    try:
-        obj = json.loads(data)
-    except (ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
-        bad[topic] += 1
-        return None
-    if not isinstance(obj, dict):
-        bad[topic] += 1
-        return None
-    return obj
-
-
-def _has_index(fh) -> bool:
-    from mcap.reader import make_reader
-
-    try:
-        return make_reader(fh).get_summary() is not None
-    except Exception:  # no footer, bad summary: the mcap reader's own exception types
-        return False
-    finally:
-        fh.seek(0)
-
-
-def _iter_indexed(fh) -> Iterator[LogRecord]:
-    from mcap.reader import make_reader
-
-    reader = make_reader(fh)
-    for _, channel, message in reader.iter_messages():
-        yield LogRecord("message", channel.topic, message.data, message.log_time, message)
-    for m in reader.iter_metadata():
-        yield LogRecord("metadata", m.name, dict(m.metadata))
-    for a in reader.iter_attachments():
-        yield LogRecord("attachment", a.name, a.data, raw=a)
-
-
-def _iter_stream(fh) -> Iterator[LogRecord]:
-    from mcap.records import Attachment, Channel, Message, Metadata
-    from mcap.stream_reader import StreamReader
-
-    channels: dict[int, str] = {}
-    reader = StreamReader(fh, skip_magic=False)
-    try:
-        for rec in reader.records:
-            if isinstance(rec, Channel):
-                channels[rec.id] = rec.topic
-            elif isinstance(rec, Message):
-                yield LogRecord("message", channels.get(rec.channel_id, "?"), rec.data, rec.log_time, rec)
-            elif isinstance(rec, Metadata):
-                yield LogRecord("metadata", rec.name, dict(rec.metadata))
-            elif isinstance(rec, Attachment):
-                yield LogRecord("attachment", rec.name, rec.data, raw=rec)
-    except Exception as exc:  # the truncated tail of a killed file, or damage: the mcap reader's own types
-        yield LogRecord("problem", f"file ends in a truncated or damaged record ({exc.__class__.__name__})")
-
-
-def iter_log(path: str | Path) -> Iterator[LogRecord]:
-    """Every item of a log in order, JSON messages decoded, in bounded memory.
-
-    The seeking reader is used when the file has an index; otherwise (a killed writer) it is
-    read front to back, and a "problem" record says so first. Messages that are not JSON
-    objects (another tool's log) are skipped and counted in a "problem" record at the end.
-
-    Raises
-    ------
-    LogError
-        Not an MCAP file, or it cannot be read.
-    """
-    check_mcap(path)
-    bad: Counter = Counter()
-    with open(path, "rb") as fh:
-        if _has_index(fh):
-            items = _iter_indexed(fh)
-        else:
-            yield LogRecord(
-                "problem",
-                "file was not finished (no index): killed while logging? `trms-rt log recover` rewrites it",
-                False,
-            )
-            items = _iter_stream(fh)
-        try:
-            for rec in items:
-                if rec.kind == "message":
-                    obj = _decode(rec.name, rec.value, bad)
-                    if obj is not None:
-                        yield rec._replace(value=obj)
-                else:
-                    yield rec
-        except Exception as exc:  # a damaged chunk behind a valid index
-            yield LogRecord(
-                "problem",
-                f"damaged data after the index was read ({exc.__class__.__name__}); "
-                "`trms-rt log recover` may save what is before it",
-            )
-    for topic, n in sorted(bad.items()):
-        yield LogRecord("problem", f"{n} message(s) on {topic} are not JSON objects (not a trms-rt channel?): skipped")
-
-
-def read_log(path: str | Path, keep: Callable[[str, dict], bool] | None = None) -> LogContents:
-    """A whole log in memory (``keep(topic, message)`` limits which messages are held).
-
-    Raises
-    ------
-    LogError
-        Not an MCAP file, or it cannot be read.
-    """
-    out = LogContents()
-    for rec in iter_log(path):
-        if rec.kind == "message":
-            if keep is None or keep(rec.name, rec.value):
-                out.messages.setdefault(rec.name, []).append(rec.value)
-        elif rec.kind == "metadata":
-            out.metadata[rec.name] = rec.value
-        elif rec.kind == "attachment":
-            out.attachments[rec.name] = rec.value
-        else:
-            if rec.value is False:
-                out.indexed = False
-            out.problems.append(rec.name)
-    return out
-
-
-def recover(src: str | Path, dst: str | Path) -> dict:
-    """Rewrite a killed (unindexed) log into an indexed one; returns what was kept and lost.
-
-    ``dst`` is written beside itself as a temporary file, fsynced, then renamed into place:
-    an interrupted recovery leaves no half file, and the input is never written. When no
-    message could be recovered, ``dst`` is not created.
-
-    Raises
-    ------
-    LogError
-        ``src`` is not an MCAP file; ``dst`` is ``src`` (same file, link or symlink), exists,
-        is not in an existing directory, or cannot be written.
-    """
-    from mcap.writer import CompressionType, Writer
-
-    src, dst = Path(src), Path(dst)
-    check_mcap(src)
-    if dst.exists() or dst.is_symlink():
-        if dst.exists() and os.path.samefile(src, dst):
-            raise LogError(
-                f"{dst} is the input {src} (or a link to it); recovering onto the input would "
-                "destroy it: give a new file name"
-            )
-        raise LogError(f"{dst} already exists; give a new file name (nothing is overwritten)")
-    if not dst.parent.is_dir():
-        raise LogError(f"{dst}: directory {dst.parent} does not exist; create it or give another path")
-    topics: dict[str, int] = {}
-    counts: dict[str, int] = {}
-    last_ns = 0
-    truncated = False
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "xb") as fh:
-            w = Writer(fh, compression=CompressionType.ZSTD)
-            w.start(profile="", library=f"trms-rt {__version__} (recovered)")
-            for topic, schema in SCHEMAS.items():
-                sid = w.register_schema(name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode())
-                topics[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-            with open(src, "rb") as sfh:
-                for rec in _iter_stream(sfh):
-                    if rec.kind == "message":
-                        if rec.name not in topics:
-                            continue
-                        msg = rec.raw
-                        w.add_message(
-                            topics[rec.name],
-                            log_time=msg.log_time,
-                            data=msg.data,
-                            publish_time=msg.publish_time,
-                            sequence=msg.sequence,
-                        )
-                        counts[rec.name] = counts.get(rec.name, 0) + 1
-                        last_ns = max(last_ns, msg.log_time)
-                    elif rec.kind == "metadata":
-                        w.add_metadata(rec.name, rec.value)
-                    elif rec.kind == "attachment":
-                        a = rec.raw
-                        w.add_attachment(
-                            create_time=a.create_time,
-                            log_time=a.log_time,
-                            name=a.name,
-                            media_type=a.media_type,
-                            data=a.data,
-                        )
-                    else:
-                        truncated = True
-            w.finish()
-            fh.flush()
-            os.fsync(fh.fileno())
-        if counts:  # nothing recovered: no output file at all
-            os.replace(tmp, dst)
-    except OSError as exc:
-        raise LogError(f"cannot write {dst}: {exc.strerror or exc}; nothing was written") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return {"messages": counts, "last_log_time_ns": last_ns, "truncated_tail": truncated}

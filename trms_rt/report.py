@@ -12,7 +12,7 @@ import numpy as np
 
 from trms_rt.config import ControlConfig, parse_config_text
 from trms_rt.errors import ConfigError, LogError
-from trms_rt.recorder import iter_log, read_log
+from trms_rt.logread import iter_log, read_log
 
 
 def _pairs(cycles: list[dict], key: str, names=("yaw", "pitch")) -> np.ndarray:
@@ -101,6 +101,7 @@ def report_data(path: str | Path, trial: int | None = None) -> dict:
         "rotor_acceleration": np.gradient(speeds, ts, axis=0) if len(speeds) > 1 else np.zeros_like(speeds),
         "convergence": np.array(conv, dtype=float).reshape(-1, 5),
         "summaries": summaries,
+        "problems": log.problems,
     }
 
 
@@ -213,7 +214,8 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
     ax.set_ylabel("error [rad]")
     ax.set_title("Convergence over trials (errors against the raw reference)")
     ax.grid(alpha=0.3)
-    ax.legend()
+    if len(conv):
+        ax.legend()
     fig.tight_layout()
     fig.savefig(out / "convergence.png", dpi=80)
     plt.close(fig)
@@ -228,6 +230,8 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
             f"| {s['trial']} | {s['rms_rad']['yaw']:.4f} | {s['rms_rad']['pitch']:.4f} | "
             f"{s['max_abs_error_rad']['yaw']:.4f} | {s['max_abs_error_rad']['pitch']:.4f} | {steps} | {s['update']} |"
         )
+    if d["problems"]:  # a damaged or unfinished log: the figures show what could be read
+        md += ["", "## Problems in the log", ""] + [f"- {p}" for p in d["problems"]]
     (out / "summary.md").write_text(
         f"# trms-rt report: {Path(path).name}\n\nFigures for trial {k}.\n\n" + "\n".join(md) + "\n"
     )

@@ -21,7 +21,7 @@ import pytest
 
 from hil.harness import SLOW, drain, event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
-from trms_rt.recorder import read_log
+from trms_rt.logread import read_log
 
 FAULT_AT = 100  # SYNC cycle of the injected fault
 TRIAL = {"duration_s": 3.0, "step_bounds": []}

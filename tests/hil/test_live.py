@@ -219,7 +219,7 @@ def _set(client: Client, rid: str, **values) -> dict:
 def test_live_control_sets_a_learning_setting_for_the_next_batch_and_refuses_the_rest(
     transport, hil_config, emulator, tmp_path
 ):
-    from trms_rt.recorder import iter_log
+    from trms_rt.logread import iter_log
 
     srv, port = _serve_live(
         transport,

@@ -10,7 +10,7 @@ import time
 
 from hil.harness import event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
-from trms_rt.recorder import read_log
+from trms_rt.logread import read_log
 
 
 def start_run(cfg, *args: str) -> subprocess.Popen:

@@ -16,7 +16,7 @@ import pytest
 from hil.harness import event_queue as _events
 from hil.harness import wait_event as _wait
 from trms_rt.emulator.launcher import child_env
-from trms_rt.recorder import read_log
+from trms_rt.logread import read_log
 from trms_rt.store import config_fingerprint, load_feedforward
 
 

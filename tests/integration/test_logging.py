@@ -17,8 +17,8 @@ import yaml
 from mcap.reader import make_reader
 
 from trms_rt.cli import main
+from trms_rt.logread import read_log
 from trms_rt.logtools import check_cycles
-from trms_rt.recorder import read_log
 from trms_rt.report import FIGURES, report_data
 
 TRIALS = 10

@@ -13,8 +13,9 @@ from mcap.writer import Writer
 
 from trms_rt.cli import main
 from trms_rt.errors import LogError
+from trms_rt.logread import MCAP_MAGIC, read_log, recover
 from trms_rt.logtools import log_info_text
-from trms_rt.recorder import MCAP_MAGIC, LoggedCycle, Recorder, read_log, recover
+from trms_rt.recorder import LoggedCycle, Recorder
 from trms_rt.report import report_data
 
 
@@ -182,3 +183,17 @@ def test_json_of_the_wrong_shape_on_our_topics_is_a_problem_or_a_log_error(tmp_p
         report_data(p)
     except LogError:
         pass
+
+
+def test_a_symlink_loop_is_a_message_for_every_log_tool(tmp_path):
+    (tmp_path / "a.mcap").symlink_to(tmp_path / "b.mcap")
+    (tmp_path / "b.mcap").symlink_to(tmp_path / "a.mcap")
+    loop = str(tmp_path / "a.mcap")
+    for argv in (
+        ("log", "info", loop),
+        ("report", loop, "-o", str(tmp_path / "r")),
+        ("identify", "-o", str(tmp_path / "rig.yaml"), loop),
+        ("log", "recover", loop, str(tmp_path / "out.mcap")),
+    ):
+        code, _, err = run(*argv)
+        assert code == 2 and "not found" in err and "unexpected" not in err, (argv, err)

@@ -11,7 +11,8 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from trms_rt.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder, read_log, recover
+from trms_rt.logread import read_log, recover
+from trms_rt.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder
 
 
 def cycle_values(trial: int, sample: int) -> LoggedCycle:

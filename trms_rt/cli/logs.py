@@ -79,8 +79,8 @@ def add_parsers(sub) -> None:
 
 
 def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.logread import recover
     from trms_rt.logtools import log_info_text
-    from trms_rt.recorder import recover
 
     if args.log_command == "info":
         text, ok = log_info_text(args.file)
@@ -96,6 +96,8 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         + (", ".join(f"{t} {k}" for t, k in sorted(rep["messages"].items())) or "none")
         + f"; truncated tail dropped: {'yes' if rep['truncated_tail'] else 'no'}\n"
     )
+    for damage in rep["damaged_chunks"]:
+        err.write(f"trms-rt log recover: left out: {damage}\n")
     return 0 if n else 1
 
 
@@ -104,7 +106,9 @@ def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.report import write_report
 
     require_extra("matplotlib", "report", "trms-rt report")
-    files, _ = write_report(args.file, args.out, args.trial)
+    files, data = write_report(args.file, args.out, args.trial)
+    for problem in data["problems"]:
+        err.write(f"trms-rt report: warning: {args.file}: {problem}\n")
     for f in files:
         out.write(f"{f}\n")
     return 0
@@ -116,15 +120,20 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import yaml
 
     from trms_rt.identify import fit_rig, replay_rms
+    from trms_rt.logread import check_mcap
     from trms_rt.logtools import logged_runs
-    from trms_rt.recorder import check_mcap
 
     cfg = load_config(args.config)
     check_new_file("-o", args.out)
     runs = []
+    for p in args.logs:
+        check_mcap(p)  # before resolve(): a symlink loop is a message, not a RuntimeError
+
+    def warn(text: str) -> None:
+        err.write(f"trms-rt identify: warning: {text}\n")
+
     for path in dict.fromkeys(p.resolve() for p in args.logs):  # a log named twice counts once
-        check_mcap(path)
-        runs += logged_runs(path, cfg.control.sample_time_s)
+        runs += logged_runs(path, cfg.control.sample_time_s, on_problem=warn)
     seconds = sum(len(r.yaw_rad) for r in runs) * cfg.control.sample_time_s
     if seconds < 5.0:
         err.write(
@@ -189,7 +198,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     from trms_rt.cli.common import live_view
     from trms_rt.errors import ConfigError
-    from trms_rt.recorder import check_mcap, iter_log
+    from trms_rt.logread import check_mcap, iter_log
 
     if not (math.isfinite(args.speed) and 0.1 <= args.speed <= 1000):
         raise ConfigError(f"--speed {args.speed!r}: give a speed from 0.1 to 1000 (1 = real time)")
@@ -202,6 +211,8 @@ def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         time.sleep(args.wait)
         t0_log = t0_wall = None
         for rec in iter_log(args.file):
+            if rec.kind in ("problem", "damaged"):
+                err.write(f"trms-rt replay: warning: {args.file}: {rec.name}\n")
             if rec.kind != "message" or not isinstance(rec.value, dict):
                 continue
             if t0_log is None:
