@@ -69,6 +69,7 @@ class Resumed(NamedTuple):
     feedforward: np.ndarray | None  # (n_outer, 2) rad/s², or None: start afresh
     message: str  # one sentence for the operator
     trials_learned: int
+    problem: str = ""  # why the file was not resumed, without what happens next ("" = resumed)
 
 
 def _refuse(path: Path, why: str, move_aside: bool) -> Resumed:
@@ -85,7 +86,7 @@ def _refuse(path: Path, why: str, move_aside: bool) -> Resumed:
             note = f"moved aside to {aside.name}; learning starts afresh"
         except OSError as exc:
             note = f"could not move it aside ({exc.strerror}); learning starts afresh"
-    return Resumed(None, f"saved feedforward {path} {why}: {note}", 0)
+    return Resumed(None, f"saved feedforward {path} {why}: {note}", 0, why)
 
 
 def _parse_body(raw: bytes, shape: tuple[int, int]) -> tuple[dict | None, str]:
@@ -160,14 +161,16 @@ def load_feedforward(
     """
     path = Path(path)
     if not path.exists():
-        return Resumed(None, f"no saved feedforward at {path}: learning starts from the initial one", 0)
+        return Resumed(None, f"no saved feedforward at {path}: learning starts from the initial one", 0, "not found")
     if not path.is_file():
-        return Resumed(None, f"saved feedforward {path} is not a regular file: ignored, learning starts afresh", 0)
+        why = "is not a regular file"
+        return Resumed(None, f"saved feedforward {path} {why}: ignored, learning starts afresh", 0, why)
     try:
         with open(path, "rb") as fh:
             raw = fh.read(MAX_STATE_BYTES + 1)
     except OSError as exc:
-        return Resumed(None, f"saved feedforward {path} cannot be read ({exc.strerror}): learning starts afresh", 0)
+        why = f"cannot be read ({exc.strerror})"
+        return Resumed(None, f"saved feedforward {path} {why}: learning starts afresh", 0, why)
     if len(raw) > MAX_STATE_BYTES:
         return _refuse(path, f"is larger than {MAX_STATE_BYTES >> 20} MiB", move_aside)
     body, why = _parse_body(raw, shape)

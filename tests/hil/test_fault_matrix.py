@@ -385,6 +385,6 @@ def test_disk_full_while_logging_in_real_time(transport, hil_config, emulator):
         timeout=60,
         env=child_env(),
     )
-    assert proc.returncode == 0, proc.stderr  # the loop survived
+    assert proc.returncode == 1, proc.stderr  # the loop survived (no traceback, exit 2); the log is incomplete
     assert json.loads(proc.stdout)["aborted"] is None
     assert "No space left on device" in proc.stderr and "policy continue" in proc.stderr

@@ -179,7 +179,7 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     from trms_rt.trials import make_scenario
 
     c = load_config(cfg)
-    mu, msg, learned = load_feedforward(
+    mu, msg, learned, _problem = load_feedforward(
         tmp / "state" / "feedforward.json", config_fingerprint(c), (make_scenario(c).n_outer, 2)
     )
     assert mu is not None and learned == n_learned, msg  # the aborted third trial was not learned from

@@ -106,3 +106,18 @@ def test_console_script_help():
     assert res.returncode == 0
     for cmd in ("simulate", "design", "check-config", "show-config", "emulate", "hub", "hil", "examples:"):
         assert cmd in res.stdout
+
+
+def test_run_refuses_a_resume_file_it_cannot_use_before_it_opens_the_bus(tmp_path, shipped_config_path):
+    bad = tmp_path / "ff.json"
+    bad.write_bytes(b"\xff\xfe not json")
+    (tmp_path / "adir").mkdir()
+    for path, why in (
+        (bad, "is not UTF-8"),
+        (tmp_path / "adir", "not a regular file"),
+        (tmp_path / "no.json", "not found"),
+    ):
+        code, _, err = run("run", "-c", str(shipped_config_path), "--trials", "1", "--resume", str(path))
+        assert code == 2 and why in err and "leave out --resume" in err, err
+        assert "bus.interface" not in err  # refused before any bus was opened
+    assert bad.read_bytes() == b"\xff\xfe not json"  # an operator's file stays where and what it was

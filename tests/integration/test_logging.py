@@ -172,7 +172,7 @@ def write_config(tmp_path: Path, shipped: Path, **log: object) -> Path:
 def test_disk_full_with_policy_continue_finishes_the_run(tmp_path, shipped_config_path):
     cfg = write_config(tmp_path, shipped_config_path, on_error="continue")
     code, out, err = run("simulate", "-c", str(cfg), "--trials", "2", "--json", "--log", "/dev/full")
-    assert code == 0, err
+    assert code == 1, err  # every trial ran, but the log asked for is incomplete: a script must hear of it
     rows = [json.loads(line) for line in out.splitlines()]
     assert [r["trial"] for r in rows] == [1, 2] and not any(r["aborted"] for r in rows)
     assert "No space left on device" in err and "policy continue" in err

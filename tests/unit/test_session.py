@@ -90,7 +90,7 @@ def test_a_batch_runs_pauses_disarmed_and_saves_after_each_update(short_config, 
     kinds = kinds[10:]
     assert kinds.count("cmd") == 400 and kinds[200] == "idle" and kinds[200:221] == ["idle"] * 21
     assert s.loop.cycles == 10 + 200 + 20 + 200
-    mu, msg, n = initial_feedforward_for(short_config, tmp_path / "ff.json")
+    mu, msg, n, _problem = initial_feedforward_for(short_config, tmp_path / "ff.json")
     assert mu is not None and n == s.trials_learned == 2 and np.array_equal(mu, s.feedforward)
     s2, _ = make_session(short_config)
     s2.feedforward = mu

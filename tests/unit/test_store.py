@@ -21,7 +21,7 @@ def test_round_trip(tmp_path, mu):
     p = tmp_path / "state" / "ff.json"
     fp = config_fingerprint(Config())
     save_feedforward(p, mu, fp, 7)
-    got, msg, n = load_feedforward(p, fp, (300, 2))
+    got, msg, n, _problem = load_feedforward(p, fp, (300, 2))
     assert np.array_equal(got, mu) and n == 7 and "learned from 7 trial(s)" in msg
     assert [f.name for f in p.parent.iterdir()] == ["ff.json"]  # no temporary file left behind
 
@@ -33,7 +33,7 @@ def test_corruption_fails_the_checksum(tmp_path, mu):
     body = json.loads(p.read_text())
     body["mu"][5][0] += 0.001
     p.write_text(json.dumps(body))
-    got, msg, n = load_feedforward(p, fp, (300, 2))
+    got, msg, n, _problem = load_feedforward(p, fp, (300, 2))
     assert got is None and n == 0 and "checksum" in msg
 
 
@@ -42,7 +42,7 @@ def test_truncated_file_is_ignored_with_a_reason(tmp_path, mu):
     fp = config_fingerprint(Config())
     save_feedforward(p, mu, fp, 1)
     p.write_text(p.read_text()[:100])
-    got, msg, _ = load_feedforward(p, fp, (300, 2))
+    got, msg, _, _problem = load_feedforward(p, fp, (300, 2))
     assert got is None and "unreadable" in msg
 
 
@@ -51,7 +51,7 @@ def test_a_different_config_is_not_resumed(tmp_path, mu):
     cfg = Config()
     save_feedforward(p, mu, config_fingerprint(cfg), 3)
     other = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, gamma1=(3.0, 4.0)))
-    got, msg, _ = load_feedforward(p, config_fingerprint(other), (300, 2))
+    got, msg, _, _problem = load_feedforward(p, config_fingerprint(other), (300, 2))
     assert got is None and "different config" in msg
     # the bus or the log settings do not change what μ means
     same = dataclasses.replace(cfg, log=dataclasses.replace(cfg.log, flush_period_s=0.5))
@@ -60,10 +60,10 @@ def test_a_different_config_is_not_resumed(tmp_path, mu):
 
 def test_missing_file_and_wrong_shape(tmp_path, mu):
     fp = config_fingerprint(Config())
-    got, msg, _ = load_feedforward(tmp_path / "none.json", fp, (300, 2))
+    got, msg, _, _problem = load_feedforward(tmp_path / "none.json", fp, (300, 2))
     assert got is None and "no saved feedforward" in msg
     save_feedforward(tmp_path / "ff.json", mu, fp, 1)
-    got, msg, _ = load_feedforward(tmp_path / "ff.json", fp, (200, 2))
+    got, msg, _, _problem = load_feedforward(tmp_path / "ff.json", fp, (200, 2))
     assert got is None and "shape" in msg
 
 
@@ -79,7 +79,7 @@ def test_a_failed_write_leaves_the_old_file(tmp_path, mu, monkeypatch):
     monkeypatch.setattr(store.os, "replace", boom)
     with pytest.raises(OSError):
         save_feedforward(p, mu * 2, fp, 2)
-    got, _, n = load_feedforward(p, fp, (300, 2))
+    got, _, n, _problem = load_feedforward(p, fp, (300, 2))
     assert np.array_equal(got, mu) and n == 1
 
 
@@ -119,7 +119,7 @@ def _valid_body(mu, fp, n=1):
 def test_hostile_state_files_are_refused_and_moved_aside(tmp_path, text, words):
     p = tmp_path / "feedforward.json"
     p.write_bytes(text.encode("latin-1") if text.startswith("\xff") else text.encode())
-    got, msg, n = load_feedforward(p, config_fingerprint(Config()), (300, 2), LIMIT, move_aside=True)
+    got, msg, n, _problem = load_feedforward(p, config_fingerprint(Config()), (300, 2), LIMIT, move_aside=True)
     assert got is None and n == 0 and words in msg and "moved aside" in msg, msg
     assert not p.exists() and len(list(tmp_path.glob("feedforward.json.rejected-*"))) == 1
 
@@ -146,7 +146,7 @@ def test_ill_formed_fields_are_refused_even_with_a_valid_checksum(tmp_path, mu, 
     body["sha256"] = _digest(body)
     p = tmp_path / "ff.json"
     p.write_text(json.dumps(body))
-    got, msg, _ = load_feedforward(p, fp, (300, 2), LIMIT)
+    got, msg, _, _problem = load_feedforward(p, fp, (300, 2), LIMIT)
     assert got is None and words in msg, msg
     assert p.exists()  # not moved unless asked (an operator's --resume file)
 
@@ -157,7 +157,7 @@ def test_a_checksum_valid_but_unbounded_mu_is_refused(tmp_path, mu):
     big[10, 1] = 1e6
     p = tmp_path / "ff.json"
     p.write_text(json.dumps(_valid_body(big, fp)))
-    got, msg, _ = load_feedforward(p, fp, (300, 2), LIMIT, move_aside=True)
+    got, msg, _, _problem = load_feedforward(p, fp, (300, 2), LIMIT, move_aside=True)
     assert got is None and "exceeds ilc.feedforward_limit" in msg and "1e+06" in msg, msg
     inside = np.clip(mu, -20, 20)
     p.write_text(json.dumps(_valid_body(inside, fp)))
@@ -170,7 +170,7 @@ def test_a_huge_state_file_is_not_read_into_memory(tmp_path):
     p = tmp_path / "ff.json"
     with open(p, "wb") as fh:
         fh.truncate(MAX_STATE_BYTES + 10)
-    got, msg, _ = load_feedforward(p, config_fingerprint(Config()), (300, 2), LIMIT)
+    got, msg, _, _problem = load_feedforward(p, config_fingerprint(Config()), (300, 2), LIMIT)
     assert got is None and "larger than" in msg
 
 

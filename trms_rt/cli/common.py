@@ -210,6 +210,11 @@ def optional_recorder(cfg, path: Path | None, err: TextIO, realtime: bool = Fals
         err.write(log_summary(path, rec.close()) + "\n")
 
 
+def with_log_status(code: int, recorder) -> int:
+    """``code``, or at least 1 when ``--log`` was asked for and the log failed (it is incomplete)."""
+    return max(code, 1) if recorder is not None and recorder.error else code
+
+
 def log_summary(path: Path, stats: dict) -> str:
     """One line on a closed log: records written and dropped, and the writer's error if any."""
     return f"log {path}: {stats['written']} records written, {stats['dropped']} dropped" + (

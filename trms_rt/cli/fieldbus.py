@@ -23,6 +23,7 @@ from trms_rt.cli.common import (
     realtime_setup,
     run_and_print,
     seconds_arg,
+    with_log_status,
 )
 from trms_rt.config import load_config
 
@@ -215,7 +216,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
                     )
         finally:
             backend.close()
-    return code
+    return with_log_status(code, logger)
 
 
 def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:

@@ -21,6 +21,7 @@ from trms_rt.cli.common import (
     start_recorder,
     table_header,
     table_row,
+    with_log_status,
 )
 from trms_rt.control_socket import Command
 from trms_rt.errors import ConfigError
@@ -116,7 +117,12 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = _cfg(args)
     ff, learned = None, 0
     if args.resume is not None:
-        ff, msg, learned = initial_feedforward_for(cfg, args.resume)
+        ff, msg, learned, problem = initial_feedforward_for(cfg, args.resume)
+        if ff is None:  # asked for by name: the rig must not quietly start afresh instead
+            raise ConfigError(
+                f"--resume {args.resume}: {problem}; give a feedforward.json that serve or run saved "
+                "with this config, or leave out --resume to start afresh"
+            )
         err.write(f"trms-rt run: {msg}\n")
     with (
         optional_recorder(cfg, args.log, err, realtime=True) as logger,
@@ -159,7 +165,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write(f"trms-rt run: stopped by {session.terminating} after {len(results)} trial(s)\n")
     if session.fault:
         log.error("trms-rt run: FAULT: %s", session.fault)
-    return 1 if session.fault or any(r.aborted for r in results) else 0
+    return with_log_status(1 if session.fault or any(r.aborted for r in results) else 0, logger)
 
 
 def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
@@ -186,7 +192,7 @@ def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace 
     state_file = service_dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
     log_dir = service_dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
     notifier = Notifier()
-    ff, msg, learned = initial_feedforward_for(cfg, state_file, move_aside=True)
+    ff, msg, learned, _ = initial_feedforward_for(cfg, state_file, move_aside=True)
     log.info("trms-rt serve: %s", msg)
     # helper threads first: they must not inherit SCHED_FIFO
     log_dir.mkdir(parents=True, exist_ok=True)
