@@ -10,15 +10,18 @@ class TrmsError(Exception):
 
 
 class ConfigError(TrmsError, ValueError):
-    """A configuration value is missing, unknown, of the wrong type or out of range."""
+    """A configuration value is missing, unknown, of the wrong type or out of range.
 
-
-class DbcError(ConfigError):
-    """The DBC does not describe the protocol the config needs; ``problems`` lists each finding."""
+    ``problems`` lists each finding when there are several (``check-config`` prints one per line).
+    """
 
     def __init__(self, message: str, problems: list[str] | None = None) -> None:
         super().__init__(message)
         self.problems = problems or [message]
+
+
+class DbcError(ConfigError):
+    """The DBC does not describe the protocol the config needs; ``problems`` lists each finding."""
 
 
 class DesignError(TrmsError, ValueError):

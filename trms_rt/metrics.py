@@ -92,6 +92,46 @@ def step_metrics(
     return out
 
 
+def bound_problems(
+    t_s: np.ndarray,
+    raw_rad: np.ndarray,
+    start_rad: tuple[float, float] | None,
+    bounds: tuple[StepBound, ...],
+    dt_s: float,
+) -> list[str]:
+    """What is wrong with ``trial.step_bounds`` for this reference: one message per bound.
+
+    A bound listed twice, and a bound at a time where its axis has no step although the
+    reference has steps on that axis (its ratio would never be computed). A bound at t = 0
+    with ``start_rad`` None (the trial starts wherever the rig is) and the bounds of an axis
+    without any steps (a sine) are not checked.
+    """
+    steps = find_steps(t_s, raw_rad, start_rad if start_rad is not None else (raw_rad[0, 0], raw_rad[0, 1]))
+    times: dict[str, list[float]] = {axis: [] for axis in AXES}
+    for a, j, _, _ in steps:
+        times[AXES[a]].append(round(float(t_s[j]) / dt_s) * dt_s)
+    problems = []
+    seen: dict[tuple[str, int], int] = {}
+    for i, b in enumerate(bounds):
+        key = (b.axis, round(b.t_s / dt_s))
+        if key in seen:
+            problems.append(
+                f"trial.step_bounds[{i}]: {b.axis} at t_s {b.t_s:g} is listed twice (also [{seen[key]}]); keep one"
+            )
+            continue
+        seen[key] = i
+        at = times[b.axis]
+        if not at or (start_rad is None and b.t_s < 0.5 * dt_s):
+            continue
+        if not any(abs(b.t_s - t) < 0.5 * dt_s + 1e-9 for t in at):
+            listed = ", ".join(f"{t:g}" for t in at[:10]) + (", ..." if len(at) > 10 else "")
+            problems.append(
+                f"trial.step_bounds[{i}]: the reference has no {b.axis} step at t_s {b.t_s:g}, so this bound is "
+                f"never used; its {b.axis} steps are at t_s {listed}: move the bound to one of them or remove it"
+            )
+    return problems
+
+
 def rms(x: np.ndarray) -> np.ndarray:
     """Root mean square along axis 0."""
     return np.asarray(np.sqrt(np.mean(np.square(x), axis=0)), dtype=float)

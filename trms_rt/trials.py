@@ -28,6 +28,7 @@ from trms_rt.controller import (
     initial_controller_state,
 )
 from trms_rt.design import LinearModel, linear_model
+from trms_rt.errors import ConfigError
 from trms_rt.homing import home
 from trms_rt.ilc import (
     IlcDesign,
@@ -39,7 +40,7 @@ from trms_rt.ilc import (
     model_inverse_feedforward,
 )
 from trms_rt.loop import FixedRateLoop
-from trms_rt.metrics import AXES, StepMetric, rms, step_metrics
+from trms_rt.metrics import AXES, StepMetric, bound_problems, rms, step_metrics
 from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
 from trms_rt.stops import StopKind, StopRequest, measurement_stop, stop_message
@@ -124,17 +125,35 @@ def make_scenario(cfg: Config) -> Scenario:
     n_inner = n_outer * per_outer
     t = np.arange(n_inner + 1) * ts
     model = linear_model(cfg.control.gamma1, cfg.control.gamma2, cfg.ilc.period_s)
+    raw = raw_reference(cfg.reference, t)
+    start = cfg.trial.initial_angles_rad if cfg.trial.start == "rest" else None
+    problems = _pose_problems(cfg, raw) + bound_problems(t, raw, start, cfg.trial.step_bounds, ts)
+    if problems:
+        raise ConfigError("; ".join(problems), problems)
     return Scenario(
-        cfg,
-        controller_params(cfg),
-        model,
-        design_ilc(cfg.ilc, model, n_outer),
-        t,
-        raw_reference(cfg.reference, t),
-        per_outer,
-        n_inner,
-        n_outer,
+        cfg, controller_params(cfg), model, design_ilc(cfg.ilc, model, n_outer), t, raw, per_outer, n_inner, n_outer
     )
+
+
+def _pose_problems(cfg: Config, raw_rad: np.ndarray) -> list[str]:
+    """A reference or start pose at or beyond the soft limits: every trial would abort there."""
+    problems = []
+    source = "reference.csv_file" if cfg.reference.kind == "csv" else "reference.amplitude_rad/offset_rad"
+    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
+    for a, axis in enumerate(AXES):
+        peak = float(np.max(np.abs(raw_rad[:, a])))
+        if peak >= limits[a]:
+            problems.append(
+                f"{source}: the {axis} reference reaches {peak:.3g} rad, at or beyond trial.{axis}_limit_rad "
+                f"{limits[a]:g}, so every trial would abort there; keep the reference inside the limit"
+            )
+        pose = cfg.trial.initial_angles_rad[a]
+        if abs(pose) >= limits[a]:
+            problems.append(
+                f"trial.initial_angles_rad[{a}]: {pose:g} rad is at or beyond trial.{axis}_limit_rad {limits[a]:g}; "
+                "a trial would abort as it starts: give a start pose inside the limit"
+            )
+    return problems
 
 
 # called once per cycle with (cycle, error [yaw, pitch] rad); -1 = idle cycle; a reason stops the trial safely

@@ -63,7 +63,8 @@ def test_same_seed_same_result(shipped_config):
 
 
 def test_aborted_trial_is_not_learned(make_config):
-    cfg = make_config({"trial": {"pitch_limit_rad": 0.45}})  # the 0.4 rad step overshoots this
+    # from rest at -0.3 rad, pitch sags past -0.45 before the main rotor has spun up
+    cfg = make_config({"trial": {"pitch_limit_rad": 0.45, "initial_angles_rad": [0.4, -0.3]}})
     results = list(iterate_trials(cfg, 2))
     assert results[0].aborted and not results[0].update.accepted
     assert "trial aborted" in results[0].update.reason

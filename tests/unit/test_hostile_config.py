@@ -138,3 +138,21 @@ def test_the_shipped_config_with_bytes_spliced_in_parses_or_is_a_config_error(at
         parse_config_text(text[:at] + junk + text[at:], "fuzz.yaml")
     except ConfigError:
         pass
+
+
+@pytest.mark.parametrize(
+    "overrides, words",
+    [
+        ({"reference": {"amplitude_rad": [1.5, 0.4], "offset_rad": [1.0, 0.0]}}, "yaw reference reaches 2.5 rad"),
+        ({"reference": {"offset_rad": [0.0, 1.0]}}, "pitch reference reaches 1.4 rad"),
+        ({"trial": {"initial_angles_rad": [0.4, -1.3]}}, "trial.initial_angles_rad[1]: -1.3 rad"),
+    ],
+)
+def test_a_reference_or_start_beyond_the_soft_limits_is_refused_before_a_trial(overrides, words):
+    from trms_rt.trials import make_scenario
+
+    cfg, errors = validate(overrides)
+    assert errors == []  # each value alone is in range: only together with the limits is it wrong
+    with pytest.raises(ConfigError) as exc:
+        make_scenario(cfg)
+    assert any(words in p and "limit" in p for p in exc.value.problems), exc.value.problems

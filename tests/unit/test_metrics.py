@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from trms_rt.config import StepBound
-from trms_rt.metrics import find_steps, rms, step_metric, step_metrics
+from trms_rt.metrics import bound_problems, find_steps, rms, step_metric, step_metrics
 
 T = np.arange(0, 10.001, 0.01)
 
@@ -46,3 +46,30 @@ def test_steps_found_and_matched_to_bounds():
 def test_rms():
     assert rms(np.array([[3.0, 1.0], [-3.0, 1.0]])).tolist() == [3.0, 1.0]
     assert find_steps(T, np.zeros((len(T), 2)), (0.0, 0.0)) == []
+
+
+def square(t_s: np.ndarray) -> np.ndarray:
+    """Yaw steps 0.4 → -0.4 at t = 5 s; pitch constant (no steps)."""
+    return np.column_stack([np.where(t_s < 5.0, 0.4, -0.4), np.zeros_like(t_s)])
+
+
+def test_a_bound_where_its_axis_has_no_step_is_named_with_the_axis_steps():
+    raw = square(T)
+    ok = (StepBound(0.0, "yaw", 1.0), StepBound(5.0, "yaw", 2.0))
+    assert bound_problems(T, raw, (0.0, 0.0), ok, 0.01) == []
+    (msg,) = bound_problems(T, raw, (0.0, 0.0), (StepBound(7.0, "yaw", 2.0),), 0.01)
+    assert "step_bounds[0]" in msg and "no yaw step at t_s 7" in msg and "t_s 0, 5" in msg
+
+
+def test_a_bound_listed_twice_is_refused_and_axes_without_steps_are_not_checked():
+    raw = square(T)
+    twice = (StepBound(5.0, "yaw", 2.0), StepBound(5.0, "yaw", 3.0), StepBound(3.0, "pitch", 1.0))
+    (msg,) = bound_problems(T, raw, (0.4, 0.0), twice, 0.01)  # pitch never steps: its bound is not checked
+    assert "step_bounds[1]" in msg and "listed twice (also [0])" in msg
+
+
+def test_the_start_step_is_not_checked_when_the_trial_starts_where_the_rig_is():
+    raw = square(T)
+    at_start = (StepBound(0.0, "yaw", 1.0),)
+    assert bound_problems(T, raw, None, at_start, 0.01) == []
+    assert bound_problems(T, raw, (0.4, 0.0), at_start, 0.01) != []  # from rest at the reference: no step at 0

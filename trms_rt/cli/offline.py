@@ -20,6 +20,7 @@ from trms_rt.cli.common import (
     realtime_setup,
     run_and_print,
     seconds_arg,
+    with_log_status,
 )
 from trms_rt.config import config_errors, load_config
 from trms_rt.errors import LogError, TrmsError
@@ -166,31 +167,35 @@ def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def _run_trials(cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     """``args.trials`` trials of ``cfg`` on ``args.backend``, logged to ``args.log``, printed."""
-    from trms_rt.trials import iterate_trials
-
     with optional_recorder(
         cfg, args.log, err, realtime=args.backend == "can" and cfg.emulator.mode == "realtime"
     ) as recorder:
-        if args.backend == "sim":
-            return run_and_print(
-                cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder), args, out, err
-            )
-        from trms_rt.backends import backend_class
+        code = _trials_logged_to(recorder, cfg, args, out, err)
+    return with_log_status(code, recorder)
 
-        cfg = bus_overrides(cfg, args)
-        backend = backend_class(args.backend)(cfg)
-        try:
-            with realtime_setup(cfg, backend, err):
-                return run_and_print(
-                    cfg,
-                    iterate_trials(cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(cfg, backend)),
-                    args,
-                    out,
-                    err,
-                    extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})",
-                )
-        finally:
-            backend.close()
+
+def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    """The trials of :func:`_run_trials` with ``recorder`` (or None) open."""
+    from trms_rt.trials import iterate_trials
+
+    if args.backend == "sim":
+        return run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder), args, out, err)
+    from trms_rt.backends import backend_class
+
+    cfg = bus_overrides(cfg, args)
+    backend = backend_class(args.backend)(cfg)
+    try:
+        with realtime_setup(cfg, backend, err):
+            return run_and_print(
+                cfg,
+                iterate_trials(cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(cfg, backend)),
+                args,
+                out,
+                err,
+                extra=f" over {cfg.bus.interface}:{cfg.bus.channel} ({cfg.emulator.mode})",
+            )
+    finally:
+        backend.close()
 
 
 def _matrix(out: TextIO, name: str, m: list) -> None:
@@ -238,7 +243,7 @@ def cmd_design(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 
 def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.errors import DbcError
+    from trms_rt.errors import ConfigError
     from trms_rt.protocol.codec import Protocol
 
     problems = config_errors(args.file)
@@ -249,7 +254,7 @@ def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             cfg = load_config(args.file)
             Protocol.for_config(cfg)
             make_scenario(cfg)
-        except DbcError as exc:
+        except ConfigError as exc:  # the DBC's findings, or the scenario's: one line each
             problems = exc.problems
         except TrmsError as exc:
             problems = [str(exc)]
@@ -422,10 +427,18 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write("\n")
     wall = time.perf_counter() - t0
     overlay = params_overlay(best, base)
-    args.out.write_text(
-        f"# trms-rt tune: best of {args.results} (score {score:.4g}); merge into {args.config}\n"
-        + yaml.safe_dump(overlay, sort_keys=False)
+    text = f"# trms-rt tune: best of {args.results} (score {score:.4g}); merge into {args.config}\n" + yaml.safe_dump(
+        overlay, sort_keys=False
     )
+    try:
+        args.out.write_text(text)
+    except OSError as exc:  # after hours of search: the best settings go to stdout, the study stays
+        out.write(text)
+        err.write(
+            f"trms-rt tune: -o {args.out} cannot be written ({exc.strerror or exc}); the best settings are "
+            f"printed above, and the study is kept in {args.results} (`--resume` with a new -o writes them again)\n"
+        )
+        return 2
     out.write(
         f"{evaluated} candidate(s) evaluated in {wall:.1f} s ({wall / max(1, evaluated):.2f} s each); "
         f"best score {score:.4g}; wrote {args.out}\n"

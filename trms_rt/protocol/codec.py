@@ -374,8 +374,9 @@ class Protocol:
         exp = expect or DbcExpectations(counts_per_rev)
         p = Path(path)
         if not p.is_file():
+            what = "is not a regular file" if p.exists() else "not found"
             raise ConfigError(
-                f"bus.dbc_file: {str(p)!r} not found; point it at the DBC (the shipped one is config/trms.dbc)"
+                f"bus.dbc_file: {str(p)!r} {what}; point it at the DBC (the shipped one is config/trms.dbc)"
             )
         try:
             if p.stat().st_size > MAX_DBC_BYTES:
