@@ -7,9 +7,12 @@ is a no-op, so the same code runs in a terminal.
 
 from __future__ import annotations
 
+import logging
 import os
 import socket
 from collections.abc import Mapping
+
+log = logging.getLogger("trms_rt.notify")
 
 
 class Notifier:
@@ -28,7 +31,10 @@ class Notifier:
         self.sock: socket.socket | None = None
         if self.address:
             self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
-        usec = int(env.get("WATCHDOG_USEC", "0") or 0)
+        raw = env.get("WATCHDOG_USEC", "0") or "0"
+        usec = int(raw) if raw.isdigit() and len(raw) < 19 else 0
+        if usec == 0 and raw != "0":  # sd_watchdog_enabled() refuses such a value too: no watchdog
+            log.warning("WATCHDOG_USEC=%r is not a whole number of µs: running without the systemd watchdog", raw[:40])
         pid = env.get("WATCHDOG_PID")
         self.watchdog_usec = usec if (pid is None or pid == str(os.getpid())) else 0
         self.sent = 0

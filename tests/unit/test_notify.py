@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import socket
 
+import pytest
+
 from trms_rt.notify import Notifier
 
 
@@ -54,3 +56,10 @@ def test_watchdog_for_another_pid_is_ignored(tmp_path):
 def test_a_vanished_socket_is_counted_not_raised(tmp_path):
     n = Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone")})
     assert n.notify(WATCHDOG=1) is False and n.failed == 1
+
+
+@pytest.mark.parametrize("value", ["abc", "-5", "1e6", "99999999999999999999999", " 5"])
+def test_a_watchdog_interval_that_is_not_whole_microseconds_means_no_watchdog(value, caplog):
+    n = Notifier({"WATCHDOG_USEC": value})
+    assert n.watchdog_usec == 0 and n.watchdog_period_ns == 0
+    assert "WATCHDOG_USEC" in caplog.text
