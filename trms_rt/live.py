@@ -34,6 +34,7 @@ TOPICS = {0: "/trms/cycle", 1: "/trms/trial_summary", 2: "/trms/ilc_feedforward"
 # a cycle's record arrives ≈ 1 ms after its wake; 4 ms of publishing leaves ≥ 5 ms before the next
 PUBLISH_WINDOW_S = 0.004
 LOOP_GONE_S = 0.1  # no cycle for this long (between runs, a replay): publish without windows
+MAX_REQUEST_BYTES = 1024  # a service request's payload, as a control-socket line
 LINGER_S = 0.5  # at stop, the SDK's send threads get this long to deliver the last records
 
 
@@ -146,9 +147,14 @@ class LiveRecorder:
             return json.dumps(obj, default=str).encode()
 
         def request(req: Any) -> dict[str, Any]:
+            payload = bytes(req.payload or b"")
+            if len(payload) > MAX_REQUEST_BYTES:  # as the control socket: a request is one short object
+                raise ValueError(
+                    f'the request is {len(payload)} bytes; send at most {MAX_REQUEST_BYTES}, e.g. {{"n": 3}}'
+                )
             try:
-                body = json.loads(bytes(req.payload).decode("utf-8") or "{}") if req.payload else {}
-            except (UnicodeDecodeError, ValueError):
+                body = json.loads(payload.decode("utf-8") or "{}") if payload else {}
+            except (UnicodeDecodeError, ValueError, RecursionError):
                 raise ValueError('the request is not JSON; send {} or {"n": 3}') from None
             if not isinstance(body, dict):
                 raise ValueError("the request is not a JSON object")

@@ -320,3 +320,41 @@ def test_replay_plays_a_log_to_the_live_view_in_order(tmp_path):
     samples = [m["sample"] for m in client.messages["/trms/cycle"]]
     assert samples == list(range(200)) and "replayed" in out
     assert len(client.messages["/trms/trial_summary"]) == 1
+
+
+def test_hostile_service_requests_get_a_failure_and_the_server_keeps_serving():
+    from trms_rt.control_socket import RequestError, parse_request
+    from trms_rt.live import LiveRecorder
+
+    queued: list[dict] = []
+
+    def submit(msg: dict) -> str | None:  # the service's path: the control socket's own parser
+        try:
+            parse_request(json.dumps(msg).encode())
+        except RequestError as exc:
+            return str(exc)
+        queued.append(msg)
+        return None
+
+    live = LiveRecorder(None, "127.0.0.1", 0, status=lambda: {"state": "idle"}, submit=submit, control=True)
+    client = Client(live.port, ())
+    try:
+        hostile = [
+            b"[" * 100_000,  # nesting past Python's recursion limit
+            b"{" + b'"a": 1, ' * 2000 + b'"n": 1}',  # far past a request's size
+            b"\xff\xfe\xfd",
+            b"[1, 2]",
+            json.dumps({"n": "3"}).encode(),
+            json.dumps({"n": 10**12}).encode(),
+            json.dumps({"n": 1.5}).encode(),
+        ]
+        for i, payload in enumerate(hostile, 1):
+            code, body = client.call("/trms/trials", payload, i)
+            assert code == -1 and body, (payload[:40], body)
+        assert queued == []
+        code, body = client.call("/trms/estop", {}, 100)  # still serving, and the right thing still works
+        assert code == 0 and json.loads(body) == {"ok": True, "queued": "estop"}
+        assert queued == [{"cmd": "estop"}] and client.errors == []
+    finally:
+        client.close()
+        live.close()
