@@ -417,6 +417,14 @@ class Recorder:
         self._closing = True
         if self._thread.is_alive():
             self._thread.join(timeout_s)
+        if self._thread.is_alive() and self.error is None:  # stuck in the file system: say so, count what is lost
+            left = len(self.q)
+            self.dropped += left
+            self.error = (
+                f"logging to {self._output!s} did not finish within {timeout_s:g} s ({left} records not "
+                "written): the file system is not answering"
+            )
+            log.error("trms-rt: %s", self.error)
         return {"written": self.written, "dropped": self.dropped, "error": self.error}
 
     def __enter__(self) -> Recorder:

@@ -197,3 +197,11 @@ def test_a_symlink_loop_is_a_message_for_every_log_tool(tmp_path):
     ):
         code, _, err = run(*argv)
         assert code == 2 and "not found" in err and "unexpected" not in err, (argv, err)
+
+
+def test_a_log_path_that_is_a_fifo_or_a_dangling_symlink_is_refused_before_the_run(tmp_path):
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "dangling.mcap").symlink_to(tmp_path / "nowhere" / "x.mcap")
+    for name, words in (("fifo", "is not a file"), ("dangling.mcap", "symlink to nowhere")):
+        code, _, err = run("simulate", "-n", "1", "--no-progress", "--log", str(tmp_path / name))
+        assert code == 2 and words in err, err

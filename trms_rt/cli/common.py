@@ -159,15 +159,19 @@ def check_log_path(p: Path) -> None:
         )
     if p.is_file() and p.stat().st_size > 0:  # never over an earlier log (a device such as /dev/full is fine)
         raise LogError(f"--log {p}: exists; give a new file name (logs are never overwritten)")
+    if p.is_symlink() and not p.exists():
+        raise LogError(f"--log {p}: is a symlink to nowhere; give a plain file name")
+    if p.exists() and not (p.is_file() or p.is_char_device()):  # a FIFO blocks the writer until a reader comes
+        raise LogError(f"--log {p}: is not a file (a FIFO or a socket); give a file path in an existing directory")
 
 
 def check_new_file(flag: str, p: Path) -> None:
     """Refuse an output path that exists or whose directory does not, before any work is done."""
     from trms_rt.errors import LogError
 
-    if p.exists() or not p.parent.is_dir():
+    if p.exists() or p.is_symlink() or not p.parent.is_dir():
         raise LogError(
-            f"{flag} {p}: {'exists' if p.exists() else f'directory {p.parent} does not exist'}; "
+            f"{flag} {p}: {'exists' if p.exists() or p.is_symlink() else f'directory {p.parent} does not exist'}; "
             "give a new file name in an existing directory (nothing is overwritten)"
         )
 

@@ -371,6 +371,8 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.plot is not None:
         require_extra("matplotlib", "report", "trms-rt tune --plot")
         check_new_file("--plot", args.plot)
+    if args.results.exists() and not args.results.is_file():  # a directory, a FIFO (opening it would wait forever)
+        raise LogError(f"--results {args.results}: is not a regular file; give a CSV file of `trms-rt tune` results")
     if args.results.exists() and args.results.stat().st_size and not args.resume:
         raise LogError(f"--results {args.results}: exists; add --resume to continue that study, or give a new file")
     seeds = [cfg.plant.seed + i for i in range(args.seeds)]
