@@ -121,3 +121,18 @@ def test_run_refuses_a_resume_file_it_cannot_use_before_it_opens_the_bus(tmp_pat
         assert code == 2 and why in err and "leave out --resume" in err, err
         assert "bus.interface" not in err  # refused before any bus was opened
     assert bad.read_bytes() == b"\xff\xfe not json"  # an operator's file stays where and what it was
+
+
+def test_a_reader_that_stops_early_ends_the_run_quietly(shipped_config_path):
+    exe = shutil.which("trms-rt")
+    if exe is None:
+        pytest.skip("the trms-rt console script is not installed (pip install -e .)")
+    proc = subprocess.Popen(
+        [exe, "simulate", "-c", str(shipped_config_path), "-n", "20", "--json", "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stdout.readline().startswith(b'{"trial": 1')
+    proc.stdout.close()  # as `| head -1` does
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141 and err == b"", err

@@ -66,6 +66,12 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
     except TrmsError as exc:
         err.write(f"trms-rt {args.command}: {exc}\n")
         return 2
+    except BrokenPipeError:  # `trms-rt simulate --json | head -1`: the reader has what it wanted
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
+        except (OSError, ValueError):
+            pass
+        return 141  # as a shell reports a command ended by SIGPIPE
     except OSError as exc:  # a file or device the user named (permissions, full disk, not a directory)
         where = f"{exc.filename}: " if exc.filename else ""
         err.write(f"trms-rt {args.command}: {where}{exc.strerror or exc}\n")
