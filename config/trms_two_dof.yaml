@@ -5,7 +5,9 @@
 # Opt-in variant: the two-degree-of-freedom tail target and homing (docs/design.md §6, "The two-
 # degree-of-freedom tail target"). Differs from trms.yaml in home.max_s, ilc.reject_margin,
 # control.actuator.feedforward_rate_limit_rad_s2, reference.transition_s[0], ilc.change_weight[0],
-# ilc.learn_after_s[0] and ilc.q_filter_s[0].
+# ilc.learn_after_s[0], ilc.q_filter_s[0], and the yaw step's speed profile
+# reference.transition_accel_fraction[0] and reference.transition_decel_fraction[0] (§6, "The
+# speed-limited yaw step").
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
   gamma1: [0.937, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
@@ -47,7 +49,9 @@ reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
   offset_rad: [0, 0]  # float >= -1.5 <= 1.5 [rad [yaw, pitch]]; default [0, 0]
   period_s: 30  # float > 0.1 [s]; default 30
   duty: 0.5  # float > 0 <= 1 [fraction high]; default 0.5
-  transition_s: [3.211, 2.497]  # float >= 0 [s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.651, 2.497]
+  transition_s: [3.2, 2.497]  # float >= 0 [s of a step's transition [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.651, 2.497]
+  transition_accel_fraction: [0.15, 0]  # float >= 0 <= 1 [fraction of transition_s [yaw, pitch] over which a step's speed rises, then holds; 0 with transition_decel_fraction 0 = the quintic (docs/design.md §6)]; default [0, 0]
+  transition_decel_fraction: [0.35, 0]  # float >= 0 <= 1 [fraction of transition_s [yaw, pitch] over which a step's speed falls at its end]; default [0, 0]
   start_transition_s: 6  # float >= 0 [s quintic from the start pose to the reference (learn_on feasible)]; default 6
   csv_file: ""  # str [path, columns t_s,yaw_rad,pitch_rad (kind csv)]; default ""
   learn_on: "feasible"  # one of raw, feasible; default "feasible"

@@ -251,7 +251,20 @@ class ReferenceConfig:
     period_s: float = spec(30.0, unit="s", lo=0.1, lo_open=True)
     duty: float = spec(0.5, unit="fraction high", lo=0.0, hi=1.0, lo_open=True)
     transition_s: Pair = spec(
-        (4.651, 2.497), unit="s quintic step [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0
+        (4.651, 2.497), unit="s of a step's transition [yaw, pitch] (smoothed_square / learn_on feasible)", lo=0.0
+    )
+    transition_accel_fraction: Pair = spec(
+        (0.0, 0.0),
+        unit="fraction of transition_s [yaw, pitch] over which a step's speed rises, then holds; "
+        "0 with transition_decel_fraction 0 = the quintic (docs/design.md §6)",
+        lo=0.0,
+        hi=1.0,
+    )
+    transition_decel_fraction: Pair = spec(
+        (0.0, 0.0),
+        unit="fraction of transition_s [yaw, pitch] over which a step's speed falls at its end",
+        lo=0.0,
+        hi=1.0,
     )
     start_transition_s: float = spec(
         6.0, unit="s quintic from the start pose to the reference (learn_on feasible)", lo=0.0
@@ -703,6 +716,14 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
             errors.append(
                 f"bus.frame_age_limit_s[{i}]: {age!r} is longer than bus.receive_timeout_s "
                 f"({cfg.bus.receive_timeout_s!r}), so it never applies; lower it or raise the timeout"
+            )
+    for a, (up, down) in enumerate(
+        zip(cfg.reference.transition_accel_fraction, cfg.reference.transition_decel_fraction)
+    ):
+        if (up > 0) != (down > 0) or up + down > 1.0:
+            errors.append(
+                f"reference.transition_accel_fraction[{a}] {up!r} and transition_decel_fraction[{a}] {down!r}: "
+                "give both 0 (the quintic) or both > 0 with a sum of at most 1 (the speed rises, holds, falls)"
             )
     if cfg.reference.kind == "csv" and not cfg.reference.csv_file:
         errors.append("reference.csv_file: empty; kind csv needs a file with columns t_s,yaw_rad,pitch_rad")

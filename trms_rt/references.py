@@ -25,6 +25,30 @@ def quintic(s: np.ndarray) -> np.ndarray:
     return np.asarray(s**3 * (10.0 - 15.0 * s + 6.0 * s * s), dtype=float)
 
 
+def ramped_step(s: np.ndarray, accel: float, decel: float) -> np.ndarray:
+    """A step 0 → 1 over s ∈ [0, 1] whose speed rises over ``accel``, holds, and falls over ``decel``.
+
+    The speed ramps are quintics, so the acceleration is continuous. At the same duration the
+    peak speed is 1 / (1 − (accel + decel) / 2) of the mean, where the quintic's is 1.875: for an
+    axis whose speed is what limits it (yaw: friction against the weak reverse tail), the same
+    step asks for less speed. Requires accel, decel > 0 and accel + decel ≤ 1.
+    """
+    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)
+
+    def ramp_area(x: np.ndarray) -> np.ndarray:  # ∫ quintic from 0 to x
+        return np.asarray(x**4 * (2.5 - 3.0 * x + x * x), dtype=float)
+
+    total = 1.0 - 0.5 * (accel + decel)
+    p = np.where(s < accel, accel * ramp_area(s / accel), 0.5 * accel + (s - accel))
+    p = np.where(s > 1.0 - decel, total - decel * ramp_area((1.0 - s) / decel), p)
+    return np.asarray(p / total, dtype=float)
+
+
+def transition(s: np.ndarray, accel: float = 0.0, decel: float = 0.0) -> np.ndarray:
+    """One axis' step shape on s ∈ [0, 1]: the quintic, or :func:`ramped_step` when both fractions are > 0."""
+    return ramped_step(s, accel, decel) if accel > 0 and decel > 0 else quintic(s)
+
+
 MAX_CSV_BYTES = 64 << 20
 
 
@@ -81,8 +105,14 @@ def _square(c: ReferenceConfig, t: np.ndarray) -> np.ndarray:
     return np.asarray(np.asarray(c.offset_rad) + sign * np.asarray(c.amplitude_rad), dtype=float)
 
 
-def smooth_jumps(t_s: np.ndarray, r_rad: np.ndarray, transition_s: tuple[float, float]) -> np.ndarray:
-    """Replace each jump of ``r_rad`` (n, 2) by a quintic of ``transition_s`` per axis, starting at the jump."""
+def smooth_jumps(
+    t_s: np.ndarray,
+    r_rad: np.ndarray,
+    transition_s: tuple[float, float],
+    accel: tuple[float, float] = (0.0, 0.0),
+    decel: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """Replace each jump of ``r_rad`` (n, 2) by a :func:`transition` of ``transition_s`` per axis, from the jump."""
     out = r_rad.copy()
     for a in range(2):
         T = transition_s[a]
@@ -92,7 +122,7 @@ def smooth_jumps(t_s: np.ndarray, r_rad: np.ndarray, transition_s: tuple[float, 
         for j in jumps:
             lo, hi = r_rad[j - 1, a], r_rad[j, a]
             win = (t_s >= t_s[j]) & (t_s <= t_s[j] + T)
-            out[win, a] = lo + (hi - lo) * quintic((t_s[win] - t_s[j]) / T)
+            out[win, a] = lo + (hi - lo) * transition((t_s[win] - t_s[j]) / T, accel[a], decel[a])
     return out
 
 
@@ -102,7 +132,9 @@ def raw_reference(c: ReferenceConfig, t_s: np.ndarray) -> np.ndarray:
     if c.kind == "square":
         return _square(c, t_s)
     if c.kind == "smoothed_square":
-        return smooth_jumps(t_s, _square(c, t_s), c.transition_s)
+        return smooth_jumps(
+            t_s, _square(c, t_s), c.transition_s, c.transition_accel_fraction, c.transition_decel_fraction
+        )
     if c.kind == "sine":
         phase = np.sin(2 * np.pi * t_s / c.period_s)[:, None]
         return np.asarray(np.asarray(c.offset_rad) + phase * np.asarray(c.amplitude_rad), dtype=float)
@@ -116,7 +148,7 @@ def learning_reference(
     """What the ILC learns to track: the raw reference, or its feasible version (``learn_on``)."""
     if c.learn_on == "raw":
         return raw_rad
-    r = smooth_jumps(t_s, raw_rad, c.transition_s)
+    r = smooth_jumps(t_s, raw_rad, c.transition_s, c.transition_accel_fraction, c.transition_decel_fraction)
     if c.start_transition_s > 0:
         blend = 1.0 - quintic(np.asarray(t_s) / c.start_transition_s)
         r = r + (np.asarray(start_rad) - r[0])[None, :] * blend[:, None]

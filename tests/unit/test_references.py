@@ -5,7 +5,7 @@ import pytest
 
 from trms_rt.config import ReferenceConfig
 from trms_rt.errors import ConfigError
-from trms_rt.references import learning_reference, load_csv, quintic, raw_reference
+from trms_rt.references import learning_reference, load_csv, quintic, ramped_step, raw_reference
 
 T = np.arange(3001) * 0.01
 
@@ -66,3 +66,41 @@ def test_bad_csv(tmp_path, text, msg):
 def test_missing_csv_names_the_key(tmp_path):
     with pytest.raises(ConfigError, match="reference.csv_file"):
         load_csv(str(tmp_path / "none.csv"))
+
+
+@pytest.mark.parametrize("accel, decel", [(0.15, 0.35), (0.5, 0.5), (0.3, 0.2), (0.01, 0.01)])
+def test_ramped_step_rises_holds_and_falls_smoothly(accel, decel):
+    s = np.linspace(0.0, 1.0, 20001)
+    p = ramped_step(s, accel, decel)
+    v = np.gradient(p, s)
+    a = np.gradient(v, s)
+    assert p[0] == 0.0 and p[-1] == pytest.approx(1.0, abs=1e-12) and np.all(np.diff(p) >= 0)
+    assert v.max() == pytest.approx(1.0 / (1.0 - 0.5 * (accel + decel)), rel=1e-3)  # the plateau speed
+    assert abs(v[0]) < 1e-3 and abs(v[-1]) < 1e-3  # starts and ends at rest
+    assert np.max(np.abs(np.diff(a))) < 0.05 * np.max(np.abs(a))  # no jump in acceleration
+    held = (s > accel + 0.01) & (s < 1.0 - decel - 0.01)
+    assert np.allclose(v[held], v.max(), rtol=1e-6)
+
+
+def test_a_ramped_yaw_step_asks_for_less_speed_than_the_quintic_in_the_same_time():
+    quint = ReferenceConfig(transition_s=(3.2, 2.5))
+    ramped = ReferenceConfig(
+        transition_s=(3.2, 2.5), transition_accel_fraction=(0.15, 0.0), transition_decel_fraction=(0.35, 0.0)
+    )
+    raw = raw_reference(quint, T)
+    rq, rr = (learning_reference(c, T, raw, (0.4, 0.4)) for c in (quint, ramped))
+    speed_q, speed_r = (np.max(np.abs(np.gradient(r[:, 0], T))) for r in (rq, rr))
+    assert speed_r < 0.8 * speed_q  # 1/(1 - 0.25) = 1.33 of the mean speed, against the quintic's 1.875
+    assert np.array_equal(rq[:, 1], rr[:, 1])  # pitch keeps its quintic
+    after = T >= 15.0 + 3.2
+    assert np.allclose(rr[after & (T < 29.9), 0], -0.4)  # both reach the level at the transition's end
+
+
+@pytest.mark.parametrize("accel, decel", [(0.2, 0.0), (0.0, 0.3), (0.6, 0.5)])
+def test_speed_fractions_must_come_as_a_pair_that_fits_the_transition(accel, decel):
+    from trms_rt.config import validate
+
+    _, errors = validate(
+        {"reference": {"transition_accel_fraction": [accel, 0], "transition_decel_fraction": [decel, 0]}}
+    )
+    assert len(errors) == 1 and "transition_accel_fraction[0]" in errors[0] and "both 0" in errors[0]
