@@ -3,14 +3,14 @@
 # Axis order is always [yaw, pitch]; rotor order [tail, main] (tail drives yaw).
 # Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config
 # Opt-in variant: the two-degree-of-freedom tail target and homing (docs/design.md §6, "The two-
-# degree-of-freedom tail target"). Differs from trms.yaml in home.max_s, ilc.reject_margin,
-# control.actuator.feedforward_rate_limit_rad_s2, reference.transition_s[0], ilc.change_weight[0],
-# ilc.learn_after_s[0], ilc.q_filter_s[0], and the yaw step's speed profile
+# degree-of-freedom tail target"). Differs from trms.yaml in control.gamma1[0], home.max_s,
+# ilc.reject_margin, control.actuator.feedforward_rate_limit_rad_s2, reference.transition_s[0],
+# ilc.change_weight[0], ilc.learn_after_s[0], ilc.q_filter_s[0], and the yaw step's speed profile
 # reference.transition_accel_fraction[0] and reference.transition_decel_fraction[0] (§6, "The
 # speed-limited yaw step").
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
-  gamma1: [0.937, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
+  gamma1: [1.15, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
   gamma2: [1.671, 4.922]  # float > 0 [1/s diag Γ2 [yaw, pitch]]; default [1.671, 4.922]
   input_gain_kgm2: [0.062, 0.065]  # float > 0 [kg·m² diag M̄ [yaw, pitch]; [1, 1] = paper]; default [0.062, 0.065]
   estimator:  # Disturbance estimate, eq. 24, and how rates are obtained from angles.

@@ -195,7 +195,7 @@ def test_two_dof_config_homes_so_the_start_barely_kicks_yaw():
 def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error(caplog, memory_recorder):
     """Near zero tail thrust the speed target inverts F = k(|ω|+ω0)ω; if φ̂ counts eq. 9-10's
     k|ω|ω as applied, the loop's fixed point has μ − Γ1 q ≠ 0 and yaw rests short of the pose
-    (≈ 0.035 rad at +0.4 rad); counting the regularised map, homing settles within 0.01 rad."""
+    (≈ 0.03 rad at +0.4 rad); counting the regularised map, homing settles within 0.01 rad."""
     import dataclasses
 
     from trms_rt.config import load_config
