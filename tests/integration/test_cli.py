@@ -136,3 +136,30 @@ def test_a_reader_that_stops_early_ends_the_run_quietly(shipped_config_path):
     proc.stdout.close()  # as `| head -1` does
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 141 and err == b"", err
+
+
+@pytest.mark.parametrize(
+    "service, words",
+    [
+        ({"control_socket": "/tmp/" + "d" * 120 + "/control.sock"}, "service.control_socket"),
+        ({"state_dir": "FILE"}, "service.state_dir"),
+        ({"log_dir": "/proc/no-such-dir"}, "service.log_dir"),
+    ],
+)
+def test_serve_names_a_service_path_it_cannot_use_before_it_locks_or_opens_the_bus(
+    tmp_path, shipped_config_path, service, words
+):
+    data = yaml.safe_load(shipped_config_path.read_text())
+    data["bus"]["dbc_file"] = str(shipped_config_path.parent / data["bus"]["dbc_file"])
+    (tmp_path / "FILE").write_text("x")
+    data["service"] = {
+        "control_socket": str(tmp_path / "ctl.sock"),
+        "state_dir": str(tmp_path / "state"),
+        "log_dir": str(tmp_path / "logs"),
+        **{k: str(tmp_path / v) if v == "FILE" else v for k, v in service.items()},
+    }
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    code, _, err = run("serve", "-c", str(cfg))
+    assert code == 2 and words in err and "bus.interface" not in err, err
+    assert not (tmp_path / "ctl.sock.lock").exists()  # refused before the instance lock

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import time
 from pathlib import Path
@@ -174,11 +175,41 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = _cfg(args)
     svc = cfg.service
     socket_path = default_socket_path(svc.control_socket)
+    _check_service_paths(cfg, socket_path)
     lock = InstanceLock(socket_path)  # before anything a running instance owns: socket, state, bus
     try:
         return _serve_locked(cfg, socket_path, err, args)
     finally:
         lock.release()
+
+
+UNIX_PATH_MAX = 107  # bytes of a Unix socket path (sun_path is 108 with its NUL)
+
+
+def _check_service_paths(cfg, socket_path: Path) -> None:
+    """The service's socket, state and log places, checked before the lock, the bus or a rotor."""
+    from trms_rt.control_socket import service_dir
+
+    svc = cfg.service
+    where = "service.control_socket" if svc.control_socket else "$RUNTIME_DIRECTORY/control.sock"
+    if len(os.fsencode(socket_path)) > UNIX_PATH_MAX:
+        raise ConfigError(
+            f"{where}: {str(socket_path)[:60]}... is {len(os.fsencode(socket_path))} bytes; a Unix socket "
+            f"path is at most {UNIX_PATH_MAX}: choose a shorter one (the default is /run/trms-rt/control.sock)"
+        )
+    for key, env, fallback in (("state_dir", "STATE_DIRECTORY", "state"), ("log_dir", "LOGS_DIRECTORY", "logs")):
+        d = service_dir(getattr(svc, key), env, fallback)
+        name = f"service.{key}" if getattr(svc, key) else f"${env} (or ./{fallback})"
+        if d.exists() and not d.is_dir():
+            raise ConfigError(f"{name}: {d} exists and is not a directory; give a directory")
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(
+                f"{name}: {d} cannot be created ({exc.strerror or exc}); give a writable directory"
+            ) from None
+        if not os.access(d, os.W_OK | os.X_OK):
+            raise ConfigError(f"{name}: {d} is not writable by this user; give a writable directory")
 
 
 def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace | None = None) -> int:
