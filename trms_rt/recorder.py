@@ -438,7 +438,14 @@ class Recorder:
 
         writer = None
         try:
-            self._stream = open(self._output, "wb") if isinstance(self._output, (str, Path)) else self._output
+            if isinstance(self._output, (str, Path)):
+                # never over another file, even one a second run created after the CLI's check ("x");
+                # a device (/dev/null, /dev/full) or an empty file (nothing to lose) is opened as it is
+                out = Path(self._output)
+                reuse = out.is_char_device() or (out.is_file() and out.stat().st_size == 0)
+                self._stream = open(out, "wb" if reuse else "xb")
+            else:
+                self._stream = self._output
             writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
             writer.start(profile="", library=f"trms-rt {__version__}")
             channels = {}

@@ -5,7 +5,6 @@ from __future__ import annotations
 import errno
 import io
 import json
-import os
 import threading
 import time
 
@@ -211,13 +210,34 @@ def test_offline_runs_wait_for_room_instead_of_dropping(tmp_path):
     assert [c["sample"] for c in read_log(path).messages["/trms/cycle"]] == list(range(5000))
 
 
-def test_a_writer_stuck_in_the_file_system_is_an_error_that_counts_what_is_lost(tmp_path):
-    fifo = tmp_path / "no-reader"
-    os.mkfifo(fifo)  # opening it for writing waits for a reader that never comes
-    rec = Recorder(fifo).start()  # waits 5 s for the file to open, then lets the run go on
+class Stuck(io.BytesIO):
+    """A file whose writes never return (a hung network file system), until released."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.release = threading.Event()
+
+    def write(self, b) -> int:
+        self.release.wait()
+        return super().write(b)
+
+
+def test_a_writer_stuck_in_the_file_system_is_an_error_that_counts_what_is_lost():
+    out = Stuck()
+    rec = Recorder(out).start()  # waits up to 5 s for the header to be written, then lets the run go on
     for i in range(50):
         rec.cycle(i, LoggedCycle(*((1, i, i * 0.01, i, 1000) + (0.1,) * 18 + (False, False, True, "ok", False, ""))))
     stats = rec.close(timeout_s=0.3)
     assert stats["written"] == 0 and stats["dropped"] == 50
     assert "did not finish within 0.3 s" in stats["error"] and "50 records not written" in stats["error"]
-    os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)  # let the stuck writer thread go
+    out.release.set()  # let the stuck writer thread go
+
+
+def test_a_log_that_appears_after_the_check_is_not_written_over(tmp_path):
+    p = tmp_path / "raced.mcap"
+    rec = Recorder(p)
+    p.write_bytes(b"another run's log")  # created between the CLI's check and the writer's open
+    rec.start()
+    stats = rec.close()
+    assert p.read_bytes() == b"another run's log"
+    assert stats["error"] and "exists" in stats["error"]
