@@ -163,3 +163,17 @@ def test_serve_names_a_service_path_it_cannot_use_before_it_locks_or_opens_the_b
     code, _, err = run("serve", "-c", str(cfg))
     assert code == 2 and words in err and "bus.interface" not in err, err
     assert not (tmp_path / "ctl.sock.lock").exists()  # refused before the instance lock
+
+
+def test_an_output_file_is_written_whole_and_never_over_one_made_meanwhile(tmp_path):
+    from trms_rt.cli.common import write_new_file
+    from trms_rt.errors import LogError
+
+    out = tmp_path / "rig.yaml"
+    write_new_file("-o", out, "a: 1\n")
+    assert out.read_text() == "a: 1\n"
+    with pytest.raises(LogError, match="exists"):  # as if another run wrote it after the first check
+        write_new_file("-o", out, "b: 2\n")
+    assert out.read_text() == "a: 1\n" and sorted(p.name for p in tmp_path.iterdir()) == ["rig.yaml"]
+    with pytest.raises(LogError, match="cannot be written"):
+        write_new_file("-o", tmp_path / "missing" / "x.yaml", "c: 3\n")

@@ -8,6 +8,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import os
 from pathlib import Path
 from typing import TextIO
 
@@ -174,6 +175,40 @@ def check_new_file(flag: str, p: Path) -> None:
             f"{flag} {p}: {'exists' if p.exists() or p.is_symlink() else f'directory {p.parent} does not exist'}; "
             "give a new file name in an existing directory (nothing is overwritten)"
         )
+
+
+def write_new_file(flag: str, path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all, and never over a file that exists by then.
+
+    A temporary file beside it is written and fsynced, then hard-linked to ``path`` (which fails
+    if another run made ``path`` meanwhile); where the file system has no hard links, ``path`` is
+    created exclusively instead.
+    """
+    import errno
+
+    from trms_rt.errors import LogError
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "x", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        try:
+            os.link(tmp, path)
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                raise
+            with open(path, "x", encoding="utf-8") as out:
+                out.write(text)
+    except FileExistsError:
+        raise LogError(
+            f"{flag} {path}: exists (made while this ran?); nothing is overwritten: give a new name"
+        ) from None
+    except OSError as exc:
+        raise LogError(f"{flag} {path}: cannot be written ({exc.strerror or exc}); nothing was written") from None
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):

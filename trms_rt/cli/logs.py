@@ -6,9 +6,8 @@ import argparse
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt.cli.common import check_new_file, config_arg, int_arg
+from trms_rt.cli.common import check_new_file, config_arg, int_arg, write_new_file
 from trms_rt.config import load_config
-from trms_rt.errors import LogError
 
 
 def add_parsers(sub) -> None:
@@ -165,13 +164,7 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"# for the controller on this rig, M̄ = control.input_gain_kgm2: {gain} (not merged here: the\n"
         f"# plant keys make the simulated rig this one; M̄ changes the controller)\n"
     )
-    tmp = args.out.with_name(f".{args.out.name}.tmp")
-    try:
-        tmp.write_text(header + yaml.safe_dump(fit.overlay(), sort_keys=False))
-        tmp.replace(args.out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise LogError(f"-o {args.out}: cannot be written ({exc.strerror or exc}); nothing was written") from None
+    write_new_file("-o", args.out, header + yaml.safe_dump(fit.overlay(), sort_keys=False))
     reverse = str(fit.reverse_thrust_scale) if fit.reverse_excited else "not fitted (the tail hardly ran in reverse)"
     cable = fit.cable_stiffness_Nm_per_rad
     lines = [

@@ -21,6 +21,7 @@ from trms_rt.cli.common import (
     run_and_print,
     seconds_arg,
     with_log_status,
+    write_new_file,
 )
 from trms_rt.config import config_errors, load_config
 from trms_rt.errors import LogError, TrmsError
@@ -433,12 +434,12 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         overlay, sort_keys=False
     )
     try:
-        args.out.write_text(text)
-    except OSError as exc:  # after hours of search: the best settings go to stdout, the study stays
+        write_new_file("-o", args.out, text)
+    except LogError as exc:  # after hours of search: the best settings go to stdout, the study stays
         out.write(text)
         err.write(
-            f"trms-rt tune: -o {args.out} cannot be written ({exc.strerror or exc}); the best settings are "
-            f"printed above, and the study is kept in {args.results} (`--resume` with a new -o writes them again)\n"
+            f"trms-rt tune: {exc}; the best settings are printed above, and the study is kept in "
+            f"{args.results} (`--resume` with a new -o writes them again)\n"
         )
         return 2
     out.write(
