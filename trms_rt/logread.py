@@ -138,7 +138,12 @@ def _summary(fh: IO[bytes]) -> tuple[Any, str]:
             return None, "no footer"
         if stored:  # CRC of everything from the summary's start through the footer's offset fields
             fh.seek(start)
-            crc = zlib.crc32(fh.read(size - len(MCAP_MAGIC) - 4 - start))
+            crc, left = 0, size - len(MCAP_MAGIC) - 4 - start
+            while left > 0:  # in blocks: a damaged offset may point anywhere in a large file
+                block = fh.read(min(left, 1 << 20))
+                if not block:
+                    break
+                crc, left = zlib.crc32(block, crc), left - len(block)
             if crc != stored:
                 return None, "the index (summary section) is damaged"
         fh.seek(0)
