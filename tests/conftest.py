@@ -52,6 +52,20 @@ def make_config() -> Callable[..., Config]:
     return build
 
 
+@pytest.fixture
+def config_file(tmp_path) -> Callable[..., Path]:
+    """Write the shipped file with nested overrides to ``tmp_path`` (its DBC by absolute path); returns the path."""
+    base = yaml.safe_load(SHIPPED.read_text())
+    base["bus"]["dbc_file"] = str(SHIPPED.parent / base["bus"]["dbc_file"])
+
+    def build(overrides: dict[str, Any] | None = None, name: str = "cfg.yaml") -> Path:
+        p = tmp_path / name
+        p.write_text(yaml.safe_dump(_deep_merge(base, overrides or {})))
+        return p
+
+    return build
+
+
 def pytest_collection_modifyitems(config, items):
     """Every test under tests/hil is marked ``hil`` (and ``slow``): ``-m 'not hil'`` runs the rest."""
     for item in items:

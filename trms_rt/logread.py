@@ -29,6 +29,7 @@ from trms_rt.recorder import SCHEMAS, TOPICS
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECORD_SIZE_LIMIT = 1 << 30  # bytes; a damaged length field must not make the reader allocate 4 GiB
 RECORDER_LIBRARY = "trms-rt"  # Header.library prefix of a file the recorder wrote
+RECORDER_CHANNELS = dict(enumerate(TOPICS, 1))  # the ids the recorder's writer gives its channels
 
 
 @dataclass
@@ -56,6 +57,11 @@ class LogRecord(NamedTuple):
     value: Any = None
     log_time_ns: int = 0
     raw: Any = None  # the mcap record (messages: for rewriting)
+
+    @property
+    def is_problem(self) -> bool:
+        """A "problem" or "damaged" record: something a tool reading the log should say."""
+        return self.kind in ("problem", "damaged")
 
 
 def check_mcap(path: str | Path) -> None:
@@ -156,8 +162,7 @@ def _summary(fh: IO[bytes]) -> tuple[Any, str]:
 
 def _iter_indexed(fh: IO[bytes], summary: Any) -> Iterator[LogRecord]:
     """Messages through the chunk index, merged in log-time order; each chunk read and checked alone."""
-    from mcap.records import Chunk
-    from mcap.stream_reader import StreamReader
+    from mcap.records import Attachment, Chunk
 
     channels = {cid: ch.topic for cid, ch in summary.channels.items()}
     heap: list[tuple[int, int, LogRecord]] = []
@@ -166,11 +171,7 @@ def _iter_indexed(fh: IO[bytes], summary: Any) -> Iterator[LogRecord]:
         while heap and heap[0][0] < ci.message_start_time:
             yield heapq.heappop(heap)[2]
         try:
-            fh.seek(ci.chunk_start_offset)
-            limit = min(max(ci.chunk_length, 64), RECORD_SIZE_LIMIT)
-            chunk = next(iter(StreamReader(fh, skip_magic=True, emit_chunks=True, record_size_limit=limit).records))
-            if not isinstance(chunk, Chunk):
-                raise ValueError(f"a {chunk.__class__.__name__} record where the index puts a chunk")
+            chunk, _ = _record_at(fh, ci.chunk_start_offset, ci.chunk_length, Chunk)
             for rec in _chunk_messages(chunk, channels):
                 heapq.heappush(heap, (rec.log_time_ns, seq, rec))
                 seq += 1
@@ -181,29 +182,31 @@ def _iter_indexed(fh: IO[bytes], summary: Any) -> Iterator[LogRecord]:
     yield from _metadata(fh)
     for ai in summary.attachment_indexes:
         try:
-            a = _read_attachment(fh, ai.offset, ai.length)
+            a, raw = _record_at(fh, ai.offset, ai.length, Attachment)
+            stored = int.from_bytes(raw[-4:], "little")  # the mcap reader skips this check
+            if stored and zlib.crc32(raw[9:-4]) != stored:
+                raise ValueError("CRC mismatch")
         except Exception as exc:  # the mcap reader's own types
             yield LogRecord("problem", f"attachment {ai.name[:60]!r} is damaged ({exc}): skipped")
             continue
         yield LogRecord("attachment", a.name, a.data, raw=a)
 
 
-def _read_attachment(fh: IO[bytes], offset: int, length: int) -> Any:
-    """The Attachment record at ``offset`` after its CRC check (the mcap reader skips that check)."""
-    from mcap.records import Attachment
+def _record_at(fh: IO[bytes], offset: int, length: int, kind: type) -> tuple[Any, bytes]:
+    """The ``kind`` record the index puts at ``offset`` (``length`` bytes with its framing), and its bytes.
+
+    Only ``length`` bytes are read: a damaged length field inside cannot make the reader allocate more.
+    """
     from mcap.stream_reader import StreamReader
 
-    if not 13 <= length <= RECORD_SIZE_LIMIT:
+    if not 9 < length <= RECORD_SIZE_LIMIT:
         raise ValueError(f"indexed length {length}")
     fh.seek(offset)
     raw = fh.read(length)
-    stored = int.from_bytes(raw[-4:], "little")
-    if stored and zlib.crc32(raw[9:-4]) != stored:
-        raise ValueError("CRC mismatch")
-    a = next(iter(StreamReader(io.BytesIO(raw), skip_magic=True, record_size_limit=length).records))
-    if not isinstance(a, Attachment):
-        raise ValueError(f"a {a.__class__.__name__} record where the index puts an attachment")
-    return a
+    rec = next(iter(StreamReader(io.BytesIO(raw), skip_magic=True, emit_chunks=True, record_size_limit=length).records))
+    if not isinstance(rec, kind):
+        raise ValueError(f"a {rec.__class__.__name__} record where the index puts a {kind.__name__}")
+    return rec, raw
 
 
 def _metadata(fh: IO[bytes]) -> Iterator[LogRecord]:
@@ -240,7 +243,7 @@ def _iter_stream(fh: IO[bytes]) -> Iterator[LogRecord]:
                 for m in msgs:
                     if m.name == "?" and recorder_file:
                         # the chunk that declared the channels was the damaged one: the recorder's ids are fixed
-                        m = m._replace(name=dict(enumerate(TOPICS, 1)).get(m.raw.channel_id, "?"))
+                        m = m._replace(name=RECORDER_CHANNELS.get(m.raw.channel_id, "?"))
                     yield m
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec.topic

@@ -135,7 +135,7 @@ def logged_runs(
 
     rows: dict[int, list[tuple[float, ...]]] = {}
     for rec in iter_log(path):
-        if rec.kind in ("problem", "damaged") and on_problem is not None:
+        if rec.is_problem and on_problem is not None:
             on_problem(f"{path}: {rec.name}")
         if rec.kind != "message" or rec.name != "/trms/cycle" or not isinstance(rec.value, dict):
             continue

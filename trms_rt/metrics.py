@@ -69,6 +69,16 @@ def step_metric(
     return settling, over
 
 
+def _step_time(t_s: np.ndarray, j: int, dt_s: float) -> float:
+    """The time of a step at sample ``j``, on the control grid (the first sample at the new level), s."""
+    return round(float(t_s[j]) / dt_s) * dt_s
+
+
+def _at(bound: StepBound, step_t_s: float, dt_s: float) -> bool:
+    """Whether ``bound`` is the bound of a step at ``step_t_s``: the one rule for matching and checking."""
+    return abs(bound.t_s - step_t_s) < 0.5 * dt_s + 1e-9
+
+
 def step_metrics(
     t_s: np.ndarray,
     y_rad: np.ndarray,
@@ -85,8 +95,8 @@ def step_metrics(
         later = [s[1] for s in steps[k + 1 :] if s[0] == a]
         end = later[0] if later else len(t_s)
         settling, over = step_metric(t_s, y_rad[:, a], j, end, frm, to, band)
-        t0 = round(float(t_s[j]) / dt_s) * dt_s  # first sample at the new level
-        bound = next((b.bound_s for b in bounds if b.axis == AXES[a] and abs(b.t_s - t0) < 0.5 * dt_s + 1e-9), None)
+        t0 = _step_time(t_s, j, dt_s)
+        bound = next((b.bound_s for b in bounds if b.axis == AXES[a] and _at(b, t0, dt_s)), None)
         ratio = (settling / bound) if (bound and settling is not None) else None
         out.append(StepMetric(AXES[a], t0, frm, to, settling, over, bound, ratio))
     return out
@@ -109,7 +119,7 @@ def bound_problems(
     steps = find_steps(t_s, raw_rad, start_rad if start_rad is not None else (raw_rad[0, 0], raw_rad[0, 1]))
     times: dict[str, list[float]] = {axis: [] for axis in AXES}
     for a, j, _, _ in steps:
-        times[AXES[a]].append(round(float(t_s[j]) / dt_s) * dt_s)
+        times[AXES[a]].append(_step_time(t_s, j, dt_s))
     problems = []
     seen: dict[tuple[str, int], int] = {}
     for i, b in enumerate(bounds):
@@ -123,7 +133,7 @@ def bound_problems(
         at = times[b.axis]
         if not at or (start_rad is None and b.t_s < 0.5 * dt_s):
             continue
-        if not any(abs(b.t_s - t) < 0.5 * dt_s + 1e-9 for t in at):
+        if not any(_at(b, t, dt_s) for t in at):
             listed = ", ".join(f"{t:g}" for t in at[:10]) + (", ..." if len(at) > 10 else "")
             problems.append(
                 f"trial.step_bounds[{i}]: the reference has no {b.axis} step at t_s {b.t_s:g}, so this bound is "

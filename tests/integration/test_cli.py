@@ -147,19 +147,14 @@ def test_a_reader_that_stops_early_ends_the_run_quietly(shipped_config_path):
     ],
 )
 def test_serve_names_a_service_path_it_cannot_use_before_it_locks_or_opens_the_bus(
-    tmp_path, shipped_config_path, service, words
+    tmp_path, config_file, service, words
 ):
-    data = yaml.safe_load(shipped_config_path.read_text())
-    data["bus"]["dbc_file"] = str(shipped_config_path.parent / data["bus"]["dbc_file"])
     (tmp_path / "FILE").write_text("x")
-    data["service"] = {
-        "control_socket": str(tmp_path / "ctl.sock"),
-        "state_dir": str(tmp_path / "state"),
-        "log_dir": str(tmp_path / "logs"),
-        **{k: str(tmp_path / v) if v == "FILE" else v for k, v in service.items()},
-    }
-    cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(yaml.safe_dump(data))
+    paths = {"control_socket": str(tmp_path / "ctl.sock"), "state_dir": str(tmp_path / "state")}
+    paths["log_dir"] = str(tmp_path / "logs")
+    cfg = config_file(
+        {"service": {**paths, **{k: str(tmp_path / v) if v == "FILE" else v for k, v in service.items()}}}
+    )
     code, _, err = run("serve", "-c", str(cfg))
     assert code == 2 and words in err and "bus.interface" not in err, err
     assert not (tmp_path / "ctl.sock.lock").exists()  # refused before the instance lock

@@ -209,7 +209,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         time.sleep(args.wait)
         t0_log = t0_wall = None
         for rec in iter_log(args.file):
-            if rec.kind in ("problem", "damaged"):
+            if rec.is_problem:
                 err.write(f"trms-rt replay: warning: {args.file}: {rec.name}\n")
             if rec.kind != "message" or not isinstance(rec.value, dict):
                 continue

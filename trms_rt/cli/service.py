@@ -175,10 +175,10 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     cfg = _cfg(args)
     svc = cfg.service
     socket_path = default_socket_path(svc.control_socket)
-    _check_service_paths(cfg, socket_path)
+    state_dir, log_dir = _service_dirs(cfg, socket_path)
     lock = InstanceLock(socket_path)  # before anything a running instance owns: socket, state, bus
     try:
-        return _serve_locked(cfg, socket_path, err, args)
+        return _serve_locked(cfg, socket_path, state_dir, log_dir, err, args)
     finally:
         lock.release()
 
@@ -186,8 +186,11 @@ def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 UNIX_PATH_MAX = 107  # bytes of a Unix socket path (sun_path is 108 with its NUL)
 
 
-def _check_service_paths(cfg, socket_path: Path) -> None:
-    """The service's socket, state and log places, checked before the lock, the bus or a rotor."""
+def _service_dirs(cfg, socket_path: Path) -> tuple[Path, Path]:
+    """The service's state and log directories, made, with them and the socket path checked first.
+
+    Before the lock, the bus or a rotor: a path the service cannot use is named by its key.
+    """
     from trms_rt.control_socket import service_dir
 
     svc = cfg.service
@@ -197,6 +200,7 @@ def _check_service_paths(cfg, socket_path: Path) -> None:
             f"{where}: {str(socket_path)[:60]}... is {len(os.fsencode(socket_path))} bytes; a Unix socket "
             f"path is at most {UNIX_PATH_MAX}: choose a shorter one (the default is /run/trms-rt/control.sock)"
         )
+    dirs = []
     for key, env, fallback in (("state_dir", "STATE_DIRECTORY", "state"), ("log_dir", "LOGS_DIRECTORY", "logs")):
         d = service_dir(getattr(svc, key), env, fallback)
         name = f"service.{key}" if getattr(svc, key) else f"${env} (or ./{fallback})"
@@ -210,23 +214,25 @@ def _check_service_paths(cfg, socket_path: Path) -> None:
             ) from None
         if not os.access(d, os.W_OK | os.X_OK):
             raise ConfigError(f"{name}: {d} is not writable by this user; give a writable directory")
+        dirs.append(d)
+    return dirs[0], dirs[1]
 
 
-def _serve_locked(cfg, socket_path: Path, err: TextIO, args: argparse.Namespace | None = None) -> int:
+def _serve_locked(
+    cfg, socket_path: Path, state_dir: Path, log_dir: Path, err: TextIO, args: argparse.Namespace | None = None
+) -> int:
     from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.control_socket import ControlServer, service_dir
+    from trms_rt.control_socket import ControlServer
     from trms_rt.notify import Notifier
     from trms_rt.rtsetup import prepare_realtime
     from trms_rt.session import LIVE_SETTINGS, Session, initial_feedforward_for
 
     svc = cfg.service
-    state_file = service_dir(svc.state_dir, "STATE_DIRECTORY", "state") / "feedforward.json"
-    log_dir = service_dir(svc.log_dir, "LOGS_DIRECTORY", "logs")
+    state_file = state_dir / "feedforward.json"
     notifier = Notifier()
     ff, msg, learned, _ = initial_feedforward_for(cfg, state_file, move_aside=True)
     log.info("trms-rt serve: %s", msg)
     # helper threads first: they must not inherit SCHED_FIFO
-    log_dir.mkdir(parents=True, exist_ok=True)
     stamp = time.strftime("trms-%Y%m%dT%H%M%S")
     log_path = log_dir / f"{stamp}.mcap"
     k = 1
