@@ -8,9 +8,11 @@ import subprocess
 import sys
 import time
 
-from hil.harness import event_queue, wait_event
+from hil.harness import drain, event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
+
+STALL_RETRIES = 3  # attempts before a host that stalls the bus every second is a failure, not a flake
 
 
 def start_run(cfg, *args: str) -> subprocess.Popen:
@@ -64,18 +66,33 @@ def test_ctrl_c_is_a_safe_stop(transport, hil_config, emulator):
             "bus": {"interface": interface, "channel": channel},
         }
     )
-    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
-    wait_event(events, "boot")
-    proc = start_run(cfg, "--trials", "3")
-    wait_event(events, "armed", timeout_s=20)
-    time.sleep(1.0)
+    stalls = []
+    for _ in range(STALL_RETRIES):
+        node = emulator(cfg, interface, channel, mode="realtime")
+        events = event_queue(node)
+        wait_event(events, "boot")
+        proc = start_run(cfg, "--trials", "3")
+        wait_event(events, "armed", timeout_s=20)
+        time.sleep(1.0)
+        before = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
+        if not before:
+            break
+        # the host stalled the loopback hub past the node's command timeout before Ctrl-C: the node
+        # zeroed on its own and the run faulted, which is right but not what this test is about
+        stalls.append(before[0])
+        proc.kill()
+        proc.communicate(timeout=20)
+        node.kill()
+        node.wait(timeout=20)
+    else:
+        raise AssertionError(f"the node timed out before Ctrl-C in all {STALL_RETRIES} attempts: {stalls}")
     t_int = time.time()
     proc.send_signal(signal.SIGINT)
     zeroed = wait_event(events, "outputs_zeroed", timeout_s=5)
     out, err = proc.communicate(timeout=20)
     # 0 V by the controller's ramp and disarm; on this shared VM the loopback hub sometimes stalls for
     # 30+ ms during the ramp, and then the node's own timeout gets there first: both are 0 V in time
-    assert zeroed["why"] in ("disarmed", "timeout") and zeroed["wall"] - t_int < 0.3 + 0.2
+    assert zeroed["why"] in ("disarmed", "timeout") and 0 <= zeroed["wall"] - t_int < 0.3 + 0.2, zeroed
     assert proc.returncode == 1, err  # a trial ended by a safe stop
-    assert "stopped by SIGINT after 1 trial(s)" in err
+    assert "stopped by SIGINT after 1 trial(s)" in err, err
     assert "safe stop" in out and "SIGINT" in out

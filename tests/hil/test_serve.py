@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.harness import drain
 from hil.harness import event_queue as _events
 from hil.harness import wait_event as _wait
 from trms_rt.emulator.launcher import child_env
@@ -150,14 +151,24 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     assert any("STATUS" in f for _, f in notify.messages)
 
     # SIGTERM in the middle of a trial: ramp to 0 V, disarm, save, finish the log, exit 0
-    assert ctl(cfg, "trials", "5")["ok"]
-    _wait(events, "armed", timeout_s=10)
-    time.sleep(1.0)
+    stalled = 0  # trials the node zeroed on its own before SIGTERM (a host stall past its command timeout)
+    while True:
+        drain(events)  # trials 1 and 2 ended with outputs_zeroed (disarmed): only this batch's events count
+        assert ctl(cfg, "trials", "5")["ok"]
+        _wait(events, "armed", timeout_s=10)
+        time.sleep(1.0)
+        if not [e for e in drain(events) if e["event"] == "outputs_zeroed"]:
+            break
+        # the run faulted, rightly; an operator would rearm, and so does this test, a bounded number of times
+        stalled += 1
+        assert stalled < 3, "the node timed out before SIGTERM in 3 attempts: the host stalls the bus every second"
+        wait_status(cfg, lambda s: s["state"] == "fault", timeout_s=10)
+        assert ctl(cfg, "rearm")["ok"]
     t_term = time.time()
     srv.send_signal(signal.SIGTERM)
     zeroed = _wait(events, "outputs_zeroed", timeout_s=5)
     assert zeroed["why"] in ("disarmed", "timeout")  # the controller's disarm, or the node's timeout if the hub stalled
-    assert zeroed["wall"] - t_term < 0.3 + 0.2  # safe_stop_ramp_s + margin
+    assert 0 <= zeroed["wall"] - t_term < 0.3 + 0.2, zeroed  # safe_stop_ramp_s + margin
     assert srv.wait(15) == 0, srv.stderr.read()
     err = srv.stderr.read()
     assert "feedforward saved" in err
@@ -169,11 +180,11 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     assert log.indexed, log.problems  # finished, not just flushed
     names = [e["event"] for e in log.messages["/trms/event"]]
     assert names[0] == "service_start" and names[-1] == "stop" and "trial_aborted" in names
-    assert [s["trial"] for s in log.messages["/trms/trial_summary"]] == [1, 2, 3]
     summaries = log.messages["/trms/trial_summary"]
+    assert [s["trial"] for s in summaries] == list(range(1, 4 + stalled))
     assert all(x["update"] == "accepted" or x["overruns"] > 0 for x in summaries[:2]), summaries
     n_learned = sum(x["update"] == "accepted" for x in summaries)
-    assert n_learned >= 1 and summaries[2]["update"] == "rejected"
+    assert n_learned >= 1 and all(x["update"] == "rejected" for x in summaries[2:])
 
     from trms_rt.config import load_config
     from trms_rt.trials import make_scenario
