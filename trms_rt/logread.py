@@ -328,7 +328,8 @@ def recover(src: str | Path, dst: str | Path) -> dict:
 
     Damaged chunks are left out (``damaged_chunks`` in the result lists them); everything
     before and after them is kept. ``dst`` is written beside itself as a temporary file,
-    fsynced, then renamed into place: an interrupted recovery leaves no half file, and the
+    fsynced, then linked into place (:func:`trms_rt.newfile.publish_new`): an interrupted
+    recovery leaves no half file, a file made at ``dst`` meanwhile is never replaced, and the
     input is never written. When no message could be recovered, ``dst`` is not created.
 
     Raises
@@ -338,6 +339,8 @@ def recover(src: str | Path, dst: str | Path) -> dict:
         is not in an existing directory, or cannot be written.
     """
     from mcap.writer import CompressionType, Writer
+
+    from trms_rt.newfile import publish_new
 
     src, dst = Path(src), Path(dst)
     check_mcap(src)
@@ -397,7 +400,9 @@ def recover(src: str | Path, dst: str | Path) -> dict:
             fh.flush()
             os.fsync(fh.fileno())
         if counts:  # nothing recovered: no output file at all
-            os.replace(tmp, dst)
+            publish_new(tmp, dst)
+    except FileExistsError:
+        raise LogError(f"{dst} was made while this ran; nothing is overwritten: give a new file name") from None
     except OSError as exc:
         raise LogError(f"cannot write {dst}: {exc.strerror or exc}; nothing was written") from None
     finally:

@@ -205,3 +205,20 @@ def test_a_log_path_that_is_a_fifo_or_a_dangling_symlink_is_refused_before_the_r
     for name, words in (("fifo", "is not a file"), ("dangling.mcap", "symlink to nowhere")):
         code, _, err = run("simulate", "-n", "1", "--no-progress", "--log", str(tmp_path / name))
         assert code == 2 and words in err, err
+
+
+def test_recover_never_replaces_an_output_made_while_it_ran(tmp_path, good_log, monkeypatch):
+    import trms_rt.newfile as newfile
+
+    dst = tmp_path / "out.mcap"
+    real_link = newfile.os.link
+
+    def racing_link(a, b):  # another run creates the output between the check and the link
+        Path(b).write_bytes(b"someone else's log")
+        return real_link(a, b)
+
+    monkeypatch.setattr(newfile.os, "link", racing_link)
+    code, _, err = run("log", "recover", str(good_log), str(dst))
+    assert code == 2 and "made while this ran" in err, err
+    assert dst.read_bytes() == b"someone else's log"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []

@@ -180,13 +180,11 @@ def check_new_file(flag: str, p: Path) -> None:
 def write_new_file(flag: str, path: Path, text: str) -> None:
     """Write ``text`` to ``path`` whole or not at all, and never over a file that exists by then.
 
-    A temporary file beside it is written and fsynced, then hard-linked to ``path`` (which fails
-    if another run made ``path`` meanwhile); where the file system has no hard links, ``path`` is
-    created exclusively instead.
+    A temporary file beside it is written and fsynced, then put at ``path`` by
+    :func:`trms_rt.newfile.publish_new`, which fails if another run made ``path`` meanwhile.
     """
-    import errno
-
     from trms_rt.errors import LogError
+    from trms_rt.newfile import publish_new
 
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
@@ -194,13 +192,7 @@ def write_new_file(flag: str, path: Path, text: str) -> None:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
-        try:
-            os.link(tmp, path)
-        except OSError as exc:
-            if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
-                raise
-            with open(path, "x", encoding="utf-8") as out:
-                out.write(text)
+        publish_new(tmp, path)
     except FileExistsError:
         raise LogError(
             f"{flag} {path}: exists (made while this ran?); nothing is overwritten: give a new name"

@@ -60,7 +60,7 @@ def add_parsers(sub) -> None:
         help="rewrite a killed (unindexed) log into an indexed one",
         description="Read a log front to back (as a killed writer left it) and write every "
         "whole record into a new, indexed file. The input is only read; OUT must "
-        "not exist (it is written beside itself, then renamed into place). Exit 0: "
+        "not exist and is never replaced (it is written beside itself, then linked into place). Exit 0: "
         "recovered; 1: nothing to recover; 2: unusable input or output.",
     )
     rec.add_argument("src", type=Path, metavar="IN")
