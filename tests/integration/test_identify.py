@@ -55,6 +55,7 @@ def test_identify_recovers_each_knob_within_10_percent_and_the_delay_within_2_ms
     assert gain == pytest.approx([1.3 * 0.0624, 1.3 * 0.0649], rel=0.10)  # M̄ follows the inertia
     before, after = out.split("replay RMS (1 s windows): angles ")[1].split(" rad")[0].split(" → ")
     assert float(after) < 0.25 * float(before)  # the fitted plant replays the log far better
+    assert "no better than" not in out
 
 
 def test_the_nominal_plant_is_found_nominal(tmp_path):
@@ -65,6 +66,9 @@ def test_the_nominal_plant_is_found_nominal(tmp_path):
     fit = yaml.safe_load((tmp_path / "fit.yaml").read_text())["plant"]
     for key in TRUE:
         assert fit[key] == pytest.approx(1.0, rel=0.10), (key, out)
+    before, after = (float(x) for x in out.split("replay RMS (1 s windows): angles ")[1].split(" rad")[0].split(" → "))
+    # within its bias the fit can replay a nominal log a little worse: then it says to keep the config
+    assert ("replays these logs no better than" in out) == (after > before), out
 
 
 def test_identify_never_overwrites_and_refuses_too_little_data(perturbed_log, tmp_path):

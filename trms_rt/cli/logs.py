@@ -184,8 +184,14 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)",
         "  intervals are statistical; the method's own bias, measured on plants with known knobs, "
         "is up to 7 % (docs/design.md)",
-        f"wrote {args.out}",
     ]
+    if after[0] > before[0]:  # the equation-error fit is no better than what the config already says
+        lines.append(
+            f"  the fitted plant replays these logs no better than {cfg.source}'s (angles "
+            f"{(after[0] / before[0] - 1) * 100:+.0f} %): that config already describes this rig within the "
+            "method's bias; keep its plant: keys, or log `trms-rt experiment` runs and identify those"
+        )
+    lines.append(f"wrote {args.out}")
     out.write("\n".join(lines) + "\n")
     return 0
 
