@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from hil.harness import SLOW
+from trms_rt.config import EmulatorConfig
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import start_emulator, start_hub, stop
 
@@ -49,7 +50,9 @@ def transport(request):
         yield "socketcan", "vcan0"
         return
     port = free_port()
-    hub = start_hub(port)
+    # as `trms-rt hil` runs it in real time: SCHED_FIFO beside the emulator, so that the test's own
+    # processes cannot stall the bus past the node's 30 ms command timeout
+    hub = start_hub(port, sched_priority=EmulatorConfig().sched_priority)
     try:
         yield "remote", f"ws://{LOOPBACK}:{port}/"
     finally:
