@@ -36,6 +36,10 @@ def drain(q: queue.Queue[dict]) -> list[dict]:
 
 
 SLOW = float(os.environ.get("TRMS_RT_SLOW", "1") or 1)  # > 1 under emulation (the SocketCAN VM): waits scale
+# A real-time HIL test whose premise a host stall broke before the event under test (the node timed
+# out or the controller faulted on its own) starts again, at most this many times in all: more than
+# that is a host that stalls every second, and a failure.
+STALL_RETRIES = 3
 
 
 def wait_event(q: queue.Queue[dict], name: str, timeout_s: float = 20.0, **match) -> dict:

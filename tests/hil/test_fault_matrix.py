@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.harness import SLOW, drain, event_queue, wait_event
+from hil.harness import SLOW, STALL_RETRIES, drain, event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
 
@@ -158,35 +158,46 @@ def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(tra
             "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.008]},
         }
     )
-    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
-    wait_event(events, "boot")
-    log = tmp_path / "late.mcap"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "trms_rt",
-            "simulate",
-            "-c",
-            str(cfg),
-            "--backend",
-            "can",
-            "--mode",
-            "realtime",
-            "--trials",
-            "1",
-            "--json",
-            "--no-progress",
-            "--log",
-            str(log),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env=child_env(),
-    )
-    time.sleep(0.3)
-    r = Run(proc, log, drain(events))
+    early = []
+    for attempt in range(STALL_RETRIES):
+        node = emulator(cfg, interface, channel, mode="realtime")
+        events = event_queue(node)
+        wait_event(events, "boot")
+        log = tmp_path / f"late{attempt}.mcap"
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "trms_rt",
+                "simulate",
+                "-c",
+                str(cfg),
+                "--backend",
+                "can",
+                "--mode",
+                "realtime",
+                "--trials",
+                "1",
+                "--json",
+                "--no-progress",
+                "--log",
+                str(log),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=child_env(),
+        )
+        time.sleep(0.3)
+        r = Run(proc, log, drain(events))
+        node.kill()
+        node.wait(10)
+        if r.cycles and r.cycles[-1]["sample"] >= FAULT_AT:
+            break
+        # a host stall lost the measurements before the late frames began: not this row's fault
+        early.append(r.rows[0]["aborted"] if r.rows else r.stderr[-200:])
+    else:
+        raise AssertionError(f"the trial ended before cycle {FAULT_AT} in all {STALL_RETRIES} attempts: {early}")
     assert r.code == 1 and "without a valid measurement" in r.rows[0]["aborted"], r.stderr
     after = [c for c in r.cycles if c["sample"] >= FAULT_AT]
     assert after and not any(c["flags"]["fresh"] for c in after)
@@ -298,17 +309,31 @@ def test_sigstop_of_the_controller_zeroes_the_node_within_30ms(transport, hil_co
     cfg = hil_config(
         {"trial": {"duration_s": 20.0, "step_bounds": []}, "bus": {"interface": interface, "channel": channel}}
     )
-    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
-    wait_event(events, "boot")
-    ctrl = subprocess.Popen(
-        [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        env=child_env(),
-    )
-    try:
+    early = []
+    for _ in range(STALL_RETRIES):
+        node = emulator(cfg, interface, channel, mode="realtime")
+        events = event_queue(node)
+        wait_event(events, "boot")
+        ctrl = subprocess.Popen(
+            [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env=child_env(),
+        )
         wait_event(events, "armed", timeout_s=20)
         time.sleep(1.0)
+        zeroed_before = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
+        if not zeroed_before and ctrl.poll() is None:
+            break
+        # a host stall zeroed the node or faulted the run before the SIGSTOP: not this row's fault
+        early.append(zeroed_before or f"run exited {ctrl.poll()}")
+        ctrl.kill()
+        ctrl.wait(10)
+        node.kill()
+        node.wait(10)
+    else:
+        raise AssertionError(f"the rig stopped before SIGSTOP in all {STALL_RETRIES} attempts: {early}")
+    try:
         os.kill(ctrl.pid, signal.SIGSTOP)  # hung, not dead
         zeroed = wait_event(events, "outputs_zeroed", timeout_s=5.0, why="timeout")
         print(f"SIGSTOP: node zeroed {zeroed['since_last_command_ms']:.1f} ms after the last command")

@@ -8,11 +8,9 @@ import subprocess
 import sys
 import time
 
-from hil.harness import drain, event_queue, wait_event
+from hil.harness import STALL_RETRIES, drain, event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
-
-STALL_RETRIES = 3  # attempts before a host that stalls the bus every second is a failure, not a flake
 
 
 def start_run(cfg, *args: str) -> subprocess.Popen:
