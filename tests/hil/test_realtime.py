@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+from hil.harness import STALL_RETRIES, drain
 from hil.harness import event_queue as _events
 from hil.harness import wait_event as _wait
 from trms_rt.emulator.launcher import child_env
@@ -16,10 +17,47 @@ from trms_rt.emulator.launcher import child_env
 def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emulator):
     interface, channel = transport[:2]
     path = hil_config({"trial": {"duration_s": 20.0, "step_bounds": []}})
-    emu = emulator(path, interface, channel, mode="realtime")
-    events = _events(emu)
-    _wait(events, "boot")
-    ctrl = subprocess.Popen(
+    early = []
+    for _ in range(STALL_RETRIES):
+        emu = emulator(path, interface, channel, mode="realtime")
+        events = _events(emu)
+        _wait(events, "boot")
+        ctrl = _start_controller(path, interface, channel)
+        _wait(events, "armed")
+        time.sleep(1.0)  # controlling at 100 Hz
+        zeroed_before = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
+        if not zeroed_before and ctrl.poll() is None:
+            break
+        # a host stall zeroed the node or ended the trial before the kill: not what this test is about
+        early.append(zeroed_before or f"controller exited {ctrl.poll()}: {ctrl.stderr.read()[-200:]}")
+        ctrl.kill()
+        ctrl.wait()
+        emu.kill()
+        emu.wait(10)
+    else:
+        raise AssertionError(f"the rig stopped before SIGKILL in all {STALL_RETRIES} attempts: {early}")
+    try:
+        os.kill(ctrl.pid, signal.SIGKILL)
+        t_kill = time.time()
+        zeroed = _wait(events, "outputs_zeroed", timeout_s=5.0, why="timeout")
+    finally:
+        if ctrl.poll() is None:
+            ctrl.kill()
+        ctrl.wait()
+    after_kill_ms = (zeroed["wall"] - t_kill) * 1e3
+    print(
+        f"zeroed {after_kill_ms:.1f} ms after SIGKILL, {zeroed['since_last_command_ms']:.1f} ms after the last command"
+    )
+    # Commands stop when the last one reaches the node: one sent just before the kill may still be
+    # crossing the hub at t_kill (measured 7 µs past once), so the 30 ms count from its arrival.
+    arrival_after_kill_ms = after_kill_ms - zeroed["since_last_command_ms"]
+    assert arrival_after_kill_ms <= 2.0  # no command arrives later than an in-flight one could
+    assert 30.0 <= zeroed["since_last_command_ms"] <= 40.0  # the node's rule: 3 missed cycles
+    assert after_kill_ms <= 30.0 + max(arrival_after_kill_ms, 0.0)
+
+
+def _start_controller(path, interface: str, channel: str) -> subprocess.Popen:
+    return subprocess.Popen(
         [
             sys.executable,
             "-m",
@@ -43,24 +81,3 @@ def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emula
         stderr=subprocess.PIPE,
         env=child_env(),
     )
-    try:
-        _wait(events, "armed")
-        time.sleep(1.0)  # controlling at 100 Hz
-        assert ctrl.poll() is None, ctrl.stderr.read()
-        os.kill(ctrl.pid, signal.SIGKILL)
-        t_kill = time.time()
-        zeroed = _wait(events, "outputs_zeroed", timeout_s=5.0, why="timeout")
-    finally:
-        if ctrl.poll() is None:
-            ctrl.kill()
-        ctrl.wait()
-    after_kill_ms = (zeroed["wall"] - t_kill) * 1e3
-    print(
-        f"zeroed {after_kill_ms:.1f} ms after SIGKILL, {zeroed['since_last_command_ms']:.1f} ms after the last command"
-    )
-    # Commands stop when the last one reaches the node: one sent just before the kill may still be
-    # crossing the hub at t_kill (measured 7 µs past once), so the 30 ms count from its arrival.
-    arrival_after_kill_ms = after_kill_ms - zeroed["since_last_command_ms"]
-    assert arrival_after_kill_ms <= 2.0  # no command arrives later than an in-flight one could
-    assert 30.0 <= zeroed["since_last_command_ms"] <= 40.0  # the node's rule: 3 missed cycles
-    assert after_kill_ms <= 30.0 + max(arrival_after_kill_ms, 0.0)

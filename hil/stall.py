@@ -1,0 +1,81 @@
+"""A witness for stalls of the whole machine, inside the test process.
+
+A shared VM can stop all of its CPUs for tens of milliseconds (steal time). In the middle of a
+real-time HIL test that breaks a 30 ms deadline, and no process of the test is at fault. This
+thread sleeps 1 ms at a time and notes each wake that came late by more than
+:data:`STALL_MS`. A real-time test that fails while the witness saw such a gap is rerun (see
+``tests/hil/conftest.py``). A test that fails without one fails.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Generator
+from pathlib import Path
+
+import pytest
+
+STALL_MS = 20.0  # a late wake this long is a stall no user-space process could have caused alone
+STALL_RERUNS = 2  # reruns of a test that failed while the machine stalled; then it fails
+PERIOD_S = 0.001
+
+
+class HostStalled(AssertionError):
+    """A HIL assertion failed while the machine was seen stalled; the original is its cause."""
+
+
+class StallWitness:
+    """Background thread recording (monotonic time, late ms) of every wake later than ``STALL_MS``."""
+
+    def __init__(self) -> None:
+        self.stalls: list[tuple[float, float]] = []
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._watch, name="stall-witness", daemon=True)
+        self._thread.start()
+
+    def _watch(self) -> None:
+        try:  # above the test's own processes where allowed, so that it is not their victim
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+        except (OSError, AttributeError):
+            pass
+        while True:
+            t0 = time.monotonic()
+            time.sleep(PERIOD_S)
+            late_ms = (time.monotonic() - t0 - PERIOD_S) * 1e3
+            if late_ms > STALL_MS:
+                with self._lock:
+                    self.stalls.append((t0, late_ms))
+                    del self.stalls[:-1000]  # bounded: only recent ones are asked for
+
+    def worst_since(self, t: float) -> float:
+        """The longest stall (ms) that ended after monotonic time ``t``; 0 if none.
+
+        By its end: the witness may have gone to sleep just before ``t`` (while the test's
+        thread held the interpreter to fork a process) and woken only after the stall.
+        """
+        with self._lock:
+            return max((ms for start, ms in self.stalls if start + ms / 1e3 >= t), default=0.0)
+
+
+def mark_stall_reruns(items: list, root: Path) -> None:
+    """Let each test under ``root`` be rerun (at most STALL_RERUNS times), but only as HostStalled."""
+    for item in items:
+        if Path(item.path).is_relative_to(root):
+            item.add_marker(pytest.mark.flaky(reruns=STALL_RERUNS, only_rerun=["HostStalled"]))
+
+
+def fail_as_stalled(witness: StallWitness) -> Generator[None, object, None]:
+    """Body of a ``pytest_runtest_call`` hook wrapper: a failure during a witnessed stall becomes HostStalled."""
+    start = time.monotonic()
+    outcome = yield
+    exc = outcome.exception  # type: ignore[attr-defined]
+    worst_ms = witness.worst_since(start)
+    if exc is not None and not isinstance(exc, HostStalled) and worst_ms >= STALL_MS:
+        stalled = HostStalled(
+            f"the machine stalled for {worst_ms:.0f} ms during this real-time test (a wake of the test "
+            f"process that late; no process of the test causes that alone): {type(exc).__name__}: {str(exc)[:300]}"
+        )
+        stalled.__cause__ = exc
+        outcome.force_exception(stalled)  # type: ignore[attr-defined]
