@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
-STALL_MS = 20.0  # a late wake this long is a stall no user-space process could have caused alone
+SLOW = float(os.environ.get("TRMS_RT_SLOW", "1") or 1)  # > 1 under emulation: the witness scales too
+STALL_MS = 20.0 * SLOW  # a late wake this long is a stall no user-space process could have caused alone
 STALL_RERUNS = 2  # reruns of a test that failed while the machine stalled; then it fails
-PERIOD_S = 0.001
+PERIOD_S = 0.001 * SLOW
 
 
 class HostStalled(AssertionError):

@@ -1,7 +1,7 @@
 """The stall rule of the HIL tests: a test is rerun only when it failed while the machine stalled.
 
 An inner pytest session (its own process) stalls itself for real, SIGSTOP until another
-process sends SIGCONT 80 ms later, as a host taking the VM's CPUs would.
+process sends SIGCONT 4 × STALL_MS (80 ms) later, as a host taking the VM's CPUs would.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ def pytest_runtest_call(item):
 TESTS = """
 import os, signal, subprocess, time
 from pathlib import Path
+from hil.stall import STALL_MS
 
 RUNS = Path(__file__).with_name("runs.txt")
 
@@ -44,11 +45,11 @@ def test_fails_once_during_a_stall_then_passes():
     runs = int(RUNS.read_text()) + 1 if RUNS.exists() else 1
     RUNS.write_text(str(runs))
     if runs == 1:
-        stall_self(80)
+        stall_self(4 * STALL_MS)
         assert False, "a deadline missed while the machine stood still"
 
 def test_fails_every_time_during_a_stall():
-    stall_self(80)
+    stall_self(4 * STALL_MS)
     assert False, "still failing"
 
 def test_fails_without_a_stall():
