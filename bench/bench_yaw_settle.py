@@ -10,6 +10,9 @@ change itself (0.02). Levenberg–Marquardt with a central-difference Jacobian (
 piece), ``--iterations`` times; each iterate's yaw@15 / pitch@15 ratios are printed, and the result is
 rerun on other noise seeds.
 
+``--steps 15 30`` judges several yaw steps (each held at its final value until the next); the
+60 s scenario needs a window over both.
+
 ``--learn-seeds N`` then tests a trial-to-trial law built on that: the Jacobian of the first
 iteration, frozen, in a damped Gauss–Newton update x += −(JᵀJ + λI)⁻¹ Jᵀ r(measured trial) for
 ``--learn-trials`` trials after the usual ``--trials``, on seeds 1..N (pitch keeps its μ).
@@ -34,8 +37,6 @@ from trms_rt.backends.sim import SimBackend  # noqa: E402
 from trms_rt.config import load_config  # noqa: E402
 from trms_rt.trials import iterate_trials  # noqa: E402
 
-STEP_S = 15.0
-FINAL_RAD = -0.4  # yaw's value after the t = 15 s step of the shipped square reference
 W_MOVE, W_HOLD, W_PITCH, W_CHANGE = 0.3, 8.0, 3.0, 0.02
 FD_STEP = 0.1  # rad/s² per piece for the central differences
 
@@ -49,7 +50,8 @@ def parse() -> argparse.Namespace:
     ap.add_argument("--trials", type=int, default=10, help="ordinary trials before (default 10)")
     ap.add_argument("--window-s", type=float, nargs=2, default=[12.0, 21.0], help="where μ may change (s)")
     ap.add_argument("--piece-s", type=float, default=0.2, help="μ held per parameter (default 0.2 s)")
-    ap.add_argument("--settle-s", type=float, default=3.0, help="yaw at its final value from here on (s)")
+    ap.add_argument("--settle-s", type=float, default=3.0, help="yaw at its final value this long after a step (s)")
+    ap.add_argument("--steps", type=float, nargs="+", default=[15.0], help="the yaw steps judged (s; default 15)")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--learn-seeds", type=int, default=0, help="test the frozen-Jacobian law on seeds 1..N")
     ap.add_argument("--learn-trials", type=int, default=8)
@@ -86,14 +88,20 @@ def residuals(rec, x: np.ndarray) -> np.ndarray:
     t = rec.t_s[: len(rec.angles_rad)]
     yaw, pitch = rec.angles_rad[:, 0], rec.angles_rad[:, 1]
     ref = rec.learning_reference_rad
-    settle = STEP_S + ARGS.settle_s
-    move = (t >= ARGS.window_s[0]) & (t < settle)
-    hold = (t >= settle) & (t < ARGS.window_s[1] + 1.0)
-    both = (t >= ARGS.window_s[0]) & (t < ARGS.window_s[1] + 1.0)
+    end = ARGS.window_s[1] + 1.0
+    both = (t >= ARGS.window_s[0]) & (t < end)
+    hold = np.zeros_like(both)
+    final = np.zeros_like(yaw)
+    for k, step in enumerate(ARGS.steps):  # from settle_s after a step until the next one, at its final value
+        until = ARGS.steps[k + 1] if k + 1 < len(ARGS.steps) else end
+        m = (t >= step + ARGS.settle_s) & (t < until)
+        hold |= m
+        final[m] = rec.reference_rad[np.searchsorted(t, step) + 1, 0]
+    move = both & ~hold
     return np.concatenate(
         [
             W_MOVE * (yaw[move] - ref[move, 0]),
-            W_HOLD * (yaw[hold] - FINAL_RAD),
+            W_HOLD * (yaw[hold] - final[hold]),
             W_PITCH * (pitch[both] - ref[both, 1]),
             W_CHANGE * x,
         ]
@@ -124,9 +132,9 @@ def jacobian_column(job: tuple[np.ndarray, int]) -> np.ndarray:
 def ratios(result) -> str:
     parts = []
     for s in result.steps:
-        if s.t_s == STEP_S:
+        if s.t_s in ARGS.steps:
             r = f"{s.ratio:.2f}x" if s.ratio is not None else "never"
-            parts.append(f"{s.axis}@15 {r} ({s.overshoot_pct:.1f} %)")
+            parts.append(f"{s.axis}@{s.t_s:g} {r} ({s.overshoot_pct:.1f} %)")
     return ", ".join(parts)
 
 
