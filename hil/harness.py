@@ -54,3 +54,37 @@ def wait_event(q: queue.Queue[dict], name: str, timeout_s: float = 20.0, **match
         if ev["event"] == name and all(ev.get(k) == v for k, v in match.items()):
             return ev
     raise AssertionError(f"no {name} event within {timeout_s} s")
+
+
+def simulate_over_can(cfg, *extra: str) -> list[str]:
+    """The argv of ``trms-rt simulate --backend can -c CFG --no-progress EXTRA…``: the controller as a process."""
+    import sys
+
+    return [sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can", "--no-progress", *extra]
+
+
+def armed_rig(
+    start_node, start_controller, before: str
+) -> tuple[subprocess.Popen, queue.Queue[dict], subprocess.Popen]:
+    """(node, its events, controller) 1 s into an armed trial with nothing zeroed: the premise of ``before``.
+
+    ``start_node()`` and ``start_controller()`` start the processes. When a host stall zeroed the
+    node or ended the controller first, both are killed and started again, STALL_RETRIES times in
+    all; then AssertionError lists what happened each time.
+    """
+    early = []
+    for _ in range(STALL_RETRIES):
+        node = start_node()
+        events = event_queue(node)
+        wait_event(events, "boot")
+        ctrl = start_controller()
+        wait_event(events, "armed", timeout_s=20)
+        time.sleep(1.0)
+        zeroed = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
+        if not zeroed and ctrl.poll() is None:
+            return node, events, ctrl
+        early.append(zeroed or f"controller exited {ctrl.poll()}")
+        for p in (ctrl, node):
+            p.kill()
+            p.wait(timeout=20)
+    raise AssertionError(f"the rig stopped before {before} in all {STALL_RETRIES} attempts: {early}")

@@ -60,23 +60,38 @@ class StallWitness:
             return max((ms for start, ms in self.stalls if start + ms / 1e3 >= t), default=0.0)
 
 
-def mark_stall_reruns(items: list, root: Path) -> None:
-    """Let each test under ``root`` be rerun (at most STALL_RERUNS times), but only as HostStalled."""
-    for item in items:
-        if Path(item.path).is_relative_to(root):
-            item.add_marker(pytest.mark.flaky(reruns=STALL_RERUNS, only_rerun=["HostStalled"]))
+class StallReruns:
+    """The pytest plugin of this rule for the tests under ``root``; register it from a conftest's ``pytest_configure``.
 
+    Each test there may be rerun (at most STALL_RERUNS times, by pytest-rerunfailures), but only as
+    :class:`HostStalled`: a failure while the witness saw a stall is turned into one.
+    """
 
-def fail_as_stalled(witness: StallWitness) -> Generator[None, object, None]:
-    """Body of a ``pytest_runtest_call`` hook wrapper: a failure during a witnessed stall becomes HostStalled."""
-    start = time.monotonic()
-    outcome = yield
-    exc = outcome.exception  # type: ignore[attr-defined]
-    worst_ms = witness.worst_since(start)
-    if exc is not None and not isinstance(exc, HostStalled) and worst_ms >= STALL_MS:
-        stalled = HostStalled(
-            f"the machine stalled for {worst_ms:.0f} ms during this real-time test (a wake of the test "
-            f"process that late; no process of the test causes that alone): {type(exc).__name__}: {str(exc)[:300]}"
-        )
-        stalled.__cause__ = exc
-        outcome.force_exception(stalled)  # type: ignore[attr-defined]
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.witness = StallWitness()
+
+    def _ours(self, item) -> bool:
+        return Path(item.path).is_relative_to(self.root)
+
+    def pytest_collection_modifyitems(self, items: list) -> None:
+        for item in items:
+            if self._ours(item):
+                item.add_marker(pytest.mark.flaky(reruns=STALL_RERUNS, only_rerun=["HostStalled"]))
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_call(self, item) -> Generator[None, object, None]:
+        start = time.monotonic()
+        outcome = yield
+        if not self._ours(item):
+            return
+        exc = outcome.exception  # type: ignore[attr-defined]
+        worst_ms = self.witness.worst_since(start)
+        if exc is not None and not isinstance(exc, HostStalled) and worst_ms >= STALL_MS:
+            stalled = HostStalled(
+                f"the machine stalled for {worst_ms:.0f} ms during this real-time test (a wake of the test "
+                f"process that late; no process of the test causes that alone): {type(exc).__name__}: "
+                f"{str(exc)[:300]}"
+            )
+            stalled.__cause__ = exc
+            outcome.force_exception(stalled)  # type: ignore[attr-defined]

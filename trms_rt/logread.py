@@ -340,7 +340,7 @@ def recover(src: str | Path, dst: str | Path) -> dict:
     """
     from mcap.writer import CompressionType, Writer
 
-    from trms_rt.newfile import publish_new
+    from trms_rt.newfile import publish_new, temp_beside
 
     src, dst = Path(src), Path(dst)
     check_mcap(src)
@@ -358,7 +358,7 @@ def recover(src: str | Path, dst: str | Path) -> dict:
     damaged: list[str] = []
     last_ns = 0
     truncated = False
-    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    tmp = temp_beside(dst)
     try:
         with open(tmp, "xb") as fh:
             w = Writer(fh, compression=CompressionType.ZSTD)

@@ -15,6 +15,11 @@ from pathlib import Path
 NO_HARD_LINKS = (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK)
 
 
+def temp_beside(dst: Path) -> Path:
+    """The hidden temporary file in ``dst``'s directory that a whole file is written to first."""
+    return dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+
+
 def publish_new(tmp: Path, dst: Path) -> None:
     """Make the whole, fsynced file ``tmp`` appear at ``dst``; ``tmp`` is left for the caller to remove.
 

@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from trms_rt.config import Config
+from trms_rt.newfile import temp_beside
 
 
 def config_fingerprint(cfg: Config) -> str:
@@ -47,7 +48,7 @@ def save_feedforward(path: str | Path, mu: np.ndarray, fingerprint: str, trials_
         "mu": [[float(a), float(b)] for a, b in mu],
     }
     body["sha256"] = _digest(body)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temp_beside(path)
     with open(tmp, "w") as fh:
         json.dump(body, fh)
         fh.flush()

@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from hil.harness import SLOW
-from hil.stall import StallWitness, fail_as_stalled, mark_stall_reruns
+from hil.stall import StallReruns
 from trms_rt.config import EmulatorConfig
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import start_emulator, start_hub, stop
@@ -41,17 +41,9 @@ def vcan_unavailable_reason() -> str | None:
     return None
 
 
-WITNESS = StallWitness()
-
-
-def pytest_collection_modifyitems(config, items):
+def pytest_configure(config):
     """A HIL test is rerun only when it failed while the machine was seen stalled (hil/stall.py)."""
-    mark_stall_reruns(items, Path(__file__).parent)
-
-
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_call(item):
-    yield from fail_as_stalled(WITNESS)
+    config.pluginmanager.register(StallReruns(Path(__file__).parent), "trms-rt-stall-reruns")
 
 
 @pytest.fixture(params=["remote", "socketcan"])

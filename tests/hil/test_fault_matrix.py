@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.harness import SLOW, STALL_RETRIES, drain, event_queue, wait_event
+from hil.harness import SLOW, STALL_RETRIES, armed_rig, drain, event_queue, simulate_over_can, wait_event
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
 
@@ -63,22 +63,7 @@ def run_with_fault(transport, hil_config, emulator, tmp_path):
         wait_event(events, "boot")
         log = tmp_path / f"run{time.monotonic_ns()}.mcap"
         proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "trms_rt",
-                "simulate",
-                "-c",
-                str(cfg),
-                "--backend",
-                "can",
-                "--trials",
-                str(trials),
-                "--json",
-                "--no-progress",
-                "--log",
-                str(log),
-            ],
+            simulate_over_can(cfg, "--trials", str(trials), "--json", "--log", str(log)),
             capture_output=True,
             text=True,
             timeout=120 * SLOW,
@@ -165,24 +150,7 @@ def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(tra
         wait_event(events, "boot")
         log = tmp_path / f"late{attempt}.mcap"
         proc = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "trms_rt",
-                "simulate",
-                "-c",
-                str(cfg),
-                "--backend",
-                "can",
-                "--mode",
-                "realtime",
-                "--trials",
-                "1",
-                "--json",
-                "--no-progress",
-                "--log",
-                str(log),
-            ],
+            simulate_over_can(cfg, "--mode", "realtime", "--trials", "1", "--json", "--log", str(log)),
             capture_output=True,
             text=True,
             timeout=60,
@@ -309,30 +277,12 @@ def test_sigstop_of_the_controller_zeroes_the_node_within_30ms(transport, hil_co
     cfg = hil_config(
         {"trial": {"duration_s": 20.0, "step_bounds": []}, "bus": {"interface": interface, "channel": channel}}
     )
-    early = []
-    for _ in range(STALL_RETRIES):
-        node = emulator(cfg, interface, channel, mode="realtime")
-        events = event_queue(node)
-        wait_event(events, "boot")
-        ctrl = subprocess.Popen(
-            [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            env=child_env(),
-        )
-        wait_event(events, "armed", timeout_s=20)
-        time.sleep(1.0)
-        zeroed_before = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
-        if not zeroed_before and ctrl.poll() is None:
-            break
-        # a host stall zeroed the node or faulted the run before the SIGSTOP: not this row's fault
-        early.append(zeroed_before or f"run exited {ctrl.poll()}")
-        ctrl.kill()
-        ctrl.wait(10)
-        node.kill()
-        node.wait(10)
-    else:
-        raise AssertionError(f"the rig stopped before SIGSTOP in all {STALL_RETRIES} attempts: {early}")
+    run_argv = [sys.executable, "-m", "trms_rt", "run", "-c", str(cfg), "--no-progress"]
+    node, events, ctrl = armed_rig(
+        lambda: emulator(cfg, interface, channel, mode="realtime"),
+        lambda: subprocess.Popen(run_argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env()),
+        "SIGSTOP",
+    )
     try:
         os.kill(ctrl.pid, signal.SIGSTOP)  # hung, not dead
         zeroed = wait_event(events, "outputs_zeroed", timeout_s=5.0, why="timeout")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import can
 
-from hil.harness import SLOW, drain, event_queue, wait_event
+from hil.harness import SLOW, drain, event_queue, simulate_over_can, wait_event
 from trms_rt.emulator.hub import LOOPBACK
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
@@ -37,21 +37,7 @@ def attacker(channel: str, dbc: Path, mode: str, *args: str) -> subprocess.Popen
 
 def controller(cfg: Path, log: Path, *extra: str, timeout_s: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "trms_rt",
-            "simulate",
-            "-c",
-            str(cfg),
-            "--backend",
-            "can",
-            "--json",
-            "--no-progress",
-            "--log",
-            str(log),
-            *extra,
-        ],
+        simulate_over_can(cfg, "--json", "--log", str(log), *extra),
         capture_output=True,
         text=True,
         timeout=timeout_s * SLOW,
@@ -139,22 +125,7 @@ def test_two_controllers_on_one_bus_are_an_alarm(hil_config, emulator, tmp_path)
         events = event_queue(emulator(cfg, "remote", channel, mode="lockstep"))
         wait_event(events, "boot")
         first = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "trms_rt",
-                "simulate",
-                "-c",
-                str(cfg),
-                "--backend",
-                "can",
-                "--json",
-                "--no-progress",
-                "--log",
-                str(tmp_path / "first.mcap"),
-                "-n",
-                "3",
-            ],
+            simulate_over_can(cfg, "--json", "--log", str(tmp_path / "first.mcap"), "-n", "3"),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -5,11 +5,9 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 
-from hil.harness import STALL_RETRIES, drain
-from hil.harness import event_queue as _events
+from hil.harness import armed_rig, simulate_over_can
 from hil.harness import wait_event as _wait
 from trms_rt.emulator.launcher import child_env
 
@@ -17,25 +15,14 @@ from trms_rt.emulator.launcher import child_env
 def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emulator):
     interface, channel = transport[:2]
     path = hil_config({"trial": {"duration_s": 20.0, "step_bounds": []}})
-    early = []
-    for _ in range(STALL_RETRIES):
-        emu = emulator(path, interface, channel, mode="realtime")
-        events = _events(emu)
-        _wait(events, "boot")
-        ctrl = _start_controller(path, interface, channel)
-        _wait(events, "armed")
-        time.sleep(1.0)  # controlling at 100 Hz
-        zeroed_before = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
-        if not zeroed_before and ctrl.poll() is None:
-            break
-        # a host stall zeroed the node or ended the trial before the kill: not what this test is about
-        early.append(zeroed_before or f"controller exited {ctrl.poll()}: {ctrl.stderr.read()[-200:]}")
-        ctrl.kill()
-        ctrl.wait()
-        emu.kill()
-        emu.wait(10)
-    else:
-        raise AssertionError(f"the rig stopped before SIGKILL in all {STALL_RETRIES} attempts: {early}")
+    argv = simulate_over_can(
+        path, "--mode", "realtime", "--interface", interface, "--channel", channel, "--trials", "1"
+    )
+    emu, events, ctrl = armed_rig(
+        lambda: emulator(path, interface, channel, mode="realtime"),
+        lambda: subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=child_env()),
+        "SIGKILL",
+    )
     try:
         os.kill(ctrl.pid, signal.SIGKILL)
         t_kill = time.time()
@@ -54,30 +41,3 @@ def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emula
     assert arrival_after_kill_ms <= 2.0  # no command arrives later than an in-flight one could
     assert 30.0 <= zeroed["since_last_command_ms"] <= 40.0  # the node's rule: 3 missed cycles
     assert after_kill_ms <= 30.0 + max(arrival_after_kill_ms, 0.0)
-
-
-def _start_controller(path, interface: str, channel: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "trms_rt",
-            "simulate",
-            "-c",
-            str(path),
-            "--backend",
-            "can",
-            "--mode",
-            "realtime",
-            "--interface",
-            interface,
-            "--channel",
-            channel,
-            "--trials",
-            "1",
-            "--no-progress",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        env=child_env(),
-    )

@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-from hil.harness import STALL_RETRIES, drain, event_queue, wait_event
+from hil.harness import armed_rig, event_queue, wait_event
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
 
@@ -64,26 +64,11 @@ def test_ctrl_c_is_a_safe_stop(transport, hil_config, emulator):
             "bus": {"interface": interface, "channel": channel},
         }
     )
-    stalls = []
-    for _ in range(STALL_RETRIES):
-        node = emulator(cfg, interface, channel, mode="realtime")
-        events = event_queue(node)
-        wait_event(events, "boot")
-        proc = start_run(cfg, "--trials", "3")
-        wait_event(events, "armed", timeout_s=20)
-        time.sleep(1.0)
-        before = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
-        if not before:
-            break
-        # the host stalled the loopback hub past the node's command timeout before Ctrl-C: the node
-        # zeroed on its own and the run faulted, which is right but not what this test is about
-        stalls.append(before[0])
-        proc.kill()
-        proc.communicate(timeout=20)
-        node.kill()
-        node.wait(timeout=20)
-    else:
-        raise AssertionError(f"the node timed out before Ctrl-C in all {STALL_RETRIES} attempts: {stalls}")
+    # a host stall past the node's command timeout before Ctrl-C zeroes the node and faults the run,
+    # rightly, but that is not what this test is about: armed_rig starts again then
+    node, events, proc = armed_rig(
+        lambda: emulator(cfg, interface, channel, mode="realtime"), lambda: start_run(cfg, "--trials", "3"), "Ctrl-C"
+    )
     t_int = time.time()
     proc.send_signal(signal.SIGINT)
     zeroed = wait_event(events, "outputs_zeroed", timeout_s=5)

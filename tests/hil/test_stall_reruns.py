@@ -15,18 +15,11 @@ pytest_plugins = ["pytester"]
 ROOT = Path(__file__).resolve().parents[2]
 
 CONFTEST = """
-import pytest
 from pathlib import Path
-from hil.stall import StallWitness, fail_as_stalled, mark_stall_reruns
+from hil.stall import StallReruns
 
-WITNESS = StallWitness()
-
-def pytest_collection_modifyitems(config, items):
-    mark_stall_reruns(items, Path(__file__).parent)
-
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_call(item):
-    yield from fail_as_stalled(WITNESS)
+def pytest_configure(config):
+    config.pluginmanager.register(StallReruns(Path(__file__).parent), "trms-rt-stall-reruns")
 """
 
 TESTS = """

@@ -184,9 +184,9 @@ def write_new_file(flag: str, path: Path, text: str) -> None:
     :func:`trms_rt.newfile.publish_new`, which fails if another run made ``path`` meanwhile.
     """
     from trms_rt.errors import LogError
-    from trms_rt.newfile import publish_new
+    from trms_rt.newfile import publish_new, temp_beside
 
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temp_beside(path)
     try:
         with open(tmp, "x", encoding="utf-8") as fh:
             fh.write(text)
