@@ -323,6 +323,35 @@ class HomeConfig:
 
 
 @dataclass(frozen=True)
+class SettlePlanConfig:
+    """Settle planning: the yaw μ around each yaw step planned on the rig model between trials (docs/design.md §6)."""
+
+    after_trial: int = spec(
+        0, unit="trials of the ordinary learning before the first plan (0 = off: no planning)", lo=0, hi=1000000
+    )
+    before_s: float = spec(3.0, unit="s before each yaw step where the plan may change μ", lo=0.0, hi=60.0)
+    after_s: float = spec(6.0, unit="s after each yaw step where the plan may change μ", lo=0.0, lo_open=True, hi=60.0)
+    piece_s: float = spec(
+        0.2, unit="s μ is held per planned value (a multiple of ilc.period_s)", lo=0.0, lo_open=True, hi=5.0
+    )
+    settle_s: float = spec(
+        3.0, unit="s after a step from which yaw is planned to hold its final value", lo=0.0, lo_open=True, hi=60.0
+    )
+    move_weight: float = spec(0.3, unit="weight of |yaw − learning reference| before settle_s", lo=0.0)
+    hold_weight: float = spec(8.0, unit="weight of |yaw − final value| from settle_s", lo=0.0)
+    pitch_weight: float = spec(3.0, unit="weight of |pitch − learning reference| in the windows", lo=0.0)
+    change_weight: float = spec(0.02, unit="weight of the planned change of μ (rad/s²)", lo=0.0)
+    damping: float = spec(
+        30.0, unit="initial Levenberg–Marquardt λ (raised ×4 when a step does not help)", lo=0.0, lo_open=True
+    )
+    probe_rad_s2: float = spec(0.1, unit="rad/s² of the central differences", lo=0.0, lo_open=True, hi=10.0)
+    bias_memory: float = spec(
+        0.5, unit="fraction of the previous model error kept (0 = the last trial's only)", lo=0.0, hi=0.99
+    )
+    workers: int = spec(2, unit="processes that simulate the model (the loop's core is not one of them)", lo=1, hi=64)
+
+
+@dataclass(frozen=True)
 class BusConfig:
     """The CAN bus to the I/O node (python-can), and the protocol from the DBC."""
 
@@ -524,6 +553,7 @@ class Config:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
     home: HomeConfig = field(default_factory=HomeConfig)
+    settle_plan: SettlePlanConfig = field(default_factory=SettlePlanConfig)
     plant: PlantConfig = field(default_factory=PlantConfig)
     bus: BusConfig = field(default_factory=BusConfig)
     emulator: EmulatorConfig = field(default_factory=EmulatorConfig)
@@ -727,11 +757,30 @@ def _cross_checks(cfg: Config, errors: list[str]) -> None:
             )
     if cfg.reference.kind == "csv" and not cfg.reference.csv_file:
         errors.append("reference.csv_file: empty; kind csv needs a file with columns t_s,yaw_rad,pitch_rad")
+    _check_settle_plan(cfg, errors)
     for i, b in enumerate(cfg.trial.step_bounds):
         if b.t_s >= cfg.trial.duration_s:
             errors.append(
                 f"trial.step_bounds[{i}].t_s: {b.t_s!r} is not inside the trial (duration {cfg.trial.duration_s!r} s)"
             )
+
+
+def _check_settle_plan(cfg: Config, errors: list[str]) -> None:
+    sp = cfg.settle_plan
+    if sp.after_trial == 0:
+        return
+    pieces = sp.piece_s / cfg.ilc.period_s
+    if abs(pieces - round(pieces)) > 1e-6 or round(pieces) < 1:
+        errors.append(
+            f"settle_plan.piece_s: {sp.piece_s!r} must be a whole multiple of ilc.period_s "
+            f"({cfg.ilc.period_s!r}); e.g. {cfg.ilc.period_s * max(1, round(pieces)):g}"
+        )
+    if not any(b.axis == "yaw" and b.t_s > 0 for b in cfg.trial.step_bounds):
+        errors.append(
+            f"settle_plan.after_trial: {sp.after_trial!r} plans the yaw steps of trial.step_bounds, "
+            "which has no yaw step after t = 0; add one (e.g. {t_s: 15.0, axis: yaw, bound_s: 2.2}) "
+            "or set settle_plan.after_trial 0"
+        )
 
 
 def validate(data: Any, source: str = "<mapping>") -> tuple[Config, list[str]]:

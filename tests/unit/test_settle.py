@@ -1,0 +1,119 @@
+"""Settle planning's math: windows, the change, the residual, the damped step."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from trms_rt.config import Config, SettlePlanConfig, StepBound, TrialConfig, validate
+from trms_rt.settle import damped_step, owned_by_plan, settle_layout, settle_residual, with_change
+
+
+def cfg_with(steps: tuple[StepBound, ...], duration_s: float = 30.0, **plan) -> Config:
+    base = Config()
+    return dataclasses.replace(
+        base,
+        trial=dataclasses.replace(TrialConfig(), duration_s=duration_s, step_bounds=steps),
+        settle_plan=dataclasses.replace(SettlePlanConfig(), after_trial=4, **plan),
+    )
+
+
+ONE = (StepBound(0.0, "pitch", 4.4), StepBound(15.0, "yaw", 2.2), StepBound(15.0, "pitch", 2.2))
+THREE = ONE + (StepBound(30.0, "yaw", 2.26), StepBound(45.0, "yaw", 2.2))
+
+
+def test_one_window_around_the_yaw_step_of_the_30_s_trial():
+    lay = settle_layout(cfg_with(ONE))
+    (w,) = lay.windows
+    assert (w.step_s, w.first_outer, w.pieces, w.per_piece) == (15.0, 120, 45, 2)  # 12–21 s in 0.2 s pieces
+    assert w.end_s == pytest.approx(22.0) and w.next_step_s == 30.0
+    assert lay.n_params == 45
+
+
+def test_three_windows_do_not_overlap_and_stop_before_the_next_steps_window():
+    lay = settle_layout(cfg_with(THREE, 60.0, after_s=20.0))
+    firsts = [w.first_outer for w in lay.windows]
+    ends = [w.first_outer + w.pieces * w.per_piece for w in lay.windows]
+    assert firsts == [120, 270, 420]
+    assert ends[0] <= firsts[1] and ends[1] <= firsts[2] and ends[2] <= 600
+    assert [w.next_step_s for w in lay.windows] == [30.0, 45.0, 60.0]
+
+
+def test_a_window_is_clipped_to_the_trial():
+    lay = settle_layout(cfg_with((StepBound(28.0, "yaw", 2.2),)))
+    (w,) = lay.windows
+    assert w.first_outer + w.pieces * w.per_piece <= 300 and w.end_s <= 30.0
+
+
+def test_with_change_adds_only_to_yaw_inside_the_windows():
+    cfg = cfg_with(ONE)
+    lay = settle_layout(cfg)
+    ff = np.ones((300, 2))
+    change = np.arange(lay.n_params, dtype=float)
+    out = with_change(ff, lay, change)
+    assert np.array_equal(out[:, 1], ff[:, 1])  # pitch untouched
+    assert np.array_equal(out[:120, 0], ff[:120, 0]) and np.array_equal(out[210:, 0], ff[210:, 0])
+    assert np.array_equal(out[120:210, 0] - 1.0, np.repeat(change, 2))
+    assert np.array_equal(ff, np.ones((300, 2)))  # the input is not changed
+
+
+def test_the_plan_owns_the_yaw_in_its_windows():
+    lay = settle_layout(cfg_with(ONE))
+    learned, used = np.zeros((300, 2)), np.full((300, 2), 7.0)
+    out = owned_by_plan(learned, used, lay)
+    assert np.all(out[120:210, 0] == 7.0) and np.all(out[:120, 0] == 0.0) and np.all(out[:, 1] == 0.0)
+
+
+def trial_arrays(n: int = 3001):
+    t = np.arange(n) * 0.01
+    ref = np.where(t < 15.0, 0.4, -0.4)[:, None] * np.ones((1, 2))
+    return t, ref
+
+
+def test_the_residual_weighs_move_hold_pitch_and_change():
+    cfg = cfg_with(ONE, move_weight=1.0, hold_weight=10.0, pitch_weight=100.0, change_weight=1000.0)
+    lay = settle_layout(cfg)
+    t, ref = trial_arrays()
+    angles = ref.copy()
+    angles[:, 0] += 0.01  # yaw 0.01 rad off everywhere, pitch exact
+    r = settle_residual(cfg, lay, t, angles, ref, ref, np.zeros(lay.n_params))
+    move = (t >= 12.0) & (t < 18.0)
+    hold = (t >= 18.0) & (t < 22.0)
+    assert len(r) == move.sum() + hold.sum() + ((t >= 12.0) & (t < 22.0)).sum() + lay.n_params
+    assert np.allclose(r[: move.sum()], 0.01) and np.allclose(r[move.sum() : move.sum() + hold.sum()], 0.1)
+    assert np.allclose(r[move.sum() + hold.sum() : -lay.n_params], 0.0)
+    r2 = settle_residual(cfg, lay, t, ref, ref, ref, np.full(lay.n_params, 0.5))
+    assert np.allclose(r2[-lay.n_params :], 500.0) and np.allclose(r2[: -lay.n_params], 0.0)
+
+
+def test_a_short_or_non_finite_record_keeps_the_length_and_stays_finite():
+    cfg = cfg_with(ONE)
+    lay = settle_layout(cfg)
+    t, ref = trial_arrays()
+    full = settle_residual(cfg, lay, t, ref, ref, ref, np.zeros(lay.n_params))
+    short = settle_residual(cfg, lay, t, ref[:1600], ref, ref, np.zeros(lay.n_params))  # ended at 16 s
+    assert short.shape == full.shape and np.all(np.isfinite(short))
+    assert np.abs(short).max() >= 1e3  # the missing samples count, heavily
+
+
+def test_the_damped_step_solves_a_linear_least_squares_problem():
+    rng = np.random.default_rng(1)
+    jac = rng.normal(size=(40, 5))
+    x_true = rng.normal(size=5)
+    residual_at_0 = -jac @ x_true  # r(x) = J x − J x_true
+    assert np.allclose(damped_step(jac, residual_at_0, 1e-9), x_true, atol=1e-6)
+    small = damped_step(jac, residual_at_0, 1e3)
+    assert np.linalg.norm(small) < np.linalg.norm(x_true)  # damping shortens the step
+
+
+def test_settle_plan_config_errors_name_the_key_and_the_fix():
+    _, errors = validate({"settle_plan": {"after_trial": 4, "piece_s": 0.15}})
+    assert any(e.startswith("settle_plan.piece_s: 0.15 must be a whole multiple of ilc.period_s") for e in errors)
+    _, errors = validate(
+        {"settle_plan": {"after_trial": 4}, "trial": {"step_bounds": [{"t_s": 0, "axis": "pitch", "bound_s": 4.4}]}}
+    )
+    assert any("settle_plan.after_trial" in e and "no yaw step after t = 0" in e for e in errors), errors
+    cfg, errors = validate({"settle_plan": {"after_trial": 0, "piece_s": 0.15}})
+    assert errors == [] and cfg.settle_plan.after_trial == 0  # off: nothing else is checked
