@@ -25,6 +25,7 @@ from trms_rt.errors import ConfigError
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
+from trms_rt.planner import make_planner
 from trms_rt.stops import SessionState, StopKind, StopRequest
 from trms_rt.store import config_fingerprint, save_feedforward
 from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
@@ -272,25 +273,32 @@ class Session:
         self.state = SessionState.TRIAL
         self._event("arm", trials=n, first=self._batch_start)
         results = []
-        for r in iterate_trials(
-            self.cfg,
-            n,
-            backend=self.backend,
-            recorder=self.recorder,
-            loop=self.loop,
-            supervise=self._supervise_trial,
-            feedforward=self.feedforward,
-            on_learned=self._learned,
-            first_trial=self._batch_start,
-        ):
-            results.append(r)
-            self.results.append(r)
-            self.trials_done = r.trial
-            if out is not None and json_lines:
-                out.write(json.dumps(r.as_dict()) + "\n")
-                out.flush()
-            if self.progress:
-                self.err.write("\n")
+        planner = make_planner(self.cfg)
+        try:
+            for r in iterate_trials(
+                self.cfg,
+                n,
+                backend=self.backend,
+                recorder=self.recorder,
+                loop=self.loop,
+                supervise=self._supervise_trial,
+                feedforward=self.feedforward,
+                on_learned=self._learned,
+                first_trial=self._batch_start,
+                planner=planner,
+                plan_after_last=True,
+            ):
+                results.append(r)
+                self.results.append(r)
+                self.trials_done = r.trial
+                if out is not None and json_lines:
+                    out.write(json.dumps(r.as_dict()) + "\n")
+                    out.flush()
+                if self.progress:
+                    self.err.write("\n")
+        finally:
+            if planner is not None:
+                planner.close()
         self.backend.idle(0)
         self.state = SessionState.IDLE
         if self.fault is None and results and results[-1].stop is StopKind.FAULT:

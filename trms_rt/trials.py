@@ -14,6 +14,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -43,6 +44,7 @@ from trms_rt.loop import FixedRateLoop
 from trms_rt.metrics import AXES, StepMetric, bound_problems, rms, step_metrics
 from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
+from trms_rt.settle import PlanOutcome
 from trms_rt.stops import StopKind, StopRequest, measurement_stop, stop_message
 
 log = logging.getLogger("trms_rt.trials")
@@ -643,6 +645,61 @@ def with_overrides(cfg: Config, law: str | None = None) -> Config:
     return dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, law=law))
 
 
+class FeedforwardPlanner(Protocol):
+    """What :func:`iterate_trials` needs of a planner (:class:`trms_rt.planner.SettlePlanner`)."""
+
+    after_trial: int
+
+    def start(self, trial: int, record: TrialRecord, used: np.ndarray, learned: np.ndarray) -> None: ...
+
+    def ready(self) -> bool: ...
+
+    def result(self) -> PlanOutcome: ...
+
+    def cancel(self) -> None: ...
+
+
+def _plan_next(
+    cfg: Config,
+    k: int,
+    rec: TrialRecord,
+    ff_used: np.ndarray,
+    state: IlcState,
+    planner: FeedforwardPlanner,
+    backend: IoBackend,
+    loop: FixedRateLoop | None,
+    supervise: Supervisor | None,
+    recorder,
+    t0_ns: int,
+) -> tuple[IlcState, bool]:
+    """Trial k+1's feedforward replanned from ``state``'s; True if a stop came while it ran (the plan is dropped)."""
+    log.info("trial %d: planning the yaw steps for trial %d on the rig model", k, k + 1)
+    planner.start(k, rec, ff_used, state.feedforward)
+    stopped = False
+    if loop is not None:
+        stopped = idle_cycles(backend, loop, float("inf"), supervise, until=planner.ready) is not None
+        if stopped:
+            planner.cancel()
+    outcome = planner.result()
+    if recorder is not None:
+        at_ns = t0_ns + round(cfg.trial.duration_s * 1e9) if loop is None else time.time_ns()
+        recorder.event(at_ns, "settle_plan", trial=k, **outcome.as_dict())
+    if stopped:
+        return state, True
+    if not outcome.planned:
+        log.info("trial %d: not planned (%s)", k, outcome.reason)
+        return dataclasses.replace(state, feedforward=outcome.feedforward), False
+    log.info(
+        "trial %d: planned in %.1f s (%d simulations), predicted cost %.3g -> %.3g",
+        k,
+        outcome.seconds,
+        outcome.simulations,
+        outcome.cost_before,
+        outcome.cost_after,
+    )
+    return dataclasses.replace(state, feedforward=outcome.feedforward), False
+
+
 def iterate_trials(
     cfg: Config,
     trials: int,
@@ -655,6 +712,8 @@ def iterate_trials(
     feedforward: np.ndarray | None = None,
     on_learned: Callable[[int, IlcState], None] | None = None,
     first_trial: int = 1,
+    planner: FeedforwardPlanner | None = None,
+    plan_after_last: bool = False,
 ) -> Iterator[TrialResult]:
     """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
 
@@ -678,6 +737,12 @@ def iterate_trials(
         Called after each update (e.g. to save the feedforward).
     first_trial : int
         Number of the first trial (a service numbers its trials across batches).
+    planner : FeedforwardPlanner, optional
+        Replans the learned feedforward between trials from ``planner.after_trial`` on
+        (``settle_plan:``, :mod:`trms_rt.planner`); with a loop the bus is kept alive with
+        disarmed cycles while it runs.
+    plan_after_last : bool
+        Plan after the last trial too (a service: its next batch starts from the saved feedforward).
     """
     sc = make_scenario(cfg)
     if backend is None:
@@ -724,6 +789,14 @@ def iterate_trials(
         state, upd = ilc_update(
             sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated), not why_not, why_not=why_not
         )
+        stopped = False
+        if (
+            planner is not None
+            and upd.accepted
+            and k >= planner.after_trial
+            and (plan_after_last or k < first_trial + trials - 1)
+        ):
+            state, stopped = _plan_next(cfg, k, rec, ff_used, state, planner, backend, loop, supervise, recorder, t0_ns)
         if on_learned is not None:
             on_learned(k, state)
         if on_record is not None:
@@ -744,7 +817,7 @@ def iterate_trials(
                 recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats), e2e=backend.e2e_states)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
-        if (rec.stop is not None and rec.stop.ends_run) or (recorder is not None and recorder.failed):
+        if (rec.stop is not None and rec.stop.ends_run) or (recorder is not None and recorder.failed) or stopped:
             return  # a safe stop or a fault ends the run: disarmed until an explicit re-arm
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
         if loop is not None and k < first_trial + trials - 1:

@@ -10,17 +10,23 @@ candidate is appended to a CSV file, which ``--resume`` reads back into the stud
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import logging
 import math
 import statistics
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from trms_rt.errors import ConfigError
+
+if TYPE_CHECKING:
+    from trms_rt.config import Config
+    from trms_rt.planner import SettlePlanner
 
 # the searched settings: dotted key (``[i]`` an element of a pair) → (low, high, log scale)
 SPACE: dict[str, tuple[float, float, bool]] = {
@@ -169,11 +175,30 @@ def evaluate(task: Evaluation) -> Outcome:
     # study's progress; what matters to the search is in the score
     logging.getLogger("trms_rt.trials").setLevel(logging.ERROR)
     t0 = time.perf_counter()
-    results = [r.as_dict() for r in iterate_trials(cfg, task.trials)]
+    with _planner_for(task, cfg) as planner:
+        results = [r.as_dict() for r in iterate_trials(cfg, task.trials, planner=planner)]
     score, aborted, rejected, medians = score_results(results, task.score_from)
     wall_s = time.perf_counter() - t0
     shares = share_within(results, task.score_from)
     return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians, wall_s, shares)
+
+
+@contextlib.contextmanager
+def _planner_for(task: Evaluation, cfg: Config) -> Iterator[SettlePlanner | None]:
+    """``settle_plan:``'s planner for one evaluation: it plans on the nominal plant, not the corner's."""
+    from trms_rt.config import validate
+    from trms_rt.planner import make_planner
+
+    if cfg.settle_plan.after_trial == 0:
+        yield None
+        return
+    nominal, _ = validate(merge(apply_params(task.base, task.params), {"plant": {"seed": task.seed}}))
+    planner = make_planner(cfg, model=nominal)
+    try:
+        yield planner
+    finally:
+        if planner is not None:
+            planner.close()
 
 
 def candidate_score(outcomes: list[Outcome]) -> float:

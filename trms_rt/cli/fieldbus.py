@@ -23,6 +23,7 @@ from trms_rt.cli.common import (
     realtime_setup,
     run_and_print,
     seconds_arg,
+    settle_planner,
     with_log_status,
 )
 from trms_rt.config import load_config
@@ -195,11 +196,16 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     ):
         backend = CanBackend(live_cfg)
         try:
-            with realtime_setup(live_cfg, backend, err):
+            with realtime_setup(live_cfg, backend, err), settle_planner(live_cfg) as planner:
                 code = run_and_print(
                     live_cfg,
                     iterate_trials(
-                        live_cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(live_cfg, backend)
+                        live_cfg,
+                        args.trials,
+                        backend=backend,
+                        recorder=recorder,
+                        loop=loop_for(live_cfg, backend),
+                        planner=planner,
                     ),
                     args,
                     out,

@@ -20,6 +20,7 @@ from trms_rt.cli.common import (
     realtime_setup,
     run_and_print,
     seconds_arg,
+    settle_planner,
     with_log_status,
     write_new_file,
 )
@@ -180,16 +181,20 @@ def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err:
     from trms_rt.trials import iterate_trials
 
     if args.backend == "sim":
-        return run_and_print(cfg, iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder), args, out, err)
+        with settle_planner(cfg) as planner:
+            trials = iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder, planner=planner)
+            return run_and_print(cfg, trials, args, out, err)
     from trms_rt.backends import backend_class
 
     cfg = bus_overrides(cfg, args)
     backend = backend_class(args.backend)(cfg)
     try:
-        with realtime_setup(cfg, backend, err):
+        with realtime_setup(cfg, backend, err), settle_planner(cfg) as planner:
             return run_and_print(
                 cfg,
-                iterate_trials(cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(cfg, backend)),
+                iterate_trials(
+                    cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(cfg, backend), planner=planner
+                ),
                 args,
                 out,
                 err,

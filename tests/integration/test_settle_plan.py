@@ -1,0 +1,110 @@
+"""Settle planning end to end, offline: the planner's worker processes, its prediction, its failures."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trms_rt.backends.sim import SimBackend
+from trms_rt.config import load_config
+from trms_rt.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
+from trms_rt.settle import owned_by_plan, settle_residual
+from trms_rt.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def small_plan_cfg(**plan):
+    """The shipped config with a 0.8 s window of 0.4 s pieces around the 15 s yaw step: 2 parameters."""
+    cfg = load_config(ROOT / "config" / "trms.yaml")
+    sp = dataclasses.replace(
+        cfg.settle_plan, after_trial=1, before_s=0.4, after_s=0.4, piece_s=0.4, settle_s=0.2, workers=2, **plan
+    )
+    return dataclasses.replace(cfg, settle_plan=sp)
+
+
+def model_trial(cfg, feedforward):
+    sc = make_scenario(cfg)
+    backend = SimBackend(cfg, MODEL_NOISE_SEED)
+    pose = cfg.trial.initial_angles_rad
+    backend.begin_trial(pose, 0)
+    return sc, run_trial(sc, backend, pose, feedforward)
+
+
+def test_with_the_rig_equal_to_the_model_the_prediction_is_what_happens():
+    cfg = small_plan_cfg()
+    sc = make_scenario(cfg)
+    used = initial_feedforward(sc, cfg.trial.initial_angles_rad)
+    _, rec = model_trial(cfg, used)  # "measured" on the model itself: no model error
+    learned = used + 0.05
+    with SettlePlanner(cfg) as planner:
+        planner.start(1, rec, used, learned)
+        out = planner.result()
+    assert out.planned, out.reason
+    assert out.simulations == 2 + 2 * planner.layout.n_params + (out.simulations - 2 - 2 * planner.layout.n_params)
+    assert out.cost_after < out.cost_before
+    base = owned_by_plan(learned, used, planner.layout)
+    changed = np.abs(out.feedforward - base) > 0
+    assert not changed[:, 1].any() and changed[146:154, 0].all() and changed[:, 0].sum() == 8  # yaw, 14.6–15.4 s
+    _, planned_rec = model_trial(cfg, out.feedforward)
+    r = settle_residual(
+        cfg,
+        planner.layout,
+        sc.t_s,
+        planned_rec.angles_rad,
+        planned_rec.learning_reference_rad,
+        planned_rec.reference_rad,
+        out.change,
+    )
+    assert 0.5 * float(r @ r) == pytest.approx(out.cost_after, rel=1e-9)
+
+
+def test_iterate_trials_runs_the_planned_feedforward_and_not_after_the_last_trial():
+    cfg = small_plan_cfg()
+    outcomes = []
+
+    class Spy(SettlePlanner):
+        def result(self):
+            outcomes.append(super().result())
+            return outcomes[-1]
+
+    used = []
+    with Spy(cfg) as planner:
+        results = list(
+            iterate_trials(
+                cfg, 3, seed=3, planner=planner, on_record=lambda k, rec: used.append(rec.feedforward.copy())
+            )
+        )
+    assert [r.trial for r in results] == [1, 2, 3]
+    assert len(outcomes) == 2  # after trials 1 and 2; none after the last
+    assert any(o.planned for o in outcomes), [o.reason for o in outcomes]
+    per = make_scenario(cfg).per_outer  # the record holds μ per inner cycle
+    assert np.array_equal(used[1], np.repeat(outcomes[0].feedforward, per, axis=0))
+    assert np.array_equal(used[2], np.repeat(outcomes[1].feedforward, per, axis=0))
+
+
+def test_a_plan_that_fails_keeps_the_learned_feedforward_and_the_run(caplog):
+    cfg = small_plan_cfg()
+    bad_model = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, period_s=0.07))  # make_scenario refuses it
+    planned, plain = [], []
+    with caplog.at_level(logging.INFO, logger="trms_rt"):
+        with SettlePlanner(cfg, model=bad_model) as planner:
+            list(iterate_trials(cfg, 2, seed=3, planner=planner, on_learned=lambda k, s: planned.append(s.feedforward)))
+    list(iterate_trials(cfg, 2, seed=3, on_learned=lambda k, s: plain.append(s.feedforward)))
+    assert np.array_equal(planned[0], plain[0])  # the learned μ, unchanged
+    text = caplog.text
+    assert "settle plan after trial 1 failed" in text and "trial 2 runs the learned μ" in text
+
+
+def test_planning_off_makes_no_planner():
+    assert make_planner(load_config(ROOT / "config" / "trms.yaml")) is None
+    assert isinstance(make_planner(small_plan_cfg()), SettlePlanner)
+
+
+def test_the_shipped_two_dof_config_plans_after_trial_4():
+    cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
+    assert cfg.settle_plan.after_trial == 4 and cfg.settle_plan.bias_memory == 0.5

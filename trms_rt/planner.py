@@ -1,0 +1,263 @@
+"""Settle planning beside the trials: the rig model simulated in worker processes.
+
+Between two trials :class:`SettlePlanner` takes the learned feedforward and replans the yaw μ
+around each yaw step (:mod:`trms_rt.settle`): one Levenberg–Marquardt step on the weighted
+settling residual, with a central-difference Jacobian of the *closed loop* simulated on the rig
+model (the config's ``plant:``), and the residual corrected by what the model got wrong about the
+trial just measured. It runs in a background thread that farms the simulations out to
+``settle_plan.workers`` processes at normal priority, off the loop's CPU, while the loop keeps
+the bus alive with disarmed cycles; :func:`trms_rt.trials.iterate_trials` waits for it.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor, wait
+
+import numpy as np
+
+from trms_rt.config import Config
+from trms_rt.settle import (
+    PlanOutcome,
+    SettleLayout,
+    damped_step,
+    owned_by_plan,
+    settle_layout,
+    settle_residual,
+    with_change,
+)
+from trms_rt.trials import TrialRecord, make_scenario, run_trial
+
+log = logging.getLogger(__name__)
+
+MODEL_NOISE_SEED = (
+    2_147_483_647  # the model's sensor noise: the same in every simulation, so differences are the change's
+)
+MAX_TRIES = 5  # damping raises (×4) before a plan gives up and keeps the learned μ
+
+_WORKER: dict = {}
+
+
+def step_aside(loop_cpu: int) -> None:
+    """The calling thread (Linux: each thread has its own policy) below the loop and off its CPU.
+
+    A thread started by the SCHED_FIFO control thread inherits its policy, priority and CPU, and
+    so do the processes it starts: a worker importing numpy at priority 80 on both CPUs starved
+    the hub and the node for half a second (a heartbeat fault). Threads and processes it starts
+    from here inherit SCHED_OTHER, nice 10 and the other CPUs.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, 10)  # 0 = the calling thread on Linux
+    except (AttributeError, OSError):
+        pass
+    cpus = set(range(os.cpu_count() or 1))
+    others = cpus - {loop_cpu} if loop_cpu >= 0 and len(cpus) > 1 else cpus
+    try:
+        os.sched_setaffinity(0, others)
+    except (AttributeError, OSError):
+        pass
+
+
+def _init_worker(cfg: Config) -> None:
+    """Worker process: below the loop, off its CPU, with its own copy of the scenario."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the run answers it
+    step_aside(cfg.loop.cpu)
+    _WORKER["cfg"] = cfg
+    _WORKER["sc"] = make_scenario(cfg)
+    _WORKER["layout"] = settle_layout(cfg)
+
+
+def _model_residual(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The settling residual of one model trial with feedforward ``job[0]`` changed by ``job[1]``."""
+    from trms_rt.backends.sim import SimBackend
+
+    feedforward, change = job
+    cfg, sc, layout = _WORKER["cfg"], _WORKER["sc"], _WORKER["layout"]
+    backend = SimBackend(cfg, MODEL_NOISE_SEED)
+    pose = cfg.trial.initial_angles_rad
+    backend.begin_trial(pose, 0)
+    rec = run_trial(sc, backend, pose, with_change(feedforward, layout, change))
+    return settle_residual(cfg, layout, sc.t_s, rec.angles_rad, rec.learning_reference_rad, rec.reference_rad, change)
+
+
+class SettlePlanner:
+    """Plans the yaw μ around the yaw steps between trials (``settle_plan:``), one plan at a time.
+
+    Parameters
+    ----------
+    cfg : Config
+        ``settle_plan.after_trial`` > 0; its ``plant:`` is the model planned on, unless ``model``.
+    model : Config, optional
+        The config whose plant is simulated instead (a bench's rig that differs from the model).
+    """
+
+    def __init__(self, cfg: Config, model: Config | None = None):
+        self.cfg = cfg
+        self.model = cfg if model is None else model
+        self.after_trial = cfg.settle_plan.after_trial
+        self.layout: SettleLayout = settle_layout(cfg)
+        self._t_s = make_scenario(cfg).t_s  # the model's residuals are on the full grid, so the measured one is too
+        self._pool: ProcessPoolExecutor | None = None
+        self._thread: threading.Thread | None = None
+        self._outcome: PlanOutcome | None = None
+        self._bias: np.ndarray | None = None
+        self._cancel = threading.Event()
+
+    # ------------------------------------------------------------------ the job
+
+    def start(self, trial: int, record: TrialRecord, used: np.ndarray, learned: np.ndarray) -> None:
+        """Begin planning the μ for the trial after ``trial`` (which ran ``used`` and learned ``learned``)."""
+        if self._thread is not None:
+            self.result()
+        self._outcome = None
+        self._cancel.clear()
+        self._thread = threading.Thread(
+            target=self._run, args=(trial, record, used.copy(), learned.copy()), name="settle-plan", daemon=True
+        )
+        self._thread.start()
+
+    def ready(self) -> bool:
+        """True when the plan started last has finished (or none was started)."""
+        return self._thread is None or not self._thread.is_alive()
+
+    def result(self) -> PlanOutcome:
+        """The plan started last; waits for it."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._outcome is None:
+            raise RuntimeError("SettlePlanner.result() before start()")
+        return self._outcome
+
+    def cancel(self) -> None:
+        """Stop the plan under way after its current batch of simulations; its outcome keeps the learned μ."""
+        self._cancel.set()
+
+    def close(self) -> None:
+        """Stop the worker processes."""
+        self.cancel()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> SettlePlanner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ the plan
+
+    def _map(self, jobs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        if self._cancel.is_set():
+            raise _Cancelled
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(
+                self.cfg.settle_plan.workers,
+                mp_context=multiprocessing.get_context("spawn"),  # no fork of a process with a real-time thread
+                initializer=_init_worker,
+                initargs=(self.model,),
+            )
+        futures = [self._pool.submit(_model_residual, job) for job in jobs]
+        while True:  # a stop request must not wait for a Jacobian's worth of simulations
+            done, pending = wait(futures, timeout=0.05)
+            if not pending:
+                return [f.result() for f in futures]
+            if self._cancel.is_set():
+                for f in pending:
+                    f.cancel()
+                raise _Cancelled
+
+    def _run(self, trial: int, record: TrialRecord, used: np.ndarray, learned: np.ndarray) -> None:
+        step_aside(self.cfg.loop.cpu)  # before the pool's processes and threads start from here
+        t0 = time.perf_counter()
+        try:
+            self._outcome = self._plan(record, used, learned, t0)
+        except _Cancelled:
+            self._outcome = PlanOutcome(
+                learned, False, "cancelled", 0, time.perf_counter() - t0, float("nan"), float("nan")
+            )
+        except Exception as exc:  # a plan that fails must never take the run with it: the learned μ stays
+            log.warning(
+                "settle plan after trial %d failed (%s: %s); trial %d runs the learned μ",
+                trial,
+                type(exc).__name__,
+                exc,
+                trial + 1,
+            )
+            self._outcome = PlanOutcome(
+                learned,
+                False,
+                f"failed: {type(exc).__name__}: {exc}",
+                0,
+                time.perf_counter() - t0,
+                float("nan"),
+                float("nan"),
+            )
+
+    def _plan(self, record: TrialRecord, used: np.ndarray, learned: np.ndarray, t0: float) -> PlanOutcome:
+        sp, layout = self.cfg.settle_plan, self.layout
+        zero = np.zeros(layout.n_params)
+        learned = owned_by_plan(learned, used, layout)  # kept as it ran if no step helps
+        measured = settle_residual(
+            self.cfg, layout, self._t_s, record.angles_rad, record.learning_reference_rad, record.reference_rad, zero
+        )
+        model_used, model_learned = self._map([(used, zero), (learned, zero)])
+        bias = measured - model_used
+        if self._bias is not None and sp.bias_memory > 0:
+            bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
+        self._bias = bias
+        residual = model_learned + bias
+        sims = 2
+        jobs = []
+        for j in range(layout.n_params):
+            probe = zero.copy()
+            probe[j] = sp.probe_rad_s2
+            jobs += [(learned, probe), (learned, -probe)]
+        columns = self._map(jobs)
+        sims += len(jobs)
+        jacobian = np.column_stack(
+            [(columns[2 * j] - columns[2 * j + 1]) / (2 * sp.probe_rad_s2) for j in range(layout.n_params)]
+        )
+        damping = sp.damping
+        before = float(residual @ residual)
+        for _ in range(MAX_TRIES):
+            change = damped_step(jacobian, residual, damping)
+            trial_residual = self._map([(learned, change)])[0] + bias
+            sims += 1
+            after = float(trial_residual @ trial_residual)
+            if after < before:
+                limit = np.asarray(self.cfg.ilc.feedforward_limit)
+                planned = np.clip(with_change(learned, layout, change), -limit, limit)
+                return PlanOutcome(planned, True, "", sims, time.perf_counter() - t0, 0.5 * before, 0.5 * after, change)
+            damping *= 4.0
+        return PlanOutcome(
+            learned,
+            False,
+            f"no step lowered the cost in {MAX_TRIES} tries",
+            sims,
+            time.perf_counter() - t0,
+            0.5 * before,
+            0.5 * before,
+        )
+
+
+class _Cancelled(Exception):
+    pass
+
+
+def make_planner(cfg: Config, model: Config | None = None) -> SettlePlanner | None:
+    """The planner ``cfg.settle_plan`` asks for (on ``model``'s plant if given), or None when planning is off."""
+    return SettlePlanner(cfg, model) if cfg.settle_plan.after_trial > 0 else None
