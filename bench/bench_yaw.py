@@ -11,6 +11,10 @@ trials 6–10 of every seed:
   the largest trial-to-trial rise;
 * aborts, rejected updates, the wall time of one trial and of one ILC update.
 
+With ``settle_plan.after_trial`` > 0 the seeds run one after another (the planner has its own
+worker processes) and a trial's wall time includes the plan after it. ``--json`` keeps every
+run's rows too.
+
     python bench/bench_yaw.py [-c config/trms.yaml ...] [--seeds 32] [--trials 10] [--workers 2]
 """
 
@@ -28,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from trms_rt.cli.common import settle_planner  # noqa: E402
 from trms_rt.config import load_config  # noqa: E402
 from trms_rt.trials import iterate_trials  # noqa: E402
 
@@ -45,9 +50,9 @@ def one_seed(job: tuple[str, int, int]) -> dict:
         excursion.append(float(err.max()) if err.size else float("nan"))
 
     rows = []
-    for r in iterate_trials(cfg, trials, seed=seed, on_record=on_record):
-        d = r.as_dict()
-        rows.append(d)
+    with settle_planner(cfg) as planner:
+        for r in iterate_trials(cfg, trials, seed=seed, on_record=on_record, planner=planner):
+            rows.append(r.as_dict())
     for d, e in zip(rows, excursion):
         d["start_excursion_rad"] = e
     return {"seed": seed, "rows": rows}
@@ -102,6 +107,8 @@ def summarise(path: str, runs: list[dict], trials: int) -> dict:
         },
         "yaw_learning_fall": {"median": float(np.median(falls)), "min": float(np.min(falls))},
         "yaw_learning_worst_rise_pct": 100 * float(np.max(rises)),
+        "runs_with_rise_over_5pct": int(sum(r > 0.05 for r in rises)),
+        "rows": {run["seed"]: run["rows"] for run in runs},
         "aborts": aborts,
         "max_rejected_per_run": rejected,
         "trial_wall_s_median": float(np.median(wall)),
@@ -124,7 +131,8 @@ def show(s: dict) -> None:
     f = s["yaw_learning_fall"]
     print(
         f"yaw learning RMS trial 1 / trial N: median {f['median']:.2f}x, min {f['min']:.2f}x; "
-        f"worst trial-to-trial rise {s['yaw_learning_worst_rise_pct']:+.1f}%"
+        f"worst trial-to-trial rise {s['yaw_learning_worst_rise_pct']:+.1f}%, "
+        f"over +5 % in {s['runs_with_rise_over_5pct']} of {s['seeds']} runs"
     )
     print(
         f"aborts {s['aborts']}, most rejected updates in one run {s['max_rejected_per_run']}, "
@@ -144,8 +152,14 @@ def main() -> None:
     for path in args.config:
         t0 = time.perf_counter()
         jobs = [(path, seed, args.trials) for seed in range(args.seeds)]
-        with multiprocessing.Pool(args.workers) as pool:
-            runs = pool.map(one_seed, jobs)
+        if load_config(path).settle_plan.after_trial > 0:  # the planner has its own worker processes
+            runs = []
+            for job in jobs:
+                runs.append(one_seed(job))
+                print(f"  seed {job[1]} done, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        else:
+            with multiprocessing.Pool(args.workers) as pool:
+                runs = pool.map(one_seed, jobs)
         s = summarise(path, runs, args.trials)
         s["wall_s"] = time.perf_counter() - t0
         show(s)

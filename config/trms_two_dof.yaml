@@ -72,6 +72,20 @@ home:  # Homing: before each trial the loop brings the rig to trial.initial_angl
   move_s: 3  # float >= 0 <= 60 [s of the quintic from where the rig is to the start pose]; default 3
   band_rad: [0.01, 0.01]  # float > 0 [rad [yaw, pitch]: |start pose − angle| that counts as there]; default [0.01, 0.01]
   settle_s: 1  # float >= 0 <= 60 [s the rig must stay within band_rad before the trial starts]; default 1
+settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the rig model between trials (docs/design.md §6).
+  after_trial: 4  # int >= 0 <= 1e+06 [trials of the ordinary learning before the first plan (0 = off: no planning)]; default 0
+  before_s: 3  # float >= 0 <= 60 [s before each yaw step where the plan may change μ]; default 3
+  after_s: 6  # float > 0 <= 60 [s after each yaw step where the plan may change μ]; default 6
+  piece_s: 0.2  # float > 0 <= 5 [s μ is held per planned value (a multiple of ilc.period_s)]; default 0.2
+  settle_s: 3  # float > 0 <= 60 [s after a step from which yaw is planned to hold its final value]; default 3
+  move_weight: 0.3  # float >= 0 [weight of |yaw − learning reference| before settle_s]; default 0.3
+  hold_weight: 8  # float >= 0 [weight of |yaw − final value| from settle_s]; default 8
+  pitch_weight: 3  # float >= 0 [weight of |pitch − learning reference| in the windows]; default 3
+  change_weight: 0.02  # float >= 0 [weight of the planned change of μ (rad/s²)]; default 0.02
+  damping: 30  # float > 0 [initial Levenberg–Marquardt λ (raised ×4 when a step does not help)]; default 30
+  probe_rad_s2: 0.1  # float > 0 <= 10 [rad/s² of the central differences]; default 0.1
+  bias_memory: 0.5  # float >= 0 <= 0.99 [fraction of the previous model error kept (0 = the last trial's only)]; default 0.5
+  workers: 2  # int >= 1 <= 64 [processes that simulate the model (the loop's core is not one of them)]; default 2
 plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
   m_b_kg: 0.022  # float >= 0 [kg]; default 0.022
   m_cb_kg: 0.068  # float >= 0 [kg]; default 0.068

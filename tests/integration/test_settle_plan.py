@@ -108,3 +108,24 @@ def test_planning_off_makes_no_planner():
 def test_the_shipped_two_dof_config_plans_after_trial_4():
     cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
     assert cfg.settle_plan.after_trial == 4 and cfg.settle_plan.bias_memory == 0.5
+
+
+def yaw15(result) -> float:
+    ratio = next(s.ratio for s in result.steps if s.axis == "yaw" and s.t_s == 15.0)
+    return float("inf") if ratio is None else ratio
+
+
+def test_planning_settles_the_two_dof_yaw_step_within_1p5x_by_trial_6():
+    """One seed of the 32 the bench measures (docs/design.md §6): a regression check of the mechanism.
+
+    Unplanned, this seed's trial 6 settles yaw@15 at 1.68x; the two plans (after trials 4 and 5)
+    take it under 1.5x. Simulations are seeded, so the figures are the same on every machine.
+    """
+    cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
+    plain = list(iterate_trials(cfg, 6, seed=1001))
+    with make_planner(cfg) as planner:
+        planned = list(iterate_trials(cfg, 6, seed=1001, planner=planner))
+    assert [yaw15(r) for r in plain[:4]] == [yaw15(r) for r in planned[:4]]  # the same until the first plan
+    assert yaw15(plain[5]) > 1.5 and yaw15(planned[5]) <= 1.5, (yaw15(plain[5]), yaw15(planned[5]))
+    pitch15 = next(s.ratio for s in planned[5].steps if s.axis == "pitch" and s.t_s == 15.0)
+    assert pitch15 is not None and pitch15 <= 1.06
