@@ -348,6 +348,18 @@ class SettlePlanConfig:
     bias_memory: float = spec(
         0.5, unit="fraction of the previous model error kept (0 = the last trial's only)", lo=0.0, hi=0.99
     )
+    reject_margin: float = spec(
+        0.25,
+        unit="fraction by which a planned trial's settling ratios (summed worst per step) may exceed the kept trial's before its windows are dropped for the kept ones",
+        lo=0.0,
+        hi=10.0,
+    )
+    max_rejections: int = spec(
+        3,
+        unit="plans in a row dropped so before planning stops for the run (the model is not this rig's)",
+        lo=1,
+        hi=1000,
+    )
     workers: int = spec(2, unit="processes that simulate the model (the loop's core is not one of them)", lo=1, hi=64)
 
 

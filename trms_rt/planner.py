@@ -20,6 +20,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, wait
 
 import numpy as np
+from numpy import nan
 
 from trms_rt.config import Config
 from trms_rt.settle import (
@@ -29,6 +30,7 @@ from trms_rt.settle import (
     owned_by_plan,
     settle_layout,
     settle_residual,
+    settling_score,
     with_change,
 )
 from trms_rt.trials import TrialRecord, make_scenario, run_trial
@@ -110,6 +112,10 @@ class SettlePlanner:
         self._thread: threading.Thread | None = None
         self._outcome: PlanOutcome | None = None
         self._bias: np.ndarray | None = None
+        self._kept: tuple[float, np.ndarray] | None = None  # (settling score, μ) of the last trial kept
+        self._rejections = 0  # plans in a row whose trial settled worse than the one kept
+        self._damping = cfg.settle_plan.damping
+        self._off = ""  # why planning stopped for this run ("" = on)
         self._cancel = threading.Event()
 
     # ------------------------------------------------------------------ the job
@@ -210,10 +216,36 @@ class SettlePlanner:
     def _plan(self, record: TrialRecord, used: np.ndarray, learned: np.ndarray, t0: float) -> PlanOutcome:
         sp, layout = self.cfg.settle_plan, self.layout
         zero = np.zeros(layout.n_params)
-        learned = owned_by_plan(learned, used, layout)  # kept as it ran if no step helps
         measured = settle_residual(
             self.cfg, layout, self._t_s, record.angles_rad, record.learning_reference_rad, record.reference_rad, zero
         )
+        measured_cost = 0.5 * float(measured @ measured)
+        score = settling_score(self.cfg, layout, record.t_s, record.angles_rad, record.reference_rad)
+        if self._off:
+            return PlanOutcome(
+                learned, False, self._off, 0, time.perf_counter() - t0, nan, nan, None, measured_cost, score
+            )
+        base, reverted = used, False
+        if self._kept is not None and score > self._kept[0] * (1.0 + sp.reject_margin):
+            # the rig settled worse than on the windows kept last: back to those, with shorter steps
+            base, reverted = self._kept[1], True
+            self._rejections += 1
+            self._damping *= 4.0
+            if self._rejections >= sp.max_rejections:
+                self._off = (
+                    f"off for this run: {self._rejections} plans in a row settled worse on the rig than "
+                    f"planned (settle_plan.max_rejections {sp.max_rejections}); the ordinary law has the "
+                    "windows again (is the config's plant this rig's? trms-rt identify)"
+                )
+                log.warning("settle planning %s", self._off)
+                return PlanOutcome(
+                    learned, False, self._off, 0, time.perf_counter() - t0, nan, nan, None, measured_cost, score
+                )
+        else:
+            self._kept = (score, used.copy())
+            self._rejections = 0
+            self._damping = sp.damping
+        learned = owned_by_plan(learned, base, layout)  # kept as it ran if no step helps
         model_used, model_learned = self._map([(used, zero), (learned, zero)])
         bias = measured - model_used
         if self._bias is not None and sp.bias_memory > 0:
@@ -231,8 +263,9 @@ class SettlePlanner:
         jacobian = np.column_stack(
             [(columns[2 * j] - columns[2 * j + 1]) / (2 * sp.probe_rad_s2) for j in range(layout.n_params)]
         )
-        damping = sp.damping
+        damping = self._damping
         before = float(residual @ residual)
+        why = "reverted to the windows kept last: the rig settled worse than planned; " if reverted else ""
         for _ in range(MAX_TRIES):
             change = damped_step(jacobian, residual, damping)
             trial_residual = self._map([(learned, change)])[0] + bias
@@ -241,16 +274,32 @@ class SettlePlanner:
             if after < before:
                 limit = np.asarray(self.cfg.ilc.feedforward_limit)
                 planned = np.clip(with_change(learned, layout, change), -limit, limit)
-                return PlanOutcome(planned, True, "", sims, time.perf_counter() - t0, 0.5 * before, 0.5 * after, change)
+                return PlanOutcome(
+                    planned,
+                    True,
+                    why.rstrip("; "),
+                    sims,
+                    time.perf_counter() - t0,
+                    0.5 * before,
+                    0.5 * after,
+                    change,
+                    measured_cost,
+                    score,
+                    reverted,
+                )
             damping *= 4.0
         return PlanOutcome(
             learned,
             False,
-            f"no step lowered the cost in {MAX_TRIES} tries",
+            f"{why}no step lowered the cost in {MAX_TRIES} tries",
             sims,
             time.perf_counter() - t0,
             0.5 * before,
             0.5 * before,
+            None,
+            measured_cost,
+            score,
+            reverted,
         )
 
 

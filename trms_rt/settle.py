@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trms_rt.config import Config
+from trms_rt.metrics import step_metrics
 
 YAW = 0
 
@@ -144,6 +145,38 @@ def settle_residual(
     return np.where(np.isfinite(out), out, 1e3)  # an aborted trial's NaNs: a large residual, not a NaN step
 
 
+UNSETTLED_RATIO = 10.0  # a step that never settles counts as this ratio (as the tuning's score)
+
+
+def settling_score(
+    cfg: Config, layout: SettleLayout, t_s: np.ndarray, angles_rad: np.ndarray, reference_rad: np.ndarray
+) -> float:
+    """Sum over the windows of the worst settling ratio (yaw or pitch) of their steps: the plan's verdict.
+
+    The residual's squares can fall while the 2 % band is missed for longer (measured at inertia
+    ×0.7), so whether a planned trial is kept is judged on the ratios themselves.
+    """
+    n = min(len(t_s), len(angles_rad))
+    if n < 2 or not np.all(np.isfinite(angles_rad[:n])):
+        return UNSETTLED_RATIO * max(1, len(layout.windows))
+    steps = step_metrics(
+        t_s[:n],
+        angles_rad[:n],
+        reference_rad[:n],
+        (float(angles_rad[0, 0]), float(angles_rad[0, 1])),
+        cfg.trial.settle_band,
+        cfg.trial.step_bounds,
+        cfg.control.sample_time_s,
+    )
+    score = 0.0
+    for w in layout.windows:
+        ratios = [
+            UNSETTLED_RATIO if m.ratio is None else m.ratio for m in steps if abs(m.t_s - w.step_s) < 1e-6 and m.bound_s
+        ]
+        score += max(ratios, default=UNSETTLED_RATIO)
+    return score
+
+
 def damped_step(jacobian: np.ndarray, residual: np.ndarray, damping: float) -> np.ndarray:
     """Levenberg–Marquardt step −(JᵀJ + λI)⁻¹ Jᵀ r for a (k, p) Jacobian and a (k,) residual."""
     p = jacobian.shape[1]
@@ -163,6 +196,9 @@ class PlanOutcome:
     cost_before: float  # ½‖r‖² predicted for the learned μ
     cost_after: float  # ½‖r‖² predicted for the planned μ
     change: np.ndarray | None = None  # (n_params,) rad/s²: the planned change, when planned
+    measured_cost: float = float("nan")  # ½‖r‖² of the trial just measured (no change term)
+    measured_score: float = float("nan")  # its settling_score
+    reverted: bool = False  # that trial settled worse than the one kept: planned from the kept windows
 
     def as_dict(self) -> dict:
         """The log's ``settle_plan`` event fields."""
@@ -173,4 +209,7 @@ class PlanOutcome:
             "seconds": round(self.seconds, 3),
             "cost_before": self.cost_before,
             "cost_after": self.cost_after,
+            "measured_cost": self.measured_cost,
+            "measured_score": self.measured_score,
+            "reverted": self.reverted,
         }

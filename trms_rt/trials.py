@@ -690,12 +690,14 @@ def _plan_next(
         log.info("trial %d: not planned (%s)", k, outcome.reason)
         return dataclasses.replace(state, feedforward=outcome.feedforward), False
     log.info(
-        "trial %d: planned in %.1f s (%d simulations), predicted cost %.3g -> %.3g",
+        "trial %d: planned in %.1f s (%d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s",
         k,
         outcome.seconds,
         outcome.simulations,
+        outcome.measured_score,
         outcome.cost_before,
         outcome.cost_after,
+        " (from the windows kept before: this trial settled worse)" if outcome.reverted else "",
     )
     return dataclasses.replace(state, feedforward=outcome.feedforward), False
 

@@ -117,3 +117,21 @@ def test_settle_plan_config_errors_name_the_key_and_the_fix():
     assert any("settle_plan.after_trial" in e and "no yaw step after t = 0" in e for e in errors), errors
     cfg, errors = validate({"settle_plan": {"after_trial": 0, "piece_s": 0.15}})
     assert errors == [] and cfg.settle_plan.after_trial == 0  # off: nothing else is checked
+
+
+def test_the_settling_score_is_the_worst_ratio_per_window():
+    from trms_rt.settle import UNSETTLED_RATIO, settling_score
+
+    cfg = cfg_with(ONE)
+    lay = settle_layout(cfg)
+    t, ref = trial_arrays()
+    ref[:, 1] = np.where(t < 15.0, -0.5, 0.4)  # pitch steps too
+    angles = ref.copy()
+    settled_at = (t >= 15.0) & (t < 18.3)  # yaw reaches its band 3.3 s after the step: 1.5x of 2.2 s
+    angles[settled_at, 0] = 0.0
+    angles[(t >= 15.0) & (t < 16.1), 1] = 0.0  # pitch 1.1 s: 0.5x
+    assert settling_score(cfg, lay, t, angles, ref) == pytest.approx(3.3 / 2.2, abs=0.01)
+    angles[t >= 15.0, 0] = 0.0  # yaw never settles
+    assert settling_score(cfg, lay, t, angles, ref) == UNSETTLED_RATIO
+    angles[2000:, :] = np.nan
+    assert settling_score(cfg, lay, t, angles, ref) == UNSETTLED_RATIO
