@@ -12,7 +12,7 @@ import pytest
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
 from trms_rt.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
-from trms_rt.settle import owned_by_plan, settle_residual
+from trms_rt.settle import owned_by_plan, settle_residual, with_change
 from trms_rt.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -129,3 +129,27 @@ def test_planning_settles_the_two_dof_yaw_step_within_1p5x_by_trial_6():
     assert yaw15(plain[5]) > 1.5 and yaw15(planned[5]) <= 1.5, (yaw15(plain[5]), yaw15(planned[5]))
     pitch15 = next(s.ratio for s in planned[5].steps if s.axis == "pitch" and s.t_s == 15.0)
     assert pitch15 is not None and pitch15 <= 1.06
+
+
+def test_a_trial_that_settled_worse_than_the_kept_one_is_planned_from_the_kept_windows():
+    cfg = small_plan_cfg(max_rejections=2)
+    sc = make_scenario(cfg)
+    used = initial_feedforward(sc, cfg.trial.initial_angles_rad)
+    _, rec = model_trial(cfg, used)
+    kept = used.copy()
+    kept[:, 0] += 0.3  # the windows of a better trial
+    with SettlePlanner(cfg) as planner:
+        planner._kept = (0.01, kept)  # that trial's settling score: far better than this one's
+        planner.start(1, rec, used, used)
+        first = planner.result()
+        assert first.reverted and first.measured_score > 0.01
+        w = planner.layout.windows[0]
+        inside = slice(w.first_outer, w.first_outer + w.pieces * w.per_piece)
+        change = np.zeros(planner.layout.n_params) if first.change is None else first.change
+        start = first.feedforward - with_change(np.zeros_like(used), planner.layout, change)
+        assert np.allclose(start[inside, 0], kept[inside, 0])  # planned from the kept windows
+        assert np.allclose(first.feedforward[:, 1], used[:, 1])
+        planner.start(2, rec, used, used)  # worse again: the second in a row turns planning off
+        second = planner.result()
+    assert not second.planned and second.reason.startswith("off for this run: 2 plans in a row")
+    assert np.array_equal(second.feedforward, used)  # the ordinary law has the windows again
