@@ -145,7 +145,7 @@ class SettlePlanner:
         return self._outcome
 
     def cancel(self) -> None:
-        """Stop the plan under way after its current batch of simulations; its outcome keeps the learned μ."""
+        """Stop the plan under way within 0.05 s (simulations running finish unseen); its outcome keeps the learned μ."""
         self._cancel.set()
 
     def close(self) -> None:
@@ -178,7 +178,7 @@ class SettlePlanner:
             )
         futures = [self._pool.submit(_model_residual, job) for job in jobs]
         while True:  # a stop request must not wait for a Jacobian's worth of simulations
-            done, pending = wait(futures, timeout=0.05)
+            _, pending = wait(futures, timeout=0.05)
             if not pending:
                 return [f.result() for f in futures]
             if self._cancel.is_set():
@@ -196,6 +196,9 @@ class SettlePlanner:
                 learned, False, "cancelled", 0, time.perf_counter() - t0, float("nan"), float("nan")
             )
         except Exception as exc:  # a plan that fails must never take the run with it: the learned μ stays
+            if self._pool is not None:  # a worker that died breaks the pool: the next plan starts a new one
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
             log.warning(
                 "settle plan after trial %d failed (%s: %s); trial %d runs the learned μ",
                 trial,
