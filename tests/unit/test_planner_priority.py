@@ -16,7 +16,7 @@ def in_thread(fn):
     def run():
         try:
             out["value"] = fn()
-        except Exception as exc:  # noqa: BLE001 - reported to the test below
+        except Exception as exc:  # reported to the test below
             out["error"] = exc
 
     t = threading.Thread(target=run)
