@@ -69,13 +69,23 @@ def step_aside(loop_cpu: int) -> None:
         pass
 
 
-def _init_worker(cfg: Config) -> None:
-    """Worker process: below the loop, off its CPU, with its own copy of the scenario."""
+def _init_worker(cfg: Config, parent: int) -> None:
+    """Worker process of run ``parent`` (pid): below the loop, off its CPU, with its own copy of the scenario."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the run answers it
     step_aside(cfg.loop.cpu)
+    # the parent's pid from the parent itself: a run killed while its workers start is not theirs
+    threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watch", daemon=True).start()
     _WORKER["cfg"] = cfg
     _WORKER["sc"] = make_scenario(cfg)
     _WORKER["layout"] = settle_layout(cfg)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """A killed run cannot stop its workers, and one blocked on the task queue never sees EOF (its
+    copy of the queue holds the write end too): leave within 0.2 s of the parent's death."""
+    while os.getppid() == parent:
+        time.sleep(0.2)
+    os._exit(0)
 
 
 def _model_residual(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
@@ -174,7 +184,7 @@ class SettlePlanner:
                 self.cfg.settle_plan.workers,
                 mp_context=multiprocessing.get_context("spawn"),  # no fork of a process with a real-time thread
                 initializer=_init_worker,
-                initargs=(self.model,),
+                initargs=(self.model, os.getpid()),
             )
         futures = [self._pool.submit(_model_residual, job) for job in jobs]
         while True:  # a stop request must not wait for a Jacobian's worth of simulations

@@ -153,3 +153,62 @@ def test_a_trial_that_settled_worse_than_the_kept_one_is_planned_from_the_kept_w
         second = planner.result()
     assert not second.planned and second.reason.startswith("off for this run: 2 plans in a row")
     assert np.array_equal(second.feedforward, used)  # the ordinary law has the windows again
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_a_killed_run_leaves_no_planner_worker_simulating(tmp_path):
+    """SIGKILL gives the run no chance to stop its workers: each leaves within 0.2 s of its death."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    data = yaml.safe_load((ROOT / "config" / "trms.yaml").read_text())
+    data["bus"]["dbc_file"] = str(ROOT / "config" / "trms.dbc")
+    data["trial"].update(duration_s=8.0, step_bounds=[{"t_s": 4.0, "axis": "yaw", "bound_s": 2.2}])
+    data["reference"]["period_s"] = 8.0
+    data["settle_plan"].update(after_trial=1, before_s=3.9, after_s=3.9, piece_s=0.1, settle_s=1.0)
+    cfg = tmp_path / "plan.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "-n", "3", "--no-progress"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if "planning the yaw steps" in line:
+            break
+    deadline = time.monotonic() + 30
+    while len(children_of(proc.pid)) < 2 and time.monotonic() < deadline:  # the workers have started
+        time.sleep(0.05)
+    workers = children_of(proc.pid)
+    assert len(workers) >= 2, workers
+    time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 10
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [
+            w for w in workers if Path(f"/proc/{w}").exists() and "spawn_main" in Path(f"/proc/{w}/cmdline").read_text()
+        ]
+    for w in alive:
+        os.kill(w, signal.SIGKILL)
+    assert not alive, f"planner workers {alive} still simulating 10 s after their run was killed"
