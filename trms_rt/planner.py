@@ -69,12 +69,13 @@ def step_aside(loop_cpu: int) -> None:
         pass
 
 
-def _init_worker(cfg: Config, parent: int) -> None:
+def _init_worker(cfg: Config, parent: int | None = None) -> None:
     """Worker process of run ``parent`` (pid): below the loop, off its CPU, with its own copy of the scenario."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group: the run answers it
     step_aside(cfg.loop.cpu)
     # the parent's pid from the parent itself: a run killed while its workers start is not theirs
-    threading.Thread(target=_exit_with_parent, args=(parent,), name="parent-watch", daemon=True).start()
+    watched = os.getppid() if parent is None else parent
+    threading.Thread(target=_exit_with_parent, args=(watched,), name="parent-watch", daemon=True).start()
     _WORKER["cfg"] = cfg
     _WORKER["sc"] = make_scenario(cfg)
     _WORKER["layout"] = settle_layout(cfg)
