@@ -32,8 +32,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from trms_rt.cli.common import settle_planner  # noqa: E402
 from trms_rt.config import load_config  # noqa: E402
+from trms_rt.planner import planner_for  # noqa: E402
 from trms_rt.trials import iterate_trials  # noqa: E402
 
 START_WINDOW_S = 5.0
@@ -50,7 +50,7 @@ def one_seed(job: tuple[str, int, int]) -> dict:
         excursion.append(float(err.max()) if err.size else float("nan"))
 
     rows = []
-    with settle_planner(cfg) as planner:
+    with planner_for(cfg) as planner:
         for r in iterate_trials(cfg, trials, seed=seed, on_record=on_record, planner=planner):
             rows.append(r.as_dict())
     for d, e in zip(rows, excursion):

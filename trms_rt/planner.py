@@ -11,18 +11,21 @@ the bus alive with disarmed cycles; :func:`trms_rt.trials.iterate_trials` waits 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, wait
 
 import numpy as np
-from numpy import nan
 
+from trms_rt.backends.sim import SimBackend
 from trms_rt.config import Config
+from trms_rt.rtsetup import step_aside
 from trms_rt.settle import (
     PlanOutcome,
     SettleLayout,
@@ -43,30 +46,6 @@ MODEL_NOISE_SEED = (
 MAX_TRIES = 5  # damping raises (×4) before a plan gives up and keeps the learned μ
 
 _WORKER: dict = {}
-
-
-def step_aside(loop_cpu: int) -> None:
-    """The calling thread (Linux: each thread has its own policy) below the loop and off its CPU.
-
-    A thread started by the SCHED_FIFO control thread inherits its policy, priority and CPU, and
-    so do the processes it starts: a worker importing numpy at priority 80 on both CPUs starved
-    the hub and the node for half a second (a heartbeat fault). Threads and processes it starts
-    from here inherit SCHED_OTHER, nice 10 and the other CPUs.
-    """
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, 10)  # 0 = the calling thread on Linux
-    except (AttributeError, OSError):
-        pass
-    cpus = set(range(os.cpu_count() or 1))
-    others = cpus - {loop_cpu} if loop_cpu >= 0 and len(cpus) > 1 else cpus
-    try:
-        os.sched_setaffinity(0, others)
-    except (AttributeError, OSError):
-        pass
 
 
 def _init_worker(cfg: Config, parent: int | None = None) -> None:
@@ -91,8 +70,6 @@ def _exit_with_parent(parent: int) -> None:
 
 def _model_residual(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """The settling residual of one model trial with feedforward ``job[0]`` changed by ``job[1]``."""
-    from trms_rt.backends.sim import SimBackend
-
     feedforward, change = job
     cfg, sc, layout = _WORKER["cfg"], _WORKER["sc"], _WORKER["layout"]
     backend = SimBackend(cfg, MODEL_NOISE_SEED)
@@ -203,9 +180,7 @@ class SettlePlanner:
         try:
             self._outcome = self._plan(record, used, learned, t0)
         except _Cancelled:
-            self._outcome = PlanOutcome(
-                learned, False, "cancelled", 0, time.perf_counter() - t0, float("nan"), float("nan")
-            )
+            self._outcome = PlanOutcome(learned, "cancelled", time.perf_counter() - t0)
         except Exception as exc:  # a plan that fails must never take the run with it: the learned μ stays
             if self._pool is not None:  # a worker that died breaks the pool: the next plan starts a new one
                 self._pool.shutdown(wait=False, cancel_futures=True)
@@ -217,15 +192,7 @@ class SettlePlanner:
                 exc,
                 trial + 1,
             )
-            self._outcome = PlanOutcome(
-                learned,
-                False,
-                f"failed: {type(exc).__name__}: {exc}",
-                0,
-                time.perf_counter() - t0,
-                float("nan"),
-                float("nan"),
-            )
+            self._outcome = PlanOutcome(learned, f"failed: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
 
     def _plan(self, record: TrialRecord, used: np.ndarray, learned: np.ndarray, t0: float) -> PlanOutcome:
         sp, layout = self.cfg.settle_plan, self.layout
@@ -235,12 +202,8 @@ class SettlePlanner:
         )
         measured_cost = 0.5 * float(measured @ measured)
         score = settling_score(self.cfg, layout, record.t_s, record.angles_rad, record.reference_rad)
-        if self._off:
-            return PlanOutcome(
-                learned, False, self._off, 0, time.perf_counter() - t0, nan, nan, None, measured_cost, score
-            )
         base, reverted = used, False
-        if self._kept is not None and score > self._kept[0] * (1.0 + sp.reject_margin):
+        if not self._off and self._kept is not None and score > self._kept[0] * (1.0 + sp.reject_margin):
             # the rig settled worse than on the windows kept last: back to those, with shorter steps
             base, reverted = self._kept[1], True
             self._rejections += 1
@@ -252,13 +215,14 @@ class SettlePlanner:
                     "windows again (is the config's plant this rig's? trms-rt identify)"
                 )
                 log.warning("settle planning %s", self._off)
-                return PlanOutcome(
-                    learned, False, self._off, 0, time.perf_counter() - t0, nan, nan, None, measured_cost, score
-                )
-        else:
+        elif not self._off:
             self._kept = (score, used.copy())
             self._rejections = 0
             self._damping = sp.damping
+        if self._off:
+            return PlanOutcome(
+                learned, self._off, time.perf_counter() - t0, measured_cost=measured_cost, measured_score=score
+            )
         learned = owned_by_plan(learned, base, layout)  # kept as it ran if no step helps
         model_used, model_learned = self._map([(used, zero), (learned, zero)])
         bias = measured - model_used
@@ -266,20 +230,19 @@ class SettlePlanner:
             bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
         self._bias = bias
         residual = model_learned + bias
-        sims = 2
         jobs = []
         for j in range(layout.n_params):
             probe = zero.copy()
             probe[j] = sp.probe_rad_s2
             jobs += [(learned, probe), (learned, -probe)]
         columns = self._map(jobs)
-        sims += len(jobs)
         jacobian = np.column_stack(
             [(columns[2 * j] - columns[2 * j + 1]) / (2 * sp.probe_rad_s2) for j in range(layout.n_params)]
         )
+        sims = 2 + len(jobs)
         damping = self._damping
         before = float(residual @ residual)
-        why = "reverted to the windows kept last: the rig settled worse than planned; " if reverted else ""
+        why = "reverted to the windows kept last: the rig settled worse than planned" if reverted else ""
         for _ in range(MAX_TRIES):
             change = damped_step(jacobian, residual, damping)
             trial_residual = self._map([(learned, change)])[0] + bias
@@ -290,30 +253,27 @@ class SettlePlanner:
                 planned = np.clip(with_change(learned, layout, change), -limit, limit)
                 return PlanOutcome(
                     planned,
-                    True,
-                    why.rstrip("; "),
-                    sims,
+                    why,
                     time.perf_counter() - t0,
+                    sims,
                     0.5 * before,
                     0.5 * after,
-                    change,
-                    measured_cost,
-                    score,
-                    reverted,
+                    change=change,
+                    measured_cost=measured_cost,
+                    measured_score=score,
+                    reverted=reverted,
                 )
             damping *= 4.0
         return PlanOutcome(
             learned,
-            False,
-            f"{why}no step lowered the cost in {MAX_TRIES} tries",
-            sims,
+            "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"])),
             time.perf_counter() - t0,
+            sims,
             0.5 * before,
             0.5 * before,
-            None,
-            measured_cost,
-            score,
-            reverted,
+            measured_cost=measured_cost,
+            measured_score=score,
+            reverted=reverted,
         )
 
 
@@ -324,3 +284,14 @@ class _Cancelled(Exception):
 def make_planner(cfg: Config, model: Config | None = None) -> SettlePlanner | None:
     """The planner ``cfg.settle_plan`` asks for (on ``model``'s plant if given), or None when planning is off."""
     return SettlePlanner(cfg, model) if cfg.settle_plan.after_trial > 0 else None
+
+
+@contextlib.contextmanager
+def planner_for(cfg: Config, model: Config | None = None) -> Iterator[SettlePlanner | None]:
+    """:func:`make_planner` for a run (None when planning is off), its worker processes stopped after."""
+    planner = make_planner(cfg, model)
+    try:
+        yield planner
+    finally:
+        if planner is not None:
+            planner.close()

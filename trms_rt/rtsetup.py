@@ -2,7 +2,8 @@
 
 Order matters: helper threads (log writer, control socket) are started before
 :func:`prepare_realtime`, so they keep SCHED_OTHER; only the calling (control) thread gets
-SCHED_FIFO. Where a step is not permitted (CI, no LimitRTPRIO / LimitMEMLOCK), it warns and
+SCHED_FIFO; a thread the control thread starts later calls :func:`step_aside` first. Where a
+step is not permitted (CI, no LimitRTPRIO / LimitMEMLOCK), it warns and
 the loop runs without it.
 """
 
@@ -138,3 +139,27 @@ def prepare_realtime(cfg: LoopConfig) -> RealtimeReport:
     gc.freeze()  # start-up objects move to a permanent generation: later collections are short
     rep.add("gc_freeze", True, f"{gc.get_freeze_count()} objects frozen")
     return rep
+
+
+def step_aside(loop_cpu: int) -> None:
+    """The calling thread (Linux: each thread has its own policy) below the loop and off its CPU.
+
+    A thread started by the SCHED_FIFO control thread inherits its policy, priority and CPU, and
+    so do the processes it starts: a worker importing numpy at priority 80 on both CPUs starved
+    the hub and the node for half a second (a heartbeat fault). Threads and processes it starts
+    from here inherit SCHED_OTHER, nice 10 and the other CPUs.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, 10)  # 0 = the calling thread on Linux
+    except (AttributeError, OSError):
+        pass
+    cpus = set(range(os.cpu_count() or 1))
+    others = cpus - {loop_cpu} if loop_cpu >= 0 and len(cpus) > 1 else cpus
+    try:
+        os.sched_setaffinity(0, others)
+    except (AttributeError, OSError):
+        pass

@@ -25,7 +25,7 @@ from trms_rt.errors import ConfigError
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
-from trms_rt.planner import make_planner
+from trms_rt.planner import planner_for
 from trms_rt.stops import SessionState, StopKind, StopRequest
 from trms_rt.store import config_fingerprint, save_feedforward
 from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
@@ -273,8 +273,7 @@ class Session:
         self.state = SessionState.TRIAL
         self._event("arm", trials=n, first=self._batch_start)
         results = []
-        planner = make_planner(self.cfg)
-        try:
+        with planner_for(self.cfg) as planner:
             for r in iterate_trials(
                 self.cfg,
                 n,
@@ -296,9 +295,6 @@ class Session:
                     out.flush()
                 if self.progress:
                     self.err.write("\n")
-        finally:
-            if planner is not None:
-                planner.close()
         self.backend.idle(0)
         self.state = SessionState.IDLE
         if self.fault is None and results and results[-1].stop is StopKind.FAULT:

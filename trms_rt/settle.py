@@ -189,16 +189,20 @@ class PlanOutcome:
 
     feedforward: np.ndarray  # (n_outer, 2) rad/s² for the next trial: planned; as it ran in the windows
     # when no step helped; the learned one when the plan failed or was cancelled
-    planned: bool
-    reason: str  # why not planned ("" when planned)
-    simulations: int
+    reason: str  # why not planned, or what the plan started from ("" when planned from this trial)
     seconds: float
-    cost_before: float  # ½‖r‖² predicted for the learned μ
-    cost_after: float  # ½‖r‖² predicted for the planned μ
-    change: np.ndarray | None = None  # (n_params,) rad/s²: the planned change, when planned
+    simulations: int = 0
+    cost_before: float = float("nan")  # ½‖r‖² predicted for the learned μ
+    cost_after: float = float("nan")  # ½‖r‖² predicted for the planned μ
+    change: np.ndarray | None = None  # (n_params,) rad/s²: the planned change; None = not planned
     measured_cost: float = float("nan")  # ½‖r‖² of the trial just measured (no change term)
     measured_score: float = float("nan")  # its settling_score
     reverted: bool = False  # that trial settled worse than the one kept: planned from the kept windows
+
+    @property
+    def planned(self) -> bool:
+        """True when a step was taken (the feedforward differs from the learned one in the windows)."""
+        return self.change is not None
 
     def as_dict(self) -> dict:
         """The log's ``settle_plan`` event fields."""

@@ -10,14 +10,12 @@ candidate is appended to a CSV file, which ``--resume`` reads back into the stud
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import csv
 import logging
 import math
 import statistics
 import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -26,7 +24,6 @@ from trms_rt.errors import ConfigError
 
 if TYPE_CHECKING:
     from trms_rt.config import Config
-    from trms_rt.planner import SettlePlanner
 
 # the searched settings: dotted key (``[i]`` an element of a pair) → (low, high, log scale)
 SPACE: dict[str, tuple[float, float, bool]] = {
@@ -164,6 +161,7 @@ def evaluate(task: Evaluation) -> Outcome:
     import time
 
     from trms_rt.config import validate
+    from trms_rt.planner import planner_for
     from trms_rt.trials import iterate_trials
 
     data = merge(apply_params(task.base, task.params), CORNERS[task.corner])
@@ -175,7 +173,7 @@ def evaluate(task: Evaluation) -> Outcome:
     # study's progress; what matters to the search is in the score
     logging.getLogger("trms_rt.trials").setLevel(logging.ERROR)
     t0 = time.perf_counter()
-    with _planner_for(task, cfg) as planner:
+    with planner_for(cfg, model=_nominal(task) if cfg.settle_plan.after_trial else None) as planner:
         results = [r.as_dict() for r in iterate_trials(cfg, task.trials, planner=planner)]
     score, aborted, rejected, medians = score_results(results, task.score_from)
     wall_s = time.perf_counter() - t0
@@ -183,22 +181,12 @@ def evaluate(task: Evaluation) -> Outcome:
     return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians, wall_s, shares)
 
 
-@contextlib.contextmanager
-def _planner_for(task: Evaluation, cfg: Config) -> Iterator[SettlePlanner | None]:
-    """``settle_plan:``'s planner for one evaluation: it plans on the nominal plant, not the corner's."""
+def _nominal(task: Evaluation) -> Config:
+    """The evaluation's config without its corner: what ``settle_plan:`` plans on (the rig is the corner)."""
     from trms_rt.config import validate
-    from trms_rt.planner import make_planner
 
-    if cfg.settle_plan.after_trial == 0:
-        yield None
-        return
     nominal, _ = validate(merge(apply_params(task.base, task.params), {"plant": {"seed": task.seed}}))
-    planner = make_planner(cfg, model=nominal)
-    try:
-        yield planner
-    finally:
-        if planner is not None:
-            planner.close()
+    return nominal
 
 
 def candidate_score(outcomes: list[Outcome]) -> float:

@@ -1,5 +1,5 @@
 """The loop's real-time setup: pinning the control thread (``loop.cpu``), in a child process so
-this test run keeps its own CPUs."""
+this test run keeps its own CPUs; and ``step_aside`` for threads the control thread starts later."""
 
 from __future__ import annotations
 
@@ -7,8 +7,11 @@ import json
 import os
 import subprocess
 import sys
+import threading
 
 import pytest
+
+from trms_rt.rtsetup import step_aside
 
 SCRIPT = r"""
 import json, os, sys, threading, time
@@ -65,3 +68,45 @@ def test_a_cpu_the_process_may_not_use_is_reported_and_nothing_moves():
 def test_off_by_default():
     out = _run(-1)
     assert "cpu_affinity" not in out["steps"]
+
+
+# --- step_aside: a thread the control thread starts later steps below the loop
+
+
+def in_thread(fn):
+    out: dict = {}
+
+    def run():
+        try:
+            out["value"] = fn()
+        except Exception as exc:  # reported to the test below
+            out["error"] = exc
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+def test_a_thread_of_a_fifo_thread_steps_down_to_sched_other_off_the_loop_cpu():
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU: there is no other CPU to step aside to")
+    try:
+        in_thread(lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1)))
+    except PermissionError:
+        pytest.skip("SCHED_FIFO not permitted here (needs root or CAP_SYS_NICE)")
+    loop_cpu = min(os.sched_getaffinity(0))
+
+    def as_the_planner_thread():
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))  # as if started by the control thread
+        os.sched_setaffinity(0, {loop_cpu})
+        step_aside(loop_cpu)
+        return os.sched_getscheduler(0), os.sched_getaffinity(0), os.getpriority(os.PRIO_PROCESS, 0)
+
+    policy, cpus, nice = in_thread(as_the_planner_thread)
+    assert policy == os.SCHED_OTHER
+    assert loop_cpu not in cpus and cpus
+    assert nice >= 10
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread is untouched

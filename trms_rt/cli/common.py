@@ -377,16 +377,3 @@ def live_view(
         yield lv
     finally:
         lv.stop()
-
-
-@contextlib.contextmanager
-def settle_planner(cfg):
-    """The ``settle_plan:`` planner for a run (None when off), its worker processes stopped after."""
-    from trms_rt.planner import make_planner
-
-    planner = make_planner(cfg)
-    try:
-        yield planner
-    finally:
-        if planner is not None:
-            planner.close()

@@ -23,7 +23,6 @@ from trms_rt.cli.common import (
     realtime_setup,
     run_and_print,
     seconds_arg,
-    settle_planner,
     with_log_status,
 )
 from trms_rt.config import load_config
@@ -186,6 +185,7 @@ def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.emulator.launcher import hil_session
+    from trms_rt.planner import planner_for
     from trms_rt.trials import iterate_trials, with_overrides
 
     cfg = with_overrides(bus_overrides(load_config(args.config), args), args.ilc)
@@ -196,7 +196,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     ):
         backend = CanBackend(live_cfg)
         try:
-            with realtime_setup(live_cfg, backend, err), settle_planner(live_cfg) as planner:
+            with realtime_setup(live_cfg, backend, err), planner_for(live_cfg) as planner:
                 code = run_and_print(
                     live_cfg,
                     iterate_trials(

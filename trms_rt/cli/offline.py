@@ -20,7 +20,6 @@ from trms_rt.cli.common import (
     realtime_setup,
     run_and_print,
     seconds_arg,
-    settle_planner,
     with_log_status,
     write_new_file,
 )
@@ -178,10 +177,11 @@ def _run_trials(cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     """The trials of :func:`_run_trials` with ``recorder`` (or None) open."""
+    from trms_rt.planner import planner_for
     from trms_rt.trials import iterate_trials
 
     if args.backend == "sim":
-        with settle_planner(cfg) as planner:
+        with planner_for(cfg) as planner:
             trials = iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder, planner=planner)
             return run_and_print(cfg, trials, args, out, err)
     from trms_rt.backends import backend_class
@@ -189,7 +189,7 @@ def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err:
     cfg = bus_overrides(cfg, args)
     backend = backend_class(args.backend)(cfg)
     try:
-        with realtime_setup(cfg, backend, err), settle_planner(cfg) as planner:
+        with realtime_setup(cfg, backend, err), planner_for(cfg) as planner:
             return run_and_print(
                 cfg,
                 iterate_trials(
