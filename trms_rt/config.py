@@ -229,6 +229,13 @@ class IlcConfig:
     q_filter_s: Pair = spec(
         (1.131, 0.2029), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0
     )
+    q_filter_steps: str = spec(
+        "across",
+        choices=("across", "split"),
+        unit="across = one Q-filter over the trial; split = none across a step that follows a judged one "
+        "(trial.step_bounds), so that step's feedforward is not smoothed into the seconds when the step "
+        "before must stay settled (docs/design.md §6)",
+    )
     initial_feedforward: str = spec("model_inverse", choices=("zero", "model_inverse"))
     saturation_aware: bool = spec(True)
     feedforward_limit: Pair = spec((20.0, 20.0), unit="rad/s² |μ| bound [yaw, pitch]", lo=0.0, lo_open=True)

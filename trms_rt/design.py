@@ -6,6 +6,7 @@ decoupled SISO double-integrator loops; lifted matrices are built per axis.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,17 +80,23 @@ def free_response(m: LinearModel, z0: np.ndarray, n: int, shift: int = 1) -> np.
     return y
 
 
-def q_filter_matrix(n: int, sigma_samples: float) -> np.ndarray:
+def q_filter_matrix(n: int, sigma_samples: float, breaks: Sequence[int] = ()) -> np.ndarray:
     """Zero-phase Gaussian Q-filter as a symmetric (n, n) matrix with ‖Q‖₂ ≤ 1 (identity if σ = 0).
 
-    Symmetric normalisation D^{-1/2} K D^{-1/2} keeps it zero-phase at the edges.
+    Symmetric normalisation D^{-1/2} K D^{-1/2} keeps it zero-phase at the edges. With ``breaks``
+    (sample indices) it is block-diagonal: each stretch between two breaks is filtered on its own,
+    so nothing after a break is smoothed into the samples before it (nor the other way).
     """
     if sigma_samples <= 0.0:
         return np.eye(n)
-    idx = np.arange(n)
-    k = np.exp(-0.5 * ((idx[:, None] - idx[None, :]) / sigma_samples) ** 2)
-    d = 1.0 / np.sqrt(k.sum(axis=1))
-    return np.asarray(k * d[:, None] * d[None, :], dtype=float)
+    edges = [0, *sorted({int(b) for b in breaks if 0 < b < n}), n]
+    q = np.zeros((n, n))
+    for first, end in zip(edges, edges[1:]):
+        idx = np.arange(end - first)
+        k = np.exp(-0.5 * ((idx[:, None] - idx[None, :]) / sigma_samples) ** 2)
+        d = 1.0 / np.sqrt(k.sum(axis=1))
+        q[first:end, first:end] = k * d[:, None] * d[None, :]
+    return q
 
 
 def p_type_phi(G: np.ndarray, gain: float) -> np.ndarray:

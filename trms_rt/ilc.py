@@ -62,8 +62,14 @@ class UpdateResult:
     error_rms_rad: float
 
 
-def design_ilc(cfg: IlcConfig, model: LinearModel, n: int) -> IlcDesign:
-    """Precompute the lifted matrices and learning gains for ``n`` outer samples per trial."""
+def design_ilc(
+    cfg: IlcConfig, model: LinearModel, n: int, breaks: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
+) -> IlcDesign:
+    """Precompute the lifted matrices and learning gains for ``n`` outer samples per trial.
+
+    ``breaks`` are outer samples [yaw, pitch] (:func:`trms_rt.trials.q_filter_breaks`); with
+    ``ilc.q_filter_steps`` "split" the Q-filter does not smooth across them.
+    """
     h = markov_parameters(model, n, cfg.shift)
     lifted = (lifted_matrix(h[:, 0]), lifted_matrix(h[:, 1]))
     t_err = (np.arange(n) + cfg.shift) * model.period_s  # time of the error sample paired with μ(i)
@@ -75,7 +81,11 @@ def design_ilc(cfg: IlcConfig, model: LinearModel, n: int) -> IlcDesign:
             norm_optimal_gain(lifted[0], cfg.error_weight * weights[0], cfg.change_weight[0]),
             norm_optimal_gain(lifted[1], cfg.error_weight * weights[1], cfg.change_weight[1]),
         )
-    q = (q_filter_matrix(n, cfg.q_filter_s[0] / model.period_s), q_filter_matrix(n, cfg.q_filter_s[1] / model.period_s))
+    breaks = breaks if cfg.q_filter_steps == "split" else ((), ())
+    q = (
+        q_filter_matrix(n, cfg.q_filter_s[0] / model.period_s, breaks[0]),
+        q_filter_matrix(n, cfg.q_filter_s[1] / model.period_s, breaks[1]),
+    )
     return IlcDesign(
         cfg.law, n, cfg.shift, mats, weights, q, lifted, cfg.feedforward_limit, cfg.saturation_aware, cfg.reject_margin
     )

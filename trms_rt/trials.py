@@ -41,7 +41,7 @@ from trms_rt.ilc import (
     model_inverse_feedforward,
 )
 from trms_rt.loop import FixedRateLoop
-from trms_rt.metrics import AXES, StepMetric, bound_problems, rms, step_metrics
+from trms_rt.metrics import AXES, StepMetric, bound_problems, find_steps, rms, step_metrics
 from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
 from trms_rt.settle import PlanOutcome
@@ -132,9 +132,28 @@ def make_scenario(cfg: Config) -> Scenario:
     problems = _pose_problems(cfg, raw) + bound_problems(t, raw, start, cfg.trial.step_bounds, ts)
     if problems:
         raise ConfigError("; ".join(problems), problems)
-    return Scenario(
-        cfg, controller_params(cfg), model, design_ilc(cfg.ilc, model, n_outer), t, raw, per_outer, n_inner, n_outer
-    )
+    ilc = design_ilc(cfg.ilc, model, n_outer, q_filter_breaks(cfg, t, raw, per_outer))
+    return Scenario(cfg, controller_params(cfg), model, ilc, t, raw, per_outer, n_inner, n_outer)
+
+
+def q_filter_breaks(
+    cfg: Config, t_s: np.ndarray, raw_rad: np.ndarray, per_outer: int
+) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Where ``ilc.q_filter_steps: split`` splits each axis' Q-filter: the first outer sample [yaw, pitch]
+    of every raw-reference step whose step before on that axis has a bound in ``trial.step_bounds``.
+
+    Until such a step the axis is still settling the one before, judged on its 2 % band; a step
+    that follows an unjudged one (yaw's start) keeps the smoothing, which moves it early.
+    """
+    start = cfg.trial.initial_angles_rad if cfg.trial.start == "rest" else (raw_rad[0, 0], raw_rad[0, 1])
+    steps = find_steps(t_s, raw_rad, start)
+    ts = cfg.control.sample_time_s
+    judged = {(b.axis, round(b.t_s / ts)) for b in cfg.trial.step_bounds}
+    out: list[tuple[int, ...]] = []
+    for a, axis in enumerate(AXES):
+        at = [j for ax, j, _, _ in steps if ax == a]
+        out.append(tuple(math.ceil(j / per_outer) for prev, j in zip(at, at[1:]) if (axis, prev) in judged))
+    return out[0], out[1]
 
 
 def _pose_problems(cfg: Config, raw_rad: np.ndarray) -> list[str]:

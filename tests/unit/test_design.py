@@ -94,3 +94,14 @@ def test_q_filter_is_zero_phase_and_non_expansive():
     # a slow sine passes: Gaussian gain exp(-(0.05·3)²/2) = 0.989 at this frequency
     assert np.max(np.abs((Q @ x)[20:-20] - x[20:-20])) < 0.015
     assert np.array_equal(q_filter_matrix(10, 0.0), np.eye(10))
+
+
+def test_a_split_q_filter_smooths_nothing_across_its_breaks():
+    Q = q_filter_matrix(120, 3.0, breaks=(40, 80, 0, 120, 200))  # 0, n and beyond: no break
+    assert np.array_equal(Q[:40, 40:], np.zeros((40, 80))) and np.array_equal(Q[40:80, 80:], np.zeros((40, 40)))
+    assert np.allclose(Q, Q.T) and two_norm(Q) <= 1.0 + 1e-12
+    assert np.allclose(Q[40:80, 40:80], q_filter_matrix(40, 3.0))  # each stretch is the filter of its length
+    step = np.where(np.arange(120) >= 40, 1.0, 0.0)
+    assert np.array_equal((Q @ step)[:40], np.zeros(40))  # the step does not leak before itself
+    assert np.max(np.abs((q_filter_matrix(120, 3.0) @ step)[30:40])) > 0.1  # one filter does
+    assert np.array_equal(q_filter_matrix(120, 3.0, ()), q_filter_matrix(120, 3.0))

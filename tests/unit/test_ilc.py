@@ -125,3 +125,24 @@ def test_the_update_history_is_bounded(shipped_config):
     for _ in range(HISTORY_LENGTH + 20):
         state, _ = ilc_update(d, state, err, np.zeros((30, 2), dtype=bool), True)
     assert len(state.history) == HISTORY_LENGTH and state.trials_learned >= 1
+
+
+def test_a_split_q_filter_moves_nothing_of_the_update_across_the_step(model):
+    from trms_rt.design import q_filter_matrix
+    from trms_rt.ilc import shifted_error
+
+    split = design_ilc(IlcConfig(q_filter_s=(1.0, 1.0), q_filter_steps="split"), model, N, ((75,), (75,)))
+    across = design_ilc(IlcConfig(q_filter_s=(1.0, 1.0)), model, N, ((75,), (75,)))
+    err = np.zeros((N + 1, 2))
+    err[76:90] = 0.1  # error only after the step at outer sample 75
+    mu = {}
+    for name, d in (("split", split), ("across", across)):
+        st, res = ilc_update(d, initial_state(np.zeros((N, 2))), err, np.zeros((N, 2), bool), True)
+        assert res.accepted
+        mu[name] = st.feedforward
+    for a in range(2):
+        delta = split.learning_matrices[a] @ shifted_error(split, err)[:, a]  # the law's own reach, before Q
+        assert np.allclose(mu["split"][:75, a], q_filter_matrix(75, 10.0) @ delta[:75])  # filtered on its side only
+        assert np.allclose(mu["split"][75:, a], q_filter_matrix(N - 75, 10.0) @ delta[75:])
+        assert not np.allclose(mu["across"][:75, a], mu["split"][:75, a])
+        assert np.linalg.norm(learning_map(split, a), 2) < 1.0

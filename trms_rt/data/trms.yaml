@@ -32,6 +32,7 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   learn_after_s: [3.13, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.13, 0]
   change_weight: [0.000995, 0.000219]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
   q_filter_s: [1.131, 0.2029]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.131, 0.2029]
+  q_filter_steps: "across"  # one of across, split; default "across"
   initial_feedforward: "model_inverse"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: true  # bool; default true
   feedforward_limit: [20, 20]  # float > 0 [rad/s² |μ| bound [yaw, pitch]]; default [20, 20]
