@@ -18,25 +18,28 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, wait
+from typing import Any
 
 import numpy as np
 
-from trms_rt.backends.sim import SimBackend
 from trms_rt.config import Config
+from trms_rt.model_trial import model_start, simulate
 from trms_rt.rtsetup import step_aside
 from trms_rt.settle import (
     PlanOutcome,
     SettleLayout,
     damped_step,
     owned_by_plan,
+    piece_cycles,
+    residual_end_cycle,
     settle_layout,
     settle_residual,
     settling_score,
     with_change,
 )
-from trms_rt.trials import TrialRecord, make_scenario, run_trial
+from trms_rt.trials import TrialRecord, make_scenario
 
 log = logging.getLogger(__name__)
 
@@ -55,9 +58,16 @@ def _init_worker(cfg: Config, parent: int | None = None) -> None:
     # the parent's pid from the parent itself: a run killed while its workers start is not theirs
     watched = os.getppid() if parent is None else parent
     threading.Thread(target=_exit_with_parent, args=(watched,), name="parent-watch", daemon=True).start()
-    _WORKER["cfg"] = cfg
-    _WORKER["sc"] = make_scenario(cfg)
-    _WORKER["layout"] = settle_layout(cfg)
+    load_worker(cfg)
+
+
+def load_worker(cfg: Config) -> None:
+    """What this process's simulations share: the scenario, the windows and the homed model trial (the
+    worker's initializer; a bench or a test calls it to run the worker's jobs in its own process)."""
+    sc = make_scenario(cfg)
+    _WORKER.update(
+        cfg=cfg, sc=sc, layout=settle_layout(cfg), trial=model_start(sc, MODEL_NOISE_SEED, cfg.trial.initial_angles_rad)
+    )
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -71,12 +81,45 @@ def _exit_with_parent(parent: int) -> None:
 def _model_residual(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """The settling residual of one model trial with feedforward ``job[0]`` changed by ``job[1]``."""
     feedforward, change = job
-    cfg, sc, layout = _WORKER["cfg"], _WORKER["sc"], _WORKER["layout"]
-    backend = SimBackend(cfg, MODEL_NOISE_SEED)
-    pose = cfg.trial.initial_angles_rad
-    backend.begin_trial(pose, 0)
-    rec = run_trial(sc, backend, pose, with_change(feedforward, layout, change))
-    return settle_residual(cfg, layout, sc.t_s, rec.angles_rad, rec.learning_reference_rad, rec.reference_rad, change)
+    cfg, sc, layout, trial = _WORKER["cfg"], _WORKER["sc"], _WORKER["layout"], _WORKER["trial"]
+    angles, _ = simulate(sc, trial, with_change(feedforward, layout, change))
+    return settle_residual(cfg, layout, sc.t_s, angles, trial.learning_reference_rad, sc.raw_reference, change)
+
+
+def _jacobian_columns(job: tuple[np.ndarray, list[int], float]) -> np.ndarray:
+    """Central-difference columns of the settling residual for pieces ``job[1]`` around ``job[0]``.
+
+    A piece's change cannot move the cycles before it, and no residual reads the cycles after the
+    last window: each run resumes from the unchanged trial's state where its piece starts and stops
+    there, instead of simulating the whole trial. The columns are the same, to the bit.
+    """
+    feedforward, pieces, probe_rad_s2 = job
+    cfg, sc, layout, trial = _WORKER["cfg"], _WORKER["sc"], _WORKER["layout"], _WORKER["trial"]
+    starts = piece_cycles(layout, sc.per_outer)
+    end = residual_end_cycle(layout, cfg.control.sample_time_s)
+    nominal, kept = simulate(sc, trial, feedforward, last_cycle=end, keep=[starts[j] for j in pieces])
+    full = np.full((sc.n_inner + 1, 2), np.nan)  # past the residuals' end: never read
+    full[: len(nominal)] = nominal
+    columns = []
+    for j in pieces:
+        first = starts[j]
+        sides = []
+        for sign in (1.0, -1.0):
+            change = np.zeros(layout.n_params)
+            change[j] = sign * probe_rad_s2
+            # a nominal that stopped before this piece: the changed run stops there too
+            segment = (
+                simulate(sc, trial, with_change(feedforward, layout, change), kept[first], end)[0]
+                if first in kept
+                else nominal[first:]
+            )
+            angles = full.copy()
+            angles[first : first + len(segment)] = segment
+            sides.append(
+                settle_residual(cfg, layout, sc.t_s, angles, trial.learning_reference_rad, sc.raw_reference, change)
+            )
+        columns.append((sides[0] - sides[1]) / (2 * probe_rad_s2))
+    return np.column_stack(columns)
 
 
 class SettlePlanner:
@@ -154,7 +197,7 @@ class SettlePlanner:
 
     # ------------------------------------------------------------------ the plan
 
-    def _map(self, jobs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    def _map(self, work: Callable[[Any], np.ndarray], jobs: list) -> list[np.ndarray]:
         if self._cancel.is_set():
             raise _Cancelled
         if self._pool is None:
@@ -164,7 +207,7 @@ class SettlePlanner:
                 initializer=_init_worker,
                 initargs=(self.model, os.getpid()),
             )
-        futures = [self._pool.submit(_model_residual, job) for job in jobs]
+        futures = [self._pool.submit(work, job) for job in jobs]
         while True:  # a stop request must not wait for a Jacobian's worth of simulations
             _, pending = wait(futures, timeout=0.05)
             if not pending:
@@ -224,28 +267,25 @@ class SettlePlanner:
                 learned, self._off, time.perf_counter() - t0, measured_cost=measured_cost, measured_score=score
             )
         learned = owned_by_plan(learned, base, layout)  # kept as it ran if no step helps
-        model_used, model_learned = self._map([(used, zero), (learned, zero)])
+        model_used, model_learned = self._map(_model_residual, [(used, zero), (learned, zero)])
         bias = measured - model_used
         if self._bias is not None and sp.bias_memory > 0:
             bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
         self._bias = bias
         residual = model_learned + bias
-        jobs = []
-        for j in range(layout.n_params):
-            probe = zero.copy()
-            probe[j] = sp.probe_rad_s2
-            jobs += [(learned, probe), (learned, -probe)]
-        columns = self._map(jobs)
-        jacobian = np.column_stack(
-            [(columns[2 * j] - columns[2 * j + 1]) / (2 * sp.probe_rad_s2) for j in range(layout.n_params)]
-        )
-        sims = 2 + len(jobs)
+        chunks = 2 * sp.workers  # interleaved: each worker gets early (long) and late (short) pieces alike
+        parts = [list(range(c, layout.n_params, chunks)) for c in range(min(chunks, layout.n_params))]
+        blocks = self._map(_jacobian_columns, [(learned, part, sp.probe_rad_s2) for part in parts])
+        jacobian = np.empty((len(residual), layout.n_params))
+        for part, block in zip(parts, blocks):
+            jacobian[:, part] = block
+        sims = 2 + 2 * layout.n_params
         damping = self._damping
         before = float(residual @ residual)
         why = "reverted to the windows kept last: the rig settled worse than planned" if reverted else ""
         for _ in range(MAX_TRIES):
             change = damped_step(jacobian, residual, damping)
-            trial_residual = self._map([(learned, change)])[0] + bias
+            trial_residual = self._map(_model_residual, [(learned, change)])[0] + bias
             sims += 1
             after = float(trial_residual @ trial_residual)
             if after < before:

@@ -11,6 +11,7 @@ minimises the weighted residual of :func:`settle_residual`. Its Jacobian comes f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ class SettleWindow:
     per_piece: int  # outer samples each value is held
     end_s: float  # residuals are taken up to here (the window's end + the error's lag)
     next_step_s: float  # the hold residual stops at the next yaw step
+    previous_step_s: float | None = None  # the judged yaw step before (the window then starts at its step)
 
 
 @dataclass(frozen=True)
@@ -49,21 +51,25 @@ def settle_layout(cfg: Config) -> SettleLayout:
     sp, period = cfg.settle_plan, cfg.ilc.period_s
     n_outer = round(cfg.trial.duration_s / period)
     per = max(1, round(sp.piece_s / period))
-    steps = sorted({b.t_s for b in cfg.trial.step_bounds if b.axis == "yaw" and b.t_s > 0})
+    judged = sorted({b.t_s for b in cfg.trial.step_bounds if b.axis == "yaw"})
+    steps = [t for t in judged if t > 0]
     windows = []
     prev_end = 0
     for i, step in enumerate(steps):
-        first = max(prev_end, round((step - sp.before_s) / period))
+        earlier = [t for t in judged if t < step]
+        # after a judged step yaw must hold that one's band until this step: nothing may move it early
+        lead_s = 0.0 if earlier else sp.before_s
+        first = max(prev_end, round((step - lead_s) / period))
         last = min(n_outer, round((step + sp.after_s) / period))
         if i + 1 < len(steps):
-            last = min(last, round((steps[i + 1] - sp.before_s) / period))
+            last = min(last, round(steps[i + 1] / period))
         pieces = max(0, (last - first) // per)
         if pieces == 0:
             continue
         prev_end = first + pieces * per
         nxt = steps[i + 1] if i + 1 < len(steps) else cfg.trial.duration_s
         end = min(cfg.trial.duration_s, prev_end * period + 1.0, nxt)
-        windows.append(SettleWindow(step, first, pieces, per, end, nxt))
+        windows.append(SettleWindow(step, first, pieces, per, end, nxt, earlier[-1] if earlier else None))
     return SettleLayout(tuple(windows))
 
 
@@ -77,6 +83,16 @@ def with_change(feedforward: np.ndarray, layout: SettleLayout, change: np.ndarra
         )
         k += w.pieces
     return out
+
+
+def piece_cycles(layout: SettleLayout, per_outer: int) -> list[int]:
+    """Per parameter, the inner cycle where its piece starts (no cycle before it depends on it)."""
+    return [(w.first_outer + k * w.per_piece) * per_outer for w in layout.windows for k in range(w.pieces)]
+
+
+def residual_end_cycle(layout: SettleLayout, sample_time_s: float) -> int:
+    """The last inner sample any window's residual reads (none after it depends on the plan)."""
+    return max((math.ceil(w.end_s / sample_time_s - 1e-9) for w in layout.windows), default=0)
 
 
 def owned_by_plan(learned: np.ndarray, used: np.ndarray, layout: SettleLayout) -> np.ndarray:

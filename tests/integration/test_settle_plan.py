@@ -12,7 +12,7 @@ import pytest
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
 from trms_rt.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
-from trms_rt.settle import owned_by_plan, settle_residual, with_change
+from trms_rt.settle import owned_by_plan, settle_layout, settle_residual, with_change
 from trms_rt.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -212,3 +212,34 @@ def test_a_killed_run_leaves_no_planner_worker_simulating(tmp_path):
     for w in alive:
         os.kill(w, signal.SIGKILL)
     assert not alive, f"planner workers {alive} still simulating 10 s after their run was killed"
+
+
+def test_the_jacobian_from_resumed_runs_is_the_one_from_whole_trials_through_run_trial():
+    """Three windows, homing first: each column's runs resume at its piece and stop after the last
+    window, and still give the central differences of whole trials run by run_trial, to the bit."""
+    from trms_rt import planner
+
+    cfg = load_config(ROOT / "config" / "trms_two_dof_two_period.yaml")
+    sp = dataclasses.replace(cfg.settle_plan, before_s=0.4, after_s=0.4, piece_s=0.4, settle_s=0.2)
+    cfg = dataclasses.replace(cfg, settle_plan=sp)
+    sc = make_scenario(cfg)
+    layout = settle_layout(cfg)
+    assert len(layout.windows) == 3 and layout.n_params == 4  # 14.6–15.4 s; 30–30.4 s; 45–45.4 s
+    ff = initial_feedforward(sc, cfg.trial.initial_angles_rad)
+    planner.load_worker(cfg)
+    resumed = planner._jacobian_columns((ff, [3, 0, 2], sp.probe_rad_s2))  # any order, any subset
+    for col, j in enumerate([3, 0, 2]):
+        sides = []
+        for sign in (1.0, -1.0):
+            change = np.zeros(layout.n_params)
+            change[j] = sign * sp.probe_rad_s2
+            _, rec = model_trial(cfg, with_change(ff, layout, change))
+            assert rec.aborted is None
+            sides.append(
+                settle_residual(
+                    cfg, layout, sc.t_s, rec.angles_rad, rec.learning_reference_rad, rec.reference_rad, change
+                )
+            )
+        whole = (sides[0] - sides[1]) / (2 * sp.probe_rad_s2)
+        assert np.array_equal(resumed[:, col], whole), j
+        assert np.count_nonzero(whole) > 0

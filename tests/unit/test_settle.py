@@ -32,12 +32,12 @@ def test_one_window_around_the_yaw_step_of_the_30_s_trial():
     assert lay.n_params == 45
 
 
-def test_three_windows_do_not_overlap_and_stop_before_the_next_steps_window():
+def test_three_windows_do_not_overlap_and_stop_at_the_next_step():
     lay = settle_layout(cfg_with(THREE, 60.0, after_s=20.0))
     firsts = [w.first_outer for w in lay.windows]
     ends = [w.first_outer + w.pieces * w.per_piece for w in lay.windows]
-    assert firsts == [120, 270, 420]
-    assert ends[0] <= firsts[1] and ends[1] <= firsts[2] and ends[2] <= 600
+    assert firsts == [120, 300, 450]
+    assert ends == [300, 450, 600]
     assert [w.next_step_s for w in lay.windows] == [30.0, 45.0, 60.0]
 
 
@@ -135,3 +135,38 @@ def test_the_settling_score_is_the_worst_ratio_per_window():
     assert settling_score(cfg, lay, t, angles, ref) == UNSETTLED_RATIO
     angles[2000:, :] = np.nan
     assert settling_score(cfg, lay, t, angles, ref) == UNSETTLED_RATIO
+
+
+def test_a_window_after_a_judged_yaw_step_knows_that_step():
+    assert [w.previous_step_s for w in settle_layout(cfg_with(ONE)).windows] == [None]  # yaw@0 is not judged
+    assert [w.previous_step_s for w in settle_layout(cfg_with(THREE, 60.0)).windows] == [None, 15.0, 30.0]
+    with_yaw_at_0 = ONE + (StepBound(0.0, "yaw", 4.1),)
+    assert [w.previous_step_s for w in settle_layout(cfg_with(with_yaw_at_0)).windows] == [0.0]
+
+
+def test_a_window_after_a_judged_yaw_step_starts_at_its_step():
+    """Until then yaw must hold the step before within its band: the plan may not move it early."""
+    lay = settle_layout(cfg_with(THREE, 60.0))
+    assert [w.first_outer for w in lay.windows] == [120, 300, 450]  # 12 s, then 30 s and 45 s themselves
+    assert [w.pieces for w in lay.windows] == [45, 30, 30]
+    with_yaw_at_0 = settle_layout(cfg_with(ONE + (StepBound(0.0, "yaw", 4.1),)))
+    assert with_yaw_at_0.windows[0].first_outer == 150
+
+
+def test_each_piece_starts_where_its_change_first_acts_and_the_residuals_end_after_the_last_window():
+    from trms_rt.settle import piece_cycles, residual_end_cycle
+
+    lay = settle_layout(cfg_with(THREE, 60.0))
+    starts = piece_cycles(lay, 10)
+    assert len(starts) == lay.n_params
+    assert starts[:2] == [1200, 1220] and starts[45] == 3000 and starts[-1] == (450 + 29 * 2) * 10
+    end = residual_end_cycle(lay, 0.01)
+    assert end == round(lay.windows[-1].end_s / 0.01)
+    t, ref = np.arange(6001) * 0.01, np.zeros((6001, 2))
+    late = ref.copy()
+    late[end + 1 :, 0] = 1.0  # after the end: no residual reads it
+    zero = np.zeros(lay.n_params)
+    assert np.array_equal(
+        settle_residual(cfg_with(THREE, 60.0), lay, t, late, ref, ref, zero),
+        settle_residual(cfg_with(THREE, 60.0), lay, t, ref, ref, ref, zero),
+    )
