@@ -13,9 +13,12 @@ trials 6–10 of every seed:
 
 With ``settle_plan.after_trial`` > 0 the seeds run one after another (the planner has its own
 worker processes) and a trial's wall time includes the plan after it. ``--json`` keeps every
-run's rows too.
+run's rows too. ``--runs FILE`` appends each run to FILE (JSON lines) as it ends, and a rerun with
+the same FILE takes the runs already there instead of running them again: a long bench that is
+stopped keeps what it measured.
 
     python bench/bench_yaw.py [-c config/trms.yaml ...] [--seeds 32] [--trials 10] [--workers 2]
+                              [--json OUT.json] [--runs RUNS.jsonl]
 """
 
 from __future__ import annotations
@@ -147,25 +150,50 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", help="write the summaries here")
+    ap.add_argument("--runs", type=Path, help="JSON lines: each run appended as it ends, and reused by a rerun")
     args = ap.parse_args()
+    done = _read_runs(args.runs) if args.runs else {}
     out = []
     for path in args.config:
         t0 = time.perf_counter()
-        jobs = [(path, seed, args.trials) for seed in range(args.seeds)]
+        runs = [done[(path, seed, args.trials)] for seed in range(args.seeds) if (path, seed, args.trials) in done]
+        jobs = [(path, seed, args.trials) for seed in range(args.seeds) if (path, seed, args.trials) not in done]
+        if runs:
+            print(f"  {len(runs)} run(s) of {path} taken from {args.runs}", file=sys.stderr)
         if load_config(path).settle_plan.after_trial > 0:  # the planner has its own worker processes
-            runs = []
             for job in jobs:
-                runs.append(one_seed(job))
+                runs.append(_kept(one_seed(job), job, args.runs))
                 print(f"  seed {job[1]} done, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         else:
             with multiprocessing.Pool(args.workers) as pool:
-                runs = pool.map(one_seed, jobs)
+                runs += [_kept(run, job, args.runs) for job, run in zip(jobs, pool.map(one_seed, jobs))]
+        runs.sort(key=lambda run: run["seed"])
         s = summarise(path, runs, args.trials)
         s["wall_s"] = time.perf_counter() - t0
         show(s)
         out.append(s)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
+
+
+def _read_runs(path: Path) -> dict[tuple[str, int, int], dict]:
+    if not path.exists():
+        return {}
+    runs = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            run = json.loads(line)
+            runs[(run["config"], run["seed"], run["trials"])] = run
+    return runs
+
+
+def _kept(run: dict, job: tuple[str, int, int], path: Path | None) -> dict:
+    """``run`` with its job, appended to ``path`` (one line, flushed) when given."""
+    run = {"config": job[0], "trials": job[2], **run}
+    if path is not None:
+        with path.open("a") as f:
+            f.write(json.dumps(run) + "\n")
+    return run
 
 
 if __name__ == "__main__":
