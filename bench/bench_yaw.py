@@ -179,11 +179,24 @@ def main() -> None:
 def _read_runs(path: Path) -> dict[tuple[str, int, int], dict]:
     if not path.exists():
         return {}
+    try:
+        text = path.read_text(errors="replace")
+    except OSError as exc:
+        raise SystemExit(
+            f"--runs {path}: cannot be read ({exc.strerror}); give a file this bench may append to"
+        ) from None
     runs = {}
-    for line in path.read_text().splitlines():
-        if line.strip():
+    for number, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
             run = json.loads(line)
             runs[(run["config"], run["seed"], run["trials"])] = run
+        except (ValueError, KeyError, TypeError) as exc:
+            raise SystemExit(
+                f"--runs {path}:{number}: not a run this bench wrote ({type(exc).__name__}: {exc}); "
+                "remove that line, or give another file"
+            ) from None
     return runs
 
 

@@ -24,8 +24,11 @@ from trms_rt.newfile import temp_beside
 
 def config_fingerprint(cfg: Config) -> str:
     """sha256 of what gives μ its meaning: inner loop, ILC, reference and trial settings (and homing, if on:
-    it sets the state each trial starts from; off, it leaves the fingerprints of earlier files as they were)."""
+    it sets the state each trial starts from; off, it leaves the fingerprints of earlier files as they were;
+    ``ilc.q_filter_steps`` likewise only when split)."""
     parts = {name: dataclasses.asdict(getattr(cfg, name)) for name in ("control", "ilc", "reference", "trial")}
+    if cfg.ilc.q_filter_steps == "across":  # the filter as it was before the key: earlier files keep their fingerprints
+        del parts["ilc"]["q_filter_steps"]
     if cfg.home.max_s > 0:
         parts["home"] = dataclasses.asdict(cfg.home)
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()

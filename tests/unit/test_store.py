@@ -181,3 +181,16 @@ def test_rejected_files_never_overwrite_each_other(tmp_path):
         assert load_feedforward(p, "x", (300, 2), LIMIT, move_aside=True).feedforward is None
     kept = sorted(f.read_text() for f in tmp_path.glob("feedforward.json.rejected-*"))
     assert kept == ["[0]", "[1]", "[2]"]
+
+
+def test_the_q_filter_split_changes_the_fingerprint_and_across_keeps_the_files_before_it():
+    import hashlib
+    import json
+
+    cfg = Config()
+    parts = {name: dataclasses.asdict(getattr(cfg, name)) for name in ("control", "ilc", "reference", "trial")}
+    del parts["ilc"]["q_filter_steps"]  # a file saved before the key existed
+    before = hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+    assert config_fingerprint(cfg) == before
+    split = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, q_filter_steps="split"))
+    assert config_fingerprint(split) != before
