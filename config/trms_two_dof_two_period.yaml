@@ -4,8 +4,9 @@
 # Validate with: trms-rt check-config FILE   Regenerate a template: trms-rt show-config
 # The two-period scenario on the design of config/trms_two_dof.yaml: a 60 s trial with steps at
 # 0, 15, 30 and 45 s, so that the up-step of t = 30 s (both axes +0.8 rad together) is learned,
-# planned and judged too. Differs from trms_two_dof.yaml only in trial.duration_s and the bounds
-# of the later steps (docs/design.md, minimum-time bounds).
+# planned and judged too. Differs from trms_two_dof.yaml in trial.duration_s, the bounds of the
+# later steps (docs/design.md, minimum-time bounds), ilc.q_filter_steps and settle_plan.after_trial
+# (docs/design.md §6, "Two periods").
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
   gamma1: [1.15, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
@@ -76,7 +77,7 @@ home:  # Homing: before each trial the loop brings the rig to trial.initial_angl
   band_rad: [0.01, 0.01]  # float > 0 [rad [yaw, pitch]: |start pose − angle| that counts as there]; default [0.01, 0.01]
   settle_s: 1  # float >= 0 <= 60 [s the rig must stay within band_rad before the trial starts]; default 1
 settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the rig model between trials (docs/design.md §6).
-  after_trial: 4  # int >= 0 <= 1e+06 [trials of the ordinary learning before the first plan (0 = off: no planning)]; default 0
+  after_trial: 3  # int >= 0 <= 1e+06 [trials of the ordinary learning before the first plan (0 = off: no planning)]; default 0
   before_s: 3  # float >= 0 <= 60 [s before each yaw step where the plan may change μ]; default 3
   after_s: 6  # float > 0 <= 60 [s after each yaw step where the plan may change μ]; default 6
   piece_s: 0.2  # float > 0 <= 5 [s μ is held per planned value (a multiple of ilc.period_s)]; default 0.2
