@@ -31,7 +31,7 @@ class ModelState:
     """The closed loop just before cycle ``cycle`` computes its command."""
 
     cycle: int
-    rig: SimulatedRig  # owned by this state: resume from a copy
+    rig: SimulatedRig  # owned by this state: resume from rig.copy()
     ctrl: ControllerState
     measurement: Measurement
 
@@ -58,16 +58,6 @@ def model_start(sc: Scenario, seed: int, pose_rad: tuple[float, float]) -> Model
         ctrl, sample = homed.ctrl, homed.sample
     learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, pose_rad)
     return ModelTrial(ModelState(0, backend.rig, ctrl, sample.measurement), learn, reference_samples(sc, learn))
-
-
-def copy_rig(rig: SimulatedRig) -> SimulatedRig:
-    """An independent copy of a lockstep rig mid-trial (the trial's noise draws are shared: read only)."""
-    out = SimulatedRig.__new__(SimulatedRig)
-    out.__dict__.update(rig.__dict__)
-    out._applied = rig._applied.copy()
-    out._sampled = rig._sampled.copy()
-    out._pending = rig._pending.copy()
-    return out
 
 
 def simulate(
@@ -111,13 +101,13 @@ def simulate(
     learn = trial.learning_reference_rad.tolist()
     refs = trial.references
     cp, per_outer = sc.controller, sc.per_outer
-    rig, ctrl, m = copy_rig(state.rig), state.ctrl, state.measurement
+    rig, ctrl, m = state.rig.copy(), state.ctrl, state.measurement
     first = state.cycle
     angles = np.full((last - first + 1, 2), np.nan)
     angles[0] = (m.yaw, m.pitch)
     for i in range(first, last):
         if i in wanted:
-            kept[i] = ModelState(i, copy_rig(rig), ctrl, m)
+            kept[i] = ModelState(i, rig.copy(), ctrl, m)
         ctrl, out = controller_step(cp, ctrl, m, tuple(ff[i // per_outer]), refs[i] if refs else None)
         if not (math.isfinite(out.command[0]) and math.isfinite(out.command[1])):
             break

@@ -123,6 +123,15 @@ class SimulatedRig:
             self.run_until(wall_s)
             self._pending.append((wall_s + self.actuation_delay_s, command))
 
+    def copy(self) -> SimulatedRig:
+        """An independent copy mid-trial, to run on from here (the trial's noise draws are shared: read only)."""
+        out = SimulatedRig.__new__(SimulatedRig)
+        out.__dict__.update(self.__dict__)
+        out._applied = self._applied.copy()
+        out._sampled = self._sampled.copy()
+        out._pending = self._pending.copy()
+        return out
+
     def zero(self) -> None:
         """Outputs to 0 V at once, the delayed commands included (a node's timeout or e-stop)."""
         n = len(self._applied)

@@ -56,9 +56,10 @@ def settle_layout(cfg: Config) -> SettleLayout:
     windows = []
     prev_end = 0
     for i, step in enumerate(steps):
-        earlier = [t for t in judged if t < step]
+        k = judged.index(step)
+        previous = judged[k - 1] if k > 0 else None
         # after a judged step yaw must hold that one's band until this step: nothing may move it early
-        lead_s = 0.0 if earlier else sp.before_s
+        lead_s = sp.before_s if previous is None else 0.0
         first = max(prev_end, round((step - lead_s) / period))
         last = min(n_outer, round((step + sp.after_s) / period))
         if i + 1 < len(steps):
@@ -69,7 +70,7 @@ def settle_layout(cfg: Config) -> SettleLayout:
         prev_end = first + pieces * per
         nxt = steps[i + 1] if i + 1 < len(steps) else cfg.trial.duration_s
         end = min(cfg.trial.duration_s, prev_end * period + 1.0, nxt)
-        windows.append(SettleWindow(step, first, pieces, per, end, nxt, earlier[-1] if earlier else None))
+        windows.append(SettleWindow(step, first, pieces, per, end, nxt, previous))
     return SettleLayout(tuple(windows))
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
-from trms_rt.model_trial import copy_rig, model_start, simulate
+from trms_rt.model_trial import model_start, simulate
 from trms_rt.trials import initial_feedforward, make_scenario, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -85,7 +85,7 @@ def test_a_copied_rig_steps_on_its_own():
     sc = make_scenario(cfg)
     rig = model_start(sc, SEED, cfg.trial.initial_angles_rad).start.rig
     state, k, applied, sampled = rig.state, rig.k, list(rig._applied), list(rig._sampled)
-    twin = copy_rig(rig)
+    twin = rig.copy()
     twin.apply((2.0, 2.0))
     for _ in range(50):
         twin.step()
