@@ -352,6 +352,9 @@ class SettlePlanConfig:
         30.0, unit="initial Levenberg–Marquardt λ (raised ×4 when a step does not help)", lo=0.0, lo_open=True
     )
     probe_rad_s2: float = spec(0.1, unit="rad/s² of the central differences", lo=0.0, lo_open=True, hi=10.0)
+    iterations: int = spec(
+        1, unit="Levenberg–Marquardt steps per plan on the model, each with a new Jacobian", lo=1, hi=20
+    )
     bias_memory: float = spec(
         0.5, unit="fraction of the previous model error kept (0 = the last trial's only)", lo=0.0, hi=0.99
     )

@@ -273,48 +273,62 @@ class SettlePlanner:
             bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
         self._bias = bias
         residual = model_learned + bias
-        chunks = 2 * sp.workers  # interleaved: each worker gets early (long) and late (short) pieces alike
-        parts = [list(range(c, layout.n_params, chunks)) for c in range(min(chunks, layout.n_params))]
-        blocks = self._map(_jacobian_columns, [(learned, part, sp.probe_rad_s2) for part in parts])
-        jacobian = np.empty((len(residual), layout.n_params))
-        for part, block in zip(parts, blocks):
-            jacobian[:, part] = block
-        sims = 2 + 2 * layout.n_params
-        damping = self._damping
-        before = float(residual @ residual)
+        first = before = float(residual @ residual)
+        damping, total, sims, steps = self._damping, np.zeros(layout.n_params), 2, 0
         why = "reverted to the windows kept last: the rig settled worse than planned" if reverted else ""
-        for _ in range(MAX_TRIES):
-            change = damped_step(jacobian, residual, damping)
-            trial_residual = self._map(_model_residual, [(learned, change)])[0] + bias
-            sims += 1
-            after = float(trial_residual @ trial_residual)
-            if after < before:
-                limit = np.asarray(self.cfg.ilc.feedforward_limit)
-                planned = np.clip(with_change(learned, layout, change), -limit, limit)
-                return PlanOutcome(
-                    planned,
-                    why,
-                    time.perf_counter() - t0,
-                    sims,
-                    0.5 * before,
-                    0.5 * after,
-                    change=change,
-                    measured_cost=measured_cost,
-                    measured_score=score,
-                    reverted=reverted,
-                )
-            damping *= 4.0
+        for _ in range(sp.iterations):  # each step from where the last left: its Jacobian there
+            jacobian = self._jacobian(with_change(learned, layout, total))
+            sims += 2 * layout.n_params
+            for _ in range(MAX_TRIES):
+                change = damped_step(jacobian, residual, damping)
+                trial_residual = self._map(_model_residual, [(learned, total + change)])[0] + bias
+                sims += 1
+                after = float(trial_residual @ trial_residual)
+                if after < before:
+                    break
+                damping *= 4.0
+            else:
+                break
+            total, residual, before, steps = total + change, trial_residual, after, steps + 1
+        if steps == 0:
+            return PlanOutcome(
+                learned,
+                "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"])),
+                time.perf_counter() - t0,
+                sims,
+                0.5 * before,
+                0.5 * before,
+                measured_cost=measured_cost,
+                measured_score=score,
+                reverted=reverted,
+            )
+        limit = np.asarray(self.cfg.ilc.feedforward_limit)
+        planned = np.clip(with_change(learned, layout, total), -limit, limit)
         return PlanOutcome(
-            learned,
-            "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"])),
+            planned,
+            why,
             time.perf_counter() - t0,
             sims,
+            0.5 * first,
             0.5 * before,
-            0.5 * before,
+            change=total,
             measured_cost=measured_cost,
             measured_score=score,
             reverted=reverted,
         )
+
+    def _jacobian(self, feedforward: np.ndarray) -> np.ndarray:
+        """The settling residual's Jacobian (k, n_params) at ``feedforward``, its columns farmed out."""
+        layout = self.layout
+        chunks = 2 * self.cfg.settle_plan.workers  # interleaved: each worker gets early (long) and late (short) pieces
+        parts = [list(range(c, layout.n_params, chunks)) for c in range(min(chunks, layout.n_params))]
+        blocks = self._map(
+            _jacobian_columns, [(feedforward, part, self.cfg.settle_plan.probe_rad_s2) for part in parts]
+        )
+        jacobian = np.empty((blocks[0].shape[0], layout.n_params))
+        for part, block in zip(parts, blocks):
+            jacobian[:, part] = block
+        return jacobian
 
 
 class _Cancelled(Exception):

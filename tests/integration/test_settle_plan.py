@@ -63,6 +63,36 @@ def test_with_the_rig_equal_to_the_model_the_prediction_is_what_happens():
     assert 0.5 * float(r @ r) == pytest.approx(out.cost_after, rel=1e-9)
 
 
+def test_a_second_iteration_steps_again_from_where_the_first_left():
+    outcomes = {}
+    for n in (1, 2):
+        cfg = small_plan_cfg(iterations=n, damping=3000.0)  # short steps: the second has room to help
+        sc = make_scenario(cfg)
+        used = initial_feedforward(sc, cfg.trial.initial_angles_rad)
+        _, rec = model_trial(cfg, used)
+        with SettlePlanner(cfg) as planner:
+            planner.start(1, rec, used, used)
+            outcomes[n] = planner.result()
+    one, two = outcomes[1], outcomes[2]
+    assert one.planned and two.planned, (one.reason, two.reason)
+    assert two.cost_before == one.cost_before  # the same start
+    assert two.cost_after < one.cost_after  # and a second step lower
+    n_params = planner.layout.n_params
+    assert two.simulations >= 2 + 2 * (2 * n_params + 1)  # two Jacobians, one tried step each at least
+    assert two.change is not None and one.change is not None and not np.array_equal(two.change, one.change)
+    _, planned_rec = model_trial(cfg, two.feedforward)  # the model equals the rig: what it predicted happens
+    r = settle_residual(
+        cfg,
+        planner.layout,
+        sc.t_s,
+        planned_rec.angles_rad,
+        planned_rec.learning_reference_rad,
+        planned_rec.reference_rad,
+        two.change,
+    )
+    assert 0.5 * float(r @ r) == pytest.approx(two.cost_after, rel=1e-9)
+
+
 def test_iterate_trials_runs_the_planned_feedforward_and_not_after_the_last_trial():
     cfg = small_plan_cfg()
     outcomes = []
@@ -105,9 +135,13 @@ def test_planning_off_makes_no_planner():
     assert isinstance(make_planner(small_plan_cfg()), SettlePlanner)
 
 
-def test_the_shipped_two_dof_config_plans_after_trial_4():
+def test_the_shipped_two_dof_configs_plan_three_steps_a_plan():
     cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
     assert cfg.settle_plan.after_trial == 4 and cfg.settle_plan.bias_memory == 0.5
+    assert cfg.settle_plan.iterations == 3
+    cfg = load_config(ROOT / "config" / "trms_two_dof_two_period.yaml")
+    assert cfg.settle_plan.after_trial == 3 and cfg.settle_plan.iterations == 3
+    assert load_config(ROOT / "config" / "trms.yaml").settle_plan.iterations == 1  # the default
 
 
 def yaw15(result) -> float:
