@@ -25,7 +25,7 @@ from trms_rt.errors import ConfigError
 from trms_rt.ilc import IlcState
 from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.notify import Notifier
-from trms_rt.planner import planner_for
+from trms_rt.planner import SettlePlanner, planner_for
 from trms_rt.stops import SessionState, StopKind, StopRequest
 from trms_rt.store import config_fingerprint, save_feedforward
 from trms_rt.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
@@ -128,6 +128,7 @@ class Session:
         self.settings_changed: dict[str, object] = {}  # live changes since start, applied from the next batch
         self._settings_queue: collections.deque[tuple[dict[str, object], Config]] = collections.deque()
         self._settings_lock = threading.Lock()
+        self._planner: SettlePlanner | None = None  # the batch's, while it runs
         self._requested_cfg = cfg  # the config with every accepted request, queued or applied
 
     # ------------------------------------------------------------------ signals
@@ -231,7 +232,18 @@ class Session:
         if self.notifier.enabled and self._cycle % 100 == 0:
             self.notifier.notify(STATUS=st)
 
+    @property
+    def planning(self) -> bool:
+        """A settle plan for the next trial is under way (the loop sends disarmed cycles meanwhile)."""
+        planner = self._planner
+        return planner is not None and self.state is SessionState.PAUSE and not planner.ready()
+
     def status_line(self) -> str:
+        if self.planning:
+            return (
+                f"pause: planning the yaw steps of trial {self.trial + 1} on the rig model; "
+                f"{self.trials_done} trial(s) done, overruns {self.loop.overruns}"
+            )
         if self.state is SessionState.TRIAL:
             return (
                 f"trial {self.trial} ({self.trial - self._batch_start + 1}/{self.batch_end - self._batch_start + 1}) "
@@ -245,6 +257,7 @@ class Session:
         last = self.results[-1].as_dict() if self.results else None
         return {
             "state": self.state,
+            "planning": self.planning,
             "fault": self.fault,
             "line": self.status_line(),
             "trial": self.trial,
@@ -274,27 +287,31 @@ class Session:
         self._event("arm", trials=n, first=self._batch_start)
         results = []
         with planner_for(self.cfg) as planner:
-            for r in iterate_trials(
-                self.cfg,
-                n,
-                backend=self.backend,
-                recorder=self.recorder,
-                loop=self.loop,
-                supervise=self._supervise_trial,
-                feedforward=self.feedforward,
-                on_learned=self._learned,
-                first_trial=self._batch_start,
-                planner=planner,
-                plan_after_last=True,
-            ):
-                results.append(r)
-                self.results.append(r)
-                self.trials_done = r.trial
-                if out is not None and json_lines:
-                    out.write(json.dumps(r.as_dict()) + "\n")
-                    out.flush()
-                if self.progress:
-                    self.err.write("\n")
+            self._planner = planner
+            try:
+                for r in iterate_trials(
+                    self.cfg,
+                    n,
+                    backend=self.backend,
+                    recorder=self.recorder,
+                    loop=self.loop,
+                    supervise=self._supervise_trial,
+                    feedforward=self.feedforward,
+                    on_learned=self._learned,
+                    first_trial=self._batch_start,
+                    planner=planner,
+                    plan_after_last=True,
+                ):
+                    results.append(r)
+                    self.results.append(r)
+                    self.trials_done = r.trial
+                    if out is not None and json_lines:
+                        out.write(json.dumps(r.as_dict()) + "\n")
+                        out.flush()
+                    if self.progress:
+                        self.err.write("\n")
+            finally:
+                self._planner = None
         self.backend.idle(0)
         self.state = SessionState.IDLE
         if self.fault is None and results and results[-1].stop is StopKind.FAULT:

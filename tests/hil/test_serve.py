@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import socket
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.harness import drain
+from hil.harness import SLOW, drain
 from hil.harness import event_queue as _events
 from hil.harness import wait_event as _wait
 from trms_rt.emulator.launcher import child_env
@@ -84,16 +85,13 @@ def wait_status(cfg: Path, pred, timeout_s: float = 30.0) -> dict:
     raise AssertionError(f"status never matched; last: {st}")
 
 
-@pytest.fixture
-def serve_setup(tmp_path, hil_config, transport, emulator):
+@contextlib.contextmanager
+def serving(tmp_path, hil_config, transport, emulator, overrides: dict):
+    """The emulator on the bus and a way to start `trms-rt serve` on the config with ``overrides``."""
     interface, channel = transport[:2]
     cfg = hil_config(
         {
-            "trial": {"duration_s": 3.0, "step_bounds": []},
-            # this test is about saving after each update: 3 s trials in real time vary more than 5 %
-            # from one to the next, so the rejection of worse updates (tested elsewhere) is widened here
-            "ilc": {"reject_margin": 10.0},
-            "loop": {"pause_s": 0.5, "safe_stop_ramp_s": 0.3},
+            **overrides,
             "bus": {"interface": interface, "channel": channel},
             "service": {
                 "state_dir": str(tmp_path / "state"),
@@ -120,12 +118,49 @@ def serve_setup(tmp_path, hil_config, transport, emulator):
         procs.append(p)
         return p
 
-    yield cfg, events, notify, start_serve, tmp_path
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-            p.wait(5)
-    notify.close()
+    try:
+        yield cfg, events, notify, start_serve, tmp_path
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+        notify.close()
+
+
+@pytest.fixture
+def serve_setup(tmp_path, hil_config, transport, emulator):
+    overrides = {
+        "trial": {"duration_s": 3.0, "step_bounds": []},
+        # this test is about saving after each update: 3 s trials in real time vary more than 5 %
+        # from one to the next, so the rejection of worse updates (tested elsewhere) is widened here
+        "ilc": {"reject_margin": 10.0},
+        "loop": {"pause_s": 0.5, "safe_stop_ramp_s": 0.3},
+    }
+    with serving(tmp_path, hil_config, transport, emulator, overrides) as setup:
+        yield setup
+
+
+def test_status_says_when_the_service_plans_the_next_trial(tmp_path, hil_config, transport, emulator):
+    """`ctl status` during a settle plan: the pause says it is planning (a 239-simulation plan, 5+ s)."""
+    overrides = {
+        "trial": {"duration_s": 12.0, "step_bounds": [{"t_s": 6.0, "axis": "yaw", "bound_s": 2.2}]},
+        "reference": {"period_s": 12.0},
+        "settle_plan": {"after_trial": 1, "before_s": 5.9, "after_s": 5.9, "piece_s": 0.1, "settle_s": 1.0},
+        "ilc": {"reject_margin": 10.0},
+    }
+    with serving(tmp_path, hil_config, transport, emulator, overrides) as (cfg, events, notify, start_serve, _):
+        srv = start_serve()
+        notify.wait_for("READY", "1", timeout_s=30)
+        assert not wait_status(cfg, lambda s: s["state"] == "idle")["planning"]
+        assert ctl(cfg, "trials", "1")["ok"]  # the plan after a batch's last trial is the next batch's start
+        st = wait_status(cfg, lambda s: s["planning"] or s["trials_done"] == 1, timeout_s=60 * SLOW)
+        assert st["planning"] and st["state"] == "pause", st
+        assert st["line"].startswith("pause: planning the yaw steps of trial 2 on the rig model"), st["line"]
+        st = wait_status(cfg, lambda s: s["state"] == "idle", timeout_s=120 * SLOW)
+        assert not st["planning"] and st["trials_done"] == 1 and st["line"].startswith("idle"), st
+        srv.send_signal(signal.SIGTERM)
+        assert srv.wait(15) == 0
 
 
 def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
