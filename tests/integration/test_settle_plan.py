@@ -135,10 +135,10 @@ def test_planning_off_makes_no_planner():
     assert isinstance(make_planner(small_plan_cfg()), SettlePlanner)
 
 
-def test_the_shipped_two_dof_configs_plan_three_steps_a_plan():
+def test_the_shipped_two_dof_configs_plan_one_and_three_steps_a_plan():
     cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
     assert cfg.settle_plan.after_trial == 4 and cfg.settle_plan.bias_memory == 0.5
-    assert cfg.settle_plan.iterations == 3
+    assert cfg.settle_plan.iterations == 1  # three broke the corners' rejected-update figure (docs/design.md §6)
     cfg = load_config(ROOT / "config" / "trms_two_dof_two_period.yaml")
     assert cfg.settle_plan.after_trial == 3 and cfg.settle_plan.iterations == 3
     assert load_config(ROOT / "config" / "trms.yaml").settle_plan.iterations == 1  # the default
