@@ -315,6 +315,7 @@ class SettlePlanner:
             measured_cost=measured_cost,
             measured_score=score,
             reverted=reverted,
+            steps=steps,
         )
 
     def _jacobian(self, feedforward: np.ndarray) -> np.ndarray:

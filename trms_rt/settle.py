@@ -215,6 +215,7 @@ class PlanOutcome:
     measured_cost: float = float("nan")  # ½‖r‖² of the trial just measured (no change term)
     measured_score: float = float("nan")  # its settling_score
     reverted: bool = False  # that trial settled worse than the one kept: planned from the kept windows
+    steps: int = 0  # Levenberg–Marquardt steps taken (at most settle_plan.iterations)
 
     @property
     def planned(self) -> bool:
@@ -233,4 +234,5 @@ class PlanOutcome:
             "measured_cost": self.measured_cost,
             "measured_score": self.measured_score,
             "reverted": self.reverted,
+            "steps": self.steps,
         }

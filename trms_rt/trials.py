@@ -709,9 +709,10 @@ def _plan_next(
         log.info("trial %d: not planned (%s)", k, outcome.reason)
         return dataclasses.replace(state, feedforward=outcome.feedforward), False
     log.info(
-        "trial %d: planned in %.1f s (%d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s",
+        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s",
         k,
         outcome.seconds,
+        outcome.steps,
         outcome.simulations,
         outcome.measured_score,
         outcome.cost_before,

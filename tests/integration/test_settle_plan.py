@@ -77,6 +77,7 @@ def test_a_second_iteration_steps_again_from_where_the_first_left():
     assert one.planned and two.planned, (one.reason, two.reason)
     assert two.cost_before == one.cost_before  # the same start
     assert two.cost_after < one.cost_after  # and a second step lower
+    assert (one.steps, two.steps) == (1, 2)
     n_params = planner.layout.n_params
     assert two.simulations >= 2 + 2 * (2 * n_params + 1)  # two Jacobians, one tried step each at least
     assert two.change is not None and one.change is not None and not np.array_equal(two.change, one.change)
