@@ -64,7 +64,8 @@ def step_metric(
     elif outside[-1] == len(seg) - 1:
         settling = None
     else:
-        settling = float(t_s[start + outside[-1] + 1] - t_s[start])
+        # to the ns: a settle at 48.3 s after a step at 45 s is 3.3 s, not 3.3000000000000043
+        settling = round(float(t_s[start + outside[-1] + 1] - t_s[start]), 9)
     over = float(max(0.0, np.max((seg - to) * np.sign(size))) / abs(size) * 100.0)
     return settling, over
 
@@ -97,7 +98,7 @@ def step_metrics(
         settling, over = step_metric(t_s, y_rad[:, a], j, end, frm, to, band)
         t0 = _step_time(t_s, j, dt_s)
         bound = next((b.bound_s for b in bounds if b.axis == AXES[a] and _at(b, t0, dt_s)), None)
-        ratio = (settling / bound) if (bound and settling is not None) else None
+        ratio = round(settling / bound, 9) if (bound and settling is not None) else None  # 3.3 / 2.2 is 1.5
         out.append(StepMetric(AXES[a], t0, frm, to, settling, over, bound, ratio))
     return out
 

@@ -43,6 +43,18 @@ def test_steps_found_and_matched_to_bounds():
     assert steps[1].settling_s == 0.0 and steps[1].ratio == 0.0
 
 
+def test_a_settle_at_exactly_1p5_times_its_bound_is_1p5_on_a_late_grid():
+    """45 s + 3.3 s on a 0.01 s grid is 48.300000000000004 in floats: the ratio must still be 1.5."""
+    t = np.arange(0, 6001) * 0.01  # a 60 s trial
+    raw = np.where(t < 45.0, 0.4, -0.4)[:, None].repeat(2, axis=1)
+    y = raw.copy()
+    y[(t >= 45.0) & (t < 48.295), 0] = 0.0  # yaw outside its band until 48.29 s: settled from 48.30 s
+    assert float(t[4830] - t[4500]) != 3.3  # what the metric has to get right
+    steps = step_metrics(t, y, raw, (0.4, 0.4), 0.02, (StepBound(45.0, "yaw", 2.2),), 0.01)
+    yaw = next(s for s in steps if s.axis == "yaw")
+    assert yaw.settling_s == 3.3 and yaw.ratio is not None and yaw.ratio <= 1.5, (yaw.settling_s, yaw.ratio)
+
+
 def test_rms():
     assert rms(np.array([[3.0, 1.0], [-3.0, 1.0]])).tolist() == [3.0, 1.0]
     assert find_steps(T, np.zeros((len(T), 2)), (0.0, 0.0)) == []
