@@ -153,12 +153,16 @@ def test_status_says_when_the_service_plans_the_next_trial(tmp_path, hil_config,
         srv = start_serve()
         notify.wait_for("READY", "1", timeout_s=30)
         assert not wait_status(cfg, lambda s: s["state"] == "idle")["planning"]
-        assert ctl(cfg, "trials", "1")["ok"]  # the plan after a batch's last trial is the next batch's start
-        st = wait_status(cfg, lambda s: s["planning"] or s["trials_done"] == 1, timeout_s=60 * SLOW)
-        assert st["planning"] and st["state"] == "pause", st
-        assert st["line"].startswith("pause: planning the yaw steps of trial 2 on the rig model"), st["line"]
-        st = wait_status(cfg, lambda s: s["state"] == "idle", timeout_s=120 * SLOW)
-        assert not st["planning"] and st["trials_done"] == 1 and st["line"].startswith("idle"), st
+        # a trial with a deadline overrun is not learned from, nor planned after: two give two chances
+        assert ctl(cfg, "trials", "2")["ok"]
+        st = wait_status(
+            cfg, lambda s: s["planning"] or (s["trials_done"] == 2 and s["state"] == "idle"), timeout_s=90 * SLOW
+        )
+        assert st["planning"] and st["state"] == "pause", f"no plan seen (a trial overran?): {st}"
+        line = f"pause: planning the yaw steps of trial {st['trial'] + 1} on the rig model"
+        assert st["line"].startswith(line), st["line"]
+        st = wait_status(cfg, lambda s: s["trials_done"] == 2 and s["state"] == "idle", timeout_s=120 * SLOW)
+        assert not st["planning"] and st["line"].startswith("idle"), st
         srv.send_signal(signal.SIGTERM)
         assert srv.wait(15) == 0
 
