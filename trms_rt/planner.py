@@ -290,28 +290,21 @@ class SettlePlanner:
             else:
                 break
             total, residual, before, steps = total + change, trial_residual, after, steps + 1
-        if steps == 0:
-            return PlanOutcome(
-                learned,
-                "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"])),
-                time.perf_counter() - t0,
-                sims,
-                0.5 * before,
-                0.5 * before,
-                measured_cost=measured_cost,
-                measured_score=score,
-                reverted=reverted,
-            )
-        limit = np.asarray(self.cfg.ilc.feedforward_limit)
-        planned = np.clip(with_change(learned, layout, total), -limit, limit)
+        planned: np.ndarray | None = total if steps else None
+        if planned is not None:
+            limit = np.asarray(self.cfg.ilc.feedforward_limit)
+            feedforward = np.clip(with_change(learned, layout, planned), -limit, limit)
+        else:  # the windows stay as they ran
+            feedforward = learned
+            why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
         return PlanOutcome(
-            planned,
+            feedforward,
             why,
             time.perf_counter() - t0,
             sims,
             0.5 * first,
             0.5 * before,
-            change=total,
+            change=planned,
             measured_cost=measured_cost,
             measured_score=score,
             reverted=reverted,

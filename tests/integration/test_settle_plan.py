@@ -35,6 +35,13 @@ def model_trial(cfg, feedforward):
     return sc, run_trial(sc, backend, pose, feedforward)
 
 
+def model_cost(cfg, layout, feedforward, change) -> float:
+    """½‖r‖² of the settling residual of a model trial run with ``feedforward`` (planned by ``change``)."""
+    sc, rec = model_trial(cfg, feedforward)
+    r = settle_residual(cfg, layout, sc.t_s, rec.angles_rad, rec.learning_reference_rad, rec.reference_rad, change)
+    return 0.5 * float(r @ r)
+
+
 def test_with_the_rig_equal_to_the_model_the_prediction_is_what_happens():
     cfg = small_plan_cfg()
     sc = make_scenario(cfg)
@@ -50,17 +57,7 @@ def test_with_the_rig_equal_to_the_model_the_prediction_is_what_happens():
     base = owned_by_plan(learned, used, planner.layout)
     changed = np.abs(out.feedforward - base) > 0
     assert not changed[:, 1].any() and changed[146:154, 0].all() and changed[:, 0].sum() == 8  # yaw, 14.6–15.4 s
-    _, planned_rec = model_trial(cfg, out.feedforward)
-    r = settle_residual(
-        cfg,
-        planner.layout,
-        sc.t_s,
-        planned_rec.angles_rad,
-        planned_rec.learning_reference_rad,
-        planned_rec.reference_rad,
-        out.change,
-    )
-    assert 0.5 * float(r @ r) == pytest.approx(out.cost_after, rel=1e-9)
+    assert model_cost(cfg, planner.layout, out.feedforward, out.change) == pytest.approx(out.cost_after, rel=1e-9)
 
 
 def test_a_second_iteration_steps_again_from_where_the_first_left():
@@ -81,17 +78,8 @@ def test_a_second_iteration_steps_again_from_where_the_first_left():
     n_params = planner.layout.n_params
     assert two.simulations >= 2 + 2 * (2 * n_params + 1)  # two Jacobians, one tried step each at least
     assert two.change is not None and one.change is not None and not np.array_equal(two.change, one.change)
-    _, planned_rec = model_trial(cfg, two.feedforward)  # the model equals the rig: what it predicted happens
-    r = settle_residual(
-        cfg,
-        planner.layout,
-        sc.t_s,
-        planned_rec.angles_rad,
-        planned_rec.learning_reference_rad,
-        planned_rec.reference_rad,
-        two.change,
-    )
-    assert 0.5 * float(r @ r) == pytest.approx(two.cost_after, rel=1e-9)
+    # the model equals the rig: what it predicted happens
+    assert model_cost(cfg, planner.layout, two.feedforward, two.change) == pytest.approx(two.cost_after, rel=1e-9)
 
 
 def test_iterate_trials_runs_the_planned_feedforward_and_not_after_the_last_trial():
