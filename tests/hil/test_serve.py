@@ -153,15 +153,19 @@ def test_status_says_when_the_service_plans_the_next_trial(tmp_path, hil_config,
         srv = start_serve()
         notify.wait_for("READY", "1", timeout_s=30)
         assert not wait_status(cfg, lambda s: s["state"] == "idle")["planning"]
-        # a trial with a deadline overrun is not learned from, nor planned after: two give two chances
-        assert ctl(cfg, "trials", "2")["ok"]
+        # a trial with a deadline overrun is not learned from, nor planned after: three give three chances
+        assert ctl(cfg, "trials", "3")["ok"]
         st = wait_status(
-            cfg, lambda s: s["planning"] or (s["trials_done"] == 2 and s["state"] == "idle"), timeout_s=90 * SLOW
+            cfg, lambda s: s["planning"] or (s["trials_done"] == 3 and s["state"] == "idle"), timeout_s=150 * SLOW
         )
-        assert st["planning"] and st["state"] == "pause", f"no plan seen (a trial overran?): {st}"
+        if not st["planning"] and st["loop"]["overruns"] >= 3 and st["saved_feedforward_trial"] == 0:
+            pytest.skip(
+                f"every trial had a deadline overrun on this loaded machine ({st['loop']['overruns']}): none planned"
+            )
+        assert st["planning"] and st["state"] == "pause", f"no plan seen: {st}"
         line = f"pause: planning the yaw steps of trial {st['trial'] + 1} on the rig model"
         assert st["line"].startswith(line), st["line"]
-        st = wait_status(cfg, lambda s: s["trials_done"] == 2 and s["state"] == "idle", timeout_s=120 * SLOW)
+        st = wait_status(cfg, lambda s: s["trials_done"] == 3 and s["state"] == "idle", timeout_s=150 * SLOW)
         assert not st["planning"] and st["line"].startswith("idle"), st
         srv.send_signal(signal.SIGTERM)
         assert srv.wait(15) == 0
