@@ -101,7 +101,8 @@ def q_filter_matrix(n: int, sigma_samples: float, breaks: Sequence[int] = ()) ->
 
 def p_type_phi(G: np.ndarray, gain: float) -> np.ndarray:
     """Φ = I − G K of eq. 35 for one axis (P-type, eq. 30)."""
-    return np.eye(len(G)) - gain * G
+    phi: np.ndarray = np.eye(len(G)) - gain * G
+    return phi
 
 
 def norm_optimal_gain(G: np.ndarray, error_weight: float | np.ndarray, change_weight: float) -> np.ndarray:

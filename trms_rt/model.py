@@ -137,7 +137,8 @@ def inertia_matrix(p: TrmsParameters, pitch_rad: float) -> np.ndarray:
     c, s = math.cos(pitch_rad), math.sin(pitch_rad)
     m11 = p.J1 * c * c + p.J2 * s * s + p.h**2 * (p.m_T1 + p.m_T2) + p.J3
     m12 = p.h * (p.m_T1 * p.l_T1 * s - p.m_T2 * p.l_T2 * c)
-    return p.inertia_scale * np.array([[m11, m12], [m12, p.J1 + p.J2]])
+    inertia: np.ndarray = p.inertia_scale * np.array([[m11, m12], [m12, p.J1 + p.J2]])
+    return inertia
 
 
 def gravity_torque(p: TrmsParameters, pitch_rad: float) -> float:
