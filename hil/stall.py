@@ -3,8 +3,9 @@
 A shared VM can stop all of its CPUs for tens of milliseconds (steal time). In the middle of a
 real-time HIL test that breaks a 30 ms deadline, and no process of the test is at fault. This
 thread sleeps 1 ms at a time and notes each wake that came late by more than
-:data:`STALL_MS`. A real-time test that fails while the witness saw such a gap is rerun (see
-``tests/hil/conftest.py``). A test that fails without one fails.
+:data:`RECORD_MS`. A real-time test that fails while the witness saw a gap of :data:`STALL_MS`
+(or of its ``stall_ms`` marker) is rerun (see ``tests/hil/conftest.py``). A test that fails
+without one fails.
 """
 
 from __future__ import annotations
@@ -18,9 +19,12 @@ from pathlib import Path
 import pytest
 
 SLOW = float(os.environ.get("TRMS_RT_SLOW", "1") or 1)  # > 1 under emulation: the witness scales too
-STALL_MS = 20.0 * SLOW  # a late wake this long is a stall no user-space process could have caused alone
+# a late wake this long (twice CPython's default GIL switch interval, the most another thread of
+# the test process holds the witness for) is the machine's; shorter ones end runs (docs/realtime.md)
+STALL_MS = 10.0 * SLOW
 STALL_RERUNS = 2  # reruns of a test that failed while the machine stalled; then it fails
 PERIOD_S = 0.001 * SLOW
+RECORD_MS = 2.0 * SLOW  # the shortest late wake noted: a test's ``stall_ms`` marker may ask for stalls this short
 
 
 class HostStalled(AssertionError):
@@ -28,7 +32,7 @@ class HostStalled(AssertionError):
 
 
 class StallWitness:
-    """Background thread recording (monotonic time, late ms) of every wake later than ``STALL_MS``."""
+    """Background thread recording (monotonic time, late ms) of every wake later than ``RECORD_MS``."""
 
     def __init__(self) -> None:
         self.stalls: list[tuple[float, float]] = []
@@ -45,7 +49,7 @@ class StallWitness:
             t0 = time.monotonic()
             time.sleep(PERIOD_S)
             late_ms = (time.monotonic() - t0 - PERIOD_S) * 1e3
-            if late_ms > STALL_MS:
+            if late_ms > RECORD_MS:
                 with self._lock:
                     self.stalls.append((t0, late_ms))
                     del self.stalls[:-1000]  # bounded: only recent ones are asked for
@@ -64,7 +68,10 @@ class StallReruns:
     """The pytest plugin of this rule for the tests under ``root``; register it from a conftest's ``pytest_configure``.
 
     Each test there may be rerun (at most STALL_RERUNS times, by pytest-rerunfailures), but only as
-    :class:`HostStalled`: a failure while the witness saw a stall is turned into one.
+    :class:`HostStalled`: a failure while the witness saw a stall is turned into one. A stall is
+    STALL_MS long, or what the test's ``@pytest.mark.stall_ms(MS)`` says (× TRMS_RT_SLOW, at least
+    RECORD_MS): a test whose subject is a budget shorter than the node's 30 ms timeout (an 8 ms
+    answer) is broken by shorter stalls.
     """
 
     def __init__(self, root: Path) -> None:
@@ -87,7 +94,9 @@ class StallReruns:
             return
         exc = outcome.exception  # type: ignore[attr-defined]
         worst_ms = self.witness.worst_since(start)
-        if exc is not None and not isinstance(exc, HostStalled) and worst_ms >= STALL_MS:
+        marker = item.get_closest_marker("stall_ms")
+        stall_ms = max(RECORD_MS, float(marker.args[0]) * SLOW) if marker else STALL_MS
+        if exc is not None and not isinstance(exc, HostStalled) and worst_ms >= stall_ms:
             stalled = HostStalled(
                 f"the machine stalled for {worst_ms:.0f} ms during this real-time test (a wake of the test "
                 f"process that late; no process of the test causes that alone): {type(exc).__name__}: "

@@ -50,6 +50,8 @@ def failed(rows: list[dict]) -> set[str]:
     return {r["clause"] for r in rows if r["verdict"] == "FAIL"}
 
 
+# its subject includes 8 ms answers: a stall of half that, beside an answer's p99 of 2-4 ms, breaks one
+@pytest.mark.stall_ms(4.0)
 def test_every_clause_passes_against_the_emulated_node(transport, hil_config, emulator):
     interface, channel = transport[:2]
     mode = "lockstep" if SLOW > 1 else "realtime"  # a real node's timing where the machine allows it

@@ -119,13 +119,14 @@ def progress(out: TextIO, k: int, n: int, r) -> None:
 
 
 @contextlib.contextmanager
-def realtime_setup(cfg, backend, err: TextIO):
+def realtime_setup(cfg, realtime: bool):
     """The loop's real-time setup (SCHED_FIFO, locked memory, ...) around a real-time run, as for ``run``.
 
+    Nothing when ``realtime`` is false (a lockstep or offline backend, a stretched node-check).
     Entered after the log writer thread started (it must not inherit SCHED_FIFO); refused
     steps are printed, the rest is silent.
     """
-    if not backend.realtime:
+    if not realtime:
         yield
         return
     from trms_rt.rtsetup import prepare_realtime

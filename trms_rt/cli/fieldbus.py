@@ -106,7 +106,9 @@ def add_parsers(sub) -> None:
         "voltage, broken commands (bad CRC, repeated counter, wrong data ID), commands stopped, "
         "re-arm, e-stop — and judge every clause of docs/protocol.md with the measured figure. "
         "Never commands more than node_check.test_voltage_V (≤ 1 V), forward only; leaves the node "
-        "disarmed. Nothing else may drive the node meanwhile.\n\n"
+        "disarmed. Nothing else may drive the node meanwhile. The check takes the controller's real-time "
+        "setup (loop.sched_priority SCHED_FIFO, locked memory; a refused step is a warning): the "
+        "answer times are measured on this PC's clock (not with --time-scale > 1).\n\n"
         "exit status: 0 every clause passed, 1 some clause failed, 2 no node answered (or bad input)",
         epilog="examples:\n"
         "  trms-rt node-check -c config/trms.yaml --interface socketcan --channel can0\n"
@@ -196,7 +198,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     ):
         backend = CanBackend(live_cfg)
         try:
-            with realtime_setup(live_cfg, backend, err), planner_for(live_cfg) as planner:
+            with realtime_setup(live_cfg, backend.realtime), planner_for(live_cfg) as planner:
                 code = run_and_print(
                     live_cfg,
                     iterate_trials(
@@ -254,11 +256,14 @@ def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             args.wait_boot,
             progress=lambda m: print(f"node-check: {m}", file=err),
         )
-        try:
+        # the answer times are taken on this process's clock: scheduled as the controller's loop is,
+        # so that a busy PC's delays of the check are not blamed on the node; a stretched cycle is an
+        # emulated machine's, against a lockstep node, and stays as it was
+        with realtime_setup(cfg, args.time_scale == 1.0):
             trace = checker.run()
-        except NoNode as exc:
-            err.write(f"trms-rt node-check: {exc}\n")
-            return 2
+    except NoNode as exc:
+        err.write(f"trms-rt node-check: {exc}\n")
+        return 2
     finally:
         bus.shutdown()
     results = judge(trace)

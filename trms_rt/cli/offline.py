@@ -189,7 +189,7 @@ def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err:
     cfg = bus_overrides(cfg, args)
     backend = backend_class(args.backend)(cfg)
     try:
-        with realtime_setup(cfg, backend, err), planner_for(cfg) as planner:
+        with realtime_setup(cfg, backend.realtime), planner_for(cfg) as planner:
             return run_and_print(
                 cfg,
                 iterate_trials(
