@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import queue
 import subprocess
 import threading
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: F401  (re-exported)
 
@@ -41,6 +44,8 @@ SLOW = float(os.environ.get("TRMS_RT_SLOW", "1") or 1)  # > 1 under emulation (t
 # that is a host that stalls every second, and a failure.
 STALL_RETRIES = 3
 
+T = TypeVar("T")
+
 
 def wait_event(q: queue.Queue[dict], name: str, timeout_s: float = 20.0, **match) -> dict:
     """The next event ``name`` whose fields match, or AssertionError after ``timeout_s`` (× TRMS_RT_SLOW)."""
@@ -63,17 +68,39 @@ def simulate_over_can(cfg, *extra: str) -> list[str]:
     return [sys.executable, "-m", "trms_rt", "simulate", "-c", str(cfg), "--backend", "can", "--no-progress", *extra]
 
 
+@dataclasses.dataclass(frozen=True)
+class Broken:
+    """What one attempt of :func:`until_premise` saw instead of its premise (it has cleaned up after itself)."""
+
+    why: object
+
+
+def until_premise(attempt: Callable[[int], T | Broken], premise: str) -> T:
+    """``attempt(i)``'s result for the first ``i`` < STALL_RETRIES whose premise held, else AssertionError.
+
+    An attempt returns :class:`Broken` when a host stall broke the premise before the event under
+    test (the node timed out, the trial ended early) and it has stopped what it started; the
+    error lists each attempt's ``why``.
+    """
+    early = []
+    for i in range(STALL_RETRIES):
+        got = attempt(i)
+        if not isinstance(got, Broken):
+            return got
+        early.append(got.why)
+    raise AssertionError(f"{premise} held in none of {STALL_RETRIES} attempts: {early}")
+
+
 def armed_rig(
     start_node, start_controller, before: str
 ) -> tuple[subprocess.Popen, queue.Queue[dict], subprocess.Popen]:
     """(node, its events, controller) 1 s into an armed trial with nothing zeroed: the premise of ``before``.
 
     ``start_node()`` and ``start_controller()`` start the processes. When a host stall zeroed the
-    node or ended the controller first, both are killed and started again, STALL_RETRIES times in
-    all; then AssertionError lists what happened each time.
+    node or ended the controller first, both are killed and started again (:func:`until_premise`).
     """
-    early = []
-    for _ in range(STALL_RETRIES):
+
+    def attempt(_: int) -> tuple[subprocess.Popen, queue.Queue[dict], subprocess.Popen] | Broken:
         node = start_node()
         events = event_queue(node)
         wait_event(events, "boot")
@@ -83,8 +110,10 @@ def armed_rig(
         zeroed = [e for e in drain(events) if e["event"] == "outputs_zeroed"]
         if not zeroed and ctrl.poll() is None:
             return node, events, ctrl
-        early.append(zeroed or f"controller exited {ctrl.poll()}")
+        why = zeroed or f"controller exited {ctrl.poll()}"
         for p in (ctrl, node):
             p.kill()
             p.wait(timeout=20)
-    raise AssertionError(f"the rig stopped before {before} in all {STALL_RETRIES} attempts: {early}")
+        return Broken(why)
+
+    return until_premise(attempt, f"a rig armed 1 s with nothing zeroed, before {before},")

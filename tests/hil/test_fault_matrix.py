@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.harness import SLOW, STALL_RETRIES, armed_rig, drain, event_queue, simulate_over_can, wait_event
+from hil.harness import SLOW, Broken, armed_rig, drain, event_queue, simulate_over_can, until_premise, wait_event
+from trms_rt.config import load_config
 from trms_rt.emulator.launcher import child_env
 from trms_rt.logread import read_log
 
@@ -131,24 +132,33 @@ def test_intermittent_corruption_never_three_in_a_row_makes_the_kind_invalid(run
 
 
 def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(transport, hil_config, emulator, tmp_path):
-    # real time: from cycle 100 on the node sends every angles frame 3 ms late; the angles age
-    # limit is 2 ms while the rotor frames may take the whole 8 ms receive window, so each late
-    # angles frame arrives inside the window, CRC and counter valid, and is still refused for its age
+    # real time: from cycle 100 on the node sends every angles frame 5 ms late; the angles age
+    # limit is 3 ms while the rotor frames may take the whole 8 ms receive window, so each late
+    # angles frame arrives inside the window, CRC and counter valid, and is still refused for its age.
+    # The E2E window tolerates 15 lost cycles of 20 here: the age rule, not the window's, is under test
+    # (over the remote transport, 2-4 of the 20 cycles before the fault were lost to age in CI)
     interface, channel = transport[:2]
-    late = {"kind": "delay", "frame": "angles", "at_cycle": FAULT_AT, "count": 10_000, "delay_s": 0.003}
+    late = {"kind": "delay", "frame": "angles", "at_cycle": FAULT_AT, "count": 10_000, "delay_s": 0.005}
     cfg = hil_config(
         {
             "trial": TRIAL,
             "emulator": {"faults": [late]},
-            "bus": {"interface": interface, "channel": channel, "frame_age_limit_s": [0.002, 0.008]},
+            "bus": {
+                "interface": interface,
+                "channel": channel,
+                "frame_age_limit_s": [0.003, 0.008],
+                "e2e_max_errors": 15,
+            },
         }
     )
-    early = []
-    for attempt in range(STALL_RETRIES):
+    bus = load_config(cfg).bus
+    age_fault_cycles = bus.measurement_hold_cycles + 1  # lost in a row before the age rule ends the trial
+
+    def attempt(i: int) -> Run | Broken:
         node = emulator(cfg, interface, channel, mode="realtime")
         events = event_queue(node)
         wait_event(events, "boot")
-        log = tmp_path / f"late{attempt}.mcap"
+        log = tmp_path / f"late{i}.mcap"
         proc = subprocess.run(
             simulate_over_can(cfg, "--mode", "realtime", "--trials", "1", "--json", "--log", str(log)),
             capture_output=True,
@@ -160,12 +170,23 @@ def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(tra
         r = Run(proc, log, drain(events))
         node.kill()
         node.wait(10)
-        if r.cycles and r.cycles[-1]["sample"] >= FAULT_AT:
-            break
-        # a host stall lost the measurements before the late frames began: not this row's fault
-        early.append(r.rows[0]["aborted"] if r.rows else r.stderr[-200:])
-    else:
-        raise AssertionError(f"the trial ended before cycle {FAULT_AT} in all {STALL_RETRIES} attempts: {early}")
+        # the premise: so few of the bus.e2e_window_cycles cycles before the late frames were lost
+        # that the window's limit cannot end the trial before the age rule does
+        window = [c for c in r.cycles if FAULT_AT - bus.e2e_window_cycles <= c["sample"] < FAULT_AT]
+        lost = [c["sample"] for c in window if not c["flags"]["fresh"]]
+        if r.cycles and r.cycles[-1]["sample"] >= FAULT_AT and len(lost) + age_fault_cycles <= bus.e2e_max_errors:
+            return r
+        last = r.cycles[-1]["sample"] if r.cycles else None
+        return Broken(
+            f"last cycle {last}, unusable in the window {lost}: "
+            + (r.rows[0]["aborted"] if r.rows else r.stderr[-200:])
+        )
+
+    r = until_premise(
+        attempt,
+        f"a trial past cycle {FAULT_AT} with at most {bus.e2e_max_errors - age_fault_cycles} of the "
+        f"{bus.e2e_window_cycles} before it lost",
+    )
     assert r.code == 1 and "without a valid measurement" in r.rows[0]["aborted"], r.stderr
     after = [c for c in r.cycles if c["sample"] >= FAULT_AT]
     assert after and not any(c["flags"]["fresh"] for c in after)

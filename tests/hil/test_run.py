@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import json
+import queue
 import re
 import signal
 import subprocess
 import sys
 import time
 
-from hil.harness import armed_rig, event_queue, wait_event
+from hil.harness import Broken, armed_rig, event_queue, until_premise, wait_event
 from hil.stall import SLOW
-from trms_rt.emulator.launcher import child_env
+from trms_rt.emulator.launcher import child_env, stop
 from trms_rt.logread import read_log
 
 
@@ -87,7 +88,8 @@ def test_settle_planning_keeps_the_node_alive_between_trials(transport, hil_conf
     learned = [r["trial"] for r in rows if r["update"] == "accepted"]
     assert learned and [p["detail"]["trial"] for p in plans] == learned, (plans, rows)
     assert all(p["detail"]["simulations"] >= 2 and not p["detail"]["reason"].startswith("failed") for p in plans)
-    assert "planning the yaw steps for trial 2" in err
+    # a trial with an overrun on a loaded machine is not planned after: the ones learned from are
+    assert all(f"planning the yaw steps for trial {k + 1}" in err for k in learned), (learned, err)
 
 
 def test_ctrl_c_while_planning_stops_at_once(transport, hil_config, emulator):
@@ -101,19 +103,26 @@ def test_ctrl_c_while_planning_stops_at_once(transport, hil_config, emulator):
             "bus": {"interface": interface, "channel": channel},
         }
     )
-    events = event_queue(emulator(cfg, interface, channel, mode="realtime"))
-    wait_event(events, "boot")
-    proc = start_run(cfg, "--trials", "3")
-    assert proc.stderr is not None
-    lines = []
-    for line in proc.stderr:  # 118 pieces: 239 simulations of a 12 s trial, 10+ s on two CPUs
-        lines.append(line)
-        # the first plan: after trial 1, or later if a trial had overruns (not learned from, not planned)
-        if planning := re.search(r"planning the yaw steps for trial (\d+)", line):
-            break
-    else:
+
+    def attempt(_: int) -> tuple[subprocess.Popen, queue.Queue[dict], subprocess.Popen, list[str], re.Match] | Broken:
+        node = emulator(cfg, interface, channel, mode="realtime")
+        events = event_queue(node)
+        wait_event(events, "boot")
+        proc = start_run(cfg, "--trials", "3")
+        assert proc.stderr is not None
+        lines = []
+        for line in proc.stderr:  # 118 pieces: 239 simulations of a 12 s trial, 10+ s on two CPUs
+            lines.append(line)
+            # the first plan: after trial 1, or later if a trial had overruns (not learned from, not planned)
+            if planning := re.search(r"planning the yaw steps for trial (\d+)", line):
+                return node, events, proc, lines, planning
+        # the run ended before any plan: a host stall faulted a trial (a node timeout) before
+        # the event under test; a run that ends so every time fails
         proc.wait()
-        raise AssertionError("".join(lines))
+        stop(node)
+        return Broken(lines[-1] if lines else f"exit {proc.returncode}, nothing on stderr")
+
+    node, events, proc, lines, planning = until_premise(attempt, "a run that reached its first plan")
     time.sleep(0.3)  # the workers are simulating
     t_int = time.monotonic()
     proc.send_signal(signal.SIGINT)
