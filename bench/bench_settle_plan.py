@@ -63,15 +63,13 @@ def main() -> None:
         layout = settle_layout(cfg)
         n, probe = layout.n_params, cfg.settle_plan.probe_rad_s2
         t0 = time.perf_counter()
-        resumed = planner._jacobian_columns((learned, list(range(n)), probe))
+        resumed = planner.jacobian_columns((learned, list(range(n)), probe))
         t1 = time.perf_counter()
         columns = []
         for j in range(n):
             e = np.zeros(n)
             e[j] = probe
-            columns.append(
-                (planner._model_residual((learned, e)) - planner._model_residual((learned, -e))) / (2 * probe)
-            )
+            columns.append((planner.model_residual((learned, e)) - planner.model_residual((learned, -e))) / (2 * probe))
         whole = np.column_stack(columns)
         t2 = time.perf_counter()
         same = np.array_equal(resumed, whole)

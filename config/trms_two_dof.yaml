@@ -7,7 +7,8 @@
 # ilc.reject_margin, control.actuator.feedforward_rate_limit_rad_s2, reference.transition_s[0],
 # ilc.change_weight[0], ilc.learn_after_s[0], ilc.q_filter_s[0], and the yaw step's speed profile
 # reference.transition_accel_fraction[0] and reference.transition_decel_fraction[0] (§6, "The
-# speed-limited yaw step").
+# speed-limited yaw step"); and it plans the yaw steps between trials (settle_plan, §6; with
+# settle_plan.overshoot_weight, "The overshoot term").
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
   gamma1: [1.15, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
@@ -81,11 +82,13 @@ settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the 
   settle_s: 3  # float > 0 <= 60 [s after a step from which yaw is planned to hold its final value]; default 3
   move_weight: 0.3  # float >= 0 [weight of |yaw − learning reference| before settle_s]; default 0.3
   hold_weight: 8  # float >= 0 [weight of |yaw − final value| from settle_s]; default 8
+  overshoot_weight: 20  # float >= 0 [weight of yaw past the step's final value, in the step's direction, from the step to the window's end (0 = off)]; default 0
   pitch_weight: 3  # float >= 0 [weight of |pitch − learning reference| in the windows]; default 3
   change_weight: 0.02  # float >= 0 [weight of the planned change of μ (rad/s²)]; default 0.02
   damping: 30  # float > 0 [initial Levenberg–Marquardt λ (raised ×4 when a step does not help)]; default 30
   probe_rad_s2: 0.1  # float > 0 <= 10 [rad/s² of the central differences]; default 0.1
-  iterations: 1  # int >= 1 <= 20 [Levenberg–Marquardt steps per plan on the model, each with a new Jacobian]; default 1
+  iterations: 3  # int >= 1 <= 20 [Levenberg–Marquardt steps per plan on the model, each with a new Jacobian]; default 1
+  trust_margin: 0.25  # float >= 0 <= 10 [fraction by which a trial's measured cost may exceed the cost the plan before predicted for it for the next plan to take settle_plan.iterations steps; a first plan, or one after a miss, takes one (0 = off: always iterations)]; default 0
   bias_memory: 0.5  # float >= 0 <= 0.99 [fraction of the previous model error kept (0 = the last trial's only)]; default 0.5
   reject_margin: 0.25  # float >= 0 <= 10 [fraction by which a planned trial's settling ratios (summed worst per step) may exceed the kept trial's before its windows are dropped for the kept ones]; default 0.25
   max_rejections: 3  # int >= 1 <= 1000 [plans in a row dropped so before planning stops for the run (the model is not this rig's)]; default 3

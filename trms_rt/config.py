@@ -346,6 +346,11 @@ class SettlePlanConfig:
     )
     move_weight: float = spec(0.3, unit="weight of |yaw − learning reference| before settle_s", lo=0.0)
     hold_weight: float = spec(8.0, unit="weight of |yaw − final value| from settle_s", lo=0.0)
+    overshoot_weight: float = spec(
+        0.0,
+        unit="weight of yaw past the step's final value, in the step's direction, from the step to the window's end (0 = off)",
+        lo=0.0,
+    )
     pitch_weight: float = spec(3.0, unit="weight of |pitch − learning reference| in the windows", lo=0.0)
     change_weight: float = spec(0.02, unit="weight of the planned change of μ (rad/s²)", lo=0.0)
     damping: float = spec(
@@ -354,6 +359,12 @@ class SettlePlanConfig:
     probe_rad_s2: float = spec(0.1, unit="rad/s² of the central differences", lo=0.0, lo_open=True, hi=10.0)
     iterations: int = spec(
         1, unit="Levenberg–Marquardt steps per plan on the model, each with a new Jacobian", lo=1, hi=20
+    )
+    trust_margin: float = spec(
+        0.0,
+        unit="fraction by which a trial's measured cost may exceed the cost the plan before predicted for it for the next plan to take settle_plan.iterations steps; a first plan, or one after a miss, takes one (0 = off: always iterations)",
+        lo=0.0,
+        hi=10.0,
     )
     bias_memory: float = spec(
         0.5, unit="fraction of the previous model error kept (0 = the last trial's only)", lo=0.0, hi=0.99

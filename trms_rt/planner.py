@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
 import signal
 import threading
@@ -78,16 +79,38 @@ def _exit_with_parent(parent: int) -> None:
     os._exit(0)
 
 
-def _model_residual(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """The settling residual of one model trial with feedforward ``job[0]`` changed by ``job[1]``."""
+WORKER_TERM_WAIT_S = 2.0  # from SIGTERM to SIGKILL, and from SIGKILL to giving up
+
+
+def _still_running(
+    processes: list[multiprocessing.process.BaseProcess], timeout_s: float
+) -> list[multiprocessing.process.BaseProcess]:
+    """The processes that have not exited within ``timeout_s`` (s), seen on their sentinels."""
+    by_sentinel: dict[Any, multiprocessing.process.BaseProcess] = {p.sentinel: p for p in processes}
+    deadline = time.monotonic() + timeout_s
+    while by_sentinel:
+        left_s = deadline - time.monotonic()
+        if left_s <= 0:
+            break
+        for ended in multiprocessing.connection.wait(list(by_sentinel), left_s):
+            by_sentinel.pop(ended)
+    return list(by_sentinel.values())
+
+
+def model_residual(job: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The settling residual of one model trial with feedforward ``job[0]`` changed by ``job[1]``.
+
+    A worker's job: the process runs :func:`load_worker` first (a bench or a test may, too).
+    """
     feedforward, change = job
     cfg, sc, layout, trial = _WORKER["cfg"], _WORKER["sc"], _WORKER["layout"], _WORKER["trial"]
     angles, _ = simulate(sc, trial, with_change(feedforward, layout, change))
     return settle_residual(cfg, layout, sc.t_s, angles, trial.learning_reference_rad, sc.raw_reference, change)
 
 
-def _jacobian_columns(job: tuple[np.ndarray, list[int], float]) -> np.ndarray:
-    """Central-difference columns of the settling residual for pieces ``job[1]`` around ``job[0]``.
+def jacobian_columns(job: tuple[np.ndarray, list[int], float]) -> np.ndarray:
+    """Central-difference columns of the settling residual for pieces ``job[1]`` around ``job[0]``
+    (a worker's job, as :func:`model_residual`).
 
     A piece's change cannot move the cycles before it, and no residual reads the cycles after the
     last window: each run resumes from the unchanged trial's state where its piece starts and stops
@@ -143,6 +166,7 @@ class SettlePlanner:
         self._thread: threading.Thread | None = None
         self._outcome: PlanOutcome | None = None
         self._bias: np.ndarray | None = None
+        self._predicted: tuple[float, np.ndarray] | None = None  # the last plan's (predicted_trial_cost, μ)
         self._kept: tuple[float, np.ndarray] | None = None  # (settling score, μ) of the last trial kept
         self._rejections = 0  # plans in a row whose trial settled worse than the one kept
         self._damping = cfg.settle_plan.damping
@@ -180,14 +204,33 @@ class SettlePlanner:
         self._cancel.set()
 
     def close(self) -> None:
-        """Stop the worker processes."""
+        """Stop the plan under way and end the worker processes at once."""
         self.cancel()
         if self._thread is not None:
             self._thread.join()
             self._thread = None
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        self._stop_workers()
+
+    def _stop_workers(self) -> None:
+        """End the pool's processes without waiting for the simulations they run (nothing reads them).
+
+        Waiting instead took 8 s after Ctrl-C on a loaded machine: workers at nice 10 beside two
+        busy processes were still importing or simulating. Exits are seen on each process's
+        sentinel, which reaps nothing: the pool's own thread reaps them, and a second waiter
+        racing it could read a reaped worker as alive.
+        """
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())  # terminate_workers() from 3.14
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in processes:
+            p.terminate()
+        running = _still_running(processes, WORKER_TERM_WAIT_S)
+        for p in running:
+            p.kill()
+        if _still_running(running, WORKER_TERM_WAIT_S):
+            log.warning("%d settle-plan worker(s) outlived SIGKILL for %.0f s", len(running), WORKER_TERM_WAIT_S)
 
     def __enter__(self) -> SettlePlanner:
         return self
@@ -225,9 +268,7 @@ class SettlePlanner:
         except _Cancelled:
             self._outcome = PlanOutcome(learned, "cancelled", time.perf_counter() - t0)
         except Exception as exc:  # a plan that fails must never take the run with it: the learned μ stays
-            if self._pool is not None:  # a worker that died breaks the pool: the next plan starts a new one
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = None
+            self._stop_workers()  # a worker that died breaks the pool: the next plan starts a new one
             log.warning(
                 "settle plan after trial %d failed (%s: %s); trial %d runs the learned μ",
                 trial,
@@ -244,6 +285,10 @@ class SettlePlanner:
             self.cfg, layout, self._t_s, record.angles_rad, record.learning_reference_rad, record.reference_rad, zero
         )
         measured_cost = 0.5 * float(measured @ measured)
+        held = None  # a trial that did not run the last plan's μ (its update was rejected) checks nothing
+        if sp.trust_margin > 0 and self._predicted is not None and np.array_equal(used, self._predicted[1]):
+            held = measured_cost <= self._predicted[0] * (1.0 + sp.trust_margin)
+        self._predicted = None
         score = settling_score(self.cfg, layout, record.t_s, record.angles_rad, record.reference_rad)
         base, reverted = used, False
         if not self._off and self._kept is not None and score > self._kept[0] * (1.0 + sp.reject_margin):
@@ -267,7 +312,7 @@ class SettlePlanner:
                 learned, self._off, time.perf_counter() - t0, measured_cost=measured_cost, measured_score=score
             )
         learned = owned_by_plan(learned, base, layout)  # kept as it ran if no step helps
-        model_used, model_learned = self._map(_model_residual, [(used, zero), (learned, zero)])
+        model_used, model_learned = self._map(model_residual, [(used, zero), (learned, zero)])
         bias = measured - model_used
         if self._bias is not None and sp.bias_memory > 0:
             bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
@@ -276,12 +321,15 @@ class SettlePlanner:
         first = before = float(residual @ residual)
         damping, total, sims, steps = self._damping, np.zeros(layout.n_params), 2, 0
         why = "reverted to the windows kept last: the rig settled worse than planned" if reverted else ""
-        for _ in range(sp.iterations):  # each step from where the last left: its Jacobian there
+        # more than one step only on a model whose last prediction held: a longer step on a wrong one
+        # takes the rig further from where it was measured
+        iterations = sp.iterations if held or sp.trust_margin == 0 else 1
+        for _ in range(iterations):  # each step from where the last left: its Jacobian there
             jacobian = self._jacobian(with_change(learned, layout, total))
             sims += 2 * layout.n_params
             for _ in range(MAX_TRIES):
                 change = damped_step(jacobian, residual, damping)
-                trial_residual = self._map(_model_residual, [(learned, total + change)])[0] + bias
+                trial_residual = self._map(model_residual, [(learned, total + change)])[0] + bias
                 sims += 1
                 after = float(trial_residual @ trial_residual)
                 if after < before:
@@ -291,12 +339,15 @@ class SettlePlanner:
                 break
             total, residual, before, steps = total + change, trial_residual, after, steps + 1
         planned: np.ndarray | None = total if steps else None
+        trial_part = residual[: len(residual) - layout.n_params]  # without the change term, as measured
+        predicted_trial_cost = 0.5 * float(trial_part @ trial_part)
         if planned is not None:
             limit = np.asarray(self.cfg.ilc.feedforward_limit)
             feedforward = np.clip(with_change(learned, layout, planned), -limit, limit)
         else:  # the windows stay as they ran
             feedforward = learned
             why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
+        self._predicted = (predicted_trial_cost, feedforward)
         return PlanOutcome(
             feedforward,
             why,
@@ -309,6 +360,8 @@ class SettlePlanner:
             measured_score=score,
             reverted=reverted,
             steps=steps,
+            predicted_trial_cost=predicted_trial_cost,
+            prediction_held=held,
         )
 
     def _jacobian(self, feedforward: np.ndarray) -> np.ndarray:
@@ -316,9 +369,7 @@ class SettlePlanner:
         layout = self.layout
         chunks = 2 * self.cfg.settle_plan.workers  # interleaved: each worker gets early (long) and late (short) pieces
         parts = [list(range(c, layout.n_params, chunks)) for c in range(min(chunks, layout.n_params))]
-        blocks = self._map(
-            _jacobian_columns, [(feedforward, part, self.cfg.settle_plan.probe_rad_s2) for part in parts]
-        )
+        blocks = self._map(jacobian_columns, [(feedforward, part, self.cfg.settle_plan.probe_rad_s2) for part in parts])
         jacobian = np.empty((blocks[0].shape[0], layout.n_params))
         for part, block in zip(parts, blocks):
             jacobian[:, part] = block

@@ -135,15 +135,15 @@ def settle_residual(
     (k,) array
         Yaw against the learning reference before ``settle_s`` after each step, yaw against the
         step's final value from there to the next step or the window's end, pitch against its
-        learning reference over the windows, and the change, each times its weight.
+        learning reference over the windows, with ``overshoot_weight`` > 0 how far yaw passed the
+        final value (in the step's direction) from the step on, and the change, each times its weight.
     """
     sp = cfg.settle_plan
     t = np.asarray(t_s, dtype=float)
     n = len(t)
-    angles = np.full((n, 2), np.nan)  # a trial that ended early: its missing samples count as NaN
-    m = min(n, len(angles_rad))
-    angles[:m] = angles_rad[:m]
-    yaw, pitch = angles[:, 0], angles[:, 1]
+    yaw, pitch = _on_grid(angles_rad, n).T  # a trial that ended early: its missing samples count as NaN
+    learning_reference_rad = _on_grid(learning_reference_rad, n)  # its record's references end there too
+    reference_rad = _on_grid(reference_rad, n)
     parts = []
     for w in layout.windows:
         start_s = w.first_outer * cfg.ilc.period_s
@@ -157,9 +157,23 @@ def settle_residual(
             sp.hold_weight * (yaw[hold] - final),
             sp.pitch_weight * (pitch[inside] - learning_reference_rad[inside, 1]),
         ]
+        if sp.overshoot_weight > 0:
+            # a one-sided hinge: yaw that passed its final value comes back slowly (the weak tail), so
+            # the plan is asked to arrive from the start side
+            before = reference_rad[max(0, int(np.searchsorted(t, w.step_s, side="left")) - 1), 0]
+            past = inside & (t >= w.step_s) & (t < w.next_step_s)
+            parts.append(sp.overshoot_weight * np.maximum(0.0, np.sign(final - before) * (yaw[past] - final)))
     parts.append(sp.change_weight * np.asarray(change, dtype=float))
     out = np.concatenate(parts)
     return np.where(np.isfinite(out), out, 1e3)  # an aborted trial's NaNs: a large residual, not a NaN step
+
+
+def _on_grid(samples: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2) copy of ``samples``, NaN past its end."""
+    out = np.full((n, 2), np.nan)
+    m = min(n, len(samples))
+    out[:m] = np.asarray(samples, dtype=float)[:m]
+    return out
 
 
 UNSETTLED_RATIO = 10.0  # a step that never settles counts as this ratio (as the tuning's score)
@@ -216,6 +230,11 @@ class PlanOutcome:
     measured_score: float = float("nan")  # its settling_score
     reverted: bool = False  # that trial settled worse than the one kept: planned from the kept windows
     steps: int = 0  # Levenberg–Marquardt steps taken (at most settle_plan.iterations)
+    predicted_trial_cost: float = float("nan")  # ½‖r‖² predicted for the next trial, no change term
+    # (what its measured_cost will be if the model holds)
+    prediction_held: bool | None = None  # the trial just measured against the last plan's prediction
+    # (None: nothing to check); with settle_plan.trust_margin a plan takes more than one step only
+    # when it held
 
     @property
     def planned(self) -> bool:
@@ -235,4 +254,6 @@ class PlanOutcome:
             "measured_score": self.measured_score,
             "reverted": self.reverted,
             "steps": self.steps,
+            "predicted_trial_cost": self.predicted_trial_cost,
+            "prediction_held": self.prediction_held,
         }

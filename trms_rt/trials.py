@@ -709,7 +709,7 @@ def _plan_next(
         log.info("trial %d: not planned (%s)", k, outcome.reason)
         return dataclasses.replace(state, feedforward=outcome.feedforward), False
     log.info(
-        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s",
+        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s%s",
         k,
         outcome.seconds,
         outcome.steps,
@@ -718,6 +718,7 @@ def _plan_next(
         outcome.cost_before,
         outcome.cost_after,
         " (from the windows kept before: this trial settled worse)" if outcome.reverted else "",
+        " (this trial missed the last plan's prediction: one step)" if outcome.prediction_held is False else "",
     )
     return dataclasses.replace(state, feedforward=outcome.feedforward), False
 

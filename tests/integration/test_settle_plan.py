@@ -42,6 +42,19 @@ def model_cost(cfg, layout, feedforward, change) -> float:
     return 0.5 * float(r @ r)
 
 
+def model_start_record(cfg):
+    """The initial feedforward (n_outer, 2) rad/s² and the model trial it gives: a first trial "measured" on the model."""
+    used = initial_feedforward(make_scenario(cfg), cfg.trial.initial_angles_rad)
+    return used, model_trial(cfg, used)[1]
+
+
+def off_prediction(cfg, feedforward):
+    """A model trial of ``feedforward`` pushed in yaw over 1–2 s: a rig that answers the plan unlike the model."""
+    pushed = feedforward.copy()
+    pushed[100:200, 0] += 0.3
+    return model_trial(cfg, pushed)[1]
+
+
 def test_with_the_rig_equal_to_the_model_the_prediction_is_what_happens():
     cfg = small_plan_cfg()
     sc = make_scenario(cfg)
@@ -64,9 +77,7 @@ def test_a_second_iteration_steps_again_from_where_the_first_left():
     outcomes = {}
     for n in (1, 2):
         cfg = small_plan_cfg(iterations=n, damping=3000.0)  # short steps: the second has room to help
-        sc = make_scenario(cfg)
-        used = initial_feedforward(sc, cfg.trial.initial_angles_rad)
-        _, rec = model_trial(cfg, used)
+        used, rec = model_start_record(cfg)
         with SettlePlanner(cfg) as planner:
             planner.start(1, rec, used, used)
             outcomes[n] = planner.result()
@@ -80,6 +91,40 @@ def test_a_second_iteration_steps_again_from_where_the_first_left():
     assert two.change is not None and one.change is not None and not np.array_equal(two.change, one.change)
     # the model equals the rig: what it predicted happens
     assert model_cost(cfg, planner.layout, two.feedforward, two.change) == pytest.approx(two.cost_after, rel=1e-9)
+
+
+def test_with_a_trust_margin_only_a_plan_whose_last_prediction_held_takes_more_steps():
+    cfg = small_plan_cfg(iterations=2, damping=3000.0, trust_margin=0.25)
+    used, rec = model_start_record(cfg)
+    with SettlePlanner(cfg) as planner:
+        planner.start(1, rec, used, used)
+        first = planner.result()
+        assert first.prediction_held is None and first.steps == 1  # nothing has held yet: one step
+        _, as_planned = model_trial(cfg, first.feedforward)  # the model is the rig: the prediction holds
+        planner.start(2, as_planned, first.feedforward, first.feedforward)
+        second = planner.result()
+        assert second.measured_cost == pytest.approx(first.predicted_trial_cost, rel=1e-9)
+        assert second.prediction_held is True and second.steps == 2
+        planner.start(3, off_prediction(cfg, second.feedforward), second.feedforward, second.feedforward)
+        third = planner.result()
+        assert third.measured_cost > 1.25 * second.predicted_trial_cost
+        assert third.prediction_held is False and third.steps == 1, third.reason
+        planner.start(4, as_planned, first.feedforward, first.feedforward)  # not the μ the last plan gave
+        fourth = planner.result()
+    assert fourth.prediction_held is None and fourth.steps == 1  # a rejected update between: nothing held
+    assert fourth.as_dict()["prediction_held"] is None and second.as_dict()["steps"] == 2
+
+
+def test_with_no_trust_margin_every_plan_takes_all_its_steps():
+    cfg = small_plan_cfg(iterations=2, damping=3000.0)
+    assert cfg.settle_plan.trust_margin == 0  # the default: off
+    used, rec = model_start_record(cfg)
+    with SettlePlanner(cfg) as planner:
+        planner.start(1, rec, used, used)
+        first = planner.result()
+        planner.start(2, off_prediction(cfg, first.feedforward), first.feedforward, first.feedforward)
+        second = planner.result()
+    assert second.prediction_held is None and second.steps == 2
 
 
 def test_iterate_trials_runs_the_planned_feedforward_and_not_after_the_last_trial():
@@ -124,12 +169,52 @@ def test_planning_off_makes_no_planner():
     assert isinstance(make_planner(small_plan_cfg()), SettlePlanner)
 
 
-def test_the_shipped_two_dof_configs_plan_one_and_three_steps_a_plan():
+def test_close_ends_workers_busy_with_a_dropped_plan_without_waiting_for_them():
+    """A stop during a plan: close() ends the workers mid-simulation (here a 60 s one) instead of waiting."""
+    import multiprocessing.connection
+    import threading
+    import time
+
+    from trms_rt import planner as planner_module
+
+    planner = SettlePlanner(small_plan_cfg())
+    assert planner._map(abs, [-1.0, -2.0]) == [1.0, 2.0]  # the workers are up
+    workers = list(planner._pool._processes.values())
+    assert len(workers) == 2
+
+    def dropped_plan():
+        with pytest.raises(planner_module._Cancelled):
+            planner._map(time.sleep, [60.0, 60.0])
+
+    plan = threading.Thread(target=dropped_plan)
+    plan.start()
+    time.sleep(0.5)  # both workers are sleeping in their job
+    t0 = time.monotonic()
+    planner.cancel()
+    plan.join(5.0)
+    planner.close()
+    took_s = time.monotonic() - t0
+    assert not plan.is_alive()
+    assert multiprocessing.connection.wait([w.sentinel for w in workers], 0) == [w.sentinel for w in workers]
+    assert took_s < 20.0, took_s  # the jobs had 59.5 s to go
+    # and the pool's thread reaps them (no zombies). Not w.join(): a second waiter that loses the
+    # race to the pool's thread returns at once, before that thread has stored the exit code
+    deadline = time.monotonic() + 5.0
+    while any(w.exitcode is None for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert all(w.exitcode is not None for w in workers), [w.exitcode for w in workers]
+    planner.close()  # a second close is a no-op
+
+
+def test_the_shipped_two_dof_configs_plan_three_steps_a_plan_the_30_s_one_on_trust():
     cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
     assert cfg.settle_plan.after_trial == 4 and cfg.settle_plan.bias_memory == 0.5
-    assert cfg.settle_plan.iterations == 1  # three broke the corners' rejected-update figure (docs/design.md §6)
+    # three steps only on a model that predicted the last trial: always three broke the corners' figure
+    assert cfg.settle_plan.iterations == 3 and cfg.settle_plan.trust_margin == 0.25
     cfg = load_config(ROOT / "config" / "trms_two_dof_two_period.yaml")
-    assert cfg.settle_plan.after_trial == 3 and cfg.settle_plan.iterations == 3
+    assert cfg.settle_plan.after_trial == 3 and cfg.settle_plan.iterations == 3 and cfg.settle_plan.bias_memory == 0.8
+    assert cfg.settle_plan.trust_margin == 0  # its first plans converge in three steps each (docs/design.md §6)
+    assert cfg.settle_plan.hold_weight == 16 and cfg.settle_plan.overshoot_weight == 20  # the late bump of yaw@45
     assert load_config(ROOT / "config" / "trms.yaml").settle_plan.iterations == 1  # the default
 
 
@@ -250,7 +335,7 @@ def test_the_jacobian_from_resumed_runs_is_the_one_from_whole_trials_through_run
     assert len(layout.windows) == 3 and layout.n_params == 4  # 14.6–15.4 s; 30–30.4 s; 45–45.4 s
     ff = initial_feedforward(sc, cfg.trial.initial_angles_rad)
     planner.load_worker(cfg)
-    resumed = planner._jacobian_columns((ff, [3, 0, 2], sp.probe_rad_s2))  # any order, any subset
+    resumed = planner.jacobian_columns((ff, [3, 0, 2], sp.probe_rad_s2))  # any order, any subset
     for col, j in enumerate([3, 0, 2]):
         sides = []
         for sign in (1.0, -1.0):

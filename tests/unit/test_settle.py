@@ -88,6 +88,28 @@ def test_the_residual_weighs_move_hold_pitch_and_change():
     assert np.allclose(r2[-lay.n_params :], 500.0) and np.allclose(r2[: -lay.n_params], 0.0)
 
 
+def test_the_overshoot_term_counts_yaw_past_the_final_value_in_the_step_direction_only():
+    base = cfg_with(ONE, move_weight=0.0, hold_weight=0.0, pitch_weight=0.0, change_weight=0.0)
+    cfg = cfg_with(ONE, move_weight=0.0, hold_weight=0.0, pitch_weight=0.0, change_weight=0.0, overshoot_weight=5.0)
+    lay = settle_layout(cfg)
+    t, ref = trial_arrays()  # the yaw step at 15 s goes down, 0.4 → -0.4 rad
+    zero = np.zeros(lay.n_params)
+    past = (t >= 15.0) & (t < 22.0)
+    extra = len(settle_residual(cfg, lay, t, ref, ref, ref, zero)) - len(
+        settle_residual(base, lay, t, ref, ref, ref, zero)
+    )
+    assert extra == past.sum()  # one entry per cycle from the step to the window's end, whatever yaw does
+    for off_rad, want in ((-0.01, 0.05), (0.01, 0.0)):  # below -0.4 is past it; above is short of it
+        angles = ref.copy()
+        angles[:, 0] += off_rad
+        r = settle_residual(cfg, lay, t, angles, ref, ref, zero)
+        assert np.allclose(np.abs(r).max(), want) and np.isclose(np.abs(r).sum(), want * past.sum())
+    up = -ref  # the same step upwards: above +0.4 is past it
+    angles = up.copy()
+    angles[:, 0] += 0.01
+    assert np.isclose(np.abs(settle_residual(cfg, lay, t, angles, up, up, zero)).sum(), 0.05 * past.sum())
+
+
 def test_a_short_or_non_finite_record_keeps_the_length_and_stays_finite():
     cfg = cfg_with(ONE)
     lay = settle_layout(cfg)
@@ -96,6 +118,9 @@ def test_a_short_or_non_finite_record_keeps_the_length_and_stays_finite():
     short = settle_residual(cfg, lay, t, ref[:1600], ref, ref, np.zeros(lay.n_params))  # ended at 16 s
     assert short.shape == full.shape and np.all(np.isfinite(short))
     assert np.abs(short).max() >= 1e3  # the missing samples count, heavily
+    # an aborted trial's record: its references end where its angles do
+    record = settle_residual(cfg, lay, t, ref[:1600], ref[:1600], ref[:1600], np.zeros(lay.n_params))
+    assert np.array_equal(record, short)
 
 
 def test_the_damped_step_solves_a_linear_least_squares_problem():
