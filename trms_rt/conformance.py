@@ -103,6 +103,8 @@ PHASE_CYCLES = {
 }
 REJECT_SPACING = 12  # cycles from one broken CMD to the next
 SETTLE_CYCLES = 2  # a state change is reported within this many SYNCs of the CMD that asks for it
+# a node's command deadline judged on another clock: its timer fires, and its clock runs, a little apart
+DEADLINE_TOLERANCE_S = 1e-3
 
 
 def check_plan(test_voltage_V: float) -> list[PlannedCycle]:
@@ -526,8 +528,8 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
     last_cmd_s = before[-1].cmd_t_s
     assert last_cmd_s is not None  # `before` holds cycles with a CMD only
     limit_s = trace.node_timeout_cycles * trace.sample_time_s
-    # the first SYNC that comes after the node's deadline (+1 ms for its clock) must report it
-    due = next((r for r in timeout if r.sync_t_s - last_cmd_s >= limit_s + 1e-3), None)
+    # the first SYNC that comes after the node's deadline (and its clock's tolerance) must report it
+    due = next((r for r in timeout if r.sync_t_s - last_cmd_s >= limit_s + DEADLINE_TOLERANCE_S), None)
     first = _first_matching(timeout, lambda s, f: s == NodeState.TIMEOUT_ZEROED and bool(f & NodeFlag.TIMEOUT_ZEROED))
     held = _phase(trace, Phase.HELD)
     fall = _speed_change(timeout + held)
