@@ -11,16 +11,13 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import yaml
+from _tree import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from trms_rt.tuning import CORNERS, Evaluation, Outcome, current_params, evaluate  # noqa: E402
+from trms_rt.tuning import CORNERS, Evaluation, Outcome, current_params, evaluate
 
 
 def main() -> None:

@@ -22,15 +22,13 @@ from pathlib import Path
 
 import can
 import yaml
+from _tree import ROOT
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from hil.harness import event_queue, wait_event  # noqa: E402
-from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
-from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
-from trms_rt.protocol.codec import Protocol  # noqa: E402
+from hil.harness import event_queue, wait_event
+from trms_rt.emulator.hub import LOOPBACK, free_port
+from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
+from trms_rt.protocol.codec import Protocol
 
 
 def main() -> None:

@@ -43,15 +43,13 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from _tree import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from hil.harness import event_queue, wait_event  # noqa: E402
-from trms_rt.control_socket import ctl_request  # noqa: E402
-from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
-from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop  # noqa: E402
-from trms_rt.logread import iter_log  # noqa: E402
+from hil.harness import event_queue, wait_event
+from trms_rt.control_socket import ctl_request
+from trms_rt.emulator.hub import LOOPBACK, free_port
+from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
+from trms_rt.logread import iter_log
 
 MAX_ATTEMPTS = 3  # a setting's trial is redone after a fault (a noisy host missing the node's deadlines)
 

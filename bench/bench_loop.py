@@ -24,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.backends.sim import SimBackend

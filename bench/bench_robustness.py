@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import itertools
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config

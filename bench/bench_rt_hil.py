@@ -37,15 +37,13 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from _tree import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from trms_rt.config import load_config  # noqa: E402
-from trms_rt.emulator.hub import LOOPBACK, free_port  # noqa: E402
-from trms_rt.emulator.launcher import child_env, start_hub, stop  # noqa: E402
-from trms_rt.logread import iter_log  # noqa: E402
-from trms_rt.protocol.codec import Protocol  # noqa: E402
+from trms_rt.config import load_config
+from trms_rt.emulator.hub import LOOPBACK, free_port
+from trms_rt.emulator.launcher import child_env, start_hub, stop
+from trms_rt.logread import iter_log
+from trms_rt.protocol.codec import Protocol
 
 WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US = 2000, 1000
 

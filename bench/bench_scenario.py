@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config

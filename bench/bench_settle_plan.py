@@ -15,17 +15,14 @@ import argparse
 import dataclasses
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from _tree import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from trms_rt import planner  # noqa: E402
-from trms_rt.config import load_config  # noqa: E402
-from trms_rt.settle import settle_layout  # noqa: E402
-from trms_rt.trials import iterate_trials  # noqa: E402
+from trms_rt import planner
+from trms_rt.config import load_config
+from trms_rt.settle import settle_layout
+from trms_rt.trials import iterate_trials
 
 DEFAULT = [str(ROOT / "config" / "trms_two_dof.yaml"), str(ROOT / "config" / "trms_two_dof_two_period.yaml")]
 

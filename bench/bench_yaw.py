@@ -31,13 +31,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _tree import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from trms_rt.config import load_config  # noqa: E402
-from trms_rt.planner import planner_for  # noqa: E402
-from trms_rt.trials import iterate_trials  # noqa: E402
+from trms_rt.config import load_config
+from trms_rt.planner import planner_for
+from trms_rt.trials import iterate_trials
 
 START_WINDOW_S = 5.0
 

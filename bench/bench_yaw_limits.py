@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 from scipy.optimize import least_squares
 

@@ -23,19 +23,15 @@ iteration, frozen, in a damped Gauss–Newton update x += −(JᵀJ + λI)⁻¹ 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from multiprocessing import Pool
-from pathlib import Path
 
+import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from trms_rt.backends.sim import SimBackend  # noqa: E402
-from trms_rt.config import load_config  # noqa: E402
-from trms_rt.trials import iterate_trials  # noqa: E402
+from trms_rt.backends.sim import SimBackend
+from trms_rt.config import load_config
+from trms_rt.trials import iterate_trials
 
 W_MOVE, W_HOLD, W_PITCH, W_CHANGE = 0.3, 8.0, 3.0, 0.02
 FD_STEP = 0.1  # rad/s² per piece for the central differences
