@@ -387,7 +387,13 @@ def make_planner(cfg: Config, model: Config | None = None) -> SettlePlanner | No
 
 @contextlib.contextmanager
 def planner_for(cfg: Config, model: Config | None = None) -> Iterator[SettlePlanner | None]:
-    """:func:`make_planner` for a run (None when planning is off), its worker processes stopped after."""
+    """:func:`make_planner` for a run (None when planning is off), its worker processes stopped after.
+
+    The workers are started with ``spawn`` (a process with a real-time thread is never forked), so
+    each imports the main module again: a script that calls this needs the
+    ``if __name__ == "__main__":`` guard. Without it every worker runs the script's trials before it
+    takes a job (its own plans fail, each with a warning) and writes the script's outputs again.
+    """
     planner = make_planner(cfg, model)
     try:
         yield planner
