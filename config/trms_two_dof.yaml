@@ -39,6 +39,8 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   learn_after_s: [1.5, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.13, 0]
   change_weight: [0.000871, 0.000219]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
   q_filter_s: [1.28, 0.2029]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.131, 0.2029]
+  settled_after_s: [0, 0]  # float >= 0 [s [yaw, pitch] after each judged step after t = 0 (trial.step_bounds) from which, to that axis' next step, its error has weight ilc.settled_error_weight (the axis is in its band there; 0 = off)]; default [0, 0]
+  settled_error_weight: [1, 1]  # float >= 0 <= 1 [× on the error weight after ilc.settled_after_s [yaw, pitch]]; default [1, 1]
   q_filter_steps: "across"  # one of across, split; default "across"
   initial_feedforward: "model_inverse"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: true  # bool; default true

@@ -229,6 +229,15 @@ class IlcConfig:
     q_filter_s: Pair = spec(
         (1.131, 0.2029), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0
     )
+    settled_after_s: Pair = spec(
+        (0.0, 0.0),
+        unit="s [yaw, pitch] after each judged step after t = 0 (trial.step_bounds) from which, to that axis' "
+        "next step, its error has weight ilc.settled_error_weight (the axis is in its band there; 0 = off)",
+        lo=0.0,
+    )
+    settled_error_weight: Pair = spec(
+        (1.0, 1.0), unit="× on the error weight after ilc.settled_after_s [yaw, pitch]", lo=0.0, hi=1.0
+    )
     q_filter_steps: str = spec(
         "across",
         choices=("across", "split"),

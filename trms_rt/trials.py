@@ -34,6 +34,7 @@ from trms_rt.homing import home
 from trms_rt.ilc import (
     IlcDesign,
     IlcState,
+    Spans,
     UpdateResult,
     design_ilc,
     ilc_update,
@@ -132,8 +133,20 @@ def make_scenario(cfg: Config) -> Scenario:
     problems = _pose_problems(cfg, raw) + bound_problems(t, raw, start, cfg.trial.step_bounds, ts)
     if problems:
         raise ConfigError("; ".join(problems), problems)
-    ilc = design_ilc(cfg.ilc, model, n_outer, q_filter_breaks(cfg, t, raw, per_outer))
+    ilc = design_ilc(cfg.ilc, model, n_outer, q_filter_breaks(cfg, t, raw, per_outer), settled_spans(cfg, t, raw))
     return Scenario(cfg, controller_params(cfg), model, ilc, t, raw, per_outer, n_inner, n_outer)
+
+
+def _steps_by_axis(cfg: Config, t_s: np.ndarray, raw_rad: np.ndarray) -> tuple[list[int], list[int]]:
+    """Sample indices [yaw, pitch] of the raw reference's steps (the start pose's counts at 0)."""
+    start = cfg.trial.initial_angles_rad if cfg.trial.start == "rest" else (raw_rad[0, 0], raw_rad[0, 1])
+    steps = find_steps(t_s, raw_rad, start)
+    return [j for ax, j, _, _ in steps if ax == 0], [j for ax, j, _, _ in steps if ax == 1]
+
+
+def _judged(cfg: Config) -> set[tuple[str, int]]:
+    """(axis, sample index) of every step with a bound in ``trial.step_bounds``."""
+    return {(b.axis, round(b.t_s / cfg.control.sample_time_s)) for b in cfg.trial.step_bounds}
 
 
 def q_filter_breaks(
@@ -145,14 +158,33 @@ def q_filter_breaks(
     Until such a step the axis is still settling the one before, judged on its 2 % band; a step
     that follows an unjudged one (yaw's start) keeps the smoothing, which moves it early.
     """
-    start = cfg.trial.initial_angles_rad if cfg.trial.start == "rest" else (raw_rad[0, 0], raw_rad[0, 1])
-    steps = find_steps(t_s, raw_rad, start)
-    ts = cfg.control.sample_time_s
-    judged = {(b.axis, round(b.t_s / ts)) for b in cfg.trial.step_bounds}
+    judged = _judged(cfg)
     out: list[tuple[int, ...]] = []
-    for a, axis in enumerate(AXES):
-        at = [j for ax, j, _, _ in steps if ax == a]
+    for axis, at in zip(AXES, _steps_by_axis(cfg, t_s, raw_rad)):
         out.append(tuple(math.ceil(j / per_outer) for prev, j in zip(at, at[1:]) if (axis, prev) in judged))
+    return out[0], out[1]
+
+
+def settled_spans(cfg: Config, t_s: np.ndarray, raw_rad: np.ndarray) -> tuple[Spans, Spans]:
+    """Where ``ilc.settled_error_weight`` applies, (from_s, to_s) spans [yaw, pitch]: from
+    ``ilc.settled_after_s`` after each judged step after t = 0 to that axis' next step (the last
+    span runs to the trial's end); none where ``ilc.settled_after_s`` is 0.
+
+    The start (t = 0) is excluded: there the rotors spin up from rest, which the hold after it
+    must still learn to answer.
+    """
+    judged = _judged(cfg)
+    out: list[Spans] = []
+    for a, (axis, at) in enumerate(zip(AXES, _steps_by_axis(cfg, t_s, raw_rad))):
+        after_s = cfg.ilc.settled_after_s[a]
+        ends = [float(t_s[j]) for j in at[1:]] + [math.inf]
+        out.append(
+            tuple(
+                (float(t_s[j]) + after_s, end)
+                for j, end in zip(at, ends)
+                if after_s > 0 and j > 0 and (axis, j) in judged
+            )
+        )
     return out[0], out[1]
 
 
