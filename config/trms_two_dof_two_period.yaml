@@ -5,9 +5,9 @@
 # The two-period scenario on the design of config/trms_two_dof.yaml: a 60 s trial with steps at
 # 0, 15, 30 and 45 s, so that the up-step of t = 30 s (both axes +0.8 rad together) is learned,
 # planned and judged too. Differs from trms_two_dof.yaml in trial.duration_s, the bounds of the
-# later steps (docs/design.md, minimum-time bounds), ilc.q_filter_steps, ilc.settled_after_s and
-# ilc.settled_error_weight, settle_plan.after_trial, settle_plan.bias_memory,
-# settle_plan.trust_margin and settle_plan.hold_weight (docs/design.md §6, "Two periods").
+# later steps (docs/design.md, minimum-time bounds), ilc.q_filter_steps, settle_plan.after_trial,
+# settle_plan.bias_memory, settle_plan.trust_margin and settle_plan.hold_weight (docs/design.md §6,
+# "Two periods").
 control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with nominal input gain).
   sample_time_s: 0.01  # float >= 0.0001 <= 0.1 [s]; default 0.01
   gamma1: [1.15, 2.128]  # float > 0 [1/s² diag Γ1 [yaw, pitch]]; default [0.937, 2.128]
@@ -38,8 +38,8 @@ ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   learn_after_s: [1.5, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.13, 0]
   change_weight: [0.000871, 0.000219]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
   q_filter_s: [1.28, 0.2029]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.131, 0.2029]
-  settled_after_s: [0, 2.5]  # float >= 0 [s [yaw, pitch] after each judged step after t = 0 (trial.step_bounds) from which, to that axis' next step, its error has weight ilc.settled_error_weight (the axis is in its band there; 0 = off)]; default [0, 0]
-  settled_error_weight: [1, 0.1]  # float >= 0 <= 1 [× on the error weight after ilc.settled_after_s [yaw, pitch]]; default [1, 1]
+  settled_after_s: [0, 0]  # float >= 0 [s [yaw, pitch] after each judged step after t = 0 (trial.step_bounds) from which, to that axis' next step, its error has weight ilc.settled_error_weight (the axis is in its band there; 0 = off)]; default [0, 0]
+  settled_error_weight: [1, 1]  # float >= 0 <= 1 [× on the error weight after ilc.settled_after_s [yaw, pitch]]; default [1, 1]
   q_filter_steps: "split"  # one of across, split; default "across"
   initial_feedforward: "model_inverse"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: true  # bool; default true

@@ -225,11 +225,16 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
     assert all(d["max_error_rad"][0] <= cfg.home.band_rad[0] for _, d in regularised)
 
 
-def test_the_two_period_config_learns_pitch_less_from_its_holds_after_the_later_steps():
+def test_pitch_learns_less_from_its_holds_after_the_later_steps_of_the_two_period_design():
+    import dataclasses
+
     from trms_rt.config import load_config
     from trms_rt.trials import settled_spans
 
     cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "trms_two_dof_two_period.yaml")
+    assert cfg.ilc.settled_after_s == (0.0, 0.0)  # measured, not shipped (docs/design.md §6)
+    ilc = dataclasses.replace(cfg.ilc, settled_after_s=(0.0, 2.5), settled_error_weight=(1.0, 0.1))
+    cfg = dataclasses.replace(cfg, ilc=ilc)
     sc = make_scenario(cfg)
     # from 2.5 s after each later pitch step to the next: not after the start (t = 0), nothing on yaw
     assert settled_spans(cfg, sc.t_s, sc.raw_reference) == ((), ((17.5, 30.0), (32.5, 45.0), (47.5, float("inf"))))
