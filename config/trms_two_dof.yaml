@@ -53,7 +53,7 @@ reference:  # Reference trajectories (section IV: square, 0.4 rad, 30 s, 50 %).
   offset_rad: [0, 0]  # float >= -1.5 <= 1.5 [rad [yaw, pitch]]; default [0, 0]
   period_s: 30  # float > 0.1 [s]; default 30
   duty: 0.5  # float > 0 <= 1 [fraction high]; default 0.5
-  transition_s: [3.2, 2.497]  # float >= 0 [s of a step's transition [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.651, 2.497]
+  transition_s: [3.2, 2.4]  # float >= 0 [s of a step's transition [yaw, pitch] (smoothed_square / learn_on feasible)]; default [4.651, 2.497]
   transition_accel_fraction: [0.15, 0]  # float >= 0 <= 1 [fraction of transition_s [yaw, pitch] over which a step's speed rises, then holds; 0 with transition_decel_fraction 0 = the quintic (docs/design.md §6)]; default [0, 0]
   transition_decel_fraction: [0.35, 0]  # float >= 0 <= 1 [fraction of transition_s [yaw, pitch] over which a step's speed falls at its end]; default [0, 0]
   start_transition_s: 6  # float >= 0 [s quintic from the start pose to the reference (learn_on feasible)]; default 6

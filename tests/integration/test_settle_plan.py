@@ -236,7 +236,7 @@ def test_planning_settles_the_two_dof_yaw_step_within_1p5x_by_trial_6():
     assert [yaw15(r) for r in plain[:4]] == [yaw15(r) for r in planned[:4]]  # the same until the first plan
     assert yaw15(plain[5]) > 1.5 and yaw15(planned[5]) <= 1.5, (yaw15(plain[5]), yaw15(planned[5]))
     pitch15 = next(s.ratio for s in planned[5].steps if s.axis == "pitch" and s.t_s == 15.0)
-    assert pitch15 is not None and pitch15 <= 1.06
+    assert pitch15 is not None and pitch15 <= 1.05, pitch15  # the figure for a later pitch step
 
 
 def test_a_trial_that_settled_worse_than_the_kept_one_is_planned_from_the_kept_windows():

@@ -104,3 +104,30 @@ def test_speed_fractions_must_come_as_a_pair_that_fits_the_transition(accel, dec
         {"reference": {"transition_accel_fraction": [accel, 0], "transition_decel_fraction": [decel, 0]}}
     )
     assert len(errors) == 1 and "transition_accel_fraction[0]" in errors[0] and "both 0" in errors[0]
+
+
+#: Pitch followed its learning reference into a later step's band up to 0.18 s behind it
+#: (32 seeds, trials 6-10 of config/trms_two_dof.yaml; docs/design.md §6, "The pitch reference of
+#: the later steps"): a reference that is not in the band by then leaves pitch late of 1.05x.
+PITCH_LAG_S = 0.18
+
+
+@pytest.mark.parametrize("name", ["trms_two_dof.yaml"])
+def test_the_two_dof_pitch_reference_leaves_its_lag_inside_1p05x_of_each_later_bound(name):
+    from pathlib import Path
+
+    from trms_rt.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / name)
+    t = np.arange(int(round(cfg.trial.duration_s / cfg.control.sample_time_s)) + 1) * cfg.control.sample_time_s
+    raw = raw_reference(cfg.reference, t)
+    learn = learning_reference(cfg.reference, t, raw, cfg.trial.initial_angles_rad)
+    later = [b for b in cfg.trial.step_bounds if b.axis == "pitch" and b.t_s > 0]
+    assert later
+    for b in later:
+        k = int(np.searchsorted(t, b.t_s))
+        final, before = raw[k, 1], raw[k - 1, 1]
+        end = k + int(np.argmax(np.append(raw[k:, 1] != final, True)))  # to the next step
+        outside = np.abs(learn[k:end, 1] - final) > cfg.trial.settle_band * abs(final - before)
+        entered_s = t[k + int(np.nonzero(outside)[0].max()) + 1] - b.t_s  # inside from here to the next step
+        assert entered_s <= 1.05 * b.bound_s - PITCH_LAG_S, (b, entered_s)
