@@ -112,7 +112,7 @@ def test_speed_fractions_must_come_as_a_pair_that_fits_the_transition(accel, dec
 PITCH_LAG_S = 0.18
 
 
-@pytest.mark.parametrize("name", ["trms_two_dof.yaml"])
+@pytest.mark.parametrize("name", ["trms_two_dof.yaml"])  # the two-period config keeps 2.497 s (§6)
 def test_the_two_dof_pitch_reference_leaves_its_lag_inside_1p05x_of_each_later_bound(name):
     from pathlib import Path
 
