@@ -117,17 +117,18 @@ def test_the_two_dof_pitch_reference_leaves_its_lag_inside_1p05x_of_each_later_b
     from pathlib import Path
 
     from trms_rt.config import load_config
+    from trms_rt.metrics import step_metrics
+    from trms_rt.trials import make_scenario
 
     cfg = load_config(Path(__file__).resolve().parents[2] / "config" / name)
-    t = np.arange(int(round(cfg.trial.duration_s / cfg.control.sample_time_s)) + 1) * cfg.control.sample_time_s
-    raw = raw_reference(cfg.reference, t)
-    learn = learning_reference(cfg.reference, t, raw, cfg.trial.initial_angles_rad)
-    later = [b for b in cfg.trial.step_bounds if b.axis == "pitch" and b.t_s > 0]
+    sc = make_scenario(cfg)
+    start = cfg.trial.initial_angles_rad
+    learn = learning_reference(cfg.reference, sc.t_s, sc.raw_reference, start)
+    # the reference judged as the trials judge pitch: in its band from then to the next step
+    steps = step_metrics(
+        sc.t_s, learn, sc.raw_reference, start, cfg.trial.settle_band, cfg.trial.step_bounds, cfg.control.sample_time_s
+    )
+    later = [m for m in steps if m.axis == "pitch" and m.t_s > 0 and m.bound_s is not None]
     assert later
-    for b in later:
-        k = int(np.searchsorted(t, b.t_s))
-        final, before = raw[k, 1], raw[k - 1, 1]
-        end = k + int(np.argmax(np.append(raw[k:, 1] != final, True)))  # to the next step
-        outside = np.abs(learn[k:end, 1] - final) > cfg.trial.settle_band * abs(final - before)
-        entered_s = t[k + int(np.nonzero(outside)[0].max()) + 1] - b.t_s  # inside from here to the next step
-        assert entered_s <= 1.05 * b.bound_s - PITCH_LAG_S, (b, entered_s)
+    for m in later:
+        assert m.settling_s is not None and m.settling_s <= 1.05 * m.bound_s - PITCH_LAG_S, m
