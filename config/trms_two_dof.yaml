@@ -81,6 +81,7 @@ settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the 
   before_s: 3  # float >= 0 <= 60 [s before each yaw step where the plan may change μ]; default 3
   after_s: 6  # float > 0 <= 60 [s after each yaw step where the plan may change μ]; default 6
   piece_s: 0.2  # float > 0 <= 5 [s μ is held per planned value (a multiple of ilc.period_s)]; default 0.2
+  horizon_s: 1  # float >= 0 <= 60 [s after a window's last piece that its residual still reads, at most to the next yaw step (the plan sees what its last pieces do after the window)]; default 1
   settle_s: 3  # float > 0 <= 60 [s after a step from which yaw is planned to hold its final value]; default 3
   move_weight: 0.3  # float >= 0 [weight of |yaw − learning reference| before settle_s]; default 0.3
   hold_weight: 8  # float >= 0 [weight of |yaw − final value| from settle_s]; default 8

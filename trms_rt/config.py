@@ -350,6 +350,13 @@ class SettlePlanConfig:
     piece_s: float = spec(
         0.2, unit="s μ is held per planned value (a multiple of ilc.period_s)", lo=0.0, lo_open=True, hi=5.0
     )
+    horizon_s: float = spec(
+        1.0,
+        unit="s after a window's last piece that its residual still reads, at most to the next yaw step "
+        "(the plan sees what its last pieces do after the window)",
+        lo=0.0,
+        hi=60.0,
+    )
     settle_s: float = spec(
         3.0, unit="s after a step from which yaw is planned to hold its final value", lo=0.0, lo_open=True, hi=60.0
     )

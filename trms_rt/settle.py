@@ -30,7 +30,7 @@ class SettleWindow:
     first_outer: int  # index of the first planned outer sample
     pieces: int  # planned values
     per_piece: int  # outer samples each value is held
-    end_s: float  # residuals are taken up to here (the window's end + the error's lag)
+    end_s: float  # residuals are taken up to here (the window's end + settle_plan.horizon_s)
     next_step_s: float  # the hold residual stops at the next yaw step
     previous_step_s: float | None = None  # the judged yaw step before (the window then starts at its step)
 
@@ -69,7 +69,7 @@ def settle_layout(cfg: Config) -> SettleLayout:
             continue
         prev_end = first + pieces * per
         nxt = steps[i + 1] if i + 1 < len(steps) else cfg.trial.duration_s
-        end = min(cfg.trial.duration_s, prev_end * period + 1.0, nxt)
+        end = min(cfg.trial.duration_s, prev_end * period + sp.horizon_s, nxt)
         windows.append(SettleWindow(step, first, pieces, per, end, nxt, previous))
     return SettleLayout(tuple(windows))
 

@@ -41,6 +41,14 @@ def test_three_windows_do_not_overlap_and_stop_at_the_next_step():
     assert [w.next_step_s for w in lay.windows] == [30.0, 45.0, 60.0]
 
 
+def test_the_horizon_reads_past_the_last_piece_up_to_the_next_yaw_step_or_the_trial_end():
+    lay = settle_layout(cfg_with(THREE, 60.0, horizon_s=4.0))
+    assert [w.end_s for w in lay.windows] == pytest.approx([25.0, 40.0, 55.0])  # each window's pieces end at step + 6 s
+    lay = settle_layout(cfg_with(THREE, 60.0, horizon_s=20.0))
+    assert [w.end_s for w in lay.windows] == pytest.approx([30.0, 45.0, 60.0])
+    assert [w.first_outer + w.pieces * w.per_piece for w in lay.windows] == [210, 360, 510]  # the pieces stay
+
+
 def test_a_window_is_clipped_to_the_trial():
     lay = settle_layout(cfg_with((StepBound(28.0, "yaw", 2.2),)))
     (w,) = lay.windows
