@@ -172,3 +172,9 @@ def test_an_output_file_is_written_whole_and_never_over_one_made_meanwhile(tmp_p
     assert out.read_text() == "a: 1\n" and sorted(p.name for p in tmp_path.iterdir()) == ["rig.yaml"]
     with pytest.raises(LogError, match="cannot be written"):
         write_new_file("-o", tmp_path / "missing" / "x.yaml", "c: 3\n")
+
+
+@pytest.mark.parametrize("address", ["", " ", ":"])
+def test_an_empty_live_address_is_refused_not_taken_as_no_live_view(shipped_config_path, address):
+    code, _, err = run("hil", "-c", str(shipped_config_path), "-n", "1", "--live", address)
+    assert code == 2 and "give [HOST:]PORT" in err, err

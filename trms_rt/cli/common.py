@@ -333,7 +333,7 @@ def live_view(
 
     Start it before the real-time setup: its threads must not inherit SCHED_FIFO.
     """
-    if not getattr(args, "live", None):
+    if getattr(args, "live", None) is None:  # an empty --live '' is an address to refuse, not "off"
         yield recorder
         return
     from trms_rt.errors import ConfigError, require_extra
