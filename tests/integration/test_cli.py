@@ -178,3 +178,28 @@ def test_an_output_file_is_written_whole_and_never_over_one_made_meanwhile(tmp_p
 def test_an_empty_live_address_is_refused_not_taken_as_no_live_view(shipped_config_path, address):
     code, _, err = run("hil", "-c", str(shipped_config_path), "-n", "1", "--live", address)
     assert code == 2 and "give [HOST:]PORT" in err, err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("simulate", "-c", ""),
+        ("simulate", "--log", " "),
+        ("simulate", "--backend", "can", "--channel", ""),
+        ("simulate", "--backend", "can", "--interface", ""),
+        ("node-check", "--channel", ""),
+        ("run", "--resume", ""),
+        ("serve", "--interface", ""),
+        ("ctl", "status", "--socket", ""),
+        ("tune", "-o", "tuned.yaml", "--scheduler", ""),
+        ("check-config", ""),
+        ("log", "info", ""),
+        ("report", "", "-o", "out"),
+        ("identify", "-o", "", "run.mcap"),
+    ],
+)
+def test_an_empty_value_is_refused_not_taken_for_the_default_or_the_working_directory(argv, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # nothing may be written anywhere else, and nothing is expected here
+    code, _, err = run(*argv)
+    assert code == 2 and "is empty: give a value" in err, err
+    assert list(tmp_path.iterdir()) == []

@@ -48,12 +48,24 @@ def seconds_arg(text: str) -> float:
 TRIALS = int_arg(1, 100_000)
 
 
+def text_arg(text: str) -> str:
+    """An argparse type: a non-empty string (an empty one would silently mean "not given")."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is empty: give a value (an option left out takes its default)")
+    return text
+
+
+def path_arg(text: str) -> Path:
+    """An argparse type: a non-empty path (``Path('')`` would be the working directory)."""
+    return Path(text_arg(text))
+
+
 def config_arg(p: argparse.ArgumentParser) -> None:
     """``-c/--config`` with the shipped config as default."""
     p.add_argument(
         "-c",
         "--config",
-        type=Path,
+        type=path_arg,
         default=DEFAULT_CONFIG,
         help="YAML config (default: the shipped one; `trms-rt init DIR` writes an editable copy)",
     )

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from pathlib import Path
 from typing import TextIO
 
 import numpy as np
@@ -20,9 +19,11 @@ from trms_rt.cli.common import (
     live_view,
     loop_for,
     optional_recorder,
+    path_arg,
     realtime_setup,
     run_and_print,
     seconds_arg,
+    text_arg,
     with_log_status,
 )
 from trms_rt.config import load_config
@@ -39,8 +40,8 @@ def add_parsers(sub) -> None:
     )
     config_arg(emu)
     emu.add_argument("--mode", choices=("lockstep", "realtime"), help="override emulator.mode")
-    emu.add_argument("--channel", help="override bus.channel (e.g. ws://127.0.0.1:PORT/ or vcan0)")
-    emu.add_argument("--interface", help="override bus.interface (remote, socketcan, virtual)")
+    emu.add_argument("--channel", type=text_arg, help="override bus.channel (e.g. ws://127.0.0.1:PORT/ or vcan0)")
+    emu.add_argument("--interface", type=text_arg, help="override bus.interface (remote, socketcan, virtual)")
     emu.add_argument(
         "--fault",
         action="append",
@@ -52,7 +53,7 @@ def add_parsers(sub) -> None:
     emu.add_argument("--seconds", type=seconds_arg, help="stop after this many seconds (default: run until killed)")
     emu.add_argument(
         "--timing",
-        type=Path,
+        type=path_arg,
         metavar="FILE.npy",
         help="at exit, write one row per SYNC: trial, cycle, received and answered (monotonic ns)",
     )
@@ -76,7 +77,7 @@ def add_parsers(sub) -> None:
     )
     hub.add_argument(
         "--timing",
-        type=Path,
+        type=path_arg,
         metavar="FILE.npy",
         help="at exit, write one row per forwarded frame: frame id, payload, received, "
         "write start, write end (monotonic ns)",
@@ -94,7 +95,7 @@ def add_parsers(sub) -> None:
     hil.add_argument("--ilc", choices=("p_type", "norm_optimal"), help="override ilc.law")
     hil.add_argument("--json", action="store_true", help="one JSON object per trial instead of the table")
     hil.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    hil.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
+    hil.add_argument("--log", type=path_arg, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     hil.add_argument("--fault", action="append", default=[], metavar="SPEC", help="passed to the emulator")
     add_live_args(hil)
 
@@ -115,8 +116,8 @@ def add_parsers(sub) -> None:
         "  trms-rt node-check --wait-boot        then power the node up: judges its boot-up too",
     )
     config_arg(nc)
-    nc.add_argument("--channel", help="override bus.channel (e.g. can0, vcan0, ws://127.0.0.1:PORT/)")
-    nc.add_argument("--interface", help="override bus.interface (socketcan, remote, virtual)")
+    nc.add_argument("--channel", type=text_arg, help="override bus.channel (e.g. can0, vcan0, ws://127.0.0.1:PORT/)")
+    nc.add_argument("--interface", type=text_arg, help="override bus.interface (socketcan, remote, virtual)")
     nc.add_argument("--test-voltage", type=float, metavar="V", help="override node_check.test_voltage_V (0.05..1 V)")
     nc.add_argument(
         "--wait-boot",

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt.cli.common import check_new_file, config_arg, int_arg, write_new_file
+from trms_rt.cli.common import check_new_file, config_arg, int_arg, path_arg, write_new_file
 from trms_rt.config import load_config
 
 
@@ -18,7 +18,7 @@ def add_parsers(sub) -> None:
         description="Serve the live view (as --live does) and publish the log's messages on their "
         "topics, paced by their log times divided by --speed. Ctrl-C stops.",
     )
-    rpl.add_argument("file", type=Path, metavar="LOG.mcap")
+    rpl.add_argument("file", type=path_arg, metavar="LOG.mcap")
     rpl.add_argument(
         "--live",
         default="127.0.0.1:8765",
@@ -44,8 +44,10 @@ def add_parsers(sub) -> None:
         "  then merge rig.yaml's plant: keys into a copy of the config and `trms-rt simulate -c` it",
     )
     config_arg(idf)
-    idf.add_argument("logs", nargs="+", type=Path, metavar="LOG.mcap")
-    idf.add_argument("-o", "--out", type=Path, required=True, metavar="rig.yaml", help="the fitted overlay (new file)")
+    idf.add_argument("logs", nargs="+", type=path_arg, metavar="LOG.mcap")
+    idf.add_argument(
+        "-o", "--out", type=path_arg, required=True, metavar="rig.yaml", help="the fitted overlay (new file)"
+    )
     log = sub.add_parser("log", help="inspect or recover an MCAP log")
     logsub = log.add_subparsers(dest="log_command", required=True, metavar="ACTION")
     info = logsub.add_parser(
@@ -54,7 +56,7 @@ def add_parsers(sub) -> None:
         description="What a log holds and what is wrong with it. Exit 0: complete and "
         "consistent; 1: problems found (listed); 2: not a readable MCAP file.",
     )
-    info.add_argument("file", type=Path)
+    info.add_argument("file", type=path_arg)
     rec = logsub.add_parser(
         "recover",
         help="rewrite a killed (unindexed) log into an indexed one",
@@ -63,8 +65,8 @@ def add_parsers(sub) -> None:
         "not exist and is never replaced (it is written beside itself, then linked into place). Exit 0: "
         "recovered; 1: nothing to recover; 2: unusable input or output.",
     )
-    rec.add_argument("src", type=Path, metavar="IN")
-    rec.add_argument("dst", type=Path, metavar="OUT")
+    rec.add_argument("src", type=path_arg, metavar="IN")
+    rec.add_argument("dst", type=path_arg, metavar="OUT")
 
     rep = sub.add_parser(
         "report",
@@ -73,8 +75,8 @@ def add_parsers(sub) -> None:
         "signals, disturbance estimates, input disturbances, rotor speeds and "
         "their derivatives), the convergence curve over trials, and summary.md.",
     )
-    rep.add_argument("file", type=Path, help="MCAP log from simulate/hil --log")
-    rep.add_argument("-o", "--out", type=Path, default=Path("report"), help="output directory (default ./report)")
+    rep.add_argument("file", type=path_arg, help="MCAP log from simulate/hil --log")
+    rep.add_argument("-o", "--out", type=path_arg, default=Path("report"), help="output directory (default ./report)")
     rep.add_argument("--trial", type=int_arg(1, 10**9), help="trial to plot (default: the last one)")
 
 

@@ -17,9 +17,11 @@ from trms_rt.cli.common import (
     int_arg,
     loop_for,
     optional_recorder,
+    path_arg,
     realtime_setup,
     run_and_print,
     seconds_arg,
+    text_arg,
     with_log_status,
     write_new_file,
 )
@@ -45,7 +47,7 @@ def add_parsers(sub) -> None:
         "  trms-rt identify ident.mcap -c config/trms.yaml -o rig.yaml",
     )
     config_arg(ident)
-    ident.add_argument("--log", type=Path, required=True, metavar="OUT.mcap", help="the log (new file)")
+    ident.add_argument("--log", type=path_arg, required=True, metavar="OUT.mcap", help="the log (new file)")
     ident.add_argument("--seconds", type=seconds_arg, default=90.0, help="length of the experiment (default 90 s)")
     ident.add_argument(
         "--amplitude",
@@ -56,8 +58,8 @@ def add_parsers(sub) -> None:
         help="pose range ± rad (default 0.5 0.35; within the trial's soft limits)",
     )
     ident.add_argument("--backend", choices=("sim", "can"), default="sim", help="sim (default) or can (a node)")
-    ident.add_argument("--channel", help="with --backend can: override bus.channel")
-    ident.add_argument("--interface", help="with --backend can: override bus.interface")
+    ident.add_argument("--channel", type=text_arg, help="with --backend can: override bus.channel")
+    ident.add_argument("--interface", type=text_arg, help="with --backend can: override bus.interface")
     ident.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
     tun = sub.add_parser(
         "tune",
@@ -76,12 +78,12 @@ def add_parsers(sub) -> None:
         "  trms-rt tune --scheduler tcp://127.0.0.1:8786 --results runs.csv --resume -o tuned.yaml",
     )
     config_arg(tun)
-    tun.add_argument("-o", "--out", type=Path, required=True, metavar="tuned.yaml", help="best settings (new file)")
-    tun.add_argument("--results", type=Path, default=Path("tune-results.csv"), help="CSV of every candidate")
+    tun.add_argument("-o", "--out", type=path_arg, required=True, metavar="tuned.yaml", help="best settings (new file)")
+    tun.add_argument("--results", type=path_arg, default=Path("tune-results.csv"), help="CSV of every candidate")
     tun.add_argument("--resume", action="store_true", help="continue the study in --results")
     tun.add_argument(
         "--plot",
-        type=Path,
+        type=path_arg,
         metavar="PNG",
         help="also draw the study (score per candidate, best settings within the space) into this new file",
     )
@@ -96,7 +98,9 @@ def add_parsers(sub) -> None:
         default=os.cpu_count() or 1,
         help="local worker processes (default: the CPU count)",
     )
-    tun.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler (tcp://host:port) instead")
+    tun.add_argument(
+        "--scheduler", type=text_arg, metavar="ADDRESS", help="a dask.distributed scheduler (tcp://host:port) instead"
+    )
     ini = sub.add_parser(
         "init",
         help="write the shipped config and DBC into a directory, to edit for a rig",
@@ -105,7 +109,7 @@ def add_parsers(sub) -> None:
         "DIR/trms.yaml and pass it with -c; `trms-rt check-config DIR/trms.yaml` "
         "lists every problem.",
     )
-    ini.add_argument("dir", type=Path, metavar="DIR")
+    ini.add_argument("dir", type=path_arg, metavar="DIR")
     sim = sub.add_parser(
         "simulate",
         help="run N trials offline on the plant model, faster than real time",
@@ -123,15 +127,15 @@ def add_parsers(sub) -> None:
         help="print one JSON object per trial on stdout (keys in README) instead of the table",
     )
     sim.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    sim.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
+    sim.add_argument("--log", type=path_arg, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     sim.add_argument(
         "--backend",
         choices=("sim", "can"),
         default="sim",
         help="sim: plant in-process (default); can: the I/O node on bus.channel (e.g. an emulator)",
     )
-    sim.add_argument("--channel", help="with --backend can: override bus.channel")
-    sim.add_argument("--interface", help="with --backend can: override bus.interface")
+    sim.add_argument("--channel", type=text_arg, help="with --backend can: override bus.channel")
+    sim.add_argument("--interface", type=text_arg, help="with --backend can: override bus.interface")
     sim.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
 
     des = sub.add_parser(
@@ -149,7 +153,7 @@ def add_parsers(sub) -> None:
         description="Print the config (all defaults filled in) as YAML with every key's "
         "unit, allowed values and default; a template for a new config file.",
     )
-    show.add_argument("-c", "--config", type=Path, help="config to show (default: built-in defaults)")
+    show.add_argument("-c", "--config", type=path_arg, help="config to show (default: built-in defaults)")
 
     chk = sub.add_parser(
         "check-config",
@@ -157,7 +161,7 @@ def add_parsers(sub) -> None:
         description="Validate a config file; print every problem with its key, the value "
         "and what is allowed. Exit 0 when valid, 2 otherwise.",
     )
-    chk.add_argument("file", type=Path, help="YAML config to check")
+    chk.add_argument("file", type=path_arg, help="YAML config to check")
 
 
 def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:

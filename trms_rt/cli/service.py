@@ -19,9 +19,11 @@ from trms_rt.cli.common import (
     live_view,
     log_summary,
     optional_recorder,
+    path_arg,
     start_recorder,
     table_header,
     table_row,
+    text_arg,
     with_log_status,
 )
 from trms_rt.control_socket import Command
@@ -56,15 +58,15 @@ def add_parsers(sub) -> None:
     )
     config_arg(run)
     run.add_argument("--trials", type=TRIALS, default=1, help="number of trials (default 1)")
-    run.add_argument("--log", type=Path, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
+    run.add_argument("--log", type=path_arg, metavar="FILE.mcap", help="log every cycle, summaries and events to MCAP")
     run.add_argument("--json", action="store_true", help="one JSON object per trial on stdout instead of the table")
     add_live_args(run)
     run.add_argument("--no-progress", action="store_true", help="no live progress line on stderr")
-    run.add_argument("--channel", help="override bus.channel")
-    run.add_argument("--interface", help="override bus.interface")
+    run.add_argument("--channel", type=text_arg, help="override bus.channel")
+    run.add_argument("--interface", type=text_arg, help="override bus.interface")
     run.add_argument(
         "--resume",
-        type=Path,
+        type=path_arg,
         metavar="FEEDFORWARD.json",
         help="start from a feedforward saved by `serve` (checked against this config)",
     )
@@ -76,8 +78,8 @@ def add_parsers(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     config_arg(srv)
-    srv.add_argument("--channel", help="override bus.channel")
-    srv.add_argument("--interface", help="override bus.interface")
+    srv.add_argument("--channel", type=text_arg, help="override bus.channel")
+    srv.add_argument("--interface", type=text_arg, help="override bus.interface")
     add_live_args(srv)
 
     ctl = sub.add_parser(
@@ -89,10 +91,10 @@ def add_parsers(sub) -> None:
     )
     ctl.add_argument("action", choices=[c.value for c in Command])
     ctl.add_argument("n", nargs="?", type=TRIALS, help="with `trials`: how many (1..100000)")
-    ctl.add_argument("-c", "--config", type=Path, help="config whose service.control_socket to use")
+    ctl.add_argument("-c", "--config", type=path_arg, help="config whose service.control_socket to use")
     ctl.add_argument(
         "--socket",
-        type=Path,
+        type=path_arg,
         help="control socket path (default: from the config, "
         "$RUNTIME_DIRECTORY/control.sock, or /run/trms-rt/control.sock)",
     )
