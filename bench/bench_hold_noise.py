@@ -16,13 +16,12 @@ plan before it anyway).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 
 import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
-from trms_rt.config import Config, load_config
+from trms_rt.config import Config, load_config, with_settings
 from trms_rt.trials import iterate_trials
 
 STEP_RAD = 0.8
@@ -39,13 +38,9 @@ def hold_yaw(cfg: Config, seed: int, holds: list[tuple[float, float]]) -> list[n
 
 
 def with_yaw_filter(cfg: Config, hz: float) -> Config:
-    est = cfg.control.estimator
-    est = dataclasses.replace(est, disturbance_filter_hz=(hz, est.disturbance_filter_hz[1]))
-    return dataclasses.replace(
-        cfg,
-        control=dataclasses.replace(cfg.control, estimator=est),
-        settle_plan=dataclasses.replace(cfg.settle_plan, after_trial=0),
-    )
+    """``cfg`` with the yaw φ̂ filter at ``hz`` and no settle planning."""
+    pitch_hz = cfg.control.estimator.disturbance_filter_hz[1]
+    return with_settings(cfg, {"control.estimator.disturbance_filter_hz": [hz, pitch_hz], "settle_plan.after_trial": 0})
 
 
 def main() -> None:
