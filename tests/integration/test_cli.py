@@ -203,3 +203,9 @@ def test_an_empty_value_is_refused_not_taken_for_the_default_or_the_working_dire
     code, _, err = run(*argv)
     assert code == 2 and "is empty: give a value" in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_serve_refuses_an_empty_live_address_too(shipped_config_path, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # serve opens its log and state here before it looks at --live
+    code, _, err = run("serve", "-c", str(shipped_config_path), "--live", "")
+    assert code == 2 and "give [HOST:]PORT" in err, err

@@ -256,7 +256,7 @@ def _serve_locked(
     live_cm = None
     backend = None
     try:
-        if args is not None and getattr(args, "live", None):  # before the real-time setup: threads stay SCHED_OTHER
+        if args is not None and getattr(args, "live", None) is not None:  # as live_view tests it; threads: SCHED_OTHER
             cm = live_view(
                 args,
                 recorder,
