@@ -385,6 +385,14 @@ class SettlePlanConfig:
     bias_memory: float = spec(
         0.5, unit="fraction of the previous model error kept (0 = the last trial's only)", lo=0.0, hi=0.99
     )
+    verdict_band: float = spec(
+        0.0,
+        unit="fraction of trial.settle_band in which the model, corrected by the measured trials, judges a "
+        "plan's steps against no step before one is sent: of those that settle no later than no step, the one "
+        "that settles soonest (docs/design.md §6; 0 = off: the last step is sent)",
+        lo=0.0,
+        hi=1.0,
+    )
     reject_margin: float = spec(
         0.25,
         unit="fraction by which a planned trial's settling ratios (summed worst per step) may exceed the kept trial's before its windows are dropped for the kept ones",

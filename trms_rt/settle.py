@@ -141,9 +141,9 @@ def settle_residual(
     sp = cfg.settle_plan
     t = np.asarray(t_s, dtype=float)
     n = len(t)
-    yaw, pitch = _on_grid(angles_rad, n).T  # a trial that ended early: its missing samples count as NaN
-    learning_reference_rad = _on_grid(learning_reference_rad, n)  # its record's references end there too
-    reference_rad = _on_grid(reference_rad, n)
+    yaw, pitch = on_grid(angles_rad, n).T  # a trial that ended early: its missing samples count as NaN
+    learning_reference_rad = on_grid(learning_reference_rad, n)  # its record's references end there too
+    reference_rad = on_grid(reference_rad, n)
     parts = []
     for w in layout.windows:
         start_s = w.first_outer * cfg.ilc.period_s
@@ -168,7 +168,7 @@ def settle_residual(
     return np.where(np.isfinite(out), out, 1e3)  # an aborted trial's NaNs: a large residual, not a NaN step
 
 
-def _on_grid(samples: np.ndarray, n: int) -> np.ndarray:
+def on_grid(samples: np.ndarray, n: int) -> np.ndarray:
     """(n, 2) copy of ``samples``, NaN past its end."""
     out = np.full((n, 2), np.nan)
     m = min(n, len(samples))
@@ -180,12 +180,18 @@ UNSETTLED_RATIO = 10.0  # a step that never settles counts as this ratio (as the
 
 
 def settling_score(
-    cfg: Config, layout: SettleLayout, t_s: np.ndarray, angles_rad: np.ndarray, reference_rad: np.ndarray
+    cfg: Config,
+    layout: SettleLayout,
+    t_s: np.ndarray,
+    angles_rad: np.ndarray,
+    reference_rad: np.ndarray,
+    band: float | None = None,
 ) -> float:
     """Sum over the windows of the worst settling ratio (yaw or pitch) of their steps: the plan's verdict.
 
     The residual's squares can fall while the 2 % band is missed for longer (measured at inertia
-    ×0.7), so whether a planned trial is kept is judged on the ratios themselves.
+    ×0.7), so whether a planned trial is kept is judged on the ratios themselves. ``band`` is the
+    settling band as a fraction of the step (default ``trial.settle_band``).
     """
     n = min(len(t_s), len(angles_rad))
     if n < 2 or not np.all(np.isfinite(angles_rad[:n])):
@@ -195,7 +201,7 @@ def settling_score(
         angles_rad[:n],
         reference_rad[:n],
         (float(angles_rad[0, 0]), float(angles_rad[0, 1])),
-        cfg.trial.settle_band,
+        cfg.trial.settle_band if band is None else band,
         cfg.trial.step_bounds,
         cfg.control.sample_time_s,
     )
@@ -206,6 +212,28 @@ def settling_score(
         ]
         score += max(ratios, default=UNSETTLED_RATIO)
     return score
+
+
+SETTLED_RATIO = 1.5  # a window whose worst step settles within this many bounds is one to keep
+
+
+def sent_step(judged: list[tuple], windows: int) -> tuple:
+    """Which of a plan's steps to send, from ``judged``: (predicted score, step, cost, change, residual)
+    of no step (step 0) and of each step taken, in order.
+
+    A step that lowers the residual's squares may still leave a band late. Of the steps the model
+    judges to settle no later than no step, the one that settles soonest is sent (the later on a
+    tie). When every step settles later: no step if no step already settles each window within
+    ``SETTLED_RATIO`` bounds, else the last step, since early in a run the squares fall by ×10
+    while the settling, far from its bound, is no guide.
+    """
+    none, steps = judged[0], judged[1:]
+    better = [j for j in steps if j[0] <= none[0]]
+    if better:
+        return min(better, key=lambda j: (j[0], -j[1]))
+    if not steps or none[0] <= SETTLED_RATIO * windows:
+        return none
+    return steps[-1]
 
 
 def damped_step(jacobian: np.ndarray, residual: np.ndarray, damping: float) -> np.ndarray:
@@ -235,6 +263,9 @@ class PlanOutcome:
     prediction_held: bool | None = None  # the trial just measured against the last plan's prediction
     # (None: nothing to check); with settle_plan.trust_margin a plan takes more than one step only
     # when it held
+    predicted_score: float = float("nan")  # settling_score the model predicts for the next trial, in
+    # settle_plan.verdict_band (nan: off)
+    sent_step: int = -1  # with settle_plan.verdict_band, the step sent (0 = none: the learned μ); -1 = off
 
     @property
     def planned(self) -> bool:
@@ -256,4 +287,6 @@ class PlanOutcome:
             "steps": self.steps,
             "predicted_trial_cost": self.predicted_trial_cost,
             "prediction_held": self.prediction_held,
+            "predicted_score": self.predicted_score,
+            "sent_step": self.sent_step,
         }

@@ -741,7 +741,7 @@ def _plan_next(
         log.info("trial %d: not planned (%s)", k, outcome.reason)
         return dataclasses.replace(state, feedforward=outcome.feedforward), False
     log.info(
-        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s%s",
+        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s%s%s",
         k,
         outcome.seconds,
         outcome.steps,
@@ -751,6 +751,9 @@ def _plan_next(
         outcome.cost_after,
         " (from the windows kept before: this trial settled worse)" if outcome.reverted else "",
         " (this trial missed the last plan's prediction: one step)" if outcome.prediction_held is False else "",
+        ""
+        if math.isnan(outcome.predicted_score)
+        else f", predicted score {outcome.predicted_score:.2f} (verdict band)",
     )
     return dataclasses.replace(state, feedforward=outcome.feedforward), False
 

@@ -86,6 +86,7 @@ settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the 
   iterations: 1  # int >= 1 <= 20 [Levenberg–Marquardt steps per plan on the model, each with a new Jacobian]; default 1
   trust_margin: 0  # float >= 0 <= 10 [fraction by which a trial's measured cost may exceed the cost the plan before predicted for it for the next plan to take settle_plan.iterations steps; a first plan, or one after a miss, takes one (0 = off: always iterations)]; default 0
   bias_memory: 0.5  # float >= 0 <= 0.99 [fraction of the previous model error kept (0 = the last trial's only)]; default 0.5
+  verdict_band: 0  # float >= 0 <= 1 [fraction of trial.settle_band in which the model, corrected by the measured trials, judges a plan's steps against no step before one is sent: of those that settle no later than no step, the one that settles soonest (docs/design.md §6; 0 = off: the last step is sent)]; default 0
   reject_margin: 0.25  # float >= 0 <= 10 [fraction by which a planned trial's settling ratios (summed worst per step) may exceed the kept trial's before its windows are dropped for the kept ones]; default 0.25
   max_rejections: 3  # int >= 1 <= 1000 [plans in a row dropped so before planning stops for the run (the model is not this rig's)]; default 3
   workers: 2  # int >= 1 <= 64 [processes that simulate the model (the loop's core is not one of them)]; default 2
