@@ -78,10 +78,15 @@ def main() -> None:
     ap.add_argument("--from-trial", type=int, default=4, help="first trial whose μ is replayed (default 4)")
     ap.add_argument("--noise-seeds", type=int, default=8, help="replays of each μ (default 8)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config setting (repeatable)")
+    ap.add_argument("--show-plans", action="store_true", help="print each settle plan's log line")
     args = ap.parse_args()
     if args.trials < 1 or args.noise_seeds < 1:
         ap.error("--trials and --noise-seeds: at least 1")
-    logging.disable(logging.WARNING)  # homing's warning is the same for every trial
+    if args.show_plans:
+        logging.basicConfig(level=logging.WARNING, format="    %(message)s")
+        logging.getLogger("trms_rt.trials").setLevel(logging.INFO)
+    else:
+        logging.disable(logging.WARNING)  # homing's warning is the same for every trial
     cfg = load_config(args.config)
     settings = parse_set(args.set)
     if settings:

@@ -359,7 +359,7 @@ class SettlePlanner:
             total, residual, before, steps = total + change, trial_residual, after, steps + 1
             if judge is not None:
                 judged.append((judge(trial_angles), steps, after, total, residual))
-        predicted_score, sent = float("nan"), -1
+        predicted_score, sent, taken = float("nan"), -1, steps
         if judged:
             predicted_score, sent, before, total, residual = sent_step(judged, len(layout.windows))
             if sent < steps:
@@ -375,7 +375,8 @@ class SettlePlanner:
             feedforward = np.clip(with_change(learned, layout, planned), -limit, limit)
         else:  # the windows stay as they ran
             feedforward = learned
-            why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
+            if not taken:
+                why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
         self._predicted = (predicted_trial_cost, feedforward)
         return PlanOutcome(
             feedforward,
