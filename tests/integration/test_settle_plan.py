@@ -248,6 +248,8 @@ def test_the_shipped_two_dof_configs_plan_three_steps_a_plan_the_30_s_one_on_tru
     assert cfg.settle_plan.after_trial == 3 and cfg.settle_plan.iterations == 3 and cfg.settle_plan.bias_memory == 0.8
     assert cfg.settle_plan.trust_margin == 0  # its first plans converge in three steps each (docs/design.md §6)
     assert cfg.settle_plan.hold_weight == 16 and cfg.settle_plan.overshoot_weight == 20  # the late bump of yaw@45
+    for name in ("trms_two_dof.yaml", "trms_two_dof_two_period.yaml"):  # measured on four seeds, not shipped
+        assert load_config(ROOT / "config" / name).settle_plan.verdict_band == 0
     assert load_config(ROOT / "config" / "trms.yaml").settle_plan.iterations == 1  # the default
 
 
