@@ -22,7 +22,7 @@ import yaml
 
 from trms_rt import planner as planning
 from trms_rt.config import Config, load_config, with_settings
-from trms_rt.metrics import StepMetric, step_metrics
+from trms_rt.metrics import StepMetric, trial_steps
 from trms_rt.model_trial import model_start, simulate
 from trms_rt.trials import Scenario, iterate_trials, make_scenario
 
@@ -46,17 +46,8 @@ def misses(steps: list[StepMetric]) -> list[str]:
 def replay(cfg: Config, sc: Scenario, feedforward: np.ndarray, noise_seed: int) -> list[StepMetric]:
     """The steps of one model trial that runs ``feedforward`` (n_outer, 2) rad/s² under ``noise_seed``."""
     angles, _ = simulate(sc, model_start(sc, noise_seed, cfg.trial.initial_angles_rad), feedforward)
-    start = (float(angles[0, 0]), float(angles[0, 1]))
     n = len(angles)
-    return step_metrics(
-        sc.t_s[:n],
-        angles,
-        sc.raw_reference[:n],
-        start,
-        cfg.trial.settle_band,
-        cfg.trial.step_bounds,
-        cfg.control.sample_time_s,
-    )
+    return trial_steps(cfg, sc.t_s[:n], angles, sc.raw_reference[:n])
 
 
 def parse_set(items: list[str]) -> dict:

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from trms_rt.config import StepBound
+from trms_rt.config import Config, StepBound
 from trms_rt.references import JUMP_RAD_PER_SAMPLE
 
 AXES = ("yaw", "pitch")
@@ -101,6 +101,24 @@ def step_metrics(
         ratio = round(settling / bound, 9) if (bound and settling is not None) else None  # 3.3 / 2.2 is 1.5
         out.append(StepMetric(AXES[a], t0, frm, to, settling, over, bound, ratio))
     return out
+
+
+def trial_steps(
+    cfg: Config, t_s: np.ndarray, y_rad: np.ndarray, raw_rad: np.ndarray, band: float | None = None
+) -> list[StepMetric]:
+    """:func:`step_metrics` of one trial against ``cfg.trial.step_bounds``, from its first sample.
+
+    ``band`` is the settling band as a fraction of the step (default ``cfg.trial.settle_band``).
+    """
+    return step_metrics(
+        t_s,
+        y_rad,
+        raw_rad,
+        (float(y_rad[0, 0]), float(y_rad[0, 1])),
+        cfg.trial.settle_band if band is None else band,
+        cfg.trial.step_bounds,
+        cfg.control.sample_time_s,
+    )
 
 
 def bound_problems(

@@ -355,11 +355,13 @@ class SettlePlanner:
                     break
                 damping *= 4.0
             else:
+                if not steps:
+                    why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
                 break
             total, residual, before, steps = total + change, trial_residual, after, steps + 1
             if judge is not None:
                 judged.append((judge(trial_angles), steps, after, total, residual))
-        predicted_score, sent, taken = float("nan"), -1, steps
+        predicted_score = float("nan")
         if judged:
             predicted_score, sent, before, total, residual = sent_step(judged, len(layout.windows))
             if sent < steps:
@@ -375,8 +377,6 @@ class SettlePlanner:
             feedforward = np.clip(with_change(learned, layout, planned), -limit, limit)
         else:  # the windows stay as they ran
             feedforward = learned
-            if not taken:
-                why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
         self._predicted = (predicted_trial_cost, feedforward)
         return PlanOutcome(
             feedforward,
@@ -393,7 +393,6 @@ class SettlePlanner:
             predicted_trial_cost=predicted_trial_cost,
             prediction_held=held,
             predicted_score=predicted_score,
-            sent_step=sent,
         )
 
     def _verdict(self, record: TrialRecord, used_angles: np.ndarray) -> Callable[[np.ndarray], float] | None:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from trms_rt.config import Config
-from trms_rt.metrics import step_metrics
+from trms_rt.metrics import trial_steps
 
 YAW = 0
 
@@ -196,15 +196,7 @@ def settling_score(
     n = min(len(t_s), len(angles_rad))
     if n < 2 or not np.all(np.isfinite(angles_rad[:n])):
         return UNSETTLED_RATIO * max(1, len(layout.windows))
-    steps = step_metrics(
-        t_s[:n],
-        angles_rad[:n],
-        reference_rad[:n],
-        (float(angles_rad[0, 0]), float(angles_rad[0, 1])),
-        cfg.trial.settle_band if band is None else band,
-        cfg.trial.step_bounds,
-        cfg.control.sample_time_s,
-    )
+    steps = trial_steps(cfg, t_s[:n], angles_rad[:n], reference_rad[:n], band)
     score = 0.0
     for w in layout.windows:
         ratios = [
@@ -265,7 +257,11 @@ class PlanOutcome:
     # when it held
     predicted_score: float = float("nan")  # settling_score the model predicts for the next trial, in
     # settle_plan.verdict_band (nan: off)
-    sent_step: int = -1  # with settle_plan.verdict_band, the step sent (0 = none: the learned μ); -1 = off
+
+    @property
+    def sent_step(self) -> int:
+        """With ``settle_plan.verdict_band``, the step sent (0 = none: the learned μ); −1 = off."""
+        return -1 if math.isnan(self.predicted_score) else self.steps
 
     @property
     def planned(self) -> bool:

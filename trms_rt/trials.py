@@ -42,7 +42,7 @@ from trms_rt.ilc import (
     model_inverse_feedforward,
 )
 from trms_rt.loop import FixedRateLoop
-from trms_rt.metrics import AXES, StepMetric, bound_problems, find_steps, rms, step_metrics
+from trms_rt.metrics import AXES, StepMetric, bound_problems, find_steps, rms, trial_steps
 from trms_rt.recorder import LoggedCycle, cycle_record
 from trms_rt.references import learning_reference, raw_reference
 from trms_rt.settle import PlanOutcome
@@ -642,15 +642,7 @@ def evaluate(sc: Scenario, k: int, rec: TrialRecord, update: UpdateResult, wall_
     """Figures of a recorded trial against the raw reference."""
     err = rec.reference_rad - rec.angles_rad
     lerr = rec.learning_reference_rad - rec.angles_rad
-    steps = step_metrics(
-        rec.t_s,
-        rec.angles_rad,
-        rec.reference_rad,
-        (float(rec.angles_rad[0, 0]), float(rec.angles_rad[0, 1])),
-        sc.cfg.trial.settle_band,
-        sc.cfg.trial.step_bounds,
-        sc.cfg.control.sample_time_s,
-    )
+    steps = trial_steps(sc.cfg, rec.t_s, rec.angles_rad, rec.reference_rad)
     sat = rec.saturated.mean(axis=0) if len(rec.saturated) else np.zeros(2)
     return TrialResult(
         k,
