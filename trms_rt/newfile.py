@@ -10,7 +10,9 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+import sys
 from pathlib import Path
+from typing import TextIO
 
 NO_HARD_LINKS = (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK)
 
@@ -47,3 +49,81 @@ def publish_new(tmp: Path, dst: Path) -> None:
         if made:
             dst.unlink(missing_ok=True)
         raise
+
+
+def save_new_array(path: Path, array) -> None:
+    """``numpy.save`` to exactly ``path`` (no ``.npy`` appended), whole, never over a file that exists.
+
+    Raises
+    ------
+    FileExistsError
+        ``path`` exists: nothing was written.
+    OSError
+        ``path`` cannot be made.
+    """
+    import numpy as np
+
+    tmp = temp_beside(path)
+    try:
+        with open(tmp, "xb") as fh:
+            np.save(fh, array)
+            fh.flush()
+            os.fsync(fh.fileno())
+        publish_new(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def save_array_kept(path: Path, array) -> tuple[Path, str]:
+    """Save ``array`` at ``path``, or, when that fails at the end of a run, in the temporary directory.
+
+    Data gathered over a whole run is not dropped because its file could not be made at the end
+    (the name was taken meanwhile, the directory went away, the disk filled).
+
+    Returns
+    -------
+    (written, why)
+        The path written, and "" or why ``path`` itself was not.
+
+    Raises
+    ------
+    OSError
+        Neither ``path`` nor the fallback could be written.
+    """
+    try:
+        save_new_array(path, array)
+        return path, ""
+    except FileExistsError:
+        why = "exists (made while this ran?); nothing is overwritten"
+    except OSError as exc:
+        why = f"cannot be written ({exc.strerror or exc})"
+    import tempfile
+
+    import numpy as np
+
+    fd, name = tempfile.mkstemp(prefix=f"{path.stem or 'rows'}.", suffix=".npy", dir=tempfile.gettempdir())
+    with os.fdopen(fd, "wb") as fh:
+        np.save(fh, array)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return Path(name), why
+
+
+def save_timing(who: str, path: Path, rows, err: TextIO | None = None) -> int:
+    """Write a run's ``--timing`` rows with :func:`save_array_kept` and say on ``err`` where they went.
+
+    Returns
+    -------
+    int
+        Exit status: 0 when written at ``path``; 1 when written elsewhere, or lost (both said).
+    """
+    err = sys.stderr if err is None else err
+    try:
+        written, why = save_array_kept(path, rows)
+    except OSError as exc:
+        err.write(f"{who}: --timing {path}: cannot be written ({exc.strerror or exc}); the timing rows are lost\n")
+        return 1
+    if why:
+        err.write(f"{who}: --timing {path}: {why}; the timing rows are in {written}\n")
+        return 1
+    return 0

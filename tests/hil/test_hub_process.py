@@ -15,9 +15,10 @@ from trms_rt.emulator.launcher import child_env, start_hub, stop
 can = pytest.importorskip("can")
 
 
-def test_hub_writes_one_row_per_forwarded_frame(tmp_path):
+@pytest.mark.parametrize("name", ["hub.npy", "hub-timing"])
+def test_hub_writes_one_row_per_forwarded_frame(tmp_path, name):
     port = free_port()
-    timing = tmp_path / "hub.npy"
+    timing = tmp_path / name  # written at exactly this name: numpy.save would append .npy to the second
     hub = start_hub(port, timing=timing)
     channel = f"ws://{LOOPBACK}:{port}/"
     try:
@@ -36,6 +37,7 @@ def test_hub_writes_one_row_per_forwarded_frame(tmp_path):
     finally:
         stop(hub)
     assert hub.returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
     rows = np.load(timing)
     assert rows.shape == (20, 5)
     assert list(rows[:, 0]) == [0x080] * 20

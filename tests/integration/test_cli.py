@@ -205,6 +205,25 @@ def test_an_empty_value_is_refused_not_taken_for_the_default_or_the_working_dire
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("hub", "--timing", "-"),
+        ("emulate", "--timing", "-", "--seconds", "1"),
+        ("simulate", "--log", "-"),
+        ("log", "info", "-"),
+        ("replay", "-"),
+        ("identify", "-o", "-", "run.mcap"),
+        ("check-config", " - "),
+    ],
+)
+def test_a_dash_is_refused_not_taken_for_a_file_named_dash(argv, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(*argv)
+    assert code == 2 and "'-' (standard input/output) is not read or written here" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_serve_refuses_an_empty_live_address_too(shipped_config_path, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # serve opens its log and state here before it looks at --live
     code, _, err = run("serve", "-c", str(shipped_config_path), "--live", "")

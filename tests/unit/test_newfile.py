@@ -60,3 +60,46 @@ def test_a_failed_copy_leaves_no_partial_file(tmp_path, monkeypatch):
 def test_other_link_errors_are_raised(tmp_path):
     with pytest.raises(FileNotFoundError):
         publish_new(tmp_path / "missing.tmp", tmp_path / "x")
+
+
+def test_an_array_is_saved_at_exactly_its_name_and_never_over_a_file(tmp_path):
+    import numpy as np
+
+    rows = np.arange(12, dtype=np.int64).reshape(4, 3)
+    newfile.save_new_array(tmp_path / "timing", rows)  # numpy.save(str) would have made timing.npy
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["timing"]
+    assert np.array_equal(np.load(tmp_path / "timing"), rows)
+    (tmp_path / "t.npy").write_bytes(b"keep")
+    with pytest.raises(FileExistsError):
+        newfile.save_new_array(tmp_path / "t.npy", rows)
+    assert (tmp_path / "t.npy").read_bytes() == b"keep"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.npy", "timing"]  # no temporary file left
+
+
+def test_rows_whose_file_cannot_be_made_at_the_end_are_kept_in_the_temporary_directory(tmp_path, monkeypatch):
+    import io
+    import tempfile
+
+    import numpy as np
+
+    spare = tmp_path / "spare"
+    spare.mkdir()
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(spare))
+    rows = np.ones((3, 4), dtype=np.int64)
+    taken = tmp_path / "t.npy"
+    taken.write_bytes(b"made meanwhile")
+    err = io.StringIO()
+    assert newfile.save_timing("trms-rt hub", taken, rows, err) == 1
+    assert taken.read_bytes() == b"made meanwhile"
+    (kept,) = spare.iterdir()
+    assert np.array_equal(np.load(kept), rows)
+    assert "exists" in err.getvalue() and str(kept) in err.getvalue()
+    err = io.StringIO()
+    assert newfile.save_timing("trms-rt emulate", tmp_path / "gone" / "t.npy", rows, err) == 1
+    assert "cannot be written" in err.getvalue() and len(list(spare.iterdir())) == 2
+    err = io.StringIO()
+    assert newfile.save_timing("trms-rt hub", tmp_path / "ok.npy", rows, err) == 0 and err.getvalue() == ""
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path / "no-tmp"))
+    err = io.StringIO()
+    assert newfile.save_timing("trms-rt hub", tmp_path / "gone" / "t.npy", rows, err) == 1
+    assert "the timing rows are lost" in err.getvalue()

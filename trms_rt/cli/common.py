@@ -56,8 +56,16 @@ def text_arg(text: str) -> str:
 
 
 def path_arg(text: str) -> Path:
-    """An argparse type: a non-empty path (``Path('')`` would be the working directory)."""
-    return Path(text_arg(text))
+    """An argparse type: a non-empty path (``Path('')`` would be the working directory), not ``-``.
+
+    ``-`` conventionally means standard input or output, which no command here reads or writes:
+    taken as a name it would make or look for a file called ``-``.
+    """
+    if text_arg(text).strip() == "-":
+        raise argparse.ArgumentTypeError(
+            "'-' (standard input/output) is not read or written here: give a file path (./- for a file named -)"
+        )
+    return Path(text)
 
 
 def config_arg(p: argparse.ArgumentParser) -> None:

@@ -167,13 +167,16 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    status = 0
     try:
         node.run(args.seconds)
     finally:
         bus.shutdown()
         if args.timing is not None:
-            np.save(args.timing, node.timing_rows_in_order())
-    return 0
+            from trms_rt.newfile import save_timing
+
+            status = save_timing("trms-rt emulate", args.timing, node.timing_rows_in_order())
+    return status
 
 
 def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:

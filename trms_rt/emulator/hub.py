@@ -197,6 +197,7 @@ def serve(port: int, sched_priority: int = 0, timing_file: Path | None = None) -
         raise KeyboardInterrupt  # SIGTERM ends the hub like Ctrl-C: the timing file is still written
 
     signal.signal(signal.SIGTERM, _stop)
+    status = 0
     try:
         server.serve_forever()
     except KeyboardInterrupt:
@@ -204,10 +205,10 @@ def serve(port: int, sched_priority: int = 0, timing_file: Path | None = None) -
     finally:
         server.server_close()
         if timing is not None and timing_file is not None:
-            import numpy as np
+            from trms_rt.newfile import save_timing
 
-            np.save(timing_file, timing.in_order())
-    return 0
+            status = save_timing("trms-rt hub", timing_file, timing.in_order())
+    return status
 
 
 if __name__ == "__main__":
