@@ -69,6 +69,20 @@ def test_each_wrong_layout_is_refused_with_the_signal_named(tmp_path, old, new, 
     assert words in str(exc.value), str(exc.value)
 
 
+def test_a_dbc_pasted_twice_or_another_frame_on_a_protocol_id_is_refused(tmp_path, caplog):
+    body = DBC[DBC.index("BO_ 128 SYNC") : DBC.index("CM_ BO_ 128")]
+    twice = DBC.replace(body, body + body)  # every frame defined twice: cantools keeps the last, silently
+    with pytest.raises(DbcError) as exc:
+        load(tmp_path, twice)
+    assert sum("is defined twice" in p for p in exc.value.problems) == 8, exc.value.problems
+    assert "Overwriting message" not in caplog.text  # the problems say it, once
+    other = 'BO_ 256 OTHER_DEVICE: 8 CONTROLLER\n SG_ OTH_X : 0|8@1+ (1,0) [0|255] "" IONODE\n\n'
+    with pytest.raises(DbcError, match="frames CMD and OTHER_DEVICE share ID 0x100"):
+        load(tmp_path, DBC.replace("BO_ 385 MEAS_ANGLES", other + "BO_ 385 MEAS_ANGLES"))
+    extra = other.replace("BO_ 256", "BO_ 300")  # a frame the protocol does not use, on its own ID: fine
+    assert load(tmp_path, DBC.replace("BO_ 385 MEAS_ANGLES", extra + "BO_ 385 MEAS_ANGLES")).node_timeout_cycles == 3
+
+
 def test_every_problem_is_listed(tmp_path):
     text = DBC.replace("ROT_OmegaMain : 48|16@1- (0.05,0)", "ROT_OmegaMain : 48|16@1- (0.1,0)").replace(
         'BA_ "E2EDataID" BO_ 386 4482;', 'BA_ "E2EDataID" BO_ 386 4481;'

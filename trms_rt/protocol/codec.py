@@ -8,9 +8,12 @@ the DBC range are reported as invalid.
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import logging
 import math
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -213,6 +216,39 @@ _BO = re.compile(r"^[ \t]*BO_[ \t]+\S+[ \t]+(\S+?)[ \t]*:[ \t]*(\S+)", re.M)
 _SG = re.compile(r"^[ \t]*SG_[ \t]+(\S+)[^:\n]*:[ \t]*([^|\s]+)\|([^@\s]+)@", re.M)
 
 
+def duplicate_frames(messages: list[Any]) -> list[str]:
+    """Frames of a whole DBC (cantools Messages, in file order) defined twice or sharing an ID.
+
+    cantools keeps the last of two frames with one name or ID and says so only in its log, so a
+    DBC pasted twice, or a frame of another device on the protocol's ID, would load.
+    """
+    problems: list[str] = []
+    names: dict[str, int] = {}
+    ids: dict[int, str] = {}
+    for msg in messages:
+        if msg.name in names:
+            problems.append(
+                f"frame {msg.name} is defined twice (BO_ {names[msg.name]} and BO_ {msg.frame_id}): keep one definition"
+            )
+        elif msg.frame_id in ids:
+            problems.append(f"frames {ids[msg.frame_id]} and {msg.name} share ID 0x{msg.frame_id:X}")
+        names.setdefault(msg.name, msg.frame_id)
+        ids.setdefault(msg.frame_id, msg.name)
+    return problems
+
+
+@contextlib.contextmanager
+def _quiet(logger: str) -> Iterator[None]:
+    """``logger``'s warnings held back while the block runs (the problems are reported instead)."""
+    log_ = logging.getLogger(logger)
+    level = log_.level
+    log_.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        log_.setLevel(level)
+
+
 def dbc_size_problem(text: str) -> str | None:
     """Frame lengths and signal positions a CAN DBC can have, checked before cantools parses it.
 
@@ -385,15 +421,15 @@ class Protocol:
             sizes = dbc_size_problem(text)
             if sizes:
                 raise ValueError(sizes)
-            db = cantools.database.load_string(text, database_format="dbc", strict=True)
+            with _quiet("cantools"):  # its "Overwriting message" lines: a frame defined twice is a problem below
+                db = cantools.database.load_string(text, database_format="dbc", strict=True)
         except RecursionError:
             raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: nested too deeply") from None
         except Exception as exc:  # cantools raises several unrelated types for bad files
             raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: {str(exc)[:300]}") from None
         frames: dict[str, FrameSpec] = {}
-        problems: list[str] = []
+        problems = duplicate_frames(db.messages)  # type: ignore[union-attr]
         data_ids: dict[int, str] = {}
-        frame_ids: dict[int, str] = {}
         for name, (prefix, length, layout) in LAYOUT.items():
             try:
                 msg = db.get_message_by_name(name)  # type: ignore[union-attr]  # load_string(..., "dbc") is a CAN database
@@ -416,9 +452,6 @@ class Protocol:
                     f"frame {name} is {msg.length} bytes{' (CAN FD)' if getattr(msg, 'is_fd', False) else ''}; "
                     f"the protocol needs {length} (classic CAN)"
                 )
-            if msg.frame_id in frame_ids:
-                problems.append(f"frames {frame_ids[msg.frame_id]} and {name} share ID 0x{msg.frame_id:X}")
-            frame_ids[msg.frame_id] = name
             problems += check_signals(name, msg, exp)
             attrs = msg.dbc.attributes if msg.dbc else {}
             data_id = attrs["E2EDataID"].value if "E2EDataID" in attrs else None
