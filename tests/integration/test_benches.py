@@ -47,3 +47,22 @@ def test_a_bench_runs_this_checkout_not_another_trms_rt_on_the_path(tmp_path):
     )
     assert res.returncode == 0, res.stderr
     assert "Offline speed" in res.stdout
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["bench_replay.py", "-c", "missing.yaml"], "config file 'missing.yaml' not found"),
+        (["bench_replay.py", "--set", "settle_plan.verdict_band=7"], "settle_plan.verdict_band: 7 is out of range"),
+    ],
+)
+def test_a_bad_config_or_setting_ends_a_bench_in_its_message_not_a_traceback(tmp_path, argv, words):
+    res = subprocess.run(
+        [sys.executable, str(BENCH / argv[0]), *argv[1:]],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=BENCH.parent if "-c" not in argv else tmp_path,
+    )
+    assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.startswith(f"{argv[0]}: ") and words in res.stderr, res.stderr
