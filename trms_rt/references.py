@@ -52,6 +52,12 @@ def transition(s: np.ndarray, accel: float = 0.0, decel: float = 0.0) -> np.ndar
 MAX_CSV_BYTES = 64 << 20
 
 
+def _is_header(row: list[str]) -> bool:
+    """A header row that names the columns in the order they are read: time, yaw, pitch."""
+    names = [f.strip().lower() for f in row]
+    return len(names) == 3 and names[0].startswith("t") and "yaw" in names[1] and "pitch" in names[2]
+
+
 def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
     """Read a reference CSV with columns t_s, yaw_rad, pitch_rad (header row allowed).
 
@@ -69,18 +75,23 @@ def load_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
                 f"reference.csv_file: {path!r} is {size >> 20} MiB; a reference is at most "
                 f"{MAX_CSV_BYTES >> 20} MiB (a 1 h trial at 1 kHz is ~40 MiB)"
             )
-        with Path(path).open(newline="", encoding="utf-8") as fh:
+        with Path(path).open(newline="", encoding="utf-8-sig") as fh:
             for n, row in enumerate(csv.reader(fh)):
+                while row and not row[-1].strip():  # a trailing separator (spreadsheet exports)
+                    row = row[:-1]
                 if not row or row[0].strip().startswith("#"):
                     continue
                 try:
+                    if len(row) != 3:
+                        raise ValueError
                     rows.append((float(row[0]), float(row[1]), float(row[2])))
-                except (ValueError, IndexError):
-                    if n == 0:
-                        continue  # header
+                except ValueError:
+                    if n == 0 and _is_header(row):
+                        continue
+                    what = "the header" if n == 0 else f"line {n + 1}"
                     raise ConfigError(
-                        f"reference.csv_file: {path!r} line {n + 1} is {repr(row)[:60]}; "
-                        "expected three numbers t_s,yaw_rad,pitch_rad"
+                        f"reference.csv_file: {path!r}: {what} is {repr(row)[:60]}; "
+                        "expected three numbers t_s,yaw_rad,pitch_rad (a header, if any, names them in that order)"
                     ) from None
     except (UnicodeDecodeError, csv.Error) as exc:
         raise ConfigError(
@@ -139,6 +150,13 @@ def raw_reference(c: ReferenceConfig, t_s: np.ndarray) -> np.ndarray:
         phase = np.sin(2 * np.pi * t_s / c.period_s)[:, None]
         return np.asarray(np.asarray(c.offset_rad) + phase * np.asarray(c.amplitude_rad), dtype=float)
     tc, vc = load_csv(c.csv_file)
+    step_s = float(t_s[1] - t_s[0]) if len(t_s) > 1 else 0.0
+    if len(t_s) and (t_s[0] < tc[0] - 1e-9 or t_s[-1] > tc[-1] + step_s + 1e-9):
+        raise ConfigError(
+            f"reference.csv_file: {c.csv_file!r} covers t_s {tc[0]:g} to {tc[-1]:g} s and the trial runs "
+            f"{t_s[0]:g} to {t_s[-1]:g} s; add rows that cover it (the reference is not held past its ends) "
+            "or shorten trial.duration_s"
+        )
     return np.column_stack([np.interp(t_s, tc, vc[:, a]) for a in range(2)])
 
 

@@ -63,6 +63,48 @@ def test_bad_csv(tmp_path, text, msg):
         load_csv(str(p))
 
 
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("t_s,pitch_rad,yaw_rad\n0,0,0\n30,0.4,0\n", "the header is"),  # read in order, the axes would swap
+        ("t_s,yaw_rad,pitch_rad,extra\n0,0,0,1\n30,0,0,1\n", "the header is"),
+        ("0,0,0,1\n30,0,0,1\n", "the header is"),  # a fourth number is not dropped
+        ("t_s,yaw_rad,pitch_rad\n0,0,0\n30,0,0,5\n", "line 3"),
+    ],
+)
+def test_a_csv_whose_columns_are_not_time_yaw_pitch_is_refused(tmp_path, text, msg):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=msg):
+        load_csv(str(p))
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "time,Yaw [rad],Pitch [rad]\n0,0.1,0.2\n30,0.1,0.2\n",
+        "\ufefft_s,yaw_rad,pitch_rad\n0,0.1,0.2\n30,0.1,0.2\n",  # a byte-order mark
+        "t_s,yaw_rad,pitch_rad,\n0,0.1,0.2,\n30,0.1,0.2,\n",  # a spreadsheet's trailing separator
+        "# comment\n0,0.1,0.2\n30,0.1,0.2\n",
+    ],
+)
+def test_a_csv_of_time_yaw_pitch_is_read_with_or_without_a_header(tmp_path, text):
+    p = tmp_path / "ref.csv"
+    p.write_text(text, encoding="utf-8")
+    t, v = load_csv(str(p))
+    assert t.tolist() == [0.0, 30.0] and v.tolist() == [[0.1, 0.2], [0.1, 0.2]]
+
+
+def test_a_csv_that_does_not_cover_the_trial_is_refused_not_held(tmp_path):
+    p = tmp_path / "ref.csv"
+    p.write_text("t_s,yaw_rad,pitch_rad\n0,0,0\n10,0.5,-0.2\n")
+    with pytest.raises(ConfigError, match="covers t_s 0 to 10 s and the trial runs 0 to 30 s"):
+        raw_reference(ReferenceConfig(kind="csv", csv_file=str(p)), T)
+    p.write_text("t_s,yaw_rad,pitch_rad\n1,0,0\n30,0.5,-0.2\n")
+    with pytest.raises(ConfigError, match="covers t_s 1 to 30 s"):
+        raw_reference(ReferenceConfig(kind="csv", csv_file=str(p)), T)
+
+
 def test_missing_csv_names_the_key(tmp_path):
     with pytest.raises(ConfigError, match="reference.csv_file"):
         load_csv(str(tmp_path / "none.csv"))
