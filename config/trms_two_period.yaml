@@ -99,23 +99,23 @@ settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the 
   max_rejections: 3  # int >= 1 <= 1000 [plans in a row dropped so before planning stops for the run (the model is not this rig's)]; default 3
   workers: 2  # int >= 1 <= 64 [processes that simulate the model (the loop's core is not one of them)]; default 2
 plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
-  m_b_kg: 0.022  # float >= 0 [kg]; default 0.022
-  m_cb_kg: 0.068  # float >= 0 [kg]; default 0.068
-  m_m_kg: 0.014  # float >= 0 [kg]; default 0.014
-  m_mr_kg: 0.236  # float >= 0 [kg]; default 0.236
-  m_ms_kg: 0.219  # float >= 0 [kg]; default 0.219
-  m_t_kg: 0.015  # float >= 0 [kg]; default 0.015
-  m_tr_kg: 0.221  # float >= 0 [kg]; default 0.221
-  m_ts_kg: 0.119  # float >= 0 [kg]; default 0.119
-  m_h_kg: 0  # float >= 0 [kg (J3 = m_h h²/3; not in the paper's table)]; default 0
-  r_ms_m: 0.155  # float >= 0 [m]; default 0.155
-  r_ts_m: 0.1  # float >= 0 [m]; default 0.1
-  h_m: 0.06  # float >= 0 [m]; default 0.06
-  g_m_s2: 9.8  # float >= 0 [m/s²]; default 9.8
-  l_t_m: 0.282  # float > 0 [m]; default 0.282
-  l_m_m: 0.246  # float > 0 [m]; default 0.246
-  l_b_m: 0.29  # float >= 0 [m]; default 0.29
-  l_cb_m: 0.276  # float >= 0 [m]; default 0.276
+  m_b_kg: 0.022  # float >= 0 <= 100 [kg]; default 0.022
+  m_cb_kg: 0.068  # float >= 0 <= 100 [kg]; default 0.068
+  m_m_kg: 0.014  # float >= 0 <= 100 [kg]; default 0.014
+  m_mr_kg: 0.236  # float >= 0 <= 100 [kg]; default 0.236
+  m_ms_kg: 0.219  # float >= 0 <= 100 [kg]; default 0.219
+  m_t_kg: 0.015  # float >= 0 <= 100 [kg]; default 0.015
+  m_tr_kg: 0.221  # float >= 0 <= 100 [kg]; default 0.221
+  m_ts_kg: 0.119  # float >= 0 <= 100 [kg]; default 0.119
+  m_h_kg: 0  # float >= 0 <= 100 [kg (J3 = m_h h²/3; not in the paper's table)]; default 0
+  r_ms_m: 0.155  # float >= 0 <= 10 [m]; default 0.155
+  r_ts_m: 0.1  # float >= 0 <= 10 [m]; default 0.1
+  h_m: 0.06  # float >= 0 <= 10 [m]; default 0.06
+  g_m_s2: 9.8  # float >= 0 <= 100 [m/s²]; default 9.8
+  l_t_m: 0.282  # float > 0 <= 10 [m]; default 0.282
+  l_m_m: 0.246  # float > 0 <= 10 [m]; default 0.246
+  l_b_m: 0.29  # float >= 0 <= 10 [m]; default 0.29
+  l_cb_m: 0.276  # float >= 0 <= 10 [m]; default 0.276
   k_g: 0.2  # float >= 0 [gyroscopic constant]; default 0.2
   k_m: 0.0002  # float >= 0 [N·m·s²/rad (main-rotor reaction on yaw)]; default 0.0002
   k_t: 2.6e-05  # float >= 0 [N·m·s²/rad (tail-rotor reaction on pitch)]; default 2.6e-05

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, get_args, get_origin, get_type_hints
@@ -89,28 +90,32 @@ class SensingConfig:
     )
 
 
+MAX_MASS_KG = 100.0  # a laboratory rig's parts, with room to spare: far beyond them the physics overflows
+MAX_LENGTH_M = 10.0
+
+
 @dataclass(frozen=True)
 class PlantConfig:
     """TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table."""
 
     # appendix table (Feedback Instruments 33-220)
-    m_b_kg: float = spec(0.022, unit="kg", lo=0.0)
-    m_cb_kg: float = spec(0.068, unit="kg", lo=0.0)
-    m_m_kg: float = spec(0.014, unit="kg", lo=0.0)
-    m_mr_kg: float = spec(0.236, unit="kg", lo=0.0)
-    m_ms_kg: float = spec(0.219, unit="kg", lo=0.0)
-    m_t_kg: float = spec(0.015, unit="kg", lo=0.0)
-    m_tr_kg: float = spec(0.221, unit="kg", lo=0.0)
-    m_ts_kg: float = spec(0.119, unit="kg", lo=0.0)
-    m_h_kg: float = spec(0.0, unit="kg (J3 = m_h h²/3; not in the paper's table)", lo=0.0)
-    r_ms_m: float = spec(0.155, unit="m", lo=0.0)
-    r_ts_m: float = spec(0.10, unit="m", lo=0.0)
-    h_m: float = spec(0.06, unit="m", lo=0.0)
-    g_m_s2: float = spec(9.8, unit="m/s²", lo=0.0)
-    l_t_m: float = spec(0.282, unit="m", lo=0.0, lo_open=True)
-    l_m_m: float = spec(0.246, unit="m", lo=0.0, lo_open=True)
-    l_b_m: float = spec(0.29, unit="m", lo=0.0)
-    l_cb_m: float = spec(0.276, unit="m", lo=0.0)
+    m_b_kg: float = spec(0.022, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_cb_kg: float = spec(0.068, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_m_kg: float = spec(0.014, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_mr_kg: float = spec(0.236, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_ms_kg: float = spec(0.219, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_t_kg: float = spec(0.015, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_tr_kg: float = spec(0.221, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_ts_kg: float = spec(0.119, unit="kg", lo=0.0, hi=MAX_MASS_KG)
+    m_h_kg: float = spec(0.0, unit="kg (J3 = m_h h²/3; not in the paper's table)", lo=0.0, hi=MAX_MASS_KG)
+    r_ms_m: float = spec(0.155, unit="m", lo=0.0, hi=MAX_LENGTH_M)
+    r_ts_m: float = spec(0.10, unit="m", lo=0.0, hi=MAX_LENGTH_M)
+    h_m: float = spec(0.06, unit="m", lo=0.0, hi=MAX_LENGTH_M)
+    g_m_s2: float = spec(9.8, unit="m/s²", lo=0.0, hi=100.0)
+    l_t_m: float = spec(0.282, unit="m", lo=0.0, lo_open=True, hi=MAX_LENGTH_M)
+    l_m_m: float = spec(0.246, unit="m", lo=0.0, lo_open=True, hi=MAX_LENGTH_M)
+    l_b_m: float = spec(0.29, unit="m", lo=0.0, hi=MAX_LENGTH_M)
+    l_cb_m: float = spec(0.276, unit="m", lo=0.0, hi=MAX_LENGTH_M)
     k_g: float = spec(0.2, unit="gyroscopic constant", lo=0.0)
     k_m: float = spec(2e-4, unit="N·m·s²/rad (main-rotor reaction on yaw)", lo=0.0)
     k_t: float = spec(2.6e-5, unit="N·m·s²/rad (tail-rotor reaction on pitch)", lo=0.0)
@@ -742,7 +747,8 @@ def trial_memory_bytes(cfg: Config) -> int:
     """
     n_inner = cfg.trial.duration_s / cfg.control.sample_time_s
     n_outer = cfg.trial.duration_s / cfg.ilc.period_s
-    return int(_BASE_BYTES + _BYTES_PER_INNER_SAMPLE * n_inner + _BYTES_PER_LIFTED_ENTRY * n_outer**2)
+    need = _BASE_BYTES + _BYTES_PER_INNER_SAMPLE * n_inner + _BYTES_PER_LIFTED_ENTRY * n_outer**2
+    return int(need) if math.isfinite(need) else sys.maxsize  # a duration near the float limit
 
 
 def _cross_checks(cfg: Config, errors: list[str]) -> None:

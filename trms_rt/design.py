@@ -87,7 +87,7 @@ def q_filter_matrix(n: int, sigma_samples: float, breaks: Sequence[int] = ()) ->
     (sample indices) it is block-diagonal: each stretch between two breaks is filtered on its own,
     so nothing after a break is smoothed into the samples before it (nor the other way).
     """
-    if sigma_samples <= 0.0:
+    if sigma_samples < 1e-3:  # narrower than a thousandth of a sample: the identity (and no overflow)
         return np.eye(n)
     edges = [0, *sorted({int(b) for b in breaks if 0 < b < n}), n]
     q = np.zeros((n, n))

@@ -28,6 +28,10 @@ class DesignError(TrmsError, ValueError):
     """A controller design condition does not hold (e.g. A not Hurwitz)."""
 
 
+class PlantDiverged(TrmsError, ArithmeticError):
+    """The simulated rig's integration left the finite numbers: its plant parameters are not a rig's."""
+
+
 class ControlSocketError(TrmsError, OSError):
     """The control socket of ``trms-rt serve`` could not be reached, bound or answered badly."""
 

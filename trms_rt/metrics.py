@@ -163,4 +163,5 @@ def bound_problems(
 
 def rms(x: np.ndarray) -> np.ndarray:
     """Root mean square along axis 0."""
-    return np.asarray(np.sqrt(np.mean(np.square(x), axis=0)), dtype=float)
+    with np.errstate(over="ignore"):  # a diverged trial's errors: inf is the answer, not a warning
+        return np.asarray(np.sqrt(np.mean(np.square(x), axis=0)), dtype=float)

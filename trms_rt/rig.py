@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from trms_rt.config import Config
+from trms_rt.errors import PlantDiverged
 from trms_rt.model import derive_parameters
 from trms_rt.plant import Measurement, PlantState, advance, angle_resolution_rad, measure, rest_state
 
@@ -75,10 +76,24 @@ class SimulatedRig:
             a = self._applied
             a.append(self.cmd)
             d = self.delay_periods
-            self.state = advance(
-                self.params, self.state, a[-2 - d], a[-1 - d], self.dt_s, self.substeps, self.delay_substeps, self.ideal
-            )
+            self.state = self._advanced(a[-2 - d], a[-1 - d], self.substeps, self.delay_substeps)
         return self.sample()
+
+    def _advanced(self, first: Command, then: Command, substeps: int, switch: int) -> PlantState:
+        """:func:`advance` from the current state; :class:`PlantDiverged` when it leaves the finite numbers."""
+        try:
+            state = advance(self.params, self.state, first, then, self.dt_s, substeps, switch, self.ideal)
+        except (ValueError, OverflowError):  # cos(inf), exp overflow: the same divergence, caught one substep on
+            state = self.state._replace(yaw=math.nan)
+        if not math.isfinite(sum(state)):
+            raise PlantDiverged(
+                f"the simulated rig diverged by {self.state.t + substeps * self.dt_s:.3g} s into the trial "
+                "(its state is no longer finite): "
+                "the plant parameters (plant.*) do not describe a rig that plant.integration_rate_hz "
+                f"{1.0 / self.dt_s:g} Hz can integrate; compare them with `trms-rt show-config` or fit them to "
+                "the rig with `trms-rt identify`"
+            )
+        return state
 
     def run_until(self, wall_s: float) -> None:
         """Real time: integrate up to ``wall_s`` (whole substeps), each command from its delayed start on."""
@@ -95,7 +110,7 @@ class SimulatedRig:
         assert self.wall_s is not None
         n = int((wall_s - self.wall_s) / self.dt_s)
         if n > 0:
-            self.state = advance(self.params, self.state, self.cmd, self.cmd, self.dt_s, n, 0, self.ideal)
+            self.state = self._advanced(self.cmd, self.cmd, n, 0)
             self.wall_s += n * self.dt_s
 
     def sample(self) -> Measurement:

@@ -156,3 +156,51 @@ def test_a_reference_or_start_beyond_the_soft_limits_is_refused_before_a_trial(o
     with pytest.raises(ConfigError) as exc:
         make_scenario(cfg)
     assert any(words in p and "limit" in p for p in exc.value.problems), exc.value.problems
+
+
+def _leaf_paths(mapping: dict, prefix: tuple = ()) -> list[tuple]:
+    out: list[tuple] = []
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            out += _leaf_paths(value, (*prefix, key))
+        elif not isinstance(value, list) or all(isinstance(v, (int, float)) for v in value):
+            out.append((*prefix, key))
+    return out
+
+
+SHIPPED_MAPPING = yaml.safe_load(render_yaml(Config()))
+NUMERIC_LEAVES = [p for p in _leaf_paths(SHIPPED_MAPPING) if p[0] != "faults"]
+EXTREMES = [1e308, -1e308, 5e-324, 1e30, -1e30, 2**70, 0, -1, 1e15]
+
+
+@settings(max_examples=120, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(NUMERIC_LEAVES), st.sampled_from(EXTREMES)), min_size=1, max_size=2))
+def test_extreme_numbers_anywhere_are_refused_or_make_a_scenario_never_an_overflow(changes):
+    """A value the schema lets through must also survive the derived physics (inertias, memory, filters)."""
+    from trms_rt.trials import make_scenario
+
+    data = yaml.safe_load(render_yaml(Config()))
+    for path, value in changes:
+        node = data
+        for key in path[:-1]:
+            node = node[key]
+        old = node[path[-1]]
+        node[path[-1]] = [value] * len(old) if isinstance(old, list) else value
+    try:
+        cfg = parse_config_text(yaml.safe_dump(data).encode(), "extreme.yaml")
+        make_scenario(cfg)
+    except ConfigError:
+        pass
+
+
+@pytest.mark.parametrize(
+    "overrides, words",
+    [
+        ({"plant": {"l_t_m": 1e308}}, "plant.l_t_m"),
+        ({"plant": {"m_b_kg": 1e200}}, "plant.m_b_kg"),
+        ({"trial": {"duration_s": 1e308}}, "GiB per trial"),
+    ],
+)
+def test_values_whose_physics_would_overflow_are_refused_by_name(overrides, words):
+    _, errors = validate(overrides)
+    assert any(words in e for e in errors), errors

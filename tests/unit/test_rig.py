@@ -99,3 +99,17 @@ def test_real_time_commands_act_after_the_actuation_delay():
     rig.zero()
     rig.run_until(0.2)
     assert rig.state.omega_main < before
+
+
+def test_a_plant_whose_integration_diverges_is_a_named_error_not_a_math_error():
+    from trms_rt.errors import PlantDiverged, TrmsError
+
+    rig = rig_with(k_g=1e30)  # schema-valid, not a rig: the gyroscopic term explodes at the first spin-up
+    with pytest.raises(PlantDiverged) as exc:
+        for _ in range(200):
+            rig.step()
+            rig.apply((1.0, 2.0))
+    assert isinstance(exc.value, TrmsError) and isinstance(exc.value, ArithmeticError)
+    assert "plant parameters (plant.*)" in str(exc.value) and "trms-rt identify" in str(exc.value)
+    rig.reset((0.0, 0.0))  # a new trial starts from a finite state again
+    assert rig.step().yaw == 0.0

@@ -111,18 +111,25 @@ def table_header(first) -> str:
     )
 
 
+def rad_cell(x: float) -> str:
+    """An error in rad, 8 wide: fixed point, or exponent form past what 8.4f fits (a diverged trial)."""
+    return f"{x:8.4f}" if abs(x) < 1e3 else f"{x:8.1e}"
+
+
 def table_row(r) -> str:
     cells = []
     for s in r.steps:
-        ratio = "" if s.ratio is None else f"/{s.ratio:4.2f}x"
-        cells.append(f"{fmt_s(s.settling_s)}{ratio:>7} {s.overshoot_pct:3.0f}%")
+        ratio = "" if s.ratio is None else f"/{s.ratio:4.2f}x" if s.ratio < 1e3 else f"/{s.ratio:.0e}x"
+        over = f"{s.overshoot_pct:3.0f}" if s.overshoot_pct < 1e4 else f"{s.overshoot_pct:.0e}"
+        cells.append(f"{fmt_s(s.settling_s)}{ratio:>7} {over}%")
     sat = f"{100 * r.saturation_share[0]:3.0f}/{100 * r.saturation_share[1]:<3.0f}"
     upd = "accepted" if r.update.accepted else f"rejected ({r.update.reason})"
     if r.aborted:
         upd = f"ABORTED: {r.aborted}"
     return (
-        f"{r.trial:5d} {r.rms_rad[0]:8.4f} {r.rms_rad[1]:8.4f} {r.max_abs_error_rad[0]:8.4f} "
-        f"{r.max_abs_error_rad[1]:8.4f} {r.learning_rms_rad[0]:8.4f} {r.learning_rms_rad[1]:8.4f}  "
+        f"{r.trial:5d} "
+        + " ".join(rad_cell(x) for x in (*r.rms_rad, *r.max_abs_error_rad, *r.learning_rms_rad))
+        + "  "
         + "  ".join(f"{c:>16}" for c in cells)
         + f"  {sat:>9}  {upd}"
     )

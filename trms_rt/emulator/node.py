@@ -26,6 +26,8 @@ import numpy as np
 
 from trms_rt.config import Config
 from trms_rt.emulator.faults import FaultInjector
+from trms_rt.errors import PlantDiverged
+from trms_rt.plant import Measurement
 from trms_rt.protocol.codec import (
     ARM_ARMED,
     ARM_DISARMED,
@@ -35,6 +37,7 @@ from trms_rt.protocol.codec import (
     NMT_OPERATIONAL,
     NMT_PREOPERATIONAL,
     NODE_ARMED,
+    NODE_FAULT,
     NODE_READY,
     NODE_TIMEOUT_ZEROED,
     Protocol,
@@ -64,6 +67,9 @@ class IoNode:
         self.events = events or sys.stdout
         self.ts = cfg.control.sample_time_s
         self.rig = SimulatedRig(cfg)  # the same plant, noise and delay as the in-process `sim` backend
+        self.plant_fault: str | None = None  # why the simulated rig stopped (it diverged); cleared by EMU_RESET
+        pose = cfg.trial.initial_angles_rad
+        self._last_measurement = Measurement(pose[0], pose[1], 0.0, 0.0)
         self.timeout_cycles = protocol.node_timeout_cycles
         self.faults = FaultInjector(cfg.emulator.faults, seed=cfg.plant.seed)
         self.ids = {f.frame_id: n for n, f in protocol.frames.items()}
@@ -193,14 +199,10 @@ class IoNode:
             if f.kind == "reboot" and cycle == f.at_cycle:
                 self.reboot()
         self._deaf = any(f.kind == "deaf" for f in sync_faults)
-        if self.mode == "lockstep":
-            m = self.rig.step()  # the timeout below zeroes from the next period on, as a real node's would
-            self.syncs_since_cmd += 1
-            if self.armed and self.syncs_since_cmd > self.timeout_cycles:
-                self._zero("timeout", self.syncs_since_cmd * self.ts)
-        else:
-            self.rig.run_until(now)
-            m = self.rig.sample()
+        try:
+            m = self._measure(now)
+        except PlantDiverged as exc:
+            m = self._plant_diverged(exc)
         self._flush_held(now, cycle)
         self._emit("MEAS_ANGLES", {"NodeState": self.node_state, "Yaw": m.yaw, "Pitch": m.pitch}, cycle)
         self._emit(
@@ -217,6 +219,28 @@ class IoNode:
         row[0], row[1], row[2], row[3] = self.trial, cycle, self._rx_ns, time.monotonic_ns()
         self.timing_rows += 1
         self._last_sync_wall = time.monotonic()
+
+    def _measure(self, now: float) -> Measurement:
+        if self.plant_fault is not None:  # the rig's state is not finite: report where it last was
+            return self._last_measurement
+        if self.mode == "lockstep":
+            m = self.rig.step()  # the timeout below zeroes from the next period on, as a real node's would
+            self.syncs_since_cmd += 1
+            if self.armed and self.syncs_since_cmd > self.timeout_cycles:
+                self._zero("timeout", self.syncs_since_cmd * self.ts)
+        else:
+            self.rig.run_until(now)
+            m = self.rig.sample()
+        self._last_measurement = m
+        return m
+
+    def _plant_diverged(self, exc: PlantDiverged) -> Measurement:
+        """The simulated rig left the finite numbers: outputs zeroed and the node in Fault until EMU_RESET."""
+        self._zero("fault")
+        self.node_state = NODE_FAULT
+        self.plant_fault = str(exc)
+        self.event("plant_diverged", reason=self.plant_fault)
+        return self._last_measurement
 
     def on_command(self, d) -> None:
         if self._deaf:
@@ -243,6 +267,9 @@ class IoNode:
         if arm != ARM_ARMED:
             self._zero("estop")
             return
+        if self.plant_fault is not None:
+            self.stats["arm_refused_fault"] = self.stats.get("arm_refused_fault", 0) + 1
+            return  # the rig is gone: nothing to drive until EMU_RESET starts it again
         if not self.armed:
             if (self.zeroed_by_timeout or self.needs_disarm) and not self.seen_disarm:
                 self.stats["arm_refused_needs_disarm"] = self.stats.get("arm_refused_needs_disarm", 0) + 1
@@ -267,6 +294,10 @@ class IoNode:
         self.flags = 0
         self.last_cmd_wall, self.syncs_since_cmd = None, 0
         self.trial = int(d.values["Trial"])
+        if keep and self.plant_fault is not None:
+            self.node_state = NODE_FAULT  # kept state is the diverged one: still nothing to drive
+        else:
+            self.plant_fault = None
         if self.hold_collections:
             gc.collect()  # between trials, where a pause costs nothing
         self.event("trial_reset", trial=int(d.values["Trial"]), keep_state=keep)
