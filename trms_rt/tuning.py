@@ -246,6 +246,8 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
                 score = float(row["score"])
             except (TypeError, ValueError):
                 raise ValueError(f"{path}: row {n} has a value that is not a number") from None
+            if not score >= 0.0:  # an excess ≥ 0, inf for a candidate the schema refused; never NaN
+                raise ValueError(f"{path}: row {n} has score {score!r}; a candidate's score is a number >= 0 (or inf)")
             if not all(SPACE[k][0] <= v <= SPACE[k][1] for k, v in params.items()):
                 raise ValueError(f"{path}: row {n} has a setting outside the search space")
             rows.append((params, score))

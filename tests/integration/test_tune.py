@@ -119,6 +119,25 @@ def test_nothing_is_overwritten_and_a_foreign_csv_is_not_resumed(short_config, t
     assert code == 2 and "exists" in err and (tmp_path / "tuned.yaml").read_text() == "mine\n"
 
 
+@pytest.mark.parametrize("score, ok", [("nan", False), ("-1", False), ("inf", True), ("0.25", True)])
+def test_a_results_row_with_a_score_no_candidate_can_have_is_refused(tmp_path, score, ok):
+    import csv
+
+    row = {k: lo * 1.0001 if lo > 0 else (lo + hi) / 2 for k, (lo, hi, _log) in SPACE.items()}
+    path = tmp_path / "r.csv"
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, CSV_FIELDS)
+        w.writeheader()
+        w.writerow(
+            {"candidate": 0, "score": score, **row, "aborted": 0, "rejected": 0, "wall_s": 1, "worst_corner": "x"}
+        )
+    if ok:  # inf is what a candidate the schema refused scores
+        assert read_rows(path)[0][1] == float(score)
+    else:
+        with pytest.raises(ValueError, match="row 2 has score"):
+            read_rows(path)
+
+
 def test_the_score_counts_ratios_aborts_and_rejections():
     def trial(k, ratio, aborted=None, update="accepted"):
         return {
