@@ -34,3 +34,4 @@ def test_the_emulated_node_reports_fault_and_the_trial_stops_safely(hil_config):
     )
     assert "Traceback" not in res.stderr, res.stderr
     assert "the I/O node reports state Fault" in res.stdout, (res.stdout, res.stderr)
+    assert "emulator: trms-rt emulate: the simulated rig diverged" in res.stderr  # the operator sees why

@@ -240,6 +240,8 @@ class IoNode:
         self.node_state = NODE_FAULT
         self.plant_fault = str(exc)
         self.event("plant_diverged", reason=self.plant_fault)
+        # the events may go nowhere (`trms-rt hil`); the launcher shows the node's stderr
+        sys.stderr.write(f"trms-rt emulate: {self.plant_fault}; outputs zeroed, node in Fault until EMU_RESET\n")
         return self._last_measurement
 
     def on_command(self, d) -> None:
