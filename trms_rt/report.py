@@ -6,6 +6,7 @@ test can check them against the log without looking at pixels.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +157,44 @@ def _step_cell(st: dict) -> str:
     return f"{st['axis']}@{st['t_s']:g}s: {settle}{ratio}, {st['overshoot_pct']:.1f}%"
 
 
+TITLE = "# trms-rt report: "  # summary.md's first line, then the log's file name
+
+
+def _check_not_another_report(out: Path, log_name: str) -> None:
+    """Refuse ``out`` when its summary.md is another log's report, or not a report at all."""
+    summary = out / "summary.md"
+    if not summary.is_file():
+        return
+    with open(summary, encoding="utf-8", errors="replace") as fh:
+        first = fh.readline(500).rstrip("\n")
+    if first == TITLE + log_name:
+        return  # this log's report again: its files are replaced
+    held = f"the report of {first[len(TITLE) :]!r}" if first.startswith(TITLE) else "a summary.md that is no report"
+    raise LogError(f"-o {out}: holds {held}; nothing is written over it: give another -o (or move that one away)")
+
+
+def _replace_with(dst: Path, data: bytes) -> None:
+    """Put ``data`` at ``dst`` whole: a temporary file beside it, renamed over it (a symlink there is replaced, not followed)."""
+    from trms_rt.newfile import temp_beside
+
+    tmp = temp_beside(dst)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, dst)
+    except OSError as exc:
+        raise LogError(f"-o {dst.parent}: {dst.name} cannot be written ({exc.strerror or exc})") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _save_figure(fig, dst: Path) -> None:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=80, format="png")
+    _replace_with(dst, buf.getvalue())
+
+
 def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None) -> tuple[list[Path], dict]:
     """Write the PNG figures and summary.md; returns the files and the data behind them."""
     import matplotlib
@@ -166,6 +205,7 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise LogError(f"-o {out}: exists and is not a directory; give a directory for the figures")
+    _check_not_another_report(out, Path(path).name)
     d = report_data(path, trial)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -185,7 +225,7 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
         axes[1].set_xlabel("t [s]")
         fig.suptitle(title.format(k=k))
         fig.tight_layout()
-        fig.savefig(out / name, dpi=80)
+        _save_figure(fig, out / name)
         plt.close(fig)
         files.append(out / name)
     for name, rotor, col in (
@@ -202,7 +242,7 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
             ax.grid(alpha=0.3)
         fig.suptitle(f"Fig. {10 if col else 11}: {rotor} rotor speed and its derivative (trial {k})")
         fig.tight_layout()
-        fig.savefig(out / name, dpi=80)
+        _save_figure(fig, out / name)
         plt.close(fig)
         files.append(out / name)
     conv = d["convergence"]
@@ -217,7 +257,7 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
     if len(conv):
         ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "convergence.png", dpi=80)
+    _save_figure(fig, out / "convergence.png")
     plt.close(fig)
     files.append(out / "convergence.png")
     md = [
@@ -232,8 +272,8 @@ def write_report(path: str | Path, out_dir: str | Path, trial: int | None = None
         )
     if d["problems"]:  # a damaged or unfinished log: the figures show what could be read
         md += ["", "## Problems in the log", ""] + [f"- {p}" for p in d["problems"]]
-    (out / "summary.md").write_text(
-        f"# trms-rt report: {Path(path).name}\n\nFigures for trial {k}.\n\n" + "\n".join(md) + "\n"
+    _replace_with(
+        out / "summary.md", (f"{TITLE}{Path(path).name}\n\nFigures for trial {k}.\n\n" + "\n".join(md) + "\n").encode()
     )
     files.append(out / "summary.md")
     return files, d

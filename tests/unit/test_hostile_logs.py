@@ -75,6 +75,32 @@ def test_report_on_a_log_without_cycles_or_without_that_trial(tmp_path, good_log
     assert code == 2 and "is not a directory" in err and (tmp_path / "afile").read_text() == "x"
 
 
+def test_report_never_writes_over_another_logs_report_or_through_a_symlink(tmp_path, good_log):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "r"
+    code, first, err = run("report", str(good_log), "-o", str(out))
+    assert code == 0, err
+    code, again, err = run("report", str(good_log), "-o", str(out))  # the same log again: replaced
+    assert code == 0 and again == first, err
+    other = tmp_path / "other.mcap"
+    other.write_bytes(good_log.read_bytes())
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    code, _, err = run("report", str(other), "-o", str(out))
+    assert code == 2 and "holds the report of 'good.mcap'" in err, err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    victim = tmp_path / "victim.png"
+    victim.write_bytes(b"keep")
+    figure = out / "convergence.png"
+    figure.unlink()
+    figure.symlink_to(victim)
+    code, _, err = run("report", str(good_log), "-o", str(out))
+    assert code == 0 and victim.read_bytes() == b"keep" and not figure.is_symlink(), err
+    (out / "summary.md").write_text("my notes\n")
+    code, _, err = run("report", str(good_log), "-o", str(out))
+    assert code == 2 and "no report" in err and (out / "summary.md").read_text() == "my notes\n"
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
 def test_recover_never_writes_over_its_input(tmp_path, good_log):
     src = tmp_path / "k.mcap"
     src.write_bytes(good_log.read_bytes())
