@@ -228,3 +228,40 @@ def test_serve_refuses_an_empty_live_address_too(shipped_config_path, tmp_path, 
     monkeypatch.chdir(tmp_path)  # serve opens its log and state here before it looks at --live
     code, _, err = run("serve", "-c", str(shipped_config_path), "--live", "")
     assert code == 2 and "give [HOST:]PORT" in err, err
+
+
+def test_init_writes_a_config_and_dbc_that_load_and_never_writes_over_anything(tmp_path):
+    from trms_rt.config import load_config
+
+    d = tmp_path / "rig"
+    code, out, err = run("init", str(d))
+    assert code == 0 and sorted(p.name for p in d.iterdir()) == ["trms.dbc", "trms.yaml"], err
+    assert load_config(d / "trms.yaml").bus.dbc_file == str(d / "trms.dbc")
+    code, _, err = run("check-config", str(d / "trms.yaml"))
+    assert code == 0, err
+    (d / "trms.yaml").write_text("mine\n")
+    code, _, err = run("init", str(d))
+    assert code == 2 and "already exist" in err and (d / "trms.yaml").read_text() == "mine\n"
+    (tmp_path / "afile").write_text("x")
+    code, _, err = run("init", str(tmp_path / "afile"))
+    assert code == 2 and "not a directory" in err
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    code, _, err = run("init", str(tmp_path / "dangling"))
+    assert code == 2 and "symlink to nothing" in err and not (tmp_path / "nowhere").exists()
+
+
+def test_init_leaves_a_file_that_appears_while_it_runs(tmp_path, monkeypatch):
+    import trms_rt.newfile as newfile
+
+    real = newfile.publish_new
+
+    def racing(tmp, dst):  # another process makes trms.dbc between init's check and its write
+        if dst.name == "trms.dbc":
+            dst.write_text("theirs\n")
+        return real(tmp, dst)
+
+    monkeypatch.setattr(newfile, "publish_new", racing)
+    code, _, err = run("init", str(tmp_path / "rig"))
+    assert code == 2 and "appeared while init ran" in err
+    assert (tmp_path / "rig" / "trms.dbc").read_text() == "theirs\n"
+    assert not [p for p in (tmp_path / "rig").iterdir() if p.name.endswith(".tmp")]

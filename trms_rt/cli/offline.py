@@ -299,6 +299,9 @@ def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.dir.exists() and not args.dir.is_dir():
         err.write(f"trms-rt init: {args.dir} exists and is not a directory; give a directory\n")
         return 2
+    if args.dir.is_symlink() and not args.dir.exists():
+        err.write(f"trms-rt init: {args.dir} is a symlink to nothing; give a directory (or make the one it names)\n")
+        return 2
     taken = [n for n in names if (args.dir / n).exists() or (args.dir / n).is_symlink()]
     if taken:
         err.write(
@@ -306,11 +309,19 @@ def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             "(files are never overwritten: choose another directory or move them away)\n"
         )
         return 2
+    from trms_rt.newfile import publish_new, temp_beside
+
     args.dir.mkdir(parents=True, exist_ok=True)
     for n in names:
-        tmp = args.dir / f".{n}.tmp"
-        tmp.write_bytes((DATA / n).read_bytes())
-        tmp.replace(args.dir / n)
+        tmp = temp_beside(args.dir / n)
+        try:
+            tmp.write_bytes((DATA / n).read_bytes())
+            publish_new(tmp, args.dir / n)  # never over a file made since the check above
+        except FileExistsError:
+            err.write(f"trms-rt init: {args.dir / n} appeared while init ran; it was left as it is\n")
+            return 2
+        finally:
+            tmp.unlink(missing_ok=True)
     out.write(
         f"wrote {args.dir / names[0]} and {args.dir / names[1]}; edit them for your rig, then "
         f"`trms-rt check-config {args.dir / names[0]}` and `trms-rt simulate -c {args.dir / names[0]}`\n"
