@@ -1,11 +1,12 @@
 """The figure of a tuning study: how the score fell, and where the best settings sit in the space.
 
 ``study_data`` returns the arrays behind the figure (a test checks them against the CSV);
-``write_study_plot`` draws them with headless matplotlib (extra ``report``).
+``study_plot_png`` draws them with headless matplotlib (extra ``report``).
 """
 
 from __future__ import annotations
 
+import io
 import itertools
 import math
 from pathlib import Path
@@ -32,8 +33,12 @@ def study_data(results_csv: Path) -> dict[str, Any]:
     return {"scores": scores, "best_so_far": best_so_far, "best_params": params, "position": position}
 
 
-def write_study_plot(results_csv: Path, out_png: Path) -> dict[str, Any]:
-    """Draw :func:`study_data` of ``results_csv`` into ``out_png``; returns the data."""
+def study_plot_png(results_csv: Path) -> tuple[bytes, dict[str, Any]]:
+    """Draw :func:`study_data` of ``results_csv``; returns the PNG's bytes and the data.
+
+    The caller writes the bytes (as a new file): ``savefig`` given a name without a suffix would
+    add ``.png`` to it, past the check that the name was free.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -60,6 +65,7 @@ def write_study_plot(results_csv: Path, out_png: Path) -> dict[str, Any]:
     ax2.axvline(1.0, color="k", lw=0.8)
     ax2.set_xlabel("best candidate's setting within the search space (0 = low bound, 1 = high)")
     fig.tight_layout()
-    fig.savefig(out_png, dpi=110)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=110, format="png")
     plt.close(fig)
-    return d
+    return buf.getvalue(), d

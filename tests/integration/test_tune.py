@@ -214,10 +214,12 @@ def test_parallel_candidates_are_in_flight_together_and_a_finished_one_is_replac
 def test_the_study_plot_is_drawn_from_the_results_and_never_over_a_file(short_config, tmp_path):
     from trms_rt.tune_plot import study_data
 
-    png = tmp_path / "study.png"
+    png = tmp_path / "study"  # no suffix: matplotlib would have written study.png
+    (tmp_path / "study.png").write_bytes(b"keep")
     code, out, err = tune(short_config, tmp_path, "--workers", "1", "--plot", str(png))
     assert code == 0, err
     assert f"wrote {png}" in out and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "study.png").read_bytes() == b"keep"
     d = study_data(tmp_path / "r.csv")
     scores = [s for _, s in read_rows(tmp_path / "r.csv")]
     assert d["scores"] == scores and d["best_so_far"][-1] == min(scores)

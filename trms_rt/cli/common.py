@@ -205,8 +205,8 @@ def check_new_file(flag: str, p: Path) -> None:
         )
 
 
-def write_new_file(flag: str, path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all, and never over a file that exists by then.
+def write_new_file(flag: str, path: Path, text: str | bytes) -> None:
+    """Write ``text`` (UTF-8, or bytes as they are) to ``path`` whole or not at all, never over a file that exists by then.
 
     A temporary file beside it is written and fsynced, then put at ``path`` by
     :func:`trms_rt.newfile.publish_new`, which fails if another run made ``path`` meanwhile.
@@ -216,8 +216,8 @@ def write_new_file(flag: str, path: Path, text: str) -> None:
 
     tmp = temp_beside(path)
     try:
-        with open(tmp, "x", encoding="utf-8") as fh:
-            fh.write(text)
+        with open(tmp, "xb") as fh:
+            fh.write(text.encode("utf-8") if isinstance(text, str) else text)
             fh.flush()
             os.fsync(fh.fileno())
         publish_new(tmp, path)

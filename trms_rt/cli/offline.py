@@ -467,9 +467,10 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"best score {score:.4g}; wrote {args.out}\n"
     )
     if args.plot is not None:
-        from trms_rt.tune_plot import write_study_plot
+        from trms_rt.tune_plot import study_plot_png
 
-        write_study_plot(args.results, args.plot)
+        png, _ = study_plot_png(args.results)
+        write_new_file("--plot", args.plot, png)
         out.write(f"wrote {args.plot}\n")
     return 0
 
@@ -506,7 +507,11 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         raise ConfigError(
             f"{csv_path} exists (the experiment writes its reference there): move it or choose another --log"
         )
-    np.savetxt(csv_path, rows, delimiter=",", header="t_s,yaw_rad,pitch_rad", comments="", fmt="%.6f")
+    import io
+
+    text = io.StringIO()
+    np.savetxt(text, rows, delimiter=",", header="t_s,yaw_rad,pitch_rad", comments="", fmt="%.6f")
+    write_new_file("--log", csv_path, text.getvalue())  # beside the log; never over a file made meanwhile
     cfg = dataclasses.replace(
         cfg,
         reference=dataclasses.replace(cfg.reference, kind="csv", csv_file=str(csv_path)),
