@@ -51,27 +51,43 @@ def publish_new(tmp: Path, dst: Path) -> None:
         raise
 
 
-def save_new_array(path: Path, array) -> None:
-    """``numpy.save`` to exactly ``path`` (no ``.npy`` appended), whole, never over a file that exists.
+def write_new(path: Path, data: bytes) -> None:
+    """``data`` at exactly ``path``, whole, never over a file that exists by then.
+
+    A temporary file beside it is written and fsynced, then put in place by :func:`publish_new`.
 
     Raises
     ------
     FileExistsError
-        ``path`` exists: nothing was written.
+        ``path`` exists (or appeared meanwhile): nothing was written.
     OSError
         ``path`` cannot be made.
     """
-    import numpy as np
-
     tmp = temp_beside(path)
     try:
         with open(tmp, "xb") as fh:
-            np.save(fh, array)
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         publish_new(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def _npy_bytes(array) -> bytes:
+    """``array`` in the ``.npy`` format (``numpy.save`` given a name would add ``.npy`` to it)."""
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.save(buf, array)
+    return buf.getvalue()
+
+
+def save_new_array(path: Path, array) -> None:
+    """``numpy.save`` to exactly ``path`` (no ``.npy`` appended) with :func:`write_new`."""
+    write_new(path, _npy_bytes(array))
 
 
 def save_array_kept(path: Path, array) -> tuple[Path, str]:
@@ -90,8 +106,9 @@ def save_array_kept(path: Path, array) -> tuple[Path, str]:
     OSError
         Neither ``path`` nor the fallback could be written.
     """
+    data = _npy_bytes(array)
     try:
-        save_new_array(path, array)
+        write_new(path, data)
         return path, ""
     except FileExistsError:
         why = "exists (made while this ran?); nothing is overwritten"
@@ -99,11 +116,9 @@ def save_array_kept(path: Path, array) -> tuple[Path, str]:
         why = f"cannot be written ({exc.strerror or exc})"
     import tempfile
 
-    import numpy as np
-
     fd, name = tempfile.mkstemp(prefix=f"{path.stem or 'rows'}.", suffix=".npy", dir=tempfile.gettempdir())
     with os.fdopen(fd, "wb") as fh:
-        np.save(fh, array)
+        fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
     return Path(name), why

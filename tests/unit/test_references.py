@@ -54,25 +54,18 @@ def test_csv_reference(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "text,msg", [("0,1,2\nx,y\n", "line 2"), ("0,1,2\n", "at least 2"), ("0,1,2\n0,1,2\n", "strictly increasing")]
-)
-def test_bad_csv(tmp_path, text, msg):
-    p = tmp_path / "bad.csv"
-    p.write_text(text)
-    with pytest.raises(ConfigError, match=msg):
-        load_csv(str(p))
-
-
-@pytest.mark.parametrize(
-    "text, msg",
+    "text,msg",
     [
+        ("0,1,2\nx,y\n", "line 2"),
+        ("0,1,2\n", "at least 2"),
+        ("0,1,2\n0,1,2\n", "strictly increasing"),
         ("t_s,pitch_rad,yaw_rad\n0,0,0\n30,0.4,0\n", "the header is"),  # read in order, the axes would swap
         ("t_s,yaw_rad,pitch_rad,extra\n0,0,0,1\n30,0,0,1\n", "the header is"),
         ("0,0,0,1\n30,0,0,1\n", "the header is"),  # a fourth number is not dropped
         ("t_s,yaw_rad,pitch_rad\n0,0,0\n30,0,0,5\n", "line 3"),
     ],
 )
-def test_a_csv_whose_columns_are_not_time_yaw_pitch_is_refused(tmp_path, text, msg):
+def test_bad_csv(tmp_path, text, msg):
     p = tmp_path / "bad.csv"
     p.write_text(text)
     with pytest.raises(ConfigError, match=msg):

@@ -8,7 +8,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import os
 from pathlib import Path
 from typing import TextIO
 
@@ -111,16 +110,21 @@ def table_header(first) -> str:
     )
 
 
+def fixed_or_exp(x: float, fixed: str, limit: float, exp: str) -> str:
+    """``x`` in the ``fixed`` format, or in ``exp`` from ``limit`` on (a diverged trial's 300-digit numbers)."""
+    return format(x, fixed if abs(x) < limit else exp)
+
+
 def rad_cell(x: float) -> str:
-    """An error in rad, 8 wide: fixed point, or exponent form past what 8.4f fits (a diverged trial)."""
-    return f"{x:8.4f}" if abs(x) < 1e3 else f"{x:8.1e}"
+    """An error in rad, 8 wide: fixed point, or exponent form past what 8.4f fits."""
+    return fixed_or_exp(x, "8.4f", 1e3, "8.1e")
 
 
 def table_row(r) -> str:
     cells = []
     for s in r.steps:
-        ratio = "" if s.ratio is None else f"/{s.ratio:4.2f}x" if s.ratio < 1e3 else f"/{s.ratio:.0e}x"
-        over = f"{s.overshoot_pct:3.0f}" if s.overshoot_pct < 1e4 else f"{s.overshoot_pct:.0e}"
+        ratio = "" if s.ratio is None else f"/{fixed_or_exp(s.ratio, '4.2f', 1e3, '.0e')}x"
+        over = fixed_or_exp(s.overshoot_pct, "3.0f", 1e4, ".0e")
         cells.append(f"{fmt_s(s.settling_s)}{ratio:>7} {over}%")
     sat = f"{100 * r.saturation_share[0]:3.0f}/{100 * r.saturation_share[1]:<3.0f}"
     upd = "accepted" if r.update.accepted else f"rejected ({r.update.reason})"
@@ -208,27 +212,19 @@ def check_new_file(flag: str, p: Path) -> None:
 def write_new_file(flag: str, path: Path, text: str | bytes) -> None:
     """Write ``text`` (UTF-8, or bytes as they are) to ``path`` whole or not at all, never over a file that exists by then.
 
-    A temporary file beside it is written and fsynced, then put at ``path`` by
-    :func:`trms_rt.newfile.publish_new`, which fails if another run made ``path`` meanwhile.
+    :func:`trms_rt.newfile.write_new` does it; this names ``flag`` in the refusal.
     """
     from trms_rt.errors import LogError
-    from trms_rt.newfile import publish_new, temp_beside
+    from trms_rt.newfile import write_new
 
-    tmp = temp_beside(path)
     try:
-        with open(tmp, "xb") as fh:
-            fh.write(text.encode("utf-8") if isinstance(text, str) else text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        publish_new(tmp, path)
+        write_new(path, text.encode("utf-8") if isinstance(text, str) else text)
     except FileExistsError:
         raise LogError(
             f"{flag} {path}: exists (made while this ran?); nothing is overwritten: give a new name"
         ) from None
     except OSError as exc:
         raise LogError(f"{flag} {path}: cannot be written ({exc.strerror or exc}); nothing was written") from None
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):

@@ -309,19 +309,15 @@ def cmd_init(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             "(files are never overwritten: choose another directory or move them away)\n"
         )
         return 2
-    from trms_rt.newfile import publish_new, temp_beside
+    from trms_rt.newfile import write_new
 
     args.dir.mkdir(parents=True, exist_ok=True)
     for n in names:
-        tmp = temp_beside(args.dir / n)
         try:
-            tmp.write_bytes((DATA / n).read_bytes())
-            publish_new(tmp, args.dir / n)  # never over a file made since the check above
+            write_new(args.dir / n, (DATA / n).read_bytes())  # never over a file made since the check above
         except FileExistsError:
             err.write(f"trms-rt init: {args.dir / n} appeared while init ran; it was left as it is\n")
             return 2
-        finally:
-            tmp.unlink(missing_ok=True)
     out.write(
         f"wrote {args.dir / names[0]} and {args.dir / names[1]}; edit them for your rig, then "
         f"`trms-rt check-config {args.dir / names[0]}` and `trms-rt simulate -c {args.dir / names[0]}`\n"
