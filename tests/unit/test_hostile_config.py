@@ -6,7 +6,7 @@ import dataclasses
 
 import pytest
 import yaml
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from trms_rt.config import (
@@ -18,7 +18,7 @@ from trms_rt.config import (
     trial_memory_bytes,
     validate,
 )
-from trms_rt.errors import ConfigError
+from trms_rt.errors import ConfigError, DesignError
 
 BILLION_LAUGHS = b"""
 a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]
@@ -175,6 +175,7 @@ EXTREMES = [1e308, -1e308, 5e-324, 1e30, -1e30, 2**70, 0, -1, 1e15]
 
 @settings(max_examples=120, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from(NUMERIC_LEAVES), st.sampled_from(EXTREMES)), min_size=1, max_size=2))
+@example([(("control", "gamma1"), 5e-324)])  # found by CI: the design refuses it, not the schema
 def test_extreme_numbers_anywhere_are_refused_or_make_a_scenario_never_an_overflow(changes):
     """A value the schema lets through must also survive the derived physics (inertias, memory, filters)."""
     from trms_rt.trials import make_scenario
@@ -189,7 +190,7 @@ def test_extreme_numbers_anywhere_are_refused_or_make_a_scenario_never_an_overfl
     try:
         cfg = parse_config_text(yaml.safe_dump(data).encode(), "extreme.yaml")
         make_scenario(cfg)
-    except ConfigError:
+    except (ConfigError, DesignError):  # refused by name: the schema, or the design (Γ1 = 5e-324 is not Hurwitz)
         pass
 
 
