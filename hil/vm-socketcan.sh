@@ -43,14 +43,15 @@ kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
 # node-check rows run the same code over the same bus calls; they run on the loopback transport
 # in the main tests (a row costs 60-200 s here, and CI has 30 minutes).
 select=${1:-"socketcan and (no_node or capture or classified_and_never or other_kinds or every_clause_passes)"}
-out="$repo/.vm-socketcan"  # inside the shared tree: the guest's /tmp is its own tmpfs
-rm -rf "$out" && mkdir -p "$out"
+# the guest sees this machine's filesystem read-only but for --rwdir, and its /tmp is its own tmpfs:
+# its results and caches go to a directory outside the checkout that both see
+out=$(mktemp -d /var/tmp/trms-rt-vm-socketcan.XXXXXX)
 say "booting $(basename "$kernel") under qemu (no KVM), tests: $select"
 start=$(date +%s)
 # TRMS_RT_SLOW scales the tests' waits: the guest runs ~30x slower than this machine
-vng --run "$kernel" --disable-kvm --memory 4G --cpus 2 --rwdir "$repo" --exec \
+vng --run "$kernel" --disable-kvm --memory 4G --cpus 2 --rwdir "$out" --exec \
   "cd '$repo' && modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0 && \
-   export TRMS_RT_SLOW=4 PYTHONDONTWRITEBYTECODE=1; \
+   export TRMS_RT_SLOW=4 PYTHONDONTWRITEBYTECODE=1 XDG_CACHE_HOME='$out/xdg'; \
    '$py' -m pytest -q -o cache_dir='$out/cache' -o addopts='' -rfEs --durations=0 tests/hil -k '$select'; rc=\$?; \
    if [ \$rc = 1 ]; then echo 'vm-socketcan: rerunning the failed tests once (timing under emulation)'; \
      '$py' -m pytest -q -o cache_dir='$out/cache' -o addopts='' -rfEs tests/hil -k '$select' --lf; rc=\$?; fi; \

@@ -3,18 +3,34 @@
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
+from hypothesis import settings
+from hypothesis.database import DirectoryBasedExampleDatabase
 
 from trms_rt.config import Config, PlantConfig, load_config, validate
 from trms_rt.model import TrmsParameters, derive_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "config" / "trms.yaml"
+
+
+def _cache_home() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "trms-rt"
+
+
+# Hypothesis keeps its examples outside the checkout (its default is ./.hypothesis); a profile that has
+# none (the CI profile) keeps none
+if settings().database is not None:
+    settings.register_profile(
+        "trms-rt", parent=settings(), database=DirectoryBasedExampleDatabase(_cache_home() / "hypothesis")
+    )
+    settings.load_profile("trms-rt")
 
 
 @pytest.fixture(scope="session")

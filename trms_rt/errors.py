@@ -50,6 +50,50 @@ def require_extra(module: str, extra: str, what: str) -> None:
         )
 
 
+# import name -> (distribution on PyPI, the extra that brings it, or "" for a core dependency)
+_DISTRIBUTIONS = {
+    "numpy": ("numpy", ""),
+    "scipy": ("scipy", ""),
+    "yaml": ("pyyaml", ""),
+    "can": ("python-can", ""),
+    "cantools": ("cantools", ""),
+    "e2e": ("autosar-e2e", ""),
+    "mcap": ("mcap", ""),
+    "zstandard": ("zstandard", ""),
+    "can_remote": ("python-can-remote", "hub"),
+    "matplotlib": ("matplotlib", "report"),
+    "optuna": ("optuna", "tune"),
+    "distributed": ("distributed", "tune"),
+    "dask": ("distributed", "tune"),
+    "foxglove": ("foxglove-sdk", "live"),
+}
+
+
+def missing_dependency_message(module: str) -> str | None:
+    """What to install for a dependency that failed to import, or None when ``module`` is none of ours.
+
+    Parameters
+    ----------
+    module : str
+        The dotted name from :attr:`ModuleNotFoundError.name` (only its first part is looked up).
+    """
+    top = module.split(".")[0]
+    if top not in _DISTRIBUTIONS:
+        return None
+    dist, extra = _DISTRIBUTIONS[top]
+    if extra:
+        how = f"pip install 'trms-rt[{extra}]' (or pip install {dist})"
+    else:
+        how = f"pip install {dist}, or reinstall trms-rt with its dependencies (pip install trms-rt)"
+    return f"the Python package {dist!r} (import name {top!r}) is not installed in {_interpreter()}: {how}"
+
+
+def _interpreter() -> str:
+    import sys
+
+    return sys.executable or "this Python"
+
+
 class LogError(TrmsError, ValueError):
     """An MCAP log cannot be read, or an output cannot be written (the message names the file and the fix)."""
 

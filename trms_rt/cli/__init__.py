@@ -17,7 +17,7 @@ from typing import TextIO
 from trms_rt import __version__
 from trms_rt.cli import fieldbus, logs, offline, service
 from trms_rt.cli.logsetup import configure_logging
-from trms_rt.errors import TrmsError
+from trms_rt.errors import TrmsError, missing_dependency_message
 
 EPILOG = """\
 examples:
@@ -79,14 +79,25 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
     except KeyboardInterrupt:
         err.write(f"\ntrms-rt {args.command}: interrupted\n")
         return 130
-    except Exception as exc:  # a bug met by some input: one line for the user, the traceback for a report
-        logging.getLogger("trms_rt").debug("unexpected error", exc_info=True)
-        err.write(
-            f"trms-rt {args.command}: unexpected error {type(exc).__name__}: {str(exc)[:200]}; "
-            "this is a bug: rerun with TRMS_RT_DEBUG=1 for the traceback and report it\n"
-        )
-        if os.environ.get("TRMS_RT_DEBUG"):
-            import traceback
-
-            traceback.print_exc(file=err)
+    except ModuleNotFoundError as exc:  # a dependency missing from this interpreter (a venv without them)
+        missing = missing_dependency_message(exc.name or "")
+        if missing is None:
+            return _unexpected(args.command, exc, err)
+        err.write(f"trms-rt {args.command}: {missing}\n")
         return 2
+    except Exception as exc:  # a bug met by some input: one line for the user, the traceback for a report
+        return _unexpected(args.command, exc, err)
+
+
+def _unexpected(command: str, exc: BaseException, err: TextIO) -> int:
+    """One line for the user, the traceback for a bug report (with TRMS_RT_DEBUG=1); exit code 2."""
+    logging.getLogger(__name__).debug("unexpected error", exc_info=exc)
+    err.write(
+        f"trms-rt {command}: unexpected error {type(exc).__name__}: {str(exc)[:200]}; "
+        "this is a bug: rerun with TRMS_RT_DEBUG=1 for the traceback and report it\n"
+    )
+    if os.environ.get("TRMS_RT_DEBUG"):
+        import traceback
+
+        traceback.print_exception(exc, file=err)
+    return 2

@@ -106,8 +106,12 @@ def hil_session(
 ) -> Iterator[Config]:
     """Hub + emulator processes on a free loopback port; yields ``cfg`` pointed at that bus.
 
-    The emulator's JSON-line events go to ``events_path`` if given.
+    The emulator's JSON-line events go to ``events_path`` if given. Without the ``hub`` extra it raises
+    :class:`~trms_rt.errors.MissingExtra` at once (the hub process would only time out).
     """
+    from trms_rt.errors import require_extra
+
+    require_extra("can_remote", "hub", "hil's loopback CAN hub")
     port = free_port()
     channel = f"ws://{LOOPBACK}:{port}/"
     hub = start_hub(port, cfg.emulator.sched_priority if cfg.emulator.mode == "realtime" else 0)
