@@ -222,14 +222,14 @@ class IlcConfig:
 
     law: str = spec("norm_optimal", choices=("p_type", "norm_optimal"))
     period_s: float = spec(0.1, unit="s (outer-loop sample period; multiple of Ts)", lo=1e-4, hi=1.0)
-    learning_gain: Pair = spec((100.0, 100.0), unit="1/s² diag K of eq. 30 (p_type)", lo=0.0)
+    learning_gain: Pair = spec((100.0, 100.0), unit="1/s² diag K of eq. 30 (p_type)", lo=0.0, hi=1e6)
     shift: int = spec(1, unit="samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35", lo=1, hi=10)
-    error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=0.0, lo_open=True)
+    error_weight: float = spec(1.0, unit="Q of norm-optimal ILC", lo=1e-9, hi=1e9)
     learn_after_s: Pair = spec(
         (3.13, 0.0), unit="s [yaw, pitch]: error before this time has weight 0 (time-varying Q)", lo=0.0
     )
     change_weight: Pair = spec(
-        (0.000995, 0.000219), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=0.0, lo_open=True
+        (0.000995, 0.000219), unit="S of norm-optimal ILC (Δμ penalty) [yaw, pitch]", lo=1e-12, hi=1e9
     )
     q_filter_s: Pair = spec(
         (1.131, 0.2029), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0

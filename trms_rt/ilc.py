@@ -20,6 +20,7 @@ import numpy as np
 
 from trms_rt.config import IlcConfig
 from trms_rt.design import LinearModel, lifted_matrix, markov_parameters, norm_optimal_gain, p_type_phi, q_filter_matrix
+from trms_rt.errors import DesignError
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,13 @@ def design_ilc(
             norm_optimal_gain(lifted[0], cfg.error_weight * weights[0], cfg.change_weight[0]),
             norm_optimal_gain(lifted[1], cfg.error_weight * weights[1], cfg.change_weight[1]),
         )
+    for axis, m in enumerate(mats):
+        if not np.all(np.isfinite(m)):  # 1e308 passed a bare "> 0": the update would be NaN at the first trial
+            what = "ilc.learning_gain" if cfg.law == "p_type" else "ilc.error_weight / ilc.change_weight"
+            raise DesignError(
+                f"{what} give a learning matrix that is not finite on the {('yaw', 'pitch')[axis]} axis; "
+                "choose values within a few decades of the shipped ones"
+            )
     breaks = breaks if cfg.q_filter_steps == "split" else ((), ())
     q = (
         q_filter_matrix(n, cfg.q_filter_s[0] / model.period_s, breaks[0]),
@@ -195,12 +203,19 @@ def ilc_update(
     if rms < best_rms:
         best_ff, best_rms = state.feedforward, rms
     nxt = np.empty_like(state.feedforward)
-    for a in range(2):
-        delta = state.step_scale * (d.learning_matrices[a] @ err[:, a])
-        if d.saturation_aware:
-            delta = np.where(saturated[:, a], 0.0, delta)
-        mu = d.q_filters[a] @ (state.feedforward[:, a] + delta)
-        nxt[:, a] = np.clip(mu, -d.feedforward_limit[a], d.feedforward_limit[a])
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is judged below, not warned about
+        for a in range(2):
+            delta = state.step_scale * (d.learning_matrices[a] @ err[:, a])
+            if d.saturation_aware:
+                delta = np.where(saturated[:, a], 0.0, delta)
+            mu = d.q_filters[a] @ (state.feedforward[:, a] + delta)
+            nxt[:, a] = np.clip(mu, -d.feedforward_limit[a], d.feedforward_limit[a])
+    if not np.all(np.isfinite(nxt)):  # never sent: the next trial would fault on a non-finite command
+        reason = (
+            "the update is not finite: the learning settings (ilc.learning_gain, ilc.error_weight, "
+            "ilc.change_weight) overflow on this error; the best feedforward is kept"
+        )
+        return _fallback(state, reason), UpdateResult(False, reason, rms)
     new = IlcState(
         nxt, best_ff, best_rms, state.trials_learned + 1, state.step_scale, _remember(state.history, "accepted")
     )

@@ -175,3 +175,22 @@ def test_the_settled_error_weight_scales_the_error_weight_only_inside_its_spans(
         steps[name] = np.linalg.norm(st.feedforward[:, 1])
     assert 0.0 < steps["settled"] < 0.8 * steps["plain"]  # learned from, but less (0.64 of it here)
     assert np.linalg.norm(learning_map(d, 1), 2) <= 1.0 + 1e-9
+
+
+def test_learning_settings_that_overflow_are_refused_by_name(model, make_config):
+    """ilc.error_weight 1e308 passed the schema; the update was 'accepted' and the next trial faulted."""
+    import dataclasses
+
+    from trms_rt.config import validate
+    from trms_rt.errors import DesignError
+
+    for key, value in (("error_weight", 1e308), ("change_weight", [1e-300, 1e-300]), ("learning_gain", [1e300, 1])):
+        _, errors = validate({"ilc": {key: value}})
+        assert any(f"ilc.{key}" in e for e in errors), (key, errors)
+    with pytest.raises(DesignError, match="ilc.error_weight"):
+        design_ilc(dataclasses.replace(IlcConfig(), error_weight=1e308), model, N)
+    d = design_ilc(dataclasses.replace(IlcConfig(law="p_type"), learning_gain=(1e308, 1e308)), model, N)
+    st0 = initial_state(np.zeros((N, 2)))
+    st, res = ilc_update(d, st0, np.full((N + 1, 2), 10.0), np.zeros((N, 2), bool), True)
+    assert not res.accepted and "ilc.learning_gain" in res.reason
+    assert np.all(np.isfinite(st.feedforward))
