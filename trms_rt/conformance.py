@@ -598,6 +598,8 @@ def _safety_clause(trace: CheckTrace) -> ClauseResult:
         problems.append(f"sent {trace.max_sent_V:g} V > test voltage {trace.test_voltage_V:g} V")
     if trace.aborted:
         problems.append(f"stopped early: {trace.aborted}")
+    elif worst[0] > trace.angle_limits_rad[0] or worst[1] > trace.angle_limits_rad[1]:
+        problems.append("angles beyond the limits were reported and the check did not stop")
     fig = (
         f"max |V| sent {trace.max_sent_V:g} V (test voltage {trace.test_voltage_V:g} V); |yaw| ≤ {worst[0]:.3f}, "
         f"|pitch| ≤ {worst[1]:.3f} rad (limits {trace.angle_limits_rad[0]:g}, {trace.angle_limits_rad[1]:g})"

@@ -257,8 +257,15 @@ def _complete(rec: CycleRecord) -> bool:
 
 
 def _outside(rec: CycleRecord, limits: tuple[float, float]) -> str | None:
+    """Why to e-stop after this cycle's angles, or None: beyond the limits, or outside the DBC range at all.
+
+    A frame with a valid CRC and a value outside the DBC's range is a node reporting nonsense (raw
+    extremes): it is a fault here as in the controller, never a reading to trust or to skip.
+    """
     for f in rec.frames:
-        if f.name == "MEAS_ANGLES" and f.crc_ok and f.in_range:
+        if f.name == "MEAS_ANGLES" and f.crc_ok and not f.in_range:
+            return f"MEAS_ANGLES outside the DBC range at cycle {rec.cycle} (a node fault): e-stop"
+        if f.name == "MEAS_ANGLES" and f.crc_ok:
             yaw, pitch = abs(f.values["Yaw"]), abs(f.values["Pitch"])
             if yaw > limits[0] or pitch > limits[1]:
                 return (

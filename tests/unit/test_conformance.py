@@ -187,3 +187,16 @@ def test_an_early_stop_fails_the_phases_not_run():
     short = dataclasses.replace(trace, cycles=trace.cycles[:cut], aborted="|pitch| 1.30 rad beyond the limit")
     got = failed(short)
     assert {"timeout.zero", "timeout.held", "timeout.rearm", "estop", "safety"} <= got
+
+
+def test_angles_outside_the_dbc_range_fail_safety_and_the_frame_clause():
+    """A node reporting raw extremes (valid CRC) was armed for 203 cycles and passed safety at |yaw| 12 868 rad."""
+    from trms_rt.nodecheck import _outside
+
+    trace = simulate()
+    for r in trace.cycles[100:]:
+        angles = r.frames[0]
+        r.frames[0] = angles._replace(in_range=False, values={**angles.values, "Yaw": 12868.0})
+    assert "safety" in failed(trace)
+    assert _outside(trace.cycles[100], (2.0, 1.2)) is not None  # the check stops at the first such frame
+    assert _outside(trace.cycles[99], (2.0, 1.2)) is None

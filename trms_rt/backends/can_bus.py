@@ -101,6 +101,7 @@ class CanBackend(IoBackend):
         self._last_hb = 0.0
         self.hb_period_s = cfg.bus.heartbeat_period_s or self.proto.frames["HB_CONTROLLER"].cycle_s
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
+        self._boot_candidate: tuple[int, int] | None = None  # (boot count, counter) of an unconfirmed reboot
         self._reset_acked: bool | None = None  # None: not known yet; False: this node does not acknowledge
         self.reset_ack_s: float | None = None  # EMU_RESET → its acknowledgement, last trial
         try:
@@ -140,21 +141,42 @@ class CanBackend(IoBackend):
         self.e2e["HB_IONODE"], status, _ = e2e_check(
             self.e2e["HB_IONODE"], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames
         )
-        # a rebooted node restarts its alive counter, so the sequence check fails on exactly the
-        # frame that announces the reboot: any heartbeat with a valid CRC counts for the boot count
-        if d.crc_ok and self.node_boot_count is not None and d.values["BootCount"] != self.node_boot_count:
-            self._stats["node_reboot"] += 1
-            self._fault = self._fault or (
-                f"I/O node rebooted (boot count {self.node_boot_count} → "
-                f"{int(d.values['BootCount'])}): not re-enabled until re-armed"
-            )
-            self.node_boot_count = int(d.values["BootCount"])
+        self._judge_boot_count(d, status)
         if status.usable or status is E2EStatus.REPEATED:
             self._last_node_hb = time.monotonic()
             self.node_state = int(d.values["State"])
-            self.node_boot_count = int(d.values["BootCount"])
+            if self.node_boot_count is None:  # later changes only through _judge_boot_count's confirmation
+                self.node_boot_count = int(d.values["BootCount"])
         else:
             self._stats[f"HB_IONODE:{status.value}"] += 1
+
+    def _judge_boot_count(self, d, status: E2EStatus) -> None:
+        """A reboot is two heartbeats in a row, CRC valid, counters consecutive, with the new boot count.
+
+        A rebooted node restarts its alive counter, so the E2E sequence check fails on exactly the
+        frame that announces the reboot: the boot count cannot wait for a usable status. But one
+        frame is not enough: the 8-bit CRC passes one corrupt or forged frame in 256, and an idle
+        ``serve`` once faulted on a single heartbeat that said boot count 1 while the node's said 0.
+        The second heartbeat, 1 heartbeat period later, confirms it; the node stays disarmed
+        meanwhile either way (a rebooted node arms only after a Disarmed CMD).
+        """
+        if not d.crc_ok or self.node_boot_count is None:
+            return
+        boot = int(d.values["BootCount"])
+        if boot == self.node_boot_count:
+            if status.usable:
+                self._boot_candidate = None
+            return
+        candidate, self._boot_candidate = self._boot_candidate, (boot, d.counter)
+        if candidate is None or candidate[0] != boot or next_counter(candidate[1]) != d.counter:
+            self._stats["node_boot_count_unconfirmed"] += 1
+            return
+        self._stats["node_reboot"] += 1
+        self._fault = self._fault or (
+            f"I/O node rebooted (boot count {self.node_boot_count} → {boot}): not re-enabled until re-armed"
+        )
+        self.node_boot_count = boot
+        self._boot_candidate = None
 
     def _receive(self, msg):
         """Decode a received message, or None (counted) for anything that is not the node's frame.
