@@ -28,6 +28,8 @@ from trms_rt.recorder import SCHEMAS, TOPICS
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECORD_SIZE_LIMIT = 1 << 30  # bytes; a damaged length field must not make the reader allocate 4 GiB
+CHUNK_SIZE_LIMIT = 64 << 20  # bytes a chunk may hold uncompressed (the recorder writes 512 KiB chunks)
+MERGE_LIMIT = 100_000  # messages held to merge overlapping chunks in log-time order
 RECORDER_LIBRARY = "trms-rt"  # Header.library prefix of a file the recorder wrote
 RECORDER_CHANNELS = dict(enumerate(TOPICS, 1))  # the ids the recorder's writer gives its channels
 
@@ -110,8 +112,51 @@ def _damaged(chunk_offset: int, start_ns: int, end_ns: int, exc: BaseException) 
     return LogRecord(
         "damaged",
         f"chunk at byte {chunk_offset} (log time {_utc(start_ns)} to {_utc(end_ns)}) is damaged "
-        f"({exc.__class__.__name__}): its messages were skipped, the rest of the log was read",
+        f"({exc.__class__.__name__}{': ' + str(exc)[:120] if str(exc) else ''}): its messages were skipped, "
+        "the rest of the log was read",
     )
+
+
+def _decompressed(chunk: Any) -> Any:
+    """``chunk`` with its records uncompressed, in at most :data:`CHUNK_SIZE_LIMIT` bytes of memory.
+
+    The mcap reader allocates what the chunk's ``uncompressed_size`` claims before it decompresses
+    (2 GB for a 61 KB file that claims so); here the claim is bounded first, and the output is cut
+    at the bound whatever the data expands to.
+    """
+    import dataclasses
+
+    claim = int(chunk.uncompressed_size)
+    if not 0 <= claim <= CHUNK_SIZE_LIMIT:
+        raise ValueError(f"the chunk claims {claim} bytes uncompressed, over the {CHUNK_SIZE_LIMIT} a chunk may hold")
+    if chunk.compression == "zstd":
+        import zstandard
+
+        # streamed: a frame that expands past the claim is cut at claim + 1 bytes and refused below
+        with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data), read_across_frames=True) as reader:
+            raw = _read_up_to(reader, claim + 1)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        raw = lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=claim + 1)
+    elif chunk.compression == "":
+        raw = chunk.data
+    else:
+        raise ValueError(f"unknown chunk compression {chunk.compression[:20]!r}")
+    if len(raw) != claim:
+        raise ValueError(f"the chunk holds {len(raw)} bytes uncompressed where it claims {claim}")
+    return dataclasses.replace(chunk, compression="", data=raw)
+
+
+def _read_up_to(reader: Any, limit: int) -> bytes:
+    parts, got = [], 0
+    while got < limit:
+        block = reader.read(min(limit - got, 1 << 20))
+        if not block:
+            break
+        parts.append(block)
+        got += len(block)
+    return b"".join(parts)
 
 
 def _chunk_messages(chunk: Any, channels: dict[int, str]) -> list[LogRecord]:
@@ -120,7 +165,7 @@ def _chunk_messages(chunk: Any, channels: dict[int, str]) -> list[LogRecord]:
     from mcap.stream_reader import breakup_chunk
 
     out = []
-    for r in breakup_chunk(chunk, validate_crc=True):
+    for r in breakup_chunk(_decompressed(chunk), validate_crc=True):
         if isinstance(r, Channel):
             channels[r.id] = r.topic
         elif isinstance(r, Message):
@@ -167,8 +212,12 @@ def _iter_indexed(fh: IO[bytes], summary: Any) -> Iterator[LogRecord]:
     channels = {cid: ch.topic for cid, ch in summary.channels.items()}
     heap: list[tuple[int, int, LogRecord]] = []
     seq = 0
+    overlapped = False
     for ci in sorted(summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)):
-        while heap and heap[0][0] < ci.message_start_time:
+        while heap and (heap[0][0] < ci.message_start_time or len(heap) > MERGE_LIMIT):
+            # chunks whose times overlap without end would hold every message: past the bound, the
+            # earliest held goes out, and the order is said to be approximate
+            overlapped = overlapped or heap[0][0] >= ci.message_start_time
             yield heapq.heappop(heap)[2]
         try:
             chunk, _ = _record_at(fh, ci.chunk_start_offset, ci.chunk_length, Chunk)
@@ -179,6 +228,12 @@ def _iter_indexed(fh: IO[bytes], summary: Any) -> Iterator[LogRecord]:
             yield _damaged(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time, exc)
     while heap:
         yield heapq.heappop(heap)[2]
+    if overlapped:
+        yield LogRecord(
+            "problem",
+            f"chunks overlap in log time beyond {MERGE_LIMIT} messages: some messages are out of time order "
+            "(not written by trms-rt's recorder?)",
+        )
     yield from _metadata(fh)
     for ai in summary.attachment_indexes:
         try:

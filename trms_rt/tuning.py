@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import copy
 import csv
+import heapq
 import logging
 import math
 import statistics
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -195,6 +197,7 @@ def candidate_score(outcomes: list[Outcome]) -> float:
 
 
 MAX_RESULTS_BYTES = 64 << 20
+REFUSED_SCORE = 1e9  # what Optuna is told for a candidate that did not run (its row says inf)
 CSV_FIELDS = ["candidate", "score", *SPACE, "aborted", "rejected", "wall_s", "worst_corner"]
 
 
@@ -228,7 +231,32 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
     ValueError
         The file is not such a CSV (the message says which row and column).
     """
-    rows = []
+    return list(_iter_rows(path))
+
+
+RESUME_ROWS = 2000  # candidates a resumed study is told of (the best ones): Optuna holds each in memory
+
+
+def best_rows(path: Path, keep: int = RESUME_ROWS) -> tuple[list[tuple[dict[str, float], float]], int]:
+    """The ``keep`` best-scored rows of a results CSV (in file order) and how many rows it has.
+
+    Streams the file: memory is bounded by ``keep``, not by the rows (100 000 rows told to Optuna
+    took 1.8 GB).
+    """
+    heap: list[tuple[float, int, dict[str, float]]] = []  # (-score, -row): the worst kept on top
+    total = 0
+    for params, score in _iter_rows(path):
+        item = (-score, -total, params)
+        if len(heap) < keep:
+            heapq.heappush(heap, item)
+        elif item > heap[0]:
+            heapq.heapreplace(heap, item)
+        total += 1
+    kept = sorted(heap, key=lambda it: -it[1])
+    return [(params, -neg) for neg, _, params in kept], total
+
+
+def _iter_rows(path: Path) -> Iterator[tuple[dict[str, float], float]]:
     if path.stat().st_size > MAX_RESULTS_BYTES:
         raise ValueError(
             f"{path}: {path.stat().st_size} bytes; results of `trms-rt tune` are a few kB per "
@@ -250,8 +278,7 @@ def read_rows(path: Path) -> list[tuple[dict[str, float], float]]:
                 raise ValueError(f"{path}: row {n} has score {score!r}; a candidate's score is a number >= 0 (or inf)")
             if not all(SPACE[k][0] <= v <= SPACE[k][1] for k, v in params.items()):
                 raise ValueError(f"{path}: row {n} has a setting outside the search space")
-            rows.append((params, score))
-    return rows
+            yield params, score
 
 
 class EvaluationPool(Protocol):
@@ -301,12 +328,12 @@ def run_study(
     done = 0
     if resume and results_csv.exists():
         try:
-            previous = read_rows(results_csv)
+            previous, done = best_rows(results_csv)
         except ValueError as exc:
             raise ConfigError(f"--results: {exc}; --resume continues only a study `trms-rt tune` wrote") from None
-        for params, score in previous:
-            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=score))
-            done += 1
+        for params, score in previous:  # told as a fresh one is: a candidate that did not run is 1e9, never inf
+            value = score if math.isfinite(score) else REFUSED_SCORE
+            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=value))
     else:  # the config's own settings first: the search starts from what is shipped
         study.enqueue_trial(current_params(base))
     remaining = max(0, budget - done)
@@ -328,11 +355,16 @@ def run_study(
             del in_flight[n]
             mine = [f.result() for f in futures]
             score = candidate_score(mine)
-            study.tell(trial, score if math.isfinite(score) else 1e9)
+            study.tell(trial, score if math.isfinite(score) else REFUSED_SCORE)
             write_row(results_csv, n, trial.params, mine)
             evaluated += 1
             if progress is not None:
                 progress(done + evaluated, budget, score, study.best_value)
+    if not study.best_value < REFUSED_SCORE:
+        raise ConfigError(
+            f"--results {results_csv}: no candidate of the study ran (every score is inf: refused by the config "
+            "schema, or no trial finished); nothing to write: check the config with `trms-rt check-config`"
+        )
     return dict(study.best_params), float(study.best_value), evaluated
 
 

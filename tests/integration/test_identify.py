@@ -111,6 +111,7 @@ def test_the_identification_experiment_log_recovers_the_knobs(perturbed_log, tmp
         (["--amplitude", "5", "0.2"], "80 % of the soft limits"),
         (["--amplitude", "nan", "0.2"], "80 % of the soft limits"),
         (["--seconds", "7200"], "at most 3600"),
+        (["--seconds", "1e-9"], "give 1 to at most 3600"),  # was a reference.csv_file problem
     ],
 )
 def test_the_experiment_refuses_what_would_leave_the_limits(extra, needle, tmp_path):
@@ -122,3 +123,20 @@ def test_the_experiment_checks_its_log_before_writing_anything(perturbed_log, tm
     code, _, err = run("experiment", "ident", "--log", str(perturbed_log), "--seconds", "5")
     assert code == 2 and "never overwritten" in err
     assert not perturbed_log.with_name(perturbed_log.stem + "-reference.csv").exists()
+
+
+def test_the_experiment_refuses_a_device_as_its_log(tmp_path):
+    """--log /dev/null wrote /dev/null-reference.csv."""
+    code, _, err = run("experiment", "ident", "--log", "/dev/null", "--seconds", "5")
+    assert code == 2 and "not a regular file" in err and not Path("/dev/null-reference.csv").exists()
+
+
+def test_a_failed_experiment_leaves_nothing_that_stops_the_next(tmp_path):
+    """A run that failed before its first cycle left an empty log and a CSV: the next was refused "exists"."""
+    log = tmp_path / "ident.mcap"
+    argv = ("experiment", "ident", "--log", str(log), "--seconds", "5", "--backend", "can")
+    argv += ("--interface", "virtual", "--channel", f"nobody-{tmp_path.name}")  # a bus no node is on
+    for _ in range(2):  # the second run meets the same failure, not "exists"
+        code, _, err = run(*argv)
+        assert code == 2 and "exists" not in err, err
+        assert not log.exists() and not log.with_name("ident-reference.csv").exists()

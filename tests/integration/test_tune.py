@@ -238,3 +238,32 @@ def test_share_within_counts_scored_trials_and_unsettled_steps_as_misses():
     results = [trial(1, 9.0), trial(2, 1.2), trial(3, 1.6), trial(4, None), trial(5, 1.5)]
     assert share_within(results, 2) == {"pitch@15": pytest.approx(0.5)}  # 1.2 and 1.5 of 1.2, 1.6, none, 1.5
     assert share_within(results, 1, limit=10.0) == {"pitch@15": pytest.approx(0.8)}
+
+
+def _results(path: Path, scores: list[str]) -> None:
+    row = {k: lo * 1.0001 if lo > 0 else (lo + hi) / 2 for k, (lo, hi, _log) in SPACE.items()}
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, CSV_FIELDS)
+        w.writeheader()
+        for n, score in enumerate(scores, 1):
+            w.writerow(
+                {"candidate": n, "score": score, **row, "aborted": 0, "rejected": 0, "wall_s": 1, "worst_corner": "x"}
+            )
+
+
+def test_a_resumed_study_of_only_refused_candidates_writes_nothing(short_config, tmp_path):
+    """A row scored inf (a candidate that did not run) was taken as the best and its settings written."""
+    _results(tmp_path / "r.csv", ["inf", "inf"])
+    code, _, err = tune(short_config, tmp_path, "--resume", budget=2)
+    assert code == 2 and "no candidate of the study ran" in err and not (tmp_path / "tuned.yaml").exists()
+
+
+def test_resuming_a_huge_results_file_holds_only_the_best_rows(tmp_path):
+    """100 000 rows told to Optuna took 1.8 GB; the resume keeps the best RESUME_ROWS and counts the rest."""
+    from trms_rt.tuning import RESUME_ROWS, best_rows
+
+    scores = [f"{(k * 7919) % 100_003 / 1000:.3f}" for k in range(20_000)]
+    _results(tmp_path / "r.csv", scores)
+    kept, total = best_rows(tmp_path / "r.csv")
+    assert total == 20_000 and len(kept) == RESUME_ROWS
+    assert sorted(s for _, s in kept) == sorted(float(s) for s in scores)[:RESUME_ROWS]

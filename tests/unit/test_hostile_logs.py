@@ -248,3 +248,73 @@ def test_recover_never_replaces_an_output_made_while_it_ran(tmp_path, good_log, 
     assert code == 2 and "made while this ran" in err, err
     assert dst.read_bytes() == b"someone else's log"
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def _first_chunk_offset(data: bytes) -> int:
+    """Byte offset of the first Chunk record (opcode 0x06) of an MCAP file."""
+    pos = len(MCAP_MAGIC)
+    while data[pos] != 0x06:
+        pos += 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
+    return pos
+
+
+def _peak_rss_mb(*argv: str) -> tuple[int, float, str]:
+    """Run ``trms-rt ARGV`` in its own process: exit code, its peak resident memory in MB, stderr."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "trms_rt", *argv], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, usage.ru_maxrss / 1024, err
+
+
+@pytest.mark.slow
+def test_a_chunk_that_claims_gigabytes_costs_no_more_than_it_holds(tmp_path, good_log):
+    """A 61 KB file whose zstd chunk claims 2e9 bytes took 2 GB in log info, recover, report and replay."""
+    data = bytearray(good_log.read_bytes())
+    at = _first_chunk_offset(bytes(data)) + 9 + 16  # opcode, length, start and end time: uncompressed_size
+    data[at : at + 8] = (2_000_000_000).to_bytes(8, "little")
+    bomb = tmp_path / "bomb.mcap"
+    bomb.write_bytes(bytes(data))
+    for argv in (("log", "info", str(bomb)), ("log", "recover", str(bomb), str(tmp_path / "out.mcap"))):
+        code, peak_mb, err = _peak_rss_mb(*argv)
+        assert code in (0, 1, 2) and "Traceback" not in err and "bug" not in err, err
+        assert peak_mb < 300, f"{argv[:2]}: {peak_mb:.0f} MB"
+    text, ok = log_info_text(bomb)
+    assert not ok and "claims 2000000000 bytes" in text
+
+
+def test_chunks_that_overlap_in_time_are_merged_in_bounded_memory(tmp_path, monkeypatch):
+    """Chunks whose times all overlap made the merge hold every message (775 MB for a 39 MB file)."""
+    import heapq
+
+    from trms_rt import logread
+
+    path = tmp_path / "overlap.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=2000)
+        w.start()
+        ch = w.register_channel(topic="/trms/event", message_encoding="json", schema_id=0)
+        for k in range(3000):  # every chunk spans [0, 1e12]: each starts before any other ends
+            t = 0 if k % 2 == 0 else 10**12 - k
+            w.add_message(ch, log_time=t, data=json.dumps({"event": "x", "k": k}).encode(), publish_time=t)
+        w.finish()
+    monkeypatch.setattr(logread, "MERGE_LIMIT", 200)
+    deepest = 0
+    push = heapq.heappush
+
+    def counting_push(heap, item):
+        nonlocal deepest
+        push(heap, item)
+        deepest = max(deepest, len(heap))
+
+    monkeypatch.setattr(logread.heapq, "heappush", counting_push)
+    records = list(logread.iter_log(path))
+    messages = [r for r in records if r.kind == "message"]
+    assert len(messages) == 3000  # nothing lost
+    assert deepest < 200 + 200  # the bound plus one chunk's messages
+    assert any(r.kind == "problem" and "overlap" in r.name for r in records)

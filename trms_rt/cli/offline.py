@@ -492,11 +492,19 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             f"--amplitude {amp}: give 0 .. 80 % of the soft limits (trial.yaw_limit_rad "
             f"{t.yaw_limit_rad:g}, trial.pitch_limit_rad {t.pitch_limit_rad:g})"
         )
-    if args.seconds > 3600:
-        raise ConfigError(f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; at most 3600")
+    if not 1.0 <= args.seconds <= 3600:
+        raise ConfigError(
+            f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; give 1 to at most 3600"
+        )
     from trms_rt.cli.common import check_log_path
 
     check_log_path(args.log)  # before the reference is written beside it
+    if args.log.exists() and not args.log.is_file():  # /dev/null: its reference would go to /dev/null-reference.csv
+        raise ConfigError(
+            f"--log {args.log}: is not a regular file; the experiment writes its reference CSV beside the log "
+            "and identify reads both: give a file path such as ident.mcap"
+        )
+    log_was_there = args.log.exists()
     rows = excitation_reference(args.seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
     csv_path = args.log.with_name(args.log.stem + "-reference.csv")
     if csv_path.exists():
@@ -519,10 +527,40 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"experiment: {args.seconds:g} s of held poses within ±{amp[0]:g}/±{amp[1]:g} rad (reference "
         f"{csv_path}); log {args.log}\n"
     )
-    code = _run_trials(cfg, args, out, err)
+    try:
+        code = _run_trials(cfg, args, out, err)
+    except BaseException:
+        _remove_if_empty(args.log, csv_path, log_was_there, err)
+        raise
     if code == 0:
         out.write(f"next: trms-rt identify {args.log} -c {args.config} -o rig.yaml\n")
+    else:
+        _remove_if_empty(args.log, csv_path, log_was_there, err)
     return code
+
+
+def _remove_if_empty(log: Path, csv_path: Path, log_was_there: bool, err: TextIO) -> None:
+    """After a failed experiment: a log it made that holds no cycle goes, with its reference CSV.
+
+    Left behind, both made the next run stop at "exists"; a log with cycles stays (nothing lost).
+    """
+    from trms_rt.errors import LogError
+    from trms_rt.logread import iter_log
+
+    if log_was_there:
+        return
+    try:
+        empty = not log.exists() or not any(r.kind == "message" and r.name == "/trms/cycle" for r in iter_log(log))
+    except (LogError, OSError):
+        empty = log.is_file() and log.stat().st_size < 4096  # not an MCAP file yet: nothing in it
+    if not empty:
+        return
+    for p in (log, csv_path):
+        try:
+            p.unlink()
+        except OSError:
+            continue
+    err.write(f"experiment: no cycle was logged; removed {log} and {csv_path} so that the next run can use them\n")
 
 
 COMMANDS = {
