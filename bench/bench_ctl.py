@@ -1,9 +1,12 @@
 """`trms-rt ctl estop` latency of a real `serve` while hostile clients are connected.
 
-Starts the loopback hub, the emulated node (real time) and `trms-rt serve`, then alternates
-blocks of `estop` requests with nothing else connected and with 64 idle connections plus one
-client dripping a byte every 0.5 s (the case that took 11.7 s before the socket was multiplexed).
-Prints p50/p99/max of the request round trip for both, in the same run.
+Starts the loopback hub, the emulated node (real time) and `trms-rt serve --live`, then alternates
+blocks of `estop` requests with nothing else connected and with everything hostile at once: 64
+idle connections, one client dripping a byte every 0.5 s (the case that took 11.7 s before the
+socket was multiplexed), a process opening and dropping connections in a loop (which denied 9 of
+10 e-stops when the cap evicted the oldest connection), and a live-view client sending
+`setParameters` with 200 names as fast as it can. Prints, for both, how many e-stops were
+delivered and p50/p99/max of the round trip, in the same run. Goal: 100 of 100, p99 ≤ 50 ms.
 
     python bench/bench_ctl.py [--tries 100] [--idle 64]
 """
@@ -28,6 +31,25 @@ from trms_rt.control_socket import ctl_request
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
 
+CHURN = str(ROOT / "hil" / "churn.py")
+
+
+def flood_live(port: int, stop_flood: threading.Event) -> None:
+    """setParameters with 200 unknown names, as fast as the server takes them."""
+    import json
+
+    from websockets.sync.client import connect
+
+    names = [{"name": f"no.such.{k}", "value": 1.0} for k in range(200)]
+    msg = json.dumps({"op": "setParameters", "id": "flood", "parameters": names})
+    try:
+        with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=5) as ws:
+            while not stop_flood.is_set():
+                ws.send(msg)
+                time.sleep(0.002)
+    except Exception as exc:  # the bench reports it: a flood that stops measures nothing
+        print(f"live flood ended: {exc!r}", file=sys.stderr)
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -51,8 +73,9 @@ def main() -> None:
     srv = None
     try:
         wait_event(event_queue(emu), "boot")
+        live_port = free_port()
         srv = subprocess.Popen(
-            [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)],
+            [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg), "--live", f"127.0.0.1:{live_port}"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
@@ -93,23 +116,37 @@ def main() -> None:
                 stop_drip.clear()
                 t = threading.Thread(target=dripping, daemon=True)
                 t.start()
-                time.sleep(0.6)  # the drip is under way
+                churn = subprocess.Popen([sys.executable, CHURN, str(sock), "3600"])
+                flood = threading.Thread(target=flood_live, args=(live_port, stop_drip), daemon=True)
+                flood.start()
+                time.sleep(0.6)  # the drip, the churn and the flood are under way
             for _ in range(args.tries // 5):
                 t0 = time.perf_counter()
-                reply = ctl_request(sock, {"cmd": "estop"}, 5.0)
+                try:
+                    ok = bool(ctl_request(sock, {"cmd": "estop"}, 5.0).get("ok"))
+                except Exception as exc:  # counted: an e-stop that does not get through is the figure
+                    print(f"estop not delivered: {exc}", file=sys.stderr)
+                    ok = False
                 dt = (time.perf_counter() - t0) * 1e3
-                assert reply.get("ok"), reply
-                (hostile if noisy else quiet).append(dt)
+                (hostile if noisy else quiet).append((dt, ok))
                 time.sleep(0.01)
             stop_drip.set()
+            if noisy:
+                churn.kill()
+                churn.wait()
+                flood.join(5)
             for c in clients:
                 c.close()
-        for name, v in (("nothing else connected", quiet), (f"{args.idle} idle + 1 dripping client", hostile)):
-            a = np.array(v)
+        hostile_name = f"{args.idle} idle + dripping + churning + live setParameters flood"
+        for name, v in (("nothing else connected", quiet), (hostile_name, hostile)):
+            a = np.array([dt for dt, _ in v])
+            delivered = sum(ok for _, ok in v)
             print(
-                f"estop round trip, {name}: n {len(a)}, p50 {np.percentile(a, 50):.2f} ms, "
+                f"estop, {name}: delivered {delivered} of {len(v)}, round trip p50 {np.percentile(a, 50):.2f} ms, "
                 f"p99 {np.percentile(a, 99):.2f} ms, max {a.max():.2f} ms"
             )
+        if srv.poll() is not None:
+            print(f"serve ended during the bench: {srv.stderr.read()[-2000:]}", file=sys.stderr)
     finally:
         if srv is not None:
             srv.terminate()

@@ -8,9 +8,12 @@ picks commands up between cycles, so nothing here touches the bus or the plant.
 Nothing a client sends can stop another client from being served, above all ``estop``:
 one thread multiplexes every connection without blocking (``selectors``); a request line
 is at most :data:`MAX_LINE_BYTES` and nested at most :data:`MAX_DEPTH`; a connection that
-has not sent its line within ``deadline_s`` is closed; when ``max_clients`` are connected,
-the oldest connection is closed to make room for the new one. :class:`InstanceLock` keeps
-a second ``serve`` away from a live socket.
+has not sent its line within ``deadline_s`` is closed; a new connection is read at once (an
+estop line that is already there is queued before anything else is accepted); when
+``max_clients`` are connected, what has arrived is served first and then the oldest connection
+that has sent nothing is closed, so a client that churns or holds connections evicts its own.
+:func:`ctl_request` sends an idempotent request again within its deadline when a busy server
+refused or dropped it. :class:`InstanceLock` keeps a second ``serve`` away from a live socket.
 """
 
 from __future__ import annotations
@@ -25,19 +28,21 @@ import os
 import selectors
 import socket
 import stat
+import struct
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from trms_rt.errors import ControlSocketError, TrmsError
+from trms_rt.errors import ControlSocketError, DuplicateKeyError, TrmsError, reject_duplicate_keys
 
 log = logging.getLogger("trms_rt.control")
 
 MAX_LINE_BYTES = 1024  # the longest valid request is ~40 bytes
 MAX_DEPTH = 1  # requests are flat objects
 MAX_REPLY_BYTES = 1 << 20
+MAX_CLIENTS = 256  # connections at once; the unit's LimitNOFILE stays far above
 
 
 class Command(enum.Enum):
@@ -108,9 +113,11 @@ def parse_request(line: bytes) -> ControlRequest:
     if _depth(text) > MAX_DEPTH:
         raise RequestError('request is nested; send a flat JSON object, e.g. {"cmd": "trials", "n": 3}')
     try:
-        req = json.loads(text)
+        req = json.loads(text, object_pairs_hook=reject_duplicate_keys)
     except json.JSONDecodeError as exc:
         raise RequestError(f'request is not JSON ({exc.msg}); e.g. {{"cmd": "status"}}') from None
+    except DuplicateKeyError as exc:  # {"cmd":"estop","cmd":"trials"}: json keeps the last one silently
+        raise RequestError(str(exc)) from None
     if not isinstance(req, dict):
         raise RequestError(f'request is a JSON {type(req).__name__}, not an object; e.g. {{"cmd": "status"}}')
     raw = req.get("cmd")
@@ -188,6 +195,40 @@ class InstanceLock:
             self.fd = -1
 
 
+_PATH_CHECK_S = 1.0  # how often the server checks that its socket file is still its own
+
+
+def _remove_stale_socket(path: Path) -> None:
+    """Remove a socket file nobody serves; refuse a non-socket and a socket a live server answers on.
+
+    The instance lock alone is a file anyone can delete: a second ``serve`` then took a new lock and
+    unlinked the running one's socket. A connect tells a live socket from a stale one whatever the
+    lock file says.
+    """
+    if not (path.exists() or path.is_symlink()):
+        return
+    if not stat.S_ISSOCK(path.lstat().st_mode):
+        raise ControlSocketError(
+            f"service.control_socket: {path} exists and is not a socket; remove it or choose another path"
+        )
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_NONBLOCK)
+    try:
+        probe.connect(str(path))
+        live = True
+    except BlockingIOError:  # its backlog is full: very much alive
+        live = True
+    except OSError:  # ECONNREFUSED: nobody listens (a previous run's file)
+        live = False
+    finally:
+        probe.close()
+    if live:
+        raise ControlSocketError(
+            f"another trms-rt serve answers on {path} (its lock file {path}.lock was removed?); "
+            "stop it first (`systemctl stop trms-rt`) or give this one another service.control_socket"
+        )
+    path.unlink()
+
+
 class _Client:
     __slots__ = ("sock", "inbuf", "outbuf", "deadline", "answered")
 
@@ -226,7 +267,7 @@ class ControlServer:
         mode: int,
         status: Callable[[], dict],
         refuse: Callable[[ControlRequest], str | None] | None = None,
-        max_clients: int = 256,
+        max_clients: int = MAX_CLIENTS,
         deadline_s: float = 2.0,
     ) -> None:
         self.path = Path(path)
@@ -236,26 +277,63 @@ class ControlServer:
         self.deadline_s = deadline_s
         self.commands: collections.deque[ControlRequest] = collections.deque()
         self.stats: collections.Counter[str] = collections.Counter()
+        self.mode = mode
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists() or self.path.is_symlink():
-            if not stat.S_ISSOCK(self.path.lstat().st_mode):
-                raise ControlSocketError(
-                    f"service.control_socket: {self.path} exists and is not a socket; remove it or choose another path"
-                )
-            self.path.unlink()  # a stale socket of a previous run (the instance lock says no one serves it)
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
-        old = os.umask(0o777 & ~mode)  # no window in which the socket is world-accessible
-        try:
-            self.sock.bind(str(self.path))
-        finally:
-            os.umask(old)
-        os.chmod(self.path, mode)
-        self.sock.listen(128)
+        _remove_stale_socket(self.path)
+        self.sock = self._bind()
+        self._bound_inode = self.path.lstat().st_ino
+        self._next_check = time.monotonic() + _PATH_CHECK_S
         self._sel = selectors.DefaultSelector()
         self._sel.register(self.sock, selectors.EVENT_READ, None)
         self._clients: dict[int, _Client] = {}  # insertion order = age
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="control-socket", daemon=True)
+
+    def _bind(self) -> socket.socket:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
+        old = os.umask(0o777 & ~self.mode)  # no window in which the socket is world-accessible
+        try:
+            sock.bind(str(self.path))
+        except OSError:
+            sock.close()
+            raise
+        finally:
+            os.umask(old)
+        os.chmod(self.path, self.mode)
+        sock.listen(128)
+        return sock
+
+    def _keep_path(self) -> None:
+        """Bind again if our socket file was removed (``rm``, a tmpfiles clean-up): ``ctl estop`` must find us.
+
+        A file someone else put at the path is left alone and said once; a new bind only goes where
+        nothing is.
+        """
+        try:
+            ino = self.path.lstat().st_ino
+        except FileNotFoundError:
+            ino = None
+        except OSError:
+            return
+        if ino == self._bound_inode:
+            return
+        if ino is not None:
+            if self.stats["path_taken"] == 0:
+                log.warning("control socket: %s is no longer ours (replaced); ctl cannot reach this service", self.path)
+            self.stats["path_taken"] += 1
+            return
+        try:
+            fresh = self._bind()
+        except OSError as exc:
+            log.warning("control socket: %s was removed and cannot be made again: %s", self.path, exc)
+            return
+        self._sel.unregister(self.sock)
+        self.sock.close()
+        self.sock = fresh
+        self._sel.register(self.sock, selectors.EVENT_READ, None)
+        self._bound_inode = self.path.lstat().st_ino
+        self.stats["rebound"] += 1
+        log.warning("control socket: %s was removed; listening there again", self.path)
 
     def start(self) -> ControlServer:
         self._thread.start()
@@ -270,7 +348,8 @@ class ControlServer:
         self._sel.close()
         self.sock.close()
         try:
-            self.path.unlink()
+            if self.path.lstat().st_ino == self._bound_inode:  # never another instance's socket
+                self.path.unlink()
         except OSError:
             pass
 
@@ -298,24 +377,45 @@ class ControlServer:
         for c in [c for c in self._clients.values() if c.deadline < now]:
             self.stats["deadline"] += 1
             self._drop(c)
+        if now >= self._next_check:
+            self._next_check = now + _PATH_CHECK_S
+            self._keep_path()
 
     def _accept(self) -> None:
-        while True:
+        for _ in range(64):  # a burst at a time: the connections already here get their turn between bursts
             try:
                 conn, _ = self.sock.accept()
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError as exc:  # EMFILE and the like: leave the backlog, and do not spin on it
-                log.warning("control socket: accept failed: %s", exc)
-                time.sleep(0.05)
+            except OSError as exc:  # EMFILE and the like: free a descriptor, and do not spin on the backlog
+                self.stats["accept_failed"] += 1
+                if self.stats["accept_failed"] in (1, 10, 100) or self.stats["accept_failed"] % 1000 == 0:
+                    log.warning("control socket: accept failed (%d times): %s", self.stats["accept_failed"], exc)
+                if self._clients:
+                    self._evict()
+                time.sleep(0.01)
                 return
             conn.setblocking(False)
-            while len(self._clients) >= self.max_clients:
-                self.stats["evicted"] += 1
-                self._drop(next(iter(self._clients.values())))
+            if len(self._clients) >= self.max_clients:
+                self._make_room()
             c = _Client(conn, time.monotonic() + self.deadline_s)
             self._clients[conn.fileno()] = c
             self._sel.register(conn, selectors.EVENT_READ, c)
+            self._read(c)  # ctl sends its line right after connecting: an estop is taken before the next accept
+
+    def _make_room(self) -> None:
+        """At the cap: serve what has arrived (and drop the closed), then evict an idle connection if still full."""
+        for c in list(self._clients.values()):
+            if c.open() and not c.answered:
+                self._read(c)
+        while len(self._clients) >= self.max_clients:
+            self._evict()
+
+    def _evict(self) -> None:
+        """Close the oldest connection that has sent nothing (a request being sent or answered is kept)."""
+        victim = next((c for c in self._clients.values() if not c.inbuf and not c.answered), None)
+        self.stats["evicted"] += 1
+        self._drop(victim if victim is not None else next(iter(self._clients.values())))
 
     def _read(self, c: _Client) -> None:
         try:
@@ -401,19 +501,58 @@ def _read_line(conn: socket.socket, limit: int) -> bytes:
     return buf.split(b"\n", 1)[0]
 
 
+# answers that are safe to ask for twice: a request lost to a busy server is sent again within the deadline
+_IDEMPOTENT = frozenset({"status", "stop", "estop"})
+
+
+class _NoAnswer(OSError):
+    """The server closed the connection before answering (it evicted it, or was at its descriptor limit)."""
+
+
 def ctl_request(path: Path, request: dict, timeout_s: float = 5.0) -> dict:
-    """Send one request to a running ``serve`` and return its answer (a JSON object)."""
+    """Send one request to a running ``serve`` and return its answer (a JSON object).
+
+    A server busy with other clients may refuse a connection (``EAGAIN``: its backlog is full) or
+    close it unanswered; the request is then sent again until ``timeout_s`` is spent, a ``trials``
+    or ``rearm`` only while it cannot have been delivered.
+    """
     if Path(path).exists() and not stat.S_ISSOCK(Path(path).stat().st_mode):
         raise ControlSocketError(
             f"{path} is not a socket; pass the service's control socket with --socket "
             "(default $RUNTIME_DIRECTORY/control.sock)"
         )
+    end = time.monotonic() + timeout_s
+    resend = request.get("cmd") in _IDEMPOTENT
+    tries = 0
+    while True:
+        tries += 1
+        try:
+            return _ctl_once(path, request, max(0.05, end - time.monotonic()))
+        except (BlockingIOError, _NoAnswer, ConnectionResetError, BrokenPipeError) as exc:
+            delivered = not isinstance(exc, BlockingIOError)
+            if time.monotonic() >= end or (delivered and not resend):
+                raise ControlSocketError(
+                    f"{path}: the service did not take the request after {tries} tries in {timeout_s:g} s "
+                    f"({exc.strerror or exc}); it is busy with other clients: try again"
+                ) from None
+            time.sleep(min(0.005 * tries, 0.05))
+
+
+def _ctl_once(path: Path, request: dict, timeout_s: float) -> dict:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.settimeout(timeout_s)
+    # a blocking connect waits in the kernel's queue for room in a full backlog, woken in turn as
+    # the server accepts (SO_SNDTIMEO bounds it); with a Python timeout the socket is non-blocking
+    # and a full backlog is an EAGAIN to poll again, a race a client in a tight loop always wins
+    whole = int(timeout_s)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", whole, int((timeout_s - whole) * 1e6)))
     try:
         s.connect(str(path))
+        s.settimeout(timeout_s)
         s.sendall((json.dumps(request) + "\n").encode())
-        reply = json.loads(_read_line(s, MAX_REPLY_BYTES))
+        line = _read_line(s, MAX_REPLY_BYTES)
+        if not line:
+            raise _NoAnswer(0, "closed without an answer")
+        reply = json.loads(line)
         if not isinstance(reply, dict):
             raise ValueError(f"answer is a JSON {type(reply).__name__}, not an object")
         return reply
@@ -431,6 +570,8 @@ def ctl_request(path: Path, request: dict, timeout_s: float = 5.0) -> dict:
         raise ControlSocketError(
             f"{path}: no answer within {timeout_s:g} s; is the service hung? (systemctl status trms-rt)"
         ) from None
+    except (BlockingIOError, _NoAnswer, ConnectionResetError, BrokenPipeError):
+        raise
     except (OSError, ValueError) as exc:
         raise ControlSocketError(f"{path}: {exc}") from None
     finally:

@@ -94,6 +94,20 @@ def _interpreter() -> str:
     return sys.executable or "this Python"
 
 
+class DuplicateKeyError(TrmsError, ValueError):
+    """A JSON object (a control request, a service call) names a key twice: which one wins is not left open."""
+
+
+def reject_duplicate_keys(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    """``json.loads(..., object_pairs_hook=...)``: the object, or :class:`DuplicateKeyError` naming the key."""
+    out: dict[str, object] = {}
+    for key, value in pairs:
+        if key in out:
+            raise DuplicateKeyError(f"the request names {key[:40]!r} twice; name each key once")
+        out[key] = value
+    return out
+
+
 class LogError(TrmsError, ValueError):
     """An MCAP log cannot be read, or an output cannot be written (the message names the file and the fix)."""
 

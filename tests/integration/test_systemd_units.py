@@ -49,5 +49,10 @@ def test_service_unit_has_what_the_daemon_relies_on():
     assert keys["StateDirectory"] == keys["LogsDirectory"] == keys["RuntimeDirectory"] == "trms-rt"
     assert "AF_CAN" in keys["RestrictAddressFamilies"] and "AF_UNIX" in keys["RestrictAddressFamilies"]
     assert int(keys["LimitRTPRIO"]) >= 80  # config loop.sched_priority default
+    from trms_rt import control_socket, live_gate
+
+    assert int(keys["LimitNOFILE"]) >= 4 * (
+        control_socket.MAX_CLIENTS + live_gate.MAX_CLIENTS
+    )  # the caps bite long before EMFILE
     assert keys["User"] == "trms-rt" and "serve" in keys["ExecStart"]
     assert "StartLimitBurst" in text and "ProtectSystem=strict" in text and "NoNewPrivileges=yes" in text

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -264,3 +265,72 @@ def test_a_second_instance_is_refused_and_names_the_holder(tmp_path):
     finally:
         lock.release()
     InstanceLock(sock).release()  # free again once released
+
+
+CHURN = str(Path(__file__).resolve().parents[2] / "hil" / "churn.py")
+
+
+def test_estop_gets_through_a_client_churning_connections(tmp_path):
+    """A local client opening and dropping connections in a loop denied `ctl estop` 9 times in 10."""
+    srv = ControlServer(tmp_path / "c.sock", 0o600, dict, max_clients=32).start()
+    churners = [
+        subprocess.Popen([sys.executable, CHURN, str(srv.path), "30"], stderr=subprocess.DEVNULL)
+        for _ in range(2)
+    ]
+    idle = []
+    try:
+        for _ in range(16):
+            c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            c.connect(str(srv.path))
+            idle.append(c)
+        time.sleep(0.3)  # the storm is on
+        delivered, times = 0, []
+        for _ in range(50):
+            t0 = time.monotonic()
+            try:
+                delivered += ctl_request(srv.path, {"cmd": "estop"}, timeout_s=2.0) == {"ok": True, "queued": "estop"}
+            except ControlSocketError:
+                pass
+            times.append(time.monotonic() - t0)
+        assert all(p.poll() is None for p in churners), "the churn ended before the e-stops did"
+        assert delivered == 50, f"{delivered} of 50 e-stops delivered; evicted {srv.stats['evicted']}"
+    finally:
+        for p in churners:
+            p.kill()
+            p.wait()
+        for c in idle:
+            c.close()
+        srv.close()
+
+
+def test_a_live_socket_is_not_taken_over_when_its_lock_file_was_deleted(tmp_path):
+    """After `rm control.sock.lock` a second serve unlinked the running one's socket and left it unreachable."""
+    path = tmp_path / "run" / "control.sock"
+    lock = InstanceLock(path)
+    first = ControlServer(path, 0o600, lambda: {"who": "first"}).start()
+    try:
+        lock.path.unlink()  # anyone who can write the directory can do this
+        second_lock = InstanceLock(path)  # a new file, a new lock: the lock alone cannot tell
+        with pytest.raises(ControlSocketError, match="another trms-rt serve answers on"):
+            ControlServer(path, 0o600, lambda: {"who": "second"})
+        second_lock.release()
+        assert ctl_request(path, {"cmd": "status"}, timeout_s=2.0)["status"] == {"who": "first"}
+    finally:
+        first.close()
+        lock.release()
+
+
+def test_a_removed_socket_file_is_made_again_by_the_running_server(tmp_path):
+    path = tmp_path / "control.sock"
+    srv = ControlServer(path, 0o600, lambda: {"state": "idle"}).start()
+    try:
+        path.unlink()
+        deadline = time.monotonic() + 5
+        while not path.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert stat.S_ISSOCK(path.lstat().st_mode) and stat.S_IMODE(path.lstat().st_mode) == 0o600
+        assert ctl_request(path, {"cmd": "estop"}, timeout_s=2.0) == {"ok": True, "queued": "estop"}
+        assert srv.stats["rebound"] == 1
+    finally:
+        srv.close()
+    assert not path.exists()
