@@ -19,11 +19,14 @@ import collections
 import json
 import logging
 import math
+import secrets
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
+from trms_rt.errors import DuplicateKeyError, reject_duplicate_keys
+from trms_rt.live_gate import DEFAULT_ALLOWED_ORIGINS, MAX_CLIENTS, LiveGate
 from trms_rt.recorder import SCHEMAS, LoggedCycle, cycle_json
 
 log = logging.getLogger("trms_rt.live")
@@ -36,6 +39,32 @@ PUBLISH_WINDOW_S = 0.004
 LOOP_GONE_S = 0.1  # no cycle for this long (between runs, a replay): publish without windows
 MAX_REQUEST_BYTES = 1024  # a service request's payload, as a control-socket line
 LINGER_S = 0.5  # at stop, the SDK's send threads get this long to deliver the last records
+
+
+class _SdkLogLines(logging.Handler):
+    """The SDK's log lines (one per malformed client message) through this module's logger, ≤ 1 a second."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.limit = RateLimit(1.0)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.limit.allow():
+            log.warning("live (foxglove-sdk): %s%s", record.getMessage()[:300], self.limit.suppressed())
+
+
+def _route_sdk_logging() -> None:
+    """A client that sends garbage made the SDK write one line per message (4 MB in 18 s): rate-limit them."""
+    sdk = logging.getLogger("foxglove")
+    if not any(isinstance(h, _SdkLogLines) for h in sdk.handlers):
+        sdk.addHandler(_SdkLogLines())
+        sdk.propagate = False  # its lines reach the user through trms_rt's handler, limited
+        sdk.setLevel(logging.WARNING)  # and its debug records are not even made
+
+
+def private_loopback_address() -> str:
+    """A random address of 127/8 (not 127.0.0.1): Linux answers on all of them, and no page can scan them all."""
+    return f"127.{secrets.randbelow(254) + 1}.{secrets.randbelow(256)}.{secrets.randbelow(254) + 1}"
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -76,6 +105,11 @@ class LiveRecorder:
         the next: its Python work (and the GIL it holds) stays clear of the loop's next wake.
     period_s : float
         The loop's period (``control.sample_time_s``), s: when the next record is due.
+    allowed_origins : iterable of str
+        Browser origins whose pages may connect (:mod:`trms_rt.live_gate`); programs that send no
+        Origin always may.
+    max_clients : int
+        Connections at once; beyond, a new one is answered 503.
     """
 
     def __init__(
@@ -93,9 +127,12 @@ class LiveRecorder:
         readonly_hint: str = "",
         window_s: float = PUBLISH_WINDOW_S,
         period_s: float = 0.01,
+        allowed_origins: Iterable[str] = DEFAULT_ALLOWED_ORIGINS,
+        max_clients: int = MAX_CLIENTS,
     ):
         import foxglove
 
+        _route_sdk_logging()
         self.recorder = recorder
         self.q: collections.deque[tuple[int, int, Any]] = collections.deque(maxlen=queue_size)
         self.published = 0
@@ -115,10 +152,13 @@ class LiveRecorder:
             # the SDK calls every ServerListener method (on_subscribe, ...): inherit its no-op defaults
             listener_class = type("ParametersListener", (_Parameters, foxglove.ServerListener), {})
             listener = listener_class(parameters, settable, set_parameters, readonly_hint)
+        # the SDK takes any Origin and Host: it listens where no page can guess (a random address of
+        # 127/8, a random port), and the gate on the public address admits the handshakes that may pass
+        private = private_loopback_address()
         self.server = foxglove.start_server(
             name="trms-rt",
-            host=host,
-            port=port,
+            host=private,
+            port=0,
             services=services,
             capabilities=caps,
             context=self._ctx,
@@ -127,7 +167,14 @@ class LiveRecorder:
         )
         if listener is not None:
             listener.server = self.server
-        self.port = self.server.port
+        try:
+            self.gate = LiveGate(
+                host, port, (private, self.server.port), allowed_origins=allowed_origins, max_clients=max_clients
+            )
+        except OSError:
+            self.server.stop()
+            raise
+        self.port = self.gate.port
         self.host = host
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, name="trms-live", daemon=True)
@@ -153,24 +200,25 @@ class LiveRecorder:
                     f'the request is {len(payload)} bytes; send at most {MAX_REQUEST_BYTES}, e.g. {{"n": 3}}'
                 )
             try:
-                body = json.loads(payload.decode("utf-8") or "{}") if payload else {}
-            except (UnicodeDecodeError, ValueError, RecursionError):
-                raise ValueError('the request is not JSON; send {} or {"n": 3}') from None
+                body = (
+                    json.loads(payload.decode("utf-8") or "{}", object_pairs_hook=reject_duplicate_keys)
+                    if payload
+                    else {}
+                )
+            except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+                why = str(exc) if isinstance(exc, DuplicateKeyError) else "the request is not JSON"
+                raise ValueError(f'{why}; send {{}} or {{"n": 3}}') from None
             if not isinstance(body, dict):
                 raise ValueError("the request is not a JSON object")
             return body
 
         def command(name: str) -> Callable[[Any], bytes]:
             def handle(req: Any) -> bytes:
-                body = request(req)
-                if name in ("trials", "rearm") and not control:
-                    raise ValueError(
-                        f"{name} moves the rig: start with --live-control to allow it; "
-                        "stop and estop are always allowed"
-                    )
                 msg: dict[str, Any] = {"cmd": name}
-                if name == "trials":
-                    msg["n"] = body.get("n")
+                if name == "trials":  # stop and estop act whatever their body: a stop is never refused for its form
+                    msg["n"] = request(req).get("n")
+                elif name == "rearm":
+                    request(req)
                 assert submit is not None
                 err = submit(msg)
                 if err:
@@ -188,8 +236,8 @@ class LiveRecorder:
                     handler=lambda req: reply({"ok": True, "status": status()}),
                 )
             )
-        if submit is not None:
-            for name in ("stop", "estop", "trials", "rearm"):
+        if submit is not None:  # trials and rearm move the rig: offered only with --live-control
+            for name in ("stop", "estop", *(("trials", "rearm") if control else ())):
                 out.append(
                     foxglove.Service(
                         name=f"/trms/{name}", schema=foxglove.ServiceSchema(name=f"trms.{name}"), handler=command(name)
@@ -255,6 +303,7 @@ class LiveRecorder:
             self._stop.set()
             self._thread.join(2.0)
             time.sleep(LINGER_S)
+            self.gate.close()
             self.server.stop()
 
     def close(self) -> dict[str, Any]:
@@ -300,6 +349,28 @@ class LiveRecorder:
             log.debug("live: could not publish a record", exc_info=True)
 
 
+class RateLimit:
+    """At most one event per ``interval_s``; counts what it held back (for the next line that passes)."""
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_s = interval_s
+        self._next = -math.inf
+        self._held = 0
+
+    def allow(self) -> bool:
+        now = time.monotonic()
+        if now < self._next:
+            self._held += 1
+            return False
+        self._next = now + self.interval_s
+        return True
+
+    def suppressed(self) -> str:
+        """`` (N like it held back)`` since the last line that passed, or ''; resets the count."""
+        held, self._held = self._held, 0
+        return f" ({held} like it held back)" if held else ""
+
+
 def config_parameters(cfg: Any) -> dict[str, Any]:
     """The config's settings as flat ``section.key`` → value (numbers, strings, booleans, lists)."""
     import dataclasses
@@ -342,6 +413,7 @@ class _Parameters:
         self._settable = settable if apply is not None else frozenset()
         self._apply = apply
         self._lock = threading.Lock()
+        self._log_limit = RateLimit(1.0)
         self.server: Any = None  # set once the server runs: refusals and changes are published to it
 
     def on_get_parameters(self, client: Any, param_names: list[str], request_id: str | None = None) -> list[Any]:
@@ -374,10 +446,13 @@ class _Parameters:
                 self._params[name] = foxglove.Parameter(name, value=value)
                 out.append(self._params[name])
                 changed.append(self._params[name])
-        for text in refused:
-            log.warning("live: parameter not set: %s", text[:300])
+        if refused:  # one status a request, however many names it held: the SDK's control queue stays short
+            more = f" (and {len(refused) - 3} more)" if len(refused) > 3 else ""
+            text = "; ".join(r[:200] for r in refused[:3]) + more
+            if self._log_limit.allow():
+                log.warning("live: %d parameter(s) not set: %s%s", len(refused), text, self._log_limit.suppressed())
             if self.server is not None:
-                self.server.publish_status(f"not set: {text[:300]}", foxglove.websocket.StatusLevel.Warning)
+                self.server.publish_status(f"not set: {text}", foxglove.websocket.StatusLevel.Warning)
         if changed and self.server is not None:
             self.server.publish_parameter_values(changed)  # the other clients see the change too
         return out

@@ -169,8 +169,8 @@ def test_serve_offers_estop_always_and_trials_only_with_live_control(transport, 
     try:
         client = Client(port, ("/trms/event",))
         _wait_idle(client)
-        code, body = client.call("/trms/trials", {"n": 1}, 1)
-        assert code == -1 and b"--live-control" in body
+        assert {"/trms/status", "/trms/stop", "/trms/estop"} <= set(client.services)
+        assert not {"/trms/trials", "/trms/rearm"} & set(client.services)  # not even advertised
         for k, junk in enumerate((b"\xff\xfe not json", b"[1, 2]", b"{" * 5000, b" " * 100_000)):
             code, body = client.call("/trms/stop", junk, 50 + k)  # refused with a reason, or harmless
             assert code in (-1, 0), body
@@ -355,6 +355,129 @@ def test_hostile_service_requests_get_a_failure_and_the_server_keeps_serving():
         code, body = client.call("/trms/estop", {}, 100)  # still serving, and the right thing still works
         assert code == 0 and json.loads(body) == {"ok": True, "queued": "estop"}
         assert queued == [{"cmd": "estop"}] and client.errors == []
+        # an estop stops whatever its body: these were refused as "not a JSON object"
+        odd = [b"null", b"[]", b'""', b"1", b"true", b"\xff\xfe", b"x" * 5000, b'{"cmd": "trials"}', b""]
+        for i, payload in enumerate(odd, 200):
+            code, body = client.call("/trms/estop", payload, i)
+            assert code == 0 and json.loads(body) == {"ok": True, "queued": "estop"}, (payload[:20], body)
+        code, body = client.call("/trms/trials", b'{"n": 1, "n": 50}', 300)  # which n? refused, not guessed
+        assert code == -1 and b"twice" in body
+        assert queued == [{"cmd": "estop"}] * (1 + len(odd))
     finally:
         client.close()
         live.close()
+
+
+def test_one_set_parameters_message_with_many_names_disconnects_nobody():
+    """≥ 1024 refused names gave one status each: the SDK's control queue overflowed and closed every client."""
+    from trms_rt.live import LiveRecorder
+
+    live = LiveRecorder(None, "127.0.0.1", 0, status=dict, submit=lambda m: None, parameters={"ilc.learning_gain": 0.5})
+    reader = Client(live.port, ("/trms/event",))
+    writer = Client(live.port, ())
+    try:
+        for round_ in range(5):
+            names = [{"name": f"no.such.{round_}.{k}", "value": 1.0} for k in range(3000)]
+            writer.ws.send(json.dumps({"op": "setParameters", "id": f"s{round_}", "parameters": names}))
+        end = time.monotonic() + 10 * SLOW
+        while len(reader.statuses) < 5 and time.monotonic() < end:
+            time.sleep(0.02)
+        assert len(reader.statuses) == 5 and all("3000 parameter" in t or "more" in t for t in reader.statuses)
+        live.event(1, "still_here")
+        end = time.monotonic() + 10 * SLOW
+        while not reader.messages["/trms/event"] and time.monotonic() < end:
+            time.sleep(0.02)
+        assert reader.messages["/trms/event"][0]["event"] == "still_here"  # the reading client is still served
+        assert reader.errors == [] and writer.errors == []
+    finally:
+        reader.close()
+        writer.close()
+        live.close()
+
+
+def test_replay_does_not_wait_out_a_gap_of_weeks_in_a_log(tmp_path):
+    """A crafted log with 53 days between two messages kept replay waiting silently for 53 days."""
+    from trms_rt.recorder import Recorder
+
+    log = tmp_path / "gap.mcap"
+    with Recorder(log, metadata={"config": "x"}) as rec:
+        rec.event(0, "first")
+        rec.event(53 * 86400 * 10**9, "second")
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "trms_rt", "replay", str(log), "--live", "127.0.0.1:0", "--speed", "10"],
+        capture_output=True,
+        text=True,
+        timeout=60 * SLOW,
+        env=child_env(),
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "replayed 2 messages" in proc.stdout and "without messages in the log" in proc.stderr
+    assert time.monotonic() - t0 < 30 * SLOW
+
+
+CHURN = str(__import__("pathlib").Path(__file__).resolve().parents[2] / "hil" / "churn.py")
+
+
+def test_a_real_serve_refuses_foreign_pages_outlives_floods_and_keeps_its_socket(
+    transport, hil_config, emulator, tmp_path
+):
+    """The four ways the probe drove or silenced a running serve, against the real process."""
+    import socket
+
+    from trms_rt.control_socket import ctl_request
+
+    srv, port = _serve_live(transport, hil_config, emulator, tmp_path, "--live-control")
+    sock = tmp_path / "ctl.sock"
+    try:
+        client = Client(port, ("/trms/event",))
+        _wait_idle(client)
+        # 1. a page from another site, and a rebound host name: refused before the SDK sees them
+        with pytest.raises(websockets.InvalidStatus) as exc:
+            connect(f"ws://127.0.0.1:{port}", origin="http://evil.example.com", open_timeout=5 * SLOW)
+        assert exc.value.response.status_code == 403
+        raw = socket.create_connection(("127.0.0.1", port), timeout=5 * SLOW)
+        raw.sendall(b"GET / HTTP/1.1\r\nHost: evil.example.com\r\nUpgrade: websocket\r\n\r\n")
+        assert raw.recv(100).startswith(b"HTTP/1.1 403")
+        raw.close()
+        # 3. a flood of connections: answered 503 beyond the cap, and the view serves afterwards
+        flood = [socket.create_connection(("127.0.0.1", port), timeout=5 * SLOW) for _ in range(80)]
+        flood[-1].settimeout(5 * SLOW)
+        assert flood[-1].recv(100).startswith(b"HTTP/1.1 503")
+        for s in flood:
+            s.close()
+        # 2. e-stops while a process churns connections on the control socket and 32 sit idle
+        churn = subprocess.Popen([sys.executable, CHURN, str(sock), str(30 * SLOW)])
+        idle = []
+        for _ in range(32):
+            c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            c.connect(str(sock))
+            idle.append(c)
+        try:
+            time.sleep(0.3)
+            delivered = sum(ctl_request(sock, {"cmd": "estop"}, 2.0 * SLOW)["ok"] for _ in range(20))
+        finally:
+            churn.kill()
+            churn.wait()
+            for c in idle:
+                c.close()
+        assert delivered == 20
+        code, body = client.call("/trms/status", {}, 900)  # the first live client was never dropped
+        assert code == 0, body
+        client.close()
+        # 5. the lock file removed: a second serve is refused and the first keeps its socket
+        (tmp_path / "ctl.sock.lock").unlink()
+        cfg = next(tmp_path.glob("*.yaml"))
+        second = subprocess.run(
+            [sys.executable, "-m", "trms_rt", "serve", "-c", str(cfg)],
+            capture_output=True,
+            text=True,
+            timeout=60 * SLOW,
+            env=child_env(),
+        )
+        assert second.returncode == 2 and "another trms-rt serve answers on" in second.stderr, second.stderr
+        assert ctl_request(sock, {"cmd": "status"}, 2.0 * SLOW)["ok"]
+    finally:
+        srv.terminate()
+        out, err = srv.communicate(timeout=30 * SLOW)
+    assert srv.returncode == 0, err[-2000:]

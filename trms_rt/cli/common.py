@@ -336,6 +336,21 @@ def add_live_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="allow --live on a non-loopback address (prefer an SSH tunnel: ssh -L 8765:127.0.0.1:8765)",
     )
+    add_live_origin_arg(p)
+
+
+def add_live_origin_arg(p: argparse.ArgumentParser) -> None:
+    """``--live-origin ORIGIN`` (repeatable): a browser origin whose pages may use the live view."""
+    from trms_rt.live_gate import DEFAULT_ALLOWED_ORIGINS
+
+    p.add_argument(
+        "--live-origin",
+        action="append",
+        default=None,
+        metavar="ORIGIN",
+        help="also let web pages from ORIGIN (scheme://host[:port]) connect to the live view; repeat for more. "
+        f"Always allowed: {', '.join(DEFAULT_ALLOWED_ORIGINS)} (any port) and programs that send no Origin",
+    )
 
 
 @contextlib.contextmanager
@@ -363,11 +378,19 @@ def live_view(
 
     require_extra("foxglove", "live", "--live")
     from trms_rt.live import LOOPBACK, LiveRecorder, config_parameters, parse_address
+    from trms_rt.live_gate import DEFAULT_ALLOWED_ORIGINS, origin_allowed
 
     try:
         host, port = parse_address(args.live)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    origins = tuple(getattr(args, "live_origin", None) or ())
+    for origin in origins:
+        if not origin_allowed(origin, [origin]):
+            raise ConfigError(
+                f"--live-origin {origin[:80]!r}: give an origin as a browser sends it, scheme://host[:port], "
+                "e.g. https://app.foxglove.dev or http://localhost:8080"
+            )
     if host not in LOOPBACK:
         if not args.live_public:
             raise ConfigError(
@@ -393,10 +416,12 @@ def live_view(
                 if settable and not args.live_control
                 else "edit the config file and restart"
             ),
+            allowed_origins=(*DEFAULT_ALLOWED_ORIGINS, *origins),
         )
     except Exception as exc:  # the SDK raises its own errors for a taken port or a bad host
         raise ConfigError(f"--live {args.live}: the live view cannot listen there: {exc}") from None
-    err.write(f"live view: ws://{host}:{lv.port} (Foxglove: Open connection → Foxglove WebSocket)\n")
+    shown = f"[{host}]" if ":" in host else host
+    err.write(f"live view: ws://{shown}:{lv.port} (Foxglove: Open connection → Foxglove WebSocket)\n")
     try:
         yield lv
     finally:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt.cli.common import check_new_file, config_arg, int_arg, path_arg, write_new_file
+from trms_rt.cli.common import add_live_origin_arg, check_new_file, config_arg, int_arg, path_arg, write_new_file
 from trms_rt.config import load_config
 
 
@@ -26,6 +26,7 @@ def add_parsers(sub) -> None:
         help="where the live view listens (default 127.0.0.1:8765)",
     )
     rpl.add_argument("--live-public", action="store_true", help="allow a non-loopback --live address")
+    add_live_origin_arg(rpl)
     rpl.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1 = real time; 0.1..1000)")
     rpl.add_argument(
         "--wait", type=float, default=0.0, metavar="S", help="seconds to wait for a client before playing (default 0)"
@@ -198,6 +199,9 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
+REPLAY_GAP_S = 5.0  # log time without messages that replay waits at most (at 1x)
+
+
 def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import math
     import time
@@ -216,13 +220,19 @@ def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     with live_view(args, None, err) as live:
         time.sleep(args.wait)
         t0_log = t0_wall = None
+        last_ns = 0
         for rec in iter_log(args.file):
             if rec.is_problem:
                 err.write(f"trms-rt replay: warning: {args.file}: {rec.name}\n")
             if rec.kind != "message" or not isinstance(rec.value, dict):
                 continue
             if t0_log is None:
-                t0_log, t0_wall = rec.log_time_ns, time.monotonic()
+                t0_log, t0_wall, last_ns = rec.log_time_ns, time.monotonic(), rec.log_time_ns
+            gap_s = (rec.log_time_ns - last_ns) / 1e9
+            if gap_s > REPLAY_GAP_S:  # a pause between runs, or a crafted log (53 days): played as REPLAY_GAP_S
+                err.write(f"trms-rt replay: {gap_s:.4g} s without messages in the log: played as {REPLAY_GAP_S:g} s\n")
+                t0_log += rec.log_time_ns - last_ns - int(REPLAY_GAP_S * 1e9)
+            last_ns = max(last_ns, rec.log_time_ns)
             due = t0_wall + (rec.log_time_ns - t0_log) / 1e9 / args.speed
             while (left := due - time.monotonic()) > 0:
                 time.sleep(min(left, 0.5))

@@ -16,9 +16,9 @@ import socket
 import sys
 import time
 from pathlib import Path
-from urllib.parse import urlsplit
 
 from trms_rt.emulator.hub_timing import HubTiming
+from trms_rt.live_gate import authority_host
 
 LOOPBACK = "127.0.0.1"
 
@@ -29,13 +29,7 @@ log = logging.getLogger("trms_rt.emulator.hub")
 
 def loopback_authority(value: str) -> bool:
     """Whether a Host header (``host[:port]``) or an Origin (``scheme://host[:port]``) is loopback."""
-    v = value.strip()
-    netloc = urlsplit(v).netloc if "://" in v else v
-    try:
-        host = urlsplit("//" + netloc).hostname
-    except ValueError:
-        return False
-    return host in _LOOPBACK_HOSTS
+    return authority_host(value) in _LOOPBACK_HOSTS
 
 
 def _quiet_error(request, client_address) -> None:
