@@ -10,8 +10,7 @@ from typing import Any
 
 import pytest
 import yaml
-from hypothesis import settings
-from hypothesis.database import DirectoryBasedExampleDatabase
+from hypothesis.configuration import set_hypothesis_home_dir
 
 from trms_rt.config import Config, PlantConfig, load_config, validate
 from trms_rt.model import TrmsParameters, derive_parameters
@@ -24,13 +23,8 @@ def _cache_home() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "trms-rt"
 
 
-# Hypothesis keeps its examples outside the checkout (its default is ./.hypothesis); a profile that has
-# none (the CI profile) keeps none
-if settings().database is not None:
-    settings.register_profile(
-        "trms-rt", parent=settings(), database=DirectoryBasedExampleDatabase(_cache_home() / "hypothesis")
-    )
-    settings.load_profile("trms-rt")
+# Hypothesis keeps its examples and its caches outside the checkout (its default is ./.hypothesis)
+set_hypothesis_home_dir(str(_cache_home() / "hypothesis"))
 
 
 @pytest.fixture(scope="session")
