@@ -1,6 +1,6 @@
 """The shipped config over the plant corners × seeds: the robustness figure of the tuning issue.
 
-For each corner of `trms_rt.tuning.CORNERS` and each of --seeds noise seeds, --trials offline
+For each corner of `trms_rt.offline.tuning.CORNERS` and each of --seeds noise seeds, --trials offline
 trials; over trials 6–10 it reports the share of pitch@0 and later pitch steps within 1.5× their
 bound, the median yaw ratio, aborts and rejected updates (a thin caller of `tuning.evaluate`).
 
@@ -17,7 +17,7 @@ from pathlib import Path
 import yaml
 from _tree import ROOT
 
-from trms_rt.tuning import CORNERS, Evaluation, Outcome, current_params, evaluate
+from trms_rt.offline.tuning import CORNERS, Evaluation, Outcome, current_params, evaluate
 
 
 def main() -> None:

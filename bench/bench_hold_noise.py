@@ -22,7 +22,7 @@ import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import Config, load_config, with_settings
-from trms_rt.trials import iterate_trials
+from trms_rt.runtime.trials import iterate_trials
 
 STEP_RAD = 0.8
 

@@ -46,10 +46,10 @@ import yaml
 from _tree import ROOT
 
 from hil.harness import event_queue, wait_event
-from trms_rt.control_socket import ctl_request
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
-from trms_rt.logread import iter_log
+from trms_rt.logs.logread import iter_log
+from trms_rt.service.control_socket import ctl_request
 
 MAX_ATTEMPTS = 3  # a setting's trial is redone after a fault (a noisy host missing the node's deadlines)
 

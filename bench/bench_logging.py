@@ -20,8 +20,8 @@ import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config
-from trms_rt.recorder import CYCLE_FIELDS, Recorder
-from trms_rt.trials import iterate_trials
+from trms_rt.logs.recorder import CYCLE_FIELDS, Recorder
+from trms_rt.runtime.trials import iterate_trials
 
 
 def sample_values(i: int) -> tuple:

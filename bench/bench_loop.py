@@ -28,10 +28,10 @@ import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config
-from trms_rt.loop import FixedRateLoop, OverrunPolicy, WallClock
-from trms_rt.recorder import Recorder
-from trms_rt.rtsetup import prepare_realtime
-from trms_rt.trials import iterate_trials
+from trms_rt.logs.recorder import Recorder
+from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, WallClock
+from trms_rt.runtime.rtsetup import prepare_realtime
+from trms_rt.runtime.trials import iterate_trials
 
 
 def cyclictest(rate_hz: float, duration_s: float, priority: int) -> dict:

@@ -20,11 +20,11 @@ import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 import yaml
 
-from trms_rt import planner as planning
 from trms_rt.config import Config, load_config, with_settings
-from trms_rt.metrics import StepMetric, trial_steps
-from trms_rt.model_trial import model_start, simulate
-from trms_rt.trials import Scenario, iterate_trials, make_scenario
+from trms_rt.control.metrics import StepMetric, trial_steps
+from trms_rt.planning import planner as planning
+from trms_rt.planning.model_trial import model_start, simulate
+from trms_rt.runtime.trials import Scenario, iterate_trials, make_scenario
 
 YAW_LIMIT, PITCH_LIMIT, OVERSHOOT_LIMIT_PCT = 1.5, 1.05, 2.0
 REPLAY_SEED_BASE = 1000  # noise seeds of the replays: 1000, 1001, ...
@@ -75,7 +75,7 @@ def main() -> None:
         ap.error("--trials and --noise-seeds: at least 1")
     if args.show_plans:
         logging.basicConfig(level=logging.WARNING, format="    %(message)s")
-        logging.getLogger("trms_rt.trials").setLevel(logging.INFO)
+        logging.getLogger("trms_rt.runtime.trials").setLevel(logging.INFO)
     else:
         logging.disable(logging.WARNING)  # homing's warning is the same for every trial
     cfg = load_config(args.config)

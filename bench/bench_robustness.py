@@ -16,7 +16,7 @@ import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config
-from trms_rt.trials import iterate_trials
+from trms_rt.runtime.trials import iterate_trials
 
 
 def main() -> None:

@@ -42,7 +42,7 @@ from _tree import ROOT
 from trms_rt.config import load_config
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import child_env, start_hub, stop
-from trms_rt.logread import iter_log
+from trms_rt.logs.logread import iter_log
 from trms_rt.protocol.codec import Protocol
 
 WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US = 2000, 1000

@@ -4,7 +4,7 @@ For each config: ``--trials`` ordinary trials (no planning) give a learned feedf
 this process, the plan's Jacobian is taken twice on the rig model, by resuming each column's runs
 from the unchanged trial's state at its piece (what the planner does) and by simulating whole
 trials (two per piece), and the two are compared bit for bit. Last, one whole plan as a run makes
-it: :class:`~trms_rt.planner.SettlePlanner` with its ``settle_plan.workers`` processes.
+it: :class:`~trms_rt.planning.planner.SettlePlanner` with its ``settle_plan.workers`` processes.
 
     python bench/bench_settle_plan.py [-c config/trms_two_dof.yaml ...] [--trials 5]
 """
@@ -19,10 +19,10 @@ import time
 import numpy as np
 from _tree import ROOT
 
-from trms_rt import planner
 from trms_rt.config import load_config
-from trms_rt.settle import settle_layout
-from trms_rt.trials import iterate_trials
+from trms_rt.control.settle import settle_layout
+from trms_rt.planning import planner
+from trms_rt.runtime.trials import iterate_trials
 
 DEFAULT = [str(ROOT / "config" / "trms_two_dof.yaml"), str(ROOT / "config" / "trms_two_dof_two_period.yaml")]
 

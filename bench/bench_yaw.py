@@ -34,8 +34,8 @@ import numpy as np
 from _tree import ROOT
 
 from trms_rt.config import load_config
-from trms_rt.planner import planner_for
-from trms_rt.trials import iterate_trials
+from trms_rt.planning.planner import planner_for
+from trms_rt.runtime.trials import iterate_trials
 
 START_WINDOW_S = 5.0
 

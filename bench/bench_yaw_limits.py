@@ -16,8 +16,8 @@ import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
 from trms_rt.config import load_config
-from trms_rt.model import derive_parameters, steady_speed_rad_s, thrust_N
-from trms_rt.trials import iterate_trials
+from trms_rt.control.model import derive_parameters, steady_speed_rad_s, thrust_N
+from trms_rt.runtime.trials import iterate_trials
 
 
 def main() -> None:

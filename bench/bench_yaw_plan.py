@@ -20,9 +20,9 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from trms_rt.config import load_config
-from trms_rt.model import derive_parameters
-from trms_rt.plant import PlantState, advance
-from trms_rt.trials import iterate_trials
+from trms_rt.control.model import derive_parameters
+from trms_rt.runtime.trials import iterate_trials
+from trms_rt.sim.plant import PlantState, advance
 
 
 def settle_s(y: np.ndarray, target: float, band: float, ts: float) -> float:

@@ -31,7 +31,7 @@ import numpy as np
 
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
-from trms_rt.trials import iterate_trials
+from trms_rt.runtime.trials import iterate_trials
 
 W_MOVE, W_HOLD, W_PITCH, W_CHANGE = 0.3, 8.0, 3.0, 0.02
 FD_STEP = 0.1  # rad/s² per piece for the central differences

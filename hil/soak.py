@@ -26,7 +26,7 @@ import yaml
 from hil.harness import drain, event_queue, wait_event
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
-from trms_rt.logread import read_log
+from trms_rt.logs.logread import read_log
 
 # kind, frame, probability per cycle: about one fault every 10-20 s in each class at 100 Hz
 DEFAULT_FAULTS = [

@@ -13,7 +13,7 @@ import yaml
 from hypothesis.configuration import set_hypothesis_home_dir
 
 from trms_rt.config import Config, PlantConfig, load_config, validate
-from trms_rt.model import TrmsParameters, derive_parameters
+from trms_rt.control.model import TrmsParameters, derive_parameters
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "config" / "trms.yaml"

@@ -22,7 +22,7 @@ import pytest
 from hil.harness import SLOW, Broken, armed_rig, drain, event_queue, simulate_over_can, until_premise, wait_event
 from trms_rt.config import load_config
 from trms_rt.emulator.launcher import child_env
-from trms_rt.logread import read_log
+from trms_rt.logs.logread import read_log
 
 FAULT_AT = 100  # SYNC cycle of the injected fault
 TRIAL = {"duration_s": 3.0, "step_bounds": []}

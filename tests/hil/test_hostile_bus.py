@@ -19,7 +19,7 @@ import can
 from hil.harness import SLOW, drain, event_queue, simulate_over_can, wait_event
 from trms_rt.emulator.hub import LOOPBACK
 from trms_rt.emulator.launcher import child_env
-from trms_rt.logread import read_log
+from trms_rt.logs.logread import read_log
 
 ATTACKER = Path(__file__).with_name("attacker.py")
 TRIAL = {"duration_s": 3.0, "step_bounds": []}

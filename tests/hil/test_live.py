@@ -219,7 +219,7 @@ def _set(client: Client, rid: str, **values) -> dict:
 def test_live_control_sets_a_learning_setting_for_the_next_batch_and_refuses_the_rest(
     transport, hil_config, emulator, tmp_path
 ):
-    from trms_rt.logread import iter_log
+    from trms_rt.logs.logread import iter_log
 
     srv, port = _serve_live(
         transport,
@@ -323,8 +323,8 @@ def test_replay_plays_a_log_to_the_live_view_in_order(tmp_path):
 
 
 def test_hostile_service_requests_get_a_failure_and_the_server_keeps_serving():
-    from trms_rt.control_socket import RequestError, parse_request
-    from trms_rt.live import LiveRecorder
+    from trms_rt.logs.live import LiveRecorder
+    from trms_rt.service.control_socket import RequestError, parse_request
 
     queued: list[dict] = []
 
@@ -370,7 +370,7 @@ def test_hostile_service_requests_get_a_failure_and_the_server_keeps_serving():
 
 def test_one_set_parameters_message_with_many_names_disconnects_nobody():
     """≥ 1024 refused names gave one status each: the SDK's control queue overflowed and closed every client."""
-    from trms_rt.live import LiveRecorder
+    from trms_rt.logs.live import LiveRecorder
 
     live = LiveRecorder(None, "127.0.0.1", 0, status=dict, submit=lambda m: None, parameters={"ilc.learning_gain": 0.5})
     reader = Client(live.port, ("/trms/event",))
@@ -397,7 +397,7 @@ def test_one_set_parameters_message_with_many_names_disconnects_nobody():
 
 def test_replay_does_not_wait_out_a_gap_of_weeks_in_a_log(tmp_path):
     """A crafted log with 53 days between two messages kept replay waiting silently for 53 days."""
-    from trms_rt.recorder import Recorder
+    from trms_rt.logs.recorder import Recorder
 
     log = tmp_path / "gap.mcap"
     with Recorder(log, metadata={"config": "x"}) as rec:
@@ -425,7 +425,7 @@ def test_a_real_serve_refuses_foreign_pages_outlives_floods_and_keeps_its_socket
     """The four ways the probe drove or silenced a running serve, against the real process."""
     import socket
 
-    from trms_rt.control_socket import ctl_request
+    from trms_rt.service.control_socket import ctl_request
 
     srv, port = _serve_live(transport, hil_config, emulator, tmp_path, "--live-control")
     sock = tmp_path / "ctl.sock"

@@ -15,7 +15,7 @@ from trms_rt.backends.can_bus import BusError, CanBackend
 from trms_rt.config import load_config
 from trms_rt.protocol.codec import Protocol
 from trms_rt.protocol.e2e import E2EState, e2e_check
-from trms_rt.trials import iterate_trials
+from trms_rt.runtime.trials import iterate_trials
 
 
 def test_ten_lockstep_trials_match_offline(transport, hil_config, emulator):

@@ -9,8 +9,8 @@ import time
 
 from hil.harness import armed_rig, simulate_over_can
 from hil.harness import wait_event as _wait
-from trms_rt.conformance import DEADLINE_TOLERANCE_S
 from trms_rt.emulator.launcher import child_env
+from trms_rt.protocol.conformance import DEADLINE_TOLERANCE_S
 
 
 def test_node_zeroes_outputs_within_30ms_of_sigkill(transport, hil_config, emulator):

@@ -13,7 +13,7 @@ import time
 from hil.harness import Broken, armed_rig, event_queue, until_premise, wait_event
 from hil.stall import SLOW
 from trms_rt.emulator.launcher import child_env, stop
-from trms_rt.logread import read_log
+from trms_rt.logs.logread import read_log
 
 
 def start_run(cfg, *args: str) -> subprocess.Popen:

@@ -18,8 +18,8 @@ from hil.harness import SLOW, drain
 from hil.harness import event_queue as _events
 from hil.harness import wait_event as _wait
 from trms_rt.emulator.launcher import child_env
-from trms_rt.logread import read_log
-from trms_rt.store import config_fingerprint, load_feedforward
+from trms_rt.logs.logread import read_log
+from trms_rt.service.store import config_fingerprint, load_feedforward
 
 
 class NotifySocket:
@@ -230,7 +230,7 @@ def test_serve_ready_watchdog_trials_sigterm_and_resume(serve_setup):
     assert n_learned >= 1 and all(x["update"] == "rejected" for x in summaries[2:])
 
     from trms_rt.config import load_config
-    from trms_rt.trials import make_scenario
+    from trms_rt.runtime.trials import make_scenario
 
     c = load_config(cfg)
     mu, msg, learned, _problem = load_feedforward(

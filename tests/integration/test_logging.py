@@ -17,9 +17,9 @@ import yaml
 from mcap.reader import make_reader
 
 from trms_rt.cli import main
-from trms_rt.logread import read_log
-from trms_rt.logtools import check_cycles
-from trms_rt.report import FIGURES, report_data
+from trms_rt.logs.logread import read_log
+from trms_rt.offline.logtools import check_cycles
+from trms_rt.offline.report import FIGURES, report_data
 
 TRIALS = 10
 SAMPLES = 3000  # 30 s at 100 Hz

@@ -11,9 +11,9 @@ import pytest
 
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
-from trms_rt.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
-from trms_rt.settle import owned_by_plan, settle_layout, settle_residual, settling_score, with_change
-from trms_rt.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
+from trms_rt.control.settle import owned_by_plan, settle_layout, settle_residual, settling_score, with_change
+from trms_rt.planning.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
+from trms_rt.runtime.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -208,7 +208,7 @@ def test_close_ends_workers_busy_with_a_dropped_plan_without_waiting_for_them():
     import threading
     import time
 
-    from trms_rt import planner as planner_module
+    from trms_rt.planning import planner as planner_module
 
     planner = SettlePlanner(small_plan_cfg())
     assert planner._map(abs, [-1.0, -2.0]) == [1.0, 2.0]  # the workers are up
@@ -360,7 +360,7 @@ def test_a_killed_run_leaves_no_planner_worker_simulating(tmp_path):
 def test_the_jacobian_from_resumed_runs_is_the_one_from_whole_trials_through_run_trial():
     """Three windows, homing first: each column's runs resume at its piece and stop after the last
     window, and still give the central differences of whole trials run by run_trial, to the bit."""
-    from trms_rt import planner
+    from trms_rt.planning import planner
 
     cfg = load_config(ROOT / "config" / "trms_two_dof_two_period.yaml")
     sp = dataclasses.replace(cfg.settle_plan, before_s=0.4, after_s=0.4, piece_s=0.4, settle_s=0.2)

@@ -49,7 +49,8 @@ def test_service_unit_has_what_the_daemon_relies_on():
     assert keys["StateDirectory"] == keys["LogsDirectory"] == keys["RuntimeDirectory"] == "trms-rt"
     assert "AF_CAN" in keys["RestrictAddressFamilies"] and "AF_UNIX" in keys["RestrictAddressFamilies"]
     assert int(keys["LimitRTPRIO"]) >= 80  # config loop.sched_priority default
-    from trms_rt import control_socket, live_gate
+    from trms_rt.logs import live_gate
+    from trms_rt.service import control_socket
 
     assert int(keys["LimitNOFILE"]) >= 4 * (
         control_socket.MAX_CLIENTS + live_gate.MAX_CLIENTS

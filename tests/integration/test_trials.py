@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trms_rt.backends.sim import SimBackend
-from trms_rt.trials import iterate_trials, make_scenario, run_trial
+from trms_rt.runtime.trials import iterate_trials, make_scenario, run_trial
 
 PAPER_INNER = {
     "plant": {"actuator": "ideal_torque"},
@@ -209,14 +209,14 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
         list(iterate_trials(c, 2, recorder=log))
         return [(n, d) for n, d in log.events if n.startswith("homing") or n == "homed"]
 
-    with caplog.at_level("WARNING", logger="trms_rt.trials"):
+    with caplog.at_level("WARNING", logger="trms_rt.runtime.trials"):
         square = homing("measured")
     said = [r.getMessage() for r in caplog.records if "homing did not settle" in r.getMessage()]
     # once per run, with the band and the fix; the second trial's is only in the log's events
     assert len(said) == 1 and "home.band_rad [0.01, 0.01]" in said[0] and "measured_regularised" in said[0]
     assert said[0].startswith("trial 1:") and "once per run" in said[0]
     caplog.clear()
-    with caplog.at_level("WARNING", logger="trms_rt.trials"):
+    with caplog.at_level("WARNING", logger="trms_rt.runtime.trials"):
         regularised = homing("measured_regularised")
     assert not [r for r in caplog.records if "homing did not settle" in r.getMessage()]
     assert [n for n, _ in square] == ["homing_unsettled"] * 2
@@ -229,7 +229,7 @@ def test_pitch_learns_less_from_its_holds_after_the_later_steps_of_the_two_perio
     import dataclasses
 
     from trms_rt.config import load_config
-    from trms_rt.trials import settled_spans
+    from trms_rt.runtime.trials import settled_spans
 
     cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "trms_two_dof_two_period.yaml")
     assert cfg.ilc.settled_after_s == (0.0, 0.0)  # measured, not shipped (docs/design.md §6)
@@ -245,7 +245,7 @@ def test_pitch_learns_less_from_its_holds_after_the_later_steps_of_the_two_perio
 
 
 def test_settled_spans_are_off_by_default_and_follow_the_judged_steps(make_config):
-    from trms_rt.trials import settled_spans
+    from trms_rt.runtime.trials import settled_spans
 
     cfg = make_config()
     sc = make_scenario(cfg)

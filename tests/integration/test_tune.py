@@ -10,7 +10,15 @@ import pytest
 import yaml
 
 from trms_rt.cli import main
-from trms_rt.tuning import CSV_FIELDS, SPACE, apply_params, current_params, read_rows, score_results, share_within
+from trms_rt.offline.tuning import (
+    CSV_FIELDS,
+    SPACE,
+    apply_params,
+    current_params,
+    read_rows,
+    score_results,
+    share_within,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -166,7 +174,7 @@ def test_output_directories_are_checked_before_the_study(short_config, tmp_path)
 
 
 def test_parallel_candidates_are_in_flight_together_and_a_finished_one_is_replaced_at_once(short_config, tmp_path):
-    from trms_rt.tuning import Outcome, run_study
+    from trms_rt.offline.tuning import Outcome, run_study
 
     base = yaml.safe_load(short_config.read_text())
 
@@ -212,7 +220,7 @@ def test_parallel_candidates_are_in_flight_together_and_a_finished_one_is_replac
 
 
 def test_the_study_plot_is_drawn_from_the_results_and_never_over_a_file(short_config, tmp_path):
-    from trms_rt.tune_plot import study_data
+    from trms_rt.offline.tune_plot import study_data
 
     png = tmp_path / "study"  # no suffix: matplotlib would have written study.png
     (tmp_path / "study.png").write_bytes(b"keep")
@@ -260,7 +268,7 @@ def test_a_resumed_study_of_only_refused_candidates_writes_nothing(short_config,
 
 def test_resuming_a_huge_results_file_holds_only_the_best_rows(tmp_path):
     """100 000 rows told to Optuna took 1.8 GB; the resume keeps the best RESUME_ROWS and counts the rest."""
-    from trms_rt.tuning import RESUME_ROWS, best_rows
+    from trms_rt.offline.tuning import RESUME_ROWS, best_rows
 
     scores = [f"{(k * 7919) % 100_003 / 1000:.3f}" for k in range(20_000)]
     _results(tmp_path / "r.csv", scores)

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from trms_rt.actuator import actuator_gains, applied_torques, speed_target, voltage
-from trms_rt.model import rotor_acceleration, steady_speed_rad_s
+from trms_rt.control.actuator import actuator_gains, applied_torques, speed_target, voltage
+from trms_rt.control.model import rotor_acceleration, steady_speed_rad_s
 
 
 @pytest.fixture

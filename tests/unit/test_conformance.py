@@ -7,7 +7,8 @@ import dataclasses
 
 import pytest
 
-from trms_rt.conformance import (
+from trms_rt.protocol.codec import Arm, Nmt, NodeFlag, NodeState
+from trms_rt.protocol.conformance import (
     BROKEN_KINDS,
     CLAUSES,
     CheckTrace,
@@ -20,7 +21,6 @@ from trms_rt.conformance import (
     check_plan,
     judge,
 )
-from trms_rt.protocol.codec import Arm, Nmt, NodeFlag, NodeState
 
 TS = 0.01
 
@@ -191,7 +191,7 @@ def test_an_early_stop_fails_the_phases_not_run():
 
 def test_angles_outside_the_dbc_range_fail_safety_and_the_frame_clause():
     """A node reporting raw extremes (valid CRC) was armed for 203 cycles and passed safety at |yaw| 12 868 rad."""
-    from trms_rt.nodecheck import _outside
+    from trms_rt.backends.nodecheck import _outside
 
     trace = simulate()
     for r in trace.cycles[100:]:

@@ -16,7 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trms_rt.control_socket import (
+from trms_rt.errors import ControlSocketError
+from trms_rt.service.control_socket import (
     MAX_LINE_BYTES,
     Command,
     ControlRequest,
@@ -27,7 +28,6 @@ from trms_rt.control_socket import (
     default_socket_path,
     parse_request,
 )
-from trms_rt.errors import ControlSocketError
 
 
 @pytest.fixture
@@ -257,7 +257,7 @@ def test_a_second_instance_is_refused_and_names_the_holder(tmp_path):
     sock = tmp_path / "run" / "control.sock"
     lock = InstanceLock(sock)
     try:
-        code = f"import sys; from trms_rt.control_socket import InstanceLock\nInstanceLock({str(sock)!r})"
+        code = f"import sys; from trms_rt.service.control_socket import InstanceLock\nInstanceLock({str(sock)!r})"
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
         assert r.returncode != 0 and f"pid {os.getpid()}" in r.stderr
         with pytest.raises(ControlSocketError, match=f"pid {os.getpid()}"):
@@ -274,8 +274,7 @@ def test_estop_gets_through_a_client_churning_connections(tmp_path):
     """A local client opening and dropping connections in a loop denied `ctl estop` 9 times in 10."""
     srv = ControlServer(tmp_path / "c.sock", 0o600, dict, max_clients=32).start()
     churners = [
-        subprocess.Popen([sys.executable, CHURN, str(srv.path), "30"], stderr=subprocess.DEVNULL)
-        for _ in range(2)
+        subprocess.Popen([sys.executable, CHURN, str(srv.path), "30"], stderr=subprocess.DEVNULL) for _ in range(2)
     ]
     idle = []
     try:

@@ -2,9 +2,9 @@
 
 import pytest
 
-from trms_rt.actuator import slew_voltage
-from trms_rt.controller import controller_params, controller_step, initial_controller_state
-from trms_rt.plant import Measurement
+from trms_rt.control.actuator import slew_voltage
+from trms_rt.control.controller import controller_params, controller_step, initial_controller_state
+from trms_rt.sim.plant import Measurement
 
 REST = Measurement(0.0, -0.5, 0.0, 0.0)
 

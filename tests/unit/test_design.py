@@ -5,7 +5,7 @@ import pytest
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
-from trms_rt.design import (
+from trms_rt.control.design import (
     free_response,
     lifted_matrix,
     linear_model,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from trms_rt.estimator import compensate, estimate_axis, estimator_gains, initial_axis_state
+from trms_rt.control.estimator import compensate, estimate_axis, estimator_gains, initial_axis_state
 
 G1, G2, TS = 4.0, 4.0, 0.01
 

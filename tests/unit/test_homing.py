@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from trms_rt.homing import home_feedforward
-from trms_rt.logtools import CycleCheck
-from trms_rt.model import derive_parameters, gravity_torque, thrust_inverse_rad_s
-from trms_rt.store import config_fingerprint
-from trms_rt.trials import iterate_trials
+from trms_rt.control.model import derive_parameters, gravity_torque, thrust_inverse_rad_s
+from trms_rt.offline.logtools import CycleCheck
+from trms_rt.runtime.homing import home_feedforward
+from trms_rt.runtime.trials import iterate_trials
+from trms_rt.service.store import config_fingerprint
 
 G1, G2 = (1.1, 2.1), (1.9, 4.9)
 
@@ -82,9 +82,9 @@ def test_an_estop_while_homing_is_zero_volts_at_once(make_config):
     import io
 
     from trms_rt.backends.sim import SimBackend
-    from trms_rt.control_socket import Command, ControlRequest
-    from trms_rt.loop import FixedRateLoop, OverrunPolicy, SimClock
-    from trms_rt.session import Session
+    from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, SimClock
+    from trms_rt.service.control_socket import Command, ControlRequest
+    from trms_rt.service.session import Session
 
     cfg = make_config(
         {

@@ -149,7 +149,7 @@ def test_the_shipped_config_with_bytes_spliced_in_parses_or_is_a_config_error(at
     ],
 )
 def test_a_reference_or_start_beyond_the_soft_limits_is_refused_before_a_trial(overrides, words):
-    from trms_rt.trials import make_scenario
+    from trms_rt.runtime.trials import make_scenario
 
     cfg, errors = validate(overrides)
     assert errors == []  # each value alone is in range: only together with the limits is it wrong
@@ -178,7 +178,7 @@ EXTREMES = [1e308, -1e308, 5e-324, 1e30, -1e30, 2**70, 0, -1, 1e15]
 @example([(("control", "gamma1"), 5e-324)])  # found by CI: the design refuses it, not the schema
 def test_extreme_numbers_anywhere_are_refused_or_make_a_scenario_never_an_overflow(changes):
     """A value the schema lets through must also survive the derived physics (inertias, memory, filters)."""
-    from trms_rt.trials import make_scenario
+    from trms_rt.runtime.trials import make_scenario
 
     data = yaml.safe_load(render_yaml(Config()))
     for path, value in changes:

@@ -13,10 +13,10 @@ from mcap.writer import Writer
 
 from trms_rt.cli import main
 from trms_rt.errors import LogError
-from trms_rt.logread import MCAP_MAGIC, read_log, recover
-from trms_rt.logtools import log_info_text
-from trms_rt.recorder import LoggedCycle, Recorder
-from trms_rt.report import report_data
+from trms_rt.logs.logread import MCAP_MAGIC, read_log, recover
+from trms_rt.logs.recorder import LoggedCycle, Recorder
+from trms_rt.offline.logtools import log_info_text
+from trms_rt.offline.report import report_data
 
 
 def run(*argv):
@@ -292,7 +292,7 @@ def test_chunks_that_overlap_in_time_are_merged_in_bounded_memory(tmp_path, monk
     """Chunks whose times all overlap made the merge hold every message (775 MB for a 39 MB file)."""
     import heapq
 
-    from trms_rt import logread
+    from trms_rt.logs import logread
 
     path = tmp_path / "overlap.mcap"
     with open(path, "wb") as fh:

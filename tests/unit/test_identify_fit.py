@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from trms_rt.config import load_config
-from trms_rt.identify import LoggedRun, fit_rig
-from trms_rt.trials import iterate_trials
+from trms_rt.offline.identify import LoggedRun, fit_rig
+from trms_rt.runtime.trials import iterate_trials
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from trms_rt.config import IlcConfig
-from trms_rt.design import free_response, linear_model
-from trms_rt.ilc import design_ilc, ilc_update, initial_state, learning_map, model_inverse_feedforward
+from trms_rt.control.design import free_response, linear_model
+from trms_rt.control.ilc import design_ilc, ilc_update, initial_state, learning_map, model_inverse_feedforward
 
 N = 150
 
@@ -115,8 +115,8 @@ def test_model_inverse_holds_a_constant():
 
 
 def test_the_update_history_is_bounded(shipped_config):
-    from trms_rt.design import linear_model
-    from trms_rt.ilc import HISTORY_LENGTH, design_ilc, ilc_update, initial_state
+    from trms_rt.control.design import linear_model
+    from trms_rt.control.ilc import HISTORY_LENGTH, design_ilc, ilc_update, initial_state
 
     model = linear_model(shipped_config.control.gamma1, shipped_config.control.gamma2, shipped_config.ilc.period_s)
     d = design_ilc(shipped_config.ilc, model, 30)
@@ -128,8 +128,8 @@ def test_the_update_history_is_bounded(shipped_config):
 
 
 def test_a_split_q_filter_moves_nothing_of_the_update_across_the_step(model):
-    from trms_rt.design import q_filter_matrix
-    from trms_rt.ilc import shifted_error
+    from trms_rt.control.design import q_filter_matrix
+    from trms_rt.control.ilc import shifted_error
 
     split = design_ilc(IlcConfig(q_filter_s=(1.0, 1.0), q_filter_steps="split"), model, N, ((75,), (75,)))
     across = design_ilc(IlcConfig(q_filter_s=(1.0, 1.0)), model, N, ((75,), (75,)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from trms_rt.config import Config
-from trms_rt.live import config_parameters, parse_address
+from trms_rt.logs.live import config_parameters, parse_address
 
 
 @pytest.mark.parametrize(

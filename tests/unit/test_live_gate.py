@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from trms_rt.live_gate import DEFAULT_ALLOWED_ORIGINS, judge_handshake, machine_names, origin_allowed
+from trms_rt.logs.live_gate import DEFAULT_ALLOWED_ORIGINS, judge_handshake, machine_names, origin_allowed
 
 NAMES = frozenset({"localhost", "labpc"})
 
@@ -70,7 +70,7 @@ from websockets.sync.client import connect  # noqa: E402
 
 @pytest.fixture
 def live():
-    from trms_rt.live import LiveRecorder
+    from trms_rt.logs.live import LiveRecorder
 
     queued: list[dict] = []
 
@@ -126,7 +126,7 @@ def test_a_flood_of_connections_gets_503_beyond_the_cap_and_the_view_serves_afte
 
 
 def test_a_slow_handshake_is_closed_at_its_deadline():
-    from trms_rt.live_gate import LiveGate
+    from trms_rt.logs.live_gate import LiveGate
 
     gate = LiveGate("127.0.0.1", 0, ("127.0.0.1", 9), handshake_timeout_s=0.3)
     try:
@@ -139,7 +139,7 @@ def test_a_slow_handshake_is_closed_at_its_deadline():
 
 EMFILE = """
 import resource, socket, sys, time
-from trms_rt.live_gate import LiveGate
+from trms_rt.logs.live_gate import LiveGate
 resource.setrlimit(resource.RLIMIT_NOFILE, (48, 48))
 echo = socket.socket(); echo.bind(("127.0.0.1", 0)); echo.listen(512)
 gate = LiveGate("127.0.0.1", 0, echo.getsockname(), max_clients=500)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from trms_rt.recorder import SCHEMAS
+from trms_rt.logs.recorder import SCHEMAS
 
 pytest.importorskip("foxglove.layouts", reason="foxglove-sdk is not installed (pip install 'trms-rt[live]')")
 SHIPPED = Path(__file__).resolve().parents[2] / "foxglove" / "trms.json"
@@ -25,7 +25,7 @@ def schema_has(topic: str, path: list[str]) -> bool:
 
 
 def test_the_shipped_layout_is_the_generated_one():
-    from trms_rt.live_layout import layout_json
+    from trms_rt.logs.live_layout import layout_json
 
     assert json.loads(SHIPPED.read_text()) == json.loads(layout_json())
 

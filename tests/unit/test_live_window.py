@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("foxglove", reason="foxglove-sdk is not installed (pip install 'trms-rt[live]')")
 
-from trms_rt.live import LiveRecorder
+from trms_rt.logs.live import LiveRecorder
 
 
 def wait_for(cond, timeout_s: float = 2.0) -> bool:
@@ -19,7 +19,7 @@ def wait_for(cond, timeout_s: float = 2.0) -> bool:
 
 
 def test_records_wait_while_a_cycle_window_is_spent_and_flow_when_the_next_opens(monkeypatch):
-    import trms_rt.live as live
+    import trms_rt.logs.live as live
 
     monkeypatch.setattr(live, "LOOP_GONE_S", 60.0)  # the loop counts as running throughout
     rec = LiveRecorder(None, "127.0.0.1", 0, window_s=0.004)

@@ -15,8 +15,8 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from trms_rt.cli import main
 from trms_rt.errors import LogError
-from trms_rt.logread import iter_log, read_log, recover
-from trms_rt.recorder import LoggedCycle, Recorder
+from trms_rt.logs.logread import iter_log, read_log, recover
+from trms_rt.logs.recorder import LoggedCycle, Recorder
 
 
 def run(*argv: str) -> tuple[int, str, str]:

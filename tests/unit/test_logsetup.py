@@ -13,7 +13,7 @@ def test_plain_lines_outside_systemd(monkeypatch):
     err = io.StringIO()
     h = configure_logging(err)
     try:
-        logging.getLogger("trms_rt.session").error("trms-rt: FAULT: %s", "node rebooted")
+        logging.getLogger("trms_rt.service.session").error("trms-rt: FAULT: %s", "node rebooted")
         logging.getLogger("trms_rt.x").debug("not shown at INFO")
         assert err.getvalue() == "trms-rt: FAULT: node rebooted\n"
     finally:
@@ -25,7 +25,7 @@ def test_journald_gets_a_priority_per_line(monkeypatch):
     err = io.StringIO()
     h = configure_logging(err)
     try:
-        log = logging.getLogger("trms_rt.session")
+        log = logging.getLogger("trms_rt.service.session")
         log.error("FAULT: a\nsecond line")
         log.warning("resumed nothing")
         log.info("ready")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from trms_rt.loop import FixedRateLoop, OverrunPolicy, RunningStats, SimClock
+from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, RunningStats, SimClock
 
 MS = 1_000_000
 

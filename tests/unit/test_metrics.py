@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from trms_rt.config import StepBound
-from trms_rt.metrics import bound_problems, find_steps, rms, step_metric, step_metrics
+from trms_rt.control.metrics import bound_problems, find_steps, rms, step_metric, step_metrics
 
 T = np.arange(0, 10.001, 0.01)
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from trms_rt.model import (
+from trms_rt.control.model import (
     gravity_torque,
     inertia_matrix,
     rest_pitch_rad,

@@ -9,8 +9,8 @@ import pytest
 
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
-from trms_rt.model_trial import model_start, simulate
-from trms_rt.trials import initial_feedforward, make_scenario, run_trial
+from trms_rt.planning.model_trial import model_start, simulate
+from trms_rt.runtime.trials import initial_feedforward, make_scenario, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
 SEED = 7

@@ -9,8 +9,8 @@ import can
 import pytest
 
 from trms_rt.backends.can_bus import BusError
+from trms_rt.backends.nodecheck import MAX_TEST_VOLTAGE_V, NodeChecker, NoNode
 from trms_rt.config import Config
-from trms_rt.nodecheck import MAX_TEST_VOLTAGE_V, NodeChecker, NoNode
 from trms_rt.protocol.codec import Arm, Protocol
 
 DBC = Path(__file__).resolve().parents[2] / "config" / "trms.dbc"
@@ -60,7 +60,7 @@ def test_the_test_voltage_is_bounded(volts):
 
 
 def test_every_command_passes_the_voltage_guard():
-    from trms_rt.conformance import CmdKind, Phase, PlannedCycle
+    from trms_rt.protocol.conformance import CmdKind, Phase, PlannedCycle
 
     checker = NodeChecker(cfg(), QuietBus(), PROTO, 0.3)
     with pytest.raises(AssertionError, match="refused to send"):

@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from trms_rt.notify import Notifier
+from trms_rt.service.notify import Notifier
 
 
 def listener(path):

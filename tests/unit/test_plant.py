@@ -5,8 +5,14 @@ import math
 import pytest
 
 from trms_rt.config import PlantConfig
-from trms_rt.model import derive_parameters, gravity_torque, rest_pitch_rad, steady_voltage_V, thrust_inverse_rad_s
-from trms_rt.plant import advance, measure, rest_state
+from trms_rt.control.model import (
+    derive_parameters,
+    gravity_torque,
+    rest_pitch_rad,
+    steady_voltage_V,
+    thrust_inverse_rad_s,
+)
+from trms_rt.sim.plant import advance, measure, rest_state
 
 
 def _run(params, s, cmd, seconds, rate=1000, ideal=False):

@@ -11,8 +11,8 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from trms_rt.logread import read_log, recover
-from trms_rt.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder
+from trms_rt.logs.logread import read_log, recover
+from trms_rt.logs.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder
 
 
 def cycle_values(trial: int, sample: int) -> LoggedCycle:
@@ -183,7 +183,7 @@ def test_recover_rewrites_a_truncated_file_into_an_indexed_one(tmp_path):
 
 
 def test_cycle_json_is_the_reference_message_and_writes_nan_as_null():
-    from trms_rt.recorder import _stamp, cycle_json, cycle_message
+    from trms_rt.logs.recorder import _stamp, cycle_json, cycle_message
 
     v = cycle_values(3, 17)
     ref = cycle_message(v)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from trms_rt.config import ReferenceConfig
+from trms_rt.control.references import learning_reference, load_csv, quintic, ramped_step, raw_reference
 from trms_rt.errors import ConfigError
-from trms_rt.references import learning_reference, load_csv, quintic, ramped_step, raw_reference
 
 T = np.arange(3001) * 0.01
 
@@ -152,8 +152,8 @@ def test_the_two_dof_pitch_reference_leaves_its_lag_inside_1p05x_of_each_later_b
     from pathlib import Path
 
     from trms_rt.config import load_config
-    from trms_rt.metrics import step_metrics
-    from trms_rt.trials import make_scenario
+    from trms_rt.control.metrics import step_metrics
+    from trms_rt.runtime.trials import make_scenario
 
     cfg = load_config(Path(__file__).resolve().parents[2] / "config" / name)
     sc = make_scenario(cfg)

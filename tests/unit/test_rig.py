@@ -7,9 +7,9 @@ import dataclasses
 import pytest
 
 from trms_rt.config import Config, PlantConfig, SensingConfig
-from trms_rt.controller import controller_params
-from trms_rt.model import derive_parameters
-from trms_rt.rig import SimulatedRig
+from trms_rt.control.controller import controller_params
+from trms_rt.control.model import derive_parameters
+from trms_rt.sim.rig import SimulatedRig
 
 
 def rig_with(**plant) -> SimulatedRig:

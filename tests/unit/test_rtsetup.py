@@ -11,12 +11,12 @@ import threading
 
 import pytest
 
-from trms_rt.rtsetup import step_aside
+from trms_rt.runtime.rtsetup import step_aside
 
 SCRIPT = r"""
 import json, os, sys, threading, time
 from trms_rt.config import LoopConfig
-from trms_rt.rtsetup import prepare_realtime
+from trms_rt.runtime.rtsetup import prepare_realtime
 
 ready, done = threading.Event(), threading.Event()
 ids = {}

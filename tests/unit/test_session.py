@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from trms_rt.backends.sim import SimBackend
-from trms_rt.control_socket import Command, ControlRequest
-from trms_rt.loop import FixedRateLoop, OverrunPolicy, SimClock
-from trms_rt.session import Session, initial_feedforward_for
+from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, SimClock
+from trms_rt.service.control_socket import Command, ControlRequest
+from trms_rt.service.session import Session, initial_feedforward_for
 
 
 class FakeNotifier:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from trms_rt.config import Config, SettlePlanConfig, StepBound, TrialConfig, validate
-from trms_rt.settle import damped_step, owned_by_plan, sent_step, settle_layout, settle_residual, with_change
+from trms_rt.control.settle import damped_step, owned_by_plan, sent_step, settle_layout, settle_residual, with_change
 
 
 def cfg_with(steps: tuple[StepBound, ...], duration_s: float = 30.0, **plan) -> Config:
@@ -153,7 +153,7 @@ def test_settle_plan_config_errors_name_the_key_and_the_fix():
 
 
 def test_the_settling_score_is_the_worst_ratio_per_window():
-    from trms_rt.settle import UNSETTLED_RATIO, settling_score
+    from trms_rt.control.settle import UNSETTLED_RATIO, settling_score
 
     cfg = cfg_with(ONE)
     lay = settle_layout(cfg)
@@ -187,7 +187,7 @@ def test_a_window_after_a_judged_yaw_step_starts_at_its_step():
 
 
 def test_each_piece_starts_where_its_change_first_acts_and_the_residuals_end_after_the_last_window():
-    from trms_rt.settle import piece_cycles, residual_end_cycle
+    from trms_rt.control.settle import piece_cycles, residual_end_cycle
 
     lay = settle_layout(cfg_with(THREE, 60.0))
     starts = piece_cycles(lay, 10)

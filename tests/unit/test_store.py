@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trms_rt.config import Config
-from trms_rt.store import config_fingerprint, load_feedforward, save_feedforward
+from trms_rt.service.store import config_fingerprint, load_feedforward, save_feedforward
 
 
 @pytest.fixture
@@ -71,7 +71,7 @@ def test_a_failed_write_leaves_the_old_file(tmp_path, mu, monkeypatch):
     p = tmp_path / "ff.json"
     fp = config_fingerprint(Config())
     save_feedforward(p, mu, fp, 1)
-    import trms_rt.store as store
+    import trms_rt.service.store as store
 
     def boom(*a, **k):
         raise OSError(28, "No space left on device")
@@ -89,7 +89,7 @@ LIMIT = (20.0, 20.0)
 
 
 def _valid_body(mu, fp, n=1):
-    from trms_rt.store import _digest
+    from trms_rt.service.store import _digest
 
     body = {
         "format": 1,
@@ -137,7 +137,7 @@ def test_hostile_state_files_are_refused_and_moved_aside(tmp_path, text, words):
     ],
 )
 def test_ill_formed_fields_are_refused_even_with_a_valid_checksum(tmp_path, mu, change, words):
-    from trms_rt.store import _digest
+    from trms_rt.service.store import _digest
 
     fp = config_fingerprint(Config())
     body = _valid_body(mu, fp)
@@ -165,7 +165,7 @@ def test_a_checksum_valid_but_unbounded_mu_is_refused(tmp_path, mu):
 
 
 def test_a_huge_state_file_is_not_read_into_memory(tmp_path):
-    from trms_rt.store import MAX_STATE_BYTES
+    from trms_rt.service.store import MAX_STATE_BYTES
 
     p = tmp_path / "ff.json"
     with open(p, "wb") as fh:

@@ -6,7 +6,7 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from typing import NamedTuple
 
-from trms_rt.plant import Measurement
+from trms_rt.sim.plant import Measurement
 
 
 class Sample(NamedTuple):

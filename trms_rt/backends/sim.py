@@ -6,11 +6,11 @@ import time
 
 from trms_rt.backends.base import IoBackend, Sample
 from trms_rt.config import Config
-from trms_rt.rig import SimulatedRig
+from trms_rt.sim.rig import SimulatedRig
 
 
 class SimBackend(IoBackend):
-    """The :class:`~trms_rt.rig.SimulatedRig` stepped once per cycle (the emulated node steps the same rig)."""
+    """The :class:`~trms_rt.sim.rig.SimulatedRig` stepped once per cycle (the emulated node steps the same rig)."""
 
     def __init__(self, cfg: Config, seed: int | None = None):
         self.cfg = cfg

@@ -160,12 +160,12 @@ def realtime_setup(cfg, realtime: bool):
     if not realtime:
         yield
         return
-    from trms_rt.rtsetup import prepare_realtime
+    from trms_rt.runtime.rtsetup import prepare_realtime
 
     rt = prepare_realtime(cfg.loop)
     for line in rt.lines():
         if line.startswith("WARN"):
-            logging.getLogger("trms_rt.rtsetup").warning("trms-rt: real-time setup: %s", line)
+            logging.getLogger("trms_rt.runtime.rtsetup").warning("trms-rt: real-time setup: %s", line)
     try:
         yield
     finally:
@@ -176,7 +176,7 @@ def loop_for(cfg, backend):
     """A wall-clock FixedRateLoop for a real-time backend, None for lockstep/offline ones."""
     if not backend.realtime:
         return None
-    from trms_rt.session import make_loop
+    from trms_rt.service.session import make_loop
 
     return make_loop(cfg)
 
@@ -232,7 +232,7 @@ def start_recorder(cfg, path: Path, realtime: bool, **metadata: str):
 
     ``realtime``: drop (and count) records when the queue is full instead of waiting for room.
     """
-    from trms_rt.recorder import Recorder
+    from trms_rt.logs.recorder import Recorder
 
     p = Path(path)
     check_log_path(p)
@@ -341,7 +341,7 @@ def add_live_args(p: argparse.ArgumentParser) -> None:
 
 def add_live_origin_arg(p: argparse.ArgumentParser) -> None:
     """``--live-origin ORIGIN`` (repeatable): a browser origin whose pages may use the live view."""
-    from trms_rt.live_gate import DEFAULT_ALLOWED_ORIGINS
+    from trms_rt.logs.live_gate import DEFAULT_ALLOWED_ORIGINS
 
     p.add_argument(
         "--live-origin",
@@ -364,7 +364,7 @@ def live_view(
     settable=frozenset(),
     apply=None,
 ):
-    """The recorder wrapped in a :class:`~trms_rt.live.LiveRecorder` when ``--live`` is given.
+    """The recorder wrapped in a :class:`~trms_rt.logs.live.LiveRecorder` when ``--live`` is given.
 
     ``settable``/``apply``: the parameters a client may set and the callable that queues a change
     (``serve``); writable only with ``--live-control``.
@@ -377,8 +377,8 @@ def live_view(
     from trms_rt.errors import ConfigError, require_extra
 
     require_extra("foxglove", "live", "--live")
-    from trms_rt.live import LOOPBACK, LiveRecorder, config_parameters, parse_address
-    from trms_rt.live_gate import DEFAULT_ALLOWED_ORIGINS, origin_allowed
+    from trms_rt.logs.live import LOOPBACK, LiveRecorder, config_parameters, parse_address
+    from trms_rt.logs.live_gate import DEFAULT_ALLOWED_ORIGINS, origin_allowed
 
     try:
         host, port = parse_address(args.live)
@@ -398,7 +398,9 @@ def live_view(
                 "rig (and with --live-control drives it): add --live-public, or keep 127.0.0.1 and "
                 "use an SSH tunnel (ssh -L 8765:127.0.0.1:8765 LABPC)"
             )
-        logging.getLogger("trms_rt.live").warning("trms-rt: WARNING: live view on the non-loopback address %s", host)
+        logging.getLogger("trms_rt.logs.live").warning(
+            "trms-rt: WARNING: live view on the non-loopback address %s", host
+        )
     try:
         lv = LiveRecorder(
             recorder,

@@ -151,7 +151,7 @@ def cmd_emulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if cfg.emulator.mode == "realtime" and cfg.emulator.sched_priority:
         import gc
 
-        from trms_rt.rtsetup import prepare_realtime
+        from trms_rt.runtime.rtsetup import prepare_realtime
 
         rep = prepare_realtime(  # the controller's CPU (loop.cpu) is not the node's
             dataclasses.replace(cfg.loop, sched_priority=cfg.emulator.sched_priority, cpu=-1)
@@ -191,8 +191,8 @@ def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.emulator.launcher import hil_session
-    from trms_rt.planner import planner_for
-    from trms_rt.trials import iterate_trials, with_overrides
+    from trms_rt.planning.planner import planner_for
+    from trms_rt.runtime.trials import iterate_trials, with_overrides
 
     cfg = with_overrides(bus_overrides(load_config(args.config), args), args.ilc)
     with (
@@ -233,9 +233,9 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def cmd_node_check(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import open_bus
-    from trms_rt.conformance import CLAUSES, judge
-    from trms_rt.nodecheck import NodeChecker, NoNode
+    from trms_rt.backends.nodecheck import NodeChecker, NoNode
     from trms_rt.protocol.codec import Protocol
+    from trms_rt.protocol.conformance import CLAUSES, judge
 
     cfg = bus_overrides(load_config(args.config), args)
     volts = cfg.node_check.test_voltage_V if args.test_voltage is None else args.test_voltage

@@ -82,8 +82,8 @@ def add_parsers(sub) -> None:
 
 
 def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.logread import recover
-    from trms_rt.logtools import log_info_text
+    from trms_rt.logs.logread import recover
+    from trms_rt.offline.logtools import log_info_text
 
     if args.log_command == "info":
         text, ok = log_info_text(args.file)
@@ -106,7 +106,7 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.errors import require_extra
-    from trms_rt.report import write_report
+    from trms_rt.offline.report import write_report
 
     require_extra("matplotlib", "report", "trms-rt report")
     files, data = write_report(args.file, args.out, args.trial)
@@ -122,9 +122,9 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     import yaml
 
-    from trms_rt.identify import fit_rig, replay_rms
-    from trms_rt.logread import check_mcap
-    from trms_rt.logtools import logged_runs
+    from trms_rt.logs.logread import check_mcap
+    from trms_rt.offline.identify import fit_rig, replay_rms
+    from trms_rt.offline.logtools import logged_runs
 
     cfg = load_config(args.config)
     check_new_file("-o", args.out)
@@ -208,7 +208,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     from trms_rt.cli.common import live_view
     from trms_rt.errors import ConfigError
-    from trms_rt.logread import check_mcap, iter_log
+    from trms_rt.logs.logread import check_mcap, iter_log
 
     if not (math.isfinite(args.speed) and 0.1 <= args.speed <= 1000):
         raise ConfigError(f"--speed {args.speed!r}: give a speed from 0.1 to 1000 (1 = real time)")

@@ -27,7 +27,7 @@ from trms_rt.cli.common import (
 )
 from trms_rt.config import config_errors, load_config
 from trms_rt.errors import LogError, TrmsError
-from trms_rt.tuning import CORNERS
+from trms_rt.offline.tuning import CORNERS
 
 
 def add_parsers(sub) -> None:
@@ -65,7 +65,7 @@ def add_parsers(sub) -> None:
         "tune",
         help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Search the settings of trms_rt.tuning.SPACE (rate and disturbance filters, speed gains, "
+        description="Search the settings of trms_rt.offline.tuning.SPACE (rate and disturbance filters, speed gains, "
         "ILC change weights and Q-filters) with Optuna (TPE), each candidate scored on trials "
         "--score-from.. of --trials offline trials over the plant corners x --seeds noise seeds: "
         "the mean excess of each step's median settling ratio over its goal (pitch@0 1.25, later "
@@ -165,7 +165,7 @@ def add_parsers(sub) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.trials import with_overrides
+    from trms_rt.runtime.trials import with_overrides
 
     return _run_trials(with_overrides(load_config(args.config), args.ilc), args, out, err)
 
@@ -181,8 +181,8 @@ def _run_trials(cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     """The trials of :func:`_run_trials` with ``recorder`` (or None) open."""
-    from trms_rt.planner import planner_for
-    from trms_rt.trials import iterate_trials
+    from trms_rt.planning.planner import planner_for
+    from trms_rt.runtime.trials import iterate_trials
 
     if args.backend == "sim":
         with planner_for(cfg) as planner:
@@ -215,7 +215,7 @@ def _matrix(out: TextIO, name: str, m: list) -> None:
 
 
 def cmd_design(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.convergence import convergence_report
+    from trms_rt.offline.convergence import convergence_report
 
     cfg = load_config(args.config)
     rep = convergence_report(cfg)
@@ -258,7 +258,7 @@ def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     problems = config_errors(args.file)
     if not problems:  # the DBC and a CSV reference are part of the config: checked against what it needs
-        from trms_rt.trials import make_scenario
+        from trms_rt.runtime.trials import make_scenario
 
         try:
             cfg = load_config(args.file)
@@ -361,7 +361,7 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import yaml
 
     from trms_rt.errors import ConfigError, require_extra
-    from trms_rt.tuning import CORNERS, evaluate, params_overlay, run_study
+    from trms_rt.offline.tuning import CORNERS, evaluate, params_overlay, run_study
 
     require_extra("optuna", "tune", "trms-rt tune")
     cfg = load_config(args.config)  # validates the file (and its DBC path) once, up front
@@ -463,7 +463,7 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"best score {score:.4g}; wrote {args.out}\n"
     )
     if args.plot is not None:
-        from trms_rt.tune_plot import study_plot_png
+        from trms_rt.offline.tune_plot import study_plot_png
 
         png, _ = study_plot_png(args.results)
         write_new_file("--plot", args.plot, png)
@@ -478,7 +478,7 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import numpy as np
 
     from trms_rt.errors import ConfigError
-    from trms_rt.excitation import excitation_reference
+    from trms_rt.offline.excitation import excitation_reference
 
     cfg = load_config(args.config)
     t = cfg.trial
@@ -545,7 +545,7 @@ def _remove_if_empty(log: Path, csv_path: Path, log_was_there: bool, err: TextIO
     Left behind, both made the next run stop at "exists"; a log with cycles stays (nothing lost).
     """
     from trms_rt.errors import LogError
-    from trms_rt.logread import iter_log
+    from trms_rt.logs.logread import iter_log
 
     if log_was_there:
         return

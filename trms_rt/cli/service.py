@@ -26,9 +26,9 @@ from trms_rt.cli.common import (
     text_arg,
     with_log_status,
 )
-from trms_rt.control_socket import Command
 from trms_rt.errors import ConfigError
-from trms_rt.stops import SessionState
+from trms_rt.runtime.stops import SessionState
+from trms_rt.service.control_socket import Command
 
 log = logging.getLogger("trms_rt.cli.service")
 
@@ -114,8 +114,8 @@ def _print_rt(rep, err: TextIO) -> None:
 
 def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.rtsetup import prepare_realtime
-    from trms_rt.session import Session, initial_feedforward_for, stderr_is_tty
+    from trms_rt.runtime.rtsetup import prepare_realtime
+    from trms_rt.service.session import Session, initial_feedforward_for, stderr_is_tty
 
     cfg = _cfg(args)
     ff, learned = None, 0
@@ -172,7 +172,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 
 def cmd_serve(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.control_socket import InstanceLock, default_socket_path
+    from trms_rt.service.control_socket import InstanceLock, default_socket_path
 
     cfg = _cfg(args)
     svc = cfg.service
@@ -193,7 +193,7 @@ def _service_dirs(cfg, socket_path: Path) -> tuple[Path, Path]:
 
     Before the lock, the bus or a rotor: a path the service cannot use is named by its key.
     """
-    from trms_rt.control_socket import service_dir
+    from trms_rt.service.control_socket import service_dir
 
     svc = cfg.service
     where = "service.control_socket" if svc.control_socket else "$RUNTIME_DIRECTORY/control.sock"
@@ -224,10 +224,10 @@ def _serve_locked(
     cfg, socket_path: Path, state_dir: Path, log_dir: Path, err: TextIO, args: argparse.Namespace | None = None
 ) -> int:
     from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.control_socket import ControlServer
-    from trms_rt.notify import Notifier
-    from trms_rt.rtsetup import prepare_realtime
-    from trms_rt.session import LIVE_SETTINGS, Session, initial_feedforward_for
+    from trms_rt.runtime.rtsetup import prepare_realtime
+    from trms_rt.service.control_socket import ControlServer
+    from trms_rt.service.notify import Notifier
+    from trms_rt.service.session import LIVE_SETTINGS, Session, initial_feedforward_for
 
     svc = cfg.service
     state_file = state_dir / "feedforward.json"
@@ -310,7 +310,7 @@ def _serve_locked(
 
 def cmd_ctl(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.config import load_config
-    from trms_rt.control_socket import ctl_request, default_socket_path
+    from trms_rt.service.control_socket import ctl_request, default_socket_path
 
     if args.action == "trials" and (args.n is None or args.n < 1):
         raise ConfigError("trms-rt ctl trials N: give N >= 1, e.g. `trms-rt ctl trials 10`")

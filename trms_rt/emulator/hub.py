@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from trms_rt.emulator.hub_timing import HubTiming
-from trms_rt.live_gate import authority_host
+from trms_rt.logs.live_gate import authority_host
 
 LOOPBACK = "127.0.0.1"
 

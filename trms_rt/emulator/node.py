@@ -27,7 +27,6 @@ import numpy as np
 from trms_rt.config import Config
 from trms_rt.emulator.faults import FaultInjector
 from trms_rt.errors import PlantDiverged
-from trms_rt.plant import Measurement
 from trms_rt.protocol.codec import (
     ARM_ARMED,
     ARM_DISARMED,
@@ -45,7 +44,8 @@ from trms_rt.protocol.codec import (
     heartbeat_slot,
 )
 from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
-from trms_rt.rig import SimulatedRig
+from trms_rt.sim.plant import Measurement
+from trms_rt.sim.rig import SimulatedRig
 
 TIMING_ROWS = 1 << 18  # ≈ 44 min of SYNCs at 100 Hz; older rows are overwritten
 

@@ -1,0 +1,1 @@
+"""Offline tools on logs and models: identification, tuning, reports, convergence."""

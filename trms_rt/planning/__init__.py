@@ -1,0 +1,1 @@
+"""Between-trial planning on the model: the settle planner and the model trials it runs."""

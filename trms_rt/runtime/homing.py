@@ -1,0 +1,188 @@
+"""Homing: before a trial, bring the rig to its start pose and hold it there, armed, under the inner loop.
+
+A rig that has paused at 0 V rests with pitch at its zero-thrust angle and the rotors stopped;
+from there the first seconds of a trial are spent spinning the main rotor up, and its reaction
+kicks yaw (docs/design.md §6). Homing runs those seconds before the trial instead: the same
+inner loop (eq. 24 + eq. 14) with the feedforward of the designed model along a quintic from
+where the rig is to ``trial.initial_angles_rad``, until both angles have stayed within
+``home.band_rad`` for ``home.settle_s``. The trial then starts from a held pose with the rotors
+at the speeds that hold it and the controller's estimates warm, the same state every trial.
+
+The pose is held with the designed model's feedforward at rest there, μ = Γ1 · pose, the same in
+every trial (holding it with the trial's learned μ(0) instead tied one trial's start to the
+last one's learning and diverged, docs/design.md §6). Every homing cycle is
+supervised and logged like a trial's (samples −n … −1 before the trial's sample 0). Homing that
+has not settled after ``home.max_s`` starts the trial anyway, from where the rig is, and says so.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass
+
+from trms_rt.backends.base import IoBackend, Sample
+from trms_rt.config import Config
+from trms_rt.control.controller import ControllerParams, ControllerState, controller_step
+from trms_rt.logs.recorder import LoggedCycle, cycle_record
+from trms_rt.runtime.loop import FixedRateLoop
+from trms_rt.runtime.stops import StopKind, StopRequest, measurement_stop, stop_message
+
+
+@dataclass
+class HomeResult:
+    """Where homing left the rig, and whether the trial may start."""
+
+    ctrl: ControllerState
+    sample: Sample
+    wake_ns: int
+    cycles: int  # homing cycles run (each with a command written)
+    stop: StopKind | None  # None: homed, the trial starts
+    reason: str | None
+    last_command: tuple[float, float]
+    max_error_rad: tuple[float, float]  # largest |start pose − angle| of the last settle_s
+    settled: bool = False  # held within home.band_rad for home.settle_s (else home.max_s ran out)
+
+
+def home_feedforward(
+    start_rad: tuple[float, float],
+    pose_rad: tuple[float, float],
+    t_s: float,
+    move_s: float,
+    gamma1: tuple[float, float],
+    gamma2: tuple[float, float],
+) -> tuple[float, float]:
+    """μ = r̈ + Γ2 ṙ + Γ1 r along a quintic from ``start_rad`` to ``pose_rad`` (inverse of eq. 15), rad/s².
+
+    Past ``move_s`` the quintic holds the pose: μ = Γ1 · pose.
+    """
+    out = []
+    for a in range(2):
+        d = pose_rad[a] - start_rad[a]
+        if move_s <= 0 or t_s >= move_s:
+            r, rd, rdd = pose_rad[a], 0.0, 0.0
+        else:
+            s = max(t_s, 0.0) / move_s
+            r = start_rad[a] + d * s**3 * (10 - 15 * s + 6 * s * s)  # references.quintic, in floats: per cycle
+            rd = d * 30 * s * s * (1 - s) ** 2 / move_s
+            rdd = d * 60 * s * (1 - s) * (1 - 2 * s) / move_s**2
+        out.append(rdd + gamma2[a] * rd + gamma1[a] * r)
+    return out[0], out[1]
+
+
+def home(
+    cfg: Config,
+    cp: ControllerParams,
+    backend: IoBackend,
+    pose_rad: tuple[float, float],
+    ctrl: ControllerState,
+    sample: Sample,
+    wake_ns: int,
+    first_tag: int,
+    recorder=None,
+    trial: int = 0,
+    t0_ns: int = 0,
+    loop: FixedRateLoop | None = None,
+    supervise=None,
+) -> HomeResult:
+    """Run homing cycles until the rig holds ``pose_rad`` (see the module text).
+
+    Parameters
+    ----------
+    ctrl, sample, wake_ns
+        The controller state, the cycle's measurement and its wake time, as the trial would start.
+    first_tag : int
+        Cycle number of the first homing cycle on the bus (SYNC/CMD); later ones count up.
+    recorder : Recorder, optional
+        Gets the homing cycles at the end, samples −n … −1, log times ``t0_ns`` + j·Ts.
+
+    Returns
+    -------
+    HomeResult
+        ``stop`` None when the trial may start (``settled`` says whether the rig held the pose
+        within the band); else why homing ended (a fault, a stop request, a limit): the trial
+        must not start and the caller stops safely.
+    """
+    h = cfg.home
+    ts = cfg.control.sample_time_s
+    ts_ns = round(ts * 1e9)
+    g1, g2 = cfg.control.gamma1, cfg.control.gamma2
+    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
+    hold = cfg.bus.measurement_hold_cycles
+    m = sample.measurement
+    start = (m.yaw, m.pitch)
+    n_max = max(1, round(h.max_s / ts))
+    n_settle = max(1, round(h.settle_s / ts))
+    inside = 0
+    window: collections.deque[tuple[float, float]] = collections.deque(maxlen=n_settle)
+    logged: list[LoggedCycle] = []
+    last = (0.0, 0.0)
+    missing = 0
+    stop: StopKind | None = None
+    reason: str | None = None
+    settled = False
+    j = 0
+    while j < n_max:
+        c0 = time.perf_counter_ns()
+        mu = home_feedforward(start, pose_rad, j * ts, h.move_s, g1, g2)
+        ctrl, out = controller_step(cp, ctrl, m, mu)
+        if not (math.isfinite(out.command[0]) and math.isfinite(out.command[1])):
+            stop, reason = StopKind.FAULT, f"fault while homing: non-finite command {out.command}; never sent"
+            break
+        backend.write(first_tag + j, out.command)
+        last = out.command
+        overrun = loop.done(sample.received_ns, sample.sampled_ns) if loop is not None else False
+        if recorder is not None:
+            logged.append(
+                cycle_record(
+                    trial,
+                    j,
+                    j * ts,
+                    wake_ns,
+                    time.perf_counter_ns() - c0,
+                    m,
+                    out,
+                    mu,
+                    pose_rad,
+                    pose_rad,
+                    sample.fresh,
+                    sample.status,
+                    overrun,
+                )
+            )
+        j += 1
+        # cycle 0, not −1 (idle): the rig is armed, so stop and e-stop requests apply here too
+        req: StopRequest | None = supervise(0, (pose_rad[0] - m.yaw, pose_rad[1] - m.pitch)) if supervise else None
+        if req is None and loop is not None and loop.stop_requested:
+            req = StopRequest(StopKind.SAFE_STOP, loop.stop_requested)
+        if req is not None:
+            stop, reason = req.kind, f"safe stop while homing: {req.reason}"
+            break
+        wake_ns = loop.wait().wake_ns if loop is not None else time.perf_counter_ns()
+        sample = backend.read(first_tag + j)
+        m = sample.measurement
+        missing, kind, why = measurement_stop(
+            sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
+        )
+        if kind is not None:
+            stop, reason = kind, stop_message(kind, "while homing", why)
+            break
+        err = (abs(pose_rad[0] - m.yaw), abs(pose_rad[1] - m.pitch))
+        window.append(err)
+        past_move = j * ts >= h.move_s
+        inside = inside + 1 if past_move and err[0] <= h.band_rad[0] and err[1] <= h.band_rad[1] else 0
+        if inside >= n_settle:
+            settled = True
+            break
+    if recorder is not None:
+        n = len(logged)
+        for k, c in enumerate(logged):
+            recorder.cycle(t0_ns + k * ts_ns, c._replace(sample=k - n, t_s=(k - n) * ts))
+    return HomeResult(ctrl, sample, wake_ns, j, stop, reason, last, _worst(window), settled)
+
+
+def _worst(window: collections.deque[tuple[float, float]]) -> tuple[float, float]:
+    if not window:
+        return (math.nan, math.nan)
+    return (max(e[0] for e in window), max(e[1] for e in window))

@@ -1,0 +1,182 @@
+"""Fixed-step integration of the TRMS and its sensors; pure (state in, state out).
+
+One call to :func:`advance` integrates one control period with a zero-order
+hold on the actuator command, in ``substeps`` semi-implicit Euler steps
+(>= 1 kHz). Written with plain floats: it runs 30 000 times per 30 s trial and
+numpy's per-call overhead on 2-vectors would dominate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+from trms_rt.config import PlantConfig
+from trms_rt.control.model import TrmsParameters
+
+
+class PlantState(NamedTuple):
+    """Continuous state of the rig; angles rad, rates rad/s, rotor speeds rad/s, time s."""
+
+    yaw: float
+    pitch: float
+    yaw_rate: float
+    pitch_rate: float
+    omega_tail: float
+    omega_main: float
+    omega_dot_tail: float
+    omega_dot_main: float
+    t: float
+
+
+class Measurement(NamedTuple):
+    """What the I/O node reports: encoder angles (quantised) rad, tachometer speeds rad/s."""
+
+    yaw: float
+    pitch: float
+    omega_tail: float
+    omega_main: float
+
+
+def rest_state(yaw_rad: float, pitch_rad: float) -> PlantState:
+    """The rig at rest at the given pose, rotors stopped."""
+    return PlantState(yaw_rad, pitch_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def advance(
+    p: TrmsParameters,
+    s: PlantState,
+    command_prev: tuple[float, float],
+    command: tuple[float, float],
+    dt_s: float,
+    substeps: int,
+    delay_substeps: int,
+    ideal_torque: bool = False,
+) -> PlantState:
+    """Integrate one control period.
+
+    Parameters
+    ----------
+    p : TrmsParameters
+    s : PlantState
+        State at the start of the period.
+    command_prev, command : (float, float)
+        [tail, main] motor voltages, V (or [yaw, pitch] torques, N·m, when
+        ``ideal_torque``); ``command_prev`` still acts for the first
+        ``delay_substeps`` substeps (transport delay).
+    dt_s : float
+        Substep, s.
+    substeps : int
+        Substeps per control period.
+
+    Returns
+    -------
+    PlantState
+        State at the end of the period.
+    """
+    cos, sin = math.cos, math.sin
+    yaw, pitch, wy, wp, wt, wm, _, _, t = s
+    J1, J2, J3, h = p.J1, p.J2, p.J3, p.h
+    sc = p.inertia_scale
+    a1 = p.m_T1 * p.l_T1
+    a2 = p.m_T2 * p.l_T2
+    hh = h * h * (p.m_T1 + p.m_T2) + J3
+    m22 = sc * (J1 + J2)
+    g = p.g
+    tr, mr = p.tail, p.main
+    t_kc, t_kv, t_b, t_J = (
+        tr.torque_constant * tr.input_gain / tr.resistance_ohm,
+        tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
+        tr.drag,
+        tr.inertia_kgm2,
+    )
+    m_kc, m_kv, m_b, m_J = (
+        mr.torque_constant * mr.input_gain / mr.resistance_ohm,
+        mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
+        mr.drag,
+        mr.inertia_kgm2,
+    )
+    gyro_rate = p.gyroscopic == "yaw_rate"
+    gyro_paper = p.gyroscopic == "paper_literal"
+    christoffel = p.coriolis == "christoffel"
+    # locals: attribute lookups inside this loop cost as much as the arithmetic
+    l_t, l_m, k_m, k_t, k_g = p.l_t, p.l_m, p.k_m, p.k_t, p.k_g
+    t_kp, t_kn, m_kp, m_kn = tr.thrust_pos, tr.thrust_neg, mr.thrust_pos, mr.thrust_neg
+    fyv, fyc, fpv, fpc = p.fric_yaw_visc, p.fric_yaw_coul, p.fric_pitch_visc, p.fric_pitch_coul
+    ck, c0 = p.cable_k, p.cable_offset
+    j21 = J2 - J1
+    wdt = wdm = 0.0
+    for k in range(substeps):
+        u0, u1 = command_prev if k < delay_substeps else command
+        c, sn = cos(pitch), sin(pitch)
+        if ideal_torque:
+            tau_h, tau_v = u0, u1
+            fv = 0.0
+        else:
+            awt = wt if wt >= 0.0 else -wt
+            awm = wm if wm >= 0.0 else -wm
+            wdt = (t_kc * u0 - t_kv * wt - t_b * awt * wt) / t_J
+            wdm = (m_kc * u1 - m_kv * wm - m_b * awm * wm) / m_J
+            wt += wdt * dt_s
+            wm += wdm * dt_s
+            fh = (t_kp if wt >= 0.0 else t_kn) * (wt if wt >= 0.0 else -wt) * wt
+            fv = (m_kp if wm >= 0.0 else m_kn) * (wm if wm >= 0.0 else -wm) * wm
+            tau_h = l_t * fh * c + k_m * wdm * c
+            tau_v = l_m * fv + k_t * wdt
+        if gyro_rate:
+            tau_v += k_g * fv * wy * c
+        elif gyro_paper:
+            tau_v += k_g * fv * wdt * c
+        # friction eq. 41 and cable eq. 42
+        if wy > 0.0:
+            tau_h -= fyv * wy + fyc
+        elif wy < 0.0:
+            tau_h -= fyv * wy - fyc
+        if wp > 0.0:
+            tau_v -= fpv * wp + fpc
+        elif wp < 0.0:
+            tau_v -= fpv * wp - fpc
+        tau_h -= ck * (yaw + c0)
+        # M q̈ = τ − C q̇ − G  (eq. 3-6)
+        m11 = sc * (J1 * c * c + J2 * sn * sn + hh)
+        m12 = sc * h * (a1 * sn - a2 * c)
+        sc_cs = j21 * sn * c
+        if christoffel:
+            cq1 = sc * (2.0 * sc_cs * wp * wy + h * (a1 * c + a2 * sn) * wp * wp)
+        else:
+            cq1 = sc * (2.0 * sc_cs * wp * wy + h * a1 * c * wp)
+        cq2 = -sc * sc_cs * wy * wy
+        r1 = tau_h - cq1
+        r2 = tau_v - cq2 - g * (a1 * c + a2 * sn)
+        det = m11 * m22 - m12 * m12
+        acc_y = (m22 * r1 - m12 * r2) / det
+        acc_p = (m11 * r2 - m12 * r1) / det
+        wy += acc_y * dt_s
+        wp += acc_p * dt_s
+        yaw += wy * dt_s
+        pitch += wp * dt_s
+    return PlantState(yaw, pitch, wy, wp, wt, wm, wdt, wdm, t + substeps * dt_s)
+
+
+def measure(s: PlantState, angle_resolution_rad: float, noise: Sequence[float]) -> Measurement:
+    """Encoder and tachometer readings of state ``s``.
+
+    Parameters
+    ----------
+    angle_resolution_rad : float
+        One encoder count, rad (0 = no quantisation).
+    noise : 4 floats
+        Additive noise already scaled: [yaw_rad, pitch_rad, tail_rad_s, main_rad_s].
+    """
+    yaw, pitch = s.yaw + noise[0], s.pitch + noise[1]
+    if angle_resolution_rad > 0.0:
+        yaw = round(yaw / angle_resolution_rad) * angle_resolution_rad
+        pitch = round(pitch / angle_resolution_rad) * angle_resolution_rad
+    return Measurement(yaw, pitch, s.omega_tail + noise[2], s.omega_main + noise[3])
+
+
+def angle_resolution_rad(c: PlantConfig) -> float:
+    """Encoder resolution from the config, rad per count (0 = none)."""
+    n = c.sensing.encoder_counts_per_rev
+    return 2.0 * math.pi / n if n > 0 else 0.0
