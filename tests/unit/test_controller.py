@@ -4,7 +4,7 @@ import pytest
 
 from trms_rt.control.actuator import slew_voltage
 from trms_rt.control.controller import controller_params, controller_step, initial_controller_state
-from trms_rt.sim.plant import Measurement
+from trms_rt.signals import Measurement
 
 REST = Measurement(0.0, -0.5, 0.0, 0.0)
 

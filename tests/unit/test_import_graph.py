@@ -110,3 +110,47 @@ def test_nothing_installed_imports_the_repository_tooling():
     assert "hil" not in ext and "tests" not in ext and "bench" not in ext, {
         k: ext[k] for k in ("hil", "tests", "bench") if k in ext
     }
+
+
+# The layers, bottom first: a package imports only from its own layer and those below. A module at the
+# top of trms_rt/ is a package of one ("__init__" is trms_rt/__init__.py). docs/architecture.md draws this.
+LAYERS = [
+    {"errors", "__init__"},
+    {"config", "newfile", "signals"},
+    {"protocol", "control"},
+    {"sim"},
+    {"backends", "logs"},
+    {"runtime"},
+    {"planning"},
+    {"offline", "service"},
+    {"emulator"},
+    {"cli"},
+    {"__main__"},
+]
+
+
+def package_of(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def package_graph() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {}
+    for mod, targets in import_graph().items():
+        src = package_of(mod)
+        out.setdefault(src, set())
+        out[src] |= {package_of(t) for t in targets} - {src}
+    return out
+
+
+def test_every_package_has_a_layer_and_imports_only_downwards():
+    layer = {pkg: k for k, pkgs in enumerate(LAYERS) for pkg in pkgs}
+    graph = package_graph()
+    assert set(graph) <= set(layer), f"packages without a layer: {sorted(set(graph) - set(layer))}"
+    upward = {f"{src} → {dst}" for src, dsts in graph.items() for dst in dsts if layer[dst] > layer[src]}
+    assert not upward, upward
+    assert find_cycle(graph) is None, " → ".join(find_cycle(graph) or [])
+
+
+def test_a_package_cycle_would_be_found():
+    assert find_cycle({"control": {"sim"}, "sim": {"control"}}) == ["control", "sim", "control"]

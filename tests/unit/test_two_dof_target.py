@@ -9,7 +9,7 @@ import pytest
 
 from trms_rt.control.actuator import reference_speed, speed_target
 from trms_rt.control.controller import ReferenceSample, controller_params, controller_step, initial_controller_state
-from trms_rt.sim.plant import Measurement
+from trms_rt.signals import Measurement
 
 TS = 0.01
 FAST = 2000.0  # rad/s², the feedforward's limit in these tests

@@ -4,19 +4,8 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections import Counter
-from typing import NamedTuple
 
-from trms_rt.sim.plant import Measurement
-
-
-class Sample(NamedTuple):
-    """What a backend read returns for one cycle."""
-
-    measurement: Measurement  # the value the control law may use (held if the fresh one was invalid)
-    fresh: bool  # False: no valid new measurement this cycle, the last valid one is repeated
-    status: str  # "ok" or why the sample is not fresh (E2E status, timeout)
-    received_ns: int = 0  # CLOCK_MONOTONIC when the measurement was complete (0: not measured)
-    sampled_ns: int = 0  # CLOCK_MONOTONIC when the node sampled it (SYNC sent; 0: not measured)
+from trms_rt.signals import Sample
 
 
 class IoBackend(ABC):

@@ -14,7 +14,7 @@ import math
 import time
 from collections import Counter as Tally
 
-from trms_rt.backends.base import IoBackend, Sample
+from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
 from trms_rt.errors import TrmsError
 from trms_rt.protocol.codec import (
@@ -40,6 +40,7 @@ from trms_rt.protocol.e2e import (
     e2e_window,
     next_counter,
 )
+from trms_rt.signals import Sample
 from trms_rt.sim.plant import Measurement
 
 log = logging.getLogger("trms_rt.backends.can_bus")

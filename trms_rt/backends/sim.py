@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import time
 
-from trms_rt.backends.base import IoBackend, Sample
+from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
+from trms_rt.signals import Sample
 from trms_rt.sim.rig import SimulatedRig
 
 

@@ -29,7 +29,7 @@ from trms_rt.control.estimator import (
     initial_axis_state,
 )
 from trms_rt.control.model import derive_parameters
-from trms_rt.sim.plant import Measurement
+from trms_rt.signals import Measurement
 
 
 class ControllerParams(NamedTuple):

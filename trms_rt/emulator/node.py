@@ -44,7 +44,7 @@ from trms_rt.protocol.codec import (
     heartbeat_slot,
 )
 from trms_rt.protocol.e2e import COUNTER_MODULO, E2EState, e2e_check, next_counter, protect
-from trms_rt.sim.plant import Measurement
+from trms_rt.signals import Measurement
 from trms_rt.sim.rig import SimulatedRig
 
 TIMING_ROWS = 1 << 18  # ≈ 44 min of SYNCs at 100 Hz; older rows are overwritten

@@ -22,7 +22,7 @@ from trms_rt.control.references import learning_reference
 from trms_rt.runtime.homing import home
 from trms_rt.runtime.stops import measurement_stop
 from trms_rt.runtime.trials import Scenario, reference_samples
-from trms_rt.sim.plant import Measurement
+from trms_rt.signals import Measurement
 from trms_rt.sim.rig import SimulatedRig
 
 

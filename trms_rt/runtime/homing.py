@@ -22,12 +22,13 @@ import math
 import time
 from dataclasses import dataclass
 
-from trms_rt.backends.base import IoBackend, Sample
+from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
 from trms_rt.control.controller import ControllerParams, ControllerState, controller_step
 from trms_rt.logs.recorder import LoggedCycle, cycle_record
 from trms_rt.runtime.loop import FixedRateLoop
 from trms_rt.runtime.stops import StopKind, StopRequest, measurement_stop, stop_message
+from trms_rt.signals import Sample
 
 
 @dataclass

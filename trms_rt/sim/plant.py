@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 from trms_rt.config import PlantConfig
 from trms_rt.control.model import TrmsParameters
+from trms_rt.signals import Measurement
 
 
 class PlantState(NamedTuple):
@@ -28,15 +29,6 @@ class PlantState(NamedTuple):
     omega_dot_tail: float
     omega_dot_main: float
     t: float
-
-
-class Measurement(NamedTuple):
-    """What the I/O node reports: encoder angles (quantised) rad, tachometer speeds rad/s."""
-
-    yaw: float
-    pitch: float
-    omega_tail: float
-    omega_main: float
 
 
 def rest_state(yaw_rad: float, pitch_rad: float) -> PlantState:

@@ -16,7 +16,8 @@ import numpy as np
 from trms_rt.config import Config
 from trms_rt.control.model import derive_parameters
 from trms_rt.errors import PlantDiverged
-from trms_rt.sim.plant import Measurement, PlantState, advance, angle_resolution_rad, measure, rest_state
+from trms_rt.signals import Measurement
+from trms_rt.sim.plant import PlantState, advance, angle_resolution_rad, measure, rest_state
 
 Command = tuple[float, float]  # [tail, main] V (torques N·m for an ideal-torque plant)
 
