@@ -56,6 +56,12 @@ def test_identify_recovers_each_knob_within_10_percent_and_the_delay_within_2_ms
     before, after = out.split("replay RMS (1 s windows): angles ")[1].split(" rad")[0].split(" → ")
     assert float(after) < 0.25 * float(before)  # the fitted plant replays the log far better
     assert "no better than" not in out
+    from trms_rt.cli.common import DEFAULT_CONFIG
+    from trms_rt.config import load_config
+
+    applied = load_config([DEFAULT_CONFIG, tmp_path / "fit.yaml"])  # the overlay applies as a layer, as it says
+    assert applied.plant.inertia_scale == pytest.approx(fit["inertia_scale"])
+    assert f"-c {tmp_path / 'fit.yaml'}" in (tmp_path / "fit.yaml").read_text()
 
 
 def test_the_nominal_plant_is_found_nominal(tmp_path):

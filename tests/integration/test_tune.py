@@ -72,6 +72,11 @@ def test_a_study_writes_every_candidate_and_the_best_overlay_and_resumes(short_c
     assert first == pytest.approx(current_params(base), rel=1e-5)
     overlay = yaml.safe_load((tmp_path / "tuned.yaml").read_text())
     assert set(overlay) == {"control", "ilc", "reference"} and len(overlay["ilc"]["q_filter_s"]) == 2
+    from trms_rt.config import load_config
+
+    tuned = load_config([short_config, tmp_path / "tuned.yaml"])  # applied as a layer, as its header says
+    assert list(tuned.ilc.q_filter_s) == pytest.approx(overlay["ilc"]["q_filter_s"])
+    assert f"-c {tmp_path / 'tuned.yaml'}" in (tmp_path / "tuned.yaml").read_text().splitlines()[0]
     code, out, err = tune(short_config, tmp_path, "--workers", "1", "--resume", budget=5, out="tuned2.yaml")
     assert code == 0, err
     assert "2 candidate(s) evaluated" in out

@@ -168,3 +168,73 @@ def test_with_settings_changes_only_the_named_keys_and_validates_them(shipped_co
         with pytest.raises(ConfigError, match=re.escape(words)) as info:
             with_settings(cfg, changes)
         assert len(str(info.value)) < 400
+
+
+# --------------------------------------------------------------------------- layered configs
+
+
+def test_an_overlay_changes_only_its_keys_and_the_later_file_wins(tmp_path, shipped_config_path):
+    from trms_rt.config import load_config
+
+    one = tmp_path / "one.yaml"
+    one.write_text("trial:\n  duration_s: 10.0\n  step_bounds: []\nilc:\n  reject_margin: 0.2\n")
+    two = tmp_path / "two.yaml"
+    two.write_text("ilc:\n  reject_margin: 0.3\n")
+    cfg = load_config([shipped_config_path, one, two])
+    base = load_config(shipped_config_path)
+    assert cfg.trial.duration_s == 10.0 and cfg.trial.step_bounds == () and cfg.ilc.reject_margin == 0.3
+    assert cfg.ilc.learn_after_s == base.ilc.learn_after_s and cfg.control == base.control
+    assert cfg.source == f"{shipped_config_path} + {one} + {two}"
+
+
+def test_every_layer_is_checked_and_named_and_the_whole_is_cross_checked(tmp_path, shipped_config_path):
+    from trms_rt.config import load_config
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("trial:\n  durationx: 3\n")
+    with pytest.raises(ConfigError, match=r"(?s)bad\.yaml: 1 problem.*trial\.durationx: unknown key"):
+        load_config([shipped_config_path, bad])
+    short = tmp_path / "short.yaml"  # valid alone as values; the default step bounds reach past 10 s
+    short.write_text("trial:\n  duration_s: 10.0\n")
+    with pytest.raises(ConfigError, match=r"\+ .*short\.yaml"):
+        load_config([shipped_config_path, short])
+
+
+def test_a_layers_file_paths_are_relative_to_that_layer(tmp_path, shipped_config_path):
+    from trms_rt.config import load_config
+
+    sub = tmp_path / "rig"
+    sub.mkdir()
+    (sub / "mine.dbc").write_text("")
+    over = sub / "rig.yaml"
+    over.write_text("bus:\n  dbc_file: mine.dbc\n")
+    assert load_config([shipped_config_path, over]).bus.dbc_file == str(sub / "mine.dbc")
+    assert load_config(shipped_config_path).bus.dbc_file == str(shipped_config_path.parent / "trms.dbc")
+
+
+@pytest.mark.parametrize("name", ["paper_p_type", "trms_two_dof", "trms_two_dof_two_period", "trms_two_period"])
+def test_every_shipped_variant_is_a_short_overlay_of_trms_yaml(name, shipped_config_path):
+    from trms_rt.config import as_mapping, load_config
+
+    variant = shipped_config_path.parent / f"{name}.yaml"
+    assert len(variant.read_text().splitlines()) <= 60
+    alone, layered = load_config(variant), load_config([shipped_config_path, variant])
+    assert as_mapping(alone) == as_mapping(layered)
+    assert as_mapping(alone) != as_mapping(load_config(shipped_config_path))
+
+
+def test_the_cli_takes_layers_and_shows_the_effective_config(tmp_path, shipped_config_path):
+    import io
+
+    from trms_rt.cli import main
+
+    over = tmp_path / "short.yaml"
+    over.write_text("trial:\n  duration_s: 2.0\n  step_bounds: []\n")
+    out, err = io.StringIO(), io.StringIO()
+    assert main(["show-config", "-c", str(shipped_config_path), "-c", str(over)], out, err) == 0, err.getvalue()
+    assert "  duration_s: 2  #" in out.getvalue()
+    out, err = io.StringIO(), io.StringIO()
+    assert main(["simulate", "-c", str(shipped_config_path), "-c", str(over), "-n", "1", "--json"], out, err) == 0
+    assert len(out.getvalue().splitlines()) == 1
+    out, err = io.StringIO(), io.StringIO()
+    assert main(["check-config", str(shipped_config_path), str(over)], out, err) == 0 and "+" in out.getvalue()

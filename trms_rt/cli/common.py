@@ -67,15 +67,36 @@ def path_arg(text: str) -> Path:
     return Path(text)
 
 
-def config_arg(p: argparse.ArgumentParser) -> None:
-    """``-c/--config`` with the shipped config as default."""
+class ConfigLayers(argparse.Action):
+    """``-c FILE`` given again adds a layer: ``-c base.yaml -c overlay.yaml`` (later files win).
+
+    The first ``-c`` replaces the default; the value is always a list of paths.
+    """
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        current = getattr(namespace, self.dest)
+        layers = [] if current is self.default or current is None else list(current)
+        setattr(namespace, self.dest, [*layers, values])
+
+
+def config_arg(p: argparse.ArgumentParser, default: list[Path] | None = None, help_text: str = "") -> None:
+    """``-c/--config FILE`` (repeatable: overlays) with the shipped config as default."""
     p.add_argument(
         "-c",
         "--config",
         type=path_arg,
-        default=DEFAULT_CONFIG,
-        help="YAML config (default: the shipped one; `trms-rt init DIR` writes an editable copy)",
+        action=ConfigLayers,
+        default=[DEFAULT_CONFIG] if default is None else default,
+        metavar="FILE",
+        help=help_text
+        or "YAML config (default: the shipped one; `trms-rt init DIR` writes an editable copy); "
+        "again for an overlay: -c trms.yaml -c rig.yaml (later files win, each checked)",
     )
+
+
+def config_flags(layers) -> str:
+    """``-c A -c B`` for a message that tells the user what to run next."""
+    return " ".join(f"-c {p}" for p in layers)
 
 
 def bus_overrides(cfg, args):

@@ -6,7 +6,15 @@ import argparse
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt.cli.common import add_live_origin_arg, check_new_file, config_arg, int_arg, path_arg, write_new_file
+from trms_rt.cli.common import (
+    add_live_origin_arg,
+    check_new_file,
+    config_arg,
+    config_flags,
+    int_arg,
+    path_arg,
+    write_new_file,
+)
 from trms_rt.config import load_config
 
 
@@ -42,7 +50,7 @@ def add_parsers(sub) -> None:
         "prints the fit and the replay RMS of angles and rotor speeds (1 s windows) before and "
         "after.\n\nexit status: 0 fitted, 1 too little data, 2 unreadable input",
         epilog="example:\n  trms-rt identify run1.mcap run2.mcap -c config/trms.yaml -o rig.yaml\n"
-        "  then merge rig.yaml's plant: keys into a copy of the config and `trms-rt simulate -c` it",
+        "  then apply it as an overlay: trms-rt simulate -c config/trms.yaml -c rig.yaml",
     )
     config_arg(idf)
     idf.add_argument("logs", nargs="+", type=path_arg, metavar="LOG.mcap")
@@ -163,7 +171,7 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     gain = f"[{fit.input_gain_kgm2[0]:.4g}, {fit.input_gain_kgm2[1]:.4g}]"
     header = (
         f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
-        f"# against the nominal plant of {cfg.source}; merge these keys into a copy of that config\n"
+        f"# against the nominal plant of {cfg.source}; apply as an overlay: {config_flags(args.config)} -c {args.out}\n"
         f"# for the controller on this rig, M̄ = control.input_gain_kgm2: {gain} (not merged here: the\n"
         f"# plant keys make the simulated rig this one; M̄ changes the controller)\n"
     )

@@ -14,6 +14,7 @@ from trms_rt.cli.common import (
     bus_overrides,
     check_new_file,
     config_arg,
+    config_flags,
     int_arg,
     loop_for,
     optional_recorder,
@@ -153,7 +154,7 @@ def add_parsers(sub) -> None:
         description="Print the config (all defaults filled in) as YAML with every key's "
         "unit, allowed values and default; a template for a new config file.",
     )
-    show.add_argument("-c", "--config", type=path_arg, help="config to show (default: built-in defaults)")
+    config_arg(show, default=[], help_text="config to show, again for overlays (default: built-in defaults)")
 
     chk = sub.add_parser(
         "check-config",
@@ -161,7 +162,9 @@ def add_parsers(sub) -> None:
         description="Validate a config file; print every problem with its key, the value "
         "and what is allowed. Exit 0 when valid, 2 otherwise.",
     )
-    chk.add_argument("file", type=path_arg, help="YAML config to check")
+    chk.add_argument(
+        "file", type=path_arg, nargs="+", metavar="FILE", help="YAML config to check; more: overlays on it, in order"
+    )
 
 
 def cmd_simulate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
@@ -268,10 +271,11 @@ def cmd_check_config(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             problems = exc.problems
         except TrmsError as exc:
             problems = [str(exc)]
+    name = " + ".join(str(f) for f in args.file)
     if not problems:
-        out.write(f"{args.file}: OK\n")
+        out.write(f"{name}: OK\n")
         return 0
-    err.write(f"{args.file}: {len(problems)} problem(s)\n")
+    err.write(f"{name}: {len(problems)} problem(s)\n")
     for p in problems:
         err.write(f"  {p}\n")
     return 2
@@ -364,9 +368,10 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.offline.tuning import CORNERS, evaluate, params_overlay, run_study
 
     require_extra("optuna", "tune", "trms-rt tune")
-    cfg = load_config(args.config)  # validates the file (and its DBC path) once, up front
-    base = yaml.safe_load(Path(args.config).read_text())
-    base.setdefault("bus", {})["dbc_file"] = cfg.bus.dbc_file  # absolute: evaluations run anywhere
+    from trms_rt.config import load_config_mapping
+
+    cfg = load_config(args.config)  # validates the layers (and the DBC path) once, up front
+    base, _ = load_config_mapping(args.config)  # file paths absolute: evaluations run anywhere
     if args.plants == "corners":
         corners = list(CORNERS)
     else:
@@ -446,9 +451,10 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         err.write("\n")
     wall = time.perf_counter() - t0
     overlay = params_overlay(best, base)
-    text = f"# trms-rt tune: best of {args.results} (score {score:.4g}); merge into {args.config}\n" + yaml.safe_dump(
-        overlay, sort_keys=False
-    )
+    text = (
+        f"# trms-rt tune: best of {args.results} (score {score:.4g}); "
+        f"apply as an overlay: {config_flags(args.config)} -c {args.out}\n"
+    ) + yaml.safe_dump(overlay, sort_keys=False)
     try:
         write_new_file("-o", args.out, text)
     except LogError as exc:  # after hours of search: the best settings go to stdout, the study stays
@@ -533,7 +539,7 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         _remove_if_empty(args.log, csv_path, log_was_there, err)
         raise
     if code == 0:
-        out.write(f"next: trms-rt identify {args.log} -c {args.config} -o rig.yaml\n")
+        out.write(f"next: trms-rt identify {args.log} {config_flags(args.config)} -o rig.yaml\n")
     else:
         _remove_if_empty(args.log, csv_path, log_was_there, err)
     return code

@@ -91,7 +91,7 @@ def add_parsers(sub) -> None:
     )
     ctl.add_argument("action", choices=[c.value for c in Command])
     ctl.add_argument("n", nargs="?", type=TRIALS, help="with `trials`: how many (1..100000)")
-    ctl.add_argument("-c", "--config", type=path_arg, help="config whose service.control_socket to use")
+    config_arg(ctl, default=[], help_text="config whose service.control_socket to use (again for overlays)")
     ctl.add_argument(
         "--socket",
         type=path_arg,

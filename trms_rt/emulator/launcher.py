@@ -49,21 +49,21 @@ def start_hub(port: int, sched_priority: int = 0, timing: Path | None = None) ->
 
 
 def start_emulator(
-    config_path: str | Path,
+    config_path: str | Path | Sequence[str | Path],
     channel: str,
     mode: str | None = None,
     faults: Sequence[str] = (),
     interface: str = "remote",
     events_file=subprocess.PIPE,
 ) -> subprocess.Popen:
-    """``trms-rt emulate`` as a child process on ``channel``."""
+    """``trms-rt emulate`` as a child process on ``channel``; ``config_path`` may be layers (``-c`` each)."""
+    layers = [config_path] if isinstance(config_path, (str, Path)) else list(config_path)
     cmd = [
         sys.executable,
         "-m",
         "trms_rt",
         "emulate",
-        "-c",
-        str(config_path),
+        *(arg for layer in layers for arg in ("-c", str(layer))),
         "--channel",
         channel,
         "--interface",
@@ -99,7 +99,7 @@ def stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
 @contextlib.contextmanager
 def hil_session(
     cfg: Config,
-    config_path: str | Path,
+    config_path: str | Path | Sequence[str | Path],
     faults: Sequence[str] = (),
     log: TextIO | None = None,
     events_path: str | Path | None = None,
