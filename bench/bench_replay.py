@@ -8,7 +8,7 @@ tachometer-noise seeds (the simulated rig's only random input). A step that miss
 one that misses under some is a μ at the edge, which the noise decides.
 
     python bench/bench_replay.py [-c config/trms_two_dof_two_period.yaml] [--seed 22] [--trials 10]
-                                 [--from-trial 4] [--noise-seeds 8] [--set settle_plan.verdict_band=0.75]
+                                 [--from-trial 4] [--noise-seeds 8] [--set settle_plan.bias_memory=0.8]
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def parse_set(items: list[str]) -> dict:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise SystemExit(f"--set {item!r}: give KEY=VALUE, e.g. --set settle_plan.verdict_band=0.75")
+            raise SystemExit(f"--set {item!r}: give KEY=VALUE, e.g. --set settle_plan.bias_memory=0.8")
         out[key] = yaml.safe_load(value)
     return out
 

@@ -53,7 +53,7 @@ def test_a_bench_runs_this_checkout_not_another_trms_rt_on_the_path(tmp_path):
     "argv, words",
     [
         (["bench_replay.py", "-c", "missing.yaml"], "config file 'missing.yaml' not found"),
-        (["bench_replay.py", "--set", "settle_plan.verdict_band=7"], "settle_plan.verdict_band: 7 is out of range"),
+        (["bench_replay.py", "--set", "settle_plan.bias_memory=7"], "settle_plan.bias_memory: 7 is out of range"),
     ],
 )
 def test_a_bad_config_or_setting_ends_a_bench_in_its_message_not_a_traceback(tmp_path, argv, words):

@@ -11,7 +11,7 @@ import pytest
 
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
-from trms_rt.control.settle import owned_by_plan, settle_layout, settle_residual, settling_score, with_change
+from trms_rt.control.settle import owned_by_plan, settle_layout, settle_residual, with_change
 from trms_rt.planning.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
 from trms_rt.runtime.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
 
@@ -115,9 +115,9 @@ def test_with_a_trust_margin_only_a_plan_whose_last_prediction_held_takes_more_s
     assert fourth.as_dict()["prediction_held"] is None and second.as_dict()["steps"] == 2
 
 
-def test_with_no_trust_margin_every_plan_takes_all_its_steps_and_without_a_verdict_band_sends_the_last():
+def test_with_no_trust_margin_every_plan_takes_all_its_steps():
     cfg = small_plan_cfg(iterations=2, damping=3000.0)
-    assert cfg.settle_plan.trust_margin == 0 and cfg.settle_plan.verdict_band == 0  # the defaults: off
+    assert cfg.settle_plan.trust_margin == 0  # the default: off
     used, rec = model_start_record(cfg)
     with SettlePlanner(cfg) as planner:
         planner.start(1, rec, used, used)
@@ -125,39 +125,7 @@ def test_with_no_trust_margin_every_plan_takes_all_its_steps_and_without_a_verdi
         planner.start(2, off_prediction(cfg, first.feedforward), first.feedforward, first.feedforward)
         second = planner.result()
     assert second.prediction_held is None and second.steps == 2
-    assert first.steps == 2 and first.sent_step == -1 and np.isnan(first.predicted_score)  # unjudged
-
-
-def model_score(cfg, layout, feedforward, band) -> float:
-    """settling_score of a model trial run with ``feedforward``, in the band ``band`` (fraction of the step)."""
-    _, rec = model_trial(cfg, feedforward)
-    return settling_score(cfg, layout, rec.t_s, rec.angles_rad, rec.reference_rad, band)
-
-
-def test_with_a_verdict_band_the_plan_sends_the_step_the_model_judges_to_settle_soonest():
-    plans = {}
-    for n in (1, 2):
-        cfg = small_plan_cfg(iterations=n, damping=3000.0, verdict_band=0.5)
-        used, rec = model_start_record(cfg)  # measured on the model: the model's error is 0
-        with SettlePlanner(cfg) as planner:
-            planner.start(1, rec, used, used)
-            plans[n] = planner.result()
-    one, two = plans[1], plans[2]
-    layout, band = planner.layout, 0.5 * cfg.trial.settle_band
-    assert 0 <= two.sent_step <= 2 and two.as_dict()["sent_step"] == two.sent_step == two.steps
-    assert two.predicted_score == pytest.approx(model_score(cfg, layout, two.feedforward, band), rel=1e-9)
-    # the candidates scored independently: no step, the first step (the one-iteration plan's), the sent one
-    none = model_score(cfg, layout, owned_by_plan(used, used, layout), band)
-    first = model_score(cfg, layout, one.feedforward, band)
-    assert one.predicted_score == pytest.approx(first if one.sent_step == 1 else none, rel=1e-9)
-    if two.sent_step == 0:
-        assert first > none
-    elif two.predicted_score <= none:
-        assert two.predicted_score <= first or first > none
-    # the cost it reports is the sent step's: what the model predicts for the trial it runs
-    assert model_cost(cfg, layout, two.feedforward, two.change if two.planned else np.zeros(layout.n_params)) == (
-        pytest.approx(two.cost_after, rel=1e-9)
-    )
+    assert first.steps == 2
 
 
 def test_iterate_trials_runs_the_planned_feedforward_and_not_after_the_last_trial():
@@ -248,8 +216,6 @@ def test_the_shipped_two_dof_configs_plan_three_steps_a_plan_the_30_s_one_on_tru
     assert cfg.settle_plan.after_trial == 3 and cfg.settle_plan.iterations == 3 and cfg.settle_plan.bias_memory == 0.8
     assert cfg.settle_plan.trust_margin == 0  # its first plans converge in three steps each (docs/design.md §6)
     assert cfg.settle_plan.hold_weight == 16 and cfg.settle_plan.overshoot_weight == 20  # the late bump of yaw@45
-    for name in ("trms_two_dof.yaml", "trms_two_dof_two_period.yaml"):  # measured on four seeds, not shipped
-        assert load_config(ROOT / "config" / name).settle_plan.verdict_band == 0
     assert load_config(ROOT / "config" / "trms.yaml").settle_plan.iterations == 1  # the default
 
 

@@ -223,35 +223,3 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
     assert all(d["max_error_rad"][0] > 0.02 for _, d in square), square
     assert [n for n, _ in regularised] == ["homed"] * 2, regularised
     assert all(d["max_error_rad"][0] <= cfg.home.band_rad[0] for _, d in regularised)
-
-
-def test_pitch_learns_less_from_its_holds_after_the_later_steps_of_the_two_period_design():
-    import dataclasses
-
-    from trms_rt.config import load_config
-    from trms_rt.runtime.trials import settled_spans
-
-    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "trms_two_dof_two_period.yaml")
-    assert cfg.ilc.settled_after_s == (0.0, 0.0)  # measured, not shipped (docs/design.md §6)
-    ilc = dataclasses.replace(cfg.ilc, settled_after_s=(0.0, 2.5), settled_error_weight=(1.0, 0.1))
-    cfg = dataclasses.replace(cfg, ilc=ilc)
-    sc = make_scenario(cfg)
-    # from 2.5 s after each later pitch step to the next: not after the start (t = 0), nothing on yaw
-    assert settled_spans(cfg, sc.t_s, sc.raw_reference) == ((), ((17.5, 30.0), (32.5, 45.0), (47.5, float("inf"))))
-    t_err = (np.arange(sc.n_outer) + cfg.ilc.shift) * cfg.ilc.period_s
-    settled = ((t_err >= 17.5) & (t_err < 30.0)) | ((t_err >= 32.5) & (t_err < 45.0)) | (t_err >= 47.5)
-    assert np.array_equal(sc.ilc.error_weights[1], np.where(settled, 0.1, 1.0))
-    assert np.array_equal(sc.ilc.error_weights[0], np.where(t_err >= cfg.ilc.learn_after_s[0], 1.0, 0.0))
-
-
-def test_settled_spans_are_off_by_default_and_follow_the_judged_steps(make_config):
-    from trms_rt.runtime.trials import settled_spans
-
-    cfg = make_config()
-    sc = make_scenario(cfg)
-    assert settled_spans(cfg, sc.t_s, sc.raw_reference) == ((), ())
-    cfg = make_config({"ilc": {"settled_after_s": [1.0, 3.0]}})
-    sc = make_scenario(cfg)
-    assert {(b.axis, b.t_s) for b in cfg.trial.step_bounds} == {("pitch", 0.0), ("yaw", 15.0), ("pitch", 15.0)}
-    # each axis from its own delay after its judged step at 15 s to the trial's end; pitch's judged start is not one
-    assert settled_spans(cfg, sc.t_s, sc.raw_reference) == (((16.0, float("inf")),), ((18.0, float("inf")),))

@@ -148,35 +148,6 @@ def test_a_split_q_filter_moves_nothing_of_the_update_across_the_step(model):
         assert np.linalg.norm(learning_map(split, a), 2) < 1.0
 
 
-def test_the_settled_error_weight_scales_the_error_weight_only_inside_its_spans(model):
-    # the shipped pitch Δμ penalty, no Q-filter: the update is the law's own
-    cfg = IlcConfig(
-        settled_after_s=(0.0, 2.5),
-        settled_error_weight=(1.0, 0.1),
-        learn_after_s=(0.0, 0.0),
-        change_weight=(2.19e-4, 2.19e-4),
-        q_filter_s=(0.0, 0.0),
-    )
-    spans = ((), ((7.5, 12.0),))
-    d = design_ilc(cfg, model, N, settled=spans)
-    t_err = (np.arange(N) + 1) * 0.1
-    inside = (t_err >= 7.5) & (t_err < 12.0)
-    assert np.array_equal(d.error_weights[1], np.where(inside, 0.1, 1.0))
-    assert np.array_equal(d.error_weights[0], np.ones(N))  # yaw has no span
-    plain = design_ilc(cfg, model, N)
-    assert np.array_equal(plain.error_weights[1], np.ones(N))
-    assert np.array_equal(plain.learning_matrices[0], d.learning_matrices[0])
-    err = np.zeros((N + 1, 2))
-    err[80:110, 1] = 0.01  # an in-band error inside the span only
-    steps = {}
-    for name, design in (("plain", plain), ("settled", d)):
-        st, res = ilc_update(design, initial_state(np.zeros((N, 2))), err, np.zeros((N, 2), bool), True)
-        assert res.accepted
-        steps[name] = np.linalg.norm(st.feedforward[:, 1])
-    assert 0.0 < steps["settled"] < 0.8 * steps["plain"]  # learned from, but less (0.64 of it here)
-    assert np.linalg.norm(learning_map(d, 1), 2) <= 1.0 + 1e-9
-
-
 def test_learning_settings_that_overflow_are_refused_by_name(model, make_config):
     """ilc.error_weight 1e308 passed the schema; the update was 'accepted' and the next trial faulted."""
     import dataclasses

@@ -162,14 +162,6 @@ def test_idle_stop_drops_pending_trials(short_config):
     assert s.pending_trials == 2 and s.status()["pending_trials"] == 2
 
 
-def test_the_settled_error_weight_is_settable_live_and_checked(short_config):
-    s, _ = make_session(short_config)
-    assert "out of range" in s.request_settings({"ilc.settled_error_weight": [1.0, 2.0]})
-    assert s.request_settings({"ilc.settled_after_s": [0.0, 2.5], "ilc.settled_error_weight": [1.0, 0.1]}) is None
-    s.supervise(-1, (0.0, 0.0))
-    assert s.cfg.ilc.settled_after_s == (0.0, 2.5) and s.cfg.ilc.settled_error_weight == (1.0, 0.1)
-
-
 def test_live_settings_are_validated_queued_and_used_from_the_next_batch(short_config):
     s, _ = make_session(short_config)
     assert "voltage_limit_V" in s.request_settings({"control.actuator.voltage_limit_V": 24})

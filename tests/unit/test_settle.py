@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from trms_rt.config import Config, SettlePlanConfig, StepBound, TrialConfig, validate
-from trms_rt.control.settle import damped_step, owned_by_plan, sent_step, settle_layout, settle_residual, with_change
+from trms_rt.control.settle import damped_step, owned_by_plan, settle_layout, settle_residual, with_change
 
 
 def cfg_with(steps: tuple[StepBound, ...], duration_s: float = 30.0, **plan) -> Config:
@@ -203,20 +203,3 @@ def test_each_piece_starts_where_its_change_first_acts_and_the_residuals_end_aft
         settle_residual(cfg_with(THREE, 60.0), lay, t, late, ref, ref, zero),
         settle_residual(cfg_with(THREE, 60.0), lay, t, ref, ref, ref, zero),
     )
-
-
-def _judged(*scores: float) -> list[tuple]:
-    """(score, step, cost, change, residual) of no step and of each step, the cost falling with the steps."""
-    return [(score, k, 100.0 / (k + 1), np.full(1, float(k)), np.zeros(1)) for k, score in enumerate(scores)]
-
-
-def test_the_sent_step_is_the_soonest_settling_of_those_no_later_than_no_step():
-    assert sent_step(_judged(4.0, 3.5, 3.0, 3.9), windows=2)[1] == 2  # soonest
-    assert sent_step(_judged(4.0, 3.0, 3.0), windows=2)[1] == 2  # the later on a tie
-    assert sent_step(_judged(4.0, 4.0, 5.0), windows=2)[1] == 1  # as late as no step is not later
-
-
-def test_when_every_step_settles_later_a_settled_trial_keeps_no_step_and_an_unsettled_one_the_last():
-    assert sent_step(_judged(2.9, 3.1, 3.2), windows=2)[1] == 0  # each window within 1.5 bounds: keep it
-    assert sent_step(_judged(12.5, 15.0, 14.0), windows=3)[1] == 2  # far from settled: the squares lead
-    assert sent_step(_judged(2.0), windows=2)[1] == 0  # no step was taken

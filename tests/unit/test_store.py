@@ -189,13 +189,8 @@ def test_the_q_filter_split_changes_the_fingerprint_and_across_keeps_the_files_b
 
     cfg = Config()
     parts = {name: dataclasses.asdict(getattr(cfg, name)) for name in ("control", "ilc", "reference", "trial")}
-    for key in ("q_filter_steps", "settled_after_s", "settled_error_weight"):
-        del parts["ilc"][key]  # a file saved before the keys existed
+    del parts["ilc"]["q_filter_steps"]  # a file saved before the key existed
     before = hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
     assert config_fingerprint(cfg) == before
     split = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, q_filter_steps="split"))
     assert config_fingerprint(split) != before
-    settled = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, settled_after_s=(0.0, 2.5)))
-    assert config_fingerprint(settled) != before
-    weight_only = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, settled_error_weight=(1.0, 0.1)))
-    assert config_fingerprint(weight_only) == before  # no span, so the same learning

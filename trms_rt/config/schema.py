@@ -223,15 +223,6 @@ class IlcConfig:
     q_filter_s: Pair = spec(
         (1.131, 0.2029), unit="s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)", lo=0.0, hi=10.0
     )
-    settled_after_s: Pair = spec(
-        (0.0, 0.0),
-        unit="s [yaw, pitch] after each judged step after t = 0 (trial.step_bounds) from which, to that axis' "
-        "next step, its error has weight ilc.settled_error_weight (the axis is in its band there; 0 = off)",
-        lo=0.0,
-    )
-    settled_error_weight: Pair = spec(
-        (1.0, 1.0), unit="× on the error weight after ilc.settled_after_s [yaw, pitch]", lo=0.0, hi=1.0
-    )
     q_filter_steps: str = spec(
         "across",
         choices=("across", "split"),
@@ -378,14 +369,6 @@ class SettlePlanConfig:
     )
     bias_memory: float = spec(
         0.5, unit="fraction of the previous model error kept (0 = the last trial's only)", lo=0.0, hi=0.99
-    )
-    verdict_band: float = spec(
-        0.0,
-        unit="fraction of trial.settle_band in which the model, corrected by the measured trials, judges a "
-        "plan's steps against no step before one is sent: of those that settle no later than no step, the one "
-        "that settles soonest (docs/design.md §6; 0 = off: the last step is sent)",
-        lo=0.0,
-        hi=1.0,
     )
     reject_margin: float = spec(
         0.25,

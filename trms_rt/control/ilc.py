@@ -70,27 +70,18 @@ class UpdateResult:
     error_rms_rad: float
 
 
-Spans = tuple[tuple[float, float], ...]  # (from_s, to_s) on the error's time axis, s
-
-
 def design_ilc(
-    cfg: IlcConfig,
-    model: LinearModel,
-    n: int,
-    breaks: tuple[tuple[int, ...], tuple[int, ...]] = ((), ()),
-    settled: tuple[Spans, Spans] = ((), ()),
+    cfg: IlcConfig, model: LinearModel, n: int, breaks: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
 ) -> IlcDesign:
     """Precompute the lifted matrices and learning gains for ``n`` outer samples per trial.
 
     ``breaks`` are outer samples [yaw, pitch] (:func:`trms_rt.runtime.trials.q_filter_breaks`); with
-    ``ilc.q_filter_steps`` "split" the Q-filter does not smooth across them. ``settled`` are the
-    spans [yaw, pitch] (:func:`trms_rt.runtime.trials.settled_spans`) where the error weight is
-    ``ilc.settled_error_weight``.
+    ``ilc.q_filter_steps`` "split" the Q-filter does not smooth across them.
     """
     h = markov_parameters(model, n, cfg.shift)
     lifted = (lifted_matrix(h[:, 0]), lifted_matrix(h[:, 1]))
     t_err = (np.arange(n) + cfg.shift) * model.period_s  # time of the error sample paired with μ(i)
-    weights = (_error_weight(cfg, 0, t_err, settled[0]), _error_weight(cfg, 1, t_err, settled[1]))
+    weights = (_error_weight(cfg, 0, t_err), _error_weight(cfg, 1, t_err))
     if cfg.law == "p_type":
         mats = (cfg.learning_gain[0] * np.diag(weights[0]), cfg.learning_gain[1] * np.diag(weights[1]))
     else:
@@ -115,12 +106,9 @@ def design_ilc(
     )
 
 
-def _error_weight(cfg: IlcConfig, axis: int, t_err_s: np.ndarray, settled: Spans) -> np.ndarray:
-    """Diagonal of Q for one axis, (n,): 0 before ``ilc.learn_after_s``, ``ilc.settled_error_weight`` in ``settled``."""
-    weight = np.where(t_err_s >= cfg.learn_after_s[axis], 1.0, 0.0)
-    for from_s, to_s in settled:
-        weight[(t_err_s >= from_s) & (t_err_s < to_s)] *= cfg.settled_error_weight[axis]
-    return weight
+def _error_weight(cfg: IlcConfig, axis: int, t_err_s: np.ndarray) -> np.ndarray:
+    """Diagonal of Q for one axis, (n,): 0 before ``ilc.learn_after_s``, 1 after (time-varying Q)."""
+    return np.where(t_err_s >= cfg.learn_after_s[axis], 1.0, 0.0)
 
 
 def learning_map(d: IlcDesign, axis: int) -> np.ndarray:

@@ -206,28 +206,6 @@ def settling_score(
     return score
 
 
-SETTLED_RATIO = 1.5  # a window whose worst step settles within this many bounds is one to keep
-
-
-def sent_step(judged: list[tuple], windows: int) -> tuple:
-    """Which of a plan's steps to send, from ``judged``: (predicted score, step, cost, change, residual)
-    of no step (step 0) and of each step taken, in order.
-
-    A step that lowers the residual's squares may still leave a band late. Of the steps the model
-    judges to settle no later than no step, the one that settles soonest is sent (the later on a
-    tie). When every step settles later: no step if no step already settles each window within
-    ``SETTLED_RATIO`` bounds, else the last step, since early in a run the squares fall by ×10
-    while the settling, far from its bound, is no guide.
-    """
-    none, steps = judged[0], judged[1:]
-    better = [j for j in steps if j[0] <= none[0]]
-    if better:
-        return min(better, key=lambda j: (j[0], -j[1]))
-    if not steps or none[0] <= SETTLED_RATIO * windows:
-        return none
-    return steps[-1]
-
-
 def damped_step(jacobian: np.ndarray, residual: np.ndarray, damping: float) -> np.ndarray:
     """Levenberg–Marquardt step −(JᵀJ + λI)⁻¹ Jᵀ r for a (k, p) Jacobian and a (k,) residual."""
     p = jacobian.shape[1]
@@ -255,13 +233,6 @@ class PlanOutcome:
     prediction_held: bool | None = None  # the trial just measured against the last plan's prediction
     # (None: nothing to check); with settle_plan.trust_margin a plan takes more than one step only
     # when it held
-    predicted_score: float = float("nan")  # settling_score the model predicts for the next trial, in
-    # settle_plan.verdict_band (nan: off)
-
-    @property
-    def sent_step(self) -> int:
-        """With ``settle_plan.verdict_band``, the step sent (0 = none: the learned μ); −1 = off."""
-        return -1 if math.isnan(self.predicted_score) else self.steps
 
     @property
     def planned(self) -> bool:
@@ -283,6 +254,4 @@ class PlanOutcome:
             "steps": self.steps,
             "predicted_trial_cost": self.predicted_trial_cost,
             "prediction_held": self.prediction_held,
-            "predicted_score": self.predicted_score,
-            "sent_step": self.sent_step,
         }

@@ -26,14 +26,12 @@ control:  # Inner loop, 100 Hz: compensator τ = M̄ (μ − φ̂) (eq. 14 with 
 ilc:  # Outer loop, between trials (eq. 29-35 and beyond).
   law: "norm_optimal"  # one of p_type, norm_optimal; default "norm_optimal"
   period_s: 0.1  # float >= 0.0001 <= 1 [s (outer-loop sample period; multiple of Ts)]; default 0.1
-  learning_gain: [100, 100]  # float >= 0 [1/s² diag K of eq. 30 (p_type)]; default [100, 100]
+  learning_gain: [100, 100]  # float >= 0 <= 1e+06 [1/s² diag K of eq. 30 (p_type)]; default [100, 100]
   shift: 1  # int >= 1 <= 10 [samples from μ(i) to the error e(i+shift) it learns from; 1 = eq. 33-35]; default 1
-  error_weight: 1  # float > 0 [Q of norm-optimal ILC]; default 1
+  error_weight: 1  # float >= 1e-09 <= 1e+09 [Q of norm-optimal ILC]; default 1
   learn_after_s: [3.13, 0]  # float >= 0 [s [yaw, pitch]: error before this time has weight 0 (time-varying Q)]; default [3.13, 0]
-  change_weight: [0.000995, 0.000219]  # float > 0 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
+  change_weight: [0.000995, 0.000219]  # float >= 1e-12 <= 1e+09 [S of norm-optimal ILC (Δμ penalty) [yaw, pitch]]; default [0.000995, 0.000219]
   q_filter_s: [1.131, 0.2029]  # float >= 0 <= 10 [s [yaw, pitch] (σ of zero-phase Gaussian Q-filter; 0 = off)]; default [1.131, 0.2029]
-  settled_after_s: [0, 0]  # float >= 0 [s [yaw, pitch] after each judged step after t = 0 (trial.step_bounds) from which, to that axis' next step, its error has weight ilc.settled_error_weight (the axis is in its band there; 0 = off)]; default [0, 0]
-  settled_error_weight: [1, 1]  # float >= 0 <= 1 [× on the error weight after ilc.settled_after_s [yaw, pitch]]; default [1, 1]
   q_filter_steps: "across"  # one of across, split; default "across"
   initial_feedforward: "model_inverse"  # one of zero, model_inverse; default "model_inverse"
   saturation_aware: true  # bool; default true
@@ -86,7 +84,6 @@ settle_plan:  # Settle planning: the yaw μ around each yaw step planned on the 
   iterations: 1  # int >= 1 <= 20 [Levenberg–Marquardt steps per plan on the model, each with a new Jacobian]; default 1
   trust_margin: 0  # float >= 0 <= 10 [fraction by which a trial's measured cost may exceed the cost the plan before predicted for it for the next plan to take settle_plan.iterations steps; a first plan, or one after a miss, takes one (0 = off: always iterations)]; default 0
   bias_memory: 0.5  # float >= 0 <= 0.99 [fraction of the previous model error kept (0 = the last trial's only)]; default 0.5
-  verdict_band: 0  # float >= 0 <= 1 [fraction of trial.settle_band in which the model, corrected by the measured trials, judges a plan's steps against no step before one is sent: of those that settle no later than no step, the one that settles soonest (docs/design.md §6; 0 = off: the last step is sent)]; default 0
   reject_margin: 0.25  # float >= 0 <= 10 [fraction by which a planned trial's settling ratios (summed worst per step) may exceed the kept trial's before its windows are dropped for the kept ones]; default 0.25
   max_rejections: 3  # int >= 1 <= 1000 [plans in a row dropped so before planning stops for the run (the model is not this rig's)]; default 3
   workers: 2  # int >= 1 <= 64 [processes that simulate the model (the loop's core is not one of them)]; default 2

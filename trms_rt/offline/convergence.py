@@ -14,14 +14,14 @@ def convergence_report(cfg: Config) -> dict[str, Any]:
     from trms_rt.control.design import linear_model, lower_triangular_radius, p_type_phi, spectral_radius, two_norm
     from trms_rt.control.ilc import design_ilc, error_map, learning_map
     from trms_rt.control.references import raw_reference
-    from trms_rt.runtime.trials import q_filter_breaks, settled_spans
+    from trms_rt.runtime.trials import q_filter_breaks
 
     model = linear_model(cfg.control.gamma1, cfg.control.gamma2, cfg.ilc.period_s)
     n = round(cfg.trial.duration_s / cfg.ilc.period_s)
     per_outer = round(cfg.ilc.period_s / cfg.control.sample_time_s)
     t = np.arange(n * per_outer + 1) * cfg.control.sample_time_s
     raw = raw_reference(cfg.reference, t)
-    d = design_ilc(cfg.ilc, model, n, q_filter_breaks(cfg, t, raw, per_outer), settled_spans(cfg, t, raw))
+    d = design_ilc(cfg.ilc, model, n, q_filter_breaks(cfg, t, raw, per_outer))
     eig = np.linalg.eigvals(model.A)
     axes = {}
     for a, name in enumerate(("yaw", "pitch")):

@@ -30,11 +30,9 @@ from trms_rt.control.settle import (
     PlanOutcome,
     SettleLayout,
     damped_step,
-    on_grid,
     owned_by_plan,
     piece_cycles,
     residual_end_cycle,
-    sent_step,
     settle_layout,
     settle_residual,
     settling_score,
@@ -177,7 +175,6 @@ class SettlePlanner:
         self._thread: threading.Thread | None = None
         self._outcome: PlanOutcome | None = None
         self._bias: np.ndarray | None = None
-        self._angle_bias: np.ndarray | None = None  # (n_inner + 1, 2) rad: measured − model angles, remembered
         self._reference_rad = sc.raw_reference
         self._predicted: tuple[float, np.ndarray] | None = None  # the last plan's (predicted_trial_cost, μ)
         self._kept: tuple[float, np.ndarray] | None = None  # (settling score, μ) of the last trial kept
@@ -325,18 +322,13 @@ class SettlePlanner:
                 learned, self._off, time.perf_counter() - t0, measured_cost=measured_cost, measured_score=score
             )
         learned = owned_by_plan(learned, base, layout)  # kept as it ran if no step helps
-        (model_used, used_angles), (model_learned, learned_angles) = self._map(
-            model_outcome, [(used, zero), (learned, zero)]
-        )
+        (model_used, _), (model_learned, _) = self._map(model_outcome, [(used, zero), (learned, zero)])
         bias = measured - model_used
         if self._bias is not None and sp.bias_memory > 0:
             bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
         self._bias = bias
         residual = model_learned + bias
         first = before = float(residual @ residual)
-        judge = self._verdict(record, used_angles)
-        # (predicted score, step, cost, change, residual) of no step and of each step taken
-        judged = [] if judge is None else [(judge(learned_angles), 0, first, np.zeros(layout.n_params), residual)]
         damping, total, sims, steps = self._damping, np.zeros(layout.n_params), 2, 0
         why = "reverted to the windows kept last: the rig settled worse than planned" if reverted else ""
         # more than one step only on a model whose last prediction held: a longer step on a wrong one
@@ -347,7 +339,7 @@ class SettlePlanner:
             sims += 2 * layout.n_params
             for _ in range(MAX_TRIES):
                 change = damped_step(jacobian, residual, damping)
-                trial_residual, trial_angles = self._map(model_outcome, [(learned, total + change)])[0]
+                trial_residual, _ = self._map(model_outcome, [(learned, total + change)])[0]
                 trial_residual = trial_residual + bias
                 sims += 1
                 after = float(trial_residual @ trial_residual)
@@ -359,16 +351,6 @@ class SettlePlanner:
                     why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
                 break
             total, residual, before, steps = total + change, trial_residual, after, steps + 1
-            if judge is not None:
-                judged.append((judge(trial_angles), steps, after, total, residual))
-        predicted_score = float("nan")
-        if judged:
-            predicted_score, sent, before, total, residual = sent_step(judged, len(layout.windows))
-            if sent < steps:
-                why = "; ".join(
-                    filter(None, [why, f"step {sent} of {steps} sent: the model judged it to settle soonest"])
-                )
-            steps = sent
         planned: np.ndarray | None = total if steps else None
         trial_part = residual[: len(residual) - layout.n_params]  # without the change term, as measured
         predicted_trial_cost = 0.5 * float(trial_part @ trial_part)
@@ -392,33 +374,7 @@ class SettlePlanner:
             steps=steps,
             predicted_trial_cost=predicted_trial_cost,
             prediction_held=held,
-            predicted_score=predicted_score,
         )
-
-    def _verdict(self, record: TrialRecord, used_angles: np.ndarray) -> Callable[[np.ndarray], float] | None:
-        """How a model trial is judged before it is sent (``settle_plan.verdict_band``), or None when off.
-
-        Its angles are corrected as the residual is, by the model's error on the trials measured
-        (remembered by ``settle_plan.bias_memory``), and scored in the narrower band.
-        """
-        sp = self.cfg.settle_plan
-        if sp.verdict_band <= 0:
-            return None
-        measured = on_grid(record.angles_rad, len(self._t_s))
-        angle_bias = measured - used_angles
-        previous = np.zeros_like(angle_bias) if self._angle_bias is None else self._angle_bias
-        # where the trial ended early there is nothing measured: the error known before stays
-        angle_bias = np.where(np.isfinite(angle_bias), angle_bias, previous)
-        if self._angle_bias is not None and sp.bias_memory > 0:
-            angle_bias = sp.bias_memory * self._angle_bias + (1.0 - sp.bias_memory) * angle_bias
-        self._angle_bias = angle_bias
-        band = sp.verdict_band * self.cfg.trial.settle_band
-        layout, t_s, reference = self.layout, self._t_s, self._reference_rad
-
-        def judge(model_angles: np.ndarray) -> float:
-            return settling_score(self.cfg, layout, t_s, model_angles + angle_bias, reference, band)
-
-        return judge
 
     def _jacobian(self, feedforward: np.ndarray) -> np.ndarray:
         """The settling residual's Jacobian (k, n_params) at ``feedforward``, its columns farmed out."""

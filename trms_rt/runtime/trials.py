@@ -32,7 +32,6 @@ from trms_rt.control.design import LinearModel, linear_model
 from trms_rt.control.ilc import (
     IlcDesign,
     IlcState,
-    Spans,
     UpdateResult,
     design_ilc,
     ilc_update,
@@ -133,7 +132,7 @@ def make_scenario(cfg: Config) -> Scenario:
     problems = _pose_problems(cfg, raw) + bound_problems(t, raw, start, cfg.trial.step_bounds, ts)
     if problems:
         raise ConfigError("; ".join(problems), problems)
-    ilc = design_ilc(cfg.ilc, model, n_outer, q_filter_breaks(cfg, t, raw, per_outer), settled_spans(cfg, t, raw))
+    ilc = design_ilc(cfg.ilc, model, n_outer, q_filter_breaks(cfg, t, raw, per_outer))
     return Scenario(cfg, controller_params(cfg), model, ilc, t, raw, per_outer, n_inner, n_outer)
 
 
@@ -162,29 +161,6 @@ def q_filter_breaks(
     out: list[tuple[int, ...]] = []
     for axis, at in zip(AXES, _steps_by_axis(cfg, t_s, raw_rad)):
         out.append(tuple(math.ceil(j / per_outer) for prev, j in zip(at, at[1:]) if (axis, prev) in judged))
-    return out[0], out[1]
-
-
-def settled_spans(cfg: Config, t_s: np.ndarray, raw_rad: np.ndarray) -> tuple[Spans, Spans]:
-    """Where ``ilc.settled_error_weight`` applies, (from_s, to_s) spans [yaw, pitch]: from
-    ``ilc.settled_after_s`` after each judged step after t = 0 to that axis' next step (the last
-    span runs to the trial's end); none where ``ilc.settled_after_s`` is 0.
-
-    The start (t = 0) is excluded: there the rotors spin up from rest, which the hold after it
-    must still learn to answer.
-    """
-    judged = _judged(cfg)
-    out: list[Spans] = []
-    for a, (axis, at) in enumerate(zip(AXES, _steps_by_axis(cfg, t_s, raw_rad))):
-        after_s = cfg.ilc.settled_after_s[a]
-        ends = [float(t_s[j]) for j in at[1:]] + [math.inf]
-        out.append(
-            tuple(
-                (float(t_s[j]) + after_s, end)
-                for j, end in zip(at, ends)
-                if after_s > 0 and j > 0 and (axis, j) in judged
-            )
-        )
     return out[0], out[1]
 
 
@@ -733,7 +709,7 @@ def _plan_next(
         log.info("trial %d: not planned (%s)", k, outcome.reason)
         return dataclasses.replace(state, feedforward=outcome.feedforward), False
     log.info(
-        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s%s%s",
+        "trial %d: planned in %.1f s (%d step(s), %d simulations), settling score %.2f, predicted cost %.3g -> %.3g%s%s",
         k,
         outcome.seconds,
         outcome.steps,
@@ -743,9 +719,6 @@ def _plan_next(
         outcome.cost_after,
         " (from the windows kept before: this trial settled worse)" if outcome.reverted else "",
         " (this trial missed the last plan's prediction: one step)" if outcome.prediction_held is False else "",
-        ""
-        if math.isnan(outcome.predicted_score)
-        else f", predicted score {outcome.predicted_score:.2f} (verdict band)",
     )
     return dataclasses.replace(state, feedforward=outcome.feedforward), False
 

@@ -41,8 +41,6 @@ LIVE_SETTINGS = frozenset(
         "ilc.change_weight",
         "ilc.q_filter_s",
         "ilc.learn_after_s",
-        "ilc.settled_after_s",
-        "ilc.settled_error_weight",
         "ilc.reject_margin",
         "ilc.max_saturation_share",
         "loop.pause_s",

@@ -25,12 +25,10 @@ from trms_rt.newfile import temp_beside
 def config_fingerprint(cfg: Config) -> str:
     """sha256 of what gives μ its meaning: inner loop, ILC, reference and trial settings (and homing, if on:
     it sets the state each trial starts from; off, it leaves the fingerprints of earlier files as they were;
-    ``ilc.q_filter_steps`` likewise only when split, ``ilc.settled_*`` only when on)."""
+    ``ilc.q_filter_steps`` likewise only when split)."""
     parts = {name: dataclasses.asdict(getattr(cfg, name)) for name in ("control", "ilc", "reference", "trial")}
     if cfg.ilc.q_filter_steps == "across":  # the filter as it was before the key: earlier files keep their fingerprints
         del parts["ilc"]["q_filter_steps"]
-    if cfg.ilc.settled_after_s == (0.0, 0.0):  # likewise: off, the learning is what it was before the keys
-        del parts["ilc"]["settled_after_s"], parts["ilc"]["settled_error_weight"]
     if cfg.home.max_s > 0:
         parts["home"] = dataclasses.asdict(cfg.home)
     return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
