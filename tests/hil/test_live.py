@@ -117,7 +117,7 @@ def test_a_client_sees_every_cycle_of_a_real_time_hil_run_in_order(hil_config, t
     client.close()
     assert proc.returncode == 0, err[-2000:]
     assert not client.errors
-    assert set(SCHEMA for SCHEMA in ("/trms/cycle", "/trms/event", "/trms/trial_summary")) <= set(client.channels)
+    assert {"/trms/cycle", "/trms/event", "/trms/trial_summary"} <= set(client.channels)
     assert json.loads(client.channels["/trms/cycle"]["schema"])["title"] == "trms.Cycle"  # the log's schema
     samples = [m["sample"] for m in client.messages["/trms/cycle"]]
     assert len(samples) >= 0.99 * 300, (len(samples), err[-1000:])

@@ -156,9 +156,8 @@ def test_a_plan_that_fails_keeps_the_learned_feedforward_and_the_run(caplog):
     cfg = small_plan_cfg()
     bad_model = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, period_s=0.07))  # make_scenario refuses it
     planned, plain = [], []
-    with caplog.at_level(logging.INFO, logger="trms_rt"):
-        with SettlePlanner(cfg, model=bad_model) as planner:
-            list(iterate_trials(cfg, 2, seed=3, planner=planner, on_learned=lambda k, s: planned.append(s.feedforward)))
+    with caplog.at_level(logging.INFO, logger="trms_rt"), SettlePlanner(cfg, model=bad_model) as planner:
+        list(iterate_trials(cfg, 2, seed=3, planner=planner, on_learned=lambda k, s: planned.append(s.feedforward)))
     list(iterate_trials(cfg, 2, seed=3, on_learned=lambda k, s: plain.append(s.feedforward)))
     assert np.array_equal(planned[0], plain[0])  # the learned μ, unchanged
     text = caplog.text

@@ -50,7 +50,7 @@ def test_default_scenario_steps_settle_after_learning(shipped_config):
         by = {(s.axis, s.t_s): s for s in r.steps}
         assert by["pitch", 0.0].ratio <= 1.5 and by["pitch", 15.0].ratio <= 1.5
         assert all(s.overshoot_pct <= 2.5 for s in r.steps)
-    yaw = [dict(((s.axis, s.t_s), s) for s in r.steps)["yaw", 15.0].settling_s for r in late]
+    yaw = [{(s.axis, s.t_s): s for s in r.steps}["yaw", 15.0].settling_s for r in late]
     assert sum(t is not None and t < 10.0 for t in yaw) >= 4, yaw
 
 

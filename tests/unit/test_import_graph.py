@@ -115,14 +115,14 @@ def test_nothing_installed_imports_the_repository_tooling():
 # The layers, bottom first: a package imports only from its own layer and those below. A module at the
 # top of trms_rt/ is a package of one ("__init__" is trms_rt/__init__.py). docs/architecture.md draws this.
 LAYERS = [
-    {"errors", "__init__"},
+    {"errors", "_version", "__init__"},  # __init__ loads its public names lazily (importlib), unseen here
     {"config", "newfile", "signals"},
     {"protocol", "control"},
     {"sim"},
     {"backends", "logs"},
     {"runtime"},
     {"planning"},
-    {"offline", "service"},
+    {"offline", "service", "api"},
     {"emulator"},
     {"cli"},
     {"__main__"},
@@ -154,3 +154,17 @@ def test_every_package_has_a_layer_and_imports_only_downwards():
 
 def test_a_package_cycle_would_be_found():
     assert find_cycle({"control": {"sim"}, "sim": {"control"}}) == ["control", "sim", "control"]
+
+
+def test_the_public_api_names_what_it_exports_and_runs():
+    import trms_rt
+
+    assert set(trms_rt.__all__) == {"__version__", *trms_rt._API}
+    for name in trms_rt.__all__:
+        assert getattr(trms_rt, name) is not None, name
+    import dataclasses
+
+    cfg = trms_rt.load_config(str(PKG / "data" / "trms.yaml"))
+    short = dataclasses.replace(cfg, trial=dataclasses.replace(cfg.trial, duration_s=2.0, step_bounds=()))
+    results = trms_rt.run_trials(short, 2, seed=3)
+    assert [r.as_dict()["trial"] for r in results] == [1, 2]

@@ -25,10 +25,10 @@ def test_J1_J2_from_the_appendix_table(params):
         + 0.119 * 0.1**2
     )
     J2 = 0.022 / 3 * 0.29**2 + 0.068 * 0.276**2
-    assert params.J1 == pytest.approx(J1, rel=1e-12)
-    assert params.J2 == pytest.approx(J2, rel=1e-12)
-    assert params.J1 == pytest.approx(0.0591, abs=1e-4)
-    assert params.J2 == pytest.approx(0.00580, abs=1e-5)
+    assert pytest.approx(J1, rel=1e-12) == params.J1
+    assert pytest.approx(J2, rel=1e-12) == params.J2
+    assert pytest.approx(0.0591, abs=1e-4) == params.J1
+    assert pytest.approx(0.00580, abs=1e-5) == params.J2
 
 
 def test_inertia_matches_design_brief(params):

@@ -16,7 +16,7 @@ from trms_rt.logs.recorder import CYCLE_FIELDS, SCHEMAS, LoggedCycle, Recorder
 
 
 def cycle_values(trial: int, sample: int) -> LoggedCycle:
-    v = {name: 0.0 for name in CYCLE_FIELDS}
+    v = dict.fromkeys(CYCLE_FIELDS, 0.0)
     v.update(
         trial=trial,
         sample=sample,

@@ -73,15 +73,15 @@ def test_reverse_thrust_scale_changes_only_reverse_thrust():
 
 
 def test_the_controller_is_built_from_the_nominal_plant_whatever_the_knobs():
-    knobs = dict(
-        inertia_scale=1.3,
-        thrust_scale=0.8,
-        friction_scale=2.0,
-        rotor_inertia_scale=1.2,
-        reverse_thrust_scale=0.7,
-        motor_dead_zone_V=(0.1, 0.1),
-        sensing=SensingConfig(actuation_delay_s=0.02, measurement_delay_s=0.01, tacho_bias_rad_s=(1.0, 1.0)),
-    )
+    knobs = {
+        "inertia_scale": 1.3,
+        "thrust_scale": 0.8,
+        "friction_scale": 2.0,
+        "rotor_inertia_scale": 1.2,
+        "reverse_thrust_scale": 0.7,
+        "motor_dead_zone_V": (0.1, 0.1),
+        "sensing": SensingConfig(actuation_delay_s=0.02, measurement_delay_s=0.01, tacho_bias_rad_s=(1.0, 1.0)),
+    }
     assert controller_params(Config(plant=dataclasses.replace(PlantConfig(), **knobs))) == controller_params(Config())
 
 

@@ -28,7 +28,7 @@ from trms_rt.protocol.conformance import (
 )
 from trms_rt.protocol.e2e import COUNTER_MODULO, next_counter, protect
 
-log = logging.getLogger("trms_rt.backends.nodecheck")
+log = logging.getLogger(__name__)
 
 MAX_TEST_VOLTAGE_V = 1.0  # node-check never commands more, whatever the config says
 
@@ -77,7 +77,7 @@ class NodeChecker:
         self.wait_boot = wait_boot
         self.progress = progress or (lambda _msg: None)
         self.names = {f.frame_id: n for n, f in protocol.frames.items()}
-        self.tx = {n: 0 for n in protocol.frames}
+        self.tx = dict.fromkeys(protocol.frames, 0)
         self.heartbeats: list[Heartbeat] = []
         self.other: dict[str, int] = {}
         self.max_sent_V = 0.0

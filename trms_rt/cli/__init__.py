@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import TextIO
 
-from trms_rt import __version__
+from trms_rt._version import __version__
 from trms_rt.cli import fieldbus, logs, offline, service
 from trms_rt.cli.logsetup import configure_logging
 from trms_rt.errors import TrmsError, missing_dependency_message

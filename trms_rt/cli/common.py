@@ -11,7 +11,7 @@ import logging
 from pathlib import Path
 from typing import TextIO
 
-from trms_rt import __version__
+from trms_rt._version import __version__
 
 DATA = Path(__file__).resolve().parents[1] / "data"  # package data: the shipped config and DBC
 DEFAULT_CONFIG = DATA / "trms.yaml"

@@ -30,7 +30,7 @@ from trms_rt.errors import ConfigError
 from trms_rt.runtime.stops import SessionState
 from trms_rt.service.control_socket import Command
 
-log = logging.getLogger("trms_rt.cli.service")
+log = logging.getLogger(__name__)
 
 RUN_HELP = """\
 Run N trials in the foreground against the configured bus (the rig's I/O node, or an

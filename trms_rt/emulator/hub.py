@@ -24,7 +24,7 @@ LOOPBACK = "127.0.0.1"
 
 
 _LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-log = logging.getLogger("trms_rt.emulator.hub")
+log = logging.getLogger(__name__)
 
 
 def loopback_authority(value: str) -> bool:

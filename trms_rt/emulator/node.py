@@ -91,7 +91,7 @@ class IoNode:
     # ------------------------------------------------------------------ state
 
     def _boot(self) -> None:
-        self.tx = {n: 0 for n in self.proto.frames}
+        self.tx = dict.fromkeys(self.proto.frames, 0)
         self.cmd_e2e = E2EState()
         self.armed = False
         self.zeroed_by_timeout = False
@@ -141,7 +141,7 @@ class IoNode:
         try:
             data = bytearray(self.proto.encode(name, values, counter))
         except ValueError:  # the rig left the DBC range: report a fault value instead
-            data = bytearray(self.proto.encode(name, {k: 0 for k in values}, counter))
+            data = bytearray(self.proto.encode(name, dict.fromkeys(values, 0), counter))
             self.stats["value_out_of_range"] = self.stats.get("value_out_of_range", 0) + 1
         if name == "MEAS_ANGLES" and kinds & {"bad_value", "nan_value"}:
             raw = 0x7FFFFF if "bad_value" in kinds else 0x800000  # max count / invalid marker

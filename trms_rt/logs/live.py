@@ -29,7 +29,7 @@ from trms_rt.errors import DuplicateKeyError, reject_duplicate_keys
 from trms_rt.logs.live_gate import DEFAULT_ALLOWED_ORIGINS, MAX_CLIENTS, LiveGate
 from trms_rt.logs.recorder import SCHEMAS, LoggedCycle, cycle_json
 
-log = logging.getLogger("trms_rt.logs.live")
+log = logging.getLogger(__name__)
 
 DEFAULT_ADDRESS = ("127.0.0.1", 8765)
 LOOPBACK = ("127.0.0.1", "localhost", "::1")

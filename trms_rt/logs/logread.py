@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
-from trms_rt import __version__
+from trms_rt._version import __version__
 from trms_rt.errors import LogError
 from trms_rt.logs.recorder import SCHEMAS, TOPICS
 

@@ -27,9 +27,9 @@ import time
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
-from trms_rt import __version__
+from trms_rt._version import __version__
 
-log = logging.getLogger("trms_rt.logs.recorder")
+log = logging.getLogger(__name__)
 
 
 class LoggedCycle(NamedTuple):
@@ -433,7 +433,7 @@ class Recorder:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _run(self) -> None:
+    def _run(self) -> None:  # noqa: C901  (19-22 branches; the one function left to split in its module)
         from mcap.writer import CompressionType, Writer
 
         writer = None

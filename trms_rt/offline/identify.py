@@ -133,7 +133,7 @@ def _shifted(u: np.ndarray, delay_s: float, ts_s: float) -> np.ndarray:
     return (1.0 - frac) * held[1:] + frac * held[:-1]
 
 
-def fit_rig(
+def fit_rig(  # noqa: C901  (16 branches; the one function left to split in its module)
     runs: list[LoggedRun],
     plant: PlantConfig,
     window: int = 15,

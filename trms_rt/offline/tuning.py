@@ -10,6 +10,7 @@ candidate is appended to a CSV file, which ``--resume`` reads back into the stud
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import heapq
@@ -158,6 +159,32 @@ def share_within(results: list[dict[str, Any]], score_from: int, limit: float = 
     }
 
 
+class _ErrorsOnly(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR
+
+
+@contextlib.contextmanager
+def _below_error() -> Iterator[None]:
+    """Only errors from trms-rt's handlers while an evaluation runs, then as before.
+
+    Thousands of offline trials per study: a per-run warning (homing unsettled) would bury the
+    study's progress, and what matters to the search is in the score. A filter on the handlers,
+    added and removed here, leaves every module's logger as it configured it.
+    """
+    handlers = logging.getLogger("trms_rt").handlers + logging.getLogger().handlers
+    if logging.lastResort is not None:  # a worker process without handlers prints through this one
+        handlers.append(logging.lastResort)
+    quiet = _ErrorsOnly()
+    for h in handlers:
+        h.addFilter(quiet)
+    try:
+        yield
+    finally:
+        for h in handlers:
+            h.removeFilter(quiet)
+
+
 def evaluate(task: Evaluation) -> Outcome:
     """Run one evaluation offline (in whatever process or Dask worker calls it)."""
     import time
@@ -171,11 +198,8 @@ def evaluate(task: Evaluation) -> Outcome:
     cfg, errors = validate(data)
     if errors:
         return Outcome(task.candidate, task.corner, task.seed, math.inf, 0, 0, {"invalid": 1.0}, 0.0)
-    # thousands of offline trials per study: a per-run warning (homing unsettled) would bury the
-    # study's progress; what matters to the search is in the score
-    logging.getLogger("trms_rt.runtime.trials").setLevel(logging.ERROR)
     t0 = time.perf_counter()
-    with planner_for(cfg, model=_nominal(task) if cfg.settle_plan.after_trial else None) as planner:
+    with _below_error(), planner_for(cfg, model=_nominal(task) if cfg.settle_plan.after_trial else None) as planner:
         results = [r.as_dict() for r in iterate_trials(cfg, task.trials, planner=planner)]
     score, aborted, rejected, medians = score_results(results, task.score_from)
     wall_s = time.perf_counter() - t0

@@ -19,7 +19,8 @@ import numpy as np
 from trms_rt.backends.sim import SimBackend
 from trms_rt.control.controller import ControllerState, controller_step, initial_controller_state
 from trms_rt.control.references import learning_reference
-from trms_rt.runtime.homing import home
+from trms_rt.runtime.context import TrialIo
+from trms_rt.runtime.homing import HomingStart, home
 from trms_rt.runtime.stops import measurement_stop
 from trms_rt.runtime.trials import Scenario, reference_samples
 from trms_rt.signals import Measurement
@@ -52,7 +53,7 @@ def model_start(sc: Scenario, seed: int, pose_rad: tuple[float, float]) -> Model
     sample = backend.read(0)
     ctrl = initial_controller_state(sample.measurement)
     if sc.cfg.home.max_s > 0:
-        homed = home(sc.cfg, sc.controller, backend, pose_rad, ctrl, sample, 0, 1)
+        homed = home(sc.cfg, sc.controller, TrialIo(backend), HomingStart(pose_rad, ctrl, sample, 0, 1))
         if homed.stop is not None:  # run_trial would not start this trial: nothing to plan on
             raise RuntimeError(f"the model rig did not home: {homed.reason}")
         ctrl, sample = homed.ctrl, homed.sample

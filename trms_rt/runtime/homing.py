@@ -22,12 +22,11 @@ import math
 import time
 from dataclasses import dataclass
 
-from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
 from trms_rt.control.controller import ControllerParams, ControllerState, controller_step
 from trms_rt.logs.recorder import LoggedCycle, cycle_record
-from trms_rt.runtime.loop import FixedRateLoop
-from trms_rt.runtime.stops import StopKind, StopRequest, measurement_stop, stop_message
+from trms_rt.runtime.context import TrialIo
+from trms_rt.runtime.stops import StopKind, measurement_stop, stop_message
 from trms_rt.signals import Sample
 
 
@@ -72,31 +71,46 @@ def home_feedforward(
     return out[0], out[1]
 
 
+@dataclass(frozen=True)
+class HomingStart:
+    """Where homing starts: the pose to reach, and the controller state, measurement and wake time of the
+    cycle the trial would start with; ``first_tag`` is the bus cycle number of the first homing cycle."""
+
+    pose_rad: tuple[float, float]
+    ctrl: ControllerState
+    sample: Sample
+    wake_ns: int
+    first_tag: int
+
+
+@dataclass
+class _Homing:
+    """Homing's running state from cycle to cycle."""
+
+    ctrl: ControllerState
+    sample: Sample
+    wake_ns: int
+    j: int = 0
+    missing: int = 0
+    inside: int = 0
+    last: tuple[float, float] = (0.0, 0.0)
+    stop: StopKind | None = None
+    reason: str | None = None
+    settled: bool = False
+
+
 def home(
-    cfg: Config,
-    cp: ControllerParams,
-    backend: IoBackend,
-    pose_rad: tuple[float, float],
-    ctrl: ControllerState,
-    sample: Sample,
-    wake_ns: int,
-    first_tag: int,
-    recorder=None,
-    trial: int = 0,
-    t0_ns: int = 0,
-    loop: FixedRateLoop | None = None,
-    supervise=None,
+    cfg: Config, cp: ControllerParams, io: TrialIo, start: HomingStart, trial: int = 0, t0_ns: int = 0
 ) -> HomeResult:
-    """Run homing cycles until the rig holds ``pose_rad`` (see the module text).
+    """Run homing cycles until the rig holds ``start.pose_rad`` (see the module text).
 
     Parameters
     ----------
-    ctrl, sample, wake_ns
-        The controller state, the cycle's measurement and its wake time, as the trial would start.
-    first_tag : int
-        Cycle number of the first homing cycle on the bus (SYNC/CMD); later ones count up.
-    recorder : Recorder, optional
-        Gets the homing cycles at the end, samples −n … −1, log times ``t0_ns`` + j·Ts.
+    io : TrialIo
+        The backend, and the log (it gets the homing cycles at the end, samples −n … −1, log
+        times ``t0_ns`` + j·Ts), the loop and the supervisor, as for a trial.
+    start : HomingStart
+        The pose, and the controller state, measurement and wake time as the trial would start.
 
     Returns
     -------
@@ -107,80 +121,88 @@ def home(
     """
     h = cfg.home
     ts = cfg.control.sample_time_s
-    ts_ns = round(ts * 1e9)
-    g1, g2 = cfg.control.gamma1, cfg.control.gamma2
-    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
-    hold = cfg.bus.measurement_hold_cycles
-    m = sample.measurement
-    start = (m.yaw, m.pitch)
-    n_max = max(1, round(h.max_s / ts))
     n_settle = max(1, round(h.settle_s / ts))
-    inside = 0
     window: collections.deque[tuple[float, float]] = collections.deque(maxlen=n_settle)
     logged: list[LoggedCycle] = []
-    last = (0.0, 0.0)
-    missing = 0
-    stop: StopKind | None = None
-    reason: str | None = None
-    settled = False
-    j = 0
-    while j < n_max:
-        c0 = time.perf_counter_ns()
-        mu = home_feedforward(start, pose_rad, j * ts, h.move_s, g1, g2)
-        ctrl, out = controller_step(cp, ctrl, m, mu)
-        if not (math.isfinite(out.command[0]) and math.isfinite(out.command[1])):
-            stop, reason = StopKind.FAULT, f"fault while homing: non-finite command {out.command}; never sent"
+    m = start.sample.measurement
+    run = _Homing(start.ctrl, start.sample, start.wake_ns)
+    origin = (m.yaw, m.pitch)
+    for _ in range(max(1, round(h.max_s / ts))):
+        if not _homing_cycle(cfg, cp, io, start, run, origin, logged, trial):
             break
-        backend.write(first_tag + j, out.command)
-        last = out.command
-        overrun = loop.done(sample.received_ns, sample.sampled_ns) if loop is not None else False
-        if recorder is not None:
-            logged.append(
-                cycle_record(
-                    trial,
-                    j,
-                    j * ts,
-                    wake_ns,
-                    time.perf_counter_ns() - c0,
-                    m,
-                    out,
-                    mu,
-                    pose_rad,
-                    pose_rad,
-                    sample.fresh,
-                    sample.status,
-                    overrun,
-                )
-            )
-        j += 1
-        # cycle 0, not −1 (idle): the rig is armed, so stop and e-stop requests apply here too
-        req: StopRequest | None = supervise(0, (pose_rad[0] - m.yaw, pose_rad[1] - m.pitch)) if supervise else None
-        if req is None and loop is not None and loop.stop_requested:
-            req = StopRequest(StopKind.SAFE_STOP, loop.stop_requested)
-        if req is not None:
-            stop, reason = req.kind, f"safe stop while homing: {req.reason}"
-            break
-        wake_ns = loop.wait().wake_ns if loop is not None else time.perf_counter_ns()
-        sample = backend.read(first_tag + j)
-        m = sample.measurement
-        missing, kind, why = measurement_stop(
-            sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
+        err = (
+            abs(start.pose_rad[0] - run.sample.measurement.yaw),
+            abs(start.pose_rad[1] - run.sample.measurement.pitch),
         )
-        if kind is not None:
-            stop, reason = kind, stop_message(kind, "while homing", why)
-            break
-        err = (abs(pose_rad[0] - m.yaw), abs(pose_rad[1] - m.pitch))
         window.append(err)
-        past_move = j * ts >= h.move_s
-        inside = inside + 1 if past_move and err[0] <= h.band_rad[0] and err[1] <= h.band_rad[1] else 0
-        if inside >= n_settle:
-            settled = True
+        past_move = run.j * ts >= h.move_s
+        run.inside = run.inside + 1 if past_move and err[0] <= h.band_rad[0] and err[1] <= h.band_rad[1] else 0
+        if run.inside >= n_settle:
+            run.settled = True
             break
-    if recorder is not None:
-        n = len(logged)
+    if io.recorder is not None:
+        n, ts_ns = len(logged), round(ts * 1e9)
         for k, c in enumerate(logged):
-            recorder.cycle(t0_ns + k * ts_ns, c._replace(sample=k - n, t_s=(k - n) * ts))
-    return HomeResult(ctrl, sample, wake_ns, j, stop, reason, last, _worst(window), settled)
+            io.recorder.cycle(t0_ns + k * ts_ns, c._replace(sample=k - n, t_s=(k - n) * ts))
+    return HomeResult(
+        run.ctrl, run.sample, run.wake_ns, run.j, run.stop, run.reason, run.last, _worst(window), run.settled
+    )
+
+
+def _homing_cycle(
+    cfg: Config,
+    cp: ControllerParams,
+    io: TrialIo,
+    start: HomingStart,
+    run: _Homing,
+    origin: tuple[float, float],
+    logged: list[LoggedCycle],
+    trial: int,
+) -> bool:
+    """One homing cycle: command, record, supervise, read; False when homing must end (``run.stop`` says why)."""
+    ts = cfg.control.sample_time_s
+    c0 = time.perf_counter_ns()
+    pose, m, backend, loop = start.pose_rad, run.sample.measurement, io.backend, io.loop
+    mu = home_feedforward(origin, pose, run.j * ts, cfg.home.move_s, cfg.control.gamma1, cfg.control.gamma2)
+    run.ctrl, out = controller_step(cp, run.ctrl, m, mu)
+    if not (math.isfinite(out.command[0]) and math.isfinite(out.command[1])):
+        run.stop, run.reason = StopKind.FAULT, f"fault while homing: non-finite command {out.command}; never sent"
+        return False
+    backend.write(start.first_tag + run.j, out.command)
+    run.last = out.command
+    overrun = loop.done(run.sample.received_ns, run.sample.sampled_ns) if loop is not None else False
+    if io.recorder is not None:
+        s = run.sample
+        elapsed = time.perf_counter_ns() - c0
+        logged.append(
+            cycle_record(
+                trial, run.j, run.j * ts, run.wake_ns, elapsed, m, out, mu, pose, pose, s.fresh, s.status, overrun
+            )
+        )
+    run.j += 1
+    # cycle 0, not −1 (idle): the rig is armed, so stop and e-stop requests apply here too
+    req = io.requested_stop(0, (pose[0] - m.yaw, pose[1] - m.pitch))
+    if req is not None:
+        run.stop, run.reason = req.kind, f"safe stop while homing: {req.reason}"
+        return False
+    run.wake_ns = loop.wait().wake_ns if loop is not None else time.perf_counter_ns()
+    run.sample = backend.read(start.first_tag + run.j)
+    m = run.sample.measurement
+    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
+    run.missing, kind, why = measurement_stop(
+        run.sample.fresh,
+        run.sample.status,
+        run.missing,
+        cfg.bus.measurement_hold_cycles,
+        backend.fault,
+        m.yaw,
+        m.pitch,
+        limits,
+    )
+    if kind is not None:
+        run.stop, run.reason = kind, stop_message(kind, "while homing", why)
+        return False
+    return True
 
 
 def _worst(window: collections.deque[tuple[float, float]]) -> tuple[float, float]:

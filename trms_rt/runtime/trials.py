@@ -22,6 +22,7 @@ from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
 from trms_rt.control.controller import (
     ControllerParams,
+    ControllerState,
     ControlOutput,
     ReferenceSample,
     controller_params,
@@ -43,11 +44,13 @@ from trms_rt.control.references import learning_reference, raw_reference
 from trms_rt.control.settle import PlanOutcome
 from trms_rt.errors import ConfigError
 from trms_rt.logs.recorder import LoggedCycle, cycle_record
-from trms_rt.runtime.homing import home
+from trms_rt.runtime.context import CycleSink, Supervisor, TrialIo
+from trms_rt.runtime.homing import HomingStart, home
 from trms_rt.runtime.loop import FixedRateLoop
 from trms_rt.runtime.stops import StopKind, StopRequest, measurement_stop, stop_message
+from trms_rt.signals import Sample
 
-log = logging.getLogger("trms_rt.runtime.trials")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -185,159 +188,170 @@ def _pose_problems(cfg: Config, raw_rad: np.ndarray) -> list[str]:
     return problems
 
 
-# called once per cycle with (cycle, error [yaw, pitch] rad); -1 = idle cycle; a reason stops the trial safely
-Supervisor = Callable[[int, tuple[float, float]], "StopRequest | None"]
-
-
 def run_trial(
     sc: Scenario,
-    backend: IoBackend,
+    io: TrialIo | IoBackend,
     start_pose: tuple[float, float] | None,
     feedforward: np.ndarray,
-    recorder=None,
     trial: int = 0,
     t0_ns: int = 0,
-    loop: FixedRateLoop | None = None,
-    supervise: Supervisor | None = None,
 ) -> TrialRecord:
-    """Run one trial: n_inner cycles of read → update → write, and a last read for the final state.
+    """Run one trial: arm, n_inner cycles of read → update → write and a last read, then stop.
 
     Parameters
     ----------
-    backend : IoBackend
-        Already prepared with ``begin_trial``.
+    io : TrialIo or IoBackend
+        The backend (already prepared with ``begin_trial``) and, optionally, the log (one cycle
+        record per control cycle, an enqueue; log time ``t0_ns`` + t), the loop that paces the
+        cycles (real time; None: as fast as the backend answers) and the supervisor, called after
+        each command is written, whose request ends the trial as its kind says (an e-stop or a
+        fault: 0 V at once).
     start_pose : (yaw, pitch), rad, or None
         Where the learning reference starts: the configured pose, or None to start it from
         the first measurement (``trial.start: continue``).
     feedforward : (n_outer, 2) array
         ILC feedforward μ_k, rad/s².
-    recorder : Recorder, optional
-        Gets one cycle record per control cycle (enqueue only); log time ``t0_ns`` + t.
-    loop : FixedRateLoop, optional
-        Paces the cycles (real time) and applies the overrun policy; None: as fast as the
-        backend answers (offline, lockstep).
-    supervise : callable(cycle, error_rad) -> StopRequest or None, optional
-        Called after each command is written (watchdog, stop requests, progress); a returned
-        request ends the trial as its kind says (an e-stop or a fault: 0 V at once).
     """
+    run = _Trial(sc, io if isinstance(io, TrialIo) else TrialIo(io), feedforward, trial, t0_ns)
     gc_was_enabled = gc.isenabled()
     gc.disable()  # a generation-2 collection of a trial's objects stalled the 100 Hz loop by 30+ ms
     try:
-        return _run_trial(sc, backend, start_pose, feedforward, recorder, trial, t0_ns, loop, supervise)
+        if not _arm(run):
+            return _never_armed(run)
+        early = _start(run, start_pose)
+        if early is not None:
+            return early
+        _cycles(run)
+        if run.aborted:
+            _stop(run)
+        assert run.sample is not None and run.learn is not None
+        if len(run.meas) == len(run.outs):  # stopped before reading the cycle's result: keep the arrays aligned
+            run.meas.append(run.sample.measurement)
+        rec = _record(sc, run.learn, run.meas, run.outs, feedforward, run.aborted)
+        rec.overruns, rec.stop, rec.homing_unsettled_rad = run.overruns, run.stop, run.unsettled
+        return rec
     finally:
         if gc_was_enabled:
             gc.enable()
 
 
-def _run_trial(
-    sc: Scenario,
-    backend: IoBackend,
-    start_pose: tuple[float, float] | None,
-    feedforward: np.ndarray,
-    recorder,
-    trial: int,
-    t0_ns: int,
-    loop: FixedRateLoop | None,
-    supervise: Supervisor | None,
-) -> TrialRecord:
-    limits = (sc.cfg.trial.yaw_limit_rad, sc.cfg.trial.pitch_limit_rad)
-    max_error = sc.cfg.trial.max_error_rad
+@dataclass
+class _Trial:
+    """One trial's running state, handed from phase to phase (arm, start, cycles, stop)."""
+
+    sc: Scenario
+    io: TrialIo
+    feedforward: np.ndarray
+    trial: int
+    t0_ns: int
+    sample: Sample | None = None  # the cycle's measurement (the last read)
+    wake: int = 0
+    waited: int = 0  # disarmed cycles before arming
+    learn: np.ndarray | None = None  # the learning reference, (n + 1, 2) rad
+    learn_rows: list = dataclasses.field(default_factory=list)
+    refs: list = dataclasses.field(default_factory=list)
+    ctrl: ControllerState | None = None
+    ff: list = dataclasses.field(default_factory=list)  # μ rows as tuples
+    meas: list = dataclasses.field(default_factory=list)
+    outs: list = dataclasses.field(default_factory=list)
+    stop: StopKind | None = None
+    aborted: str | None = None
+    overruns: int = 0
+    unsettled: tuple[float, float] | None = None
+
+
+def _arm(run: _Trial) -> bool:
+    """Wait, disarmed at 0 V, for a valid measurement (at most ``bus.measurement_hold_cycles``); True when armable."""
+    backend, loop = run.io.backend, run.io.loop
     if loop is not None:
         loop.start()
-        wake = loop.wait().wake_ns
+        run.wake = loop.wait().wake_ns
     else:
-        wake = time.perf_counter_ns()
-    sample = backend.read(0)
-    hold = sc.cfg.bus.measurement_hold_cycles
-    waited = 0
+        run.wake = time.perf_counter_ns()
+    run.sample = backend.read(0)
+    hold = run.sc.cfg.bus.measurement_hold_cycles
 
     def armable() -> bool:
-        return sample.fresh and backend.measurements_valid and not backend.fault
+        return bool(run.sample is not None and run.sample.fresh and backend.measurements_valid and not backend.fault)
 
-    # arming needs a valid measurement: until there is one only disarmed 0 V frames are sent
-    while not armable() and waited < hold and not backend.fault:
-        backend.idle(waited)
-        waited += 1
+    while not armable() and run.waited < hold and not backend.fault:
+        backend.idle(run.waited)
+        run.waited += 1
         if loop is not None:
             loop.done()
-            wake = loop.wait().wake_ns
-        sample = backend.read(waited)
+            run.wake = loop.wait().wake_ns
+        run.sample = backend.read(run.waited)
+    return armable()
+
+
+def _never_armed(run: _Trial) -> TrialRecord:
+    """The record of a trial that never armed: the fault, one measurement, nothing commanded."""
+    sc, backend, sample = run.sc, run.io.backend, run.sample
+    assert sample is not None
     m = sample.measurement
-    if not armable():
-        why: str | None = backend.fault or (
-            f"no valid measurement in {waited + 1} cycle(s) before arming (last: {sample.status}; "
-            f"bus.measurement_hold_cycles {hold})"
-        )
-        backend.idle(waited)
-        learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))
-        rec = _record(sc, learn, [m], [], feedforward, f"fault at t=0.00 s: {why}; never armed")
-        rec.stop = StopKind.FAULT
-        if recorder is not None:
-            _log_stop_cycle(
-                recorder,
-                sc,
-                trial,
-                t0_ns,
-                0,
-                m,
-                [],
-                [tuple(r) for r in feedforward],
-                learn.tolist(),
-                sample,
-                (0.0, 0.0),
-                rec.aborted or "",
-            )
-        return rec
+    why = backend.fault or (
+        f"no valid measurement in {run.waited + 1} cycle(s) before arming (last: {sample.status}; "
+        f"bus.measurement_hold_cycles {sc.cfg.bus.measurement_hold_cycles})"
+    )
+    backend.idle(run.waited)
+    run.learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, (m.yaw, m.pitch))
+    rec = _record(sc, run.learn, [m], [], run.feedforward, f"fault at t=0.00 s: {why}; never armed")
+    rec.stop = StopKind.FAULT
+    run.ff, run.learn_rows = [tuple(r) for r in run.feedforward], run.learn.tolist()
+    _log_stop_cycle(run, 0, (0.0, 0.0), rec.aborted or "")
+    return rec
+
+
+def _start(run: _Trial, start_pose: tuple[float, float] | None) -> TrialRecord | None:
+    """The learning reference from the start pose, and homing to it if configured; a record if homing failed."""
+    sc, io = run.sc, run.io
+    assert run.sample is not None
+    m = run.sample.measurement
     homing = start_pose is not None and sc.cfg.home.max_s > 0
-    if start_pose is None:
-        start_pose = (m.yaw, m.pitch)
-    learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, start_pose)
-    learn_rows = learn.tolist()  # the cycle reads it twice: list indexing, not numpy scalars
-    refs = reference_samples(sc, learn)
-    ctrl = initial_controller_state(m)
-    unsettled: tuple[float, float] | None = None
-    if homing:
-        homed = home(
-            sc.cfg,
-            sc.controller,
-            backend,
-            start_pose,
-            ctrl,
-            sample,
-            wake,
-            waited + 1,
-            recorder,
-            trial,
-            t0_ns,
-            loop,
-            supervise,
+    pose = (m.yaw, m.pitch) if start_pose is None else start_pose
+    run.learn = learning_reference(sc.cfg.reference, sc.t_s, sc.raw_reference, pose)
+    run.learn_rows = run.learn.tolist()  # the cycle reads it twice: list indexing, not numpy scalars
+    run.refs = reference_samples(sc, run.learn)
+    run.ctrl = initial_controller_state(m)
+    run.ff = [tuple(row) for row in run.feedforward]
+    if not homing:
+        return None
+    homed = home(
+        sc.cfg,
+        sc.controller,
+        io,
+        HomingStart(pose, run.ctrl, run.sample, run.wake, run.waited + 1),
+        run.trial,
+        run.t0_ns,
+    )
+    run.t0_ns += homed.cycles * round(sc.cfg.control.sample_time_s * 1e9)  # the trial's times follow homing's
+    if homed.stop is not None:
+        ramp = 0.0 if homed.stop.immediate else sc.cfg.loop.safe_stop_ramp_s
+        safe_stop(io.backend, io.loop, homed.last_command, ramp, run.waited + 1 + homed.cycles)
+        rec = _record(sc, run.learn, [homed.sample.measurement], [], run.feedforward, homed.reason)
+        rec.stop = homed.stop
+        if io.recorder is not None:
+            io.recorder.event(run.t0_ns, "homing_failed", trial=run.trial, reason=homed.reason)
+        return rec
+    run.ctrl, run.sample, run.wake = homed.ctrl, homed.sample, homed.wake_ns
+    run.unsettled = None if homed.settled else homed.max_error_rad
+    if io.recorder is not None:
+        name = "homed" if homed.settled else "homing_unsettled"
+        io.recorder.event(
+            run.t0_ns, name, trial=run.trial, cycles=homed.cycles, max_error_rad=list(homed.max_error_rad)
         )
-        t0_ns += homed.cycles * round(sc.cfg.control.sample_time_s * 1e9)  # the trial's times follow homing's
-        if homed.stop is not None:
-            ramp = 0.0 if homed.stop.immediate else sc.cfg.loop.safe_stop_ramp_s
-            safe_stop(backend, loop, homed.last_command, ramp, waited + 1 + homed.cycles)
-            rec = _record(sc, learn, [homed.sample.measurement], [], feedforward, homed.reason)
-            rec.stop = homed.stop
-            if recorder is not None:
-                recorder.event(t0_ns, "homing_failed", trial=trial, reason=homed.reason)
-            return rec
-        ctrl, sample, wake = homed.ctrl, homed.sample, homed.wake_ns
-        m = sample.measurement
-        unsettled = None if homed.settled else homed.max_error_rad
-        if recorder is not None:
-            recorder.event(
-                t0_ns,
-                "homed" if homed.settled else "homing_unsettled",
-                trial=trial,
-                cycles=homed.cycles,
-                max_error_rad=list(homed.max_error_rad),
-            )
-    ff = [tuple(row) for row in feedforward]
-    meas, outs = [m], []
-    aborted: str | None = None
-    stop: StopKind | None = None
-    overruns = 0
-    overrun = False
+    return None
+
+
+def _cycles(run: _Trial) -> None:
+    """The trial's control cycles; ends early with ``run.stop``/``run.aborted`` set. Locals for speed."""
+    sc, io = run.sc, run.io
+    backend, recorder, loop = io.backend, io.recorder, io.loop
+    sample, ctrl, wake, ff, refs, learn_rows = run.sample, run.ctrl, run.wake, run.ff, run.refs, run.learn_rows
+    assert sample is not None and ctrl is not None
+    m = sample.measurement
+    meas, outs = [m], run.outs
+    run.meas = meas
     cp, per_outer, ts = sc.controller, sc.per_outer, sc.cfg.control.sample_time_s
     raw = sc.raw_reference
     ts_ns = round(ts * 1e9)
@@ -348,100 +362,83 @@ def _run_trial(
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu, refs[i] if refs else None)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
-            stop, aborted = (
-                StopKind.FAULT,
-                (
-                    f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); "
-                    "never sent"
-                ),
+            run.stop = StopKind.FAULT
+            run.aborted = (
+                f"fault at t={i * ts:.2f} s: non-finite command {out.command} (NaN/Inf in the control path); never sent"
             )
             break
         backend.write(i, out.command)
-        if loop is not None:
-            overrun = loop.done(sample.received_ns, sample.sampled_ns)
-            overruns += overrun
+        overrun = loop.done(sample.received_ns, sample.sampled_ns) if loop is not None else False
+        run.overruns += overrun
         if recorder is not None:
-            recorder.cycle(
-                t0_ns + i * ts_ns,
-                cycle_record(
-                    trial,
-                    i,
-                    i * ts,
-                    wake,
-                    time.perf_counter_ns() - c0,
-                    m,
-                    out,
-                    mu,
-                    (raw[i, 0], raw[i, 1]),
-                    learn_rows[i],
-                    sample.fresh,
-                    sample.status,
-                    overrun,
-                ),
+            elapsed = time.perf_counter_ns() - c0
+            ref_raw = (raw[i, 0], raw[i, 1])
+            record = cycle_record(
+                run.trial,
+                i,
+                i * ts,
+                wake,
+                elapsed,
+                m,
+                out,
+                mu,
+                ref_raw,
+                learn_rows[i],
+                sample.fresh,
+                sample.status,
+                overrun,
             )
+            recorder.cycle(run.t0_ns + i * ts_ns, record)
         outs.append(out)
-        req = supervise(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch)) if supervise is not None else None
-        if req is None and loop is not None and loop.stop_requested:
-            req = StopRequest(StopKind.SAFE_STOP, loop.stop_requested)
+        req = io.requested_stop(i, (raw[i, 0] - m.yaw, raw[i, 1] - m.pitch))
         if req is not None:
-            stop = req.kind
-            aborted = f"safe stop at t={(i + 1) * ts:.2f} s: {req.reason}"
+            run.stop, run.aborted = req.kind, f"safe stop at t={(i + 1) * ts:.2f} s: {req.reason}"
             break
-        if loop is not None:
-            wake = loop.wait().wake_ns
-        else:
-            wake = time.perf_counter_ns()
+        wake = loop.wait().wake_ns if loop is not None else time.perf_counter_ns()
         sample = backend.read(i + 1)
         m = sample.measurement
         meas.append(m)
-        # the backend holds the last valid value; this decides how long that is acceptable
-        missing, kind, why = measurement_stop(
-            sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
+        missing = _after_read(run, i + 1, sample, missing)
+        if run.aborted:
+            break
+    run.sample, run.ctrl, run.wake = sample, ctrl, wake
+
+
+def _after_read(run: _Trial, i: int, sample: Sample, missing: int) -> int:
+    """Judge cycle ``i``'s measurement (held too long, beyond the limits, the error bound, a failed log).
+
+    Sets ``run.stop`` and ``run.aborted`` when the trial must end; returns the count of cycles
+    the backend has held the last valid value (it decides how long that is acceptable).
+    """
+    cfg, backend, recorder = run.sc.cfg, run.io.backend, run.io.recorder
+    m, at = sample.measurement, f"at t={i * cfg.control.sample_time_s:.2f} s"
+    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
+    missing, kind, why = measurement_stop(
+        sample.fresh, sample.status, missing, cfg.bus.measurement_hold_cycles, backend.fault, m.yaw, m.pitch, limits
+    )
+    if kind is not None:
+        run.stop, run.aborted = kind, stop_message(kind, at, why)
+        return missing
+    r_yaw, r_pitch = run.learn_rows[i]
+    e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch
+    max_error = cfg.trial.max_error_rad
+    if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
+        run.stop = StopKind.LIMIT
+        run.aborted = (
+            f"error bound {at}: error yaw {e_yaw:+.3g} rad, pitch {e_pitch:+.3g} rad "
+            f"(trial.max_error_rad {list(max_error)}): the trial is diverging"
         )
-        if kind is not None:
-            stop, aborted = kind, stop_message(kind, f"at t={(i + 1) * ts:.2f} s", why)
-            break
-        r_yaw, r_pitch = learn_rows[i + 1]
-        e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch
-        if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
-            stop, aborted = (
-                StopKind.LIMIT,
-                (
-                    f"error bound at t={(i + 1) * ts:.2f} s: error yaw {e_yaw:+.3g} rad, pitch "
-                    f"{e_pitch:+.3g} rad (trial.max_error_rad {list(max_error)}): the trial is "
-                    "diverging"
-                ),
-            )
-            break
-        if recorder is not None and recorder.failed:
-            stop, aborted = StopKind.SAFE_STOP, f"safe stop at t={(i + 1) * ts:.2f} s: {recorder.error}"
-            break
-    if aborted:
-        last = outs[-1].command if outs else (0.0, 0.0)
-        # faults (bus, node, NaN) and e-stop: 0 V at once; everything else ramps down
-        ramp = 0.0 if stop is not None and stop.immediate else sc.cfg.loop.safe_stop_ramp_s
-        if recorder is not None:  # the stop cycle itself, with its reason and the first stop output
-            _log_stop_cycle(
-                recorder,
-                sc,
-                trial,
-                t0_ns,
-                len(outs),
-                m,
-                outs,
-                ff,
-                learn_rows,
-                sample,
-                last if ramp else (0.0, 0.0),
-                aborted,
-            )
-        safe_stop(backend, loop, last, ramp, len(outs))
-    if len(meas) == len(outs):  # stopped before reading the cycle's result: keep the arrays aligned
-        meas.append(m)
-    rec = _record(sc, learn, meas, outs, feedforward, aborted)
-    rec.overruns, rec.stop = overruns, stop
-    rec.homing_unsettled_rad = unsettled
-    return rec
+    elif recorder is not None and recorder.failed:
+        run.stop, run.aborted = StopKind.SAFE_STOP, f"safe stop {at}: {recorder.error}"
+    return missing
+
+
+def _stop(run: _Trial) -> None:
+    """End an aborted trial: log its stop cycle, then 0 V at once (faults, e-stop) or a ramp (the rest)."""
+    last = run.outs[-1].command if run.outs else (0.0, 0.0)
+    ramp = 0.0 if run.stop is not None and run.stop.immediate else run.sc.cfg.loop.safe_stop_ramp_s
+    _log_stop_cycle(run, len(run.outs), last if ramp else (0.0, 0.0), run.aborted or "")
+    safe_stop(run.io.backend, run.io.loop, last, ramp, len(run.outs))
 
 
 def reference_samples(sc: Scenario, learn: np.ndarray) -> list[ReferenceSample]:
@@ -452,30 +449,22 @@ def reference_samples(sc: Scenario, learn: np.ndarray) -> list[ReferenceSample]:
     return [ReferenceSample((a[0], a[1]), (b[0], b[1])) for a, b in zip(learn.tolist(), rate.tolist())]
 
 
-def _log_stop_cycle(
-    recorder,
-    sc: Scenario,
-    trial: int,
-    t0_ns: int,
-    i: int,
-    m,
-    outs: list,
-    ff: list,
-    learn_rows: list,
-    sample,
-    command: tuple[float, float],
-    reason: str,
-) -> None:
+def _log_stop_cycle(run: _Trial, i: int, command: tuple[float, float], reason: str) -> None:
     """Log the cycle in which a trial stopped: its measurement, flags, the stop output and why."""
+    recorder, sc, sample = run.io.recorder, run.sc, run.sample
+    if recorder is None:
+        return
+    assert sample is not None
+    m = sample.measurement
     ts = sc.cfg.control.sample_time_s
-    o = outs[-1] if outs else None
+    o = run.outs[-1] if run.outs else None
     rate, phi, torque = (o.rate, o.disturbance_estimate, o.torque_cmd) if o else ((0.0, 0.0),) * 3
-    mu = ff[min(i, sc.n_inner - 1) // sc.per_outer]
-    raw = sc.raw_reference
+    mu = run.ff[min(i, sc.n_inner - 1) // sc.per_outer]
+    raw, learn = sc.raw_reference, run.learn_rows[i]
     recorder.cycle(
-        t0_ns + i * round(ts * 1e9),
+        run.t0_ns + i * round(ts * 1e9),
         LoggedCycle(
-            trial,
+            run.trial,
             i,
             i * ts,
             time.perf_counter_ns(),
@@ -496,8 +485,8 @@ def _log_stop_cycle(
             m.omega_main,
             raw[i, 0],
             raw[i, 1],
-            learn_rows[i][0],
-            learn_rows[i][1],
+            learn[0],
+            learn[1],
             False,
             False,
             sample.fresh,
@@ -685,24 +674,21 @@ def _plan_next(
     ff_used: np.ndarray,
     state: IlcState,
     planner: FeedforwardPlanner,
-    backend: IoBackend,
-    loop: FixedRateLoop | None,
-    supervise: Supervisor | None,
-    recorder,
+    io: TrialIo,
     t0_ns: int,
 ) -> tuple[IlcState, bool]:
     """Trial k+1's feedforward replanned from ``state``'s; True if a stop came while it ran (the plan is dropped)."""
     log.info("trial %d: planning the yaw steps for trial %d on the rig model", k, k + 1)
     planner.start(k, rec, ff_used, state.feedforward)
     stopped = False
-    if loop is not None:
-        stopped = idle_cycles(backend, loop, float("inf"), supervise, until=planner.ready) is not None
+    if io.loop is not None:
+        stopped = idle_cycles(io.backend, io.loop, float("inf"), io.supervise, until=planner.ready) is not None
         if stopped:
             planner.cancel()
     outcome = planner.result()
-    if recorder is not None:
-        at_ns = t0_ns + round(cfg.trial.duration_s * 1e9) if loop is None else time.time_ns()
-        recorder.event(at_ns, "settle_plan", trial=k, **outcome.as_dict())
+    if io.recorder is not None:
+        at_ns = t0_ns + round(cfg.trial.duration_s * 1e9) if io.loop is None else time.time_ns()
+        io.recorder.event(at_ns, "settle_plan", trial=k, **outcome.as_dict())
     if stopped:
         return state, True
     if not outcome.planned:
@@ -772,54 +758,42 @@ def iterate_trials(
         from trms_rt.backends.sim import SimBackend
 
         backend = SimBackend(cfg, seed)
+    io = TrialIo(backend, recorder, loop, supervise)
+    last = first_trial + trials - 1
     x0 = cfg.trial.initial_angles_rad
     pose: tuple[float, float] | None = x0
     state: IlcState = initial_state(initial_feedforward(sc, x0) if feedforward is None else feedforward)
     unsettled_said = False  # a homing that did not settle is warned about once per run
-    if loop is not None and cfg.loop.warmup_s > 0:
-        # a run's first cycles can meet start-up transients (new process, new bus connection): in the
-        # soak one in ~20 runs lost 3 cycles 0.03 s into its first trial. Disarmed, that costs nothing.
-        if idle_cycles(backend, loop, cfg.loop.warmup_s, supervise) is not None:
-            return
+    # a run's first cycles can meet start-up transients (new process, new bus connection): in the
+    # soak one in ~20 runs lost 3 cycles 0.03 s into its first trial. Disarmed, that costs nothing.
+    if (
+        loop is not None
+        and cfg.loop.warmup_s > 0
+        and idle_cycles(backend, loop, cfg.loop.warmup_s, supervise) is not None
+    ):
+        return
     run_ns = time.time_ns()
     trial_ns = round((cfg.trial.duration_s + cfg.home.max_s) * 1e9)  # offline log times: room for homing
-    for k in range(first_trial, first_trial + trials):
+    for k in range(first_trial, last + 1):
         t0 = time.perf_counter()
         t0_ns = run_ns + (k - first_trial) * trial_ns if loop is None else time.time_ns()
         backend.begin_trial(pose, k)
         ff_used = state.feedforward
         if recorder is not None and loop is not None:
             recorder.event(t0_ns, "trial_start", trial=k)
-        rec = run_trial(sc, backend, pose, ff_used, recorder, k, t0_ns, loop, supervise)
+        rec = run_trial(sc, io, pose, ff_used, k, t0_ns)
         if rec.homing_unsettled_rad is not None:
             _say_unsettled(cfg, k, rec.homing_unsettled_rad, first=not unsettled_said)
             unsettled_said = True
         if loop is not None:
             backend.idle(sc.n_inner + 1)  # disarm at once: the node must not time out while we learn
-        why_not = ""
-        sat_share = float(rec.saturated.mean(axis=0).max()) if len(rec.saturated) else 0.0
-        if rec.aborted:
-            why_not = f"trial aborted: {rec.aborted}"
-        elif rec.overruns:
-            why_not = f"{rec.overruns} deadline overrun(s) in the trial"
-        elif sat_share > cfg.ilc.max_saturation_share:
-            why_not = (
-                f"saturated in {100 * sat_share:.0f} % of the trial "
-                f"(ilc.max_saturation_share {cfg.ilc.max_saturation_share:g})"
-            )
-        elif recorder is not None and recorder.failed:
-            why_not = "logging failed"
+        why_not = _why_not_learned(cfg, rec, recorder)
         state, upd = ilc_update(
             sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated), not why_not, why_not=why_not
         )
         stopped = False
-        if (
-            planner is not None
-            and upd.accepted
-            and k >= planner.after_trial
-            and (plan_after_last or k < first_trial + trials - 1)
-        ):
-            state, stopped = _plan_next(cfg, k, rec, ff_used, state, planner, backend, loop, supervise, recorder, t0_ns)
+        if planner is not None and upd.accepted and k >= planner.after_trial and (plan_after_last or k < last):
+            state, stopped = _plan_next(cfg, k, rec, ff_used, state, planner, io, t0_ns)
         if on_learned is not None:
             on_learned(k, state)
         if on_record is not None:
@@ -827,22 +801,52 @@ def iterate_trials(
         result = evaluate(sc, k, rec, upd, time.perf_counter() - t0)
         if recorder is not None:
             end_ns = t0_ns + trial_ns - 1 if loop is None else time.time_ns()
-            recorder.feedforward(t0_ns, k, cfg.ilc.period_s, ff_used)
-            recorder.trial_summary(end_ns, result.as_dict())
-            if rec.aborted:
-                recorder.event(end_ns, "trial_aborted", trial=k, reason=rec.aborted)
-            if not upd.accepted:
-                recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
-            if loop is not None:
-                recorder.event(end_ns, "loop_timing", trial=k, **loop.stats())
-            bus_stats = backend.stats
-            if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
-                recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats), e2e=backend.e2e_states)
+            _log_trial_end(io, k, (t0_ns, end_ns), rec, upd, result, ff_used, cfg.ilc.period_s)
         gc.collect()  # between trials, where a pause costs nothing
         yield result
         if (rec.stop is not None and rec.stop.ends_run) or (recorder is not None and recorder.failed) or stopped:
             return  # a safe stop or a fault ends the run: disarmed until an explicit re-arm
         pose = None if (cfg.trial.start == "continue" and rec.aborted is None) else x0
-        if loop is not None and k < first_trial + trials - 1:
-            if idle_cycles(backend, loop, cfg.loop.pause_s, supervise) is not None:
-                return
+        if loop is not None and k < last and idle_cycles(backend, loop, cfg.loop.pause_s, supervise) is not None:
+            return
+
+
+def _why_not_learned(cfg: Config, rec: TrialRecord, recorder: CycleSink | None) -> str:
+    """Why a trial is not learned from (aborted, overruns, saturated, the log failed), or ''."""
+    sat_share = float(rec.saturated.mean(axis=0).max()) if len(rec.saturated) else 0.0
+    if rec.aborted:
+        return f"trial aborted: {rec.aborted}"
+    if rec.overruns:
+        return f"{rec.overruns} deadline overrun(s) in the trial"
+    if sat_share > cfg.ilc.max_saturation_share:
+        return f"saturated in {100 * sat_share:.0f} % of the trial (ilc.max_saturation_share {cfg.ilc.max_saturation_share:g})"
+    if recorder is not None and recorder.failed:
+        return "logging failed"
+    return ""
+
+
+def _log_trial_end(
+    io: TrialIo,
+    k: int,
+    times_ns: tuple[int, int],
+    rec: TrialRecord,
+    upd: UpdateResult,
+    result: TrialResult,
+    ff_used: np.ndarray,
+    period_s: float,
+) -> None:
+    """A trial's feedforward, summary and events in the log: start and end log times ``times_ns``."""
+    recorder = io.recorder
+    assert recorder is not None
+    t0_ns, end_ns = times_ns
+    recorder.feedforward(t0_ns, k, period_s, ff_used)
+    recorder.trial_summary(end_ns, result.as_dict())
+    if rec.aborted:
+        recorder.event(end_ns, "trial_aborted", trial=k, reason=rec.aborted)
+    if not upd.accepted:
+        recorder.event(end_ns, "update_rejected", trial=k, reason=upd.reason)
+    if io.loop is not None:
+        recorder.event(end_ns, "loop_timing", trial=k, **io.loop.stats())
+    bus_stats = io.backend.stats
+    if bus_stats:  # frame classification counts (E2E statuses, stale, out of range, send failures)
+        recorder.event(end_ns, "bus_stats", trial=k, counts=dict(bus_stats), e2e=io.backend.e2e_states)

@@ -37,7 +37,7 @@ from typing import Any, NamedTuple
 
 from trms_rt.errors import ControlSocketError, DuplicateKeyError, TrmsError, reject_duplicate_keys
 
-log = logging.getLogger("trms_rt.control")
+log = logging.getLogger(__name__)
 
 MAX_LINE_BYTES = 1024  # the longest valid request is ~40 bytes
 MAX_DEPTH = 1  # requests are flat objects

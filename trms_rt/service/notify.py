@@ -12,7 +12,7 @@ import os
 import socket
 from collections.abc import Mapping
 
-log = logging.getLogger("trms_rt.service.notify")
+log = logging.getLogger(__name__)
 
 
 class Notifier:

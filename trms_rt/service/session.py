@@ -30,7 +30,7 @@ from trms_rt.service.control_socket import Command, ControlRequest, ControlServe
 from trms_rt.service.notify import Notifier
 from trms_rt.service.store import config_fingerprint, save_feedforward
 
-log = logging.getLogger("trms_rt.service.session")
+log = logging.getLogger(__name__)
 
 # What a live client with --live-control may change: how the next batch learns and pauses, never
 # what a cycle commands or what μ means, so the saved feedforward keeps the file's fingerprint.
