@@ -50,7 +50,7 @@ def main() -> None:
     print(
         f"lockstep: {args.trials} trials x {base.trial.duration_s:g} s in {wall:.1f} s = "
         f"{args.trials * base.trial.duration_s / wall:.1f}x real time; round trip p50 {np.percentile(rt, 50):.3f} "
-        f"p99 {np.percentile(rt, 99):.3f} ms; problems { {k: v for k, v in be.stats.items() if not k.endswith((':ok', ':initial'))} or 'none'}"
+        f"p99 {np.percentile(rt, 99):.3f} ms; problems { {k: v for k, v in be.stats.items() if not k.endswith((':ok', ':initial'))} or 'none' }"
     )
     if args.skip_realtime:
         return
