@@ -28,7 +28,7 @@ from trms_rt.cli.common import (
 )
 from trms_rt.config import config_errors, load_config
 from trms_rt.errors import LogError, TrmsError
-from trms_rt.offline.tuning import CORNERS
+from trms_rt.offline.variants import CORNERS, GROUPS, PLANTS
 
 
 def add_parsers(sub) -> None:
@@ -62,6 +62,42 @@ def add_parsers(sub) -> None:
     ident.add_argument("--channel", type=text_arg, help="with --backend can: override bus.channel")
     ident.add_argument("--interface", type=text_arg, help="with --backend can: override bus.interface")
     ident.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
+    ev = sub.add_parser(
+        "evaluate",
+        help="run a config over plant variants x seeds and print how robust it is",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run --trials offline trials of the config (layers: -c again) on each plant of --plants x "
+        "--seeds noise seeds, on a local process pool (--workers) or a Dask cluster (--scheduler), and print one "
+        "row per plant: each step's median settling ratio to its minimum-time bound and the share of scored "
+        "trials within 1.5x, the worst overshoot, aborted trials, the most rejected updates in a run and the "
+        "yaw learning error's fall. The controller's model is the config's nominal plant; the plant is the "
+        "rig. Exit 1 if a trial aborted.\n\nplants: " + ", ".join(PLANTS) + "\ngroups: " + ", ".join(GROUPS),
+        epilog="examples:\n  trms-rt evaluate -c config/trms.yaml --plants structural --seeds 8\n"
+        "  trms-rt evaluate -c config/trms.yaml -c rig.yaml --plants 'nominal,motor lag 30 ms' --json\n"
+        "  trms-rt evaluate --plants all --scheduler tcp://127.0.0.1:8786",
+    )
+    config_arg(ev)
+    ev.add_argument(
+        "--plants",
+        default="all",
+        help="a group (corners, structural, combined, all; default all) or names joined by ','",
+    )
+    ev.add_argument("--seeds", type=int_arg(1, 1000), default=8, help="noise seeds per plant (default 8)")
+    ev.add_argument(
+        "--first-seed", type=int_arg(0, 2**32 - 1), help="the first seed (default plant.seed of the config)"
+    )
+    ev.add_argument("--trials", type=int_arg(1, 1000), default=10, help="trials per run (default 10)")
+    ev.add_argument("--score-from", type=int_arg(1, 1000), default=6, help="first scored trial (default 6)")
+    ev.add_argument(
+        "--workers",
+        type=int_arg(1, 256),
+        default=os.cpu_count() or 1,
+        help="local worker processes (default: the CPU count)",
+    )
+    ev.add_argument(
+        "--scheduler", type=text_arg, metavar="ADDR", help="a Dask scheduler (tcp://HOST:PORT) instead of --workers"
+    )
+    ev.add_argument("--json", action="store_true", help="one JSON object per plant instead of the table")
     tun = sub.add_parser(
         "tune",
         help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
@@ -92,7 +128,9 @@ def add_parsers(sub) -> None:
     tun.add_argument("--trials", type=int_arg(1, 1000), default=10, help="trials per evaluation (default 10)")
     tun.add_argument("--score-from", type=int_arg(1, 1000), default=6, help="first scored trial (default 6)")
     tun.add_argument("--seeds", type=int_arg(1, 1000), default=2, help="noise seeds per plant (default 2)")
-    tun.add_argument("--plants", default="corners", help="'corners' (all), 'nominal', or names joined by ','")
+    tun.add_argument(
+        "--plants", default="corners", help="a group (corners, structural, combined, all) or plant names joined by ','"
+    )
     tun.add_argument(
         "--workers",
         type=int_arg(1, 256),
@@ -359,29 +397,104 @@ class _DaskPool:
         wait(futures, return_when="FIRST_COMPLETED")
 
 
+def _evaluation_pool(args: argparse.Namespace, what: str) -> tuple[Any, int, str, Callable[[], None]]:
+    """(pool, evaluations in parallel, where they run, close) for ``--workers`` or ``--scheduler``."""
+    from trms_rt.errors import require_extra
+    from trms_rt.offline.tuning import evaluate
+
+    if args.scheduler:
+        require_extra("distributed", "tune", what)
+        from distributed import Client
+
+        client = Client(args.scheduler, timeout=10)
+        workers = client.scheduler_info()["workers"]
+        parallel = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
+        return (
+            _DaskPool(client, evaluate),
+            parallel,
+            f"dask scheduler {args.scheduler} ({len(workers)} workers, {parallel} threads)",
+            client.close,
+        )
+    from concurrent.futures import ProcessPoolExecutor
+
+    executor = ProcessPoolExecutor(args.workers)
+    return _LocalPool(executor, evaluate), args.workers, f"{args.workers} local worker process(es)", executor.shutdown
+
+
+def cmd_evaluate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    import json
+    import time
+
+    from trms_rt.config import load_config_mapping
+    from trms_rt.errors import ConfigError
+    from trms_rt.offline.evaluator import rows_by_plant, run_all, table
+    from trms_rt.offline.tuning import Evaluation
+    from trms_rt.offline.variants import plant_names
+
+    cfg = load_config(args.config)
+    base, _ = load_config_mapping(args.config)
+    try:
+        plants = plant_names(args.plants)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if args.score_from > args.trials:
+        raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
+    seeds = (
+        [args.first_seed + i for i in range(args.seeds)]
+        if args.first_seed is not None
+        else [cfg.plant.seed + i for i in range(args.seeds)]
+    )
+    tasks = [Evaluation(0, base, {}, p, s, args.trials, args.score_from) for p in plants for s in seeds]
+    pool, _, where, close = _evaluation_pool(args, "trms-rt evaluate --scheduler")
+    err.write(
+        f"trms-rt evaluate: {cfg.source} on {len(plants)} plant(s) x {len(seeds)} seed(s) x {args.trials} trial(s) "
+        f"on {where}\n"
+    )
+    t0 = time.perf_counter()
+    show = err.isatty()
+
+    def progress(done: int, total: int) -> None:
+        line = f"{done}/{total} runs  {time.perf_counter() - t0:.0f} s"
+        if show:
+            err.write("\r" + line.ljust(40))
+        elif done == total or done % max(1, total // 10) == 0:
+            err.write(line + "\n")
+
+    try:
+        outcomes = run_all(tasks, pool, progress)
+    finally:
+        close()
+    if show:
+        err.write("\n")
+    rows = rows_by_plant(outcomes, plants)
+    if args.json:
+        for r in rows:
+            out.write(json.dumps(r.as_dict()) + "\n")
+    else:
+        out.write(table(rows, args.trials, args.score_from))
+        out.write(f"{len(tasks)} runs in {time.perf_counter() - t0:.1f} s wall on {where}\n")
+    return 1 if any(r.aborted or r.invalid for r in rows) else 0
+
+
 def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import time
 
     import yaml
 
     from trms_rt.errors import ConfigError, require_extra
-    from trms_rt.offline.tuning import CORNERS, evaluate, params_overlay, run_study
+    from trms_rt.offline.tuning import params_overlay, run_study
 
     require_extra("optuna", "tune", "trms-rt tune")
     from trms_rt.config import load_config_mapping
 
     cfg = load_config(args.config)  # validates the layers (and the DBC path) once, up front
     base, _ = load_config_mapping(args.config)  # file paths absolute: evaluations run anywhere
-    if args.plants == "corners":
-        corners = list(CORNERS)
-    else:
-        corners = [c.strip() for c in args.plants.split(",") if c.strip()]
-        unknown = [c for c in corners if c not in CORNERS]
-        if unknown or not corners:
-            what = f"unknown corner(s) {unknown}" if unknown else "no corner named"
-            raise ConfigError(
-                f"--plants {args.plants!r}: {what}; give 'corners' or names joined by ',' from: {', '.join(CORNERS)}"
-            )
+    from trms_rt.offline.variants import plant_names
+
+    try:
+        corners = plant_names(args.plants)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     if args.score_from > args.trials:
         raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
     check_new_file("-o", args.out)
@@ -398,24 +511,7 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if args.results.exists() and args.results.stat().st_size and not args.resume:
         raise LogError(f"--results {args.results}: exists; add --resume to continue that study, or give a new file")
     seeds = [cfg.plant.seed + i for i in range(args.seeds)]
-    if args.scheduler:
-        require_extra("distributed", "tune", "trms-rt tune --scheduler")
-        from distributed import Client
-
-        client = Client(args.scheduler, timeout=10)
-        pool: Any = _DaskPool(client, evaluate)
-        workers = client.scheduler_info()["workers"]
-        parallel = max(1, sum(int(w.get("nthreads", 1)) for w in workers.values()))
-        where = f"dask scheduler {args.scheduler} ({len(workers)} workers, {parallel} threads)"
-        close = client.close
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-
-        executor = ProcessPoolExecutor(args.workers)
-        pool = _LocalPool(executor, evaluate)
-        parallel = args.workers
-        where = f"{args.workers} local worker process(es)"
-        close = executor.shutdown
+    pool, parallel, where, close = _evaluation_pool(args, "trms-rt tune --scheduler")
     show = err.isatty()
     t0 = time.perf_counter()
 
@@ -570,6 +666,7 @@ def _remove_if_empty(log: Path, csv_path: Path, log_was_there: bool, err: TextIO
 
 
 COMMANDS = {
+    "evaluate": cmd_evaluate,
     "experiment": cmd_experiment,
     "tune": cmd_tune,
     "init": cmd_init,

@@ -42,6 +42,7 @@ from trms_rt.config.schema import (
     ServiceConfig,
     SettlePlanConfig,
     StepBound,
+    StructureConfig,
     TrialConfig,
     spec,
 )
@@ -76,6 +77,7 @@ __all__ = [
     "ServiceConfig",
     "SettlePlanConfig",
     "StepBound",
+    "StructureConfig",
     "TrialConfig",
     "as_mapping",
     "config_errors",

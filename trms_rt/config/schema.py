@@ -79,6 +79,49 @@ class SensingConfig:
     )
 
 
+@dataclass(frozen=True)
+class StructureConfig:
+    """Structure a real TRMS may have and the nominal model lacks (the simulated rig's only; the controller
+    never sees it). All off by default; docs/design.md, "Structural model error", names the sources."""
+
+    motor_lag_s: Pair = spec(
+        (0.0, 0.0),
+        unit="s [tail, main]: first-order lag of the motor voltage (armature L/R, amplifier); 0 = none",
+        lo=0.0,
+        hi=0.2,
+    )
+    thrust_exponent: Pair = spec(
+        (2.0, 2.0),
+        unit="[tail, main]: thrust ∝ |ω|^n, equal to the model's at structure.thrust_match_speed_rad_s; 2 = the model's ω|ω|",
+        lo=1.0,
+        hi=3.0,
+    )
+    thrust_match_speed_rad_s: Pair = spec(
+        (150.0, 250.0), unit="rad/s [tail, main] where another thrust curve meets the model's", lo=1.0, hi=2000.0
+    )
+    main_reaction_drag_Nm_s2: float = spec(
+        0.0,
+        unit="N·m·s²/rad²: yaw torque k ω_m|ω_m| cos θ from the main rotor's drag (the model has only k_m ω̇_m); 0 = none",
+        lo=0.0,
+        hi=1e-3,
+    )
+    stribeck_ratio: Pair = spec(
+        (1.0, 1.0),
+        unit="[yaw, pitch]: friction at rest over the Coulomb friction (Stribeck); 1 = Coulomb only",
+        lo=1.0,
+        hi=10.0,
+    )
+    stribeck_speed_rad_s: Pair = spec(
+        (0.05, 0.05), unit="rad/s [yaw, pitch] over which the static friction decays", lo=1e-4, hi=10.0
+    )
+    pitch_offset_rad: float = spec(
+        0.0,
+        unit="rad: the beam's centre of mass turned by this about the pitch axis (another hover pitch)",
+        lo=-0.5,
+        hi=0.5,
+    )
+
+
 MAX_MASS_KG = 100.0  # a laboratory rig's parts, with room to spare: far beyond them the physics overflows
 MAX_LENGTH_M = 10.0
 
@@ -119,6 +162,7 @@ class PlantConfig:
     main_rotor: RotorConfig = field(default_factory=_main_rotor)
     tail_rotor: RotorConfig = field(default_factory=_tail_rotor)
     sensing: SensingConfig = field(default_factory=SensingConfig)
+    structure: StructureConfig = field(default_factory=StructureConfig)
     # model choices (docs/design.md §8)
     gyroscopic: str = spec("yaw_rate", choices=("yaw_rate", "paper_literal", "off"))
     coriolis: str = spec("christoffel", choices=("christoffel", "paper_literal"))

@@ -10,7 +10,7 @@ import dataclasses
 import math
 from typing import NamedTuple
 
-from trms_rt.config import Config, PlantConfig
+from trms_rt.config import Config, PlantConfig, StructureConfig
 from trms_rt.control.actuator import (
     RotorGains,
     actuator_gains,
@@ -84,6 +84,7 @@ def nominal_plant(plant: PlantConfig) -> PlantConfig:
         friction_scale=1.0,
         rotor_inertia_scale=1.0,
         reverse_thrust_scale=1.0,
+        structure=StructureConfig(),
     )
 
 

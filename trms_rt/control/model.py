@@ -40,6 +40,24 @@ class RotorParameters:
 
 
 @dataclass(frozen=True)
+class StructureParameters:
+    """The simulated rig's structural terms (:class:`~trms_rt.config.StructureConfig`); all off by default."""
+
+    motor_lag_s: tuple[float, float] = (0.0, 0.0)  # [tail, main]
+    thrust_exponent: tuple[float, float] = (2.0, 2.0)
+    thrust_match_speed_rad_s: tuple[float, float] = (150.0, 250.0)
+    main_reaction_drag: float = 0.0  # N·m·s²/rad²
+    stribeck_ratio: tuple[float, float] = (1.0, 1.0)  # [yaw, pitch]
+    stribeck_speed_rad_s: tuple[float, float] = (0.05, 0.05)
+    pitch_offset_rad: float = 0.0
+
+    @property
+    def nominal(self) -> bool:
+        """True when the rig has no structure beyond the model's."""
+        return self == StructureParameters()
+
+
+@dataclass(frozen=True)
 class TrmsParameters:
     """Numbers the dynamics need, derived once from :class:`PlantConfig` (eq. 1, 43)."""
 
@@ -68,6 +86,8 @@ class TrmsParameters:
     inertia_scale: float
     gyroscopic: str
     coriolis: str
+    structure: StructureParameters = StructureParameters()
+    structured: bool = False  # structure beyond the model's (not structure.nominal), decided once
 
 
 def _rotor(
@@ -129,6 +149,16 @@ def derive_parameters(c: PlantConfig) -> TrmsParameters:
         inertia_scale=c.inertia_scale,
         gyroscopic=c.gyroscopic,
         coriolis=c.coriolis,
+        structure=StructureParameters(
+            c.structure.motor_lag_s,
+            c.structure.thrust_exponent,
+            c.structure.thrust_match_speed_rad_s,
+            c.structure.main_reaction_drag_Nm_s2,
+            c.structure.stribeck_ratio,
+            c.structure.stribeck_speed_rad_s,
+            c.structure.pitch_offset_rad,
+        ),
+        structured=c.structure != type(c.structure)(),
     )
 
 

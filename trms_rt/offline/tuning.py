@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from trms_rt.errors import ConfigError
+from trms_rt.offline.variants import PLANTS
 
 if TYPE_CHECKING:
     from trms_rt.config import Config
@@ -49,16 +50,6 @@ SPACE: dict[str, tuple[float, float, bool]] = {
     "ilc.learn_after_s[0]": (0.0, 3.3, False),
 }
 
-# plant corners: what a lab's rig may differ by (issue figures: inertia ±30 %, thrust ±20 %, delay)
-CORNERS: dict[str, dict[str, Any]] = {
-    "nominal": {},
-    "inertia x0.7": {"plant": {"inertia_scale": 0.7}},
-    "inertia x1.3": {"plant": {"inertia_scale": 1.3}},
-    "thrust x0.8": {"plant": {"thrust_scale": 0.8}},
-    "thrust x1.2": {"plant": {"thrust_scale": 1.2}},
-    "delay +10 ms": {"plant": {"sensing": {"actuation_delay_s": 0.011}}},
-    "delay +20 ms": {"plant": {"sensing": {"actuation_delay_s": 0.021}}},
-}
 TARGETS = {"pitch": (1.25, 1.05), "yaw": (1.5, 1.5)}  # ratio goal at t = 0 and at later steps
 ABORT_PENALTY = 10.0
 REJECT_PENALTY = 0.5  # per rejected update beyond the first
@@ -90,6 +81,8 @@ class Outcome:
     median_ratios: dict[str, float]  # step label → median ratio over the scored trials
     wall_s: float
     share_within: dict[str, float] = field(default_factory=dict)  # step label → share of scored trials ≤ WITHIN
+    overshoot_pct: dict[str, float] = field(default_factory=dict)  # step label → largest overshoot, scored trials
+    learning_fall: float = float("nan")  # yaw learning RMS of trial 1 over that of the last trial
 
 
 def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
@@ -193,7 +186,7 @@ def evaluate(task: Evaluation) -> Outcome:
     from trms_rt.planning.planner import planner_for
     from trms_rt.runtime.trials import iterate_trials
 
-    data = merge(apply_params(task.base, task.params), CORNERS[task.corner])
+    data = merge(apply_params(task.base, task.params), PLANTS[task.corner])
     data = merge(data, {"plant": {"seed": task.seed}})
     cfg, errors = validate(data)
     if errors:
@@ -204,7 +197,38 @@ def evaluate(task: Evaluation) -> Outcome:
     score, aborted, rejected, medians = score_results(results, task.score_from)
     wall_s = time.perf_counter() - t0
     shares = share_within(results, task.score_from)
-    return Outcome(task.candidate, task.corner, task.seed, score, aborted, rejected, medians, wall_s, shares)
+    return Outcome(
+        task.candidate,
+        task.corner,
+        task.seed,
+        score,
+        aborted,
+        rejected,
+        medians,
+        wall_s,
+        shares,
+        worst_overshoot(results, task.score_from),
+        learning_fall(results),
+    )
+
+
+def worst_overshoot(results: list[dict[str, Any]], score_from: int) -> dict[str, float]:
+    """Step label → the largest overshoot (%) over the scored trials."""
+    scored = [r for r in results if r["trial"] >= score_from] or results[-1:]
+    out: dict[str, float] = {}
+    for r in scored:
+        for s in r["steps"]:
+            key = f"{s['axis']}@{s['t_s']:g}"
+            out[key] = max(out.get(key, 0.0), float(s.get("overshoot_pct") or 0.0))
+    return out
+
+
+def learning_fall(results: list[dict[str, Any]], axis: str = "yaw") -> float:
+    """The learning error's fall over the run: RMS of the first trial over that of the last (nan: one trial)."""
+    if len(results) < 2:
+        return float("nan")
+    first, last = results[0]["learning_rms_rad"][axis], results[-1]["learning_rms_rad"][axis]
+    return float(first / last) if last > 0 else float("inf")
 
 
 def _nominal(task: Evaluation) -> Config:

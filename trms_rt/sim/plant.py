@@ -29,6 +29,8 @@ class PlantState(NamedTuple):
     omega_dot_tail: float
     omega_dot_main: float
     t: float
+    volts_tail: float = 0.0  # the motor voltages behind structure.motor_lag_s, V (the command without it)
+    volts_main: float = 0.0
 
 
 def rest_state(yaw_rad: float, pitch_rad: float) -> PlantState:
@@ -67,8 +69,10 @@ def advance(
     PlantState
         State at the end of the period.
     """
+    if p.structured:  # a rig with structure the model lacks: its own loop, so that this one stays as fast
+        return _advance_structured(p, s, command_prev, command, dt_s, substeps, delay_substeps, ideal_torque)
     cos, sin = math.cos, math.sin
-    yaw, pitch, wy, wp, wt, wm, _, _, t = s
+    yaw, pitch, wy, wp, wt, wm, _, _, t, _, _ = s
     J1, J2, J3, h = p.J1, p.J2, p.J3, p.h
     sc = p.inertia_scale
     a1 = p.m_T1 * p.l_T1
@@ -149,6 +153,133 @@ def advance(
         yaw += wy * dt_s
         pitch += wp * dt_s
     return PlantState(yaw, pitch, wy, wp, wt, wm, wdt, wdm, t + substeps * dt_s)
+
+
+def _advance_structured(
+    p: TrmsParameters,
+    s: PlantState,
+    command_prev: tuple[float, float],
+    command: tuple[float, float],
+    dt_s: float,
+    substeps: int,
+    delay_substeps: int,
+    ideal_torque: bool = False,
+) -> PlantState:
+    """:func:`advance` with ``p.structure``'s terms (motor lag, thrust curve, reaction drag, Stribeck, offset)."""
+    cos, sin = math.cos, math.sin
+    yaw, pitch, wy, wp, wt, wm, _, _, t, vt, vm = s
+    J1, J2, J3, h = p.J1, p.J2, p.J3, p.h
+    sc = p.inertia_scale
+    a1 = p.m_T1 * p.l_T1
+    a2 = p.m_T2 * p.l_T2
+    hh = h * h * (p.m_T1 + p.m_T2) + J3
+    m22 = sc * (J1 + J2)
+    g = p.g
+    tr, mr = p.tail, p.main
+    t_kc, t_kv, t_b, t_J = (
+        tr.torque_constant * tr.input_gain / tr.resistance_ohm,
+        tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
+        tr.drag,
+        tr.inertia_kgm2,
+    )
+    m_kc, m_kv, m_b, m_J = (
+        mr.torque_constant * mr.input_gain / mr.resistance_ohm,
+        mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
+        mr.drag,
+        mr.inertia_kgm2,
+    )
+    gyro_rate = p.gyroscopic == "yaw_rate"
+    gyro_paper = p.gyroscopic == "paper_literal"
+    christoffel = p.coriolis == "christoffel"
+    # locals: attribute lookups inside this loop cost as much as the arithmetic
+    l_t, l_m, k_m, k_t, k_g = p.l_t, p.l_m, p.k_m, p.k_t, p.k_g
+    t_kp, t_kn, m_kp, m_kn = tr.thrust_pos, tr.thrust_neg, mr.thrust_pos, mr.thrust_neg
+    fyv, fyc, fpv, fpc = p.fric_yaw_visc, p.fric_yaw_coul, p.fric_pitch_visc, p.fric_pitch_coul
+    ck, c0 = p.cable_k, p.cable_offset
+    j21 = J2 - J1
+    st = p.structure
+    lag_t, lag_m, shape_t, shape_m = _structure_terms(p, dt_s)
+    n_t, n_m = st.thrust_exponent
+    k_rd, (sr_y, sr_p), (sv_y, sv_p) = st.main_reaction_drag, st.stribeck_ratio, st.stribeck_speed_rad_s
+    c_off, s_off = cos(st.pitch_offset_rad), sin(st.pitch_offset_rad)
+    wdt = wdm = 0.0
+    for k in range(substeps):
+        u0, u1 = command_prev if k < delay_substeps else command
+        c, sn = cos(pitch), sin(pitch)
+        if ideal_torque:
+            tau_h, tau_v = u0, u1
+            fv = 0.0
+        else:
+            vt += (u0 - vt) * lag_t  # the motor's own lag: the voltage the windings see follows the command
+            vm += (u1 - vm) * lag_m
+            u0, u1 = vt, vm
+            awt = wt if wt >= 0.0 else -wt
+            awm = wm if wm >= 0.0 else -wm
+            wdt = (t_kc * u0 - t_kv * wt - t_b * awt * wt) / t_J
+            wdm = (m_kc * u1 - m_kv * wm - m_b * awm * wm) / m_J
+            wt += wdt * dt_s
+            wm += wdm * dt_s
+            awt = wt if wt >= 0.0 else -wt
+            awm = wm if wm >= 0.0 else -wm
+            fh = _shaped(wt, awt, n_t, shape_t, (t_kp if wt >= 0.0 else t_kn) * awt * wt)  # another thrust curve
+            fv = _shaped(wm, awm, n_m, shape_m, (m_kp if wm >= 0.0 else m_kn) * awm * wm)
+            tau_h = l_t * fh * c + k_m * wdm * c + k_rd * awm * wm * c  # the main rotor's drag reacts on yaw
+            tau_v = l_m * fv + k_t * wdt
+        if gyro_rate:
+            tau_v += k_g * fv * wy * c
+        elif gyro_paper:
+            tau_v += k_g * fv * wdt * c
+        # friction eq. 41 (Stribeck: more at rest) and cable eq. 42
+        fyc_k = fyc * (1.0 + (sr_y - 1.0) * math.exp(-((wy / sv_y) ** 2)))
+        fpc_k = fpc * (1.0 + (sr_p - 1.0) * math.exp(-((wp / sv_p) ** 2)))
+        if wy > 0.0:
+            tau_h -= fyv * wy + fyc_k
+        elif wy < 0.0:
+            tau_h -= fyv * wy - fyc_k
+        if wp > 0.0:
+            tau_v -= fpv * wp + fpc_k
+        elif wp < 0.0:
+            tau_v -= fpv * wp - fpc_k
+        tau_h -= ck * (yaw + c0)
+        # M q̈ = τ − C q̇ − G  (eq. 3-6)
+        m11 = sc * (J1 * c * c + J2 * sn * sn + hh)
+        m12 = sc * h * (a1 * sn - a2 * c)
+        sc_cs = j21 * sn * c
+        if christoffel:
+            cq1 = sc * (2.0 * sc_cs * wp * wy + h * (a1 * c + a2 * sn) * wp * wp)
+        else:
+            cq1 = sc * (2.0 * sc_cs * wp * wy + h * a1 * c * wp)
+        cq2 = -sc * sc_cs * wy * wy
+        r1 = tau_h - cq1
+        # the centre of mass turned by pitch_offset_rad: cos(θ+δ), sin(θ+δ)
+        r2 = tau_v - cq2 - g * (a1 * (c * c_off - sn * s_off) + a2 * (sn * c_off + c * s_off))
+        det = m11 * m22 - m12 * m12
+        acc_y = (m22 * r1 - m12 * r2) / det
+        acc_p = (m11 * r2 - m12 * r1) / det
+        wy += acc_y * dt_s
+        wp += acc_p * dt_s
+        yaw += wy * dt_s
+        pitch += wp * dt_s
+    return PlantState(yaw, pitch, wy, wp, wt, wm, wdt, wdm, t + substeps * dt_s, vt, vm)
+
+
+def _shaped(w: float, aw: float, n: float, gains: tuple[float, float], nominal: float) -> float:
+    """Thrust k_ref |ω|^n (signed), or ``nominal`` for the model's exponent 2."""
+    if n == 2.0:
+        return nominal
+    return (gains[0] if w >= 0.0 else -gains[1]) * math.pow(aw, n)
+
+
+def _structure_terms(p: TrmsParameters, dt_s: float) -> tuple[float, float, tuple[float, float], tuple[float, float]]:
+    """Per-substep factors of the structural terms: the motors' lag step [tail, main] and the thrust-curve
+    gains (forward, reverse) of each rotor, so that k ω_ref^(2−n) |ω|^n meets k ω|ω| at ω_ref."""
+    st = p.structure
+    lags = [min(1.0, dt_s / tau) if tau > 0 else 1.0 for tau in st.motor_lag_s]
+    shapes = [
+        (rotor.thrust_pos * w_ref ** (2.0 - n), rotor.thrust_neg * w_ref ** (2.0 - n))
+        for rotor, n, w_ref in zip((p.tail, p.main), st.thrust_exponent, st.thrust_match_speed_rad_s)
+    ]
+    return lags[0], lags[1], shapes[0], shapes[1]
 
 
 def measure(s: PlantState, angle_resolution_rad: float, noise: Sequence[float]) -> Measurement:
