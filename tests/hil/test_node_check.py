@@ -136,3 +136,15 @@ def test_bad_flags_are_refused_before_the_bus_is_touched(args, needle, hil_confi
     )
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_a_node_reporting_out_of_range_angles_for_long_is_stopped(transport, hil_config, emulator):
+    """Raw extremes with a valid CRC kept the check armed for 203 cycles and passed safety; now they are held as
+    the controller holds them (bus.measurement_hold_cycles) and then e-stopped."""
+    interface, channel = transport[:2]
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel}})
+    emulator(cfg, interface, channel, mode="lockstep", faults=["bad_value:angles:150:40"])
+    code, rows, err = node_check(cfg)
+    by = {r["clause"]: r for r in rows}
+    assert code == 1 and "values.range" in failed(rows), (rows, err[-2000:])
+    assert "safety" in failed(rows) and "outside the DBC range" in by["safety"]["figure"], by.get("safety")

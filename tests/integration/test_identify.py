@@ -51,8 +51,8 @@ def test_identify_recovers_each_knob_within_10_percent_and_the_delay_within_2_ms
         assert fit[key] == pytest.approx(true, rel=0.10), (key, fit[key], out)
     assert fit["cable_stiffness_Nm_per_rad"] == pytest.approx(CABLE_NM_PER_RAD, rel=0.30), out
     assert fit["sensing"]["measurement_delay_s"] == pytest.approx(MEASUREMENT_DELAY_S, abs=0.002)
-    gain = [float(x) for x in out.split("M̄ (control.input_gain_kgm2)  [")[1].split("]")[0].split(",")]
-    assert gain == pytest.approx([1.3 * 0.0624, 1.3 * 0.0649], rel=0.10)  # M̄ follows the inertia
+    assert "the model's structure fits these logs" in out  # a plant of the model's structure, scaled
+    assert "M̄" not in out and "no controller setting is recommended" in out  # it advises nothing it did not check
     before, after = out.split("replay RMS (1 s windows): angles ")[1].split(" rad")[0].split(" → ")
     assert float(after) < 0.25 * float(before)  # the fitted plant replays the log far better
     assert "no better than" not in out

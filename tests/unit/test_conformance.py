@@ -197,6 +197,12 @@ def test_angles_outside_the_dbc_range_fail_safety_and_the_frame_clause():
     for r in trace.cycles[100:]:
         angles = r.frames[0]
         r.frames[0] = angles._replace(in_range=False, values={**angles.values, "Yaw": 12868.0})
-    assert "safety" in failed(trace)
-    assert _outside(trace.cycles[100], (2.0, 1.2)) is not None  # the check stops at the first such frame
-    assert _outside(trace.cycles[99], (2.0, 1.2)) is None
+    assert "values.range" in failed(trace) and "safety" not in failed(trace)  # judged, but never a reading
+    assert _outside(trace.cycles[100], (2.0, 1.2), 6, 5) is not None  # past measurement_hold_cycles: e-stop
+    assert _outside(trace.cycles[100], (2.0, 1.2), 5, 5) is None  # held as the controller holds it
+    aborted = dataclasses.replace(trace, aborted=_outside(trace.cycles[100], (2.0, 1.2), 6, 5))
+    assert "safety" in failed(aborted)
+    beyond = simulate()
+    for r in beyond.cycles[100:]:  # in range, beyond the limits, and the check did not stop: safety fails
+        r.frames[0] = r.frames[0]._replace(values={**r.frames[0].values, "Yaw": 2.5})
+    assert "safety" in failed(beyond)

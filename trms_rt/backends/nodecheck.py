@@ -209,6 +209,7 @@ class NodeChecker:
         aborted = None
         limits = (self.cfg.trial.yaw_limit_rad, self.cfg.trial.pitch_limit_rad)
         start = time.perf_counter()
+        invalid_run = 0  # cycles in a row whose angles were outside the DBC range
         try:
             for k, planned in enumerate(plan):
                 if aborted and planned.phase not in (Phase.ESTOP, Phase.END):
@@ -223,7 +224,8 @@ class NodeChecker:
                 deadline = time.perf_counter() + self.budget_s
                 while not _complete(rec) and (left := deadline - time.perf_counter()) > 0:
                     self._poll(left, rec, rec.sync_t_s)
-                aborted = aborted or _outside(rec, limits)
+                invalid_run = invalid_run + 1 if _out_of_range(rec) else 0
+                aborted = aborted or _outside(rec, limits, invalid_run, self.cfg.bus.measurement_hold_cycles)
                 if aborted and planned.arm is Arm.ARMED:
                     planned = rec.planned = PlannedCycle(Phase.END, CmdKind.VALID, Arm.ESTOP, 0.0, 0.0)
                 rec.cmd_counter = self._command(k, planned)
@@ -265,16 +267,25 @@ def _complete(rec: CycleRecord) -> bool:
     )
 
 
-def _outside(rec: CycleRecord, limits: tuple[float, float]) -> str | None:
-    """Why to e-stop after this cycle's angles, or None: beyond the limits, or outside the DBC range at all.
+def _out_of_range(rec: CycleRecord) -> bool:
+    """This cycle's angles came with a valid CRC and a value outside the DBC's range (a node reporting nonsense)."""
+    return any(f.name == "MEAS_ANGLES" and f.crc_ok and not f.in_range for f in rec.frames)
 
-    A frame with a valid CRC and a value outside the DBC's range is a node reporting nonsense (raw
-    extremes): it is a fault here as in the controller, never a reading to trust or to skip.
+
+def _outside(rec: CycleRecord, limits: tuple[float, float], invalid_run: int, hold: int) -> str | None:
+    """Why to e-stop after this cycle's angles, or None: beyond the limits, or out of range for too long.
+
+    An angle outside the DBC's range is no reading, as in the controller: it is held for up to
+    ``bus.measurement_hold_cycles`` cycles in a row, and more is a fault (a node reporting raw
+    extremes was armed for 203 cycles when such frames were simply skipped).
     """
+    if invalid_run > hold:
+        return (
+            f"MEAS_ANGLES outside the DBC range for {invalid_run} cycles in a row at cycle {rec.cycle} "
+            f"(bus.measurement_hold_cycles {hold}): a node fault, e-stop"
+        )
     for f in rec.frames:
-        if f.name == "MEAS_ANGLES" and f.crc_ok and not f.in_range:
-            return f"MEAS_ANGLES outside the DBC range at cycle {rec.cycle} (a node fault): e-stop"
-        if f.name == "MEAS_ANGLES" and f.crc_ok:
+        if f.name == "MEAS_ANGLES" and f.crc_ok and f.in_range:
             yaw, pitch = abs(f.values["Yaw"]), abs(f.values["Pitch"])
             if yaw > limits[0] or pitch > limits[1]:
                 return (

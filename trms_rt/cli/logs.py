@@ -131,7 +131,7 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import yaml
 
     from trms_rt.logs.logread import check_mcap
-    from trms_rt.offline.identify import fit_rig, replay_rms
+    from trms_rt.offline.identify import fit_rig, fit_verdict, replay_rms
     from trms_rt.offline.logtools import logged_runs
 
     cfg = load_config(args.config)
@@ -168,12 +168,13 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         ),
     )
     after = replay_rms(runs, fitted, fit.total_delay_s)
-    gain = f"[{fit.input_gain_kgm2[0]:.4g}, {fit.input_gain_kgm2[1]:.4g}]"
+    fits, misfits = fit_verdict(after)
+    verdict = "fits" if fits else "does not fit"
     header = (
         f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
-        f"# against the nominal plant of {cfg.source}; apply as an overlay: {config_flags(args.config)} -c {args.out}\n"
-        f"# for the controller on this rig, M̄ = control.input_gain_kgm2: {gain} (not merged here: the\n"
-        f"# plant keys make the simulated rig this one; M̄ changes the controller)\n"
+        f"# against the nominal plant of {cfg.source}; the model's structure {verdict} these logs"
+        + ("" if fits else " (a simulated rig from this overlay is not that rig: plan on it with care)")
+        + f"\n# apply as an overlay of the simulated rig: {config_flags(args.config)} -c {args.out}\n"
     )
     write_new_file("-o", args.out, header + yaml.safe_dump(fit.overlay(), sort_keys=False))
     reverse = str(fit.reverse_thrust_scale) if fit.reverse_excited else "not fitted (the tail hardly ran in reverse)"
@@ -187,12 +188,22 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         f"  plant.reverse_thrust_scale   {reverse}",
         "  plant.cable_stiffness        "
         + (f"{cable} N·m/rad" if cable is not None else "not fitted (yaw spanned less than 0.3 rad)"),
-        f"  M̄ (control.input_gain_kgm2)  {gain} kg·m² (for the controller; not in the overlay)",
         f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
         f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
         f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)",
         f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
-        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted)",
+        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted); yaw {after.yaw_rad:.4f}, pitch "
+        f"{after.pitch_rad:.4f} rad, tail {after.tail_rad_s:.2f}, main {after.main_rad_s:.2f} rad/s",
+        f"  the model's structure {verdict} these logs"
+        + (
+            " (each signal replays within what a rig of that structure does)"
+            if fits
+            else ": " + "; ".join(misfits) + ". Something the model lacks acts on this rig (a motor lag, another "
+            "thrust curve, a drag reaction, stiction, another centre of mass: docs/design.md); the scales "
+            "above are the nearest the model gets, not the rig's"
+        ),
+        "  no controller setting is recommended: identify fits the rig, and a controller change is judged on "
+        "trials (`trms-rt evaluate`, or A/B trials on the rig)",
         "  intervals are statistical; the method's own bias, measured on plants with known knobs, "
         "is up to 7 % (docs/design.md)",
     ]

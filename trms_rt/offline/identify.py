@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -335,8 +336,8 @@ def fit_rig(  # noqa: C901  (16 branches; the one function left to split in its 
 
 def replay_rms(
     runs: list[LoggedRun], plant: PlantConfig, total_delay_s: float, window_s: float = 1.0, rate_hz: float = 1000.0
-) -> tuple[float, float]:
-    """RMS of (angles rad, rotor speeds rad/s) when ``plant`` replays the logged voltages.
+) -> ReplayError:
+    """RMS of (angles rad, rotor speeds rad/s) when ``plant`` replays the logged voltages, and per signal.
 
     Each run is cut into windows of ``window_s``; each window starts from the logged (smoothed)
     state and is integrated with the logged voltages, ``total_delay_s`` late, to its end. Short
@@ -372,4 +373,41 @@ def replay_rms(
             err_q += [s.yaw - float(run.yaw_rad[end]), s.pitch - float(run.pitch_rad[end])]
             err_w += [s.omega_tail - float(run.omega_tail_rad_s[end]), s.omega_main - float(run.omega_main_rad_s[end])]
     rms = lambda e: math.sqrt(sum(x * x for x in e) / len(e)) if e else float("nan")
-    return rms(err_q), rms(err_w)
+    return ReplayError(rms(err_q), rms(err_w), rms(err_q[0::2]), rms(err_q[1::2]), rms(err_w[0::2]), rms(err_w[1::2]))
+
+
+class ReplayError(NamedTuple):
+    """RMS of a replay's window ends: angles rad and rotor speeds rad/s, together and each signal alone."""
+
+    angles_rad: float
+    speeds_rad_s: float
+    yaw_rad: float
+    pitch_rad: float
+    tail_rad_s: float
+    main_rad_s: float
+
+
+# What a plant of the model's own structure replays to after the fit (the noise, the smoothing of the
+# window's start state and the fit's statistics): measured on the emulator with known scales and delays
+# (docs/design.md, "Identifying a rig"); a fit that replays a signal far worse than this does not explain it.
+FITS_WITHIN = ReplayError(0.0, 0.0, 0.012, 0.012, 8.0, 8.0)
+
+
+def fit_verdict(after: ReplayError, floor: ReplayError = FITS_WITHIN) -> tuple[bool, list[str]]:
+    """Whether the fitted model explains the logs, and for each signal that it does not, a sentence saying so.
+
+    Pure: the replay error of the fitted plant against what a rig of the model's structure replays to.
+    """
+    words = []
+    for name, unit, got, limit in (
+        ("yaw", "rad", after.yaw_rad, floor.yaw_rad),
+        ("pitch", "rad", after.pitch_rad, floor.pitch_rad),
+        ("tail rotor speed", "rad/s", after.tail_rad_s, floor.tail_rad_s),
+        ("main rotor speed", "rad/s", after.main_rad_s, floor.main_rad_s),
+    ):
+        if not got <= limit:  # NaN: nothing to replay is no fit either
+            words.append(
+                f"{name} replays to {got:.3g} {unit}, {got / limit:.1f}x what a rig of the model's structure "
+                f"replays to ({limit:g} {unit})"
+            )
+    return not words, words

@@ -178,6 +178,9 @@ class SettlePlanner:
         self._reference_rad = sc.raw_reference
         self._predicted: tuple[float, np.ndarray] | None = None  # the last plan's (predicted_trial_cost, μ)
         self._kept: tuple[float, np.ndarray] | None = None  # (settling score, μ) of the last trial kept
+        # (settling score, μ) of the last trial the ordinary law ran before the first plan: planning must
+        # never leave the rig worse than that, whatever the model says
+        self._unplanned: tuple[float, np.ndarray] | None = None
         self._rejections = 0  # plans in a row whose trial settled worse than the one kept
         self._damping = cfg.settle_plan.damping
         self._off = ""  # why planning stopped for this run ("" = on)
@@ -300,8 +303,15 @@ class SettlePlanner:
             held = measured_cost <= self._predicted[0] * (1.0 + sp.trust_margin)
         self._predicted = None
         score = settling_score(self.cfg, layout, record.t_s, record.angles_rad, record.reference_rad)
+        if self._unplanned is None:
+            self._unplanned = (score, used.copy())
         base, reverted = used, False
-        if not self._off and self._kept is not None and score > self._kept[0] * (1.0 + sp.reject_margin):
+        worse_than_unplanned = score > self._unplanned[0] * (1.0 + sp.reject_margin)
+        if (
+            not self._off
+            and self._kept is not None
+            and (score > self._kept[0] * (1.0 + sp.reject_margin) or worse_than_unplanned)
+        ):
             # the rig settled worse than on the windows kept last: back to those, with shorter steps
             base, reverted = self._kept[1], True
             self._rejections += 1
@@ -309,10 +319,19 @@ class SettlePlanner:
             if self._rejections >= sp.max_rejections:
                 self._off = (
                     f"off for this run: {self._rejections} plans in a row settled worse on the rig than "
-                    f"planned (settle_plan.max_rejections {sp.max_rejections}); the ordinary law has the "
-                    "windows again (is the config's plant this rig's? trms-rt identify)"
+                    f"planned or than the ordinary law before planning (settle_plan.max_rejections "
+                    f"{sp.max_rejections}); the ordinary law has the yaw windows again, from where it left "
+                    "them (is the config's plant this rig's? trms-rt identify)"
                 )
                 log.warning("settle planning %s", self._off)
+                # the model mispredicts this rig: never leave the rig on its plans' windows
+                return PlanOutcome(
+                    owned_by_plan(learned, self._unplanned[1], layout),
+                    self._off,
+                    time.perf_counter() - t0,
+                    measured_cost=measured_cost,
+                    measured_score=score,
+                )
         elif not self._off:
             self._kept = (score, used.copy())
             self._rejections = 0

@@ -588,10 +588,10 @@ def _estop_clause(trace: CheckTrace) -> ClauseResult:
 
 
 def _safety_clause(trace: CheckTrace) -> ClauseResult:
-    worst = [0.0, 0.0]
+    worst = [0.0, 0.0]  # over readings only: a frame outside the DBC range is none (values.range judges it)
     for r in trace.cycles:
         a, _ = _answer(r)
-        if a is not None:
+        if a is not None and a.in_range:
             worst = [max(worst[0], abs(a.values["Yaw"])), max(worst[1], abs(a.values["Pitch"]))]
     problems = []
     if trace.max_sent_V > trace.test_voltage_V + 1e-9:
