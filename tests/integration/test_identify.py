@@ -146,3 +146,28 @@ def test_a_failed_experiment_leaves_nothing_that_stops_the_next(tmp_path):
         code, _, err = run(*argv)
         assert code == 2 and "exists" not in err, err
         assert not log.exists() and not log.with_name("ident-reference.csv").exists()
+
+
+def test_identify_says_when_the_models_structure_does_not_fit(tmp_path):
+    """Another thrust curve: the scales fit the nearest they can, and identify says the structure does not fit."""
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"plant": {"structure": {"thrust_exponent": [1.7, 1.7]}}}))
+    log = tmp_path / "ident.mcap"
+    code, _, err = run(
+        "experiment", "ident", "-c", str(ROOT / "config" / "trms.yaml"), "-c", str(rig), "--log", str(log)
+    )
+    assert code == 0, err
+    code, out, err = run("identify", str(log), "-o", str(tmp_path / "fit.yaml"))
+    assert code == 0, err
+    assert "the model's structure does not fit these logs: pitch replays to" in out, out
+    assert "does not fit" in (tmp_path / "fit.yaml").read_text().splitlines()[1]
+
+
+def test_the_fit_verdict_names_each_signal_beyond_its_floor():
+    from trms_rt.offline.identify import FITS_WITHIN, ReplayError, fit_verdict
+
+    assert fit_verdict(ReplayError(0, 0, 0.005, 0.005, 1.0, 1.0)) == (True, [])
+    fits, words = fit_verdict(ReplayError(0, 0, 0.005, 0.03, 1.0, 5.0))
+    assert not fits and len(words) == 2 and words[0].startswith("pitch replays to 0.03 rad")
+    assert "main rotor speed" in words[1] and f"{FITS_WITHIN.main_rad_s:g} rad/s" in words[1]
+    assert not fit_verdict(ReplayError(0, 0, float("nan"), 0.005, 1.0, 1.0))[0]  # nothing replayed: no fit

@@ -258,18 +258,26 @@ def _first_chunk_offset(data: bytes) -> int:
     return pos
 
 
+PEAK = """
+import atexit, runpy, sys
+def peak():  # VmHWM of this process image: not the fork's copy of the parent, which ru_maxrss counts too
+    line = next(l for l in open("/proc/self/status") if l.startswith("VmHWM"))
+    sys.stderr.write("PEAK_KB " + line.split()[1] + "\\n")
+atexit.register(peak)
+sys.argv = ["trms-rt", *sys.argv[1:]]
+runpy.run_module("trms_rt", run_name="__main__", alter_sys=True)
+"""
+
+
 def _peak_rss_mb(*argv: str) -> tuple[int, float, str]:
     """Run ``trms-rt ARGV`` in its own process: exit code, its peak resident memory in MB, stderr."""
     import subprocess
     import sys
 
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "trms_rt", *argv], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-    )
-    err = proc.stderr.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, usage.ru_maxrss / 1024, err
+    proc = subprocess.run([sys.executable, "-c", PEAK, *argv], capture_output=True, text=True, timeout=120)
+    kb = [int(line.split()[1]) for line in proc.stderr.splitlines() if line.startswith("PEAK_KB ")]
+    assert kb, proc.stderr[-2000:]
+    return proc.returncode, kb[-1] / 1024, proc.stderr
 
 
 @pytest.mark.slow

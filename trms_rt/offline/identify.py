@@ -388,9 +388,10 @@ class ReplayError(NamedTuple):
 
 
 # What a plant of the model's own structure replays to after the fit (the noise, the smoothing of the
-# window's start state and the fit's statistics): measured on the emulator with known scales and delays
-# (docs/design.md, "Identifying a rig"); a fit that replays a signal far worse than this does not explain it.
-FITS_WITHIN = ReplayError(0.0, 0.0, 0.012, 0.012, 8.0, 8.0)
+# window's start state and the fit's statistics): 1.35x the worst of five such plants (scales, a delay;
+# 90 s `experiment ident`, seed 3: yaw 0.0062, pitch 0.0073 rad, tail 1.25, main 1.18 rad/s). A fit that
+# replays a signal worse does not explain it (docs/design.md, "Identifying a rig").
+FITS_WITHIN = ReplayError(0.0, 0.0, 0.0085, 0.010, 1.7, 1.6)
 
 
 def fit_verdict(after: ReplayError, floor: ReplayError = FITS_WITHIN) -> tuple[bool, list[str]]:
