@@ -1,6 +1,6 @@
 """HIL over the loopback bus: lockstep speed, and one real-time trial at 100 Hz.
 
-Starts the hub and the emulator as separate processes (hil/processes.py). Prints the
+Starts the hub and the emulator as separate processes (trms_rt/emulator/launcher.py). Prints the
 lockstep real-time ratio, and for the real-time trial the SYNC→measurement round trip
 (p50/p99/max), cycles without fresh data, and every E2E status that was not OK.
 

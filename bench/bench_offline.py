@@ -17,7 +17,7 @@ import numpy as np
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
 from trms_rt.control.ilc import ilc_update, initial_state
-from trms_rt.runtime.trials import _outer_saturation, initial_feedforward, learning_error, make_scenario, run_trial
+from trms_rt.runtime.trials import outer_saturation, initial_feedforward, learning_error, make_scenario, run_trial
 
 
 def pct(x: list[float]) -> str:
@@ -44,7 +44,7 @@ def main() -> None:
         backend.begin_trial(pose, 0)
         rec = run_trial(sc, backend, pose, state.feedforward)
         trial.append(time.perf_counter() - t)
-        err, sat = learning_error(sc, rec), _outer_saturation(sc, rec.saturated)
+        err, sat = learning_error(sc, rec), outer_saturation(sc, rec.saturated)
         t = time.perf_counter()
         state, _ = ilc_update(sc.ilc, state, err, sat, True)
         update.append(time.perf_counter() - t)

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[2] / "bench"
-BENCHES = sorted(BENCH.glob("bench_*.py"))
+STUDIES = BENCH.parent / "studies"
+BENCHES = sorted(BENCH.glob("bench_*.py")) + sorted(p for p in STUDIES.glob("*.py") if not p.name.startswith("_"))
 
 
 def imported_modules(path: Path) -> list[str]:
@@ -52,13 +53,13 @@ def test_a_bench_runs_this_checkout_not_another_trms_rt_on_the_path(tmp_path):
 @pytest.mark.parametrize(
     "argv, words",
     [
-        (["bench_replay.py", "-c", "missing.yaml"], "config file 'missing.yaml' not found"),
-        (["bench_replay.py", "--set", "settle_plan.bias_memory=7"], "settle_plan.bias_memory: 7 is out of range"),
+        (["replay.py", "-c", "missing.yaml"], "config file 'missing.yaml' not found"),
+        (["replay.py", "--set", "settle_plan.bias_memory=7"], "settle_plan.bias_memory: 7 is out of range"),
     ],
 )
 def test_a_bad_config_or_setting_ends_a_bench_in_its_message_not_a_traceback(tmp_path, argv, words):
     res = subprocess.run(
-        [sys.executable, str(BENCH / argv[0]), *argv[1:]],
+        [sys.executable, str(STUDIES / argv[0]), *argv[1:]],
         capture_output=True,
         text=True,
         timeout=120,

@@ -42,7 +42,7 @@ def test_default_scenario_learns(shipped_config):
 
 def test_default_scenario_steps_settle_after_learning(shipped_config):
     """Issue 2's figure on the shipped config, default seed: trials 6-10 (the distribution
-    over seeds is bench/bench_scenario.py). Pitch within 1.5x of its minimum-time bound; yaw,
+    over seeds is studies/scenario.py). Pitch within 1.5x of its minimum-time bound; yaw,
     whose bound needs more reverse tail thrust than the rig has, at least beats the paper's
     10 s in 4 of the 5 trials; overshoot within 2 % (+0.5 % for one encoder count of slack)."""
     late = list(iterate_trials(shipped_config, 10))[5:]
@@ -73,7 +73,7 @@ def test_aborted_trial_is_not_learned(make_config):
 @pytest.mark.parametrize("inertia,thrust", [(0.7, 0.8), (0.7, 1.2), (1.3, 0.8), (1.3, 1.2)])
 def test_robust_to_parameter_error(make_config, inertia, thrust):
     """Plant ±30 % inertia, ±20 % thrust against the controller's nominal model (short run;
-    the 50-trial run is bench/bench_robustness.py)."""
+    the run over every plant variant is `trms-rt evaluate`)."""
     cfg = make_config({"plant": {"inertia_scale": inertia, "thrust_scale": thrust}})
     results = list(iterate_trials(cfg, 4))
     assert all(r.aborted is None for r in results)

@@ -577,7 +577,7 @@ def _axes(x: np.ndarray) -> tuple[float, float]:
     return float(x[0]), float(x[1])
 
 
-def _outer_saturation(sc: Scenario, sat: np.ndarray) -> np.ndarray:
+def outer_saturation(sc: Scenario, sat: np.ndarray) -> np.ndarray:
     full = np.ones((sc.n_inner, 2), dtype=bool)
     full[: len(sat)] = sat
     return np.asarray(full.reshape(sc.n_outer, sc.per_outer, 2).any(axis=1), dtype=bool)
@@ -789,7 +789,7 @@ def iterate_trials(
             backend.idle(sc.n_inner + 1)  # disarm at once: the node must not time out while we learn
         why_not = _why_not_learned(cfg, rec, recorder)
         state, upd = ilc_update(
-            sc.ilc, state, learning_error(sc, rec), _outer_saturation(sc, rec.saturated), not why_not, why_not=why_not
+            sc.ilc, state, learning_error(sc, rec), outer_saturation(sc, rec.saturated), not why_not, why_not=why_not
         )
         stopped = False
         if planner is not None and upd.accepted and k >= planner.after_trial and (plan_after_last or k < last):

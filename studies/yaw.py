@@ -17,7 +17,7 @@ run's rows too. ``--runs FILE`` appends each run to FILE (JSON lines) as it ends
 the same FILE takes the runs already there instead of running them again: a long bench that is
 stopped keeps what it measured.
 
-    python bench/bench_yaw.py [-c config/trms.yaml ...] [--seeds 32] [--trials 10] [--workers 2]
+    python studies/yaw.py [-c config/trms.yaml ...] [--seeds 32] [--trials 10] [--workers 2]
                               [--json OUT.json] [--runs RUNS.jsonl]
 """
 

@@ -3,7 +3,7 @@
 Reports per-trial RMS, the trial-to-trial change of the best law's error, and each step's
 settling time as a ratio to its minimum-time bound (docs/design.md, minimum-time bounds) with overshoot.
 
-    python bench/bench_scenario.py [--trials 10] [--json out.json] [--seeds 32]
+    python studies/scenario.py [--trials 10] [--json out.json] [--seeds 32]
 
 ``--seeds N`` also runs the best law with N noise seeds and gives the distribution over the
 last 5 trials of each: the single default-seed run above is one draw of a sensitive process.

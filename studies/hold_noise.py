@@ -9,7 +9,7 @@ window, prints the largest deviation of one seed from the mean over seeds and it
 deviation, next to the settling band of a 0.8 rad step. Settle planning is off (trial 1 has no
 plan before it anyway).
 
-    python bench/bench_hold_noise.py [-c config/trms_two_dof_two_period.yaml] [--seeds 8]
+    python studies/hold_noise.py [-c config/trms_two_dof_two_period.yaml] [--seeds 8]
                                      [--yaw-filter-hz 0.1003 0.05] [--hold 20 29.5 --hold 50 59.5]
 """
 

@@ -4,7 +4,7 @@ Prints the tail's torque range, how the yaw move is driven (tail impulse vs the 
 reaction impulse, reverse-voltage saturation), and during the hold at −0.4 rad the yaw error
 against the 2 % band next to the main rotor's reaction torque and the Coulomb friction band.
 
-    python bench/bench_yaw_limits.py [-c config/trms.yaml] [--trials 10]
+    python studies/yaw_limits.py [-c config/trms.yaml] [--trials 10]
 """
 
 from __future__ import annotations

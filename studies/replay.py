@@ -1,13 +1,13 @@
 """Is a missed step the learned μ's or the noise's? Replay each trial's μ under other noise seeds.
 
 Runs ``--trials`` trials of one noise seed with learning and settle planning between them, as
-``bench/bench_yaw.py`` does, and keeps the feedforward μ each trial ran. Then each μ from trial
+``studies/yaw.py`` does, and keeps the feedforward μ each trial ran. Then each μ from trial
 ``--from-trial`` on is run again, without learning, on the model rig under ``--noise-seeds`` other
 tachometer-noise seeds (the simulated rig's only random input). A step that misses (yaw over
 1.5× its bound or 2 % overshoot, pitch after t = 0 over 1.05×) under every noise seed is the μ's;
 one that misses under some is a μ at the edge, which the noise decides.
 
-    python bench/bench_replay.py [-c config/trms_two_dof_two_period.yaml] [--seed 22] [--trials 10]
+    python studies/replay.py [-c config/trms_two_dof_two_period.yaml] [--seed 22] [--trials 10]
                                  [--from-trial 4] [--noise-seeds 8] [--set settle_plan.bias_memory=0.8]
 """
 

@@ -17,7 +17,7 @@ rerun on other noise seeds.
 iteration, frozen, in a damped Gauss–Newton update x += −(JᵀJ + λI)⁻¹ Jᵀ r(measured trial) for
 ``--learn-trials`` trials after the usual ``--trials``, on seeds 1..N (pitch keeps its μ).
 
-    python bench/bench_yaw_settle.py [-c config/trms_two_dof.yaml] [--iterations 4] [--learn-seeds 4]
+    python studies/yaw_settle.py [-c config/trms_two_dof.yaml] [--iterations 4] [--learn-seeds 4]
 """
 
 from __future__ import annotations

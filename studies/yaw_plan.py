@@ -7,7 +7,7 @@ plant model (scipy.optimize.least_squares). Prints the settling time of that pla
 step's bound, next to the trial's own, and what the plan asks of the tail: how long it sits at each
 voltage limit and how fast the tail's speed changes, against the configured speed-rate limits.
 
-    python bench/bench_yaw_plan.py [-c config/trms.yaml] [--trials 10] [--target-s 2.6 3.3]
+    python studies/yaw_plan.py [-c config/trms.yaml] [--trials 10] [--target-s 2.6 3.3]
 """
 
 from __future__ import annotations
