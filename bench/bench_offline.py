@@ -17,7 +17,7 @@ import numpy as np
 from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
 from trms_rt.control.ilc import ilc_update, initial_state
-from trms_rt.runtime.trials import outer_saturation, initial_feedforward, learning_error, make_scenario, run_trial
+from trms_rt.runtime.trials import initial_feedforward, learning_error, make_scenario, outer_saturation, run_trial
 
 
 def pct(x: list[float]) -> str:
