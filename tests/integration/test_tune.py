@@ -99,7 +99,7 @@ def test_a_dask_cluster_runs_the_evaluations(short_config, tmp_path):
 @pytest.mark.parametrize(
     "extra, needle",
     [
-        (["--plants", "moon"], "unknown corner(s) ['moon']"),
+        (["--plants", "moon"], "unknown plant(s) 'moon'"),
         (["--score-from", "3"], "--score-from 3 is after the last trial"),
     ],
 )

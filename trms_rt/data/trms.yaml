@@ -141,6 +141,14 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
     actuation_delay_s: 0.001  # float >= 0 <= 0.05 [s, command to motor (several cycles allowed; whole integration steps)]; default 0.001
     measurement_delay_s: 0  # float >= 0 <= 0.05 [s, rig to the reported sample (whole control periods, rounded)]; default 0
     tacho_bias_rad_s: [0, 0]  # float >= -50 <= 50 [rad/s [tail, main] added to the tachometer readings]; default [0, 0]
+  structure:  # Structure a real TRMS may have and the nominal model lacks (the simulated rig's only; the controller
+    motor_lag_s: [0, 0]  # float >= 0 <= 0.2 [s [tail, main]: first-order lag of the motor voltage (armature L/R, amplifier); 0 = none]; default [0, 0]
+    thrust_exponent: [2, 2]  # float >= 1 <= 3 [[tail, main]: thrust ∝ |ω|^n, equal to the model's at structure.thrust_match_speed_rad_s; 2 = the model's ω|ω|]; default [2, 2]
+    thrust_match_speed_rad_s: [150, 250]  # float >= 1 <= 2000 [rad/s [tail, main] where another thrust curve meets the model's]; default [150, 250]
+    main_reaction_drag_Nm_s2: 0  # float >= 0 <= 0.001 [N·m·s²/rad²: yaw torque k ω_m|ω_m| cos θ from the main rotor's drag (the model has only k_m ω̇_m); 0 = none]; default 0
+    stribeck_ratio: [1, 1]  # float >= 1 <= 10 [[yaw, pitch]: friction at rest over the Coulomb friction (Stribeck); 1 = Coulomb only]; default [1, 1]
+    stribeck_speed_rad_s: [0.05, 0.05]  # float >= 0.0001 <= 10 [rad/s [yaw, pitch] over which the static friction decays]; default [0.05, 0.05]
+    pitch_offset_rad: 0  # float >= -0.5 <= 0.5 [rad: the beam's centre of mass turned by this about the pitch axis (another hover pitch)]; default 0
   gyroscopic: "yaw_rate"  # one of yaw_rate, paper_literal, off; default "yaw_rate"
   coriolis: "christoffel"  # one of christoffel, paper_literal; default "christoffel"
   actuator: "rotor"  # one of rotor, ideal_torque; default "rotor"
