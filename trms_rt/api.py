@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -35,10 +36,8 @@ def run_trials(
     """
     if not isinstance(cfg, Config):
         cfg = load_config(cfg)
-    if log is None:
-        with planner_for(cfg) as planner:
-            return list(iterate_trials(cfg, trials, seed=seed, planner=planner))
     from trms_rt.logs.recorder import Recorder
 
-    with Recorder(Path(log), metadata={"config": cfg.source}) as recorder, planner_for(cfg) as planner:
+    recording = Recorder(Path(log), metadata={"config": cfg.source}) if log is not None else contextlib.nullcontext()
+    with recording as recorder, planner_for(cfg) as planner:
         return list(iterate_trials(cfg, trials, seed=seed, recorder=recorder, planner=planner))

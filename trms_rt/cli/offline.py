@@ -439,11 +439,8 @@ def cmd_evaluate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         raise ConfigError(str(exc)) from None
     if args.score_from > args.trials:
         raise ConfigError(f"--score-from {args.score_from} is after the last trial (--trials {args.trials})")
-    seeds = (
-        [args.first_seed + i for i in range(args.seeds)]
-        if args.first_seed is not None
-        else [cfg.plant.seed + i for i in range(args.seeds)]
-    )
+    first = cfg.plant.seed if args.first_seed is None else args.first_seed
+    seeds = [first + i for i in range(args.seeds)]
     tasks = [Evaluation(0, base, {}, p, s, args.trials, args.score_from) for p in plants for s in seeds]
     pool, _, where, close = _evaluation_pool(args, "trms-rt evaluate --scheduler")
     err.write(

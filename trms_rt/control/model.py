@@ -123,6 +123,16 @@ def derive_parameters(c: PlantConfig) -> TrmsParameters:
     ) / m_T1
     l_T2 = (0.5 * c.m_b_kg * c.l_b_m + c.m_cb_kg * c.l_cb_m) / m_T2
     f = c.friction_scale
+    st = c.structure
+    structure = StructureParameters(
+        st.motor_lag_s,
+        st.thrust_exponent,
+        st.thrust_match_speed_rad_s,
+        st.main_reaction_drag_Nm_s2,
+        st.stribeck_ratio,
+        st.stribeck_speed_rad_s,
+        st.pitch_offset_rad,
+    )
     return TrmsParameters(
         J1=J1,
         J2=J2,
@@ -149,16 +159,8 @@ def derive_parameters(c: PlantConfig) -> TrmsParameters:
         inertia_scale=c.inertia_scale,
         gyroscopic=c.gyroscopic,
         coriolis=c.coriolis,
-        structure=StructureParameters(
-            c.structure.motor_lag_s,
-            c.structure.thrust_exponent,
-            c.structure.thrust_match_speed_rad_s,
-            c.structure.main_reaction_drag_Nm_s2,
-            c.structure.stribeck_ratio,
-            c.structure.stribeck_speed_rad_s,
-            c.structure.pitch_offset_rad,
-        ),
-        structured=c.structure != type(c.structure)(),
+        structure=structure,
+        structured=not structure.nominal,
     )
 
 

@@ -8,6 +8,7 @@ over :func:`iterate_trials`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import gc
 import logging
 import math
@@ -259,6 +260,16 @@ class _Trial:
     overruns: int = 0
     unsettled: tuple[float, float] | None = None
 
+    @functools.cached_property
+    def bounds(self) -> tuple[tuple[float, float], int, tuple[float, float]]:
+        """(angle limits rad, measurement hold cycles, error bound rad) of the trial, read once."""
+        cfg = self.sc.cfg
+        return (
+            (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad),
+            cfg.bus.measurement_hold_cycles,
+            cfg.trial.max_error_rad,
+        )
+
 
 def _arm(run: _Trial) -> bool:
     """Wait, disarmed at 0 V, for a valid measurement (at most ``bus.measurement_hold_cycles``); True when armable."""
@@ -408,29 +419,32 @@ def _after_read(run: _Trial, i: int, sample: Sample, missing: int) -> int:
     """Judge cycle ``i``'s measurement (held too long, beyond the limits, the error bound, a failed log).
 
     Sets ``run.stop`` and ``run.aborted`` when the trial must end; returns the count of cycles
-    the backend has held the last valid value (it decides how long that is acceptable).
+    the backend has held the last valid value (it decides how long that is acceptable). It runs
+    every cycle: the bounds are read once per trial (``run.bounds``), a message only on a stop.
     """
-    cfg, backend, recorder = run.sc.cfg, run.io.backend, run.io.recorder
-    m, at = sample.measurement, f"at t={i * cfg.control.sample_time_s:.2f} s"
-    limits = (cfg.trial.yaw_limit_rad, cfg.trial.pitch_limit_rad)
+    limits, hold, max_error = run.bounds
+    backend, recorder, m = run.io.backend, run.io.recorder, sample.measurement
     missing, kind, why = measurement_stop(
-        sample.fresh, sample.status, missing, cfg.bus.measurement_hold_cycles, backend.fault, m.yaw, m.pitch, limits
+        sample.fresh, sample.status, missing, hold, backend.fault, m.yaw, m.pitch, limits
     )
     if kind is not None:
-        run.stop, run.aborted = kind, stop_message(kind, at, why)
+        run.stop, run.aborted = kind, stop_message(kind, _at(run, i), why)
         return missing
     r_yaw, r_pitch = run.learn_rows[i]
     e_yaw, e_pitch = r_yaw - m.yaw, r_pitch - m.pitch
-    max_error = cfg.trial.max_error_rad
     if not (abs(e_yaw) <= max_error[0] and abs(e_pitch) <= max_error[1]):  # NaN-safe: NaN fails too
         run.stop = StopKind.LIMIT
         run.aborted = (
-            f"error bound {at}: error yaw {e_yaw:+.3g} rad, pitch {e_pitch:+.3g} rad "
+            f"error bound {_at(run, i)}: error yaw {e_yaw:+.3g} rad, pitch {e_pitch:+.3g} rad "
             f"(trial.max_error_rad {list(max_error)}): the trial is diverging"
         )
     elif recorder is not None and recorder.failed:
-        run.stop, run.aborted = StopKind.SAFE_STOP, f"safe stop {at}: {recorder.error}"
+        run.stop, run.aborted = StopKind.SAFE_STOP, f"safe stop {_at(run, i)}: {recorder.error}"
     return missing
+
+
+def _at(run: _Trial, i: int) -> str:
+    return f"at t={i * run.sc.cfg.control.sample_time_s:.2f} s"
 
 
 def _stop(run: _Trial) -> None:
