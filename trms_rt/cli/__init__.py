@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import TextIO
 
 from trms_rt._version import __version__
-from trms_rt.cli import fieldbus, logs, offline, service
+from trms_rt.cli import commission, fieldbus, logs, offline, service
 from trms_rt.cli.logsetup import configure_logging
 from trms_rt.errors import TrmsError, missing_dependency_message
 
@@ -29,7 +29,7 @@ examples:
   trms-rt node-check --interface socketcan --channel can0  is the rig's I/O node conformant?
 """
 
-GROUPS = (offline, fieldbus, logs, service)  # each: add_parsers(sub) and COMMANDS
+GROUPS = (offline, commission, fieldbus, logs, service)  # each: add_parsers(sub) and COMMANDS
 COMMANDS: dict[str, Callable[[argparse.Namespace, TextIO, TextIO], int]] = {
     name: cmd for group in GROUPS for name, cmd in group.COMMANDS.items()
 }

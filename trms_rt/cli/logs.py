@@ -125,13 +125,54 @@ def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    import dataclasses
+def fit_lines(ident, cfg, n_runs: int, seconds: float) -> list[str]:
+    """What identify prints of a fit: each knob with its interval, the replay error and the verdict."""
+    fit, before, after = ident.fit, ident.before, ident.after
+    verdict = "fits" if ident.fits else "does not fit"
+    reverse = str(fit.reverse_thrust_scale) if fit.reverse_excited else "not fitted (the tail hardly ran in reverse)"
+    cable = fit.cable_stiffness_Nm_per_rad
+    lines = [
+        f"{n_runs} run(s), {seconds:.0f} s, {fit.samples} equation rows",
+        f"  plant.inertia_scale          {fit.inertia_scale}",
+        f"  plant.thrust_scale           {fit.thrust_scale}",
+        f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}",
+        f"  plant.friction_scale         {fit.friction_scale}",
+        f"  plant.reverse_thrust_scale   {reverse}",
+        "  plant.cable_stiffness        "
+        + (f"{cable} N·m/rad" if cable is not None else "not fitted (yaw spanned less than 0.3 rad)"),
+        f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
+        f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
+        f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)",
+        f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
+        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted); yaw {after.yaw_rad:.4f}, pitch "
+        f"{after.pitch_rad:.4f} rad, tail {after.tail_rad_s:.2f}, main {after.main_rad_s:.2f} rad/s",
+        f"  the model's structure {verdict} these logs"
+        + (
+            " (each signal replays within what a rig of that structure does)"
+            if ident.fits
+            else ": " + "; ".join(ident.misfits) + ". Something the model lacks acts on this rig (a motor lag, another "
+            "thrust curve, a drag reaction, stiction, another centre of mass: docs/design.md); the scales "
+            "above are the nearest the model gets, not the rig's"
+        ),
+        "  no controller setting is recommended: identify fits the rig, and a controller change is judged on "
+        "trials (`trms-rt evaluate`, or `trms-rt commission`: A/B trials on the rig)",
+        "  intervals are statistical; the method's own bias, measured on plants with known knobs, "
+        "is up to 7 % (docs/design.md)",
+    ]
+    if after[0] > before[0]:  # the equation-error fit is no better than what the config already says
+        lines.append(
+            f"  the fitted plant replays these logs no better than {cfg.source}'s (angles "
+            f"{(after[0] / before[0] - 1) * 100:+.0f} %): that config already describes this rig within the "
+            "method's bias; keep its plant: keys, or log `trms-rt experiment` runs and identify those"
+        )
+    return lines
 
+
+def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     import yaml
 
     from trms_rt.logs.logread import check_mcap
-    from trms_rt.offline.identify import fit_rig, fit_verdict, replay_rms
+    from trms_rt.offline.identify import identify_runs
     from trms_rt.offline.logtools import logged_runs
 
     cfg = load_config(args.config)
@@ -152,67 +193,16 @@ def cmd_identify(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             "5 s (one trial from rest of the shipped scenario is 30 s)\n"
         )
         return 1
-    fit = fit_rig(runs, cfg.plant)
-    before = replay_rms(runs, cfg.plant, cfg.plant.sensing.actuation_delay_s + cfg.plant.sensing.measurement_delay_s)
-    fitted = dataclasses.replace(
-        cfg.plant,
-        inertia_scale=fit.inertia_scale.value,
-        thrust_scale=fit.thrust_scale.value,
-        rotor_inertia_scale=fit.rotor_inertia_scale.value,
-        friction_scale=max(0.0, fit.friction_scale.value),
-        reverse_thrust_scale=fit.reverse_thrust_scale.value,
-        cable_stiffness_Nm_per_rad=(
-            cfg.plant.cable_stiffness_Nm_per_rad
-            if fit.cable_stiffness_Nm_per_rad is None
-            else max(0.0, fit.cable_stiffness_Nm_per_rad.value)
-        ),
-    )
-    after = replay_rms(runs, fitted, fit.total_delay_s)
-    fits, misfits = fit_verdict(after)
-    verdict = "fits" if fits else "does not fit"
+    ident = identify_runs(runs, cfg.plant)
+    verdict = "fits" if ident.fits else "does not fit"
     header = (
         f"# trms-rt identify: {len(runs)} run(s), {seconds:.0f} s from {', '.join(str(p) for p in args.logs)}\n"
         f"# against the nominal plant of {cfg.source}; the model's structure {verdict} these logs"
-        + ("" if fits else " (a simulated rig from this overlay is not that rig: plan on it with care)")
+        + ("" if ident.fits else " (a simulated rig from this overlay is not that rig: plan on it with care)")
         + f"\n# apply as an overlay of the simulated rig: {config_flags(args.config)} -c {args.out}\n"
     )
-    write_new_file("-o", args.out, header + yaml.safe_dump(fit.overlay(), sort_keys=False))
-    reverse = str(fit.reverse_thrust_scale) if fit.reverse_excited else "not fitted (the tail hardly ran in reverse)"
-    cable = fit.cable_stiffness_Nm_per_rad
-    lines = [
-        f"{len(runs)} run(s), {seconds:.0f} s, {fit.samples} equation rows",
-        f"  plant.inertia_scale          {fit.inertia_scale}",
-        f"  plant.thrust_scale           {fit.thrust_scale}",
-        f"  plant.rotor_inertia_scale    {fit.rotor_inertia_scale}",
-        f"  plant.friction_scale         {fit.friction_scale}",
-        f"  plant.reverse_thrust_scale   {reverse}",
-        "  plant.cable_stiffness        "
-        + (f"{cable} N·m/rad" if cable is not None else "not fitted (yaw spanned less than 0.3 rad)"),
-        f"  command → measurement delay  {fit.total_delay_s * 1e3:.0f} ms (measurement delay "
-        f"{fit.measurement_delay_s * 1e3:.0f} ms if the actuation delay is the configured "
-        f"{cfg.plant.sensing.actuation_delay_s * 1e3:g} ms; the split is not observable)",
-        f"  replay RMS (1 s windows): angles {before[0]:.4f} → {after[0]:.4f} rad, rotor speeds "
-        f"{before[1]:.2f} → {after[1]:.2f} rad/s (nominal → fitted); yaw {after.yaw_rad:.4f}, pitch "
-        f"{after.pitch_rad:.4f} rad, tail {after.tail_rad_s:.2f}, main {after.main_rad_s:.2f} rad/s",
-        f"  the model's structure {verdict} these logs"
-        + (
-            " (each signal replays within what a rig of that structure does)"
-            if fits
-            else ": " + "; ".join(misfits) + ". Something the model lacks acts on this rig (a motor lag, another "
-            "thrust curve, a drag reaction, stiction, another centre of mass: docs/design.md); the scales "
-            "above are the nearest the model gets, not the rig's"
-        ),
-        "  no controller setting is recommended: identify fits the rig, and a controller change is judged on "
-        "trials (`trms-rt evaluate`, or A/B trials on the rig)",
-        "  intervals are statistical; the method's own bias, measured on plants with known knobs, "
-        "is up to 7 % (docs/design.md)",
-    ]
-    if after[0] > before[0]:  # the equation-error fit is no better than what the config already says
-        lines.append(
-            f"  the fitted plant replays these logs no better than {cfg.source}'s (angles "
-            f"{(after[0] / before[0] - 1) * 100:+.0f} %): that config already describes this rig within the "
-            "method's bias; keep its plant: keys, or log `trms-rt experiment` runs and identify those"
-        )
+    write_new_file("-o", args.out, header + yaml.safe_dump(ident.fit.overlay(), sort_keys=False))
+    lines = fit_lines(ident, cfg, len(runs), seconds)
     lines.append(f"wrote {args.out}")
     out.write("\n".join(lines) + "\n")
     return 0

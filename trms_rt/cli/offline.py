@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -570,18 +570,23 @@ def cmd_tune(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
-def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+def ident_experiment(cfg, seconds: float, amplitude: Sequence[float], log: Path) -> tuple[Any, Path]:
+    """The identification experiment's config and its reference CSV, written beside ``log`` (a new file).
+
+    Checks ``seconds`` and ``amplitude`` [yaw, pitch] rad against the trial's soft limits first.
+    """
     import dataclasses
+    import io
     import math
 
     import numpy as np
 
+    from trms_rt.cli.common import check_log_path
     from trms_rt.errors import ConfigError
     from trms_rt.offline.excitation import excitation_reference
 
-    cfg = load_config(args.config)
     t = cfg.trial
-    amp = (float(args.amplitude[0]), float(args.amplitude[1]))
+    amp = (float(amplitude[0]), float(amplitude[1]))
     if (
         not all(math.isfinite(a) and a >= 0 for a in amp)
         or amp[0] > 0.8 * t.yaw_limit_rad
@@ -591,36 +596,39 @@ def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
             f"--amplitude {amp}: give 0 .. 80 % of the soft limits (trial.yaw_limit_rad "
             f"{t.yaw_limit_rad:g}, trial.pitch_limit_rad {t.pitch_limit_rad:g})"
         )
-    if not 1.0 <= args.seconds <= 3600:
+    if not 1.0 <= seconds <= 3600:
+        raise ConfigError(f"--seconds {seconds:g}: an identification experiment is 60..120 s; give 1 to at most 3600")
+    check_log_path(log)  # before the reference is written beside it
+    if log.exists() and not log.is_file():  # /dev/null: its reference would go to /dev/null-reference.csv
         raise ConfigError(
-            f"--seconds {args.seconds:g}: an identification experiment is 60..120 s; give 1 to at most 3600"
-        )
-    from trms_rt.cli.common import check_log_path
-
-    check_log_path(args.log)  # before the reference is written beside it
-    if args.log.exists() and not args.log.is_file():  # /dev/null: its reference would go to /dev/null-reference.csv
-        raise ConfigError(
-            f"--log {args.log}: is not a regular file; the experiment writes its reference CSV beside the log "
+            f"--log {log}: is not a regular file; the experiment writes its reference CSV beside the log "
             "and identify reads both: give a file path such as ident.mcap"
         )
-    log_was_there = args.log.exists()
-    rows = excitation_reference(args.seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
-    csv_path = args.log.with_name(args.log.stem + "-reference.csv")
+    rows = excitation_reference(seconds, t.initial_angles_rad, amp, seed=cfg.plant.seed)
+    csv_path = log.with_name(log.stem + "-reference.csv")
     if csv_path.exists():
         raise ConfigError(
             f"{csv_path} exists (the experiment writes its reference there): move it or choose another --log"
         )
-    import io
-
     text = io.StringIO()
     np.savetxt(text, rows, delimiter=",", header="t_s,yaw_rad,pitch_rad", comments="", fmt="%.6f")
     write_new_file("--log", csv_path, text.getvalue())  # beside the log; never over a file made meanwhile
-    cfg = dataclasses.replace(
-        cfg,
-        reference=dataclasses.replace(cfg.reference, kind="csv", csv_file=str(csv_path)),
-        trial=dataclasses.replace(t, duration_s=float(args.seconds), step_bounds=()),
-        ilc=dataclasses.replace(cfg.ilc, max_saturation_share=1.0),
+    return (
+        dataclasses.replace(
+            cfg,
+            reference=dataclasses.replace(cfg.reference, kind="csv", csv_file=str(csv_path)),
+            trial=dataclasses.replace(t, duration_s=float(seconds), step_bounds=()),
+            ilc=dataclasses.replace(cfg.ilc, max_saturation_share=1.0),
+        ),
+        csv_path,
     )
+
+
+def cmd_experiment(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    cfg = load_config(args.config)
+    log_was_there = args.log.exists()
+    cfg, csv_path = ident_experiment(cfg, args.seconds, args.amplitude, args.log)
+    amp = args.amplitude
     args.trials, args.json, args.no_progress, args.seed, args.ilc = 1, False, True, None, None
     err.write(
         f"experiment: {args.seconds:g} s of held poses within ±{amp[0]:g}/±{amp[1]:g} rad (reference "

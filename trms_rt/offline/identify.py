@@ -20,6 +20,7 @@ alone: the measurement delay is reported as D minus the configured actuation del
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -412,3 +413,42 @@ def fit_verdict(after: ReplayError, floor: ReplayError = FITS_WITHIN) -> tuple[b
                 f"replays to ({limit:g} {unit})"
             )
     return not words, words
+
+
+@dataclass(frozen=True)
+class Identification:
+    """A fit with its judgement: the replay error before (nominal) and after (fitted), and the verdict."""
+
+    fit: RigFit
+    fitted_plant: PlantConfig  # the config's plant with the fitted knobs
+    before: ReplayError
+    after: ReplayError
+    fits: bool  # the model's structure explains the logs (:func:`fit_verdict`)
+    misfits: list[str]  # a sentence per signal it does not explain
+
+    @property
+    def input_gain_scale(self) -> float:
+        """How much larger this rig's M̄ is than the nominal one: inertia over thrust scale (eq. 14)."""
+        return self.fit.inertia_scale.value / self.fit.thrust_scale.value
+
+
+def identify_runs(runs: list[LoggedRun], plant: PlantConfig) -> Identification:
+    """Fit ``runs`` against the nominal ``plant`` and judge the fit by replaying the logs on both."""
+    fit = fit_rig(runs, plant)
+    before = replay_rms(runs, plant, plant.sensing.actuation_delay_s + plant.sensing.measurement_delay_s)
+    fitted = dataclasses.replace(
+        plant,
+        inertia_scale=fit.inertia_scale.value,
+        thrust_scale=fit.thrust_scale.value,
+        rotor_inertia_scale=fit.rotor_inertia_scale.value,
+        friction_scale=max(0.0, fit.friction_scale.value),
+        reverse_thrust_scale=fit.reverse_thrust_scale.value,
+        cable_stiffness_Nm_per_rad=(
+            plant.cable_stiffness_Nm_per_rad
+            if fit.cable_stiffness_Nm_per_rad is None
+            else max(0.0, fit.cable_stiffness_Nm_per_rad.value)
+        ),
+    )
+    after = replay_rms(runs, fitted, fit.total_delay_s)
+    fits, misfits = fit_verdict(after)
+    return Identification(fit, fitted, before, after, fits, misfits)
