@@ -26,6 +26,7 @@ _API = {
     "run_trials": ("trms_rt.api", "run_trials"),
     "read_log": ("trms_rt.logs.logread", "read_log"),
     "iter_log": ("trms_rt.logs.logread", "iter_log"),
+    "log_frames": ("trms_rt.offline.export", "log_frames"),
     "TrmsError": ("trms_rt.errors", "TrmsError"),
 }
 

@@ -66,6 +66,8 @@ _DISTRIBUTIONS = {
     "distributed": ("distributed", "tune"),
     "dask": ("distributed", "tune"),
     "foxglove": ("foxglove-sdk", "live"),
+    "pyarrow": ("pyarrow", "export"),
+    "pandas": ("pandas", "export"),
 }
 
 

@@ -76,6 +76,24 @@ def add_parsers(sub) -> None:
     )
     rec.add_argument("src", type=path_arg, metavar="IN")
     rec.add_argument("dst", type=path_arg, metavar="OUT")
+    exp = logsub.add_parser(
+        "export",
+        help="every cycle as named arrays with units: .mat (MATLAB), .csv, .parquet (pandas)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Write every cycle's signals (time, references, angles, rates, estimates, feedforward, "
+        "torques, commands, rotor speeds, flags) of the log's trials, or of --trial K (repeat for more), into a "
+        "new file by its suffix: .mat (scipy; MATLAB: S = load('OUT.mat'); S.trial_3.yaw_rad; one struct per "
+        "trial with its summary, and units and config_yaml), .csv (a header line of names with units; beside it "
+        "OUT-summaries.jsonl and OUT-config.yaml) or .parquet (pyarrow, the export extra; units as field "
+        "metadata, summaries and config as file metadata; pandas.read_parquet reads it). A damaged or killed log "
+        "exports what it can read and says what it skipped.\n\nexit status: 0 exported, 1 exported with parts "
+        "of the log skipped (listed) or no cycle found, 2 unreadable input or bad output name",
+        epilog="examples:\n  trms-rt log export run.mcap -o run.mat\n  trms-rt log export run.mcap --trial 10 -o "
+        "t10.csv\n  python -c \"import trms_rt; print(trms_rt.log_frames('run.mcap')[10].describe())\"",
+    )
+    exp.add_argument("file", type=path_arg, metavar="LOG.mcap")
+    exp.add_argument("--trial", type=int_arg(1, 10**9), action="append", help="only this trial (repeat for more)")
+    exp.add_argument("-o", "--out", type=path_arg, required=True, metavar="OUT.mat|OUT.csv|OUT.parquet")
 
     rep = sub.add_parser(
         "report",
@@ -97,6 +115,8 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         text, ok = log_info_text(args.file)
         out.write(text)
         return 0 if ok else 1
+    if args.log_command == "export":
+        return _export(args, out, err)
     rep = recover(args.src, args.dst)
     n = sum(rep["messages"].values())
     if not n:
@@ -110,6 +130,39 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     for damage in rep["damaged_chunks"]:
         err.write(f"trms-rt log recover: left out: {damage}\n")
     return 0 if n else 1
+
+
+def _export(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    from trms_rt.errors import require_extra
+    from trms_rt.logs.logread import check_mcap
+    from trms_rt.offline.export import export_log
+
+    check_mcap(args.file)
+    suffix = args.out.suffix.lower()
+    if suffix == ".parquet":
+        require_extra("pyarrow", "export", "trms-rt log export to .parquet")
+    sides = [args.out.with_name(args.out.stem + s) for s in ("-summaries.jsonl", "-config.yaml")]
+    for p in [args.out, *(sides if suffix == ".csv" else [])]:
+        check_new_file("-o", p)
+    tables = export_log(args.file, args.out, args.trial)
+    for problem in tables.problems:
+        err.write(f"trms-rt log export: skipped: {args.file}: {problem}\n")
+    missing = sorted(set(args.trial or ()) - tables.trials)
+    if missing:
+        err.write(f"trms-rt log export: no cycle of trial(s) {', '.join(map(str, missing))} in {args.file}\n")
+    if not tables.rows:
+        err.write(f"trms-rt log export: no cycle found in {args.file}; {args.out} holds only the header\n")
+    out.write(
+        f"wrote {args.out}: {tables.rows} cycles of {len(tables.trials)} trial(s)"
+        + (f" (trials {min(tables.trials)}..{max(tables.trials)})" if tables.trials else "")
+        + (
+            f", beside it {sides[0].name}" + (f" and {sides[1].name}" if tables.config_yaml else "")
+            if suffix == ".csv"
+            else ""
+        )
+        + "\n"
+    )
+    return 1 if tables.problems or missing or not tables.rows else 0
 
 
 def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
