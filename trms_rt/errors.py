@@ -67,6 +67,7 @@ _DISTRIBUTIONS = {
     "dask": ("distributed", "tune"),
     "foxglove": ("foxglove-sdk", "live"),
     "pyarrow": ("pyarrow", "export"),
+    "fmpy": ("fmpy", "fmu"),
     "pandas": ("pandas", "export"),
 }
 

@@ -32,3 +32,6 @@ class SimBackend(IoBackend):
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         self.rig.apply(command)
+
+    def close(self) -> None:
+        self.rig.close()

@@ -433,6 +433,11 @@ def cmd_evaluate(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
     cfg = load_config(args.config)
     base, _ = load_config_mapping(args.config)
+    if cfg.plant.fmu.file:
+        err.write(
+            f"trms-rt evaluate: warning: the rig is the FMU {cfg.plant.fmu.file}: the scale and structure variants "
+            "do not change it (only plant.sensing and the dead zone act on an FMU rig)\n"
+        )
     try:
         plants = plant_names(args.plants)
     except ValueError as exc:

@@ -177,28 +177,33 @@ def _read_file(p: Path) -> bytes:
         raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror}") from None
 
 
-_FILE_KEYS = (("bus", "dbc_file"), ("reference", "csv_file"))
+_FILE_KEYS = (("bus", "dbc_file"), ("reference", "csv_file"), ("plant", "fmu", "file"))
 
 
 def _anchored(data: dict[str, Any], base: Path) -> dict[str, Any]:
     """``data`` with its relative file paths made absolute against ``base`` (a copy; pure)."""
     out = dict(data)
-    for section, key in _FILE_KEYS:
-        node = out.get(section)
-        if (
-            isinstance(node, dict)
-            and isinstance(node.get(key), str)
-            and node[key]
-            and not Path(node[key]).is_absolute()
-        ):
-            out[section] = {**node, key: str(base / node[key])}
+    for *sections, key in _FILE_KEYS:
+        out = _anchor_at(out, sections, key, base)
     return out
 
 
+def _anchor_at(node: dict[str, Any], sections: list[str], key: str, base: Path) -> dict[str, Any]:
+    if sections:
+        child = node.get(sections[0])
+        if not isinstance(child, dict):
+            return node
+        return {**node, sections[0]: _anchor_at(child, sections[1:], key, base)}
+    value = node.get(key)
+    if isinstance(value, str) and value and not Path(value).is_absolute():
+        return {**node, key: str(base / value)}
+    return node
+
+
 def _anchored_defaults(merged: dict[str, Any], base: Path) -> None:
-    """A file key no layer named takes its default, relative to the first layer."""
+    """A file key no layer named takes its default, relative to the first layer (the FMU's is empty)."""
     defaults = {"bus": BusConfig().dbc_file, "reference": ReferenceConfig().csv_file}
-    for section, key in _FILE_KEYS:
+    for section, key in _FILE_KEYS[:2]:
         node = merged.setdefault(section, {})
         if (
             isinstance(node, dict)

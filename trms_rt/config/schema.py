@@ -127,6 +127,28 @@ MAX_LENGTH_M = 10.0
 
 
 @dataclass(frozen=True)
+class FmuConfig:
+    """The rig's dynamics from an FMU (FMI 2.0 co-simulation, run with fmpy) instead of the built-in model.
+
+    The FMU takes the two motor voltages and gives the angles and rotor speeds; it is stepped at
+    ``plant.integration_rate_hz``, and the sensing (delays, noise, quantisation, tacho bias) and the
+    motor dead zone act on top as on the built-in plant (docs/design.md, "The lab's own plant model").
+    """
+
+    file: str = spec("", unit="path of the .fmu (relative: to the config file); empty = the built-in model")
+    input_tail: str = spec("u_tail", unit="the FMU's input variable for the tail motor voltage, V")
+    input_main: str = spec("u_main", unit="the FMU's input variable for the main motor voltage, V")
+    output_yaw: str = spec("yaw", unit="the FMU's output variable for the yaw angle, rad")
+    output_pitch: str = spec("pitch", unit="the FMU's output variable for the pitch angle, rad")
+    output_tail: str = spec("omega_tail", unit="the FMU's output variable for the tail rotor speed, rad/s")
+    output_main: str = spec("omega_main", unit="the FMU's output variable for the main rotor speed, rad/s")
+    start_yaw: str = spec(
+        "yaw0", unit="the FMU's parameter set to a trial's start yaw, rad, before its initialisation (empty = none)"
+    )
+    start_pitch: str = spec("pitch0", unit="the FMU's parameter set to a trial's start pitch, rad (empty = none)")
+
+
+@dataclass(frozen=True)
 class PlantConfig:
     """TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table."""
 
@@ -163,6 +185,7 @@ class PlantConfig:
     tail_rotor: RotorConfig = field(default_factory=_tail_rotor)
     sensing: SensingConfig = field(default_factory=SensingConfig)
     structure: StructureConfig = field(default_factory=StructureConfig)
+    fmu: FmuConfig = field(default_factory=FmuConfig)
     # model choices (docs/design.md §8)
     gyroscopic: str = spec("yaw_rate", choices=("yaw_rate", "paper_literal", "off"))
     coriolis: str = spec("christoffel", choices=("christoffel", "paper_literal"))

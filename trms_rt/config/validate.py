@@ -209,6 +209,11 @@ def _check_reference(cfg: Config, errors: list[str]) -> None:
             )
     if cfg.reference.kind == "csv" and not cfg.reference.csv_file:
         errors.append("reference.csv_file: empty; kind csv needs a file with columns t_s,yaw_rad,pitch_rad")
+    if cfg.plant.fmu.file and cfg.plant.actuator == "ideal_torque":
+        errors.append(
+            f"plant.fmu.file {cfg.plant.fmu.file!r} with plant.actuator 'ideal_torque': an FMU rig takes the motor "
+            "voltages; use plant.actuator 'rotor' (the default)"
+        )
 
 
 def _check_settle_plan(cfg: Config, errors: list[str]) -> None:

@@ -24,6 +24,7 @@ from trms_rt.runtime.homing import HomingStart, home
 from trms_rt.runtime.stops import measurement_stop
 from trms_rt.runtime.trials import Scenario, reference_samples
 from trms_rt.signals import Measurement
+from trms_rt.sim.fmu import builtin
 from trms_rt.sim.rig import SimulatedRig
 
 
@@ -48,7 +49,7 @@ class ModelTrial:
 
 def model_start(sc: Scenario, seed: int, pose_rad: tuple[float, float]) -> ModelTrial:
     """The model rig reset at ``pose_rad`` with noise ``seed``, homed as ``run_trial`` homes it."""
-    backend = SimBackend(sc.cfg, seed)
+    backend = SimBackend(builtin(sc.cfg), seed)  # an FMU is the rig; the model is the built-in one
     backend.begin_trial(pose_rad, 0)
     sample = backend.read(0)
     ctrl = initial_controller_state(sample.measurement)

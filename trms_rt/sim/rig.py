@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import collections
 import math
+import weakref
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +20,9 @@ from trms_rt.control.model import derive_parameters
 from trms_rt.errors import PlantDiverged
 from trms_rt.signals import Measurement
 from trms_rt.sim.plant import PlantState, advance, angle_resolution_rad, measure, rest_state
+
+if TYPE_CHECKING:
+    from trms_rt.sim.fmu import FmuPlant
 
 Command = tuple[float, float]  # [tail, main] V (torques N·m for an ideal-torque plant)
 
@@ -47,7 +52,17 @@ class SimulatedRig:
         s = cfg.plant.sensing
         self.sigma = np.array([s.angle_noise_rad, s.angle_noise_rad, s.tacho_noise_rad_s, s.tacho_noise_rad_s])
         self.n_samples = round(cfg.trial.duration_s / ts) + 1
+        self.fmu: FmuPlant | None = None
+        if cfg.plant.fmu.file:  # the lab's own model as the dynamics; the sensing below acts on it alike
+            from trms_rt.sim.fmu import FmuPlant
+
+            self.fmu = FmuPlant(cfg.plant.fmu, self.dt_s)
+            self._free_fmu = weakref.finalize(self, self.fmu.close)  # whoever drops the rig frees the instance
+            # not at interpreter exit: an FMU that embeds Python (pythonfmu) corrupts the heap when freed then
+            self._free_fmu.atexit = False
         self.state: PlantState = rest_state(*cfg.trial.initial_angles_rad)
+        if self.fmu is not None:
+            self.state = self.fmu.reset(cfg.trial.initial_angles_rad)
         self.noise: list[list[float]] = []
         self.k = 0  # samples taken in this trial
         self.cmd: Command = (0.0, 0.0)
@@ -66,6 +81,8 @@ class SimulatedRig:
     def reset(self, pose_rad: tuple[float, float] | None, wall_s: float | None = None) -> None:
         """Start a trial at rest at ``pose_rad`` (None: go on from the current state); draws its noise."""
         self.state = rest_state(*pose_rad) if pose_rad is not None else self.state._replace(t=0.0)
+        if self.fmu is not None and pose_rad is not None:
+            self.state = self.fmu.reset(pose_rad)
         self.noise = (self.rng.standard_normal((self.n_samples, 4)) * self.sigma).tolist()
         self.k = 0
         self._clear()
@@ -82,6 +99,8 @@ class SimulatedRig:
 
     def _advanced(self, first: Command, then: Command, substeps: int, switch: int) -> PlantState:
         """:func:`advance` from the current state; :class:`PlantDiverged` when it leaves the finite numbers."""
+        if self.fmu is not None:
+            return self.fmu.advance(first, then, substeps, switch)._replace(t=self.state.t + substeps * self.dt_s)
         try:
             state = advance(self.params, self.state, first, then, self.dt_s, substeps, switch, self.ideal)
         except (ValueError, OverflowError):  # cos(inf), exp overflow: the same divergence, caught one substep on
@@ -140,13 +159,24 @@ class SimulatedRig:
             self._pending.append((wall_s + self.actuation_delay_s, command))
 
     def copy(self) -> SimulatedRig:
-        """An independent copy mid-trial, to run on from here (the trial's noise draws are shared: read only)."""
+        """An independent copy mid-trial, to run on from here (the trial's noise draws are shared: read only).
+
+        Not of an FMU rig: an FMU's state is its own (the planner plans on the built-in model).
+        """
+        if self.fmu is not None:
+            raise TypeError("an FMU rig cannot be copied: plan on the built-in model (trms_rt.sim.fmu.builtin)")
         out = SimulatedRig.__new__(SimulatedRig)
         out.__dict__.update(self.__dict__)
         out._applied = self._applied.copy()
         out._sampled = self._sampled.copy()
         out._pending = self._pending.copy()
         return out
+
+    def close(self) -> None:
+        """Free the FMU instance, if the dynamics are one."""
+        if self.fmu is not None:
+            self._free_fmu()
+            self.fmu = None
 
     def zero(self) -> None:
         """Outputs to 0 V at once, the delayed commands included (a node's timeout or e-stop)."""
