@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import threading
 import time
 from collections import Counter as Tally
 
@@ -69,6 +70,26 @@ def open_bus(cfg: Config):
         ) from None
 
 
+def heard_but_unusable(stats: Tally[str], name: str) -> str:
+    """What was heard of frame ``name`` that could not be used (bad CRC, wrong length), for a message; or ''."""
+    crc, length = stats[f"{name}:wrong_crc_waiting"], stats["rx:wrong_length"]
+    if crc:
+        return (
+            f"{crc} {name} frame(s) of the right ID were heard, every one with a bad CRC: the node's E2E "
+            "differs from docs/protocol.md (the data ID's byte order, low byte first; CRC-8 SAE J1850 with start "
+            "value 0x00 and no final XOR; the counter in byte 1's low nibble), or it uses another data ID"
+        )
+    if length:
+        return (
+            f"{length} frame(s) of a known ID were heard with the wrong length: the node's DBC differs from "
+            "trms.dbc (check the frames' DLC)"
+        )
+    return ""
+
+
+RESYNC_CYCLES = 3  # cycles agreeing on a new angles/rotor counter difference before it is taken
+
+
 class CanBackend(IoBackend):
     """Controller side of the fieldbus."""
 
@@ -99,15 +120,23 @@ class CanBackend(IoBackend):
         self._fault: str | None = None
         self._last_node_hb = time.monotonic()
         self._pair_offset: int | None = None
-        self._last_hb = 0.0
         self.hb_period_s = cfg.bus.heartbeat_period_s or self.proto.frames["HB_CONTROLLER"].cycle_s
+        # HB_CONTROLLER on its own thread: on schedule whatever the loop does (plans, homes, starts up,
+        # waits for a log); a node that supervises it faulted on 1-2 s gaps during planning
+        self._hb_state: int = NMT_OPERATIONAL
+        self._send_lock = threading.Lock()  # the heartbeat thread and the loop share the bus and counters
+        self._hb_stop = threading.Event()
+        self._hb_thread = threading.Thread(target=self._heartbeats, name="trms-rt-heartbeat", daemon=True)
+        self._pair_vote: tuple[int, int] = (-1, 0)  # (new angles/rotor counter difference, cycles agreeing)
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
         self._boot_candidate: tuple[int, int] | None = None  # (boot count, counter) of an unconfirmed reboot
         self._reset_acked: bool | None = None  # None: not known yet; False: this node does not acknowledge
         self.reset_ack_s: float | None = None  # EMU_RESET → its acknowledgement, last trial
+        self._hb_thread.start()
         try:
             self.wait_for_node(cfg.bus.node_wait_s)
         except BaseException:
+            self._stop_heartbeats()
             if bus is None:  # ours to close
                 self.bus.shutdown()
             raise
@@ -116,27 +145,42 @@ class CanBackend(IoBackend):
 
     def _send(self, name: str, values: dict) -> bool:
         f = self.proto.frames[name]
-        try:
-            data = self.proto.encode(name, values, self.tx_counter[name])
-        except ValueError:
-            self._stats["not_sent_out_of_range"] += 1
-            return False
-        self.tx_counter[name] = next_counter(self.tx_counter[name])
-        if name == "CMD":
-            self._sent_arm.append(values["Arm"])  # an Arm member: no conversion on the cycle path
-        msg = self._can.Message(arbitration_id=f.frame_id, data=data, is_extended_id=False)
-        try:
-            self.bus.send(msg, timeout=self.cfg.bus.send_timeout_s)
-        except self._can.CanError:
-            self._stats["send_failed"] += 1
-            return False
+        with self._send_lock:
+            try:
+                data = self.proto.encode(name, values, self.tx_counter[name])
+            except ValueError:
+                self._stats["not_sent_out_of_range"] += 1
+                return False
+            self.tx_counter[name] = next_counter(self.tx_counter[name])
+            if name == "CMD":
+                self._sent_arm.append(values["Arm"])  # an Arm member: no conversion on the cycle path
+            msg = self._can.Message(arbitration_id=f.frame_id, data=data, is_extended_id=False)
+            try:
+                self.bus.send(msg, timeout=self.cfg.bus.send_timeout_s)
+            except self._can.CanError:
+                self._stats["send_failed"] += 1
+                return False
         return True
 
-    def _heartbeat(self, state: int, force: bool = False) -> None:
-        now = time.monotonic()
-        if force or now >= self._last_hb + self.hb_period_s:
-            self._last_hb = heartbeat_slot(self._last_hb, now, self.hb_period_s)
+    def _heartbeat(self, state: int, force: bool = False) -> None:  # an Nmt member or its value
+        """The state the heartbeat thread sends; ``force``: stop the thread and send this one now (the last)."""
+        self._hb_state = state
+        if force:
+            self._stop_heartbeats()
             self._send("HB_CONTROLLER", {"State": state})
+
+    def _heartbeats(self) -> None:
+        """HB_CONTROLLER every ``hb_period_s`` on a fixed schedule until stopped (its own thread)."""
+        slot = time.monotonic()
+        while not self._hb_stop.is_set():
+            self._send("HB_CONTROLLER", {"State": self._hb_state})
+            slot = heartbeat_slot(slot, time.monotonic(), self.hb_period_s)
+            self._hb_stop.wait(max(0.0, slot - time.monotonic()))
+
+    def _stop_heartbeats(self) -> None:
+        self._hb_stop.set()
+        if self._hb_thread.is_alive() and self._hb_thread is not threading.current_thread():
+            self._hb_thread.join(timeout=1.0)
 
     def _handle_heartbeat(self, d) -> None:
         self.e2e["HB_IONODE"], status, _ = e2e_check(
@@ -235,10 +279,14 @@ class CanBackend(IoBackend):
                 self._handle_heartbeat(d)
                 if d.crc_ok:
                     return
+                self._stats["HB_IONODE:wrong_crc_waiting"] += 1
         raise BusError(
-            f"no I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
+            f"no valid I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
             f"{self.cfg.bus.interface}:{self.cfg.bus.channel} within {timeout_s:g} s; "
-            "is the node (or `trms-rt emulate`) running on that bus?"
+            + (
+                heard_but_unusable(self._stats, "HB_IONODE")
+                or "is the node (or `trms-rt emulate`) running on that bus?"
+            )
         )
 
     # ------------------------------------------------------------------ IoBackend
@@ -317,20 +365,25 @@ class CanBackend(IoBackend):
         commanded = self._commanded()
         t_sync = time.perf_counter()
         sync_ns = time.monotonic_ns()
-        self.bus.send(
-            self._can.Message(
-                arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}), is_extended_id=False
-            )
+        sync = self._can.Message(
+            arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}), is_extended_id=False
         )
+        with self._send_lock:
+            self.bus.send(sync)
         candidates: list = []  # valid MEAS_ANGLES frames of this cycle's window
         rotor = angles = None
         status = "ok"
+        answered: set[str] = set()  # kinds of which a frame arrived after this SYNC, usable or not
         end = t_sync + self.timeout
         while True:
             if rotor is not None and candidates:
                 angles = self._pair(candidates, rotor)
                 if angles is not None:
                     break
+            if self.lockstep and len(answered) == 2:  # both answered, not usably: waiting brings nothing
+                self._stats[f"cycle:{status if status != 'ok' else 'stale'}"] += 1
+                status = status if status != "ok" else "stale"
+                break
             left = end - time.perf_counter()
             if left <= 0:
                 if status == "ok":
@@ -354,6 +407,7 @@ class CanBackend(IoBackend):
             self._stats[f"{d.name}:{st.value}"] += 1
             if lost:
                 self._stats[f"{d.name}:lost_frames"] += lost
+            answered.add(d.name)
             if not st.usable:
                 status = status if status != "ok" else st.value
                 continue
@@ -366,8 +420,10 @@ class CanBackend(IoBackend):
                 status = status if status != "ok" else "too_old"
                 continue
             if d.name == "MEAS_ROTOR":
-                if d.values["Cycle"] != tag:  # answers an older SYNC: stale
+                if d.values["Cycle"] != tag:  # answers an older SYNC: stale, not this one's answer
                     self._stats["MEAS_ROTOR:stale_cycle"] += 1
+                    if rotor is None:
+                        answered.discard(d.name)
                     continue
                 rotor = d
             else:
@@ -421,9 +477,12 @@ class CanBackend(IoBackend):
     def _pair(self, candidates: list[Decoded], rotor: Decoded) -> Decoded | None:
         """The angles frame sampled at the same SYNC as ``rotor`` (which carries the cycle tag).
 
-        The node advances both frames' alive counters once per SYNC, so their difference is
-        constant; an angles frame with another difference was sampled at another SYNC (delayed,
-        reordered): stale, never used. The difference is learned from the first pair of a trial.
+        Each frame kind's alive counter advances once per frame of that kind sent, and the node
+        sends both once per SYNC, so their difference is constant; an angles frame with another
+        difference was sampled at another SYNC (delayed, reordered): stale, never used. The
+        difference is learned from the first pair of a trial and re-learned when
+        :data:`RESYNC_CYCLES` cycles in a row each had one angles frame with the same new
+        difference (a node that skipped a frame of one kind; docs/protocol.md, "Counters").
         """
         if self._pair_offset is None:
             self._pair_offset = (candidates[-1].counter - rotor.counter) % COUNTER_MODULO
@@ -432,8 +491,18 @@ class CanBackend(IoBackend):
                 stale = len(candidates) - 1
                 if stale:
                     self._stats["MEAS_ANGLES:stale"] += stale
+                self._pair_vote = (-1, 0)
                 return c
-        return None
+        if len(candidates) != 1:
+            return None
+        offset = (candidates[0].counter - rotor.counter) % COUNTER_MODULO
+        votes = self._pair_vote[1] + 1 if self._pair_vote[0] == offset else 1
+        self._pair_vote = (offset, votes)
+        if votes < RESYNC_CYCLES:
+            return None
+        self._stats["MEAS_ANGLES:resynchronised"] += 1
+        self._pair_offset, self._pair_vote = offset, (-1, 0)
+        return candidates[0]
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
         u_t, u_m = command
@@ -460,4 +529,5 @@ class CanBackend(IoBackend):
             self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": 0, "VoltageTail": 0.0, "VoltageMain": 0.0})
             self._heartbeat(NMT_STOPPED, force=True)
         finally:
+            self._stop_heartbeats()
             self.bus.shutdown()

@@ -191,10 +191,18 @@ class NodeChecker:
                     first = next(i for i, h in enumerate(self.heartbeats) if h.crc_ok and h.state == Nmt.BOOTUP)
                     self.heartbeats = self.heartbeats[first:]
                 return
+        bad = sum(not h.crc_ok for h in self.heartbeats)
+        why = (
+            f"{bad} HB_IONODE frame(s) of the right ID were heard, every one with a bad CRC: the node's E2E differs "
+            "from docs/protocol.md (the data ID's byte order, low byte first; CRC-8 SAE J1850 with start value 0x00 "
+            "and no final XOR), or it uses another data ID"
+            if bad and not any(h.crc_ok for h in self.heartbeats)
+            else "is the node powered and on this bus, at the DBC's bit rate?"
+        )
         raise NoNode(
             f"no {'boot-up' if self.wait_boot else 'valid'} HB_IONODE (0x"
             f"{self.proto.frames['HB_IONODE'].frame_id:X}) on {self.cfg.bus.interface}:{self.cfg.bus.channel} "
-            f"within {wait:g} s (bus.node_wait_s); is the node powered and on this bus, at the DBC's bit rate?"
+            f"within {wait:g} s (bus.node_wait_s); {why}"
         )
 
     def run(self) -> CheckTrace:
