@@ -142,3 +142,40 @@ def test_a_node_whose_heartbeats_fail_the_crc_is_named_so(make_config):
         stop.set()
         t.join(2)
         bus.shutdown()
+
+
+def test_every_cmd_carries_the_sync_it_answers_homing_included(make_config, node):
+    from trms_rt.planning.planner import planner_for  # noqa: F401  (the runtime's own import path)
+    from trms_rt.runtime.trials import iterate_trials
+
+    cfg = bus_cfg(
+        make_config,
+        emulator={"mode": "lockstep"},
+        home={"max_s": 3.0},
+        trial={"duration_s": 2.0, "step_bounds": []},
+        reference={"period_s": 2.0},
+    )
+    node(cfg)
+    proto = Protocol.for_config(cfg)
+    listen = can.Bus(interface="virtual", channel=cfg.bus.channel)
+    sync_id, cmd_id = proto.frames["SYNC"].frame_id, proto.frames["CMD"].frame_id
+    b = CanBackend(cfg)
+    try:
+        results = list(iterate_trials(cfg, 2, backend=b))
+        assert len(results) == 2
+    finally:
+        b.close()
+    last_sync, syncs, bad, cmds = None, [], [], 0
+    while (msg := listen.recv(0)) is not None:  # what the run left queued (then only heartbeats come)
+        if msg.arbitration_id == sync_id:
+            last_sync = proto.decode(sync_id, msg.data).values["Cycle"]
+            syncs.append(last_sync)
+        elif msg.arbitration_id == cmd_id and last_sync is not None:
+            cmds += 1
+            cycle = proto.decode(cmd_id, msg.data).values["Cycle"]
+            if cycle != last_sync:
+                bad.append((last_sync, cycle))
+    listen.shutdown()
+    assert cmds > 400 and not bad, bad[:10]
+    steps = [b2 - a for a, b2 in zip(syncs, syncs[1:])]
+    assert 2 not in steps  # no SYNC number skipped (homing's first SYNC is the arming SYNC + 1)

@@ -127,7 +127,8 @@ class CanBackend(IoBackend):
         self._send_lock = threading.Lock()  # the heartbeat thread and the loop share the bus and counters
         self._hb_stop = threading.Event()
         self._hb_thread = threading.Thread(target=self._heartbeats, name="trms-rt-heartbeat", daemon=True)
-        self._pair_vote: tuple[int, int] = (-1, 0)  # (new angles/rotor counter difference, cycles agreeing)
+        self._pair_vote: tuple[int, int] = (-1, 0)
+        self._sync_tag = 0  # the cycle of the last SYNC sent: what every CMD carries (docs/protocol.md)  # (new angles/rotor counter difference, cycles agreeing)
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
         self._boot_candidate: tuple[int, int] | None = None  # (boot count, counter) of an unconfirmed reboot
         self._reset_acked: bool | None = None  # None: not known yet; False: this node does not acknowledge
@@ -293,7 +294,7 @@ class CanBackend(IoBackend):
 
     def begin_trial(self, pose_rad: tuple[float, float] | None, trial: int) -> None:
         # disarmed before the reset: the node never carries an armed state into a new trial
-        self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": 0, "VoltageTail": 0.0, "VoltageMain": 0.0})
+        self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": self._sync_tag, "VoltageTail": 0.0, "VoltageMain": 0.0})
         self._sent_arm.clear()
         keep = pose_rad is None
         yaw, pitch = pose_rad if pose_rad is not None else (0.0, 0.0)
@@ -361,7 +362,7 @@ class CanBackend(IoBackend):
     def read(self, cycle: int) -> Sample:  # noqa: C901  (19-22 branches; the one function left to split in its module)
         """Send SYNC for ``cycle`` and collect its measurement frames (the caller paces real time)."""
         self._heartbeat(NMT_OPERATIONAL)
-        tag = cycle & 0xFFFF
+        tag = self._sync_tag = cycle & 0xFFFF
         commanded = self._commanded()
         t_sync = time.perf_counter()
         sync_ns = time.monotonic_ns()
@@ -505,6 +506,7 @@ class CanBackend(IoBackend):
         return candidates[0]
 
     def write(self, cycle: int, command: tuple[float, float]) -> None:
+        """CMD armed with ``command``; its Cycle is the last SYNC's (the one it answers), whatever ``cycle`` says."""
         u_t, u_m = command
         if not (math.isfinite(u_t) and math.isfinite(u_m)):
             self._stats["non_finite_command"] += 1
@@ -514,7 +516,7 @@ class CanBackend(IoBackend):
             "CMD",
             {
                 "Arm": ARM_ARMED,
-                "Cycle": cycle & 0xFFFF,
+                "Cycle": self._sync_tag,
                 "VoltageTail": min(lim, max(-lim, u_t)),
                 "VoltageMain": min(lim, max(-lim, u_m)),
             },
@@ -522,11 +524,11 @@ class CanBackend(IoBackend):
 
     def idle(self, cycle: int) -> None:
         self._heartbeat(NMT_OPERATIONAL)
-        self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": cycle & 0xFFFF, "VoltageTail": 0.0, "VoltageMain": 0.0})
+        self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": self._sync_tag, "VoltageTail": 0.0, "VoltageMain": 0.0})
 
     def close(self) -> None:
         try:
-            self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": 0, "VoltageTail": 0.0, "VoltageMain": 0.0})
+            self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": self._sync_tag, "VoltageTail": 0.0, "VoltageMain": 0.0})
             self._heartbeat(NMT_STOPPED, force=True)
         finally:
             self._stop_heartbeats()

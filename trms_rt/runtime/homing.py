@@ -74,7 +74,8 @@ def home_feedforward(
 @dataclass(frozen=True)
 class HomingStart:
     """Where homing starts: the pose to reach, and the controller state, measurement and wake time of the
-    cycle the trial would start with; ``first_tag`` is the bus cycle number of the first homing cycle."""
+    cycle the trial would start with; ``first_tag`` is the bus cycle of that sample (its SYNC; the first
+    homing CMD answers it)."""
 
     pose_rad: tuple[float, float]
     ctrl: ControllerState

@@ -331,14 +331,14 @@ def _start(run: _Trial, start_pose: tuple[float, float] | None) -> TrialRecord |
         sc.cfg,
         sc.controller,
         io,
-        HomingStart(pose, run.ctrl, run.sample, run.wake, run.waited + 1),
+        HomingStart(pose, run.ctrl, run.sample, run.wake, run.waited),  # its first CMD answers SYNC waited
         run.trial,
         run.t0_ns,
     )
     run.t0_ns += homed.cycles * round(sc.cfg.control.sample_time_s * 1e9)  # the trial's times follow homing's
     if homed.stop is not None:
         ramp = 0.0 if homed.stop.immediate else sc.cfg.loop.safe_stop_ramp_s
-        safe_stop(io.backend, io.loop, homed.last_command, ramp, run.waited + 1 + homed.cycles)
+        safe_stop(io.backend, io.loop, homed.last_command, ramp, run.waited + homed.cycles)
         rec = _record(sc, run.learn, [homed.sample.measurement], [], run.feedforward, homed.reason)
         rec.stop = homed.stop
         if io.recorder is not None:
