@@ -75,7 +75,7 @@ def heard_but_unusable(stats: Tally[str], name: str) -> str:
     crc, length = stats[f"{name}:wrong_crc_waiting"], stats["rx:wrong_length"]
     if crc:
         return (
-            f"{crc} {name} frame(s) of the right ID were heard, every one with a bad CRC: the node's E2E "
+            f"{crc} {name} frame(s) of the right ID were heard, every one with a bad CRC (none valid): the node's E2E "
             "differs from docs/protocol.md (the data ID's byte order, low byte first; CRC-8 SAE J1850 with start "
             "value 0x00 and no final XOR; the counter in byte 1's low nibble), or it uses another data ID"
         )
@@ -224,6 +224,15 @@ class CanBackend(IoBackend):
         self.node_boot_count = boot
         self._boot_candidate = None
 
+    def _reboot_hint(self) -> str:
+        """Why a node may not be doing what it was told: a reboot its heartbeat announced once (unconfirmed)."""
+        if self._boot_candidate is None:
+            return ""
+        return (
+            f" (its heartbeat announced boot count {self._boot_candidate[0]} after {self.node_boot_count}: "
+            "the node rebooted, once heard)"
+        )
+
     def _receive(self, msg):
         """Decode a received message, or None (counted) for anything that is not the node's frame.
 
@@ -282,7 +291,7 @@ class CanBackend(IoBackend):
                     return
                 self._stats["HB_IONODE:wrong_crc_waiting"] += 1
         raise BusError(
-            f"no valid I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
+            f"no I/O node heartbeat (HB_IONODE, 0x{self.ids['HB_IONODE']:X}) on "
             f"{self.cfg.bus.interface}:{self.cfg.bus.channel} within {timeout_s:g} s; "
             + (
                 heard_but_unusable(self._stats, "HB_IONODE")
@@ -439,7 +448,7 @@ class CanBackend(IoBackend):
             if problem is not None:
                 self._stats["node:nonconforming"] += 1
                 if self._fault is None:
-                    self._fault = problem
+                    self._fault = problem + self._reboot_hint()
             m = Measurement(
                 angles.values["Yaw"], angles.values["Pitch"], rotor.values["OmegaTail"], rotor.values["OmegaMain"]
             )

@@ -314,6 +314,7 @@ class IoNode:
     def reboot(self) -> None:
         self.boot_count += 1
         self._boot()
+        self.heartbeat(force=True)  # the boot-up heartbeat at once, as a CANopen node announces its boot
         self.event("reboot", boot_count=self.boot_count)
         self.heartbeat(force=True)
 
