@@ -30,10 +30,9 @@ def run(*argv: str) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
-def build(src: Path, out_dir: Path) -> Path:
-    script = "import sys; from pythonfmu.__main__ import cli_main; sys.argv = sys.argv[1:]; cli_main()"
+def build(src: Path, out_dir: Path, tool: str = "pythonfmu") -> Path:
     got = subprocess.run(
-        [sys.executable, "-c", script, "pythonfmu", "build", "-f", str(src), "-d", str(out_dir)],
+        [sys.executable, "-m", tool, "build", "-f", str(src), "-d", str(out_dir)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -73,6 +72,19 @@ def test_an_fmu_of_the_built_in_model_gives_its_trials(fmu, tmp_path):
     print(f"10 trials: built-in {t_builtin:.2f} s, FMU {t_fmu:.2f} s ({t_fmu / t_builtin:.1f}x)")
 
 
+def test_an_fmi3_fmu_of_the_built_in_model_gives_its_trials(tmp_path):
+    pytest.importorskip("pythonfmu3", reason="pythonfmu3 is not installed (pip install pythonfmu3): it builds the FMU")
+    fmu3 = build(ROOT / "tests" / "fmu" / "TrmsPlant3.py", tmp_path, tool="pythonfmu3")
+    code, builtin, err = run("simulate", "-c", CFG, "-n", "3", "--json", "--no-progress")
+    assert code == 0, err
+    code, on_fmu, err = run("simulate", "-c", CFG, "-c", overlay(tmp_path, fmu3), "-n", "3", "--json", "--no-progress")
+    assert code == 0, err
+    a, b = ratios(builtin), ratios(on_fmu)
+    assert len(a) == len(b) == 9
+    for x, y in zip(a, b):
+        assert (x is None) == (y is None) and (x is None or y == pytest.approx(x, rel=0.01)), (a, b)
+
+
 @pytest.mark.hil
 @pytest.mark.slow
 def test_the_emulated_node_runs_the_fmu_behind_the_bus(fmu, tmp_path):
@@ -104,12 +116,12 @@ def test_a_file_that_is_not_a_usable_fmu_is_a_clear_error(fmu, tmp_path):
         tmp_path / "me.fmu",
         lambda x: x.replace("<CoSimulation", "<ModelExchange").replace("</CoSimulation>", "</ModelExchange>"),
     )
-    fmi3 = rewritten(fmu, tmp_path / "fmi3.fmu", lambda x: x.replace('fmiVersion="2.0"', 'fmiVersion="3.0"'))
+    fmi1 = rewritten(fmu, tmp_path / "fmi1.fmu", lambda x: x.replace('fmiVersion="2.0"', 'fmiVersion="1.0"'))
     cases = [
         (overlay(tmp_path, tmp_path / "missing.fmu"), "no such file"),
         (overlay(tmp_path, not_zip), "not an FMU"),
         (overlay(tmp_path, me), "model exchange only"),
-        (overlay(tmp_path, fmi3), "FMI 3.0"),
+        (overlay(tmp_path, fmi1), "FMI 1.0; trms-rt runs FMI 2.0 and 3.0"),
         (overlay(tmp_path, fmu, output_yaw="psi"), "plant.fmu.output_yaw 'psi': TrmsPlant.fmu has no such variable"),
         (overlay(tmp_path, fmu, input_tail="yaw"), "plant.fmu.input_tail 'yaw': a output Real"),
     ]

@@ -128,7 +128,7 @@ MAX_LENGTH_M = 10.0
 
 @dataclass(frozen=True)
 class FmuConfig:
-    """The rig's dynamics from an FMU (FMI 2.0 co-simulation, run with fmpy) instead of the built-in model.
+    """The rig's dynamics from an FMU (FMI 2.0 or 3.0 co-simulation, run with fmpy) instead of the built-in model.
 
     The FMU takes the two motor voltages and gives the angles and rotor speeds; it is stepped at
     ``plant.integration_rate_hz``, and the sensing (delays, noise, quantisation, tacho bias) and the

@@ -149,7 +149,7 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
     stribeck_ratio: [1, 1]  # float >= 1 <= 10 [[yaw, pitch]: friction at rest over the Coulomb friction (Stribeck); 1 = Coulomb only]; default [1, 1]
     stribeck_speed_rad_s: [0.05, 0.05]  # float >= 0.0001 <= 10 [rad/s [yaw, pitch] over which the static friction decays]; default [0.05, 0.05]
     pitch_offset_rad: 0  # float >= -0.5 <= 0.5 [rad: the beam's centre of mass turned by this about the pitch axis (another hover pitch)]; default 0
-  fmu:  # The rig's dynamics from an FMU (FMI 2.0 co-simulation, run with fmpy) instead of the built-in model.
+  fmu:  # The rig's dynamics from an FMU (FMI 2.0 or 3.0 co-simulation, run with fmpy) instead of the built-in model.
     file: ""  # str [path of the .fmu (relative: to the config file); empty = the built-in model]; default ""
     input_tail: "u_tail"  # str [the FMU's input variable for the tail motor voltage, V]; default "u_tail"
     input_main: "u_main"  # str [the FMU's input variable for the main motor voltage, V]; default "u_main"

@@ -1,17 +1,19 @@
 """The rig's dynamics from an FMU (``plant.fmu.file``): the lab's own plant model, run with fmpy.
 
-An FMI 2.0 co-simulation FMU (Simulink, OpenModelica, Dymola and pythonfmu export them) takes the
+An FMI 2.0 or 3.0 co-simulation FMU (Simulink, OpenModelica, Dymola, pythonfmu and pythonfmu3
+export them) takes the
 two motor voltages and gives the angles and rotor speeds. :class:`FmuPlant` steps it once per
 integration substep (``plant.integration_rate_hz``), so the actuation delay switches the command
 within a control period exactly as on the built-in plant, and :class:`~trms_rt.sim.rig.SimulatedRig`
 puts the same sensing on top. Everything wrong with the file — not an FMU, model exchange only,
-FMI 3.0, a mapped variable missing or of the wrong causality, a failed step — is a
+another FMI version, a mapped variable missing or of the wrong causality, a failed step — is a
 :class:`~trms_rt.errors.ConfigError` naming the key and the fix.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import shutil
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -67,10 +69,10 @@ def _description(path: Path) -> Any:
     if not zipfile.is_zipfile(path):
         raise ConfigError(f"plant.fmu.file {str(path)!r}: not an FMU (an FMU is a zip file with modelDescription.xml)")
     version = _fmi_version(path)
-    if not version.startswith("2."):
+    if not version.startswith(("2.", "3.")):
         raise ConfigError(
-            f"plant.fmu.file {str(path)!r}: FMI {version or '(no fmiVersion)'}; trms-rt runs FMI 2.0 co-simulation "
-            "FMUs: export the model as FMI 2.0 co-simulation"
+            f"plant.fmu.file {str(path)!r}: FMI {version or '(no fmiVersion)'}; trms-rt runs FMI 2.0 and 3.0 "
+            "co-simulation FMUs: export the model as one of them"
         )
     try:
         md = read_model_description(str(path), validate=False)
@@ -79,7 +81,7 @@ def _description(path: Path) -> Any:
     if md.coSimulation is None:
         raise ConfigError(
             f"plant.fmu.file {str(path)!r}: model exchange only; trms-rt steps co-simulation FMUs (the FMU brings "
-            "its solver): export the model as FMI 2.0 co-simulation"
+            "its solver): export the model as FMI 2.0 or 3.0 co-simulation"
         )
     return md
 
@@ -101,10 +103,10 @@ def _references(md: Any, fmu: FmuConfig, path: Path) -> dict[str, int]:
                 f"plant.fmu.{key} {name!r}: {path.name} has no such variable; its {'/'.join(causalities)} "
                 f"variables: {near}"
             )
-        if v.type != "Real" or v.causality not in causalities:
+        if v.type not in ("Real", "Float64") or v.causality not in causalities:
             raise ConfigError(
-                f"plant.fmu.{key} {name!r}: a {v.causality} {v.type} in {path.name}; it must be a Real "
-                f"{' or '.join(causalities)}"
+                f"plant.fmu.{key} {name!r}: a {v.causality} {v.type} in {path.name}; it must be a Real (FMI 2) or "
+                f"Float64 (FMI 3) {' or '.join(causalities)}"
             )
         refs[key] = v.valueReference
     return refs
@@ -123,26 +125,40 @@ class FmuPlant:
 
     def __init__(self, fmu: FmuConfig, dt_s: float) -> None:
         from fmpy import extract
-        from fmpy.fmi2 import FMU2Slave
 
         path = Path(fmu.file)
         md = _description(path)
         self.refs = _references(md, fmu, path)
         self.name = path.name
         self.dt_s = dt_s
+        self.fmi3 = str(md.fmiVersion).startswith("3.")
         self._unzipped = extract(str(path))
         try:
-            self.slave = FMU2Slave(
-                guid=md.guid,
-                unzipDirectory=self._unzipped,
-                modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName="trms_rig",
-            )
-            self.slave.instantiate(loggingOn=False)
+            if self.fmi3:
+                from fmpy.fmi3 import FMU3Slave
+
+                self.slave: Any = FMU3Slave(
+                    guid=md.guid,
+                    unzipDirectory=self._unzipped,
+                    modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="trms_rig",
+                )
+                self.slave.instantiate(loggingOn=False)
+                self._set, self._get = self.slave.setFloat64, self.slave.getFloat64
+            else:
+                from fmpy.fmi2 import FMU2Slave
+
+                self.slave = FMU2Slave(
+                    guid=md.guid,
+                    unzipDirectory=self._unzipped,
+                    modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="trms_rig",
+                )
+                self.slave.instantiate(loggingOn=False)
+                self._set, self._get = self.slave.setReal, self.slave.getReal
         except Exception as exc:
-            raise ConfigError(
-                f"plant.fmu.file {str(path)!r}: the FMU does not instantiate on this machine ({exc})"
-            ) from None
+            shutil.rmtree(self._unzipped, ignore_errors=True)
+            raise ConfigError(f"plant.fmu.file {str(path)!r}: the FMU does not instantiate on this machine ({exc})") from None
         self._inputs = [self.refs[k] for k in INPUTS]
         self._outputs = [self.refs[k] for k in OUTPUTS]
         self.t_s = 0.0
@@ -150,14 +166,19 @@ class FmuPlant:
 
     def reset(self, pose_rad: tuple[float, float]) -> PlantState:
         """The FMU re-initialised at rest at ``pose_rad`` (its start parameters set); the state it reports."""
+        starts = [(self.refs[k], float(v)) for k, v in zip(STARTS, pose_rad) if k in self.refs]
         try:
             if self._initialised:
                 self.slave.reset()
-            self.slave.setupExperiment(startTime=0.0)
-            starts = [(self.refs[k], v) for k, v in zip(STARTS, pose_rad) if k in self.refs]
-            if starts:
-                self.slave.setReal([r for r, _ in starts], [float(v) for _, v in starts])
-            self.slave.enterInitializationMode()
+            if self.fmi3:  # FMI 3: tunable parameters are set in initialisation mode
+                self.slave.enterInitializationMode(startTime=0.0)
+                if starts:
+                    self._set([r for r, _ in starts], [v for _, v in starts])
+            else:
+                self.slave.setupExperiment(startTime=0.0)
+                if starts:
+                    self._set([r for r, _ in starts], [v for _, v in starts])
+                self.slave.enterInitializationMode()
             self.slave.exitInitializationMode()
         except Exception as exc:
             raise ConfigError(f"plant.fmu.file {self.name}: the FMU did not initialise ({exc})") from None
@@ -171,7 +192,7 @@ class FmuPlant:
         for k in range(substeps):
             u = first if k < switch else then
             try:
-                self.slave.setReal(self._inputs, [float(u[0]), float(u[1])])
+                self._set(self._inputs, [float(u[0]), float(u[1])])
                 self.slave.doStep(currentCommunicationPoint=self.t_s, communicationStepSize=self.dt_s)
             except Exception as exc:
                 raise PlantDiverged(
@@ -182,13 +203,11 @@ class FmuPlant:
         return self._state(self.t_s)
 
     def _state(self, t_s: float) -> PlantState:
-        yaw, pitch, w_tail, w_main = self.slave.getReal(self._outputs)
+        yaw, pitch, w_tail, w_main = self._get(self._outputs)
         return PlantState(yaw, pitch, 0.0, 0.0, w_tail, w_main, 0.0, 0.0, t_s)  # rates: the FMU reports none
 
     def close(self) -> None:
         """Free the FMU instance and its unzipped files."""
-        import shutil
-
         try:
             if self._initialised:
                 self.slave.terminate()
