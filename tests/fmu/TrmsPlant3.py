@@ -1,6 +1,6 @@
 """The built-in TRMS plant as an FMI 3.0 co-simulation FMU (pythonfmu3), for the tests: see TrmsPlant.py."""
 
-from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64
+from pythonfmu3 import Float64, Fmi3Causality, Fmi3Slave, Fmi3Variability
 
 
 class TrmsPlant3(Fmi3Slave):

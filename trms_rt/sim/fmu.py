@@ -158,7 +158,9 @@ class FmuPlant:
                 self._set, self._get = self.slave.setReal, self.slave.getReal
         except Exception as exc:
             shutil.rmtree(self._unzipped, ignore_errors=True)
-            raise ConfigError(f"plant.fmu.file {str(path)!r}: the FMU does not instantiate on this machine ({exc})") from None
+            raise ConfigError(
+                f"plant.fmu.file {str(path)!r}: the FMU does not instantiate on this machine ({exc})"
+            ) from None
         self._inputs = [self.refs[k] for k in INPUTS]
         self._outputs = [self.refs[k] for k in OUTPUTS]
         self.t_s = 0.0
