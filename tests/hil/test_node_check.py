@@ -117,6 +117,18 @@ def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
     assert proc.returncode == 0, (failed(rows), err[-1500:])
 
 
+def test_wait_boot_on_a_node_that_never_announces_a_boot_fails_boot_announced(transport, hil_config, emulator):
+    """It was exit 2 ("no node") although the node's valid heartbeats were on the bus."""
+    interface, channel = transport[:2]
+    cfg = hil_config({"bus": {"interface": interface, "channel": channel, "node_wait_s": 2.0 * SLOW}})
+    emulator(cfg, interface, channel, mode="lockstep")
+    time.sleep(1.0 * SLOW)  # up already: its boot-up heartbeat is long gone when the check starts
+    code, rows, err = node_check(cfg, "--wait-boot")
+    by = {r["clause"]: r for r in rows}
+    assert code == 1 and by["boot.announced"]["verdict"] == "FAIL", (code, by.get("boot.announced"), err[-1500:])
+    assert "no boot-up (NMT 0)" in err and not by["boot.announced"]["figure"].startswith("first heartbeat NMT 0,")
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [

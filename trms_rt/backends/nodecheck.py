@@ -174,7 +174,8 @@ class NodeChecker:
         Raises
         ------
         NoNode
-            Nothing within ``bus.node_wait_s``.
+            No valid heartbeat within ``bus.node_wait_s`` (with ``wait_boot``, valid heartbeats without a
+            boot-up are a node to check: ``boot.announced`` fails on them).
         """
         wait = self.cfg.bus.node_wait_s
         end = time.monotonic() + wait
@@ -191,6 +192,13 @@ class NodeChecker:
                     first = next(i for i, h in enumerate(self.heartbeats) if h.crc_ok and h.state == Nmt.BOOTUP)
                     self.heartbeats = self.heartbeats[first:]
                 return
+        if self.wait_boot and any(h.crc_ok for h in self.heartbeats):
+            # a node that never announces its boot is there: boot.announced fails on what it sent (not "no node")
+            self.progress(
+                f"valid heartbeats, but no boot-up (NMT 0) within {wait:g} s: checking the node as it is; "
+                "boot.announced judges what it sent"
+            )
+            return
         bad = sum(not h.crc_ok for h in self.heartbeats)
         why = (
             f"{bad} HB_IONODE frame(s) of the right ID were heard, every one with a bad CRC: the node's E2E differs "
