@@ -75,6 +75,8 @@ def test_an_injected_fault_fails_its_clause(fault, clause, transport, hil_config
     assert code == 1, (rows, err[-2000:])
     assert clause in failed(rows), (failed(rows), rows)
     assert "safety" not in failed(rows)
+    if fault.startswith(("delay:", "drop:measurements", "silence:")):  # one late or missing answer is one clause
+        assert "sync.pairing" not in failed(rows), (failed(rows), rows)
 
 
 def test_no_node_is_exit_2_naming_the_bus(transport, hil_config):

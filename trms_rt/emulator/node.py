@@ -76,7 +76,8 @@ class IoNode:
         self.boot_count = 0
         self._boot()
         self.stats: dict[str, int] = {}
-        self._held: list[tuple[float, str, bytes]] = []  # delayed / reordered frames
+        self._held: list[tuple[float, str, bytes]] = []  # delayed frames
+        self._reordered: list[tuple[int, str, bytes]] = []  # (cycle, kind, frame): sent after that cycle's frame
         self._last_hb = 0.0
         self._silence = range(0)  # SYNC cycles in which the node sends nothing (a silence fault)
         self._deaf = False  # commands are ignored while a "deaf" fault is active (judged at each SYNC)
@@ -156,11 +157,18 @@ class IoNode:
             self._held.append((due, name, frame))
             return
         if "reorder" in kinds:
-            self._held.append((cycle + 1, name, frame))  # goes out after the next frame of the cycle after
+            self._reordered.append((cycle + 1, name, frame))  # goes out after the next cycle's frame of its kind
             return
         self._send_raw(name, frame)
         if "duplicate" in kinds:
             self._send_raw(name, frame)
+
+    def _flush_reordered(self, cycle: int) -> None:
+        """Reordered frames due by ``cycle``: out after this cycle's angles frame, so they arrive out of order."""
+        due = [r for r in self._reordered if r[0] <= cycle]
+        self._reordered = [r for r in self._reordered if r[0] > cycle]
+        for _, name, data in due:
+            self._send_raw(name, data)
 
     def _flush_held(self, now_wall: float, cycle: int) -> None:
         keep = []
@@ -205,6 +213,7 @@ class IoNode:
             m = self._plant_diverged(exc)
         self._flush_held(now, cycle)
         self._emit("MEAS_ANGLES", {"NodeState": self.node_state, "Yaw": m.yaw, "Pitch": m.pitch}, cycle)
+        self._flush_reordered(cycle)
         self._emit(
             "MEAS_ROTOR",
             {

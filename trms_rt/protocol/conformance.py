@@ -317,12 +317,19 @@ def _heartbeat_clauses(trace: CheckTrace) -> list[ClauseResult]:
 
 def _answer_clauses(trace: CheckTrace) -> list[ClauseResult]:
     budget = trace.answer_budget_s
-    times, missing, late = [], [], []
+    times: list[float] = []
+    missing: list[int] = []
+    late: list[int] = []
     extra, wrong_tag, offsets = [], [], set()
     for r in trace.cycles:
         angles = [f for f in r.frames if f.name == "MEAS_ANGLES"]
         rotors = [f for f in r.frames if f.name == "MEAS_ROTOR"]
+        # the previous SYNC's answer, late, lands in this window: sync.answer judges it, not pairing
+        late_here = bool(missing) and missing[-1] == r.cycle - 1 or bool(late) and late[-1] == r.cycle - 1
         a, ro = _answer(r)
+        valid_angles = _valid(r, "MEAS_ANGLES")
+        if late_here and len(valid_angles) > 1:
+            a = valid_angles[-1]  # this SYNC's: the first is the previous one's, late
         if a is None or ro is None:
             missing.append(r.cycle)
         else:
@@ -331,9 +338,11 @@ def _answer_clauses(trace: CheckTrace) -> list[ClauseResult]:
             if t > budget:
                 late.append(r.cycle)
             offsets.add((a.counter - ro.counter) % COUNTER_MODULO)
-        if len(angles) > 1 or len(rotors) > 1:
+        allowed = 2 if late_here else 1
+        if len(angles) > allowed or len(rotors) > allowed:
             extra.append(r.cycle)
-        if any(int(f.values.get("Cycle", -1)) != r.cycle & 0xFFFF for f in rotors if f.crc_ok):
+        tags = {r.cycle & 0xFFFF} | ({(r.cycle - 1) & 0xFFFF} if late_here else set())
+        if any(int(f.values.get("Cycle", -1)) not in tags for f in rotors if f.crc_ok):
             wrong_tag.append(r.cycle)
     n = len(trace.cycles)
     if times:
