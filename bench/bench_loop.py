@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import itertools
 import math
 import re
 import shutil
@@ -72,6 +73,9 @@ def merge_histograms(runs: list[dict]) -> dict:
     }
 
 
+_BLOCKS = itertools.count(1)  # numbers each block's log
+
+
 def trms_loop(
     config: str,
     rate_hz: float,
@@ -94,7 +98,10 @@ def trms_loop(
         cfg.control.sample_time_s, WallClock(cfg.loop.spin_us), OverrunPolicy(10**5, 1.0, 0.0), stats_window=n_cycles
     )
     trials = 1
-    rec = Recorder(log_dir / f"loop{rate_hz:g}.mcap") if log_dir else contextlib.nullcontext()
+    # a fresh log per block: the log is created exclusively, and a reused name left blocks 2.. without
+    # logging ("File exists; policy continue"), lighter than the run they claim to measure
+    log_path = log_dir / f"loop{rate_hz:g}-{next(_BLOCKS)}.mcap" if log_dir else None
+    rec = Recorder(log_path) if log_path else contextlib.nullcontext()
     with rec:  # the writer thread exists before the RT setup
         rec = rec if log_dir else None
         rt = prepare_realtime(cfg.loop)
@@ -104,6 +111,8 @@ def trms_loop(
         results = list(iterate_trials(cfg, trials, recorder=rec, loop=loop))
         wall = time.monotonic() - t0
         rt.release()
+    if rec is not None and rec.error:  # what this block measures is not a logging loop: stop, do not report it
+        raise SystemExit(f"bench_loop: logging to {log_path} failed ({rec.error}); the block is not a logging run")
     st = loop.stats()
     k = loop.cycles
     return {
