@@ -118,6 +118,7 @@ def trms_loop(
     return {
         "wake_raw": loop.wake_latency_us._buf[:k].copy(),
         "compute_raw": loop.compute_us._buf[:k].copy(),
+        "compute_cpu_raw": loop.compute_cpu_us._buf[: min(k, loop.compute_cpu_us._n)].copy(),
         "cycle_raw": loop.cycle_us._buf[:k].copy(),
         "overruns": st["overruns"],
         "cycles": st["cycles"],
@@ -179,6 +180,7 @@ def main() -> None:
             for spin, runs in loops.items():
                 w = np.concatenate([r["wake_raw"] for r in runs])
                 c = np.concatenate([r["compute_raw"] for r in runs])
+                cpu = np.concatenate([r["compute_cpu_raw"] for r in runs])
                 cyc = np.concatenate([r["cycle_raw"] for r in runs])
                 over = sum(r["overruns"] for r in runs)
                 n = len(w)
@@ -191,6 +193,10 @@ def main() -> None:
                 print(
                     f"             compute p50 {p(c, 50):.0f} µs  p99 {p(c, 99):.0f} µs  max {c.max():.0f} µs "
                     f"(goal p99 ≤ 100 µs); cycle incl. plant p99 {p(cyc, 99):.0f} µs"
+                )
+                print(
+                    f"             compute CPU time p50 {p(cpu, 50):.0f} µs  p99 {p(cpu, 99):.0f} µs  max {cpu.max():.0f} µs "
+                    "(thread CPU: what the host's steal does not change)"
                 )
                 print(
                     f"             overruns {over} of {n}; log drops {sum(r['dropped'] for r in runs)}; "

@@ -91,3 +91,27 @@ def test_overruns_age_out_of_the_window():
     run(loop, clock, [1] * 30)  # 0.3 s later: both have left the window
     run(loop, clock, [15])
     assert loop.stop_requested is None and loop.overruns_in_window() == 1
+
+
+def test_compute_cpu_time_counts_what_the_thread_ran_not_what_it_waited():
+    """Wall-clock compute includes time the thread did not run; the CPU-time figure does not."""
+    import time
+
+    clock = SimClock(0)
+    loop = FixedRateLoop(0.01, clock)
+    loop.wait()
+    cpu0 = time.thread_time_ns()
+    t_end = time.perf_counter() + 0.003
+    while time.perf_counter() < t_end:  # 3 ms of work
+        pass
+    clock.advance(3 * MS)
+    loop.done(cpu_start_ns=cpu0)
+    loop.wait()
+    cpu0 = time.thread_time_ns()
+    time.sleep(0.003)  # 3 ms not running (what a host's steal looks like to the thread)
+    clock.advance(3 * MS)
+    loop.done(cpu_start_ns=cpu0)
+    busy, idle = loop.compute_cpu_us._buf[:2]
+    assert busy >= 2000 and idle < 1000, (busy, idle)
+    st = loop.stats()
+    assert st["compute_cpu_us"]["n"] == 2 and st["compute_us"]["p50"] == pytest.approx(3000, rel=0.01)

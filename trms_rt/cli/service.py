@@ -160,7 +160,8 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     err.write(
         f"loop {st['rate_hz']:g} Hz: {st['cycles']} cycles, {st['overruns']} overruns; wake latency p50 "
         f"{st['wake_latency_us']['p50']:.0f} µs p99 {st['wake_latency_us']['p99']:.0f} µs; compute p99 "
-        f"{st['compute_us']['p99']:.0f} µs\n"
+        f"{st['compute_us']['p99']:.0f} µs wall, {st['compute_cpu_us']['p99']:.0f} µs CPU (the difference: time the "
+        "thread did not run)\n"
     )
     problems = backend.problems()
     err.write("bus: " + (", ".join(f"{k} {v}" for k, v in sorted(problems.items())) or "no frame problems") + "\n")

@@ -163,6 +163,7 @@ def _homing_cycle(
     """One homing cycle: command, record, supervise, read; False when homing must end (``run.stop`` says why)."""
     ts = cfg.control.sample_time_s
     c0 = time.perf_counter_ns()
+    cpu0 = time.thread_time_ns() if io.loop is not None else None
     pose, m, backend, loop = start.pose_rad, run.sample.measurement, io.backend, io.loop
     mu = home_feedforward(origin, pose, run.j * ts, cfg.home.move_s, cfg.control.gamma1, cfg.control.gamma2)
     run.ctrl, out = controller_step(cp, run.ctrl, m, mu)
@@ -171,7 +172,7 @@ def _homing_cycle(
         return False
     backend.write(start.first_tag + run.j, out.command)
     run.last = out.command
-    overrun = loop.done(run.sample.received_ns, run.sample.sampled_ns) if loop is not None else False
+    overrun = loop.done(run.sample.received_ns, run.sample.sampled_ns, cpu0) if loop is not None else False
     if io.recorder is not None:
         s = run.sample
         elapsed = time.perf_counter_ns() - c0

@@ -144,6 +144,8 @@ class FixedRateLoop:
         window = stats_window or max(100, round(60.0 / period_s))
         self.wake_latency_us = RunningStats(window)
         self.compute_us = RunningStats(window)  # measurement complete → command sent
+        # the same span in this thread's CPU time: what the software costs, whatever the host steals
+        self.compute_cpu_us = RunningStats(window)
         self.cycle_us = RunningStats(window)  # wake → command sent (includes the bus round trip)
         self.measurement_age_us = RunningStats(window)
         self.overruns = 0
@@ -176,7 +178,9 @@ class FixedRateLoop:
         self.wake_latency_us.add((wake - deadline) / 1000.0)
         return self._tick
 
-    def done(self, received_ns: int | None = None, sampled_ns: int | None = None) -> bool:
+    def done(
+        self, received_ns: int | None = None, sampled_ns: int | None = None, cpu_start_ns: int | None = None
+    ) -> bool:
         """End the cycle (command written); returns True if it overran its period.
 
         Parameters
@@ -186,12 +190,17 @@ class FixedRateLoop:
             there to now (control law, encode, send). Without it, from the wake-up.
         sampled_ns : int, optional
             Clock time the measurement was sampled (the SYNC): measurement age = now − that.
+        cpu_start_ns : int, optional
+            ``time.thread_time_ns()`` when the compute began: its CPU time is counted beside the wall
+            time (the difference is time the thread did not run: steal, preemption).
         """
         tick = self._tick
         assert tick is not None, "wait() first"
         end = self.clock.now_ns()
         self.cycle_us.add((end - tick.wake_ns) / 1000.0)
         self.compute_us.add((end - (received_ns or tick.wake_ns)) / 1000.0)
+        if cpu_start_ns is not None:
+            self.compute_cpu_us.add((time.thread_time_ns() - cpu_start_ns) / 1000.0)
         if sampled_ns:
             self.measurement_age_us.add((end - sampled_ns) / 1000.0)
         self.cycles += 1
@@ -243,6 +252,7 @@ class FixedRateLoop:
             "skipped_cycles": self.skipped_cycles,
             "wake_latency_us": self.wake_latency_us.summary(),
             "compute_us": self.compute_us.summary(),
+            "compute_cpu_us": self.compute_cpu_us.summary(),
             "cycle_us": self.cycle_us.summary(),
             "measurement_age_us": self.measurement_age_us.summary(),
         }

@@ -370,6 +370,7 @@ def _cycles(run: _Trial) -> None:
     isfinite = math.isfinite
     for i in range(sc.n_inner):
         c0 = time.perf_counter_ns()
+        cpu0 = time.thread_time_ns() if loop is not None else None
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu, refs[i] if refs else None)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
@@ -379,7 +380,7 @@ def _cycles(run: _Trial) -> None:
             )
             break
         backend.write(i, out.command)
-        overrun = loop.done(sample.received_ns, sample.sampled_ns) if loop is not None else False
+        overrun = loop.done(sample.received_ns, sample.sampled_ns, cpu0) if loop is not None else False
         run.overruns += overrun
         if recorder is not None:
             elapsed = time.perf_counter_ns() - c0
