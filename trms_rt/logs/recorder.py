@@ -65,6 +65,7 @@ class LoggedCycle(NamedTuple):
     frame_status: str
     overrun: bool
     fault: str  # why the trial stopped in this cycle, or ""
+    cpu_ns: int = 0  # the controller step in the loop thread's CPU time, ns (0: not measured)
 
 
 def cycle_record(
@@ -82,6 +83,7 @@ def cycle_record(
     status: str,
     overrun: bool,
     fault: str = "",
+    cpu_ns: int = 0,
 ) -> LoggedCycle:
     """One cycle's record from the controller's step: ``m`` a Measurement, ``out`` its ControlOutput."""
     return LoggedCycle(
@@ -114,6 +116,7 @@ def cycle_record(
         status,
         overrun,
         fault,
+        cpu_ns,
     )
 
 
@@ -137,6 +140,11 @@ SCHEMAS: dict[str, dict] = {
             "t_s": {"type": "number", "description": "time in the trial, s"},
             "wake_ns": {"type": "integer", "description": "monotonic time the cycle started, ns"},
             "compute_us": {"type": "number", "description": "controller step time, µs"},
+            "cpu_us": {
+                "type": "number",
+                "description": "the same step in the loop thread's CPU time, µs (0: not measured); "
+                "compute_us − cpu_us is time the thread did not run",
+            },
             "angles_rad": _PAIR,
             "rates_rad_s": _PAIR,
             "disturbance_estimate": {**_PAIR, "description": "φ̂ of eq. 24, rad/s²"},
@@ -211,6 +219,7 @@ def cycle_message(values: LoggedCycle) -> dict[str, Any]:
         "t_s": v["t_s"],
         "wake_ns": v["wake_ns"],
         "compute_us": v["compute_ns"] / 1000.0,
+        "cpu_us": v["cpu_ns"] / 1000.0,
         "angles_rad": {"yaw": v["yaw_rad"], "pitch": v["pitch_rad"]},
         "rates_rad_s": {"yaw": v["yaw_rate_rad_s"], "pitch": v["pitch_rate_rad_s"]},
         "disturbance_estimate": {"yaw": v["phi_hat_yaw"], "pitch": v["phi_hat_pitch"]},
@@ -235,7 +244,7 @@ def cycle_message(values: LoggedCycle) -> dict[str, Any]:
 # One printf template for the whole cycle object: 3x faster than building dicts for json.dumps.
 # Numbers as %.9g (more than the encoders' and the float32 CAN signals' precision).
 _CYCLE_TEMPLATE = (
-    '{"trial":%d,"sample":%d,"t_s":%.9g,"wake_ns":%d,"compute_us":%.9g,'
+    '{"trial":%d,"sample":%d,"t_s":%.9g,"wake_ns":%d,"compute_us":%.9g,"cpu_us":%.9g,'
     '"angles_rad":{"yaw":%.9g,"pitch":%.9g},"rates_rad_s":{"yaw":%.9g,"pitch":%.9g},'
     '"disturbance_estimate":{"yaw":%.9g,"pitch":%.9g},"feedforward":{"yaw":%.9g,"pitch":%.9g},'
     '"torque_cmd_Nm":{"yaw":%.9g,"pitch":%.9g},"command":{"tail":%.9g,"main":%.9g},'
@@ -258,6 +267,7 @@ def cycle_json(log_time_ns: int, v: LoggedCycle) -> bytes:
         v.t_s,
         v.wake_ns,
         v.compute_ns / 1000.0,
+        v.cpu_ns / 1000.0,
         v.yaw_rad,
         v.pitch_rad,
         v.yaw_rate_rad_s,

@@ -30,6 +30,7 @@ COLUMNS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("t_s", "s", ("t_s",)),
     ("wake_ns", "ns", ("wake_ns",)),
     ("compute_us", "us", ("compute_us",)),
+    ("cpu_us", "us", ("cpu_us",)),
     ("yaw_rad", "rad", ("angles_rad", "yaw")),
     ("pitch_rad", "rad", ("angles_rad", "pitch")),
     ("yaw_rate_rad_s", "rad/s", ("rates_rad_s", "yaw")),

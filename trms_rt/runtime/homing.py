@@ -163,7 +163,7 @@ def _homing_cycle(
     """One homing cycle: command, record, supervise, read; False when homing must end (``run.stop`` says why)."""
     ts = cfg.control.sample_time_s
     c0 = time.perf_counter_ns()
-    cpu0 = time.thread_time_ns() if io.loop is not None else None
+    cpu0 = time.thread_time_ns() if io.loop is not None or io.recorder is not None else None
     pose, m, backend, loop = start.pose_rad, run.sample.measurement, io.backend, io.loop
     mu = home_feedforward(origin, pose, run.j * ts, cfg.home.move_s, cfg.control.gamma1, cfg.control.gamma2)
     run.ctrl, out = controller_step(cp, run.ctrl, m, mu)
@@ -176,9 +176,23 @@ def _homing_cycle(
     if io.recorder is not None:
         s = run.sample
         elapsed = time.perf_counter_ns() - c0
+        cpu = time.thread_time_ns() - cpu0 if cpu0 is not None else 0
         logged.append(
             cycle_record(
-                trial, run.j, run.j * ts, run.wake_ns, elapsed, m, out, mu, pose, pose, s.fresh, s.status, overrun
+                trial,
+                run.j,
+                run.j * ts,
+                run.wake_ns,
+                elapsed,
+                m,
+                out,
+                mu,
+                pose,
+                pose,
+                s.fresh,
+                s.status,
+                overrun,
+                cpu_ns=cpu,
             )
         )
     run.j += 1

@@ -370,7 +370,7 @@ def _cycles(run: _Trial) -> None:
     isfinite = math.isfinite
     for i in range(sc.n_inner):
         c0 = time.perf_counter_ns()
-        cpu0 = time.thread_time_ns() if loop is not None else None
+        cpu0 = time.thread_time_ns() if loop is not None or recorder is not None else None
         mu = ff[i // per_outer]
         ctrl, out = controller_step(cp, ctrl, m, mu, refs[i] if refs else None)
         if not (isfinite(out.command[0]) and isfinite(out.command[1])):
@@ -384,6 +384,7 @@ def _cycles(run: _Trial) -> None:
         run.overruns += overrun
         if recorder is not None:
             elapsed = time.perf_counter_ns() - c0
+            cpu = time.thread_time_ns() - cpu0 if cpu0 is not None else 0
             ref_raw = (raw[i, 0], raw[i, 1])
             record = cycle_record(
                 run.trial,
@@ -399,6 +400,7 @@ def _cycles(run: _Trial) -> None:
                 sample.fresh,
                 sample.status,
                 overrun,
+                cpu_ns=cpu,
             )
             recorder.cycle(run.t0_ns + i * ts_ns, record)
         outs.append(out)
