@@ -50,7 +50,7 @@ DETECTED_AS = [
     (("drop", "corrupt_crc", "reorder", "stale_counter"), ("lost_frames",)),
     (("corrupt_crc",), ("wrong_crc",)),
     (("duplicate", "stale_counter"), ("repeated",)),
-    (("reorder",), ("stale",)),
+    (("reorder",), ("wrong_sequence",)),  # it arrives after the next frame, with an older counter
     (("nan_value",), ("out_of_range",)),
 ]
 

@@ -201,13 +201,14 @@ def test_frames_older_than_their_kinds_age_limit_are_never_used_in_real_time(tra
     [
         ("duplicate", "MEAS_ANGLES:repeated"),
         ("stale_counter", "MEAS_ANGLES:repeated"),
-        ("reorder", "MEAS_ANGLES:stale"),
+        # reordered on the wire: it comes after the next one, with an older counter
+        ("reorder", "MEAS_ANGLES:wrong_sequence"),
     ],
 )
 def test_repeated_reordered_and_stale_frames_are_classified_and_not_used(run_with_fault, kind, status_key):
     r = run_with_fault(f"{kind}:angles:{FAULT_AT}:1")
     assert r.code == 0 and r.rows[0]["aborted"] is None, r.stderr + str(r.rows)
-    assert r.bus_counts.get(status_key, 0) >= 1, r.bus_counts
+    assert r.bus_counts.get(status_key, 0) >= 1, sorted(r.bus_counts.items())
     held = [c for c in r.cycles if not c["flags"]["fresh"]]
     assert len(held) <= 2  # at most the affected cycles were held; never a fault
 
