@@ -326,3 +326,31 @@ def test_chunks_that_overlap_in_time_are_merged_in_bounded_memory(tmp_path, monk
     assert len(messages) == 3000  # nothing lost
     assert deepest < 200 + 200  # the bound plus one chunk's messages
     assert any(r.kind == "problem" and "overlap" in r.name for r in records)
+
+
+def test_export_skips_cycles_that_no_run_wrote_and_caps_what_it_keeps(tmp_path):
+    """Forged cycle messages: a trial number no run uses, a bool, a huge text; export names them, no traceback."""
+    import json
+
+    import scipy.io
+
+    p = tmp_path / "forged.mcap"
+    with open(p, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(name="trms.Cycle", encoding="jsonschema", data=b"{}")
+        ch = w.register_channel(topic="/trms/cycle", message_encoding="json", schema_id=sid)
+        good = {
+            "trial": 1,
+            "sample": 0,
+            "angles_rad": {"yaw": 0.1, "pitch": "x"},
+            "flags": {"frame_status": "y" * 10**5},
+        }
+        for i, msg in enumerate([good, {**good, "trial": -1}, {**good, "trial": True}, {**good, "trial": 10**30}]):
+            w.add_message(ch, log_time=i, data=json.dumps(msg).encode(), publish_time=i)
+        w.finish()
+    code, out, err = run("log", "export", str(p), "-o", str(tmp_path / "f.mat"))
+    assert code == 1 and "3 /trms/cycle message(s) without a trial number" in err and "Traceback" not in err
+    m = scipy.io.loadmat(tmp_path / "f.mat", squeeze_me=True, struct_as_record=False)
+    t = m["trial_1"]
+    assert float(t.yaw_rad) == 0.1 and str(t.pitch_rad) == "nan" and len(str(t.frame_status)) == 200

@@ -147,6 +147,11 @@ def _export(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     tables = export_log(args.file, args.out, args.trial)
     for problem in tables.problems:
         err.write(f"trms-rt log export: skipped: {args.file}: {problem}\n")
+    if tables.unusable:
+        err.write(
+            f"trms-rt log export: skipped: {tables.unusable} /trms/cycle message(s) without a trial number 1.."
+            f"{10**9} (not a trms-rt run's)\n"
+        )
     missing = sorted(set(args.trial or ()) - tables.trials)
     if missing:
         err.write(f"trms-rt log export: no cycle of trial(s) {', '.join(map(str, missing))} in {args.file}\n")
@@ -162,7 +167,7 @@ def _export(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         )
         + "\n"
     )
-    return 1 if tables.problems or missing or not tables.rows else 0
+    return 1 if tables.problems or tables.unusable or missing or not tables.rows else 0
 
 
 def cmd_report(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:

@@ -63,6 +63,7 @@ UNITS = {c[0]: c[1] for c in COLUMNS}
 TEXT = {c[0] for c in COLUMNS if c[1] == "text"}
 FORMATS = (".mat", ".csv", ".parquet")
 MAX_TEXT = 200  # characters of a text cell kept (a fault reason is a sentence)
+MAX_TRIAL = 10**9  # trial numbers beyond are not a run's (and would not make a MATLAB field name)
 
 
 def _value(msg: dict[str, Any], path: tuple[str, ...]) -> Any:
@@ -77,8 +78,9 @@ def row_of(msg: dict[str, Any]) -> list[Any] | None:
 
     A number that is missing or not a number is NaN; a text cell is cut to :data:`MAX_TEXT`.
     """
-    if not isinstance(msg.get("trial"), int) or isinstance(msg.get("trial"), bool):
-        return None
+    trial = msg.get("trial")
+    if not isinstance(trial, int) or isinstance(trial, bool) or not 1 <= trial <= MAX_TRIAL:
+        return None  # not a trial the runtime numbers (1..): another tool's message, or a forged one
     row: list[Any] = []
     for _, unit, path in COLUMNS:
         v = _value(msg, path)
@@ -100,6 +102,7 @@ class LogTables:
     problems: list[str] = field(default_factory=list)
     rows: int = 0
     trials: set[int] = field(default_factory=set)
+    unusable: int = 0  # cycle messages without a trial number 1..MAX_TRIAL: skipped
 
 
 def read_cycles(path: str | Path, trials: Iterable[int] | None, tables: LogTables) -> Iterator[list[Any]]:
@@ -108,7 +111,10 @@ def read_cycles(path: str | Path, trials: Iterable[int] | None, tables: LogTable
     for rec in iter_log(path):
         if rec.kind == "message" and rec.name == "/trms/cycle" and isinstance(rec.value, dict):
             row = row_of(rec.value)
-            if row is None or (wanted is not None and int(row[0]) not in wanted):
+            if row is None:
+                tables.unusable += 1
+                continue
+            if wanted is not None and int(row[0]) not in wanted:
                 continue
             tables.rows += 1
             tables.trials.add(int(row[0]))
