@@ -321,8 +321,11 @@ def cmd_commission(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-        (run.out_dir / "report.md").write_text(report_markdown(rep), encoding="utf-8")
-        run.say(f"report {run.out_dir / 'report.md'}" + (f" ({rep.interrupted})" if rep.interrupted else ""))
+        try:
+            (run.out_dir / "report.md").write_text(report_markdown(rep), encoding="utf-8")
+            run.say(f"report {run.out_dir / 'report.md'}" + (f" ({rep.interrupted})" if rep.interrupted else ""))
+        except OSError as exc:  # a full disk: the logs written so far stay, the report is said here instead
+            run.say(f"report.md could not be written ({exc.strerror}): {rep.interrupted or rep.kept or 'see the logs'}")
     out.write(f"{rep.kept or 'nothing kept: ' + (rep.interrupted or 'see the report')}\n")
     return code
 
