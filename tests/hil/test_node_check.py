@@ -77,6 +77,8 @@ def test_an_injected_fault_fails_its_clause(fault, clause, transport, hil_config
     assert "safety" not in failed(rows)
     if fault.startswith(("delay:", "drop:measurements", "silence:")):  # one late or missing answer is one clause
         assert "sync.pairing" not in failed(rows), (failed(rows), rows)
+    for r in rows:  # no fault here makes a node act on a broken CMD: a reboot or a timeout is named as such
+        assert not (r["clause"].startswith("cmd.reject") and "acted on the broken CMD" in r["figure"]), r
 
 
 def test_no_node_is_exit_2_naming_the_bus(transport, hil_config):

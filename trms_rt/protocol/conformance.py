@@ -503,13 +503,13 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
         after = trace.cycles[i + 1 : i + 1 + REJECT_SPACING - 1]
         reports = [_reported(r) for r in after]
         flagged = [k for k, rep in enumerate(reports[:SETTLE_CYCLES]) if rep and rep[1] & NodeFlag.COMMAND_REJECTED]
-        disarmed = [after[k].cycle for k, rep in enumerate(reports) if rep and rep[0] != NodeState.ARMED]
+        disarmed = [(after[k].cycle, rep) for k, rep in enumerate(reports) if rep and rep[0] != NodeState.ARMED]
         cleared = any(
             rep and not rep[1] & NodeFlag.COMMAND_REJECTED for rep in reports[SETTLE_CYCLES : SETTLE_CYCLES + 2]
         )
         problems = []
         if disarmed:
-            problems.append(f"the node left Armed at cycle {disarmed[0]}: it acted on the broken CMD (Disarmed, 0 V)")
+            problems.append(_left_armed(*disarmed[0], _rebooted_between(trace, rec, after)))
         if not flagged:
             problems.append("flag bit 1 (command rejected) not reported within 2 SYNCs")
         elif not cleared:
@@ -523,6 +523,31 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
             )
         )
     return out
+
+
+def _left_armed(cycle: int, rep: tuple[int, int], rebooted: bool) -> str:
+    """Why the node left Armed after a broken CMD, as its own reports say (only Ready is the broken CMD's doing)."""
+    state, flags = rep
+    if rebooted or state == NodeState.BOOT:
+        return f"the node left Armed at cycle {cycle}: it rebooted meanwhile (boot.stable judges that)"
+    if state == NodeState.TIMEOUT_ZEROED or flags & NodeFlag.TIMEOUT_ZEROED:
+        return (
+            f"the node left Armed at cycle {cycle}: it timed out (state {_state_name(state)}, flags {flags}), "
+            "although a valid CMD came every cycle but the broken one"
+        )
+    if state == NodeState.FAULT:
+        return f"the node left Armed at cycle {cycle}: it reports Fault"
+    return f"the node left Armed at cycle {cycle}: it acted on the broken CMD (Disarmed, 0 V)"
+
+
+def _rebooted_between(trace: CheckTrace, rec: CycleRecord, after: list[CycleRecord]) -> bool:
+    """A valid heartbeat with another boot count than the first one's, heard around these cycles."""
+    valid = [h for h in trace.heartbeats if h.crc_ok]
+    if not valid or not after:
+        return False
+    first = valid[0].boot_count
+    t0 = rec.cmd_t_s if rec.cmd_t_s is not None else 0.0
+    return any(h.boot_count != first or h.state == Nmt.BOOTUP for h in valid[1:] if h.t_s >= t0 - 0.5)
 
 
 def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
