@@ -27,6 +27,7 @@ FAULT_ROWS = [  # fault (in the armed phase: cycles 100-199) → the clause it m
     ("silence:measurements:150:5", "sync.answer"),
     ("deaf:angles:150:10", "state.armed"),
     ("drop:heartbeat:20:10", "heartbeat.period"),
+    ("reject_next:angles:0:100000", "cmd.reject_crc"),  # the valid CMD after each broken one rejected too
 ]
 TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch the cycle (lockstep node)
 # the boot-up row judges the boot clauses; the answer-time clauses are the all-pass row's, and a

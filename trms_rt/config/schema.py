@@ -536,8 +536,10 @@ class FaultConfig:
             "reboot",
             "silence",
             "deaf",
+            "reject_next",
         ),
-        unit="deaf: the node ignores commands (its own timeout then zeroes the outputs)",
+        unit="deaf: the node ignores commands (its own timeout then zeroes the outputs); reject_next: it also "
+        "rejects the valid command after each rejected one",
     )
     frame: str = spec("angles", choices=("angles", "rotor", "heartbeat", "measurements"))
     at_cycle: int = spec(100, unit="first SYNC cycle affected", lo=0)

@@ -32,7 +32,7 @@ def parse_fault(text: str) -> FaultConfig:
     return cfg.emulator.faults[0]
 
 
-SYNC_LEVEL_KINDS = ("silence", "reboot", "deaf")  # whole-node faults, judged once per SYNC
+SYNC_LEVEL_KINDS = ("silence", "reboot", "deaf", "reject_next")  # whole-node faults, judged once per SYNC
 
 
 class FaultInjector:

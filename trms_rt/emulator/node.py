@@ -81,6 +81,8 @@ class IoNode:
         self._last_hb = 0.0
         self._silence = range(0)  # SYNC cycles in which the node sends nothing (a silence fault)
         self._deaf = False  # commands are ignored while a "deaf" fault is active (judged at each SYNC)
+        self._reject_next = False  # a "reject_next" fault is active: the valid CMD after a rejected one goes too
+        self._swallow = False
         self.running = True
         self.trial = 0
         self.timing = np.zeros((TIMING_ROWS, 4), dtype=np.int64)
@@ -207,6 +209,7 @@ class IoNode:
             if f.kind == "reboot" and cycle == f.at_cycle:
                 self.reboot()
         self._deaf = any(f.kind == "deaf" for f in sync_faults)
+        self._reject_next = any(f.kind == "reject_next" for f in sync_faults)
         try:
             m = self._measure(now)
         except PlantDiverged as exc:
@@ -260,7 +263,12 @@ class IoNode:
         self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
         v = d.values
         ok = status.usable and d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))
+        if ok and self._swallow:  # the faulty node: the valid command after a rejected one goes too
+            self._swallow = False
+            self.stats["cmd_rejected_after_rejected"] = self.stats.get("cmd_rejected_after_rejected", 0) + 1
+            return
         if not ok:
+            self._swallow = self._reject_next
             self.flags |= FLAG_COMMAND_REJECTED
             self.stats[f"cmd_{status.value if not status.usable else 'out_of_range'}"] = (
                 self.stats.get(f"cmd_{status.value if not status.usable else 'out_of_range'}", 0) + 1

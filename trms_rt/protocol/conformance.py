@@ -510,10 +510,16 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
         problems = []
         if disarmed:
             problems.append(_left_armed(*disarmed[0], _rebooted_between(trace, rec, after)))
+        held = _flag_run(reports, flagged[0]) if flagged else 0
         if not flagged:
             problems.append("flag bit 1 (command rejected) not reported within 2 SYNCs")
         elif not cleared:
             problems.append("flag bit 1 not cleared by the next valid CMD")
+        elif held > 1:
+            problems.append(
+                f"flag bit 1 stayed set {held} SYNCs: the valid CMD after the broken one was rejected too "
+                "(one broken CMD is one rejected CMD)"
+            )
         out.append(
             _result(
                 clause,
@@ -523,6 +529,16 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
             )
         )
     return out
+
+
+def _flag_run(reports: list[tuple[int, int] | None], start: int) -> int:
+    """How many consecutive answers from ``start`` on report flag bit 1 (command rejected)."""
+    n = 0
+    for rep in reports[start:]:
+        if not (rep and rep[1] & NodeFlag.COMMAND_REJECTED):
+            break
+        n += 1
+    return n
 
 
 def _left_armed(cycle: int, rep: tuple[int, int], rebooted: bool) -> str:
