@@ -12,6 +12,12 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 repo=$(pwd)
 py=$(python -c 'import sys; print(sys.executable)')
+case "$repo" in
+  /tmp/*|/var/tmp/*)  # the guest mounts its own tmpfs there: it would not see this checkout
+    echo "vm-socketcan: the checkout $repo is under /tmp or /var/tmp, which the guest replaces with its own tmpfs;" \
+      "clone it elsewhere (e.g. under \$HOME or /work) and run again" >&2
+    exit 2 ;;
+esac
 say() { printf 'vm-socketcan: %s\n' "$*"; }
 
 if ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null 2>&1 || ! command -v busybox >/dev/null; then
