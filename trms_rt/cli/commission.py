@@ -97,6 +97,7 @@ class _Run:
     """The commissioning's fixed inputs and its stop flag (set by a signal)."""
 
     args: argparse.Namespace
+    given: Any  # the given config (Config), loaded and checked once
     base: dict[str, Any]  # the given config's data (all layers merged)
     source: str
     rig_plant: dict[str, Any]  # the emulated rig's plant overlay (--backend sim)
@@ -294,10 +295,10 @@ def _inputs(args: argparse.Namespace, err: TextIO) -> _Run:
         raise ConfigError("--plant: only with --backend sim (the emulated rig); on a node the rig is what it is")
     if not args.score_from <= args.trials:
         raise ConfigError(f"--score-from {args.score_from}: give at most --trials ({args.trials})")
-    load_config(args.config)  # every layer checked, with its messages
+    given = load_config(args.config)  # every layer checked, with its messages
     base, source = load_config_mapping(args.config)
     _prepare_dir(args.out)
-    return _Run(args, base, source, PLANTS[args.plant] if args.backend == "sim" else {}, args.out, err)
+    return _Run(args, given, base, source, PLANTS[args.plant] if args.backend == "sim" else {}, args.out, err)
 
 
 def cmd_commission(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
@@ -336,8 +337,7 @@ def _steps(run: _Run, rep: CommissionReport) -> int:
         return 1
     run.check()
     ident = _identify(run, rep)
-    given = load_config(run.args.config)
-    gain = tuple(g * ident.input_gain_scale for g in given.control.input_gain_kgm2) if ident else (0.0, 0.0)
+    gain = tuple(g * ident.input_gain_scale for g in run.given.control.input_gain_kgm2) if ident else (0.0, 0.0)
     helps = bool(ident and ident.after.angles_rad < ident.before.angles_rad)
     cands = candidates(ident.fit.overlay()["plant"] if ident else {}, bool(ident and ident.fits), gain, helps)
     measured = _ab(run, rep, cands)

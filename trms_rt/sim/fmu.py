@@ -133,29 +133,22 @@ class FmuPlant:
         self.dt_s = dt_s
         self.fmi3 = str(md.fmiVersion).startswith("3.")
         self._unzipped = extract(str(path))
+        from fmpy.fmi2 import FMU2Slave
+        from fmpy.fmi3 import FMU3Slave
+
+        # FMI 3 names its real accessors by width; the rest of the stepping is the same
+        slave_class, setter, getter = (
+            (FMU3Slave, "setFloat64", "getFloat64") if self.fmi3 else (FMU2Slave, "setReal", "getReal")
+        )
         try:
-            if self.fmi3:
-                from fmpy.fmi3 import FMU3Slave
-
-                self.slave: Any = FMU3Slave(
-                    guid=md.guid,
-                    unzipDirectory=self._unzipped,
-                    modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="trms_rig",
-                )
-                self.slave.instantiate(loggingOn=False)
-                self._set, self._get = self.slave.setFloat64, self.slave.getFloat64
-            else:
-                from fmpy.fmi2 import FMU2Slave
-
-                self.slave = FMU2Slave(
-                    guid=md.guid,
-                    unzipDirectory=self._unzipped,
-                    modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="trms_rig",
-                )
-                self.slave.instantiate(loggingOn=False)
-                self._set, self._get = self.slave.setReal, self.slave.getReal
+            self.slave: Any = slave_class(
+                guid=md.guid,
+                unzipDirectory=self._unzipped,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName="trms_rig",
+            )
+            self.slave.instantiate(loggingOn=False)
+            self._set, self._get = getattr(self.slave, setter), getattr(self.slave, getter)
         except Exception as exc:
             shutil.rmtree(self._unzipped, ignore_errors=True)
             raise ConfigError(
