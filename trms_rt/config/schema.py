@@ -36,9 +36,9 @@ class RotorConfig:
     """DC motor + propeller: J_r ω̇ = k_t (G u − k_v ω)/R − b ω − d |ω| ω (Tastemirov et al. 2017)."""
 
     resistance_ohm: float = spec(8.0, unit="Ω", lo=0.0, lo_open=True)
-    torque_constant_Nm_per_A: float = spec(0.0202, unit="N·m/A", lo=0.0, lo_open=True)
+    torque_constant_Nm_per_A: float = spec(0.0202, unit="N·m/A", lo=1e-6)
     back_emf_V_s_per_rad: float = spec(0.0202, unit="V·s/rad", lo=0.0)
-    input_gain: float = spec(8.5, unit="V/V (amplifier)", lo=0.0, lo_open=True)
+    input_gain: float = spec(8.5, unit="V/V (amplifier)", lo=1e-3)  # smaller is no amplifier; 5e-324 divided by 0
     inertia_kgm2: float = spec(1.72e-4, unit="kg·m²", lo=0.0, lo_open=True)
     viscous_Nm_s_per_rad: float = spec(4.2e-6, unit="N·m·s/rad", lo=0.0)
     drag_Nm_s2_per_rad2: float = spec(4.78e-7, unit="N·m·s²/rad²", lo=0.0)

@@ -116,9 +116,9 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
   cable_offset_rad: 0.0002  # float >= -1 <= 1 [rad]; default 0.0002
   main_rotor:  # DC motor + propeller: J_r ω̇ = k_t (G u − k_v ω)/R − b ω − d |ω| ω (Tastemirov et al. 2017).
     resistance_ohm: 8  # float > 0 [Ω]; default 8
-    torque_constant_Nm_per_A: 0.0202  # float > 0 [N·m/A]; default 0.0202
+    torque_constant_Nm_per_A: 0.0202  # float >= 1e-06 [N·m/A]; default 0.0202
     back_emf_V_s_per_rad: 0.0202  # float >= 0 [V·s/rad]; default 0.0202
-    input_gain: 8.5  # float > 0 [V/V (amplifier)]; default 8.5
+    input_gain: 8.5  # float >= 0.001 [V/V (amplifier)]; default 8.5
     inertia_kgm2: 0.000172  # float > 0 [kg·m²]; default 0.000172
     viscous_Nm_s_per_rad: 4.2e-06  # float >= 0 [N·m·s/rad]; default 4.2e-06
     drag_Nm_s2_per_rad2: 4.78e-07  # float >= 0 [N·m·s²/rad²]; default 4.78e-07
@@ -126,9 +126,9 @@ plant:  # TRMS Euler-Lagrange model, eq. 1-11, 41-43 and the appendix table.
     thrust_neg_N_s2_per_rad2: 1.08e-05  # float > 0 [N·s²/rad² (k_f·n, eq. 9-10)]; default 1.08e-05
   tail_rotor:  # DC motor + propeller: J_r ω̇ = k_t (G u − k_v ω)/R − b ω − d |ω| ω (Tastemirov et al. 2017).
     resistance_ohm: 8  # float > 0 [Ω]; default 8
-    torque_constant_Nm_per_A: 0.0202  # float > 0 [N·m/A]; default 0.0202
+    torque_constant_Nm_per_A: 0.0202  # float >= 1e-06 [N·m/A]; default 0.0202
     back_emf_V_s_per_rad: 0.0202  # float >= 0 [V·s/rad]; default 0.0202
-    input_gain: 6.5  # float > 0 [V/V (amplifier)]; default 6.5
+    input_gain: 6.5  # float >= 0.001 [V/V (amplifier)]; default 6.5
     inertia_kgm2: 3.22e-05  # float > 0 [kg·m²]; default 3.22e-05
     viscous_Nm_s_per_rad: 3.25e-06  # float >= 0 [N·m·s/rad]; default 3.25e-06
     drag_Nm_s2_per_rad2: 9.8e-08  # float >= 0 [N·m·s²/rad²]; default 9.8e-08
