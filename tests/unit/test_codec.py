@@ -80,3 +80,51 @@ def test_dbc_missing_frame_or_data_id(tmp_path):
 def test_encoder_scaling_must_match_config():
     with pytest.raises(ConfigError, match="encoder_counts_per_rev 2048"):
         Protocol.load(DBC, counts_per_rev=2048)
+
+
+def _value_strategy(sig):
+    """Values cantools and the compiled codec must agree on: the DBC range, its edges, raw steps."""
+    from hypothesis import strategies as st
+
+    lo, hi = sig.minimum, sig.maximum
+    if sig.scale == 1 and sig.offset == 0:
+        return st.integers(int(lo), int(hi))
+    steps = st.integers(round(lo / sig.scale), round(hi / sig.scale)).map(lambda r: r * sig.scale)
+    halves = st.integers(round(lo / sig.scale), round(hi / sig.scale) - 1).map(lambda r: (r + 0.5) * sig.scale)
+    return st.one_of(st.floats(lo, hi), steps, halves, st.sampled_from([lo, hi, 0.0, -0.0])).filter(
+        lambda v: lo <= v <= hi
+    )
+
+
+@pytest.mark.parametrize(
+    "name", ["SYNC", "CMD", "MEAS_ANGLES", "MEAS_ROTOR", "HB_CONTROLLER", "HB_IONODE", "EMU_RESET", "EMU_RESET_ACK"]
+)
+def test_compiled_codec_matches_cantools_on_random_values(proto, name):
+    # the compiled frame codec must give cantools' bytes (padding, rounding of halves, signs) and,
+    # for any payload at all, cantools' values, counter, CRC verdict and range verdict
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    spec = proto.frames[name]
+    sent = [s for s in spec.message.signals if s.name[len(spec.prefix) + 1 :] not in ("CRC", "Counter")]
+    values = st.fixed_dictionaries({s.name[len(spec.prefix) + 1 :]: _value_strategy(s) for s in sent})
+
+    @settings(max_examples=400, deadline=None, database=None)
+    @given(values, st.integers(0, 100), st.binary(min_size=spec.length, max_size=spec.length))
+    def agree(vals, counter, payload):
+        frame = proto.encode(name, vals, counter)
+        assert frame == proto.reference_encode(name, vals, counter)
+        assert proto.decode(spec.frame_id, frame) == proto.reference_decode(spec.frame_id, frame)
+        assert proto.decode(spec.frame_id, payload) == proto.reference_decode(spec.frame_id, payload)
+
+    agree()
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), 1e9, "1.0", None, [1.0], complex(1, 0)])
+def test_compiled_codec_refuses_what_cantools_path_refused(proto, bad):
+    # a value that is not a finite number within the DBC range is never sent, with the signal named
+    values = {"Arm": 1, "Cycle": 1, "VoltageTail": bad, "VoltageMain": 0.0}
+    with pytest.raises(ValueError, match=r"CMD\.VoltageTail = .* outside the DBC range .* not sent"):
+        proto.encode("CMD", values)
+    with pytest.raises(ValueError, match=r"CMD\.VoltageMain = None"):
+        proto.encode("CMD", {"Arm": 1, "Cycle": 1, "VoltageTail": 0.0})

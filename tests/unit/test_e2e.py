@@ -1,6 +1,7 @@
 """E2E protection: AUTOSAR E2E Profile 1 (checked against the profile's definition) and classification."""
 
 import pytest
+from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -119,3 +120,17 @@ def test_window_recovers_when_the_errors_leave_it():
     assert states[6] == "invalid"
     # the 4 losses (cycles 3-6) stay in the 10-cycle window until cycle 12; one leaves at 13
     assert states[12] == "invalid" and states[13:] == ["valid"] * 4
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.integers(0, 0xFFFF), st.binary(min_size=2, max_size=8), st.integers(0, 255))
+def test_protect_and_check_agree_with_the_librarys_explicit_call(data_id, payload, crc):
+    # protect steps the counter back and lets the library step it forward (its fast default call);
+    # the bytes must be those of the explicit "mode BOTH, no increment" call, counter 15 included
+    ours, ref = bytearray(payload), bytearray(payload)
+    protect(ours, data_id)
+    e2e_p01_protect(ref, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+    assert ours == ref
+    frame = bytearray([crc, *payload[1:]])
+    assert crc_ok(frame, data_id) == (crc == ref[0])
+    assert frame == bytearray([crc, *payload[1:]])  # the check does not write into the frame

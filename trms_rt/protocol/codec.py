@@ -365,8 +365,7 @@ class FrameSpec:
     ranges: dict  # signal name without prefix → (min, max)
 
 
-@dataclass(frozen=True)
-class Decoded:
+class Decoded(NamedTuple):
     """A received frame: values keyed by signal name without prefix."""
 
     name: str
@@ -376,12 +375,118 @@ class Decoded:
     in_range: bool
 
 
+def _read_dbc(p: Path) -> Any:
+    """The cantools database of the DBC at ``p``; ConfigError for a missing, oversized or invalid file."""
+    import cantools
+
+    if not p.is_file():
+        what = "is not a regular file" if p.exists() else "not found"
+        raise ConfigError(f"bus.dbc_file: {str(p)!r} {what}; point it at the DBC (the shipped one is config/trms.dbc)")
+    try:
+        if p.stat().st_size > MAX_DBC_BYTES:
+            raise ValueError(f"{p.stat().st_size} bytes; a DBC for this node is a few kB")
+        text = p.read_text(encoding="utf-8", errors="strict")
+        sizes = dbc_size_problem(text)
+        if sizes:
+            raise ValueError(sizes)
+        with _quiet("cantools"):  # its "Overwriting message" lines: a frame defined twice is a problem below
+            return cantools.database.load_string(text, database_format="dbc", strict=True)
+    except RecursionError:
+        raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: nested too deeply") from None
+    except Exception as exc:  # cantools raises several unrelated types for bad files
+        raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: {str(exc)[:300]}") from None
+
+
+def _frame_spec(
+    name: str, msg: Any, exp: DbcExpectations, data_ids: dict[int, str], problems: list[str]
+) -> FrameSpec | None:
+    """Frame ``name`` of the DBC checked against :data:`LAYOUT` and ``exp``; problems appended.
+
+    None when a signal is missing (nothing else of the frame is judged then). ``data_ids``
+    collects the E2E data IDs seen so far, so that two frames never share one.
+    """
+    prefix, length, layout = LAYOUT[name]
+    names = {s.name for s in msg.signals}
+    missing = [f"{prefix}_{s}" for s in layout if f"{prefix}_{s}" not in names]
+    if missing:
+        problems.append(f"frame {name} lacks signal(s) {', '.join(missing)}")
+        return None
+    if msg.is_extended_frame or not 0 <= msg.frame_id <= 0x7FF:
+        problems.append(
+            f"frame {name} has ID 0x{msg.frame_id:X}{' (extended)' if msg.is_extended_frame else ''}; "
+            "the protocol uses 11-bit standard IDs only"
+        )
+    if getattr(msg, "is_fd", False) or msg.length != length:
+        problems.append(
+            f"frame {name} is {msg.length} bytes{' (CAN FD)' if getattr(msg, 'is_fd', False) else ''}; "
+            f"the protocol needs {length} (classic CAN)"
+        )
+    problems += check_signals(name, msg, exp)
+    data_id = _e2e_data_id(name, msg, "CRC" in layout, data_ids, problems)
+    if not msg.cycle_time:
+        problems.append(f"frame {name} has no GenMsgCycleTime")
+    elif (
+        name == "HB_IONODE"
+        and exp.node_heartbeat_timeout_s
+        and msg.cycle_time / 1000 * 2 > exp.node_heartbeat_timeout_s
+    ):
+        problems.append(
+            f"frame HB_IONODE every {msg.cycle_time} ms: bus.node_heartbeat_timeout_s "
+            f"{exp.node_heartbeat_timeout_s:g} s must allow at least two periods"
+        )
+    ranges = {s.name[len(prefix) + 1 :]: (s.minimum, s.maximum) for s in msg.signals}
+    return FrameSpec(name, prefix, msg.frame_id, msg.length, (msg.cycle_time or 0) / 1000.0, data_id, msg, ranges)
+
+
+def _e2e_data_id(name: str, msg: Any, protected: bool, data_ids: dict[int, str], problems: list[str]) -> int | None:
+    """The frame's E2EDataID if it is protected (P01, mode BOTH, unique, 1..65535), else None."""
+    attrs = msg.dbc.attributes if msg.dbc else {}
+    data_id = attrs["E2EDataID"].value if "E2EDataID" in attrs else None
+    if not protected:
+        return None
+    profile = attrs["E2EProfile"].value if "E2EProfile" in attrs else None
+    mode = attrs["E2EDataIDMode"].value if "E2EDataIDMode" in attrs else None
+    if (profile, mode) != ("P01", "BOTH"):
+        problems.append(
+            f"frame {name} declares E2EProfile {profile!r} E2EDataIDMode {mode!r}; this "
+            "controller speaks AUTOSAR E2E Profile 1 with data-ID mode BOTH: declare "
+            '"P01" and "BOTH" (see docs/protocol.md)'
+        )
+    if not isinstance(data_id, int) or not 1 <= data_id <= 0xFFFF:
+        problems.append(f"frame {name} has a CRC but no E2EDataID in 1..65535 (got {data_id!r})")
+    elif data_id in data_ids:
+        problems.append(
+            f"frames {data_ids[data_id]} and {name} share E2EDataID {data_id}: a frame of one could pass as the other"
+        )
+    else:
+        data_ids[data_id] = name
+    return data_id if isinstance(data_id, int) else None
+
+
+def _node_timeout_cycles(db: Any, problems: list[str]) -> int:
+    """IONODE's NodeTimeoutCycles (3 when not given); a problem when outside the allowed range."""
+    timeout: Any = 3
+    for node in db.nodes:
+        if node.name == "IONODE" and node.dbc and "NodeTimeoutCycles" in node.dbc.attributes:
+            timeout = node.dbc.attributes["NodeTimeoutCycles"].value
+    lo, hi = NODE_TIMEOUT_CYCLES_RANGE
+    if not isinstance(timeout, int) or not lo <= timeout <= hi:
+        problems.append(
+            f"NodeTimeoutCycles {timeout!r} of IONODE is outside {lo}..{hi} cycles: the node must "
+            "zero its outputs within 100 ms of the last command, and not on every cycle"
+        )
+    return timeout if isinstance(timeout, int) else 3
+
+
 class Protocol:
     """All frames of ``config/trms.dbc``, with E2E encode/decode."""
 
     def __init__(self, frames: dict[str, FrameSpec], node_timeout_cycles: int, source: str):
         self.frames = frames
         self.by_id = {f.frame_id: f for f in frames.values()}
+        self.codecs = {name: FrameCodec(f) for name, f in frames.items()}
+        self._encoders = {name: c.encode for name, c in self.codecs.items()}
+        self._decoders = {f.frame_id: (f.length, self.codecs[f.name].decode) for f in frames.values()}
         self.node_timeout_cycles = node_timeout_cycles
         self.source = source
 
@@ -391,7 +496,7 @@ class Protocol:
         return cls.load(cfg.bus.dbc_file, expect=DbcExpectations.of(cfg))
 
     @classmethod
-    def load(  # noqa: C901  (19-22 branches; the one function left to split in its module)
+    def load(
         cls, path: str | Path, counts_per_rev: int | None = None, expect: DbcExpectations | None = None
     ) -> Protocol:
         """Read and validate a DBC file.
@@ -405,107 +510,23 @@ class Protocol:
             without a unique E2EDataID, a node heartbeat too slow for its timeout, or
             NodeTimeoutCycles outside 1..10.
         """
-        import cantools
-
         exp = expect or DbcExpectations(counts_per_rev)
         p = Path(path)
-        if not p.is_file():
-            what = "is not a regular file" if p.exists() else "not found"
-            raise ConfigError(
-                f"bus.dbc_file: {str(p)!r} {what}; point it at the DBC (the shipped one is config/trms.dbc)"
-            )
-        try:
-            if p.stat().st_size > MAX_DBC_BYTES:
-                raise ValueError(f"{p.stat().st_size} bytes; a DBC for this node is a few kB")
-            text = p.read_text(encoding="utf-8", errors="strict")
-            sizes = dbc_size_problem(text)
-            if sizes:
-                raise ValueError(sizes)
-            with _quiet("cantools"):  # its "Overwriting message" lines: a frame defined twice is a problem below
-                db = cantools.database.load_string(text, database_format="dbc", strict=True)
-        except RecursionError:
-            raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: nested too deeply") from None
-        except Exception as exc:  # cantools raises several unrelated types for bad files
-            raise ConfigError(f"bus.dbc_file: {str(p)!r} is not a valid DBC: {str(exc)[:300]}") from None
+        db = _read_dbc(p)
         frames: dict[str, FrameSpec] = {}
-        problems = duplicate_frames(db.messages)  # type: ignore[union-attr]
+        problems = duplicate_frames(db.messages)
         data_ids: dict[int, str] = {}
-        for name, (prefix, length, layout) in LAYOUT.items():
+        for name in LAYOUT:
             try:
-                msg = db.get_message_by_name(name)  # type: ignore[union-attr]  # load_string(..., "dbc") is a CAN database
+                msg = db.get_message_by_name(name)
             except KeyError:
                 if name not in OPTIONAL_FRAMES:
                     problems.append(f"frame {name} is missing")
                 continue
-            names = {s.name for s in msg.signals}
-            missing = [f"{prefix}_{s}" for s in layout if f"{prefix}_{s}" not in names]
-            if missing:
-                problems.append(f"frame {name} lacks signal(s) {', '.join(missing)}")
-                continue
-            if msg.is_extended_frame or not 0 <= msg.frame_id <= 0x7FF:
-                problems.append(
-                    f"frame {name} has ID 0x{msg.frame_id:X}{' (extended)' if msg.is_extended_frame else ''}; "
-                    "the protocol uses 11-bit standard IDs only"
-                )
-            if getattr(msg, "is_fd", False) or msg.length != length:
-                problems.append(
-                    f"frame {name} is {msg.length} bytes{' (CAN FD)' if getattr(msg, 'is_fd', False) else ''}; "
-                    f"the protocol needs {length} (classic CAN)"
-                )
-            problems += check_signals(name, msg, exp)
-            attrs = msg.dbc.attributes if msg.dbc else {}
-            data_id = attrs["E2EDataID"].value if "E2EDataID" in attrs else None
-            protected = "CRC" in layout
-            if protected:
-                profile = attrs["E2EProfile"].value if "E2EProfile" in attrs else None
-                mode = attrs["E2EDataIDMode"].value if "E2EDataIDMode" in attrs else None
-                if (profile, mode) != ("P01", "BOTH"):
-                    problems.append(
-                        f"frame {name} declares E2EProfile {profile!r} E2EDataIDMode {mode!r}; this "
-                        "controller speaks AUTOSAR E2E Profile 1 with data-ID mode BOTH: declare "
-                        '"P01" and "BOTH" (see docs/protocol.md)'
-                    )
-                if not isinstance(data_id, int) or not 1 <= data_id <= 0xFFFF:
-                    problems.append(f"frame {name} has a CRC but no E2EDataID in 1..65535 (got {data_id!r})")
-                elif data_id in data_ids:
-                    problems.append(
-                        f"frames {data_ids[data_id]} and {name} share E2EDataID {data_id}: "
-                        "a frame of one could pass as the other"
-                    )
-                else:
-                    data_ids[data_id] = name
-            if not msg.cycle_time:
-                problems.append(f"frame {name} has no GenMsgCycleTime")
-            elif (
-                name == "HB_IONODE"
-                and exp.node_heartbeat_timeout_s
-                and msg.cycle_time / 1000 * 2 > exp.node_heartbeat_timeout_s
-            ):
-                problems.append(
-                    f"frame HB_IONODE every {msg.cycle_time} ms: bus.node_heartbeat_timeout_s "
-                    f"{exp.node_heartbeat_timeout_s:g} s must allow at least two periods"
-                )
-            ranges = {s.name[len(prefix) + 1 :]: (s.minimum, s.maximum) for s in msg.signals}
-            frames[name] = FrameSpec(
-                name,
-                prefix,
-                msg.frame_id,
-                msg.length,
-                (msg.cycle_time or 0) / 1000.0,
-                data_id if protected and isinstance(data_id, int) else None,
-                msg,
-                ranges,
-            )
-        timeout: Any = 3
-        for node in db.nodes:  # type: ignore[union-attr]
-            if node.name == "IONODE" and node.dbc and "NodeTimeoutCycles" in node.dbc.attributes:
-                timeout = node.dbc.attributes["NodeTimeoutCycles"].value
-        lo, hi = NODE_TIMEOUT_CYCLES_RANGE
-        if not isinstance(timeout, int) or not lo <= timeout <= hi:
-            problems.append(
-                f"NodeTimeoutCycles {timeout!r} of IONODE is outside {lo}..{hi} cycles: the node must "
-                "zero its outputs within 100 ms of the last command, and not on every cycle"
-            )
+            spec = _frame_spec(name, msg, exp, data_ids, problems)
+            if spec is not None:
+                frames[name] = spec
+        timeout = _node_timeout_cycles(db, problems)
         if problems:
             shown = problems[:20] + ([f"... {len(problems) - 20} more"] if len(problems) > 20 else [])
             raise DbcError(
@@ -522,19 +543,21 @@ class Protocol:
         Raises
         ------
         ValueError
-            A value is non-finite or outside the DBC range: such a frame is never sent.
+            A value is non-finite, outside the DBC range or missing: such a frame is never sent.
         """
+        return self._encoders[name](values, counter)
+
+    def decode(self, frame_id: int, data: bytes | bytearray) -> Decoded | None:
+        """Decode a received frame; None for frame ids this protocol does not know."""
+        c = self._decoders.get(frame_id)
+        if c is None or len(data) != c[0]:
+            return None
+        return c[1](data)
+
+    def reference_encode(self, name: str, values: dict, counter: int = 0) -> bytes:
+        """:meth:`encode` done by cantools itself: the reference the compiled codec is checked against."""
         f = self.frames[name]
-        full = {}
-        for k, v in values.items():
-            lo, hi = f.ranges[k]
-            if (
-                not (isinstance(v, (int, float)) and math.isfinite(v))
-                or (lo is not None and v < lo)
-                or (hi is not None and v > hi)
-            ):
-                raise ValueError(f"{name}.{k} = {v!r} outside the DBC range [{lo}, {hi}]; not sent")
-            full[f"{f.prefix}_{k}"] = v
+        full = {f"{f.prefix}_{k}": v for k, v in values.items()}
         if f.data_id is not None:
             full[f"{f.prefix}_Counter"] = counter % COUNTER_MODULO
             full[f"{f.prefix}_CRC"] = 0
@@ -543,15 +566,136 @@ class Protocol:
             protect(data, f.data_id)
         return bytes(data)
 
-    def decode(self, frame_id: int, data: bytes | bytearray) -> Decoded | None:
-        """Decode a received frame; None for frame ids this protocol does not know."""
+    def reference_decode(self, frame_id: int, data: bytes | bytearray) -> Decoded | None:
+        """:meth:`decode` done by cantools itself: the reference the compiled codec is checked against."""
         f = self.by_id.get(frame_id)
         if f is None or len(data) != f.length:
             return None
         raw = f.message.decode(bytes(data), decode_choices=False, scaling=True)
-        n = len(f.prefix) + 1
-        values = {k[n:]: v for k, v in raw.items()}
+        values = {k[len(f.prefix) + 1 :]: v for k, v in raw.items()}
         if f.data_id is None:
             return Decoded(f.name, values, 0, True, True)
         in_range = all(lo is None or hi is None or lo <= values[k] <= hi for k, (lo, hi) in f.ranges.items())
         return Decoded(f.name, values, int(values["Counter"]), crc_ok(data, f.data_id), in_range)
+
+
+class _Field(NamedTuple):
+    """One signal compiled to bit operations on the payload read as a little-endian integer."""
+
+    name: str  # without prefix
+    shift: int
+    mask: int
+    sign_bit: int  # 0: unsigned
+    scale: float
+    offset: float
+    identity: bool  # scale 1, offset 0: raw integers pass as they are (as cantools does)
+    lo: float | None
+    hi: float | None
+
+
+class FrameCodec:
+    """One frame of the DBC compiled at load into fixed shifts and masks.
+
+    cantools stays the DBC's reader and the reference (:meth:`Protocol.reference_encode`); at
+    load each frame's encoder and decoder are generated as straight-line Python with its
+    positions, masks, scales and ranges as constants, doing what cantools'
+    ``encode(scaling=True, padding=True)`` and ``decode(scaling=True)`` do for the
+    little-endian integer signals :data:`LAYOUT` allows. Raw values round as cantools rounds
+    them (Python's ``round``), unused bits are 1 (cantools' padding); a test checks every frame
+    kind against cantools on random values. The generated source is built from numbers only
+    (signal names are checked identifiers), never from free text of the DBC.
+    """
+
+    def __init__(self, spec: FrameSpec):
+        self.name = spec.name
+        self.length = spec.length
+        self.data_id = spec.data_id
+        self.fields: tuple[_Field, ...] = tuple(
+            _Field(
+                s.name[len(spec.prefix) + 1 :],
+                s.start,
+                (1 << s.length) - 1,
+                (1 << (s.length - 1)) if s.is_signed else 0,
+                s.scale,
+                s.offset,
+                s.scale == 1 and s.offset == 0,
+                s.minimum,
+                s.maximum,
+            )
+            for s in spec.message.signals
+        )
+        used = 0
+        for fd in self.fields:
+            used |= fd.mask << fd.shift
+        self.padding = ((1 << (8 * spec.length)) - 1) & ~used
+        namespace = self._compile()
+        self.encode: Any = namespace["encode"]
+        self.decode: Any = namespace["decode"]
+
+    def _compile(self) -> dict:
+        protected = self.data_id is not None
+        sent = [fd for fd in self.fields if not (protected and fd.name in ("CRC", "Counter"))]
+        for fd in self.fields:
+            if not fd.name.isidentifier():  # LAYOUT's names; a DBC with others was refused at load
+                raise DbcError(f"signal name {fd.name!r} is not one of the protocol's", [])
+        consts: dict[str, Any] = {"_protect": protect, "_crc_ok": crc_ok, "_Decoded": Decoded, "_round": round}
+        consts["_new"] = tuple.__new__  # Decoded(...) without the NamedTuple's Python-level __new__
+        enc = ["def encode(values, counter):", "    try:"]
+        word = [repr(self.padding)]
+        for k, fd in enumerate(sent):
+            consts[f"_lo{k}"], consts[f"_hi{k}"] = fd.lo, fd.hi
+            enc.append(f"        v{k} = values[{fd.name!r}]")
+            enc.append(
+                f"        if not _lo{k} <= v{k} <= _hi{k}: raise ValueError({k})"  # NaN, ±inf fail too
+            )
+            shifted = f"(v{k} - {fd.offset!r})" if fd.offset else f"v{k}"  # x - 0 is x, -0.0 included
+            raw = f"_round(v{k})" if fd.identity else f"_round({shifted} / {fd.scale!r})"
+            word.append(f"(({raw} & {fd.mask}) << {fd.shift})")
+        enc += [
+            "    except (KeyError, TypeError, ValueError) as exc:",
+            "        raise _refuse(values, exc) from None",
+            f"    word = {' | '.join(word)}",
+        ]
+        if protected:
+            counter_shift = next(fd.shift for fd in self.fields if fd.name == "Counter")
+            enc += [
+                f"    data = bytearray((word | ((counter % {COUNTER_MODULO}) << {counter_shift})).to_bytes({self.length}, 'little'))",
+                "    data[0] = 0",
+                f"    _protect(data, {self.data_id})",
+                "    return bytes(data)",
+            ]
+        else:
+            enc.append(f"    return word.to_bytes({self.length}, 'little')")
+        dec = ["def decode(data):", "    word = int.from_bytes(data, 'little')"]
+        checks = []
+        for k, fd in enumerate(self.fields):
+            dec.append(f"    r{k} = (word >> {fd.shift}) & {fd.mask}")
+            if fd.sign_bit:
+                dec.append(f"    if r{k} & {fd.sign_bit}: r{k} -= {fd.mask + 1}")
+            plus = f" + {fd.offset!r}" if fd.offset else ""  # an int raw times the scale is never -0.0
+            dec.append(f"    d{k} = r{k}" if fd.identity else f"    d{k} = r{k} * {fd.scale!r}{plus}")
+            consts[f"_dlo{k}"], consts[f"_dhi{k}"] = fd.lo, fd.hi
+            checks.append(f"_dlo{k} <= d{k} <= _dhi{k}")
+        values = ", ".join(f"{fd.name!r}: d{k}" for k, fd in enumerate(self.fields))
+        dec.append(f"    values = {{{values}}}")
+        if protected:
+            counter_k = next(k for k, fd in enumerate(self.fields) if fd.name == "Counter")
+            dec.append(
+                f"    return _new(_Decoded, ({self.name!r}, values, r{counter_k}, _crc_ok(data, {self.data_id}), "
+                f"{' and '.join(checks) or 'True'}))"
+            )
+        else:
+            dec.append(f"    return _new(_Decoded, ({self.name!r}, values, 0, True, True))")
+        consts["_refuse"] = self._refusal
+        exec("\n".join(enc + dec), consts)  # generated from numbers and checked identifiers only
+        return consts
+
+    def _refusal(self, values: dict, exc: Exception) -> ValueError:
+        """The ValueError for a value that is missing, not a number, non-finite or outside the DBC range."""
+        for fd in self.fields:
+            if self.data_id is not None and fd.name in ("CRC", "Counter"):
+                continue
+            v = values.get(fd.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and fd.lo <= v <= fd.hi):  # type: ignore[operator]
+                return ValueError(f"{self.name}.{fd.name} = {v!r} outside the DBC range [{fd.lo}, {fd.hi}]; not sent")
+        return ValueError(f"{self.name}: {exc!r}; not sent")

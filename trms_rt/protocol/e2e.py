@@ -14,7 +14,7 @@ from __future__ import annotations
 import enum
 from typing import NamedTuple
 
-from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
+from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
 
 COUNTER_MODULO = 15  # P01: the alive counter runs 0..14
 
@@ -26,7 +26,15 @@ def next_counter(counter: int) -> int:
 
 def protect(data: bytearray, data_id: int) -> None:
     """Write the P01 CRC into ``data[0]`` (the counter in byte 1 is left as it is)."""
-    e2e_p01_protect(data, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+    counter = data[1] & 0x0F
+    if counter == 15:  # the library's increment would wrap it; only test frames carry 15
+        e2e_p01_protect(data, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+        return
+    # The library's defaults are mode BOTH and "increment the counter first"; its keyword parsing
+    # costs 0.7 µs a call, three times the CRC. So the counter is stepped back one and the library
+    # steps it forward again: the same bytes as the keyword call (checked in tests/unit/test_e2e.py).
+    data[1] = (data[1] & 0xF0) | ((counter - 1) % COUNTER_MODULO)
+    e2e_p01_protect(data, data_id)
 
 
 def crc_ok(data: bytes | bytearray, data_id: int) -> bool:
@@ -35,6 +43,8 @@ def crc_ok(data: bytes | bytearray, data_id: int) -> bool:
     The library's own check also fails a frame whose counter is 15; comparing CRCs keeps that
     apart, so such a frame is classified as a bad sequence, not as corruption.
     """
+    if len(data) >= 2 and data[1] & 0x0F != 15:
+        return bool(e2e_p01_check(bytearray(data), data_id))  # it wants a writable buffer; it does not write
     ref = bytearray(data)
     e2e_p01_protect(ref, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
     return ref[0] == data[0]
