@@ -22,7 +22,7 @@ import numpy as np
 from trms_rt.backends.can_bus import CanBackend
 from trms_rt.config import load_config
 from trms_rt.emulator.launcher import hil_session
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 
 def run(cfg, path, trials, events=None):
@@ -30,7 +30,7 @@ def run(cfg, path, trials, events=None):
         backend = CanBackend(live)
         try:
             t = time.perf_counter()
-            results = list(iterate_trials(live, trials, backend=backend))
+            results = list(iterate_trials(live, trials, TrialRun(backend=backend)))
             wall = time.perf_counter() - t
         finally:
             backend.close()

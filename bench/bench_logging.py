@@ -21,7 +21,7 @@ import numpy as np
 
 from trms_rt.config import load_config
 from trms_rt.logs.recorder import CYCLE_FIELDS, Recorder
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 
 def sample_values(i: int) -> tuple:
@@ -85,7 +85,7 @@ def main() -> None:
         cfg = load_config(args.config)
         path = tmp / "run.mcap"
         with Recorder(path, wait_when_full=True) as rec:
-            for _ in iterate_trials(cfg, args.trials, recorder=rec):
+            for _ in iterate_trials(cfg, args.trials, TrialRun(recorder=rec)):
                 pass
         assert rec.dropped == 0 and rec.written == args.trials * (cfg.trial.duration_s / cfg.control.sample_time_s + 2)
         hours = args.trials * cfg.trial.duration_s / 3600

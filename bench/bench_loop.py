@@ -32,7 +32,7 @@ from trms_rt.config import load_config
 from trms_rt.logs.recorder import Recorder
 from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.runtime.rtsetup import prepare_realtime
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 
 def cyclictest(rate_hz: float, duration_s: float, priority: int) -> dict:
@@ -108,7 +108,7 @@ def trms_loop(
         for line in rt.lines():
             print(f"  real-time setup: {line}")
         t0 = time.monotonic()
-        results = list(iterate_trials(cfg, trials, recorder=rec, loop=loop))
+        results = list(iterate_trials(cfg, trials, TrialRun(recorder=rec, loop=loop)))
         wall = time.monotonic() - t0
         rt.release()
     if rec is not None and rec.error:  # what this block measures is not a logging loop: stop, do not report it

@@ -22,7 +22,7 @@ from _tree import ROOT
 from trms_rt.config import load_config
 from trms_rt.control.settle import settle_layout
 from trms_rt.planning import planner
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 DEFAULT = [str(ROOT / "config" / "trms_two_dof.yaml"), str(ROOT / "config" / "trms_two_dof_two_period.yaml")]
 
@@ -35,9 +35,11 @@ def learned_trial(cfg, trials: int):
     for _ in iterate_trials(
         off,
         trials,
-        seed=1,
-        on_record=lambda k, rec: seen.__setitem__("rec", rec),
-        on_learned=lambda k, state: learned.__setitem__("ff", state.feedforward),
+        TrialRun(
+            seed=1,
+            on_record=lambda k, rec: seen.__setitem__("rec", rec),
+            on_learned=lambda k, state: learned.__setitem__("ff", state.feedforward),
+        ),
     ):
         pass
     rec = seen["rec"]

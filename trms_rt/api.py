@@ -8,7 +8,7 @@ from pathlib import Path
 
 from trms_rt.config import Config, load_config
 from trms_rt.planning.planner import planner_for
-from trms_rt.runtime.trials import TrialResult, iterate_trials
+from trms_rt.runtime.trials import TrialResult, TrialRun, iterate_trials
 
 
 def run_trials(
@@ -40,4 +40,4 @@ def run_trials(
 
     recording = Recorder(Path(log), metadata={"config": cfg.source}) if log is not None else contextlib.nullcontext()
     with recording as recorder, planner_for(cfg) as planner:
-        return list(iterate_trials(cfg, trials, seed=seed, recorder=recorder, planner=planner))
+        return list(iterate_trials(cfg, trials, TrialRun(seed=seed, recorder=recorder, planner=planner)))

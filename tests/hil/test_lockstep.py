@@ -15,7 +15,7 @@ from trms_rt.backends.can_bus import BusError, CanBackend
 from trms_rt.config import load_config
 from trms_rt.protocol.codec import Protocol
 from trms_rt.protocol.e2e import E2EState, e2e_check
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 
 def test_ten_lockstep_trials_match_offline(transport, hil_config, emulator):
@@ -26,7 +26,7 @@ def test_ten_lockstep_trials_match_offline(transport, hil_config, emulator):
     offline = list(iterate_trials(cfg, 10))
     backend = CanBackend(cfg, lockstep=True)
     try:
-        online = list(iterate_trials(cfg, 10, backend=backend))
+        online = list(iterate_trials(cfg, 10, TrialRun(backend=backend)))
     finally:
         backend.close()
     for a, b in zip(offline, online):
@@ -61,7 +61,7 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
         cfg = with_bus(load_config(path), interface, channel)
         backend = CanBackend(cfg, lockstep=True)
         try:
-            list(iterate_trials(cfg, 1, backend=backend))
+            list(iterate_trials(cfg, 1, TrialRun(backend=backend)))
         finally:
             backend.close()
         time.sleep(0.5)
@@ -118,7 +118,7 @@ def test_faults_are_classified_and_never_used(transport, hil_config, emulator):
             return s
 
         backend.read = spy
-        list(iterate_trials(cfg, 1, backend=backend))
+        list(iterate_trials(cfg, 1, TrialRun(backend=backend)))
     finally:
         backend.close()
     st = backend.stats

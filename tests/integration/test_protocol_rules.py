@@ -146,7 +146,7 @@ def test_a_node_whose_heartbeats_fail_the_crc_is_named_so(make_config):
 
 def test_every_cmd_carries_the_sync_it_answers_homing_included(make_config, node):
     from trms_rt.planning.planner import planner_for  # noqa: F401  (the runtime's own import path)
-    from trms_rt.runtime.trials import iterate_trials
+    from trms_rt.runtime.trials import TrialRun, iterate_trials
 
     cfg = bus_cfg(
         make_config,
@@ -161,7 +161,7 @@ def test_every_cmd_carries_the_sync_it_answers_homing_included(make_config, node
     sync_id, cmd_id = proto.frames["SYNC"].frame_id, proto.frames["CMD"].frame_id
     b = CanBackend(cfg)
     try:
-        results = list(iterate_trials(cfg, 2, backend=b))
+        results = list(iterate_trials(cfg, 2, TrialRun(backend=b)))
         assert len(results) == 2
     finally:
         b.close()

@@ -13,7 +13,7 @@ from trms_rt.backends.sim import SimBackend
 from trms_rt.config import load_config
 from trms_rt.control.settle import owned_by_plan, settle_layout, settle_residual, with_change
 from trms_rt.planning.planner import MODEL_NOISE_SEED, SettlePlanner, make_planner
-from trms_rt.runtime.trials import initial_feedforward, iterate_trials, make_scenario, run_trial
+from trms_rt.runtime.trials import TrialRun, initial_feedforward, iterate_trials, make_scenario, run_trial
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -141,7 +141,7 @@ def test_iterate_trials_runs_the_planned_feedforward_and_not_after_the_last_tria
     with Spy(cfg) as planner:
         results = list(
             iterate_trials(
-                cfg, 3, seed=3, planner=planner, on_record=lambda k, rec: used.append(rec.feedforward.copy())
+                cfg, 3, TrialRun(seed=3, planner=planner, on_record=lambda k, rec: used.append(rec.feedforward.copy()))
             )
         )
     assert [r.trial for r in results] == [1, 2, 3]
@@ -157,8 +157,12 @@ def test_a_plan_that_fails_keeps_the_learned_feedforward_and_the_run(caplog):
     bad_model = dataclasses.replace(cfg, ilc=dataclasses.replace(cfg.ilc, period_s=0.07))  # make_scenario refuses it
     planned, plain = [], []
     with caplog.at_level(logging.INFO, logger="trms_rt"), SettlePlanner(cfg, model=bad_model) as planner:
-        list(iterate_trials(cfg, 2, seed=3, planner=planner, on_learned=lambda k, s: planned.append(s.feedforward)))
-    list(iterate_trials(cfg, 2, seed=3, on_learned=lambda k, s: plain.append(s.feedforward)))
+        list(
+            iterate_trials(
+                cfg, 2, TrialRun(seed=3, planner=planner, on_learned=lambda k, s: planned.append(s.feedforward))
+            )
+        )
+    list(iterate_trials(cfg, 2, TrialRun(seed=3, on_learned=lambda k, s: plain.append(s.feedforward))))
     assert np.array_equal(planned[0], plain[0])  # the learned μ, unchanged
     text = caplog.text
     assert "settle plan after trial 1 failed" in text and "trial 2 runs the learned μ" in text
@@ -230,9 +234,9 @@ def test_planning_settles_the_two_dof_yaw_step_within_1p5x_by_trial_6():
     take it under 1.5x. Simulations are seeded, so the figures are the same on every machine.
     """
     cfg = load_config(ROOT / "config" / "trms_two_dof.yaml")
-    plain = list(iterate_trials(cfg, 6, seed=1001))
+    plain = list(iterate_trials(cfg, 6, TrialRun(seed=1001)))
     with make_planner(cfg) as planner:
-        planned = list(iterate_trials(cfg, 6, seed=1001, planner=planner))
+        planned = list(iterate_trials(cfg, 6, TrialRun(seed=1001, planner=planner)))
     assert [yaw15(r) for r in plain[:4]] == [yaw15(r) for r in planned[:4]]  # the same until the first plan
     assert yaw15(plain[5]) > 1.5 and yaw15(planned[5]) <= 1.5, (yaw15(plain[5]), yaw15(planned[5]))
     pitch15 = next(s.ratio for s in planned[5].steps if s.axis == "pitch" and s.t_s == 15.0)

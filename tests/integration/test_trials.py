@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trms_rt.backends.sim import SimBackend
-from trms_rt.runtime.trials import iterate_trials, make_scenario, run_trial
+from trms_rt.runtime.trials import TrialRun, iterate_trials, make_scenario, run_trial
 
 PAPER_INNER = {
     "plant": {"actuator": "ideal_torque"},
@@ -57,7 +57,7 @@ def test_default_scenario_steps_settle_after_learning(shipped_config):
 def test_same_seed_same_result(shipped_config):
     a = next(iterate_trials(shipped_config, 1))
     b = next(iterate_trials(shipped_config, 1))
-    c = next(iterate_trials(shipped_config, 1, seed=99))
+    c = next(iterate_trials(shipped_config, 1, TrialRun(seed=99)))
     assert a.rms_rad == b.rms_rad
     assert a.rms_rad != c.rms_rad
 
@@ -183,7 +183,7 @@ def test_two_dof_config_homes_so_the_start_barely_kicks_yaw():
             first = rec.t_s[: len(rec.angles_rad)] < 5.0
             worst[k] = float(np.max(np.abs(rec.angles_rad[first, 0] - rec.reference_rad[first, 0])))
 
-        results = list(iterate_trials(c, 5, on_record=on_record))
+        results = list(iterate_trials(c, 5, TrialRun(on_record=on_record)))
         assert all(r.aborted is None for r in results)
         return worst[max(worst)]
 
@@ -206,7 +206,7 @@ def test_regularised_applied_torque_lets_the_homed_yaw_hold_without_steady_error
         est = dataclasses.replace(cfg.control.estimator, applied_torque=applied)
         c = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, estimator=est))
         log = memory_recorder()
-        list(iterate_trials(c, 2, recorder=log))
+        list(iterate_trials(c, 2, TrialRun(recorder=log)))
         return [(n, d) for n, d in log.events if n.startswith("homing") or n == "homed"]
 
     with caplog.at_level("WARNING", logger="trms_rt.runtime.trials"):

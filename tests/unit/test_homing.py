@@ -7,7 +7,7 @@ import numpy as np
 from trms_rt.control.model import derive_parameters, gravity_torque, thrust_inverse_rad_s
 from trms_rt.offline.logtools import CycleCheck
 from trms_rt.runtime.homing import home_feedforward
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 from trms_rt.service.store import config_fingerprint
 
 G1, G2 = (1.1, 2.1), (1.9, 4.9)
@@ -35,7 +35,7 @@ def test_a_homed_trial_starts_held_at_its_pose_with_the_main_rotor_spinning(make
         }
     )
     log = memory_recorder()
-    (r,) = list(iterate_trials(cfg, 1, recorder=log))
+    (r,) = list(iterate_trials(cfg, 1, TrialRun(recorder=log)))
     assert r.aborted is None
     homed = [d for n, d in log.events if n == "homed"]
     assert len(homed) == 1 and homed[0]["cycles"] > 50
@@ -64,7 +64,7 @@ def test_homing_that_does_not_settle_starts_the_trial_anyway_and_says_so(make_co
         }
     )
     log = memory_recorder()
-    results = list(iterate_trials(cfg, 2, recorder=log))
+    results = list(iterate_trials(cfg, 2, TrialRun(recorder=log)))
     assert [r.aborted for r in results] == [None, None]
     unsettled = [d for n, d in log.events if n == "homing_unsettled"]
     assert len(unsettled) == 2 and all(d["cycles"] == 100 for d in unsettled)

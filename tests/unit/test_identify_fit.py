@@ -7,14 +7,14 @@ import pytest
 
 from trms_rt.config import load_config
 from trms_rt.offline.identify import LoggedRun, fit_rig
-from trms_rt.runtime.trials import iterate_trials
+from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 
 @pytest.fixture(scope="module")
 def nominal_runs(shipped_config_path) -> tuple[list[LoggedRun], object]:
     cfg = load_config(shipped_config_path)
     recs = []
-    for _ in iterate_trials(cfg, 2, on_record=lambda k, rec: recs.append(rec)):
+    for _ in iterate_trials(cfg, 2, TrialRun(on_record=lambda k, rec: recs.append(rec))):
         pass
     runs = [
         LoggedRun(

@@ -133,7 +133,7 @@ def _config(data: dict[str, Any], source: str):
 def _trials(run: _Run, cfg, model, trials: int, log: Path, label: str) -> list[dict[str, Any]]:
     """``trials`` supervised trials of ``cfg`` on the rig, logged to ``log``; ``model``: the planner's."""
     from trms_rt.planning.planner import planner_for
-    from trms_rt.runtime.trials import iterate_trials
+    from trms_rt.runtime.trials import TrialRun, iterate_trials
 
     results: list[dict[str, Any]] = []
     realtime = run.args.backend == "can" and cfg.emulator.mode == "realtime"
@@ -143,7 +143,9 @@ def _trials(run: _Run, cfg, model, trials: int, log: Path, label: str) -> list[d
         planner_for(cfg, model=model if cfg.settle_plan.after_trial else None) as planner,
     ):
         for r in iterate_trials(
-            cfg, trials, backend=backend, recorder=recorder, loop=loop, supervise=run.supervise, planner=planner
+            cfg,
+            trials,
+            TrialRun(backend=backend, recorder=recorder, loop=loop, supervise=run.supervise, planner=planner),
         ):
             results.append(r.as_dict())
             steps = "  ".join(f"{step_label(s)} {s.ratio:.2f}x" for s in r.steps if s.ratio is not None)

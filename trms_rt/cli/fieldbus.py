@@ -31,6 +31,14 @@ from trms_rt.config import load_config
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    _add_emulate(sub)
+    _add_hub(sub)
+    _add_hil(sub)
+    _add_node_check(sub)
+
+
+def _add_emulate(sub) -> None:
+    """Add emulate: the plant emulator as a CAN node."""
     emu = sub.add_parser(
         "emulate",
         help="run the emulated TRMS I/O node on the configured bus",
@@ -58,6 +66,9 @@ def add_parsers(sub) -> None:
         help="at exit, write one row per SYNC: trial, cycle, received and answered (monotonic ns)",
     )
 
+
+def _add_hub(sub) -> None:
+    """Add hub: the TCP CAN hub."""
     hub = sub.add_parser(
         "hub",
         help="serve the loopback CAN hub on 127.0.0.1 (python-can-remote)",
@@ -83,6 +94,9 @@ def add_parsers(sub) -> None:
         "write start, write end (monotonic ns)",
     )
 
+
+def _add_hil(sub) -> None:
+    """Add hil: trials against a launched emulator."""
     hil = sub.add_parser(
         "hil",
         help="emulator + controller as separate processes over the loopback bus",
@@ -99,6 +113,9 @@ def add_parsers(sub) -> None:
     hil.add_argument("--fault", action="append", default=[], metavar="SPEC", help="passed to the emulator")
     add_live_args(hil)
 
+
+def _add_node_check(sub) -> None:
+    """Add node-check: a node judged against docs/protocol.md."""
     nc = sub.add_parser(
         "node-check",
         help="conformance check of the I/O node on the bus (docs/protocol.md), one line per clause",
@@ -192,7 +209,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.can_bus import CanBackend
     from trms_rt.emulator.launcher import hil_session
     from trms_rt.planning.planner import planner_for
-    from trms_rt.runtime.trials import iterate_trials, with_overrides
+    from trms_rt.runtime.trials import TrialRun, iterate_trials, with_overrides
 
     cfg = with_overrides(bus_overrides(load_config(args.config), args), args.ilc)
     with (
@@ -208,10 +225,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
                     iterate_trials(
                         live_cfg,
                         args.trials,
-                        backend=backend,
-                        recorder=recorder,
-                        loop=loop_for(live_cfg, backend),
-                        planner=planner,
+                        TrialRun(backend=backend, recorder=recorder, loop=loop_for(live_cfg, backend), planner=planner),
                     ),
                     args,
                     out,

@@ -33,6 +33,16 @@ from trms_rt.offline.variants import CORNERS, GROUPS, PLANTS
 
 def add_parsers(sub) -> None:
     """Add this module's commands to the ``trms-rt`` sub-command parser."""
+    _add_experiment(sub)
+    _add_evaluate(sub)
+    _add_tune(sub)
+    _add_init(sub)
+    _add_simulate(sub)
+    _add_config_tools(sub)
+
+
+def _add_experiment(sub) -> None:
+    """Add the identification experiment."""
     exp = sub.add_parser("experiment", help="identification experiment: held poses in closed loop, logged")
     expsub = exp.add_subparsers(dest="experiment", required=True, metavar="KIND")
     ident = expsub.add_parser(
@@ -62,6 +72,10 @@ def add_parsers(sub) -> None:
     ident.add_argument("--channel", type=text_arg, help="with --backend can: override bus.channel")
     ident.add_argument("--interface", type=text_arg, help="with --backend can: override bus.interface")
     ident.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
+
+
+def _add_evaluate(sub) -> None:
+    """Add evaluate: a config over plant variants × seeds."""
     ev = sub.add_parser(
         "evaluate",
         help="run a config over plant variants x seeds and print how robust it is",
@@ -98,6 +112,10 @@ def add_parsers(sub) -> None:
         "--scheduler", type=text_arg, metavar="ADDR", help="a Dask scheduler (tcp://HOST:PORT) instead of --workers"
     )
     ev.add_argument("--json", action="store_true", help="one JSON object per plant instead of the table")
+
+
+def _add_tune(sub) -> None:
+    """Add tune: the robust search."""
     tun = sub.add_parser(
         "tune",
         help="robust search of inner-loop, actuator and ILC settings over plants x seeds (Optuna)",
@@ -140,6 +158,10 @@ def add_parsers(sub) -> None:
     tun.add_argument(
         "--scheduler", type=text_arg, metavar="ADDRESS", help="a dask.distributed scheduler (tcp://host:port) instead"
     )
+
+
+def _add_init(sub) -> None:
+    """Add init: the shipped config into a directory."""
     ini = sub.add_parser(
         "init",
         help="write the shipped config and DBC into a directory, to edit for a rig",
@@ -149,6 +171,10 @@ def add_parsers(sub) -> None:
         "lists every problem.",
     )
     ini.add_argument("dir", type=path_arg, metavar="DIR")
+
+
+def _add_simulate(sub) -> None:
+    """Add simulate: trials offline (or on a node)."""
     sim = sub.add_parser(
         "simulate",
         help="run N trials offline on the plant model, faster than real time",
@@ -177,6 +203,9 @@ def add_parsers(sub) -> None:
     sim.add_argument("--interface", type=text_arg, help="with --backend can: override bus.interface")
     sim.add_argument("--mode", choices=("lockstep", "realtime"), help="with --backend can: override emulator.mode")
 
+
+def _add_config_tools(sub) -> None:
+    """Add design, show-config and check-config."""
     des = sub.add_parser(
         "design",
         help="print the designed model and the ILC convergence checks",
@@ -223,11 +252,11 @@ def _run_trials(cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     """The trials of :func:`_run_trials` with ``recorder`` (or None) open."""
     from trms_rt.planning.planner import planner_for
-    from trms_rt.runtime.trials import iterate_trials
+    from trms_rt.runtime.trials import TrialRun, iterate_trials
 
     if args.backend == "sim":
         with planner_for(cfg) as planner:
-            trials = iterate_trials(cfg, args.trials, seed=args.seed, recorder=recorder, planner=planner)
+            trials = iterate_trials(cfg, args.trials, TrialRun(seed=args.seed, recorder=recorder, planner=planner))
             return run_and_print(cfg, trials, args, out, err)
     from trms_rt.backends import backend_class
 
@@ -238,7 +267,9 @@ def _trials_logged_to(recorder, cfg, args: argparse.Namespace, out: TextIO, err:
             return run_and_print(
                 cfg,
                 iterate_trials(
-                    cfg, args.trials, backend=backend, recorder=recorder, loop=loop_for(cfg, backend), planner=planner
+                    cfg,
+                    args.trials,
+                    TrialRun(backend=backend, recorder=recorder, loop=loop_for(cfg, backend), planner=planner),
                 ),
                 args,
                 out,

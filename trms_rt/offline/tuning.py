@@ -184,7 +184,7 @@ def evaluate(task: Evaluation) -> Outcome:
 
     from trms_rt.config import validate
     from trms_rt.planning.planner import planner_for
-    from trms_rt.runtime.trials import iterate_trials
+    from trms_rt.runtime.trials import TrialRun, iterate_trials
 
     data = merge(apply_params(task.base, task.params), PLANTS[task.corner])
     data = merge(data, {"plant": {"seed": task.seed}})
@@ -193,7 +193,7 @@ def evaluate(task: Evaluation) -> Outcome:
         return Outcome(task.candidate, task.corner, task.seed, math.inf, 0, 0, {"invalid": 1.0}, 0.0)
     t0 = time.perf_counter()
     with _below_error(), planner_for(cfg, model=_nominal(task) if cfg.settle_plan.after_trial else None) as planner:
-        results = [r.as_dict() for r in iterate_trials(cfg, task.trials, planner=planner)]
+        results = [r.as_dict() for r in iterate_trials(cfg, task.trials, TrialRun(planner=planner))]
     score, aborted, rejected, medians = score_results(results, task.score_from)
     wall_s = time.perf_counter() - t0
     shares = share_within(results, task.score_from)

@@ -15,7 +15,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -726,25 +726,19 @@ def _plan_next(
     return dataclasses.replace(state, feedforward=outcome.feedforward), False
 
 
-def iterate_trials(
-    cfg: Config,
-    trials: int,
-    seed: int | None = None,
-    on_record: Callable[[int, TrialRecord], None] | None = None,
-    backend: IoBackend | None = None,
-    recorder=None,
-    loop: FixedRateLoop | None = None,
-    supervise: Supervisor | None = None,
-    feedforward: np.ndarray | None = None,
-    on_learned: Callable[[int, IlcState], None] | None = None,
-    first_trial: int = 1,
-    planner: FeedforwardPlanner | None = None,
-    plan_after_last: bool = False,
-) -> Iterator[TrialResult]:
-    """Run ``trials`` trials with learning in between, yielding each trial's result as it ends.
+@dataclass(frozen=True)
+class TrialRun:
+    """How a run of trials is set up: where it runs, what watches it, where it starts (all optional).
 
-    Parameters
+    The defaults run offline on the plant model (:class:`SimBackend`) from the initial
+    feedforward, numbered from 1, unlogged.
+
+    Attributes
     ----------
+    seed : int, optional
+        Noise seed of the default in-process plant (without ``backend``).
+    on_record : callable(trial, TrialRecord), optional
+        Called with each trial's record as it ends.
     backend : IoBackend, optional
         Defaults to the in-process plant (:class:`SimBackend`).
     recorder : Recorder, optional
@@ -770,6 +764,28 @@ def iterate_trials(
     plan_after_last : bool
         Plan after the last trial too (a service: its next batch starts from the saved feedforward).
     """
+
+    seed: int | None = None
+    on_record: Callable[[int, TrialRecord], None] | None = None
+    backend: IoBackend | None = None
+    recorder: Any = None
+    loop: FixedRateLoop | None = None
+    supervise: Supervisor | None = None
+    feedforward: np.ndarray | None = None
+    on_learned: Callable[[int, IlcState], None] | None = None
+    first_trial: int = 1
+    planner: FeedforwardPlanner | None = None
+    plan_after_last: bool = False
+
+
+def iterate_trials(cfg: Config, trials: int, run: TrialRun = TrialRun()) -> Iterator[TrialResult]:
+    """Run ``trials`` trials of ``cfg`` with learning in between, yielding each trial's result as it ends.
+
+    ``run`` says where they run and what watches them (:class:`TrialRun`; default: offline).
+    """
+    seed, on_record, backend, recorder, loop = run.seed, run.on_record, run.backend, run.recorder, run.loop
+    supervise, feedforward, on_learned, first_trial = run.supervise, run.feedforward, run.on_learned, run.first_trial
+    planner, plan_after_last = run.planner, run.plan_after_last
     sc = make_scenario(cfg)
     if backend is None:
         from trms_rt.backends.sim import SimBackend

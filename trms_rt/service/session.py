@@ -25,7 +25,7 @@ from trms_rt.errors import ConfigError
 from trms_rt.planning.planner import SettlePlanner, planner_for
 from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, WallClock
 from trms_rt.runtime.stops import SessionState, StopKind, StopRequest
-from trms_rt.runtime.trials import TrialResult, idle_cycles, iterate_trials, make_scenario
+from trms_rt.runtime.trials import TrialResult, TrialRun, idle_cycles, iterate_trials, make_scenario
 from trms_rt.service.control_socket import Command, ControlRequest, ControlServer
 from trms_rt.service.notify import Notifier
 from trms_rt.service.store import config_fingerprint, save_feedforward
@@ -292,15 +292,17 @@ class Session:
                 for r in iterate_trials(
                     self.cfg,
                     n,
-                    backend=self.backend,
-                    recorder=self.recorder,
-                    loop=self.loop,
-                    supervise=self._supervise_trial,
-                    feedforward=self.feedforward,
-                    on_learned=self._learned,
-                    first_trial=self._batch_start,
-                    planner=planner,
-                    plan_after_last=True,
+                    TrialRun(
+                        backend=self.backend,
+                        recorder=self.recorder,
+                        loop=self.loop,
+                        supervise=self._supervise_trial,
+                        feedforward=self.feedforward,
+                        on_learned=self._learned,
+                        first_trial=self._batch_start,
+                        planner=planner,
+                        plan_after_last=True,
+                    ),
                 ):
                     results.append(r)
                     self.results.append(r)
