@@ -14,6 +14,7 @@ import math
 import threading
 import time
 from collections import Counter as Tally
+from dataclasses import dataclass, field
 
 from trms_rt.backends.base import IoBackend
 from trms_rt.config import Config
@@ -88,6 +89,23 @@ def heard_but_unusable(stats: Tally[str], name: str) -> str:
 
 
 RESYNC_CYCLES = 3  # cycles agreeing on a new angles/rotor counter difference before it is taken
+
+
+@dataclass
+class _CycleWindow:
+    """What one SYNC's receive window has gathered so far."""
+
+    tag: int  # the SYNC's cycle (16 bits)
+    t_sync: float  # perf_counter at the SYNC, s
+    candidates: list[Decoded] = field(default_factory=list)  # usable MEAS_ANGLES frames
+    rotor: Decoded | None = None  # the usable MEAS_ROTOR frame carrying this SYNC's cycle
+    status: str = "ok"  # the first reason this cycle is not usable
+    answered: set[str] = field(default_factory=set)  # kinds of which a frame arrived, usable or not
+
+    def worse(self, reason: str) -> None:
+        """Record ``reason`` unless an earlier one was already recorded."""
+        if self.status == "ok":
+            self.status = reason
 
 
 class CanBackend(IoBackend):
@@ -368,82 +386,26 @@ class CanBackend(IoBackend):
         self._last_node_hb = time.monotonic()
         self.window = {name: E2EWindow() for name in self.window}  # re-armed: the link is judged afresh
 
-    def read(self, cycle: int) -> Sample:  # noqa: C901  (19-22 branches; the one function left to split in its module)
+    def read(self, cycle: int) -> Sample:
         """Send SYNC for ``cycle`` and collect its measurement frames (the caller paces real time)."""
         self._heartbeat(NMT_OPERATIONAL)
         tag = self._sync_tag = cycle & 0xFFFF
         commanded = self._commanded()
-        t_sync = time.perf_counter()
-        sync_ns = time.monotonic_ns()
         sync = self._can.Message(
             arbitration_id=self.ids["SYNC"], data=self.proto.encode("SYNC", {"Cycle": tag}), is_extended_id=False
         )
+        col = _CycleWindow(tag, time.perf_counter())
+        sync_ns = time.monotonic_ns()
         with self._send_lock:
             self.bus.send(sync)
-        candidates: list = []  # valid MEAS_ANGLES frames of this cycle's window
-        rotor = angles = None
-        status = "ok"
-        answered: set[str] = set()  # kinds of which a frame arrived after this SYNC, usable or not
-        end = t_sync + self.timeout
-        while True:
-            if rotor is not None and candidates:
-                angles = self._pair(candidates, rotor)
-                if angles is not None:
-                    break
-            if self.lockstep and len(answered) == 2:  # both answered, not usably: waiting brings nothing
-                self._stats[f"cycle:{status if status != 'ok' else 'stale'}"] += 1
-                status = status if status != "ok" else "stale"
-                break
-            left = end - time.perf_counter()
-            if left <= 0:
-                if status == "ok":
-                    status = "stale" if candidates else E2EStatus.NO_NEW_DATA.value
-                self._stats[f"cycle:{status}"] += 1
-                break
-            msg = self.bus.recv(left)
-            if msg is None:
-                continue
-            t_recv = time.perf_counter()
-            d = self._receive(msg)
-            if d is None:
-                continue
-            if d.name == "HB_IONODE":
-                self._handle_heartbeat(d)
-                continue
-            if d.name not in self.window:  # a late or forged EMU_RESET_ACK: not a measurement
-                self._stats[f"rx:{d.name}"] += 1
-                continue
-            self.e2e[d.name], st, lost = e2e_check(self.e2e[d.name], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
-            self._stats[f"{d.name}:{st.value}"] += 1
-            if lost:
-                self._stats[f"{d.name}:lost_frames"] += lost
-            answered.add(d.name)
-            if not st.usable:
-                status = status if status != "ok" else st.value
-                continue
-            if not d.in_range:  # NaN or outside the DBC range: never used, and it wins over other reasons
-                self._stats[f"{d.name}:out_of_range"] += 1
-                status = "out_of_range"
-                continue
-            if t_recv - t_sync > self.age_limit_s[d.name]:  # valid but too old to describe this cycle
-                self._stats[f"{d.name}:too_old"] += 1
-                status = status if status != "ok" else "too_old"
-                continue
-            if d.name == "MEAS_ROTOR":
-                if d.values["Cycle"] != tag:  # answers an older SYNC: stale, not this one's answer
-                    self._stats["MEAS_ROTOR:stale_cycle"] += 1
-                    if rotor is None:
-                        answered.discard(d.name)
-                    continue
-                rotor = d
-            else:
-                candidates.append(d)
-        if status == "out_of_range":
+        angles = self._collect(col)
+        rotor = col.rotor
+        if col.status == "out_of_range":
             angles = None
         self._window("MEAS_ANGLES", angles is not None)
         self._window("MEAS_ROTOR", rotor is not None)
         if angles is not None and rotor is not None:
-            self.round_trip_s.append(time.perf_counter() - t_sync)
+            self.round_trip_s.append(time.perf_counter() - col.t_sync)
             problem = node_conformance(int(angles.values["NodeState"]), int(rotor.values["Flags"]), commanded)
             if problem is not None:
                 self._stats["node:nonconforming"] += 1
@@ -455,7 +417,63 @@ class CanBackend(IoBackend):
             self.last_valid = m
             return Sample(m, True, "ok", time.monotonic_ns(), sync_ns)
         held = self.last_valid or Measurement(*self.cfg.trial.initial_angles_rad, 0.0, 0.0)
-        return Sample(held, False, status)
+        return Sample(held, False, col.status)
+
+    def _collect(self, col: _CycleWindow) -> Decoded | None:
+        """Receive until this SYNC's angles and rotor frames pair up, or its window ends; the angles."""
+        end = col.t_sync + self.timeout
+        while True:
+            if col.rotor is not None and col.candidates:
+                angles = self._pair(col.candidates, col.rotor)
+                if angles is not None:
+                    return angles
+            if self.lockstep and len(col.answered) == 2:  # both answered, not usably: waiting brings nothing
+                col.worse("stale")
+                self._stats[f"cycle:{col.status}"] += 1
+                return None
+            left = end - time.perf_counter()
+            if left <= 0:
+                col.worse("stale" if col.candidates else E2EStatus.NO_NEW_DATA.value)
+                self._stats[f"cycle:{col.status}"] += 1
+                return None
+            msg = self.bus.recv(left)
+            if msg is None:
+                continue
+            t_recv = time.perf_counter()
+            d = self._receive(msg)
+            if d is None:
+                continue
+            if d.name == "HB_IONODE":
+                self._handle_heartbeat(d)
+            elif d.name not in self.window:  # a late or forged EMU_RESET_ACK: not a measurement
+                self._stats[f"rx:{d.name}"] += 1
+            else:
+                self._take(col, d, t_recv)
+
+    def _take(self, col: _CycleWindow, d: Decoded, t_recv: float) -> None:
+        """Judge one measurement frame of this cycle's window (E2E, range, age, cycle tag) and keep it if usable."""
+        self.e2e[d.name], st, lost = e2e_check(self.e2e[d.name], d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
+        self._stats[f"{d.name}:{st.value}"] += 1
+        if lost:
+            self._stats[f"{d.name}:lost_frames"] += lost
+        col.answered.add(d.name)
+        if not st.usable:
+            col.worse(st.value)
+        elif not d.in_range:  # NaN or outside the DBC range: never used, and it wins over other reasons
+            self._stats[f"{d.name}:out_of_range"] += 1
+            col.status = "out_of_range"
+        elif t_recv - col.t_sync > self.age_limit_s[d.name]:  # valid but too old to describe this cycle
+            self._stats[f"{d.name}:too_old"] += 1
+            col.worse("too_old")
+        elif d.name == "MEAS_ROTOR":
+            if d.values["Cycle"] != col.tag:  # answers an older SYNC: stale, not this one's answer
+                self._stats["MEAS_ROTOR:stale_cycle"] += 1
+                if col.rotor is None:
+                    col.answered.discard(d.name)
+            else:
+                col.rotor = d
+        else:
+            col.candidates.append(d)
 
     def _window(self, name: str, usable: bool) -> None:
         b = self.cfg.bus

@@ -38,7 +38,11 @@ def _check_number(key: str, value: Any, meta: dict[str, Any], kind: type, errors
     return kind(value)
 
 
-def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:  # noqa: C901  (19-22 branches; the one function left to split in its module)
+_INVALID = object()  # a value that failed its check (the error is already in ``errors``)
+
+
+def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:
+    """``cls`` built from the mapping ``data`` at ``prefix``; every problem appended to ``errors``."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -54,56 +58,63 @@ def _build(cls: type, data: Any, prefix: str, errors: list[str]) -> Any:  # noqa
             )
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
-        if name not in data:
-            continue
-        key = prefix + name
-        value = data[name]
-        kind = hints[name]
-        meta = dict(f.metadata)
-        if isinstance(kind, type) and dataclasses.is_dataclass(kind):
-            kwargs[name] = _build(kind, value, key + ".", errors)
-        elif get_origin(kind) is tuple and dataclasses.is_dataclass(get_args(kind)[0]):
-            item_cls = get_args(kind)[0]
-            if not isinstance(value, list):
-                errors.append(f"{key}: expected a list of mappings, got {_short(value)}")
-                continue
-            kwargs[name] = tuple(_build(item_cls, v, f"{key}[{i}].", errors) for i, v in enumerate(value))
-        elif get_origin(kind) is tuple:
-            n = len(get_args(kind))
-            if not isinstance(value, (list, tuple)) or len(value) != n:
-                errors.append(
-                    f"{key}: {_short(value)} must be a list of {n} numbers; expected each {_describe(meta, 'float')}"
-                )
-                continue
-            items = [_check_number(f"{key}[{i}]", v, meta, float, errors) for i, v in enumerate(value)]
-            if all(v is not None for v in items):
-                kwargs[name] = tuple(items)
-        elif kind is dict:
-            if not isinstance(value, dict) or not all(
-                isinstance(k, str) and isinstance(v, (str, int, float, bool)) for k, v in value.items()
-            ):
-                errors.append(f"{key}: {_short(value)} must be a mapping of names to plain values")
-            else:
-                kwargs[name] = dict(value)
-        elif kind is bool:
-            if not isinstance(value, bool):
-                errors.append(f"{key}: {_short(value)} is not true/false")
-            else:
+        if name in data:
+            value = _field_value(hints[name], data[name], prefix + name, dict(f.metadata), errors)
+            if value is not _INVALID:
                 kwargs[name] = value
-        elif kind is str:
-            if not isinstance(value, str):
-                errors.append(f"{key}: {_short(value)} is not a string; expected {_describe(meta, 'string')}")
-            elif meta.get("choices") and value not in meta["choices"]:
-                errors.append(f"{key}: {_short(value)} is not allowed; expected {_describe(meta, 'string')}")
-            else:
-                kwargs[name] = value
-        elif kind in (int, float):
-            checked = _check_number(key, value, meta, kind, errors)
-            if checked is not None:
-                kwargs[name] = checked
-        else:  # pragma: no cover - a schema bug, not a user error
-            raise TypeError(f"unsupported config type {kind} for {key}")
     return cls(**kwargs)
+
+
+def _field_value(kind: Any, value: Any, key: str, meta: dict, errors: list[str]) -> Any:
+    """One key's checked value, or :data:`_INVALID` (the problem appended to ``errors``)."""
+    if isinstance(kind, type) and dataclasses.is_dataclass(kind):
+        return _build(kind, value, key + ".", errors)
+    if get_origin(kind) is tuple:
+        return _tuple_value(kind, value, key, meta, errors)
+    if kind is dict:
+        if isinstance(value, dict) and all(
+            isinstance(k, str) and isinstance(v, (str, int, float, bool)) for k, v in value.items()
+        ):
+            return dict(value)
+        errors.append(f"{key}: {_short(value)} must be a mapping of names to plain values")
+        return _INVALID
+    if kind is bool:
+        if isinstance(value, bool):
+            return value
+        errors.append(f"{key}: {_short(value)} is not true/false")
+        return _INVALID
+    if kind is str:
+        return _str_value(value, key, meta, errors)
+    if kind in (int, float):
+        checked = _check_number(key, value, meta, kind, errors)
+        return _INVALID if checked is None else checked
+    raise TypeError(f"unsupported config type {kind} for {key}")  # pragma: no cover - a schema bug
+
+
+def _tuple_value(kind: Any, value: Any, key: str, meta: dict, errors: list[str]) -> Any:
+    """A tuple of mappings (``tuple[Section, ...]``) or of a fixed number of numbers."""
+    item_cls = get_args(kind)[0]
+    if dataclasses.is_dataclass(item_cls):
+        if not isinstance(value, list):
+            errors.append(f"{key}: expected a list of mappings, got {_short(value)}")
+            return _INVALID
+        return tuple(_build(item_cls, v, f"{key}[{i}].", errors) for i, v in enumerate(value))  # type: ignore[arg-type]
+    n = len(get_args(kind))
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        errors.append(f"{key}: {_short(value)} must be a list of {n} numbers; expected each {_describe(meta, 'float')}")
+        return _INVALID
+    items = [_check_number(f"{key}[{i}]", v, meta, float, errors) for i, v in enumerate(value)]
+    return tuple(items) if all(v is not None for v in items) else _INVALID
+
+
+def _str_value(value: Any, key: str, meta: dict, errors: list[str]) -> Any:
+    if not isinstance(value, str):
+        errors.append(f"{key}: {_short(value)} is not a string; expected {_describe(meta, 'string')}")
+        return _INVALID
+    if meta.get("choices") and value not in meta["choices"]:
+        errors.append(f"{key}: {_short(value)} is not allowed; expected {_describe(meta, 'string')}")
+        return _INVALID
+    return value
 
 
 MAX_TRIAL_MEMORY_BYTES = 4 << 30

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -135,7 +135,124 @@ def _shifted(u: np.ndarray, delay_s: float, ts_s: float) -> np.ndarray:
     return (1.0 - frac) * held[1:] + frac * held[:-1]
 
 
-def fit_rig(  # noqa: C901  (16 branches; the one function left to split in its module)
+def _rotor_rows(p: Any, sig: list, delay_s: float, trim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(k_c u(t − D) − k_v ω − b|ω|ω) / J0 and ω̇ of both rotors of every run, stacked."""
+    xs, ys = [], []
+    for run, w, _ in sig:
+        for i, (r, u) in enumerate(zip((p.tail, p.main), (run.u_tail_V, run.u_main_V))):
+            kc = r.torque_constant * r.input_gain / r.resistance_ohm
+            kv = r.torque_constant * r.back_emf / r.resistance_ohm + r.viscous
+            om, omd = w[i][0][trim:-trim], w[i][1][trim:-trim]
+            # u(k) acts from sample k on (zero-order hold): at sample times the derivative sees
+            # it half a period later than the physical delay
+            rhs = kc * _shifted(u, delay_s + run.ts_s / 2, run.ts_s)[trim:-trim] - kv * om - r.drag * np.abs(om) * om
+            xs.append(rhs / r.inertia_kgm2)
+            ys.append(omd)
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def _fit_rotors(
+    p: Any, signals: list, narrow: list, trim: int, max_delay_s: float
+) -> tuple[int, Estimate, float, float]:
+    """Delay (ms), rotor-inertia scale and the rotor equations' RMS error at nominal and fitted.
+
+    ω̇ = (1/s_r) x for the delay that fits best (1 ms grid; the wide window is steadier there),
+    then the slope again from the narrow window, which flattens the transients less.
+    """
+    fits = []
+    for d_ms in range(0, int(round(max_delay_s * 1000)) + 1):
+        x, y = _rotor_rows(p, signals, d_ms / 1000.0, trim)
+        fits.append((_ols(x[:, None], y)[2], d_ms))
+    d_ms = min(fits)[1]
+    x, y = _rotor_rows(p, narrow, d_ms / 1000.0, trim)
+    if not np.all(np.isfinite(x)) or float(np.ptp(y)) < MIN_ROTOR_ACCEL_SPAN_RAD_S2:
+        raise IdentifyError(
+            "the rotors hardly changed speed in these logs (nothing to fit); log trials from rest "
+            "or `trms-rt experiment ident`, with the rotors driven"
+        )
+    theta_r, ci_r, rms_rotor = _ols(x[:, None], y)
+    inv_s, inv_ci = float(theta_r[0]), float(ci_r[0])
+    rms_rotor_nominal = math.sqrt(float(np.mean((y - x) ** 2)))
+    return d_ms, Estimate(1.0 / inv_s, inv_ci / inv_s**2), rms_rotor_nominal, float(rms_rotor)
+
+
+def _smoothed(runs: list[LoggedRun], window: int, rotor_window: int | None = None) -> list[tuple]:
+    """Per run: (run, rotor speeds' derivatives, angles' derivatives), Savitzky-Golay over ``window``.
+
+    ``rotor_window`` (default ``window``) for the rotor speeds: narrower flattens their fast
+    transients less.
+    """
+    out = []
+    for run in runs:
+        speeds = (run.omega_tail_rad_s, run.omega_main_rad_s)
+        w = [_derivatives(x, run.ts_s, rotor_window or window) for x in speeds]
+        out.append((run, w, [_derivatives(x, run.ts_s, window) for x in (run.yaw_rad, run.pitch_rad)]))
+    return out
+
+
+def _check_runs(runs: list[LoggedRun], trim: int, window: int) -> None:
+    """IdentifyError unless every run is finite, of one length and longer than the filter's edges."""
+    if not runs:
+        raise IdentifyError("no runs to fit")
+    for k, run in enumerate(runs):
+        arrays = (run.yaw_rad, run.pitch_rad, run.omega_tail_rad_s, run.omega_main_rad_s, run.u_tail_V, run.u_main_V)
+        if not all(np.all(np.isfinite(a)) for a in arrays) or len({len(a) for a in arrays}) != 1:
+            raise IdentifyError(f"run {k + 1}: its arrays must be finite and of one length")
+        if len(run.yaw_rad) <= 2 * trim + window:
+            raise IdentifyError(f"run {k + 1}: {len(run.yaw_rad)} samples; give at least {2 * trim + window + 1}")
+
+
+def _beam_rows(p: Any, w: list, q: list, trim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Regressors and dependent side of the yaw and pitch equations of one run, stacked.
+
+    M q̈ + C q̇ = (τ_reaction − G + s_F τ_F+ + s_F s_R τ_F− − s_f friction − k_c (yaw + offset)) / s_J,
+    linear in θ = (1, s_F, s_F s_R, s_f, k_c) / s_J. ``w`` and ``q`` are the (value, derivative,
+    ...) tuples of the rotor speeds and the angles.
+    """
+    yaw, wy, ay = (v[trim:-trim] for v in q[0])
+    pitch, wp, ap = (v[trim:-trim] for v in q[1])
+    wt, wdt = w[0][0][trim:-trim], w[0][1][trim:-trim]
+    wm, wdm = w[1][0][trim:-trim], w[1][1][trim:-trim]
+    c, sn = np.cos(pitch), np.sin(pitch)
+    a1, a2 = p.m_T1 * p.l_T1, p.m_T2 * p.l_T2
+    hh = p.h * p.h * (p.m_T1 + p.m_T2) + p.J3
+    m11 = p.J1 * c * c + p.J2 * sn * sn + hh
+    m12 = p.h * (a1 * sn - a2 * c)
+    m22 = np.full_like(c, p.J1 + p.J2)
+    cs = (p.J2 - p.J1) * sn * c
+    if p.coriolis == "christoffel":
+        cq1 = 2.0 * cs * wp * wy + p.h * (a1 * c + a2 * sn) * wp * wp
+    else:
+        cq1 = 2.0 * cs * wp * wy + p.h * a1 * c * wp
+    cq2 = -cs * wy * wy
+    fh_pos = np.where(wt >= 0, p.tail.thrust_pos * wt * wt, 0.0)
+    fh_neg = np.where(wt < 0, -p.tail.thrust_neg * wt * wt, 0.0)
+    fv_pos = np.where(wm >= 0, p.main.thrust_pos * wm * wm, 0.0)
+    fv_neg = np.where(wm < 0, -p.main.thrust_neg * wm * wm, 0.0)
+    gyro = p.k_g * wy * c if p.gyroscopic == "yaw_rate" else 0.0
+    fric_y = p.fric_yaw_visc * wy + p.fric_yaw_coul * np.sign(wy)
+    fric_p = p.fric_pitch_visc * wp + p.fric_pitch_coul * np.sign(wp)
+    # the inertia side (from q̈, the noisiest signal) is the dependent variable, so its noise
+    # does not bias the slopes
+    a_yaw = np.column_stack([p.k_m * wdm * c, p.l_t * fh_pos * c, p.l_t * fh_neg * c, -fric_y, -(yaw + p.cable_offset)])
+    a_pitch = np.column_stack(
+        [p.k_t * wdt - p.g * (a1 * c + a2 * sn), p.l_m * fv_pos + gyro * fv_pos, p.l_m * fv_neg + gyro * fv_neg]
+        + [-fric_p, np.zeros_like(c)]
+    )
+    return np.vstack([a_yaw, a_pitch]), np.concatenate([m11 * ay + m12 * ap + cq1, m12 * ay + m22 * ap + cq2])
+
+
+def _check_plausible(**found: float) -> None:
+    """IdentifyError when a fitted scale is outside its :data:`PLAUSIBLE` range."""
+    wrong = [f"{k} {v:.3g}" for k, v in found.items() if not PLAUSIBLE[k][0] <= v <= PLAUSIBLE[k][1]]
+    if wrong:
+        raise IdentifyError(
+            f"the fit is not a plausible rig ({', '.join(wrong)}; each must be within the config's range): "
+            "the logs excite the rig too little; log trials from rest or `trms-rt experiment ident`"
+        )
+
+
+def fit_rig(
     runs: list[LoggedRun],
     plant: PlantConfig,
     window: int = 15,
@@ -169,113 +286,17 @@ def fit_rig(  # noqa: C901  (16 branches; the one function left to split in its 
     IdentifyError
         Runs that are not finite or too short, or that excite the rig too little for a fit.
     """
-    if not runs:
-        raise IdentifyError("no runs to fit")
-    for k, run in enumerate(runs):
-        arrays = (run.yaw_rad, run.pitch_rad, run.omega_tail_rad_s, run.omega_main_rad_s, run.u_tail_V, run.u_main_V)
-        if not all(np.all(np.isfinite(a)) for a in arrays) or len({len(a) for a in arrays}) != 1:
-            raise IdentifyError(f"run {k + 1}: its arrays must be finite and of one length")
-        if len(run.yaw_rad) <= 2 * trim + window:
-            raise IdentifyError(f"run {k + 1}: {len(run.yaw_rad)} samples; give at least {2 * trim + window + 1}")
+    _check_runs(runs, trim, window)
     p = derive_parameters(nominal_plant(plant))
-    rotors = (p.tail, p.main)
-    kc = [r.torque_constant * r.input_gain / r.resistance_ohm for r in rotors]
-    kv = [r.torque_constant * r.back_emf / r.resistance_ohm + r.viscous for r in rotors]
-    signals, narrow = [], []
-    for run in runs:
-        speeds = (run.omega_tail_rad_s, run.omega_main_rad_s)
-        w = [_derivatives(x, run.ts_s, window) for x in speeds]
-        q = [_derivatives(x, run.ts_s, window) for x in (run.yaw_rad, run.pitch_rad)]
-        signals.append((run, w, q))
-        narrow.append((run, [_derivatives(x, run.ts_s, rotor_window) for x in speeds], q))
-
-    def rotor_rows(sig: list, delay_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """ω̇ and (k_c u(t − D) − k_v ω − b|ω|ω) / J0 of both rotors, stacked."""
-        xs, ys = [], []
-        for run, w, _ in sig:
-            for i, (r, u) in enumerate(zip(rotors, (run.u_tail_V, run.u_main_V))):
-                om, omd = w[i][0][trim:-trim], w[i][1][trim:-trim]
-                # u(k) acts from sample k on (zero-order hold): at sample times the derivative sees
-                # it half a period later than the physical delay
-                rhs = (
-                    kc[i] * _shifted(u, delay_s + run.ts_s / 2, run.ts_s)[trim:-trim]
-                    - kv[i] * om
-                    - r.drag * np.abs(om) * om
-                )
-                xs.append(rhs / r.inertia_kgm2)
-                ys.append(omd)
-        return np.concatenate(xs), np.concatenate(ys)
-
-    # rotors: ω̇ = (1/s_r) x for the delay that fits best (1 ms grid; the wide window is steadier
-    # there), then the slope again from the narrow window, which flattens the transients less
-    fits = []
-    for d_ms in range(0, int(round(max_delay_s * 1000)) + 1):
-        x, y = rotor_rows(signals, d_ms / 1000.0)
-        fits.append((_ols(x[:, None], y)[2], d_ms))
-    d_ms = min(fits)[1]
-    x, y = rotor_rows(narrow, d_ms / 1000.0)
-    if not np.all(np.isfinite(x)) or float(np.ptp(y)) < MIN_ROTOR_ACCEL_SPAN_RAD_S2:
-        raise IdentifyError(
-            "the rotors hardly changed speed in these logs (nothing to fit); log trials from rest "
-            "or `trms-rt experiment ident`, with the rotors driven"
-        )
-    theta_r, ci_r, rms_rotor = _ols(x[:, None], y)
-    inv_s, inv_ci = float(theta_r[0]), float(ci_r[0])
-    rotor_scale = Estimate(1.0 / inv_s, inv_ci / inv_s**2)
-    rms_rotor_nominal = math.sqrt(float(np.mean((y - x) ** 2)))
+    signals, narrow = _smoothed(runs, window), _smoothed(runs, window, rotor_window)
+    d_ms, rotor_scale, rms_rotor_nominal, rms_rotor = _fit_rotors(p, signals, narrow, trim, max_delay_s)
 
     # beam, yaw and pitch rows: M q̈ + C q̇ = (τ_reaction − G + s_F τ_F+ + s_F s_R τ_F− − s_f friction
     # − k_c (yaw + offset)) / s_J, linear in θ = (1, s_F, s_F s_R, s_f, k_c) / s_J
-    rows_a, rows_y = [], []
-    reverse_samples = 0
-    yaw_seen: list[np.ndarray] = []
-    for _, w, q in signals:
-        yaw, wy, ay = (v[trim:-trim] for v in q[0])
-        pitch, wp, ap = (v[trim:-trim] for v in q[1])
-        wt, wdt = w[0][0][trim:-trim], w[0][1][trim:-trim]
-        wm, wdm = w[1][0][trim:-trim], w[1][1][trim:-trim]
-        c, sn = np.cos(pitch), np.sin(pitch)
-        a1, a2 = p.m_T1 * p.l_T1, p.m_T2 * p.l_T2
-        hh = p.h * p.h * (p.m_T1 + p.m_T2) + p.J3
-        m11 = p.J1 * c * c + p.J2 * sn * sn + hh
-        m12 = p.h * (a1 * sn - a2 * c)
-        m22 = np.full_like(c, p.J1 + p.J2)
-        cs = (p.J2 - p.J1) * sn * c
-        if p.coriolis == "christoffel":
-            cq1 = 2.0 * cs * wp * wy + p.h * (a1 * c + a2 * sn) * wp * wp
-        else:
-            cq1 = 2.0 * cs * wp * wy + p.h * a1 * c * wp
-        cq2 = -cs * wy * wy
-        fh_pos = np.where(wt >= 0, p.tail.thrust_pos * wt * wt, 0.0)
-        fh_neg = np.where(wt < 0, -p.tail.thrust_neg * wt * wt, 0.0)
-        fv_pos = np.where(wm >= 0, p.main.thrust_pos * wm * wm, 0.0)
-        fv_neg = np.where(wm < 0, -p.main.thrust_neg * wm * wm, 0.0)
-        gyro = p.k_g * wy * c if p.gyroscopic == "yaw_rate" else 0.0
-        fric_y = p.fric_yaw_visc * wy + p.fric_yaw_coul * np.sign(wy)
-        fric_p = p.fric_pitch_visc * wp + p.fric_pitch_coul * np.sign(wp)
-        zero = np.zeros_like(c)
-        reverse_samples += int(np.count_nonzero(wt < -REVERSE_MIN_SPEED_RAD_S))
-        yaw_seen.append(yaw)
-        # the inertia side (from q̈, the noisiest signal) is the dependent variable, so its noise
-        # does not bias the slopes
-        rows_y.append(m11 * ay + m12 * ap + cq1)
-        rows_a.append(
-            np.column_stack([p.k_m * wdm * c, p.l_t * fh_pos * c, p.l_t * fh_neg * c, -fric_y, -(yaw + p.cable_offset)])
-        )
-        rows_y.append(m12 * ay + m22 * ap + cq2)
-        rows_a.append(
-            np.column_stack(
-                [
-                    p.k_t * wdt - p.g * (a1 * c + a2 * sn),
-                    p.l_m * fv_pos + gyro * fv_pos,
-                    p.l_m * fv_neg + gyro * fv_neg,
-                    -fric_p,
-                    zero,
-                ]
-            )
-        )
-    a, yb = np.concatenate(rows_a), np.concatenate(rows_y)
-    yaw_all = np.concatenate(yaw_seen)
+    rows = [_beam_rows(p, w, q, trim) for _, w, q in signals]
+    a, yb = np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows])
+    reverse_samples = sum(int(np.count_nonzero(w[0][0][trim:-trim] < -REVERSE_MIN_SPEED_RAD_S)) for _, w, _ in signals)
+    yaw_all = np.concatenate([q[0][0][trim:-trim] for _, _, q in signals])
     # a regressor the data does not excite is held at its nominal value: the tail must run in
     # reverse for a while, and yaw must span a range, for the reverse thrust and the cable to show
     free = [True, True, reverse_samples >= min_reverse_samples, True, float(np.ptp(yaw_all)) >= min_cable_span_rad]
@@ -303,19 +324,13 @@ def fit_rig(  # noqa: C901  (16 branches; the one function left to split in its 
     s_r = Estimate(rev.value / s_f.value, rev.ci95 / abs(s_f.value)) if free[2] else Estimate(1.0, 0.0)
     rms_beam_nominal = math.sqrt(float(np.mean((yb - a @ nominal_theta) ** 2)))
     total = d_ms / 1000.0
-    found = {
-        "inertia_scale": s_j,
-        "thrust_scale": s_f.value,
-        "rotor_inertia_scale": rotor_scale.value,
-        "friction_scale": ratio(3).value,
-        "reverse_thrust_scale": s_r.value,
-    }
-    wrong = [f"{k} {v:.3g}" for k, v in found.items() if not PLAUSIBLE[k][0] <= v <= PLAUSIBLE[k][1]]
-    if wrong:
-        raise IdentifyError(
-            f"the fit is not a plausible rig ({', '.join(wrong)}; each must be within the config's range): "
-            "the logs excite the rig too little; log trials from rest or `trms-rt experiment ident`"
-        )
+    _check_plausible(
+        inertia_scale=s_j,
+        thrust_scale=s_f.value,
+        rotor_inertia_scale=rotor_scale.value,
+        friction_scale=ratio(3).value,
+        reverse_thrust_scale=s_r.value,
+    )
     return RigFit(
         Estimate(s_j, float(ci[0]) * s_j * s_j),
         s_f,

@@ -347,29 +347,14 @@ class SettlePlanner:
             bias = sp.bias_memory * self._bias + (1.0 - sp.bias_memory) * bias
         self._bias = bias
         residual = model_learned + bias
-        first = before = float(residual @ residual)
-        damping, total, sims, steps = self._damping, np.zeros(layout.n_params), 2, 0
+        first = float(residual @ residual)
         why = "reverted to the windows kept last: the rig settled worse than planned" if reverted else ""
         # more than one step only on a model whose last prediction held: a longer step on a wrong one
         # takes the rig further from where it was measured
         iterations = sp.iterations if held or sp.trust_margin == 0 else 1
-        for _ in range(iterations):  # each step from where the last left: its Jacobian there
-            jacobian = self._jacobian(with_change(learned, layout, total))
-            sims += 2 * layout.n_params
-            for _ in range(MAX_TRIES):
-                change = damped_step(jacobian, residual, damping)
-                trial_residual, _ = self._map(model_outcome, [(learned, total + change)])[0]
-                trial_residual = trial_residual + bias
-                sims += 1
-                after = float(trial_residual @ trial_residual)
-                if after < before:
-                    break
-                damping *= 4.0
-            else:
-                if not steps:
-                    why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
-                break
-            total, residual, before, steps = total + change, trial_residual, after, steps + 1
+        total, residual, before, steps, sims = self._descend(learned, residual, bias, iterations)
+        if not steps:
+            why = "; ".join(filter(None, [why, f"no step lowered the cost in {MAX_TRIES} tries"]))
         planned: np.ndarray | None = total if steps else None
         trial_part = residual[: len(residual) - layout.n_params]  # without the change term, as measured
         predicted_trial_cost = 0.5 * float(trial_part @ trial_part)
@@ -394,6 +379,34 @@ class SettlePlanner:
             predicted_trial_cost=predicted_trial_cost,
             prediction_held=held,
         )
+
+    def _descend(
+        self, learned: np.ndarray, residual: np.ndarray, bias: np.ndarray, iterations: int
+    ) -> tuple[np.ndarray, np.ndarray, float, int, int]:
+        """Damped Gauss-Newton steps on the model from ``learned``: (change, residual, cost, steps, simulations).
+
+        Each step starts from where the last left (its Jacobian there); a step is taken only if it
+        lowers the cost, the damping growing ×4 per refused try, at most :data:`MAX_TRIES`.
+        """
+        layout = self.layout
+        before = float(residual @ residual)
+        damping, total, sims, steps = self._damping, np.zeros(layout.n_params), 2, 0
+        for _ in range(iterations):
+            jacobian = self._jacobian(with_change(learned, layout, total))
+            sims += 2 * layout.n_params
+            for _ in range(MAX_TRIES):
+                change = damped_step(jacobian, residual, damping)
+                trial_residual, _ = self._map(model_outcome, [(learned, total + change)])[0]
+                trial_residual = trial_residual + bias
+                sims += 1
+                after = float(trial_residual @ trial_residual)
+                if after < before:
+                    break
+                damping *= 4.0
+            else:
+                break
+            total, residual, before, steps = total + change, trial_residual, after, steps + 1
+        return total, residual, before, steps, sims
 
     def _jacobian(self, feedforward: np.ndarray) -> np.ndarray:
         """The settling residual's Jacobian (k, n_params) at ``feedforward``, its columns farmed out."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from trms_rt.config import PlantConfig
 from trms_rt.control.model import TrmsParameters
@@ -36,6 +36,52 @@ class PlantState(NamedTuple):
 def rest_state(yaw_rad: float, pitch_rad: float) -> PlantState:
     """The rig at rest at the given pose, rotors stopped."""
     return PlantState(yaw_rad, pitch_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def _inertial(p: TrmsParameters) -> tuple[float, ...]:
+    """The beam's inertia terms and both rotors' k_c, k_v, drag and inertia, in :func:`advance`'s order."""
+    J1, J2, J3, h = p.J1, p.J2, p.J3, p.h
+    sc = p.inertia_scale
+    tr, mr = p.tail, p.main
+    return (
+        J1,
+        J2,
+        h,
+        sc,
+        p.m_T1 * p.l_T1,
+        p.m_T2 * p.l_T2,
+        h * h * (p.m_T1 + p.m_T2) + J3,
+        sc * (J1 + J2),
+        p.g,
+        J2 - J1,
+        tr.torque_constant * tr.input_gain / tr.resistance_ohm,
+        tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
+        tr.drag,
+        tr.inertia_kgm2,
+        mr.torque_constant * mr.input_gain / mr.resistance_ohm,
+        mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
+        mr.drag,
+        mr.inertia_kgm2,
+    )
+
+
+def _coupling(p: TrmsParameters) -> tuple[Any, ...]:
+    """Gyroscopic and Coriolis choices, arms, reaction and thrust coefficients, in :func:`advance`'s order."""
+    tr, mr = p.tail, p.main
+    return (
+        p.gyroscopic == "yaw_rate",
+        p.gyroscopic == "paper_literal",
+        p.coriolis == "christoffel",
+        p.l_t,
+        p.l_m,
+        p.k_m,
+        p.k_t,
+        p.k_g,
+        tr.thrust_pos,
+        tr.thrust_neg,
+        mr.thrust_pos,
+        mr.thrust_neg,
+    )
 
 
 def advance(
@@ -73,35 +119,11 @@ def advance(
         return _advance_structured(p, s, command_prev, command, dt_s, substeps, delay_substeps, ideal_torque)
     cos, sin = math.cos, math.sin
     yaw, pitch, wy, wp, wt, wm, _, _, t, _, _ = s
-    J1, J2, J3, h = p.J1, p.J2, p.J3, p.h
-    sc = p.inertia_scale
-    a1 = p.m_T1 * p.l_T1
-    a2 = p.m_T2 * p.l_T2
-    hh = h * h * (p.m_T1 + p.m_T2) + J3
-    m22 = sc * (J1 + J2)
-    g = p.g
-    tr, mr = p.tail, p.main
-    t_kc, t_kv, t_b, t_J = (
-        tr.torque_constant * tr.input_gain / tr.resistance_ohm,
-        tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
-        tr.drag,
-        tr.inertia_kgm2,
-    )
-    m_kc, m_kv, m_b, m_J = (
-        mr.torque_constant * mr.input_gain / mr.resistance_ohm,
-        mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
-        mr.drag,
-        mr.inertia_kgm2,
-    )
-    gyro_rate = p.gyroscopic == "yaw_rate"
-    gyro_paper = p.gyroscopic == "paper_literal"
-    christoffel = p.coriolis == "christoffel"
-    # locals: attribute lookups inside this loop cost as much as the arithmetic
-    l_t, l_m, k_m, k_t, k_g = p.l_t, p.l_m, p.k_m, p.k_t, p.k_g
-    t_kp, t_kn, m_kp, m_kn = tr.thrust_pos, tr.thrust_neg, mr.thrust_pos, mr.thrust_neg
+    # locals: attribute lookups inside the loop cost as much as the arithmetic
+    (J1, J2, h, sc, a1, a2, hh, m22, g, j21, t_kc, t_kv, t_b, t_J, m_kc, m_kv, m_b, m_J) = _inertial(p)
+    (gyro_rate, gyro_paper, christoffel, l_t, l_m, k_m, k_t, k_g, t_kp, t_kn, m_kp, m_kn) = _coupling(p)
     fyv, fyc, fpv, fpc = p.fric_yaw_visc, p.fric_yaw_coul, p.fric_pitch_visc, p.fric_pitch_coul
     ck, c0 = p.cable_k, p.cable_offset
-    j21 = J2 - J1
     wdt = wdm = 0.0
     for k in range(substeps):
         u0, u1 = command_prev if k < delay_substeps else command
@@ -168,35 +190,11 @@ def _advance_structured(
     """:func:`advance` with ``p.structure``'s terms (motor lag, thrust curve, reaction drag, Stribeck, offset)."""
     cos, sin = math.cos, math.sin
     yaw, pitch, wy, wp, wt, wm, _, _, t, vt, vm = s
-    J1, J2, J3, h = p.J1, p.J2, p.J3, p.h
-    sc = p.inertia_scale
-    a1 = p.m_T1 * p.l_T1
-    a2 = p.m_T2 * p.l_T2
-    hh = h * h * (p.m_T1 + p.m_T2) + J3
-    m22 = sc * (J1 + J2)
-    g = p.g
-    tr, mr = p.tail, p.main
-    t_kc, t_kv, t_b, t_J = (
-        tr.torque_constant * tr.input_gain / tr.resistance_ohm,
-        tr.torque_constant * tr.back_emf / tr.resistance_ohm + tr.viscous,
-        tr.drag,
-        tr.inertia_kgm2,
-    )
-    m_kc, m_kv, m_b, m_J = (
-        mr.torque_constant * mr.input_gain / mr.resistance_ohm,
-        mr.torque_constant * mr.back_emf / mr.resistance_ohm + mr.viscous,
-        mr.drag,
-        mr.inertia_kgm2,
-    )
-    gyro_rate = p.gyroscopic == "yaw_rate"
-    gyro_paper = p.gyroscopic == "paper_literal"
-    christoffel = p.coriolis == "christoffel"
-    # locals: attribute lookups inside this loop cost as much as the arithmetic
-    l_t, l_m, k_m, k_t, k_g = p.l_t, p.l_m, p.k_m, p.k_t, p.k_g
-    t_kp, t_kn, m_kp, m_kn = tr.thrust_pos, tr.thrust_neg, mr.thrust_pos, mr.thrust_neg
+    # locals: attribute lookups inside the loop cost as much as the arithmetic
+    (J1, J2, h, sc, a1, a2, hh, m22, g, j21, t_kc, t_kv, t_b, t_J, m_kc, m_kv, m_b, m_J) = _inertial(p)
+    (gyro_rate, gyro_paper, christoffel, l_t, l_m, k_m, k_t, k_g, t_kp, t_kn, m_kp, m_kn) = _coupling(p)
     fyv, fyc, fpv, fpc = p.fric_yaw_visc, p.fric_yaw_coul, p.fric_pitch_visc, p.fric_pitch_coul
     ck, c0 = p.cable_k, p.cable_offset
-    j21 = J2 - J1
     st = p.structure
     lag_t, lag_m, shape_t, shape_m = _structure_terms(p, dt_s)
     n_t, n_m = st.thrust_exponent
