@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TextIO
 
 from trms_rt._version import __version__
+from trms_rt.logs.recorder import log_summary
 
 DATA = Path(__file__).resolve().parents[1] / "data"  # package data: the shipped config and DBC
 DEFAULT_CONFIG = DATA / "trms.yaml"
@@ -289,13 +290,6 @@ def optional_recorder(cfg, path: Path | None, err: TextIO, realtime: bool = Fals
 def with_log_status(code: int, recorder) -> int:
     """``code``, or at least 1 when ``--log`` was asked for and the log failed (it is incomplete)."""
     return max(code, 1) if recorder is not None and recorder.error else code
-
-
-def log_summary(path: Path, stats: dict) -> str:
-    """One line on a closed log: records written and dropped, and the writer's error if any."""
-    return f"log {path}: {stats['written']} records written, {stats['dropped']} dropped" + (
-        f", ERROR: {stats['error']}" if stats["error"] else ""
-    )
 
 
 def ratio(x: float) -> str:

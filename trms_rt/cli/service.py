@@ -7,7 +7,6 @@ import json
 import logging
 import os
 import signal
-import time
 from pathlib import Path
 from typing import TextIO
 
@@ -17,7 +16,6 @@ from trms_rt.cli.common import (
     bus_overrides,
     config_arg,
     live_view,
-    log_summary,
     optional_recorder,
     path_arg,
     start_recorder,
@@ -27,7 +25,6 @@ from trms_rt.cli.common import (
     with_log_status,
 )
 from trms_rt.errors import ConfigError
-from trms_rt.runtime.stops import SessionState
 from trms_rt.service.control_socket import Command
 
 log = logging.getLogger(__name__)
@@ -224,89 +221,35 @@ def _service_dirs(cfg, socket_path: Path) -> tuple[Path, Path]:
 def _serve_locked(
     cfg, socket_path: Path, state_dir: Path, log_dir: Path, err: TextIO, args: argparse.Namespace | None = None
 ) -> int:
-    from trms_rt.backends.can_bus import CanBackend
-    from trms_rt.runtime.rtsetup import prepare_realtime
-    from trms_rt.service.control_socket import ControlServer
-    from trms_rt.service.notify import Notifier
-    from trms_rt.service.session import LIVE_SETTINGS, Session, initial_feedforward_for
+    """The daemon (service/daemon.py) with this command line's log and live view."""
+    from trms_rt.service.daemon import DaemonSetup, LiveHooks, run_daemon
 
-    svc = cfg.service
-    state_file = state_dir / "feedforward.json"
-    notifier = Notifier()
-    ff, msg, learned, _ = initial_feedforward_for(cfg, state_file, move_aside=True)
-    log.info("trms-rt serve: %s", msg)
-    # helper threads first: they must not inherit SCHED_FIFO
-    stamp = time.strftime("trms-%Y%m%dT%H%M%S")
-    log_path = log_dir / f"{stamp}.mcap"
-    k = 1
-    while log_path.exists():  # a restart within the same second: never over the last log
-        log_path, k = log_dir / f"{stamp}-{k}.mcap", k + 1
-    recorder = start_recorder(cfg, log_path, realtime=True, command="serve")
-    session: Session | None = None
-    control = ControlServer(
-        socket_path,
-        int(svc.socket_mode, 8),
-        lambda: session.status() if session else {"state": SessionState.STARTING},
-        lambda req: session.refuse(req) if session else "starting up; try again",
-    ).start()
+    live = None
+    if args is not None and getattr(args, "live", None) is not None:
 
-    def submit(msg: dict) -> str | None:
-        answer = control.handle_request(json.dumps(msg).encode())  # the same path as `trms-rt ctl`
-        return None if answer.get("ok") else str(answer.get("error"))
-
-    live_cm = None
-    backend = None
-    try:
-        if args is not None and getattr(args, "live", None) is not None:  # as live_view tests it; threads: SCHED_OTHER
-            cm = live_view(
+        def live(recorder, hooks: LiveHooks):
+            return live_view(
                 args,
                 recorder,
                 err,
-                status=lambda: session.status() if session else {"state": SessionState.STARTING},
-                submit=submit,
+                status=hooks.status,
+                submit=hooks.submit,
                 cfg=cfg,
-                settable=LIVE_SETTINGS,
-                apply=lambda changes: session.request_settings(changes) if session else "starting up; try again",
+                settable=hooks.settable,
+                apply=hooks.apply,
             )
-            recorder = cm.__enter__()
-            live_cm = cm  # entered: its __exit__ runs in the finally below
-        notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
-        backend = CanBackend(cfg, lockstep=False)
-        rt = prepare_realtime(cfg.loop)
-        _print_rt(rt, err)
-        session = Session(
+
+    return run_daemon(
+        DaemonSetup(
             cfg,
-            backend,
+            socket_path,
+            state_dir,
+            log_dir,
             err,
-            recorder=recorder,
-            notifier=notifier,
-            control=control,
-            feedforward=ff,
-            state_file=state_file,
-            trials_learned=learned,
+            open_recorder=lambda path: start_recorder(cfg, path, realtime=True, command="serve"),
+            live=live,
         )
-        session.messages.append(msg)
-        session.install_signal_handlers(signal.SIGTERM, signal.SIGINT)
-        recorder.event(time.time_ns(), "service_start", resume=msg, realtime=rt.as_dict(), log=str(log_path))
-        log.info("trms-rt serve: ready; control socket %s, log %s, state %s", control.path, log_path, state_file)
-        try:
-            session.serve_forever()
-        finally:
-            session.shutdown()
-            rt.release()
-    finally:
-        control.close()
-        if backend is not None:
-            backend.close()
-        if live_cm is not None:
-            live_cm.__exit__(None, None, None)
-            recorder = recorder.recorder
-        err.write(f"trms-rt serve: {log_summary(log_path, recorder.close())}\n")
-        notifier.close()
-    err.write(
-        f"trms-rt serve: stopped ({session.terminating if session else 'error'}); feedforward saved to {state_file}\n"
     )
-    return 0
 
 
 def cmd_ctl(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:

@@ -443,10 +443,43 @@ class Recorder:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _run(self) -> None:  # noqa: C901  (19-22 branches; the one function left to split in its module)
+    def _run(self) -> None:
+        """The writer thread: open the log, write queued records until closed, finish the file."""
+        opened = self._open_writer()
+        self._started.set()
+        writer, channels = opened if opened is not None else (None, {})
+        seq = [0, 0, 0, 0]
+        last_flush = time.monotonic()
+        while True:
+            if not self.q:
+                if self._closing:
+                    break
+                time.sleep(self.poll_period_s)  # mostly idle: wakes a few times per flush period
+            else:
+                kind, t_ns, payload = self.q.popleft()
+                if self.error is None and writer is not None:
+                    self._write(writer, channels[kind], seq, kind, t_ns, payload)
+                    os.sched_yield()  # releases the GIL after every record: the loop thread never waits long
+                else:
+                    self.dropped += 1  # logging is off after an error: counted, never silent
+            if self.error is None and writer is not None and time.monotonic() - last_flush >= self.flush_period_s:
+                try:
+                    writer.flush()  # closes the chunk: a killed process loses at most this period
+                except OSError as exc:
+                    self._fail(exc)
+                last_flush = time.monotonic()
+        if writer is not None and self.error is None:
+            self._finish(writer, channels[3], seq[3])
+        if isinstance(self._output, (str, Path)) and self._stream is not None:
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+
+    def _open_writer(self) -> tuple[Any, dict[int, int]] | None:
+        """The MCAP writer with its schemas, channels, metadata and attachments; None after a failure."""
         from mcap.writer import CompressionType, Writer
 
-        writer = None
         try:
             if isinstance(self._output, (str, Path)):
                 # never over another file, even one a second run created after the CLI's check ("x");
@@ -471,62 +504,31 @@ class Recorder:
             writer.flush()
         except OSError as exc:
             self._fail(exc)
-        self._started.set()
-        seq = [0, 0, 0, 0]
-        last_flush = time.monotonic()
-        while True:
-            if not self.q:
-                if self._closing:
-                    break
-                kind = -1
-                time.sleep(self.poll_period_s)  # mostly idle: wakes a few times per flush period
-            else:
-                kind, t_ns, payload = self.q.popleft()
-            if self.error is None and kind >= 0:
-                assert writer is not None  # error is None: the file is open
-                if kind == 0:
-                    data = cycle_json(t_ns, payload)
-                else:
-                    data = json.dumps({**payload, "timestamp": _stamp(t_ns)}).encode()
-                try:
-                    writer.add_message(channels[kind], log_time=t_ns, data=data, publish_time=t_ns, sequence=seq[kind])
-                    seq[kind] += 1
-                    self.written += 1
-                except OSError as exc:
-                    self._fail(exc)
-                os.sched_yield()  # releases the GIL after every record: the loop thread never waits long
-            elif kind >= 0:
-                self.dropped += 1  # logging is off after an error: counted, never silent
-            if self.error is None and writer is not None and time.monotonic() - last_flush >= self.flush_period_s:
-                try:
-                    writer.flush()  # closes the chunk: a killed process loses at most this period
-                except OSError as exc:
-                    self._fail(exc)
-                last_flush = time.monotonic()
-        if writer is not None and self.error is None:
-            try:
-                if self.dropped:
-                    writer.add_message(
-                        channels[3],
-                        log_time=time.time_ns(),
-                        publish_time=time.time_ns(),
-                        data=json.dumps(
-                            {
-                                "event": "log_dropped",
-                                "detail": {"records": self.dropped},
-                                "timestamp": _stamp(time.time_ns()),
-                            }
-                        ).encode(),
-                        sequence=seq[3],
-                    )
-                writer.finish()
-            except OSError as exc:
-                self._fail(exc)
-        if isinstance(self._output, (str, Path)) and self._stream is not None:
-            try:
-                self._stream.close()
-            except OSError:
-                pass
+            return None
+        return writer, channels
+
+    def _write(self, writer: Any, channel: int, seq: list[int], kind: int, t_ns: int, payload: Any) -> None:
+        """One queued record into the file (kind 0: a cycle, else an event-like record)."""
+        data = cycle_json(t_ns, payload) if kind == 0 else json.dumps({**payload, "timestamp": _stamp(t_ns)}).encode()
+        try:
+            writer.add_message(channel, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq[kind])
+            seq[kind] += 1
+            self.written += 1
+        except OSError as exc:
+            self._fail(exc)
+
+    def _finish(self, writer: Any, events: int, sequence: int) -> None:
+        """The dropped-records event (if any) and the MCAP footer."""
+        try:
+            if self.dropped:
+                now = time.time_ns()
+                record = {"event": "log_dropped", "detail": {"records": self.dropped}, "timestamp": _stamp(now)}
+                writer.add_message(
+                    events, log_time=now, publish_time=now, data=json.dumps(record).encode(), sequence=sequence
+                )
+            writer.finish()
+        except OSError as exc:
+            self._fail(exc)
 
     def _fail(self, exc: OSError) -> None:
         if self.error is None:
@@ -534,3 +536,10 @@ class Recorder:
 
             log.error("trms-rt: %s", self.error)
         self._started.set()
+
+
+def log_summary(path: Path | str, stats: dict) -> str:
+    """One line on a closed log (``Recorder.close()``'s stats): records written and dropped, the error if any."""
+    return f"log {path}: {stats['written']} records written, {stats['dropped']} dropped" + (
+        f", ERROR: {stats['error']}" if stats["error"] else ""
+    )
