@@ -28,6 +28,9 @@ FAULT_ROWS = [  # fault (in the armed phase: cycles 100-199) → the clause it m
     ("deaf:angles:150:10", "state.armed"),
     ("drop:heartbeat:20:10", "heartbeat.period"),
     ("reject_next:angles:0:100000", "cmd.reject_crc"),  # the valid CMD after each broken one rejected too
+    ("early_timeout:angles:0:100000", "timeout.zero"),  # a command timeout one cycle short (1.1's lower bound)
+    ("no_boot_latch:angles:0:100000", "boot.latch"),  # armed by Armed CMDs alone, fresh from its boot
+    ("counter_lax:angles:0:100000", "cmd.reject_jump"),  # a CMD counter jump of 5 accepted
 ]
 TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch the cycle (lockstep node)
 # the boot-up row judges the boot clauses; the answer-time clauses are the all-pass row's, and a
@@ -64,7 +67,7 @@ def test_every_clause_passes_against_the_emulated_node(transport, hil_config, em
     assert by["boot.announced"]["verdict"] == "n/a"
     assert sum(r["verdict"] == "PASS" for r in rows) == len(rows) - 1
     assert "max |V| sent 0.5 V" in by["safety"]["figure"]
-    assert "376/376 SYNCs answered" in by["sync.answer"]["figure"]
+    assert "398/398 SYNCs answered" in by["sync.answer"]["figure"]
 
 
 @pytest.mark.parametrize("fault, clause", FAULT_ROWS, ids=[f for f, _ in FAULT_ROWS])
@@ -78,8 +81,11 @@ def test_an_injected_fault_fails_its_clause(fault, clause, transport, hil_config
     assert "safety" not in failed(rows)
     if fault.startswith(("delay:", "drop:measurements", "silence:")):  # one late or missing answer is one clause
         assert "sync.pairing" not in failed(rows), (failed(rows), rows)
-    for r in rows:  # no fault here makes a node act on a broken CMD: a reboot or a timeout is named as such
-        assert not (r["clause"].startswith("cmd.reject") and "acted on the broken CMD" in r["figure"]), r
+    obeys = {"counter_lax:": "cmd.reject_jump"}  # the one fault that is a node acting on a broken CMD
+    expected = next((c for prefix, c in obeys.items() if fault.startswith(prefix)), None)
+    for r in rows:  # no other fault makes a node act on a broken CMD: a reboot or a timeout is named as such
+        if r["clause"].startswith("cmd.reject") and r["clause"] != expected:
+            assert "acted on the broken CMD" not in r["figure"], r
 
 
 def test_no_node_is_exit_2_naming_the_bus(transport, hil_config):
@@ -119,6 +125,7 @@ def test_wait_boot_judges_the_boot_up(transport, hil_config, emulator):
     rows = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
     by = {r["clause"]: r for r in rows}
     assert by["boot.announced"]["verdict"] == "PASS", (by.get("boot.announced"), err[-1500:])
+    assert by["boot.latch"]["verdict"] == "PASS", by["boot.latch"]
     assert proc.returncode == 0, (failed(rows), err[-1500:])
 
 

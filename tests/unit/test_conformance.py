@@ -39,6 +39,9 @@ class Quirks:
     stuck_flag: bool = False
     reboot_at: int | None = None
     hb_period_s: float = 0.1
+    early_timeout: bool = False  # its command timeout one cycle short
+    no_boot_latch: bool = False  # arms on Armed CMDs after its boot without a Disarmed one
+    counter_lax: bool = False  # accepts a CMD whose counter jumped past 1 + CMD_MAX_LOST
 
 
 def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: int = 3) -> CheckTrace:
@@ -54,7 +57,7 @@ def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: in
             state, flags, need_disarm, seen_disarm = NodeState.READY, 0, True, False
         # the SYNC: the timeout is judged on the node's clock, then it samples
         since_cmd += 1
-        if state == NodeState.ARMED and since_cmd > timeout_cycles and not q.no_timeout:
+        if state == NodeState.ARMED and since_cmd > timeout_cycles - q.early_timeout and not q.no_timeout:
             state, flags = NodeState.TIMEOUT_ZEROED, flags | NodeFlag.TIMEOUT_ZEROED
         volts = test_voltage if state == NodeState.ARMED and not q.outputs_dead else 0.0
         omega = [w + (volts * 200 - w) * 0.05 for w in omega]
@@ -84,8 +87,9 @@ def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: in
         cycles.append(rec)
         if p.kind is CmdKind.NONE:
             continue
-        rec.cmd_t_s, rec.cmd_counter = k * TS + 0.002, 0
-        if p.kind in BROKEN_KINDS and not q.accepts_broken:
+        rec.cmd_t_s, rec.cmd_counter = k * TS + (TS / 2 if p.kind is CmdKind.VALID_LATE else 0.002), 0
+        lax = q.counter_lax and p.kind is CmdKind.COUNTER_JUMP
+        if p.kind in BROKEN_KINDS and not (q.accepts_broken or lax):
             flags |= NodeFlag.COMMAND_REJECTED
             continue
         if not q.stuck_flag:
@@ -99,7 +103,7 @@ def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: in
             if not q.ignores_estop and state == NodeState.ARMED:
                 state = NodeState.READY
         elif state != NodeState.ARMED:
-            blocked = (state == NodeState.TIMEOUT_ZEROED or need_disarm) and not seen_disarm
+            blocked = (state == NodeState.TIMEOUT_ZEROED or (need_disarm and not q.no_boot_latch)) and not seen_disarm
             if not blocked or q.rearms_without_disarm:
                 state, flags, need_disarm, seen_disarm = NodeState.ARMED, flags & ~NodeFlag.TIMEOUT_ZEROED, False, False
     n_hb = int(len(plan) * TS / q.hb_period_s)
@@ -113,7 +117,9 @@ def simulate(q: Quirks = Quirks(), test_voltage: float = 0.5, timeout_cycles: in
         )
         for i in range(n_hb)
     ]
-    return CheckTrace(cycles, hbs, TS, 0.1, timeout_cycles, 0.008, 2, test_voltage, test_voltage, (2.0, 1.2))
+    return CheckTrace(
+        cycles, hbs, TS, 0.1, timeout_cycles, 0.008, 2, test_voltage, test_voltage, (2.0, 1.2), initial_nmt=127
+    )
 
 
 def failed(trace: CheckTrace) -> set[str]:
@@ -130,7 +136,13 @@ def test_a_conforming_node_passes_every_clause():
 @pytest.mark.parametrize(
     "quirk, clauses",
     [
-        (Quirks(accepts_broken=True), {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id"}),
+        (
+            Quirks(accepts_broken=True),
+            {"cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id", "cmd.reject_jump"},
+        ),
+        (Quirks(early_timeout=True), {"timeout.zero"}),
+        (Quirks(no_boot_latch=True), {"boot.latch"}),
+        (Quirks(counter_lax=True), {"cmd.reject_jump"}),
         (Quirks(no_timeout=True), {"timeout.zero"}),
         (Quirks(rearms_without_disarm=True), {"timeout.held"}),
         (Quirks(ignores_estop=True), {"estop"}),
@@ -145,6 +157,26 @@ def test_each_misbehaviour_fails_its_clause(quirk, clauses):
     got = failed(simulate(quirk))
     assert clauses <= got, got
     assert "safety" not in got
+
+
+def test_the_boot_latch_is_judged_only_on_a_node_fresh_from_its_boot():
+    # armed by Armed CMDs alone: a failure if the node was pre-operational (or its boot was seen),
+    # not judged if it was operational already (an earlier controller may have released the latch)
+    trace = simulate(Quirks(no_boot_latch=True))
+    assert failed(trace) == {"boot.latch"}
+    earlier = dataclasses.replace(trace, initial_nmt=int(Nmt.OPERATIONAL))
+    verdict = next(r for r in judge(earlier) if r.clause == "boot.latch")
+    assert verdict.verdict is Verdict.NOT_RUN and "--wait-boot" in verdict.figure
+    booted = dataclasses.replace(earlier, waited_for_boot=True)
+    assert "boot.latch" in failed(booted)
+
+
+def test_the_timeout_has_a_lower_bound_a_quarter_cycle_under_its_deadline():
+    # a node one cycle early zeroes at the SYNC (N - 1/2) Ts after the half-cycle-late last CMD
+    res = next(r for r in judge(simulate(Quirks(early_timeout=True))) if r.clause == "timeout.zero")
+    assert res.verdict is Verdict.FAIL and "zeroed before NodeTimeoutCycles" in res.figure
+    ok = next(r for r in judge(simulate()) if r.clause == "timeout.zero")
+    assert ok.verdict is Verdict.PASS and "still armed at 3 SYNC(s) before" in ok.figure
 
 
 def test_a_reboot_fails_boot_stable():
@@ -170,7 +202,7 @@ def test_plan_never_exceeds_the_test_voltage_and_broken_commands_disarm():
     assert max(max(abs(p.voltage_tail_V), abs(p.voltage_main_V)) for p in plan) == 0.3
     assert all(min(p.voltage_tail_V, p.voltage_main_V) >= 0 for p in plan)
     broken = [p for p in plan if p.kind in BROKEN_KINDS]
-    assert len(broken) == 3 and all(p.arm is Arm.DISARMED and p.voltage_main_V == 0 for p in broken)
+    assert len(broken) == 4 and all(p.arm is Arm.DISARMED and p.voltage_main_V == 0 for p in broken)
     assert plan[-1].phase is Phase.END and plan[-1].arm is Arm.DISARMED
 
 

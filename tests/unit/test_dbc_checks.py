@@ -126,3 +126,14 @@ def test_any_text_spliced_in_loads_or_is_a_config_error(tmp_path_factory, at, ju
         Protocol.load(p, expect=EXPECT)
     except ConfigError:
         pass
+
+
+def test_the_dbc_carries_the_protocol_version(tmp_path):
+    # 1.1 in the shipped DBC; none (a DBC written before 1.1) reads as 1.0; another major is refused
+    assert load(tmp_path, DBC).version == "1.1"
+    old = "\n".join(line for line in DBC.splitlines() if "ProtocolVersion" not in line)
+    assert load(tmp_path, old).version == "1.0"
+    with pytest.raises(DbcError, match=r"ProtocolVersion 2\.0 is not protocol 1\.x: this trms-rt speaks 1\.1"):
+        load(tmp_path, DBC.replace('BA_ "ProtocolVersion" "1.1";', 'BA_ "ProtocolVersion" "2.0";'))
+    with pytest.raises(DbcError, match=r"ProtocolVersion 'one' is not MAJOR\.MINOR"):
+        load(tmp_path, DBC.replace('BA_ "ProtocolVersion" "1.1";', 'BA_ "ProtocolVersion" "one";'))

@@ -306,6 +306,14 @@ class CanBackend(IoBackend):
             if d is not None and d.name == "HB_IONODE":
                 self._handle_heartbeat(d)
                 if d.crc_ok:
+                    log.info(
+                        "I/O node heard on %s:%s (boot count %s); protocol %s of %s",
+                        self.cfg.bus.interface,
+                        self.cfg.bus.channel,
+                        self.node_boot_count,
+                        self.proto.version,
+                        self.proto.source,
+                    )
                     return
                 self._stats["HB_IONODE:wrong_crc_waiting"] += 1
         raise BusError(

@@ -17,6 +17,7 @@ from trms_rt.config import Config
 from trms_rt.errors import TrmsError
 from trms_rt.protocol.codec import CONTROLLER_FRAMES, Arm, Nmt, Protocol, frame_rejection, heartbeat_slot
 from trms_rt.protocol.conformance import (
+    COUNTER_JUMP_STEPS,
     CheckTrace,
     CmdKind,
     CycleRecord,
@@ -118,6 +119,9 @@ class NodeChecker:
                 raise AssertionError(f"node-check refused to send {v!r} V (test voltage {self.test_voltage_V} V)")
         if p.kind is CmdKind.REPEATED_COUNTER:
             counter = (self.tx["CMD"] - 1) % COUNTER_MODULO  # the previous CMD's counter, not consumed again
+        elif p.kind is CmdKind.COUNTER_JUMP:  # as after CMDs lost on the wire: the sequence goes on from here
+            counter = (self.tx["CMD"] - 1 + COUNTER_JUMP_STEPS) % COUNTER_MODULO
+            self.tx["CMD"] = next_counter(counter)
         else:
             counter = self.tx["CMD"]
             self.tx["CMD"] = next_counter(counter)
@@ -216,10 +220,12 @@ class NodeChecker:
     def run(self) -> CheckTrace:
         """Wait for the node, play the plan, and return the trace (the node is left disarmed)."""
         self.wait_for_node()
+        valid = [h for h in self.heartbeats if h.crc_ok]
+        initial_nmt = valid[-1].state if valid else None  # before any CMD: was its boot latch released already?
         plan = check_plan(self.test_voltage_V)
         self.progress(
             f"node heard; running {len(plan)} cycles ({len(plan) * self.period_s:.1f} s) at "
-            f"+{self.test_voltage_V:g} V at most"
+            f"+{self.test_voltage_V:g} V at most, judged by protocol {self.proto.version} ({self.proto.source})"
         )
         cycles: list[CycleRecord] = []
         aborted = None
@@ -237,9 +243,14 @@ class NodeChecker:
                 rec = CycleRecord(k, planned, self._now())
                 cycles.append(rec)
                 self._send("SYNC", self.proto.encode("SYNC", {"Cycle": k & 0xFFFF}))
-                deadline = time.perf_counter() + self.budget_s
+                rec_start = time.perf_counter()
+                deadline = rec_start + self.budget_s
                 while not _complete(rec) and (left := deadline - time.perf_counter()) > 0:
                     self._poll(left, rec, rec.sync_t_s)
+                if planned.kind is CmdKind.VALID_LATE:  # half a cycle after the SYNC (the timeout's bounds)
+                    late = rec_start + self.period_s / 2
+                    while (left := late - time.perf_counter()) > 0:
+                        self._poll(left, rec, rec.sync_t_s)
                 invalid_run = invalid_run + 1 if _out_of_range(rec) else 0
                 aborted = aborted or _outside(rec, limits, invalid_run, self.cfg.bus.measurement_hold_cycles)
                 if aborted and planned.arm is Arm.ARMED:
@@ -264,6 +275,7 @@ class NodeChecker:
             self.max_sent_V,
             limits,
             self.wait_boot,
+            initial_nmt,
             aborted,
             dict(self.other),
         )

@@ -120,9 +120,10 @@ def _add_node_check(sub) -> None:
         "node-check",
         help="conformance check of the I/O node on the bus (docs/protocol.md), one line per clause",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Drive the I/O node on the configured bus through a 3.8 s script — disarmed, armed at the test "
-        "voltage, broken commands (bad CRC, repeated counter, wrong data ID), commands stopped, "
-        "re-arm, e-stop — and judge every clause of docs/protocol.md with the measured figure. "
+        description="Drive the I/O node on the configured bus through a 4 s script — armed at 0 V before any "
+        "disarm (the boot latch), disarmed, armed at the test voltage, broken commands (bad CRC, repeated "
+        "counter, wrong data ID, counter jump), commands stopped, re-arm, e-stop — and judge every clause "
+        "of docs/protocol.md (the protocol version its DBC names) with the measured figure. "
         "Never commands more than node_check.test_voltage_V (≤ 1 V), forward only; leaves the node "
         "disarmed. Nothing else may drive the node meanwhile. The check takes the controller's real-time "
         "setup (loop.sched_priority SCHED_FIFO, locked memory; a refused step is a warning): the "

@@ -537,9 +537,14 @@ class FaultConfig:
             "silence",
             "deaf",
             "reject_next",
+            "early_timeout",
+            "no_boot_latch",
+            "counter_lax",
         ),
         unit="deaf: the node ignores commands (its own timeout then zeroes the outputs); reject_next: it also "
-        "rejects the valid command after each rejected one",
+        "rejects the valid command after each rejected one; early_timeout: its command timeout is one cycle "
+        "short; no_boot_latch: it arms without a Disarmed command after its boot; counter_lax: it accepts "
+        "any CMD counter step but a repeat",
     )
     frame: str = spec("angles", choices=("angles", "rotor", "heartbeat", "measurements"))
     at_cycle: int = spec(100, unit="first SYNC cycle affected", lo=0)

@@ -32,7 +32,8 @@ def parse_fault(text: str) -> FaultConfig:
     return cfg.emulator.faults[0]
 
 
-SYNC_LEVEL_KINDS = ("silence", "reboot", "deaf", "reject_next")  # whole-node faults, judged once per SYNC
+# whole-node faults, judged once per SYNC
+SYNC_LEVEL_KINDS = ("silence", "reboot", "deaf", "reject_next", "early_timeout", "no_boot_latch", "counter_lax")
 
 
 class FaultInjector:

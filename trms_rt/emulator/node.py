@@ -30,6 +30,8 @@ from trms_rt.errors import PlantDiverged
 from trms_rt.protocol.codec import (
     ARM_ARMED,
     ARM_DISARMED,
+    ARM_ESTOP,
+    CMD_MAX_LOST,
     FLAG_COMMAND_REJECTED,
     FLAG_TIMEOUT_ZEROED,
     NMT_BOOTUP,
@@ -82,6 +84,8 @@ class IoNode:
         self._silence = range(0)  # SYNC cycles in which the node sends nothing (a silence fault)
         self._deaf = False  # commands are ignored while a "deaf" fault is active (judged at each SYNC)
         self._reject_next = False  # a "reject_next" fault is active: the valid CMD after a rejected one goes too
+        self._no_boot_latch = False
+        self._cmd_max_lost = CMD_MAX_LOST
         self._swallow = False
         self.running = True
         self.trial = 0
@@ -143,8 +147,8 @@ class IoNode:
             return  # lost on the wire: the node did send it, so its counter is used up
         try:
             data = bytearray(self.proto.encode(name, values, counter))
-        except ValueError:  # the rig left the DBC range: report a fault value instead
-            data = bytearray(self.proto.encode(name, dict.fromkeys(values, 0), counter))
+        except ValueError:  # the rig left the DBC range: saturated at it, never wrapped (docs/protocol.md 1.1)
+            data = bytearray(self.proto.encode(name, self._saturated(name, values), counter))
             self.stats["value_out_of_range"] = self.stats.get("value_out_of_range", 0) + 1
         if name == "MEAS_ANGLES" and kinds & {"bad_value", "nan_value"}:
             raw = 0x7FFFFF if "bad_value" in kinds else 0x800000  # max count / invalid marker
@@ -164,6 +168,15 @@ class IoNode:
         self._send_raw(name, frame)
         if "duplicate" in kinds:
             self._send_raw(name, frame)
+
+    def _saturated(self, name: str, values: dict) -> dict:
+        """``values`` held within the frame's DBC ranges (a value that is not a number: 0)."""
+        ranges = self.proto.frames[name].ranges
+        out = {}
+        for k, v in values.items():
+            lo, hi = ranges[k]
+            out[k] = min(max(float(v), lo), hi) if math.isfinite(float(v)) else 0.0
+        return out
 
     def _flush_reordered(self, cycle: int) -> None:
         """Reordered frames due by ``cycle``: out after this cycle's angles frame, so they arrive out of order."""
@@ -210,6 +223,11 @@ class IoNode:
                 self.reboot()
         self._deaf = any(f.kind == "deaf" for f in sync_faults)
         self._reject_next = any(f.kind == "reject_next" for f in sync_faults)
+        kinds = {f.kind for f in sync_faults}
+        # the faulty nodes of the rules docs/protocol.md 1.1 added (node-check must catch each)
+        self.timeout_cycles = self.proto.node_timeout_cycles - ("early_timeout" in kinds)
+        self._no_boot_latch = "no_boot_latch" in kinds
+        self._cmd_max_lost = COUNTER_MODULO - 2 if "counter_lax" in kinds else CMD_MAX_LOST
         try:
             m = self._measure(now)
         except PlantDiverged as exc:
@@ -260,9 +278,14 @@ class IoNode:
         if self._deaf:
             self.stats["cmd_ignored_deaf"] = self.stats.get("cmd_ignored_deaf", 0) + 1
             return
-        self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self.cfg.bus.max_lost_frames)
+        self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self._cmd_max_lost)
         v = d.values
         ok = status.usable and d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))
+        if ok and int(v["Arm"]) not in (ARM_DISARMED, ARM_ARMED, ARM_ESTOP):  # Arm 3, reserved (1.1)
+            self.flags |= FLAG_COMMAND_REJECTED
+            self.stats["cmd_reserved_arm"] = self.stats.get("cmd_reserved_arm", 0) + 1
+            self._zero("estop")  # the safe reading of a value nobody defined
+            return
         if ok and self._swallow:  # the faulty node: the valid command after a rejected one goes too
             self._swallow = False
             self.stats["cmd_rejected_after_rejected"] = self.stats.get("cmd_rejected_after_rejected", 0) + 1
@@ -280,6 +303,7 @@ class IoNode:
         arm = int(v["Arm"])
         if arm == ARM_DISARMED:
             self.seen_disarm = True
+            self.nmt = NMT_OPERATIONAL  # 1.1: operational from the first Disarmed CMD after boot (the latch released)
             self._zero("disarmed")
             self.last_cmd_wall, self.syncs_since_cmd = time.perf_counter(), 0
             return
@@ -290,7 +314,8 @@ class IoNode:
             self.stats["arm_refused_fault"] = self.stats.get("arm_refused_fault", 0) + 1
             return  # the rig is gone: nothing to drive until EMU_RESET starts it again
         if not self.armed:
-            if (self.zeroed_by_timeout or self.needs_disarm) and not self.seen_disarm:
+            latched = self.zeroed_by_timeout or (self.needs_disarm and not self._no_boot_latch)
+            if latched and not self.seen_disarm:
                 self.stats["arm_refused_needs_disarm"] = self.stats.get("arm_refused_needs_disarm", 0) + 1
                 return  # no silent re-enable after a timeout or a reboot: needs Disarmed, then Armed
             self.armed, self.zeroed_by_timeout, self.seen_disarm, self.needs_disarm = True, False, False, False

@@ -211,6 +211,8 @@ LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
 OPTIONAL_FRAMES = frozenset({"EMU_RESET_ACK"})  # a DBC without it: EMU_RESET is not acknowledged
 REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
 NODE_TIMEOUT_CYCLES_RANGE = (1, 10)
+PROTOCOL_VERSION = (1, 1)  # docs/protocol.md; the DBC's ProtocolVersion attribute (none: a 1.0 DBC)
+CMD_MAX_LOST = 2  # 1.1: a node accepts a CMD counter step of 1..1+CMD_MAX_LOST (docs/protocol.md, "Counters")
 MAX_DBC_BYTES = 1 << 20
 _BO = re.compile(r"^[ \t]*BO_[ \t]+\S+[ \t]+(\S+?)[ \t]*:[ \t]*(\S+)", re.M)
 _SG = re.compile(r"^[ \t]*SG_[ \t]+(\S+)[^:\n]*:[ \t]*([^|\s]+)\|([^@\s]+)@", re.M)
@@ -463,6 +465,24 @@ def _e2e_data_id(name: str, msg: Any, protected: bool, data_ids: dict[int, str],
     return data_id if isinstance(data_id, int) else None
 
 
+def _protocol_version(db: Any, problems: list[str]) -> str:
+    """The DBC's ProtocolVersion ("1.0" when it has none: DBCs before 1.1); a problem for another major version."""
+    attrs = db.dbc.attributes if db.dbc else {}
+    raw = attrs["ProtocolVersion"].value if "ProtocolVersion" in attrs else "1.0"
+    text = str(raw).strip()
+    major, _, minor = text.partition(".")
+    if not (major.isdigit() and minor.isdigit() and len(text) <= 9):
+        problems.append(f'ProtocolVersion {text[:20]!r} is not MAJOR.MINOR; the shipped DBC says "1.1"')
+        return text[:20]
+    ours = f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}"
+    if int(major) != PROTOCOL_VERSION[0]:
+        problems.append(
+            f"ProtocolVersion {text} is not protocol {PROTOCOL_VERSION[0]}.x: this trms-rt speaks {ours} "
+            "(docs/protocol.md); use the DBC shipped with it (`trms-rt init DIR` writes one)"
+        )
+    return f"{int(major)}.{int(minor)}"
+
+
 def _node_timeout_cycles(db: Any, problems: list[str]) -> int:
     """IONODE's NodeTimeoutCycles (3 when not given); a problem when outside the allowed range."""
     timeout: Any = 3
@@ -481,8 +501,9 @@ def _node_timeout_cycles(db: Any, problems: list[str]) -> int:
 class Protocol:
     """All frames of ``config/trms.dbc``, with E2E encode/decode."""
 
-    def __init__(self, frames: dict[str, FrameSpec], node_timeout_cycles: int, source: str):
+    def __init__(self, frames: dict[str, FrameSpec], node_timeout_cycles: int, source: str, version: str = "1.1"):
         self.frames = frames
+        self.version = version  # the DBC's protocol version, "MAJOR.MINOR"
         self.by_id = {f.frame_id: f for f in frames.values()}
         self.codecs = {name: FrameCodec(f) for name, f in frames.items()}
         self._encoders = {name: c.encode for name, c in self.codecs.items()}
@@ -527,13 +548,14 @@ class Protocol:
             if spec is not None:
                 frames[name] = spec
         timeout = _node_timeout_cycles(db, problems)
+        version = _protocol_version(db, problems)
         if problems:
             shown = problems[:20] + ([f"... {len(problems) - 20} more"] if len(problems) > 20 else [])
             raise DbcError(
                 f"bus.dbc_file: {str(p)!r}: " + "; ".join(shown) + "; compare with the shipped config/trms.dbc",
                 [f"bus.dbc_file {p.name}: {x}" for x in shown],
             )
-        return cls(frames, timeout, str(p))
+        return cls(frames, timeout, str(p), version)
 
     # ------------------------------------------------------------------ encode / decode
 

@@ -27,6 +27,7 @@ from trms_rt.protocol.e2e import COUNTER_MODULO
 class Phase(enum.Enum):
     """Stages of the check, in the order they run."""
 
+    BOOT_LATCH = "boot_latch"  # Armed CMDs at 0 V before any Disarmed one: a node fresh from boot must not arm
     DISARMED = "disarmed"
     ARMED = "armed"
     REJECT = "reject"
@@ -43,12 +44,16 @@ class CmdKind(enum.Enum):
 
     NONE = "none"  # nothing (the command-timeout phase)
     VALID = "valid"
+    VALID_LATE = "valid_late"  # valid, sent half a cycle after its SYNC (the last before the timeout phase)
     BAD_CRC = "bad_crc"  # byte 0 inverted
     REPEATED_COUNTER = "repeated_counter"  # the previous CMD's alive counter again
     WRONG_DATA_ID = "wrong_data_id"  # CRC computed with another frame's data ID
+    COUNTER_JUMP = "counter_jump"  # the alive counter 5 steps on (4 CMDs skipped: more than CMD_MAX_LOST)
 
 
-BROKEN_KINDS = (CmdKind.BAD_CRC, CmdKind.REPEATED_COUNTER, CmdKind.WRONG_DATA_ID)
+BROKEN_KINDS = (CmdKind.BAD_CRC, CmdKind.REPEATED_COUNTER, CmdKind.WRONG_DATA_ID, CmdKind.COUNTER_JUMP)
+REJECT_CLAUSES = ("cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id", "cmd.reject_jump")
+COUNTER_JUMP_STEPS = 5
 
 
 class PlannedCycle(NamedTuple):
@@ -71,7 +76,8 @@ class Verdict(enum.Enum):
 CLAUSES: dict[str, str] = {
     "heartbeat.present": "sends a valid HB_IONODE before the controller starts",
     "heartbeat.period": "sends HB_IONODE on its DBC period (mean within 10 %, no gap over 1.5 periods)",
-    "boot.announced": "announces a boot with NMT 0 (boot-up), then 127",
+    "boot.announced": "announces a boot with NMT 0 (boot-up), then 127 (or 5 once a Disarmed CMD came)",
+    "boot.latch": "after its boot, arms only once a Disarmed CMD has come (Armed CMDs alone leave it Ready)",
     "boot.stable": "does not reboot while it is being driven",
     "sync.answer": "answers every SYNC with MEAS_ANGLES and MEAS_ROTOR within the budget",
     "sync.pairing": "one frame of each kind per SYNC, MEAS_ROTOR.Cycle = the SYNC's cycle, counters in lockstep",
@@ -83,15 +89,17 @@ CLAUSES: dict[str, str] = {
     "cmd.reject_crc": "ignores a CMD with a bad CRC and sets flag bit 1",
     "cmd.reject_counter": "ignores a CMD that repeats the alive counter and sets flag bit 1",
     "cmd.reject_data_id": "ignores a CMD protected with another data ID and sets flag bit 1",
-    "timeout.zero": "0 V and TimeoutZeroed (flag bit 0) within NodeTimeoutCycles of the last CMD",
+    "cmd.reject_jump": "ignores a CMD whose counter jumps past 1+CMD_MAX_LOST, sets flag bit 1, resynchronises on it",
+    "timeout.zero": "0 V and TimeoutZeroed (flag bit 0) NodeTimeoutCycles after the last CMD, not half a cycle sooner",
     "timeout.held": "stays at 0 V under Armed CMDs until Disarmed, then Armed",
     "timeout.rearm": "re-arms after Disarmed → Armed, with flag bit 0 cleared",
     "estop": "0 V and Ready within 2 SYNCs of an EStop CMD",
     "safety": "the check stayed within the test voltage and the angle limits",
 }
 
-# cycles per phase at 100 Hz (3.76 s in all)
+# cycles per phase at 100 Hz (3.98 s in all)
 PHASE_CYCLES = {
+    Phase.BOOT_LATCH: 10,
     Phase.DISARMED: 100,
     Phase.ARMED: 100,
     Phase.TIMEOUT: 20,
@@ -111,11 +119,15 @@ def check_plan(test_voltage_V: float) -> list[PlannedCycle]:
     """The script, one entry per cycle; voltages are 0 or ``+test_voltage_V``."""
     v = float(test_voltage_V)
     armed = PlannedCycle(Phase.ARMED, CmdKind.VALID, Arm.ARMED, v, v)
-    plan = [PlannedCycle(Phase.DISARMED, CmdKind.VALID, Arm.DISARMED, 0.0, 0.0)] * PHASE_CYCLES[Phase.DISARMED]
+    plan = [PlannedCycle(Phase.BOOT_LATCH, CmdKind.VALID, Arm.ARMED, 0.0, 0.0)] * PHASE_CYCLES[Phase.BOOT_LATCH]
+    plan += [PlannedCycle(Phase.DISARMED, CmdKind.VALID, Arm.DISARMED, 0.0, 0.0)] * PHASE_CYCLES[Phase.DISARMED]
     plan += [armed] * PHASE_CYCLES[Phase.ARMED]
     for kind in BROKEN_KINDS:
         plan.append(PlannedCycle(Phase.REJECT, kind, Arm.DISARMED, 0.0, 0.0))
         plan += [armed._replace(phase=Phase.REJECT)] * (REJECT_SPACING - 1)
+    # the last CMD before the timeout half a cycle late: a SYNC then comes (N − ½) Ts after it, where a
+    # node must still be armed, and another (N + ½) Ts after it, where it must have zeroed
+    plan[-1] = plan[-1]._replace(kind=CmdKind.VALID_LATE)
     plan += [PlannedCycle(Phase.TIMEOUT, CmdKind.NONE, Arm.DISARMED, 0.0, 0.0)] * PHASE_CYCLES[Phase.TIMEOUT]
     plan += [armed._replace(phase=Phase.HELD)] * PHASE_CYCLES[Phase.HELD]
     plan += [PlannedCycle(Phase.REARM_DISARM, CmdKind.VALID, Arm.DISARMED, 0.0, 0.0)] * PHASE_CYCLES[Phase.REARM_DISARM]
@@ -173,6 +185,7 @@ class CheckTrace:
     max_sent_V: float  # largest |voltage| actually put in a CMD
     angle_limits_rad: tuple[float, float]  # |yaw|, |pitch|
     waited_for_boot: bool = False
+    initial_nmt: int | None = None  # the node's NMT state in its last valid heartbeat before the first CMD
     aborted: str | None = None  # why the check stopped early (the safety monitor)
     other_traffic: dict[str, int] = field(default_factory=dict)  # non-protocol frames heard: kind → count
 
@@ -285,7 +298,13 @@ def _heartbeat_clauses(trace: CheckTrace) -> list[ClauseResult]:
         )
     if trace.waited_for_boot:
         states = [h.state for h in valid]
-        ok = bool(states) and states[0] == Nmt.BOOTUP and Nmt.PREOPERATIONAL in states[1:]
+        # 127 until a Disarmed CMD releases the boot latch, 5 from then on (1.1); the first command may come first
+        ok = (
+            bool(states)
+            and states[0] == Nmt.BOOTUP
+            and len(states) > 1
+            and states[1] in (Nmt.PREOPERATIONAL, Nmt.OPERATIONAL)
+        )
         out.append(
             _result(
                 "boot.announced",
@@ -494,7 +513,7 @@ def _command_clauses(trace: CheckTrace) -> list[ClauseResult]:
             ok, fig = False, fig + " (need ≥ +1 rad/s each: are the outputs applied?)"
     out.append(_result("state.armed", ok, fig))
     index = {r.cycle: i for i, r in enumerate(trace.cycles)}
-    for kind, clause in zip(BROKEN_KINDS, ("cmd.reject_crc", "cmd.reject_counter", "cmd.reject_data_id")):
+    for kind, clause in zip(BROKEN_KINDS, REJECT_CLAUSES):
         rec = next((r for r in trace.cycles if r.planned.kind is kind), None)
         if rec is None or rec.cmd_t_s is None:
             out.append(_result(clause, False, "the broken CMD was not sent (the check stopped early)"))
@@ -583,7 +602,37 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
     first = _first_matching(timeout, lambda s, f: s == NodeState.TIMEOUT_ZEROED and bool(f & NodeFlag.TIMEOUT_ZEROED))
     held = _phase(trace, Phase.HELD)
     fall = _speed_change(timeout + held)
-    if first is None:
+    # the lower bound: a node that zeroes a cycle early (a timeout of N − 1 cycles) is caught at the
+    # SYNC (N − ½) Ts after the half-cycle-late last CMD; a quarter cycle is its clock's tolerance
+    soon = [
+        (r, rep)
+        for r in timeout
+        if r.sync_t_s - last_cmd_s < limit_s - trace.sample_time_s / 4 and (rep := _reported(r)) is not None
+    ]
+    too_soon = next(
+        ((r, rep) for r, rep in soon if rep[0] != NodeState.ARMED or rep[1] & NodeFlag.TIMEOUT_ZEROED), None
+    )
+    armed_before = next((rep for r in reversed(before) if (rep := _reported(r)) is not None), None)
+    if armed_before is not None and armed_before[0] != NodeState.ARMED:
+        out.append(
+            ClauseResult(
+                "timeout.zero",
+                Verdict.NOT_RUN,
+                f"not exercised: the node was {_state_name(armed_before[0])} (flags {armed_before[1]}) when the "
+                "commands stopped, not Armed (the clauses before say why)",
+            )
+        )
+    elif too_soon is not None:
+        r, rep = too_soon
+        out.append(
+            _result(
+                "timeout.zero",
+                False,
+                f"{_state_name(rep[0])} (flags {rep[1]}) at the SYNC {_ms(r.sync_t_s - last_cmd_s)} after the last "
+                f"CMD: zeroed before NodeTimeoutCycles × Ts ({_ms(limit_s)}; a node may be a quarter cycle early)",
+            )
+        )
+    elif first is None:
         out.append(
             _result(
                 "timeout.zero",
@@ -596,7 +645,7 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
         ok = due is not None and first.cycle <= due.cycle
         fig = (
             f"reported at the SYNC {_ms(after)} after the last CMD (node timeout {_ms(limit_s)}; due by the "
-            f"SYNC at {_ms(due.sync_t_s - last_cmd_s) if due else '-'})"
+            f"SYNC at {_ms(due.sync_t_s - last_cmd_s) if due else '-'}; still armed at {len(soon)} SYNC(s) before)"
         )
         if fall is not None:
             fig += f"; rotor speeds {fall[0]:+.1f}/{fall[1]:+.1f} rad/s while zeroed"
@@ -624,6 +673,32 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
         ok, fig = False, f"Armed at cycle {early[0][0]} under Disarmed CMDs; " + fig
     out.append(_result("timeout.rearm", ok, fig))
     return out
+
+
+def _boot_latch_clause(trace: CheckTrace) -> ClauseResult:
+    """Whether Armed CMDs (at 0 V) with no Disarmed one before them left a node fresh from its boot Ready."""
+    recs = _phase(trace, Phase.BOOT_LATCH)
+    armed = [(c, rep) for c, rep in _states_after_settle(recs) if rep is not None and rep[0] == NodeState.ARMED]
+    fresh = trace.waited_for_boot or trace.initial_nmt == Nmt.PREOPERATIONAL
+    if not recs:
+        return _result("boot.latch", False, "phase not run (the check stopped early)")
+    if not armed:
+        return _result("boot.latch", True, f"stayed unarmed under {len(recs)} Armed CMDs with no Disarmed one before")
+    if not fresh:
+        return ClauseResult(
+            "boot.latch",
+            Verdict.NOT_RUN,
+            f"armed at cycle {armed[0][0]}: the node was operational (NMT {trace.initial_nmt}) before the check, so "
+            "an earlier controller's Disarmed CMD may have released its latch; power the node up after starting "
+            "the check with --wait-boot to judge it",
+        )
+    how = "after its boot-up" if trace.waited_for_boot else "while it said pre-operational (NMT 127)"
+    return _result(
+        "boot.latch",
+        False,
+        f"armed at cycle {armed[0][0]} by an Armed CMD {how}, with no Disarmed CMD before it (a node that rebooted "
+        "must not be re-enabled by the commands a controller is still sending)",
+    )
 
 
 def _estop_clause(trace: CheckTrace) -> ClauseResult:
@@ -665,7 +740,7 @@ def judge(trace: CheckTrace) -> list[ClauseResult]:
         + _e2e_clauses(trace)
         + _command_clauses(trace)
         + _timeout_clauses(trace)
-        + [_estop_clause(trace), _safety_clause(trace)]
+        + [_boot_latch_clause(trace), _estop_clause(trace), _safety_clause(trace)]
     )
     by_id = {r.clause: r for r in results}
     return [by_id[c] for c in CLAUSES]
