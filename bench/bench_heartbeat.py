@@ -72,7 +72,11 @@ def main() -> None:
         t0 = time.perf_counter()
         try:
             with realtime_setup(live, backend.realtime), planner_for(live) as planner:
-                results = list(iterate_trials(live, args.trials, TrialRun(backend=backend, planner=planner, loop=loop_for(live, backend))))
+                results = list(
+                    iterate_trials(
+                        live, args.trials, TrialRun(backend=backend, planner=planner, loop=loop_for(live, backend))
+                    )
+                )
         finally:
             backend.close()
             wall = time.perf_counter() - t0

@@ -5,7 +5,10 @@ trms-rt loop — a real trial (controller + in-process plant + MCAP logging) pac
 FixedRateLoop on the wall clock — take turns in ``--block`` second blocks until each has run
 ``--duration``, so both sample the same noise of a shared machine. Printed per rate: wake latency
 p50/p99/max of both and the p99 ratio (goal ≤ 1.5×), compute p99 (measurement complete →
-command sent; goal ≤ 100 µs), overruns.
+command sent; goal ≤ 100 µs) on the wall clock and as the control thread's CPU time, overruns,
+and how many of the late wakes (≥ 1 ms) and overruns fell on a host stall that the stall witness
+(``hil/stall.py``, a SCHED_FIFO thread waking every 1 ms beside the run) saw within a cycle of
+them. The bench stops with an error when a block's log failed (it would not be a logging run).
 
     python bench/bench_loop.py --duration 600 --rates 100      # the ≥ 10 min run at 100 Hz
     python bench/bench_loop.py --duration 60 --rates 1000
@@ -28,6 +31,7 @@ from pathlib import Path
 import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
+from hil.stall import StallWitness
 from trms_rt.config import load_config
 from trms_rt.logs.recorder import Recorder
 from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, WallClock
@@ -108,6 +112,7 @@ def trms_loop(
         for line in rt.lines():
             print(f"  real-time setup: {line}")
         t0 = time.monotonic()
+        first_ns = time.monotonic_ns()
         results = list(iterate_trials(cfg, trials, TrialRun(recorder=rec, loop=loop)))
         wall = time.monotonic() - t0
         rt.release()
@@ -119,6 +124,9 @@ def trms_loop(
         "wake_raw": loop.wake_latency_us._buf[:k].copy(),
         "compute_raw": loop.compute_us._buf[:k].copy(),
         "compute_cpu_raw": loop.compute_cpu_us._buf[: min(k, loop.compute_cpu_us._n)].copy(),
+        "start_s": first_ns / 1e9,  # cycle k woke near start_s + k / rate_hz (monotonic)
+        "period_s": 1.0 / rate_hz,
+        "overrun_cycles": np.flatnonzero(loop.cycle_us._buf[:k] > 1e6 / rate_hz),
         "cycle_raw": loop.cycle_us._buf[:k].copy(),
         "overruns": st["overruns"],
         "cycles": st["cycles"],
@@ -127,6 +135,25 @@ def trms_loop(
         "dropped": rec.dropped if rec else 0,
         "aborted": sum(r.aborted is not None for r in results),
     }
+
+
+def on_stalls(runs: list[dict], stalls: list[tuple[float, float]]) -> tuple[int, int, int]:
+    """(wakes ≥ 1 ms late, of them within a cycle of a witnessed stall, overruns within one)."""
+    spans = np.array([(start, start + ms / 1e3) for start, ms in stalls]) if stalls else np.zeros((0, 2))
+
+    def near(t: np.ndarray, period_s: float) -> int:
+        if not len(spans) or not len(t):
+            return 0
+        hit = (spans[None, :, 0] <= t[:, None] + period_s) & (spans[None, :, 1] >= t[:, None] - period_s)
+        return int(np.count_nonzero(hit.any(axis=1)))
+
+    late = late_on = over_on = 0
+    for r in runs:
+        idx = np.flatnonzero(r["wake_raw"] >= 1000.0)
+        late += len(idx)
+        late_on += near(r["start_s"] + idx * r["period_s"], r["period_s"])
+        over_on += near(r["start_s"] + r["overrun_cycles"] * r["period_s"], r["period_s"])
+    return late, late_on, over_on
 
 
 def main() -> None:
@@ -153,6 +180,7 @@ def main() -> None:
     ap.add_argument("--skip-cyclictest", action="store_true")
     args = ap.parse_args()
     prio = load_config(args.config).loop.sched_priority
+    witness = StallWitness()  # beside every block: a bad cycle on a witnessed stall is the host's
     blocks = max(1, math.ceil(args.duration / args.block))
     block_s = args.duration / blocks
     with tempfile.TemporaryDirectory() as d:
@@ -201,6 +229,11 @@ def main() -> None:
                 print(
                     f"             overruns {over} of {n}; log drops {sum(r['dropped'] for r in runs)}; "
                     f"aborted trials {sum(r['aborted'] for r in runs)}"
+                )
+                late, late_on, over_on = on_stalls(runs, witness.stalls)
+                print(
+                    f"             wakes ≥ 1 ms late {late}, {late_on} on a witnessed host stall; overruns on one "
+                    f"{over_on} of {over}; host stalls ≥ 2 ms witnessed during the run: {len(witness.stalls)}"
                 )
                 print(
                     f"             ratio p99 wake latency / cyclictest = {p(w, 99) / max(ct['p99'], 1.0):.2f}x "
