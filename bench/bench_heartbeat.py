@@ -5,8 +5,8 @@ Starts the hub and the emulated node (``trms_rt.emulator.launcher.hil_session``)
 any: the planning between trials is where the heartbeat used to stop). The logger's file is read
 back with ``can.LogReader`` and the intervals between HB_CONTROLLER frames (0x701) are printed:
 mean, p99, max and the count over 1.5 periods (what a node supervising the controller would
-call a fault). The run's stall witness (``hil/stall.py``) says how many host stalls of 10 ms or
-more happened meanwhile, so a long gap can be told apart from one the host made.
+call a fault). The C stall witness (``bench/_witness.py``, its own process) says how many host
+stalls happened meanwhile, so a long gap can be told apart from one the host made.
 
     python bench/bench_heartbeat.py -c config/trms.yaml -c config/trms_two_dof.yaml --trials 10
     python bench/bench_heartbeat.py --mode realtime --trials 2
@@ -28,9 +28,9 @@ from pathlib import Path
 import _tree  # noqa: F401  (this checkout's trms_rt first)
 import can
 import numpy as np
+from _witness import Witness
 
-from hil.stall import StallWitness
-from trms_rt.backends.can_bus import CanBackend
+from trms_rt.backends.emulated import can_node_backend
 from trms_rt.cli.common import loop_for, realtime_setup
 from trms_rt.config import load_config
 from trms_rt.emulator.launcher import hil_session
@@ -55,8 +55,7 @@ def main() -> None:
     base = load_config(paths)
     cfg = dataclasses.replace(base, emulator=dataclasses.replace(base.emulator, mode=args.mode))
     out = Path(tempfile.mkdtemp(prefix="trms-hb-")) / "bus.log"
-    witness = StallWitness()
-    w0 = time.monotonic()
+    witness = Witness(3600).__enter__()
     with hil_session(cfg, paths) as live:
         logger = subprocess.Popen(
             [sys.executable, "-m", "can.logger", "-i", "remote", "-c", live.bus.channel, "-f", str(out)],
@@ -67,7 +66,7 @@ def main() -> None:
         time.sleep(1.5)  # the logger is connected before the first frame of the run
         if logger.poll() is not None:
             sys.exit(f"bench_heartbeat: python -m can.logger exited: {logger.stderr.read() if logger.stderr else ''}")
-        backend = CanBackend(live)
+        backend = can_node_backend(live)
         hb_id = backend.ids["HB_CONTROLLER"]
         t0 = time.perf_counter()
         try:
@@ -83,7 +82,7 @@ def main() -> None:
             time.sleep(0.3)
             logger.send_signal(signal.SIGINT)
             logger.wait(timeout=10)
-    stalls = sum(ms >= 10.0 for start, ms in list(witness.stalls) if start >= w0)
+    witness.__exit__(None, None, None)
     gaps = heartbeat_gaps_s(out, hb_id)
     if len(gaps) < 10:
         sys.exit(f"bench_heartbeat: only {len(gaps) + 1} HB_CONTROLLER frames in {out}: the capture did not run")
@@ -97,7 +96,7 @@ def main() -> None:
         f"  interval mean {ms.mean():.1f} ms, p99 {np.percentile(ms, 99):.1f} ms, max {ms.max():.1f} ms; "
         f"over 1.5 periods ({1.5 * period * 1e3:.0f} ms): {int(np.sum(gaps > 1.5 * period))}; goal max ≤ 150 ms"
     )
-    print(f"  host stalls ≥ 10 ms witnessed meanwhile: {stalls}")
+    print(f"  {witness.summary()}")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from pathlib import Path
 import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
 
-from trms_rt.backends.can_bus import CanBackend
+from trms_rt.backends.emulated import can_node_backend
 from trms_rt.config import load_config
 from trms_rt.emulator.launcher import hil_session
 from trms_rt.runtime.trials import TrialRun, iterate_trials
@@ -27,7 +27,7 @@ from trms_rt.runtime.trials import TrialRun, iterate_trials
 
 def run(cfg, path, trials, events=None):
     with hil_session(cfg, path, events_path=events) as live:
-        backend = CanBackend(live)
+        backend = can_node_backend(live)
         try:
             t = time.perf_counter()
             results = list(iterate_trials(live, trials, TrialRun(backend=backend)))

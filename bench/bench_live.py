@@ -2,7 +2,11 @@
 
 Starts the hub, the emulated node (real time, with its real-time care) and `trms-rt serve --live`,
 then runs trials of --seconds, interleaved: no client / a client reading /trms/cycle / a stuck
-client (subscribed, never reading). From each trial's `loop_timing` event in the service's log:
+client (subscribed, never reading). The figure that settles the live view's cost is the
+controller's thread CPU time per cycle (`cpu_us` of every cycle in the log), pooled per setting,
+p99 against no client with a bootstrap over trials: the host's steal does not enter it. The
+wall-clock figures follow, with the number of host stalls the witness (hil/stall.py) saw.
+From each trial's `loop_timing` event in the service's log:
 compute p99 and wake-latency p99, and overruns; the ratio of each client setting to no client.
 Per-trial p99s of a few µs scatter several-fold on a shared machine, so the wake latency is
 also pooled: every cycle's latency from the log (its wake time against the trial's grid of
@@ -46,6 +50,7 @@ import yaml
 from _tree import ROOT
 
 from hil.harness import event_queue, wait_event
+from hil.stall import StallWitness
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
 from trms_rt.logs.logread import iter_log
@@ -170,7 +175,7 @@ def wake_latency_us(cycles: list[tuple[int, int]], period_ns: int = 10_000_000) 
     return ((d - d.min()) % period_ns) / 1000.0
 
 
-def pooled_ratio(trials_of: dict[str, list[np.ndarray]], label: str) -> None:
+def pooled_ratio(trials_of: dict[str, list[np.ndarray]], label: str, what: str = "wake p99") -> None:
     """Pooled p99 of each client setting against no client, with a bootstrap over trials."""
     rng = np.random.default_rng(1)
     none = trials_of["none"]
@@ -185,7 +190,7 @@ def pooled_ratio(trials_of: dict[str, list[np.ndarray]], label: str) -> None:
             boot.append(np.percentile(np.concatenate(b), 99) / np.percentile(np.concatenate(a), 99))
         lo, hi = np.percentile(boot, [5, 95])
         print(
-            f"pooled wake p99{label}: none {p_none:.1f} µs, {st} {p:.1f} µs → {p / p_none:.2f}x "
+            f"pooled {what}{label}: none {p_none:.1f} µs, {st} {p:.1f} µs → {p / p_none:.2f}x "
             f"(90 % bootstrap over trials {lo:.2f}-{hi:.2f}x; {sum(map(len, mine))} cycles)"
         )
 
@@ -234,6 +239,7 @@ def main() -> None:
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
     sampler = StealSampler(args.loop_cpu).start()
+    witness, witness_t0 = StallWitness(), time.monotonic()
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen(
@@ -314,6 +320,7 @@ def main() -> None:
     timing: dict[int, dict] = {}  # trial → its loop_timing event
     stops = []
     groups: dict[int, list[tuple[int, int]]] = {}  # trial → (sample, wake_ns), in order
+    cpu_of: dict[int, list[float]] = {}  # trial → each cycle's controller step in thread CPU time, µs
     for log in sorted((tmp / "logs").glob("*.mcap")):
         for rec in iter_log(log):
             if rec.kind != "message":
@@ -321,6 +328,8 @@ def main() -> None:
             v = rec.value
             if rec.name == "/trms/cycle":
                 groups.setdefault(v["trial"], []).append((v["sample"], v["wake_ns"]))
+                if v.get("cpu_us"):  # 0: not measured (an idle cycle between trials)
+                    cpu_of.setdefault(v["trial"], []).append(v["cpu_us"])
             if rec.name == "/trms/event" and v.get("event") == "loop_timing":
                 timing[v["detail"]["trial"]] = v["detail"]
             if rec.name == "/trms/cycle" and v["flags"]["fault"] and "e-stop" in v["flags"]["fault"]:
@@ -359,6 +368,20 @@ def main() -> None:
             }
             print("steal-free windows: excluded " + ", ".join(f"{st} {100 * x:.0f} %" for st, x in share.items()))
         pooled_ratio(trials_of, label)
+    # what the software controls, whatever the host steals: the controller's CPU time per cycle
+    cpu_trials: dict[str, list[np.ndarray]] = {"none": [], "reading": [], "stuck": []}
+    for k, _ in kept:
+        if cpu_of.get(k):
+            cpu_trials[setting_of[k]].append(np.asarray(cpu_of[k]))
+    if all(cpu_trials.values()):
+        pooled_ratio(cpu_trials, "", what="compute CPU time p99 per cycle")
+    else:
+        print("pooled compute CPU time: too few trials with cpu_us in the log")
+    recent = [ms for start, ms in list(witness.stalls) if start >= witness_t0]
+    print(
+        f"host stalls the witness saw during the run: {sum(ms >= 10 for ms in recent)} of 10 ms or more, "
+        f"{len(recent)} of 2 ms or more"
+    )
     if delivered:
         cycles = args.seconds * 100
         print(

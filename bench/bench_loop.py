@@ -6,9 +6,9 @@ FixedRateLoop on the wall clock — take turns in ``--block`` second blocks unti
 ``--duration``, so both sample the same noise of a shared machine. Printed per rate: wake latency
 p50/p99/max of both and the p99 ratio (goal ≤ 1.5×), compute p99 (measurement complete →
 command sent; goal ≤ 100 µs) on the wall clock and as the control thread's CPU time, overruns,
-and how many of the late wakes (≥ 1 ms) and overruns fell on a host stall that the stall witness
-(``hil/stall.py``, a SCHED_FIFO thread waking every 1 ms beside the run) saw within a cycle of
-them. The bench stops with an error when a block's log failed (it would not be a logging run).
+and how many of the late wakes (≥ 1 ms) and overruns fell on a host stall that the C stall
+witness (``bench/_witness.py``: its own process, SCHED_FIFO 95, one thread per CPU) saw within a
+cycle of them. The bench stops with an error when a block's log failed (it would not be a logging run).
 
     python bench/bench_loop.py --duration 600 --rates 100      # the ≥ 10 min run at 100 Hz
     python bench/bench_loop.py --duration 60 --rates 1000
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import _tree  # noqa: F401  (this checkout's trms_rt first)
 import numpy as np
+from _witness import Witness
 
-from hil.stall import StallWitness
 from trms_rt.config import load_config
 from trms_rt.logs.recorder import Recorder
 from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, WallClock
@@ -180,9 +180,12 @@ def main() -> None:
     ap.add_argument("--skip-cyclictest", action="store_true")
     args = ap.parse_args()
     prio = load_config(args.config).loop.sched_priority
-    witness = StallWitness()  # beside every block: a bad cycle on a witnessed stall is the host's
+    # beside every block: a bad cycle on a witnessed stall is the host's
+    witness = Witness(len(args.rates) * 2 * (args.duration + 5) * max(1, len(args.spin)) + 60)
+    witness.__enter__()
     blocks = max(1, math.ceil(args.duration / args.block))
     block_s = args.duration / blocks
+    kept: dict[tuple[float, str], list[dict]] = {}
     with tempfile.TemporaryDirectory() as d:
         for rate in args.rates:
             print(
@@ -230,16 +233,22 @@ def main() -> None:
                     f"             overruns {over} of {n}; log drops {sum(r['dropped'] for r in runs)}; "
                     f"aborted trials {sum(r['aborted'] for r in runs)}"
                 )
-                late, late_on, over_on = on_stalls(runs, witness.stalls)
-                print(
-                    f"             wakes ≥ 1 ms late {late}, {late_on} on a witnessed host stall; overruns on one "
-                    f"{over_on} of {over}; host stalls ≥ 2 ms witnessed during the run: {len(witness.stalls)}"
-                )
+                kept[(rate, label)] = runs
                 print(
                     f"             ratio p99 wake latency / cyclictest = {p(w, 99) / max(ct['p99'], 1.0):.2f}x "
                     f"(goal ≤ 1.5x)",
                     flush=True,
                 )
+    witness.__exit__(None, None, None)
+    print(witness.summary())
+    stalls = witness.stalls_s()
+    for (rate, label), runs in kept.items():
+        late, late_on, over_on = on_stalls(runs, stalls)
+        over = sum(r["overruns"] for r in runs)
+        print(
+            f"{rate:g} Hz {label}: wakes ≥ 1 ms late {late}, {late_on} of them within a cycle of a witnessed stall; "
+            f"overruns {over}, {over_on} on one"
+        )
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from _tree import ROOT
+from _witness import Witness
 
 from trms_rt.config import load_config
 from trms_rt.emulator.hub import LOOPBACK, free_port
@@ -181,33 +181,6 @@ def witness_near(witness: dict, t_ns: int, span_ns: int = 60_000_000) -> str:
     return "witness: " + txt
 
 
-def start_witness(tmp: Path, seconds: float):
-    """The stall witness for ``seconds``, writing to ``tmp/witness.txt``; None without gcc."""
-    if shutil.which("gcc") is None:
-        print("stall witness: gcc not found (apt-get install gcc); running without it")
-        return None, None
-    exe = tmp / "stall_witness"
-    subprocess.run(["gcc", "-O2", "-pthread", "-o", str(exe), str(ROOT / "bench" / "stall_witness.c")], check=True)
-    out = (tmp / "witness.txt").open("w")
-    proc = subprocess.Popen([str(exe), str(seconds), str(WITNESS_INTERVAL_US), str(WITNESS_THRESHOLD_US)], stdout=out)
-    return proc, tmp / "witness.txt"
-
-
-def read_witness(path: Path | None) -> dict:
-    w: dict = {"late": [], "steal": [], "summary": []}
-    if path is None or not path.exists():
-        return w
-    for line in path.read_text().splitlines():
-        f = line.split()
-        if f[0] == "late":
-            w["late"].append((int(f[1]), int(f[2]), int(f[3])))
-        elif f[0] == "steal":
-            w["steal"].append((int(f[1]), int(f[2])))
-        elif f[0] == "summary":
-            w["summary"].append(tuple(int(x) for x in f[1:]))
-    return w
-
-
 def pct(x) -> str:
     if not len(x):
         return "-"
@@ -227,7 +200,7 @@ def main() -> None:
     results = {c: [] for c in settings}
     t0 = time.monotonic()
     per_run_s = 30 * args.trials + 40
-    witness_proc, witness_file = start_witness(tmp, per_run_s * args.runs * len(settings))
+    wit = Witness(per_run_s * args.runs * len(settings), WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US).__enter__()
     ids = {n: f.frame_id for n, f in Protocol.for_config(load_config(args.config)).frames.items()}
     k = 0
     for i in range(args.runs):
@@ -242,20 +215,10 @@ def main() -> None:
             )
             if r["stderr"]:
                 print("   " + r["stderr"].replace("\n", "\n   "))
-    if witness_proc is not None:
-        witness_proc.terminate()
-        witness_proc.wait()
-    witness = read_witness(witness_file)
+    wit.__exit__(None, None, None)
+    witness = {"late": wit.late, "steal": wit.steal}
     print(f"\nfiles: {tmp}")
-    if witness_file is not None:
-        summ = "; ".join(
-            f"cpu{c}: {n} wakes, p99 {p:.0f} µs, max {m / 1000:.1f} ms" for c, n, m, p in witness["summary"]
-        )
-        print(
-            f"stall witness (every {WITNESS_INTERVAL_US} µs, SCHED_FIFO 95): {len(witness['late'])} wakes "
-            f"≥ {WITNESS_THRESHOLD_US / 1000:g} ms late, {sum(d for _, d in witness['steal'])} steal ticks "
-            f"in {len(witness['steal'])} bursts; {summ or 'no summary (stopped early)'}"
-        )
+    print(wit.summary())
     for care, rs in results.items():
         leg1 = [x for r in rs for x in r["leg1"]]
         leg2 = [x for r in rs for x in r["leg2"]]
