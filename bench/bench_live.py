@@ -5,7 +5,7 @@ then runs trials of --seconds, interleaved: no client / a client reading /trms/c
 client (subscribed, never reading). The figure that settles the live view's cost is the
 controller's thread CPU time per cycle (`cpu_us` of every cycle in the log), pooled per setting,
 p99 against no client with a bootstrap over trials: the host's steal does not enter it. The
-wall-clock figures follow, with the number of host stalls the witness (hil/stall.py) saw.
+wall-clock figures follow, with what the C stall witness (bench/_witness.py) saw meanwhile.
 From each trial's `loop_timing` event in the service's log:
 compute p99 and wake-latency p99, and overruns; the ratio of each client setting to no client.
 Per-trial p99s of a few µs scatter several-fold on a shared machine, so the wake latency is
@@ -48,9 +48,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 from _tree import ROOT
+from _witness import Witness
 
 from hil.harness import event_queue, wait_event
-from hil.stall import StallWitness
 from trms_rt.emulator.hub import LOOPBACK, free_port
 from trms_rt.emulator.launcher import child_env, start_emulator, start_hub, stop
 from trms_rt.logs.logread import iter_log
@@ -239,7 +239,7 @@ def main() -> None:
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
     sampler = StealSampler(args.loop_cpu).start()
-    witness, witness_t0 = StallWitness(), time.monotonic()
+    witness = Witness(7200).__enter__()  # its own process: SCHED_FIFO 95, one thread per CPU
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen(
@@ -308,6 +308,7 @@ def main() -> None:
         ws.close()
     finally:
         sampler.stop()
+        witness.__exit__(None, None, None)
         if srv is not None:
             srv.terminate()
             srv.wait(30)
@@ -377,11 +378,7 @@ def main() -> None:
         pooled_ratio(cpu_trials, "", what="compute CPU time p99 per cycle")
     else:
         print("pooled compute CPU time: too few trials with cpu_us in the log")
-    recent = [ms for start, ms in list(witness.stalls) if start >= witness_t0]
-    print(
-        f"host stalls the witness saw during the run: {sum(ms >= 10 for ms in recent)} of 10 ms or more, "
-        f"{len(recent)} of 2 ms or more"
-    )
+    print(witness.summary())
     if delivered:
         cycles = args.seconds * 100
         print(
