@@ -11,7 +11,8 @@ import pytest
 
 from hil.harness import SLOW
 from tests.hil.conftest import ROOT, with_bus
-from trms_rt.backends.can_bus import BusError, CanBackend
+from trms_rt.backends.can_bus import BusError
+from trms_rt.backends.emulated import can_node_backend
 from trms_rt.config import load_config
 from trms_rt.protocol.codec import Protocol
 from trms_rt.protocol.e2e import E2EState, e2e_check
@@ -24,7 +25,7 @@ def test_ten_lockstep_trials_match_offline(transport, hil_config, emulator):
     emulator(path, interface, channel, mode="lockstep")
     cfg = with_bus(load_config(path), interface, channel)
     offline = list(iterate_trials(cfg, 10))
-    backend = CanBackend(cfg, lockstep=True)
+    backend = can_node_backend(cfg, lockstep=True)
     try:
         online = list(iterate_trials(cfg, 10, TrialRun(backend=backend)))
     finally:
@@ -41,7 +42,7 @@ def test_no_node_is_a_clear_error(transport, hil_config):
     interface, channel = transport[:2]
     cfg = load_config(hil_config({"bus": {"node_wait_s": 0.5}}))
     with pytest.raises(BusError, match="no I/O node heartbeat"):
-        CanBackend(with_bus(cfg, interface, channel), lockstep=True)
+        can_node_backend(with_bus(cfg, interface, channel), lockstep=True)
 
 
 def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_path):
@@ -59,7 +60,7 @@ def test_bus_capture_decodes_with_cantools(transport, hil_config, emulator, tmp_
     try:
         time.sleep(1.5 * SLOW)  # logger connected
         cfg = with_bus(load_config(path), interface, channel)
-        backend = CanBackend(cfg, lockstep=True)
+        backend = can_node_backend(cfg, lockstep=True)
         try:
             list(iterate_trials(cfg, 1, TrialRun(backend=backend)))
         finally:
@@ -107,7 +108,7 @@ def test_faults_are_classified_and_never_used(transport, hil_config, emulator):
     faults = ["corrupt_crc:angles:50", "stale_counter:rotor:80", "drop:measurements:120", "duplicate:angles:200"]
     emulator(path, interface, channel, mode="lockstep", faults=faults)
     cfg = with_bus(load_config(path), interface, channel)
-    backend = CanBackend(cfg, lockstep=True)
+    backend = can_node_backend(cfg, lockstep=True)
     fresh = []
     try:
         real_read = backend.read

@@ -10,6 +10,7 @@ import can
 import pytest
 
 from trms_rt.backends.can_bus import CanBackend
+from trms_rt.backends.emulated import can_node_backend
 from trms_rt.emulator.node import IoNode
 from trms_rt.protocol.codec import Nmt, Protocol
 
@@ -23,7 +24,7 @@ def backend(make_config):
     node = IoNode(cfg, bus, Protocol.for_config(cfg), events=open("/dev/null", "w"))
     t = threading.Thread(target=node.run, daemon=True)
     t.start()
-    b = CanBackend(cfg)
+    b = can_node_backend(cfg)
     yield b
     b.close()
     node.running = False

@@ -11,7 +11,8 @@ from pathlib import Path
 import can
 import pytest
 
-from trms_rt.backends.can_bus import RESYNC_CYCLES, BusError, CanBackend
+from trms_rt.backends.can_bus import RESYNC_CYCLES, BusError
+from trms_rt.backends.emulated import can_node_backend
 from trms_rt.emulator.node import IoNode
 from trms_rt.protocol.codec import Decoded, Nmt, Protocol
 
@@ -57,7 +58,7 @@ def test_the_controller_heartbeat_keeps_its_period_while_the_loop_is_busy(make_c
     node(cfg)
     listen = can.Bus(interface="virtual", channel=cfg.bus.channel)
     hb_id = Protocol.for_config(cfg).frames["HB_CONTROLLER"].frame_id
-    b = CanBackend(cfg)
+    b = can_node_backend(cfg)
     try:
         t_end = time.monotonic() + 1.6
         stamps = []
@@ -77,7 +78,7 @@ def test_an_unusable_answer_in_lockstep_is_an_answer_not_a_2_s_wait(make_config,
     fault = {"kind": "corrupt_crc", "frame": "angles", "at_cycle": 3, "count": 1, "every": 5}
     cfg = bus_cfg(make_config, emulator={"mode": "lockstep", "faults": [fault]})
     node(cfg)
-    b = CanBackend(cfg)
+    b = can_node_backend(cfg)
     try:
         b.begin_trial((0.0, 0.0), 1)
         slowest, bad = 0.0, 0
@@ -96,7 +97,7 @@ def test_an_unusable_answer_in_lockstep_is_an_answer_not_a_2_s_wait(make_config,
 def test_a_new_counter_difference_is_taken_after_it_holds_for_three_cycles(make_config, node):
     cfg = bus_cfg(make_config)
     node(cfg)
-    b = CanBackend(cfg)
+    b = can_node_backend(cfg)
     try:
 
         def frame(name: str, counter: int) -> Decoded:
@@ -136,7 +137,7 @@ def test_a_node_whose_heartbeats_fail_the_crc_is_named_so(make_config):
     t.start()
     try:
         with pytest.raises(BusError, match="every one with a bad CRC") as exc:
-            CanBackend(cfg)
+            can_node_backend(cfg)
         assert "is the node (or `trms-rt emulate`) running" not in str(exc.value)
     finally:
         stop.set()
@@ -159,7 +160,7 @@ def test_every_cmd_carries_the_sync_it_answers_homing_included(make_config, node
     proto = Protocol.for_config(cfg)
     listen = can.Bus(interface="virtual", channel=cfg.bus.channel)
     sync_id, cmd_id = proto.frames["SYNC"].frame_id, proto.frames["CMD"].frame_id
-    b = CanBackend(cfg)
+    b = can_node_backend(cfg)
     try:
         results = list(iterate_trials(cfg, 2, TrialRun(backend=b)))
         assert len(results) == 2
@@ -179,3 +180,31 @@ def test_every_cmd_carries_the_sync_it_answers_homing_included(make_config, node
     assert cmds > 400 and not bad, bad[:10]
     steps = [b2 - a for a, b2 in zip(syncs, syncs[1:])]
     assert 2 not in steps  # no SYNC number skipped (homing's first SYNC is the arming SYNC + 1)
+
+
+def test_the_node_backend_alone_sends_no_emulator_frame(make_config, node):
+    # a rig's node gets only the protocol: EMU_RESET comes from the emulator capability, when added
+    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.backends.emulated import EmulatorReset
+
+    cfg = bus_cfg(make_config)
+    node(cfg)
+    listen = can.Bus(interface="virtual", channel=cfg.bus.channel)
+    reset_id = Protocol.for_config(cfg).frames["EMU_RESET"].frame_id
+    seen = []
+    for backend in (CanBackend(cfg), can_node_backend(cfg)):
+        try:
+            backend.begin_trial((0.1, -0.2), 1)
+            end = time.monotonic() + 0.3
+            n = 0
+            while time.monotonic() < end:
+                msg = listen.recv(0.05)
+                n += msg is not None and msg.arbitration_id == reset_id
+            seen.append(n)
+        finally:
+            backend.close()
+    listen.shutdown()
+    assert seen == [0, 1], seen
+    probe = can_node_backend(cfg)
+    probe.close()
+    assert isinstance(probe.trial_reset, EmulatorReset) and probe.trial_reset.acked is None

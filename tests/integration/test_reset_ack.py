@@ -12,7 +12,7 @@ from pathlib import Path
 import can
 import pytest
 
-from trms_rt.backends.can_bus import CanBackend
+from trms_rt.backends.emulated import can_node_backend
 from trms_rt.emulator.node import IoNode
 from trms_rt.protocol.codec import Protocol
 
@@ -58,11 +58,11 @@ def node_on_virtual_bus(make_config):
 def test_begin_trial_waits_for_the_acknowledgement(node_on_virtual_bus):
     cfg, start = node_on_virtual_bus
     start(acknowledge=True)
-    backend = CanBackend(cfg)
+    backend = can_node_backend(cfg)
     try:
         for trial in (1, 2, 3):
             backend.begin_trial(cfg.trial.initial_angles_rad, trial)
-            assert backend.reset_ack_s is not None and backend.reset_ack_s < cfg.bus.reset_ack_timeout_s
+            assert backend.trial_reset.ack_s is not None and backend.trial_reset.ack_s < cfg.bus.reset_ack_timeout_s
             s = backend.read(0)  # the first SYNC after the acknowledgement measures the reset pose
             assert s.fresh and abs(s.measurement.pitch - cfg.trial.initial_angles_rad[1]) < 0.01
         assert backend.stats["reset_not_acknowledged"] == 0
@@ -73,7 +73,7 @@ def test_begin_trial_waits_for_the_acknowledgement(node_on_virtual_bus):
 def test_a_node_that_never_acknowledges_is_waited_for_once(node_on_virtual_bus, caplog):
     cfg, start = node_on_virtual_bus
     start(acknowledge=False)
-    backend = CanBackend(cfg)
+    backend = can_node_backend(cfg)
     try:
         with caplog.at_level(logging.WARNING, logger="trms_rt"):
             for trial in (1, 2, 3):

@@ -6,14 +6,16 @@ Names map to ``module:Class`` and are imported lazily, so ``sim`` never imports 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
+from typing import Any
 
 from trms_rt.errors import ConfigError
 
-BACKENDS = {"sim": ("trms_rt.backends.sim", "SimBackend"), "can": ("trms_rt.backends.can_bus", "CanBackend")}
+BACKENDS = {"sim": ("trms_rt.backends.sim", "SimBackend"), "can": ("trms_rt.backends.emulated", "can_node_backend")}
 
 
-def backend_class(name: str) -> type:
-    """The backend class registered as ``name``.
+def backend_class(name: str) -> Callable[..., Any]:
+    """The backend class (or factory) registered as ``name``: called with the config, it gives the backend.
 
     Raises
     ------

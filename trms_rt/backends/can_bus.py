@@ -13,6 +13,7 @@ import logging
 import math
 import threading
 import time
+import typing
 from collections import Counter as Tally
 from dataclasses import dataclass, field
 
@@ -91,6 +92,12 @@ def heard_but_unusable(stats: Tally[str], name: str) -> str:
 RESYNC_CYCLES = 3  # cycles agreeing on a new angles/rotor counter difference before it is taken
 
 
+class TrialReset(typing.Protocol):
+    """Something a node does at each trial's start beyond the Disarmed CMD (the emulator's EMU_RESET)."""
+
+    def begin_trial(self, backend: CanBackend, pose_rad: tuple[float, float] | None, trial: int) -> None: ...
+
+
 @dataclass
 class _CycleWindow:
     """What one SYNC's receive window has gathered so far."""
@@ -111,7 +118,14 @@ class _CycleWindow:
 class CanBackend(IoBackend):
     """Controller side of the fieldbus."""
 
-    def __init__(self, cfg: Config, lockstep: bool | None = None, bus=None, protocol: Protocol | None = None):
+    def __init__(
+        self,
+        cfg: Config,
+        lockstep: bool | None = None,
+        bus=None,
+        protocol: Protocol | None = None,
+        trial_reset: TrialReset | None = None,
+    ):
         import can
 
         self._can = can
@@ -149,8 +163,8 @@ class CanBackend(IoBackend):
         self._sync_tag = 0  # the cycle of the last SYNC sent: what every CMD carries (docs/protocol.md)  # (new angles/rotor counter difference, cycles agreeing)
         self._sent_arm: collections.deque[Arm] = collections.deque(maxlen=2)  # the last CMDs' Arm values
         self._boot_candidate: tuple[int, int] | None = None  # (boot count, counter) of an unconfirmed reboot
-        self._reset_acked: bool | None = None  # None: not known yet; False: this node does not acknowledge
-        self.reset_ack_s: float | None = None  # EMU_RESET → its acknowledgement, last trial
+        # what else a trial's start does on this node (the emulator's EMU_RESET: backends/emulated.py)
+        self.trial_reset = trial_reset
         self._hb_thread.start()
         try:
             self.wait_for_node(cfg.bus.node_wait_s)
@@ -328,50 +342,29 @@ class CanBackend(IoBackend):
     # ------------------------------------------------------------------ IoBackend
 
     def begin_trial(self, pose_rad: tuple[float, float] | None, trial: int) -> None:
-        # disarmed before the reset: the node never carries an armed state into a new trial
+        # disarmed first: the node never carries an armed state into a new trial
         self._send("CMD", {"Arm": ARM_DISARMED, "Cycle": self._sync_tag, "VoltageTail": 0.0, "VoltageMain": 0.0})
         self._sent_arm.clear()
-        keep = pose_rad is None
-        yaw, pitch = pose_rad if pose_rad is not None else (0.0, 0.0)
-        self._send("EMU_RESET", {"Yaw": yaw, "Pitch": pitch, "Trial": trial & 0x7FFF, "KeepState": int(keep)})
         self._pair_offset = None
-        self._await_reset_ack(trial & 0x7FFF)
+        if self.trial_reset is not None:
+            self.trial_reset.begin_trial(self, pose_rad, trial)
 
-    def _await_reset_ack(self, trial: int) -> None:
-        """Wait for the emulator's EMU_RESET_ACK of ``trial`` (docs/protocol.md, "Trials and EMU_RESET").
+    def send_frame(self, name: str, values: dict) -> bool:
+        """Send one frame of the DBC (counter and CRC added); False if it could not be sent (counted)."""
+        return self._send(name, values)
 
-        Frames meanwhile are handled as usual (heartbeats supervised, foreign frames a fault);
-        measurements of the previous trial are dropped. A node that does not acknowledge within
-        ``bus.reset_ack_timeout_s`` (a real node, or an emulator without the frame) is warned
-        about once and not waited for again.
-        """
-        timeout = self.cfg.bus.reset_ack_timeout_s
-        if "EMU_RESET_ACK" not in self.proto.frames or not timeout or self._reset_acked is False:
-            return
-        t0 = time.monotonic()
-        while (left := t0 + timeout - time.monotonic()) > 0 and self._fault is None:
-            self._heartbeat(NMT_OPERATIONAL)
-            msg = self.bus.recv(min(left, 0.05))
-            d = self._receive(msg) if msg is not None else None
-            if d is None:
-                continue
-            if d.name == "HB_IONODE":
-                self._handle_heartbeat(d)
-            elif d.name == "EMU_RESET_ACK" and int(d.values["Trial"]) == trial:
-                self._reset_acked = True
-                self.reset_ack_s = time.monotonic() - t0
-                return
-            else:
-                self._stats[f"{d.name}:before_reset_ack"] += 1
-        if self._fault is None:
-            self._stats["reset_not_acknowledged"] += 1
-            if self._reset_acked is None:
-                log.warning(
-                    "the node did not acknowledge EMU_RESET within %g s (bus.reset_ack_timeout_s): a real "
-                    "node ignores it; trials go on without waiting for it",
-                    timeout,
-                )
-                self._reset_acked = False
+    def receive_other(self, timeout_s: float) -> Decoded | None:
+        """One frame between cycles: heartbeats supervised and foreign frames judged as always; the frame, or None."""
+        self._heartbeat(NMT_OPERATIONAL)
+        msg = self.bus.recv(timeout_s)
+        d = self._receive(msg) if msg is not None else None
+        if d is not None and d.name == "HB_IONODE":
+            self._handle_heartbeat(d)
+        return d
+
+    def count(self, key: str) -> None:
+        """Add one to the bus statistic ``key`` (``bus_stats``)."""
+        self._stats[key] += 1
 
     @property
     def realtime(self) -> bool:

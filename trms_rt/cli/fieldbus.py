@@ -207,7 +207,7 @@ def cmd_hub(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 
 
 def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.backends.emulated import can_node_backend
     from trms_rt.emulator.launcher import hil_session
     from trms_rt.planning.planner import planner_for
     from trms_rt.runtime.trials import TrialRun, iterate_trials, with_overrides
@@ -218,7 +218,7 @@ def cmd_hil(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         optional_recorder(live_cfg, args.log, err, realtime=live_cfg.emulator.mode == "realtime") as logger,
         live_view(args, logger, err, cfg=live_cfg) as recorder,
     ):
-        backend = CanBackend(live_cfg)
+        backend = can_node_backend(live_cfg)
         try:
             with realtime_setup(live_cfg, backend.realtime), planner_for(live_cfg) as planner:
                 code = run_and_print(

@@ -110,7 +110,7 @@ def _print_rt(rep, err: TextIO) -> None:
 
 
 def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.backends.emulated import can_node_backend
     from trms_rt.runtime.rtsetup import prepare_realtime
     from trms_rt.service.session import Session, initial_feedforward_for, stderr_is_tty
 
@@ -128,7 +128,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         optional_recorder(cfg, args.log, err, realtime=True) as logger,
         live_view(args, logger, err, cfg=cfg) as recorder,
     ):  # writer and live threads before the RT setup
-        backend = CanBackend(cfg, lockstep=False)
+        backend = can_node_backend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         _print_rt(rt, err)
         session = Session(

@@ -61,7 +61,7 @@ def new_log_path(log_dir: Path) -> Path:
 
 def run_daemon(setup: DaemonSetup) -> int:
     """Serve until told to stop; 0 after a clean stop (the feedforward saved, the log finished)."""
-    from trms_rt.backends.can_bus import CanBackend
+    from trms_rt.backends.emulated import can_node_backend
     from trms_rt.logs.recorder import log_summary
     from trms_rt.runtime.rtsetup import prepare_realtime
     from trms_rt.service.control_socket import ControlServer
@@ -100,7 +100,7 @@ def run_daemon(setup: DaemonSetup) -> int:
         if setup.live is not None:  # its threads start here: SCHED_OTHER
             recorder = live.enter_context(setup.live(base_recorder, hooks))
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
-        backend = CanBackend(cfg, lockstep=False)
+        backend = can_node_backend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
         for line in rt.lines():
             (log.warning if line.startswith("WARN") else log.info)("trms-rt: real-time setup: %s", line)
