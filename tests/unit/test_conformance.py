@@ -169,6 +169,8 @@ def test_the_boot_latch_is_judged_only_on_a_node_fresh_from_its_boot():
     assert verdict.verdict is Verdict.NOT_RUN and "--wait-boot" in verdict.figure
     booted = dataclasses.replace(earlier, waited_for_boot=True)
     assert "boot.latch" in failed(booted)
+    just_up = dataclasses.replace(earlier, initial_nmt=int(Nmt.BOOTUP))  # checked before its second heartbeat
+    assert "boot.latch" in failed(just_up)
 
 
 def test_the_timeout_has_a_lower_bound_a_quarter_cycle_under_its_deadline():

@@ -679,7 +679,8 @@ def _boot_latch_clause(trace: CheckTrace) -> ClauseResult:
     """Whether Armed CMDs (at 0 V) with no Disarmed one before them left a node fresh from its boot Ready."""
     recs = _phase(trace, Phase.BOOT_LATCH)
     armed = [(c, rep) for c, rep in _states_after_settle(recs) if rep is not None and rep[0] == NodeState.ARMED]
-    fresh = trace.waited_for_boot or trace.initial_nmt == Nmt.PREOPERATIONAL
+    # boot-up (0) or pre-operational (127) before the first CMD: no Disarmed CMD has released the latch
+    fresh = trace.waited_for_boot or trace.initial_nmt in (Nmt.BOOTUP, Nmt.PREOPERATIONAL)
     if not recs:
         return _result("boot.latch", False, "phase not run (the check stopped early)")
     if not armed:
@@ -692,7 +693,11 @@ def _boot_latch_clause(trace: CheckTrace) -> ClauseResult:
             "an earlier controller's Disarmed CMD may have released its latch; power the node up after starting "
             "the check with --wait-boot to judge it",
         )
-    how = "after its boot-up" if trace.waited_for_boot else "while it said pre-operational (NMT 127)"
+    how = (
+        "after its boot-up"
+        if trace.waited_for_boot or trace.initial_nmt == Nmt.BOOTUP
+        else "while it said pre-operational (NMT 127)"
+    )
     return _result(
         "boot.latch",
         False,
