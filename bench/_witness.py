@@ -21,7 +21,8 @@ INTERVAL_US, THRESHOLD_US = 2000, 1000
 
 
 class Witness:
-    """``with Witness(seconds) as w: ...``; afterwards ``w.late`` (cpu, monotonic ns, µs late) and ``w.steal``."""
+    """``w = Witness(seconds).start()`` … ``w.stop()`` (or ``with``); then ``w.late`` (cpu, monotonic ns,
+    µs late) and ``w.steal``."""
 
     def __init__(self, seconds: float, interval_us: int = INTERVAL_US, threshold_us: int = THRESHOLD_US) -> None:
         self.seconds, self.interval_us, self.threshold_us = seconds, interval_us, threshold_us
@@ -33,6 +34,13 @@ class Witness:
         self._dir = Path(tempfile.mkdtemp(prefix="trms-witness-"))
 
     def __enter__(self) -> Witness:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self) -> Witness:
+        """Compile and start the witness (without gcc: say so, and record nothing)."""
         if not self.available:
             print("stall witness: gcc not found (apt-get install gcc); running without it")
             return self
@@ -44,7 +52,8 @@ class Witness:
         )
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def stop(self) -> None:
+        """Stop the witness and read what it wrote down."""
         if self._proc is None:
             return
         self._proc.send_signal(signal.SIGINT)

@@ -55,7 +55,7 @@ def main() -> None:
     base = load_config(paths)
     cfg = dataclasses.replace(base, emulator=dataclasses.replace(base.emulator, mode=args.mode))
     out = Path(tempfile.mkdtemp(prefix="trms-hb-")) / "bus.log"
-    witness = Witness(3600).__enter__()
+    witness = Witness(3600).start()
     with hil_session(cfg, paths) as live:
         logger = subprocess.Popen(
             [sys.executable, "-m", "can.logger", "-i", "remote", "-c", live.bus.channel, "-f", str(out)],
@@ -82,7 +82,7 @@ def main() -> None:
             time.sleep(0.3)
             logger.send_signal(signal.SIGINT)
             logger.wait(timeout=10)
-    witness.__exit__(None, None, None)
+    witness.stop()
     gaps = heartbeat_gaps_s(out, hb_id)
     if len(gaps) < 10:
         sys.exit(f"bench_heartbeat: only {len(gaps) + 1} HB_CONTROLLER frames in {out}: the capture did not run")

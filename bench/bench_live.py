@@ -239,7 +239,7 @@ def main() -> None:
     estop_calls: list[tuple[int, float]] = []  # (monotonic ns of the call, reply ms)
     delivered: list[int] = []  # /trms/cycle messages the reading client got per trial
     sampler = StealSampler(args.loop_cpu).start()
-    witness = Witness(7200).__enter__()  # its own process: SCHED_FIFO 95, one thread per CPU
+    witness = Witness(7200).start()  # its own process: SCHED_FIFO 95, one thread per CPU
     try:
         wait_event(event_queue(emu), "boot")
         srv = subprocess.Popen(
@@ -308,7 +308,7 @@ def main() -> None:
         ws.close()
     finally:
         sampler.stop()
-        witness.__exit__(None, None, None)
+        witness.stop()
         if srv is not None:
             srv.terminate()
             srv.wait(30)

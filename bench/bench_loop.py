@@ -182,7 +182,7 @@ def main() -> None:
     prio = load_config(args.config).loop.sched_priority
     # beside every block: a bad cycle on a witnessed stall is the host's
     witness = Witness(len(args.rates) * 2 * (args.duration + 5) * max(1, len(args.spin)) + 60)
-    witness.__enter__()
+    witness.start()
     blocks = max(1, math.ceil(args.duration / args.block))
     block_s = args.duration / blocks
     kept: dict[tuple[float, str], list[dict]] = {}
@@ -239,7 +239,7 @@ def main() -> None:
                     f"(goal ≤ 1.5x)",
                     flush=True,
                 )
-    witness.__exit__(None, None, None)
+    witness.stop()
     print(witness.summary())
     stalls = witness.stalls_s()
     for (rate, label), runs in kept.items():

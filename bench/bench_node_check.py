@@ -22,28 +22,9 @@ import time
 
 import _tree  # noqa: F401  (this checkout's trms_rt first)
 
+from hil.node_faults import NODE_CHECK_FAULTS
 from trms_rt.config import load_config
 from trms_rt.emulator.launcher import child_env, hil_session
-
-# fault (as `trms-rt emulate --fault`, in the armed phase or for the whole check) → the clause it breaks
-FAULTS = {
-    "drop:measurements:150": "sync.answer",
-    "delay:angles:150": "sync.answer",
-    "duplicate:rotor:150": "sync.pairing",
-    "reorder:angles:150": "sync.pairing",
-    "corrupt_crc:angles:150": "e2e.crc",
-    "stale_counter:rotor:150": "e2e.counter",
-    "bad_value:angles:150": "values.range",
-    "nan_value:angles:150": "values.range",
-    "reboot:angles:150": "boot.stable",
-    "silence:measurements:150:5": "sync.answer",
-    "deaf:angles:150:10": "state.armed",
-    "drop:heartbeat:20:10": "heartbeat.period",
-    "reject_next:angles:0:100000": "cmd.reject_crc",
-    "early_timeout:angles:0:100000": "timeout.zero",
-    "no_boot_latch:angles:0:100000": "boot.latch",
-    "counter_lax:angles:0:100000": "cmd.reject_jump",
-}
 
 
 def node_check(cfg, paths: list[str], faults: list[str], mode: str) -> tuple[int, list[dict], float]:
@@ -73,7 +54,7 @@ def main() -> None:
     print("| fault | exit | failed clauses | meant to fail |")
     print("|---|---|---|---|")
     missed = 0
-    for fault, clause in FAULTS.items():
+    for fault, clause in NODE_CHECK_FAULTS.items():
         code, rows, _ = node_check(cfg, paths, [fault], "lockstep")
         failed = sorted(r["clause"] for r in rows if r["verdict"] == "FAIL")
         hit = code == 1 and clause in failed
@@ -86,7 +67,9 @@ def main() -> None:
         if code != 0:
             bad.append((k + 1, code, failed))
         print(f"conforming run {k + 1} ({args.mode}): exit {code} in {wall:.1f} s {failed or ''}", flush=True)
-    print(f"faults caught: {len(FAULTS) - missed}/{len(FAULTS)}; conforming runs failing: {len(bad)}/{args.runs}")
+    print(
+        f"faults caught: {len(NODE_CHECK_FAULTS) - missed}/{len(NODE_CHECK_FAULTS)}; conforming runs failing: {len(bad)}/{args.runs}"
+    )
     if missed or bad:
         sys.exit(1)
 

@@ -45,8 +45,6 @@ from trms_rt.emulator.launcher import child_env, start_hub, stop
 from trms_rt.logs.logread import iter_log
 from trms_rt.protocol.codec import Protocol
 
-WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US = 2000, 1000
-
 
 def one_run(tmp: Path, k: int, care: bool, trials: int, config: Path) -> dict:
     cfg = yaml.safe_load(config.read_text())
@@ -200,7 +198,7 @@ def main() -> None:
     results = {c: [] for c in settings}
     t0 = time.monotonic()
     per_run_s = 30 * args.trials + 40
-    wit = Witness(per_run_s * args.runs * len(settings), WITNESS_INTERVAL_US, WITNESS_THRESHOLD_US).__enter__()
+    wit = Witness(per_run_s * args.runs * len(settings)).start()
     ids = {n: f.frame_id for n, f in Protocol.for_config(load_config(args.config)).frames.items()}
     k = 0
     for i in range(args.runs):
@@ -215,7 +213,7 @@ def main() -> None:
             )
             if r["stderr"]:
                 print("   " + r["stderr"].replace("\n", "\n   "))
-    wit.__exit__(None, None, None)
+    wit.stop()
     witness = {"late": wit.late, "steal": wit.steal}
     print(f"\nfiles: {tmp}")
     print(wit.summary())

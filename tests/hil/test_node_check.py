@@ -12,26 +12,10 @@ import time
 import pytest
 
 from hil.harness import SLOW
+from hil.node_faults import NODE_CHECK_FAULTS
 from trms_rt.emulator.launcher import child_env
 
-FAULT_ROWS = [  # fault (in the armed phase: cycles 100-199) → the clause it must fail
-    ("drop:measurements:150", "sync.answer"),
-    ("delay:angles:150", "sync.answer"),
-    ("duplicate:rotor:150", "sync.pairing"),
-    ("reorder:angles:150", "sync.pairing"),
-    ("corrupt_crc:angles:150", "e2e.crc"),
-    ("stale_counter:rotor:150", "e2e.counter"),
-    ("bad_value:angles:150", "values.range"),
-    ("nan_value:angles:150", "values.range"),
-    ("reboot:angles:150", "boot.stable"),
-    ("silence:measurements:150:5", "sync.answer"),
-    ("deaf:angles:150:10", "state.armed"),
-    ("drop:heartbeat:20:10", "heartbeat.period"),
-    ("reject_next:angles:0:100000", "cmd.reject_crc"),  # the valid CMD after each broken one rejected too
-    ("early_timeout:angles:0:100000", "timeout.zero"),  # a command timeout one cycle short (1.1's lower bound)
-    ("no_boot_latch:angles:0:100000", "boot.latch"),  # armed by Armed CMDs alone, fresh from its boot
-    ("counter_lax:angles:0:100000", "cmd.reject_jump"),  # a CMD counter jump of 5 accepted
-]
+FAULT_ROWS = list(NODE_CHECK_FAULTS.items())  # fault → the clause it must fail
 TIME_SCALE = str(2.5 * SLOW) if SLOW > 1 else "1"  # emulated kernels: stretch the cycle (lockstep node)
 # the boot-up row judges the boot clauses; the answer-time clauses are the all-pass row's, and a
 # 10 ms cycle of a lockstep node failed them there in full runs while the host stole 5-20 ms

@@ -98,7 +98,7 @@ class TrialReset(typing.Protocol):
     def begin_trial(self, backend: CanBackend, pose_rad: tuple[float, float] | None, trial: int) -> None: ...
 
 
-@dataclass
+@dataclass(slots=True)  # one a cycle, on the 100 Hz path
 class _CycleWindow:
     """What one SYNC's receive window has gathered so far."""
 
@@ -307,18 +307,13 @@ class CanBackend(IoBackend):
         """
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            self._heartbeat(NMT_OPERATIONAL)
-            msg = self.bus.recv(0.05)
-            if msg is None:
-                continue
-            d = self._receive(msg)
+            d = self.receive_other(0.05)
             if self._fault is not None:
                 raise BusError(
                     f"{self._fault} (heard while waiting for the I/O node on "
                     f"{self.cfg.bus.interface}:{self.cfg.bus.channel}); is another trms-rt running?"
                 )
             if d is not None and d.name == "HB_IONODE":
-                self._handle_heartbeat(d)
                 if d.crc_ok:
                     log.info(
                         "I/O node heard on %s:%s (boot count %s); protocol %s of %s",

@@ -172,6 +172,11 @@ class NodeChecker:
 
     # ------------------------------------------------------------------ the check
 
+    def _poll_until(self, until: float, rec: CycleRecord | None, answered: bool = False) -> None:
+        """File every frame that arrives until perf_counter ``until`` into ``rec`` (``answered``: or until it is complete)."""
+        while not (answered and rec is not None and _complete(rec)) and (left := until - time.perf_counter()) > 0:
+            self._poll(left, rec, rec.sync_t_s if rec is not None else 0.0)
+
     def wait_for_node(self) -> None:
         """Block until a valid HB_IONODE (a boot-up one with ``wait_boot``) is heard.
 
@@ -237,29 +242,23 @@ class NodeChecker:
                 if aborted and planned.phase not in (Phase.ESTOP, Phase.END):
                     planned = PlannedCycle(Phase.END, CmdKind.VALID, Arm.ESTOP, 0.0, 0.0)
                 tick = start + k * self.period_s
-                while (left := tick - time.perf_counter()) > 0:  # frames between cycles are still filed
-                    self._poll(left, cycles[-1] if cycles else None, cycles[-1].sync_t_s if cycles else 0.0)
+                self._poll_until(tick, cycles[-1] if cycles else None)  # frames between cycles are still filed
                 self._heartbeat(Nmt.OPERATIONAL)
                 rec = CycleRecord(k, planned, self._now())
                 cycles.append(rec)
                 self._send("SYNC", self.proto.encode("SYNC", {"Cycle": k & 0xFFFF}))
                 rec_start = time.perf_counter()
                 deadline = rec_start + self.budget_s
-                while not _complete(rec) and (left := deadline - time.perf_counter()) > 0:
-                    self._poll(left, rec, rec.sync_t_s)
+                self._poll_until(deadline, rec, answered=True)
                 if planned.kind is CmdKind.VALID_LATE:  # half a cycle after the SYNC (the timeout's bounds)
-                    late = rec_start + self.period_s / 2
-                    while (left := late - time.perf_counter()) > 0:
-                        self._poll(left, rec, rec.sync_t_s)
+                    self._poll_until(rec_start + self.period_s / 2, rec)
                 invalid_run = invalid_run + 1 if _out_of_range(rec) else 0
                 aborted = aborted or _outside(rec, limits, invalid_run, self.cfg.bus.measurement_hold_cycles)
                 if aborted and planned.arm is Arm.ARMED:
                     planned = rec.planned = PlannedCycle(Phase.END, CmdKind.VALID, Arm.ESTOP, 0.0, 0.0)
                 rec.cmd_counter = self._command(k, planned)
                 rec.cmd_t_s = self._now() if rec.cmd_counter is not None else None
-            end = time.perf_counter() + self.period_s
-            while (left := end - time.perf_counter()) > 0:
-                self._poll(left, cycles[-1], cycles[-1].sync_t_s)
+            self._poll_until(time.perf_counter() + self.period_s, cycles[-1])
         finally:
             self._leave_disarmed(len(cycles))
         b = self.cfg.bus

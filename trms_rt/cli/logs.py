@@ -135,7 +135,7 @@ def cmd_log(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 def _export(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.errors import require_extra
     from trms_rt.logs.logread import check_mcap
-    from trms_rt.offline.export import export_log
+    from trms_rt.offline.export import MAX_TRIAL, export_log
 
     check_mcap(args.file)
     suffix = args.out.suffix.lower()
@@ -150,7 +150,7 @@ def _export(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     if tables.unusable:
         err.write(
             f"trms-rt log export: skipped: {tables.unusable} /trms/cycle message(s) without a trial number 1.."
-            f"{10**9} (not a trms-rt run's)\n"
+            f"{MAX_TRIAL} (not a trms-rt run's)\n"
         )
     missing = sorted(set(args.trial or ()) - tables.trials)
     if missing:

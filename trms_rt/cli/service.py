@@ -104,11 +104,6 @@ def _cfg(args):
     return bus_overrides(load_config(args.config), args)
 
 
-def _print_rt(rep, err: TextIO) -> None:
-    for line in rep.lines():
-        (log.warning if line.startswith("WARN") else log.info)("trms-rt: real-time setup: %s", line)
-
-
 def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     from trms_rt.backends.emulated import can_node_backend
     from trms_rt.runtime.rtsetup import prepare_realtime
@@ -130,7 +125,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     ):  # writer and live threads before the RT setup
         backend = can_node_backend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
-        _print_rt(rt, err)
+        rt.log_to(log)
         session = Session(
             cfg,
             backend,

@@ -221,9 +221,9 @@ class IoNode:
                 self._silence = range(cycle, cycle + f.count)
             if f.kind == "reboot" and cycle == f.at_cycle:
                 self.reboot()
-        self._deaf = any(f.kind == "deaf" for f in sync_faults)
-        self._reject_next = any(f.kind == "reject_next" for f in sync_faults)
         kinds = {f.kind for f in sync_faults}
+        self._deaf = "deaf" in kinds
+        self._reject_next = "reject_next" in kinds
         # the faulty nodes of the rules docs/protocol.md 1.1 added (node-check must catch each)
         self.timeout_cycles = self.proto.node_timeout_cycles - ("early_timeout" in kinds)
         self._no_boot_latch = "no_boot_latch" in kinds
@@ -274,28 +274,35 @@ class IoNode:
         sys.stderr.write(f"trms-rt emulate: {self.plant_fault}; outputs zeroed, node in Fault until EMU_RESET\n")
         return self._last_measurement
 
+    @staticmethod
+    def _refused(status, d) -> str | None:
+        """Why a CMD is not valid (docs/protocol.md, "The node's CMD check"), or None."""
+        if not status.usable:
+            return status.value
+        v = d.values
+        if not (d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))):
+            return "out_of_range"
+        if int(v["Arm"]) not in (ARM_DISARMED, ARM_ARMED, ARM_ESTOP):
+            return "reserved_arm"
+        return None
+
     def on_command(self, d) -> None:
         if self._deaf:
             self.stats["cmd_ignored_deaf"] = self.stats.get("cmd_ignored_deaf", 0) + 1
             return
         self.cmd_e2e, status, _ = e2e_check(self.cmd_e2e, d.counter, d.crc_ok, self._cmd_max_lost)
         v = d.values
-        ok = status.usable and d.in_range and all(math.isfinite(v[k]) for k in ("VoltageTail", "VoltageMain"))
-        if ok and int(v["Arm"]) not in (ARM_DISARMED, ARM_ARMED, ARM_ESTOP):  # Arm 3, reserved (1.1)
-            self.flags |= FLAG_COMMAND_REJECTED
-            self.stats["cmd_reserved_arm"] = self.stats.get("cmd_reserved_arm", 0) + 1
-            self._zero("estop")  # the safe reading of a value nobody defined
-            return
-        if ok and self._swallow:  # the faulty node: the valid command after a rejected one goes too
+        why = self._refused(status, d)
+        if why is None and self._swallow:  # the faulty node: the valid command after a rejected one goes too
             self._swallow = False
             self.stats["cmd_rejected_after_rejected"] = self.stats.get("cmd_rejected_after_rejected", 0) + 1
             return
-        if not ok:
+        if why is not None:
             self._swallow = self._reject_next
             self.flags |= FLAG_COMMAND_REJECTED
-            self.stats[f"cmd_{status.value if not status.usable else 'out_of_range'}"] = (
-                self.stats.get(f"cmd_{status.value if not status.usable else 'out_of_range'}", 0) + 1
-            )
+            self.stats[f"cmd_{why}"] = self.stats.get(f"cmd_{why}", 0) + 1
+            if why == "reserved_arm":
+                self._zero("estop")  # Arm 3 (1.1): rejected, and read the safe way, as an e-stop
             return
         self.flags &= ~FLAG_COMMAND_REJECTED
         if self.mode == "realtime":

@@ -176,18 +176,18 @@ def _fit_rotors(
     return d_ms, Estimate(1.0 / inv_s, inv_ci / inv_s**2), rms_rotor_nominal, float(rms_rotor)
 
 
-def _smoothed(runs: list[LoggedRun], window: int, rotor_window: int | None = None) -> list[tuple]:
-    """Per run: (run, rotor speeds' derivatives, angles' derivatives), Savitzky-Golay over ``window``.
-
-    ``rotor_window`` (default ``window``) for the rotor speeds: narrower flattens their fast
-    transients less.
+def _smoothed(runs: list[LoggedRun], window: int, rotor_window: int) -> tuple[list[tuple], list[tuple]]:
+    """Per run (run, rotor speeds' derivatives, angles' derivatives), Savitzky-Golay: over ``window``,
+    and again with the rotor speeds over the narrower ``rotor_window`` (it flattens their fast
+    transients less); the angles are smoothed once, for both.
     """
-    out = []
+    wide, narrow = [], []
     for run in runs:
         speeds = (run.omega_tail_rad_s, run.omega_main_rad_s)
-        w = [_derivatives(x, run.ts_s, rotor_window or window) for x in speeds]
-        out.append((run, w, [_derivatives(x, run.ts_s, window) for x in (run.yaw_rad, run.pitch_rad)]))
-    return out
+        q = [_derivatives(x, run.ts_s, window) for x in (run.yaw_rad, run.pitch_rad)]
+        wide.append((run, [_derivatives(x, run.ts_s, window) for x in speeds], q))
+        narrow.append((run, [_derivatives(x, run.ts_s, rotor_window) for x in speeds], q))
+    return wide, narrow
 
 
 def _check_runs(runs: list[LoggedRun], trim: int, window: int) -> None:
@@ -288,7 +288,7 @@ def fit_rig(
     """
     _check_runs(runs, trim, window)
     p = derive_parameters(nominal_plant(plant))
-    signals, narrow = _smoothed(runs, window), _smoothed(runs, window, rotor_window)
+    signals, narrow = _smoothed(runs, window, rotor_window)
     d_ms, rotor_scale, rms_rotor_nominal, rms_rotor = _fit_rotors(p, signals, narrow, trim, max_delay_s)
 
     # beam, yaw and pitch rows: M q̈ + C q̇ = (τ_reaction − G + s_F τ_F+ + s_F s_R τ_F− − s_f friction

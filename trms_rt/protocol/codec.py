@@ -505,9 +505,9 @@ class Protocol:
         self.frames = frames
         self.version = version  # the DBC's protocol version, "MAJOR.MINOR"
         self.by_id = {f.frame_id: f for f in frames.values()}
-        self.codecs = {name: FrameCodec(f) for name, f in frames.items()}
-        self._encoders = {name: c.encode for name, c in self.codecs.items()}
-        self._decoders = {f.frame_id: (f.length, self.codecs[f.name].decode) for f in frames.values()}
+        codecs = {name: FrameCodec(f) for name, f in frames.items()}
+        self._encoders = {name: c.encode for name, c in codecs.items()}
+        self._decoders = {f.frame_id: (f.length, codecs[f.name].decode) for f in frames.values()}
         self.node_timeout_cycles = node_timeout_cycles
         self.source = source
 
@@ -650,26 +650,28 @@ class FrameCodec:
         for fd in self.fields:
             used |= fd.mask << fd.shift
         self.padding = ((1 << (8 * spec.length)) - 1) & ~used
+        # the fields a caller gives; the E2E header of a protected frame is the codec's own
+        self.sent = tuple(fd for fd in self.fields if not (self.data_id is not None and fd.name in ("CRC", "Counter")))
         namespace = self._compile()
         self.encode: Any = namespace["encode"]
         self.decode: Any = namespace["decode"]
 
     def _compile(self) -> dict:
         protected = self.data_id is not None
-        sent = [fd for fd in self.fields if not (protected and fd.name in ("CRC", "Counter"))]
         for fd in self.fields:
             if not fd.name.isidentifier():  # LAYOUT's names; a DBC with others was refused at load
                 raise DbcError(f"signal name {fd.name!r} is not one of the protocol's", [])
         consts: dict[str, Any] = {"_protect": protect, "_crc_ok": crc_ok, "_Decoded": Decoded, "_round": round}
         consts["_new"] = tuple.__new__  # Decoded(...) without the NamedTuple's Python-level __new__
+        for k, fd in enumerate(self.fields):  # field k's DBC range, for both directions
+            consts[f"_lo{k}"], consts[f"_hi{k}"] = fd.lo, fd.hi
         enc = ["def encode(values, counter):", "    try:"]
         word = [repr(self.padding)]
-        for k, fd in enumerate(sent):
-            consts[f"_lo{k}"], consts[f"_hi{k}"] = fd.lo, fd.hi
+        for k, fd in enumerate(self.fields):
+            if fd not in self.sent:
+                continue
             enc.append(f"        v{k} = values[{fd.name!r}]")
-            enc.append(
-                f"        if not _lo{k} <= v{k} <= _hi{k}: raise ValueError({k})"  # NaN, ±inf fail too
-            )
+            enc.append(f"        if not _lo{k} <= v{k} <= _hi{k}: raise ValueError({k})")  # NaN, ±inf fail too
             shifted = f"(v{k} - {fd.offset!r})" if fd.offset else f"v{k}"  # x - 0 is x, -0.0 included
             raw = f"_round(v{k})" if fd.identity else f"_round({shifted} / {fd.scale!r})"
             word.append(f"(({raw} & {fd.mask}) << {fd.shift})")
@@ -696,8 +698,7 @@ class FrameCodec:
                 dec.append(f"    if r{k} & {fd.sign_bit}: r{k} -= {fd.mask + 1}")
             plus = f" + {fd.offset!r}" if fd.offset else ""  # an int raw times the scale is never -0.0
             dec.append(f"    d{k} = r{k}" if fd.identity else f"    d{k} = r{k} * {fd.scale!r}{plus}")
-            consts[f"_dlo{k}"], consts[f"_dhi{k}"] = fd.lo, fd.hi
-            checks.append(f"_dlo{k} <= d{k} <= _dhi{k}")
+            checks.append(f"_lo{k} <= d{k} <= _hi{k}")
         values = ", ".join(f"{fd.name!r}: d{k}" for k, fd in enumerate(self.fields))
         dec.append(f"    values = {{{values}}}")
         if protected:
@@ -714,9 +715,7 @@ class FrameCodec:
 
     def _refusal(self, values: dict, exc: Exception) -> ValueError:
         """The ValueError for a value that is missing, not a number, non-finite or outside the DBC range."""
-        for fd in self.fields:
-            if self.data_id is not None and fd.name in ("CRC", "Counter"):
-                continue
+        for fd in self.sent:
             v = values.get(fd.name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and fd.lo <= v <= fd.hi):  # type: ignore[operator]
                 return ValueError(f"{self.name}.{fd.name} = {v!r} outside the DBC range [{fd.lo}, {fd.hi}]; not sent")

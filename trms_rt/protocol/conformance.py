@@ -612,13 +612,14 @@ def _timeout_clauses(trace: CheckTrace) -> list[ClauseResult]:
     too_soon = next(
         ((r, rep) for r, rep in soon if rep[0] != NodeState.ARMED or rep[1] & NodeFlag.TIMEOUT_ZEROED), None
     )
-    armed_before = next((rep for r in reversed(before) if (rep := _reported(r)) is not None), None)
-    if armed_before is not None and armed_before[0] != NodeState.ARMED:
+    # the node's state as the commands stopped: the timeout is exercised only from Armed
+    last_report = next((rep for r in reversed(before) if (rep := _reported(r)) is not None), None)
+    if last_report is not None and last_report[0] != NodeState.ARMED:
         out.append(
             ClauseResult(
                 "timeout.zero",
                 Verdict.NOT_RUN,
-                f"not exercised: the node was {_state_name(armed_before[0])} (flags {armed_before[1]}) when the "
+                f"not exercised: the node was {_state_name(last_report[0])} (flags {last_report[1]}) when the "
                 "commands stopped, not Armed (the clauses before say why)",
             )
         )

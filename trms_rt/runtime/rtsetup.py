@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import logging
 import os
 import struct
 import sys
@@ -39,6 +40,11 @@ class RealtimeReport:
 
     def as_dict(self) -> dict:
         return {step: {"ok": ok, "detail": detail} for step, ok, detail in self.steps}
+
+    def log_to(self, logger: logging.Logger) -> None:
+        """Each step on ``logger``: a refused one as a warning, the rest as info."""
+        for line in self.lines():
+            (logger.warning if line.startswith("WARN") else logger.info)("trms-rt: real-time setup: %s", line)
 
     def release(self) -> None:
         if self.dma_latency_fd is not None:

@@ -77,10 +77,14 @@ def run_daemon(setup: DaemonSetup) -> int:
     log_path = new_log_path(setup.log_dir)
     base_recorder = recorder = setup.open_recorder(log_path)
     session: Session | None = None
+
+    def status() -> dict:
+        return session.status() if session else {"state": SessionState.STARTING}
+
     control = ControlServer(
         setup.socket_path,
         int(cfg.service.socket_mode, 8),
-        lambda: session.status() if session else {"state": SessionState.STARTING},
+        status,
         lambda req: session.refuse(req) if session else "starting up; try again",
     ).start()
 
@@ -89,7 +93,7 @@ def run_daemon(setup: DaemonSetup) -> int:
         return None if answer.get("ok") else str(answer.get("error"))
 
     hooks = LiveHooks(
-        lambda: session.status() if session else {"state": SessionState.STARTING},
+        status,
         submit,
         lambda changes: session.request_settings(changes) if session else "starting up; try again",
         LIVE_SETTINGS,
@@ -102,8 +106,7 @@ def run_daemon(setup: DaemonSetup) -> int:
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
         backend = can_node_backend(cfg, lockstep=False)
         rt = prepare_realtime(cfg.loop)
-        for line in rt.lines():
-            (log.warning if line.startswith("WARN") else log.info)("trms-rt: real-time setup: %s", line)
+        rt.log_to(log)
         session = Session(
             cfg,
             backend,
