@@ -192,7 +192,9 @@ def test_the_node_backend_alone_sends_no_emulator_frame(make_config, node):
     listen = can.Bus(interface="virtual", channel=cfg.bus.channel)
     reset_id = Protocol.for_config(cfg).frames["EMU_RESET"].frame_id
     seen = []
-    for backend in (CanBackend(cfg), can_node_backend(cfg)):
+    # one controller at a time: a tuple of both would build the second while the first beats
+    for make in (CanBackend, can_node_backend):
+        backend = make(cfg)
         try:
             backend.begin_trial((0.1, -0.2), 1)
             end = time.monotonic() + 0.3
