@@ -105,9 +105,7 @@ def _cfg(args):
 
 
 def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    from trms_rt.backends.emulated import can_node_backend
-    from trms_rt.runtime.rtsetup import prepare_realtime
-    from trms_rt.service.session import Session, initial_feedforward_for, stderr_is_tty
+    from trms_rt.service.session import Session, connect_realtime, initial_feedforward_for, stderr_is_tty
 
     cfg = _cfg(args)
     ff, learned = None, 0
@@ -123,9 +121,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         optional_recorder(cfg, args.log, err, realtime=True) as logger,
         live_view(args, logger, err, cfg=cfg) as recorder,
     ):  # writer and live threads before the RT setup
-        backend = can_node_backend(cfg, lockstep=False)
-        rt = prepare_realtime(cfg.loop)
-        rt.log_to(log)
+        backend, rt = connect_realtime(cfg)
         session = Session(
             cfg,
             backend,

@@ -61,12 +61,10 @@ def new_log_path(log_dir: Path) -> Path:
 
 def run_daemon(setup: DaemonSetup) -> int:
     """Serve until told to stop; 0 after a clean stop (the feedforward saved, the log finished)."""
-    from trms_rt.backends.emulated import can_node_backend
     from trms_rt.logs.recorder import log_summary
-    from trms_rt.runtime.rtsetup import prepare_realtime
     from trms_rt.service.control_socket import ControlServer
     from trms_rt.service.notify import Notifier
-    from trms_rt.service.session import LIVE_SETTINGS, Session, initial_feedforward_for
+    from trms_rt.service.session import LIVE_SETTINGS, Session, connect_realtime, initial_feedforward_for
 
     cfg, err = setup.cfg, setup.err
     state_file = setup.state_dir / "feedforward.json"
@@ -104,9 +102,7 @@ def run_daemon(setup: DaemonSetup) -> int:
         if setup.live is not None:  # its threads start here: SCHED_OTHER
             recorder = live.enter_context(setup.live(base_recorder, hooks))
         notifier.notify(STATUS=f"waiting for the I/O node on {cfg.bus.interface}:{cfg.bus.channel}")
-        backend = can_node_backend(cfg, lockstep=False)
-        rt = prepare_realtime(cfg.loop)
-        rt.log_to(log)
+        backend, rt = connect_realtime(cfg)
         session = Session(
             cfg,
             backend,

@@ -24,6 +24,7 @@ from trms_rt.control.ilc import IlcState
 from trms_rt.errors import ConfigError
 from trms_rt.planning.planner import SettlePlanner, planner_for
 from trms_rt.runtime.loop import FixedRateLoop, OverrunPolicy, WallClock
+from trms_rt.runtime.rtsetup import RealtimeReport
 from trms_rt.runtime.stops import SessionState, StopKind, StopRequest
 from trms_rt.runtime.trials import TrialResult, TrialRun, idle_cycles, iterate_trials, make_scenario
 from trms_rt.service.control_socket import Command, ControlRequest, ControlServer
@@ -56,6 +57,21 @@ def make_loop(cfg: Config) -> FixedRateLoop:
         WallClock(cfg.loop.spin_us),
         OverrunPolicy(lc.overrun_limit, lc.overrun_window_s, lc.grace_s),
     )
+
+
+def connect_realtime(cfg: Config) -> tuple[IoBackend, RealtimeReport]:
+    """The rig's I/O node backend, then this thread's real-time setup, each step logged.
+
+    The backend comes first so that its receive and heartbeat threads start before the
+    setup, under the default scheduler; only the loop's thread runs SCHED_FIFO.
+    """
+    from trms_rt.backends.emulated import can_node_backend
+    from trms_rt.runtime.rtsetup import prepare_realtime
+
+    backend = can_node_backend(cfg, lockstep=False)
+    rt = prepare_realtime(cfg.loop)
+    rt.log_to(log)
+    return backend, rt
 
 
 class Session:
