@@ -139,7 +139,7 @@ def trms_loop(
 
 def on_stalls(runs: list[dict], stalls: list[tuple[float, float]]) -> tuple[int, int, int]:
     """(wakes ≥ 1 ms late, of them within a cycle of a witnessed stall, overruns within one)."""
-    spans = np.array([(start, start + ms / 1e3) for start, ms in stalls]) if stalls else np.zeros((0, 2))
+    spans = np.array(stalls) if stalls else np.zeros((0, 2))  # (start, end) monotonic s: Witness.stalls_s
 
     def near(t: np.ndarray, period_s: float) -> int:
         if not len(spans) or not len(t):
