@@ -65,8 +65,8 @@ def test_an_injected_fault_fails_its_clause(fault, clause, transport, hil_config
     assert "safety" not in failed(rows)
     if fault.startswith(("delay:", "drop:measurements", "silence:")):  # one late or missing answer is one clause
         assert "sync.pairing" not in failed(rows), (failed(rows), rows)
-    obeys = {"counter_lax:": "cmd.reject_jump"}  # the one fault that is a node acting on a broken CMD
-    expected = next((c for prefix, c in obeys.items() if fault.startswith(prefix)), None)
+    # the one fault that is a node acting on a broken CMD
+    expected = "cmd.reject_jump" if fault.startswith("counter_lax:") else None
     for r in rows:  # no other fault makes a node act on a broken CMD: a reboot or a timeout is named as such
         if r["clause"].startswith("cmd.reject") and r["clause"] != expected:
             assert "acted on the broken CMD" not in r["figure"], r

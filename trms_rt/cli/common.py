@@ -14,6 +14,8 @@ from typing import TextIO
 from trms_rt._version import __version__
 from trms_rt.logs.recorder import log_summary
 
+log = logging.getLogger(__name__)
+
 DATA = Path(__file__).resolve().parents[1] / "data"  # package data: the shipped config and DBC
 DEFAULT_CONFIG = DATA / "trms.yaml"
 
@@ -185,9 +187,7 @@ def realtime_setup(cfg, realtime: bool):
     from trms_rt.runtime.rtsetup import prepare_realtime
 
     rt = prepare_realtime(cfg.loop)
-    for line in rt.lines():
-        if line.startswith("WARN"):
-            logging.getLogger("trms_rt.runtime.rtsetup").warning("trms-rt: real-time setup: %s", line)
+    rt.log_to(log, refused_only=True)
     try:
         yield
     finally:

@@ -211,7 +211,7 @@ LAYOUT: dict[str, tuple[str, int, dict[str, SignalLayout]]] = {
 OPTIONAL_FRAMES = frozenset({"EMU_RESET_ACK"})  # a DBC without it: EMU_RESET is not acknowledged
 REQUIRED = {name: (prefix, list(sigs)) for name, (prefix, _, sigs) in LAYOUT.items()}
 NODE_TIMEOUT_CYCLES_RANGE = (1, 10)
-PROTOCOL_VERSION = (1, 1)  # docs/protocol.md; the DBC's ProtocolVersion attribute (none: a 1.0 DBC)
+PROTOCOL_VERSION = "1.1"  # docs/protocol.md; the DBC's ProtocolVersion attribute (none: a 1.0 DBC)
 CMD_MAX_LOST = 2  # 1.1: a node accepts a CMD counter step of 1..1+CMD_MAX_LOST (docs/protocol.md, "Counters")
 MAX_DBC_BYTES = 1 << 20
 _BO = re.compile(r"^[ \t]*BO_[ \t]+\S+[ \t]+(\S+?)[ \t]*:[ \t]*(\S+)", re.M)
@@ -472,12 +472,12 @@ def _protocol_version(db: Any, problems: list[str]) -> str:
     text = str(raw).strip()
     major, _, minor = text.partition(".")
     if not (major.isdigit() and minor.isdigit() and len(text) <= 9):
-        problems.append(f'ProtocolVersion {text[:20]!r} is not MAJOR.MINOR; the shipped DBC says "1.1"')
+        problems.append(f"ProtocolVersion {text[:20]!r} is not MAJOR.MINOR; the shipped DBC says {PROTOCOL_VERSION!r}")
         return text[:20]
-    ours = f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}"
-    if int(major) != PROTOCOL_VERSION[0]:
+    ours = PROTOCOL_VERSION.partition(".")[0]
+    if int(major) != int(ours):
         problems.append(
-            f"ProtocolVersion {text} is not protocol {PROTOCOL_VERSION[0]}.x: this trms-rt speaks {ours} "
+            f"ProtocolVersion {text} is not protocol {ours}.x: this trms-rt speaks {PROTOCOL_VERSION} "
             "(docs/protocol.md); use the DBC shipped with it (`trms-rt init DIR` writes one)"
         )
     return f"{int(major)}.{int(minor)}"
@@ -501,7 +501,9 @@ def _node_timeout_cycles(db: Any, problems: list[str]) -> int:
 class Protocol:
     """All frames of ``config/trms.dbc``, with E2E encode/decode."""
 
-    def __init__(self, frames: dict[str, FrameSpec], node_timeout_cycles: int, source: str, version: str = "1.1"):
+    def __init__(
+        self, frames: dict[str, FrameSpec], node_timeout_cycles: int, source: str, version: str = PROTOCOL_VERSION
+    ):
         self.frames = frames
         self.version = version  # the DBC's protocol version, "MAJOR.MINOR"
         self.by_id = {f.frame_id: f for f in frames.values()}

@@ -41,10 +41,13 @@ class RealtimeReport:
     def as_dict(self) -> dict:
         return {step: {"ok": ok, "detail": detail} for step, ok, detail in self.steps}
 
-    def log_to(self, logger: logging.Logger) -> None:
-        """Each step on ``logger``: a refused one as a warning, the rest as info."""
+    def log_to(self, logger: logging.Logger, refused_only: bool = False) -> None:
+        """Each step on ``logger``: a refused one as a warning, the rest as info (``refused_only``: not at all)."""
         for line in self.lines():
-            (logger.warning if line.startswith("WARN") else logger.info)("trms-rt: real-time setup: %s", line)
+            if line.startswith("WARN"):
+                logger.warning("trms-rt: real-time setup: %s", line)
+            elif not refused_only:
+                logger.info("trms-rt: real-time setup: %s", line)
 
     def release(self) -> None:
         if self.dma_latency_fd is not None:
