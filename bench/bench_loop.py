@@ -102,6 +102,17 @@ def trms_loop(
         cfg.control.sample_time_s, WallClock(cfg.loop.spin_us), OverrunPolicy(10**5, 1.0, 0.0), stats_window=n_cycles
     )
     trials = 1
+    # each cycle's wake (monotonic ns), to put a late cycle beside the witness's stalls; the loop
+    # re-phases after an overrun, so start + k · period would not say when cycle k woke
+    wakes: list[int] = []
+    plain_wait = loop.wait
+
+    def wait_noting_wake():
+        tick = plain_wait()
+        wakes.append(tick.wake_ns)
+        return tick
+
+    loop.wait = wait_noting_wake  # type: ignore[method-assign]
     # a fresh log per block: the log is created exclusively, and a reused name left blocks 2.. without
     # logging ("File exists; policy continue"), lighter than the run they claim to measure
     log_path = log_dir / f"loop{rate_hz:g}-{next(_BLOCKS)}.mcap" if log_dir else None
@@ -112,7 +123,6 @@ def trms_loop(
         for line in rt.lines():
             print(f"  real-time setup: {line}")
         t0 = time.monotonic()
-        first_ns = time.monotonic_ns()
         results = list(iterate_trials(cfg, trials, TrialRun(recorder=rec, loop=loop)))
         wall = time.monotonic() - t0
         rt.release()
@@ -124,7 +134,7 @@ def trms_loop(
         "wake_raw": loop.wake_latency_us._buf[:k].copy(),
         "compute_raw": loop.compute_us._buf[:k].copy(),
         "compute_cpu_raw": loop.compute_cpu_us._buf[: min(k, loop.compute_cpu_us._n)].copy(),
-        "start_s": first_ns / 1e9,  # cycle k woke near start_s + k / rate_hz (monotonic)
+        "wake_s": np.asarray(wakes[:k], dtype=np.int64) / 1e9,  # monotonic
         "period_s": 1.0 / rate_hz,
         "overrun_cycles": np.flatnonzero(loop.cycle_us._buf[:k] > 1e6 / rate_hz),
         "cycle_raw": loop.cycle_us._buf[:k].copy(),
@@ -151,8 +161,8 @@ def on_stalls(runs: list[dict], stalls: list[tuple[float, float]]) -> tuple[int,
     for r in runs:
         idx = np.flatnonzero(r["wake_raw"] >= 1000.0)
         late += len(idx)
-        late_on += near(r["start_s"] + idx * r["period_s"], r["period_s"])
-        over_on += near(r["start_s"] + r["overrun_cycles"] * r["period_s"], r["period_s"])
+        late_on += near(r["wake_s"][idx], r["period_s"])
+        over_on += near(r["wake_s"][r["overrun_cycles"]], r["period_s"])
     return late, late_on, over_on
 
 
